@@ -1,0 +1,1 @@
+"""Controllers, each behind one small interface: reset(scenario), act(observation) -> u."""

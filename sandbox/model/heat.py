@@ -1,0 +1,89 @@
+"""Equations (5)-(7): the heat xi_i of each point of interest (POI).
+
+    xi_i_dot = c ( h_inc(l_i) + h_dec(l_i, xi_i) )                                    (5)
+    h_inc    = K_inc 2 r^2 l^2 sech^2(r^2 l^2),      r = 1 / l_max                    (6)
+    h_dec    = -(K_dec + xi) / (2 pi sigma^2) exp(-l^2 / (2 sigma^2))                 (7)
+    sigma    = sigma_min + tanh(K_sigma xi) (sigma_max - sigma_min)
+
+l_i is the planar distance from the drone to POI i, in metres; c is the rate factor of
+docs/deviations.md (default 5; c = 1 is the paper as printed). h_inc peaks at r^2 l^2 = 0.7717
+(l = 8.78 m for l_max = 10 m) with value 0.8955 K_inc.
+
+One definition serves both worlds: every function takes a backend `xp`, numpy (default) or the
+casadi module, so the plant's true heat and every controller's predictor are the same lines.
+Arguments broadcast: pass arrays of per-POI gains with an array of distances.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sandbox.params import HeatParams
+
+
+def h_inc(l_m, k_inc, l_max_m, xp=np):
+    """Heating term (6), in heat units per second (before the rate factor)."""
+    s = (l_m / l_max_m) ** 2
+    return k_inc * 2.0 * s / xp.cosh(s) ** 2
+
+
+def sigma(xi, k_sigma, sigma_min_m, sigma_max_m, xp=np):
+    """Width of the cooling well, metres: sigma_min + tanh(K_sigma xi)(sigma_max - sigma_min)."""
+    return sigma_min_m + xp.tanh(k_sigma * xi) * (sigma_max_m - sigma_min_m)
+
+
+def h_dec(l_m, xi, k_dec, k_sigma, heat: HeatParams, xp=np):
+    """Cooling term (7) (negative), with sigma from the sigma law at this xi."""
+    sig = sigma(xi, k_sigma, heat.sigma_min_m, heat.sigma_max_m, xp)
+    return h_dec_at_sigma(l_m, xi, k_dec, sig, heat.gaussian_normalised, xp)
+
+
+def h_dec_at_sigma(l_m, xi, k_dec, sigma_m, normalised: bool = True, xp=np):
+    """Cooling term (7) at a given sigma (the form of the paper's Fig. 4)."""
+    well = xp.exp(-(l_m ** 2) / (2.0 * sigma_m ** 2))
+    if normalised:
+        well = well / (2.0 * np.pi * sigma_m ** 2)
+    return -(k_dec + xi) * well
+
+
+def xi_dot(l_m, xi, k_inc, k_dec, k_sigma, l_max_m, heat: HeatParams, xp=np):
+    """Heat rate (5) times the rate factor, per POI."""
+    return heat.rate_factor * (h_inc(l_m, k_inc, l_max_m, xp) + h_dec(l_m, xi, k_dec, k_sigma, heat, xp))
+
+
+@dataclass(frozen=True)
+class POIGains:
+    """Per-POI coordinates and gains as arrays (length N_xi), the form the heat law broadcasts over."""
+
+    xy_m: np.ndarray  # (N, 2)
+    k_inc: np.ndarray
+    k_dec: np.ndarray
+    k_sigma: np.ndarray
+    l_max_m: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.k_inc)
+
+
+def planar_distance(pos_xy_m, poi_xy_m, xp=np):
+    """l_i: planar distance from the drone at (x, y) to each POI (casadi: pass x, y symbols)."""
+    if xp is np:
+        return np.linalg.norm(np.asarray(poi_xy_m) - np.asarray(pos_xy_m)[:2], axis=-1)
+    dx = pos_xy_m[0] - poi_xy_m[:, 0]
+    dy = pos_xy_m[1] - poi_xy_m[:, 1]
+    return xp.sqrt(dx ** 2 + dy ** 2 + 1e-12)  # the offset keeps the gradient finite at l = 0
+
+
+def heat_rates(pos_xy_m, xi, pois: POIGains, heat: HeatParams, xp=np):
+    """xi_dot for every POI from the drone's planar position (NumPy or casadi)."""
+    if xp is np:
+        l = planar_distance(pos_xy_m, pois.xy_m)
+    else:
+        import casadi as ca
+        l = planar_distance(pos_xy_m, ca.DM(pois.xy_m), xp)
+        return xi_dot(l, xi, ca.DM(pois.k_inc), ca.DM(pois.k_dec), ca.DM(pois.k_sigma),
+                      ca.DM(pois.l_max_m), heat, xp)
+    return xi_dot(l, xi, pois.k_inc, pois.k_dec, pois.k_sigma, pois.l_max_m, heat)

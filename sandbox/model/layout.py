@@ -1,0 +1,123 @@
+"""Named layouts of the drone state iota, the input u and the optimisation state zeta.
+
+    iota = [x y z | phi theta psi | vx vy vz | phi_dot theta_dot psi_dot]    (12)
+    u    = [f_z | tau_phi tau_theta tau_psi]                                  (4)
+    zeta = [iota (12) | d (N_d) | xi (N_xi)]                                  (12 + N_d + N_xi)
+
+Units: metres, radians, seconds; world frame ENU with z up; (phi, theta, psi) are ZYX
+(yaw-pitch-roll) Euler angles, R = Rz(psi) Ry(theta) Rx(phi); (vx, vy, vz) are world-frame
+velocities; the last three are Euler-angle rates (not body rates).
+
+Write `x[S.VX]`, `x[POS]`, `u[U.FZ]`; never `x[6]`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+
+class S(IntEnum):
+    """Index of each entry of the 12-dimensional drone state iota."""
+
+    X = 0  # m
+    Y = 1  # m
+    Z = 2  # m
+    PHI = 3  # roll, rad
+    THETA = 4  # pitch, rad
+    PSI = 5  # yaw, rad
+    VX = 6  # m/s, world frame
+    VY = 7  # m/s
+    VZ = 8  # m/s
+    PHI_DOT = 9  # rad/s, Euler-angle rate
+    THETA_DOT = 10  # rad/s
+    PSI_DOT = 11  # rad/s
+
+
+class U(IntEnum):
+    """Index of each entry of the input u."""
+
+    FZ = 0  # collective thrust along body z, N
+    TAU_PHI = 1  # body torque about x_b, N m
+    TAU_THETA = 2  # body torque about y_b, N m
+    TAU_PSI = 3  # body torque about z_b, N m
+
+
+N_STATE = len(S)
+N_INPUT = len(U)
+
+POS = slice(S.X, S.Z + 1)
+EULER = slice(S.PHI, S.PSI + 1)
+VEL = slice(S.VX, S.VZ + 1)
+EULER_RATE = slice(S.PHI_DOT, S.PSI_DOT + 1)
+TAU = slice(U.TAU_PHI, U.TAU_PSI + 1)
+
+#: Column names with units, in layout order (used by logs and tables).
+STATE_NAMES = (
+    "x_m", "y_m", "z_m",
+    "phi_rad", "theta_rad", "psi_rad",
+    "vx_m_s", "vy_m_s", "vz_m_s",
+    "phi_dot_rad_s", "theta_dot_rad_s", "psi_dot_rad_s",
+)
+INPUT_NAMES = ("fz_n", "tau_phi_n_m", "tau_theta_n_m", "tau_psi_n_m")
+
+
+def make_state(
+    pos_m=(0.0, 0.0, 0.0),
+    euler_rad=(0.0, 0.0, 0.0),
+    vel_m_s=(0.0, 0.0, 0.0),
+    euler_rate_rad_s=(0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """Build a 12-vector iota from its four named parts."""
+    x = np.zeros(N_STATE)
+    x[POS] = pos_m
+    x[EULER] = euler_rad
+    x[VEL] = vel_m_s
+    x[EULER_RATE] = euler_rate_rad_s
+    return x
+
+
+def make_input(fz_n: float = 0.0, tau_n_m=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Build a 4-vector u = [f_z, tau_phi, tau_theta, tau_psi]."""
+    u = np.zeros(N_INPUT)
+    u[U.FZ] = fz_n
+    u[TAU] = tau_n_m
+    return u
+
+
+@dataclass(frozen=True)
+class ZetaLayout:
+    """Where iota, d and xi sit inside the optimisation state zeta = [iota, d, xi]."""
+
+    n_d: int
+    n_xi: int
+
+    def __post_init__(self):
+        if self.n_d < 0 or self.n_xi < 0:
+            raise ValueError(f"ZetaLayout needs n_d >= 0 and n_xi >= 0, got {self.n_d}, {self.n_xi}")
+
+    @property
+    def iota(self) -> slice:
+        return slice(0, N_STATE)
+
+    @property
+    def d(self) -> slice:
+        return slice(N_STATE, N_STATE + self.n_d)
+
+    @property
+    def xi(self) -> slice:
+        return slice(N_STATE + self.n_d, N_STATE + self.n_d + self.n_xi)
+
+    @property
+    def size(self) -> int:
+        return N_STATE + self.n_d + self.n_xi
+
+    def pack(self, iota, d, xi) -> np.ndarray:
+        """Stack (iota, d, xi) into one zeta vector, checking each part's length."""
+        iota, d, xi = (np.asarray(a, dtype=float).ravel() for a in (iota, d, xi))
+        for name, arr, n in (("iota", iota, N_STATE), ("d", d, self.n_d), ("xi", xi, self.n_xi)):
+            if arr.size != n:
+                raise ValueError(f"ZetaLayout.pack: {name} has {arr.size} entries, the layout expects {n}")
+        return np.concatenate([iota, d, xi])
