@@ -1,0 +1,157 @@
+"""The baseline: an LQR about hover that tracks a position (and velocity) reference.
+
+The model is the one of equation (1), linearised at hover and discretised with a zero-order
+hold over the control period dt:
+
+    x_{k+1} - x* = Ad (x_k - x*) + Bd (u_k - u*),     u* = [m g, 0, 0, 0]
+    u_k = u* - K (x_k - x_ref),   K = dlqr(Ad, Bd, Q, R)
+
+The reference x_ref holds a position, a velocity and a yaw; everything else is zero. To keep
+large steps inside the paper's bounds the position error is clipped to `max_pos_error_m`
+(a step of 2 m is flown as a moving carrot), and the command is clipped to the input bounds.
+
+`WaypointTracker` flies a list of waypoints in order at a cruise speed, one after the other
+(the demo's controller until the NMPC exists): it moves a carrot along the straight segment at
+`speed_m_s` and hands the carrot's position and velocity to the LQR.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from sandbox.control.base import ControllerInfo, Observation
+from sandbox.model.layout import N_STATE, POS, S, VEL, make_state
+from sandbox.model.quadrotor import QuadrotorModel
+from sandbox.params import Params
+from sandbox.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class LQRWeights:
+    """Diagonal weights of the discrete LQR (units: per squared state / input unit)."""
+
+    pos: float = 20.0
+    vel: float = 8.0
+    z: float = 40.0
+    vz: float = 8.0
+    tilt: float = 2.0
+    yaw: float = 2.0
+    rates: float = 0.2
+    thrust: float = 0.5
+    torque: float = 50.0
+
+
+def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Gain K of the infinite-horizon discrete LQR (u = -K x)."""
+    P = scipy.linalg.solve_discrete_are(Ad, Bd, Q, R)
+    return np.linalg.solve(R + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+
+
+class HoverLQR:
+    """Track a reference x_ref (12-state) with an LQR designed once at hover."""
+
+    name = "lqr"
+
+    def __init__(self, params: Params, weights: LQRWeights | None = None, max_pos_error_m: float = 0.5):
+        self.params = params
+        self.model = QuadrotorModel(params.drone)
+        self.weights = w = weights or LQRWeights()
+        self.max_pos_error_m = max_pos_error_m
+        dt = params.sim.control_period_s
+        A, B = self.model.linearize(self.model.hover_state(), self.model.hover_input())
+        Ad, Bd = self.model.discretize(A, B, dt, "zoh")
+        q = np.zeros(N_STATE)
+        q[[S.X, S.Y]] = w.pos
+        q[S.Z] = w.z
+        q[[S.VX, S.VY]] = w.vel
+        q[S.VZ] = w.vz
+        q[[S.PHI, S.THETA]] = w.tilt
+        q[S.PSI] = w.yaw
+        q[[S.PHI_DOT, S.THETA_DOT, S.PSI_DOT]] = w.rates
+        r = np.array([w.thrust, w.torque, w.torque, w.torque])
+        self.K = dlqr(Ad, Bd, np.diag(q), np.diag(r))
+        self.u_hover = self.model.hover_input()
+        self.u_lo, self.u_hi = params.u_lower(), params.u_upper()
+        self.info = ControllerInfo()
+
+    def command(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+        """u = u* - K (x - x_ref) with the position error clipped and u clipped to its bounds."""
+        err = np.asarray(x, dtype=float) - x_ref
+        norm = np.linalg.norm(err[POS])
+        if norm > self.max_pos_error_m:
+            err[POS] *= self.max_pos_error_m / norm
+        err[S.PSI] = (err[S.PSI] + np.pi) % (2 * np.pi) - np.pi  # shortest way round in yaw
+        return np.clip(self.u_hover - self.K @ err, self.u_lo, self.u_hi)
+
+
+class WaypointTracker:
+    """Fly waypoints in order (looping) with a moving carrot and the hover LQR.
+
+    Controller interface: reset(scenario), act(obs) -> u. By default the waypoints are the
+    scenario's POIs at the start altitude, in file order.
+    """
+
+    name = "baseline"
+
+    def __init__(self, waypoints_m=None, speed_m_s: float | None = None, tolerance_m: float = 0.15,
+                 loop: bool = True, weights: LQRWeights | None = None):
+        self._waypoints_arg = None if waypoints_m is None else np.asarray(waypoints_m, dtype=float).reshape(-1, 3)
+        self._speed_arg = speed_m_s
+        self.tolerance_m = tolerance_m
+        self.loop = loop
+        self.weights = weights
+        self.info = ControllerInfo()
+
+    def reset(self, scenario: Scenario) -> None:
+        params = scenario.params
+        self.lqr = HoverLQR(params, self.weights)
+        z = scenario.start_xyz_m[2]
+        if self._waypoints_arg is not None:
+            self.waypoints = self._waypoints_arg
+        else:
+            self.waypoints = np.array([[p.xy_m[0], p.xy_m[1], z] for p in scenario.pois], dtype=float)
+        if len(self.waypoints) == 0:
+            raise ValueError("WaypointTracker: no waypoints (the scenario has no POIs; pass waypoints_m)")
+        # cruise below the speed bound, so the carrot's lead does not push the drone past it
+        self.speed_m_s = self._speed_arg or 0.7 * params.bounds.vxy_m_s
+        self.dt = params.sim.control_period_s
+        self.yaw = scenario.start_yaw_rad
+        self.carrot = np.asarray(scenario.start_xyz_m, dtype=float)
+        self.target = 0
+        self.info = ControllerInfo(extra={"target": 0})
+
+    def _advance_carrot(self) -> np.ndarray:
+        """Move the carrot towards the current waypoint; returns the carrot's velocity."""
+        goal = self.waypoints[self.target]
+        gap = goal - self.carrot
+        dist = np.linalg.norm(gap)
+        step = self.speed_m_s * self.dt
+        if dist <= step:
+            self.carrot = goal.copy()
+            return np.zeros(3)
+        self.carrot = self.carrot + gap / dist * step
+        return gap / dist * self.speed_m_s
+
+    def act(self, obs: Observation) -> np.ndarray:
+        x = obs.state
+        if np.linalg.norm(x[POS] - self.waypoints[self.target]) < self.tolerance_m:
+            if self.target + 1 < len(self.waypoints) or self.loop:
+                self.target = (self.target + 1) % len(self.waypoints)
+        vel = self._advance_carrot()
+        x_ref = make_state(self.carrot, (0.0, 0.0, self.yaw), vel)
+        self.info.extra["target"] = self.target
+        return self.lqr.command(x, x_ref)
+
+
+class HoldPosition(WaypointTracker):
+    """Hold the scenario's start pose (a single waypoint, no loop)."""
+
+    name = "hover"
+
+    def reset(self, scenario: Scenario) -> None:
+        self._waypoints_arg = np.asarray(scenario.start_xyz_m, dtype=float).reshape(1, 3)
+        self.loop = False
+        super().reset(scenario)

@@ -1,0 +1,96 @@
+"""The closed loop: observe -> act -> step -> log. One function; it knows no controller.
+
+Every control period dt (params.sim.control_period_s):
+    1. read the plant state x_k and the ray distances d_k, with the true heat xi_k;
+    2. u_k = controller.act(Observation(t_k, x_k, d_k, xi_k))   (timed: solve_time_s);
+    3. hold u_k for dt on the PyBullet plant (dt * physics_hz physics steps);
+    4. integrate the true heat along the flown segment; record the row.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from typing import Callable
+
+import numpy as np
+
+from sandbox.control.base import Controller, Observation
+from sandbox.log import RunData, RunRecorder, package_versions
+from sandbox.model.layout import N_INPUT, POS, make_state
+from sandbox.scenario import Scenario
+from sandbox.sim.heatfield import HeatField
+from sandbox.sim.plant import Plant
+from sandbox.sim.sensors import RaySensors
+
+#: progress(step, n_steps, row) is called after every control step; row has t_s, heat_sum,
+#: solve_time_s and fallbacks so far.
+ProgressFn = Callable[[int, int, dict], None]
+
+
+def start_state(scenario: Scenario) -> np.ndarray:
+    """Hover at the scenario's start pose."""
+    return make_state(pos_m=scenario.start_xyz_m, euler_rad=(0.0, 0.0, scenario.start_yaw_rad))
+
+
+def scenario_meta(scenario: Scenario) -> dict:
+    return {
+        "name": scenario.name,
+        "description": scenario.description,
+        "source": str(scenario.source),
+        "map_size_m": list(scenario.map_size_m),
+        "pois": [asdict(p) for p in scenario.pois],
+        "start_xyz_m": list(scenario.start_xyz_m),
+        "start_yaw_rad": scenario.start_yaw_rad,
+        "obstacles": [{"urdf": str(o.urdf), "position_m": list(o.position_m), "yaw_rad": o.yaw_rad,
+                       "boxes": [asdict(b) for b in o.boxes]} for o in scenario.obstacles],
+        "controller": scenario.controller,
+    }
+
+
+def run(scenario: Scenario, controller: Controller, duration_s: float | None = None, seed: int = 0,
+        gui: bool = False, progress: ProgressFn | None = None,
+        on_frame: Callable[[Plant, int], None] | None = None) -> RunData:
+    """Fly `controller` on `scenario` for duration_s (default: the scenario's) and return the log."""
+    params = scenario.params
+    duration_s = scenario.duration_s if duration_s is None else duration_s
+    if duration_s <= 0:
+        raise ValueError(f"duration_s must be positive, got {duration_s}")
+    dt = params.sim.control_period_s
+    n_steps = int(round(duration_s / dt))
+    meta = {"scenario": scenario_meta(scenario), "params": params.to_dict(), "seed": seed,
+            "controller": getattr(controller, "name", type(controller).__name__),
+            "duration_s": n_steps * dt, "versions": package_versions()}
+    recorder = RunRecorder(len(scenario.pois), len(params.sensors.angles_rad), meta)
+    fallbacks = 0
+
+    with Plant(params, scenario.obstacles, scenario.floor_urdf, gui=gui) as plant:
+        plant.reset(start_state(scenario))
+        sensors = RaySensors(plant, params.sensors, seed=seed)
+        heat = HeatField(scenario.poi_gains(), params.heat, scenario.xi0())
+        controller.reset(scenario)
+        x, xi = plant.state(), heat.xi.copy()
+        for k in range(n_steps):
+            d = sensors.read()
+            t0 = time.perf_counter()
+            u = np.asarray(controller.act(Observation(k * dt, x, d, xi)), dtype=float)
+            solve_time = time.perf_counter() - t0
+            if u.shape != (N_INPUT,) or not np.all(np.isfinite(u)):
+                raise ValueError(f"controller '{meta['controller']}' returned {u!r} at t = {k * dt:.2f} s; "
+                                 f"it must return {N_INPUT} finite numbers [f_z, tau_phi, tau_theta, tau_psi]")
+            report = plant.step(u, params.sim.substeps)
+            x_next = plant.state()
+            info = controller.info
+            fallbacks += bool(info.fallback)
+            recorder.record(k * dt, x, u, report.u_applied, report.saturated, xi, d, bool(report.contacts),
+                            solve_time, info.fallback, info.extra.get("cost", np.nan))
+            xi = heat.step(x[POS], x_next[POS], dt)
+            x = x_next
+            if on_frame is not None:
+                on_frame(plant, k)
+            if progress is not None:
+                progress(k + 1, n_steps, {"t_s": (k + 1) * dt, "heat_sum": float(xi.sum()),
+                                          "solve_time_s": solve_time, "fallbacks": fallbacks})
+        nan_u = np.full(N_INPUT, np.nan)
+        recorder.record(n_steps * dt, x, nan_u, nan_u, False, xi, sensors.read(), False, np.nan, False, np.nan)
+    return recorder.finish()

@@ -1,0 +1,93 @@
+"""Figures read from a run log (sandbox.log.RunData): path, heats, cost, distances.
+
+These are the panels of the paper's Figs. 5-12: (a) the path with the POIs and arrows along the
+direction of flight, (b) the heat of every POI, (c) the cost, and the ray distances of Fig. 8.
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Circle, Polygon, Rectangle
+
+from sandbox.log import RunData
+from sandbox.model.layout import S
+from sandbox.scenario import Box
+
+
+def path_figure(run: RunData, visit_radius_m: float = 1.0, arrows: int = 14, title: str | None = None):
+    """Planar path with the map, obstacle footprints, POI circles (visit radius) and arrows."""
+    sc = run.meta["scenario"]
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    sx, sy = sc["map_size_m"]
+    ax.add_patch(Rectangle((0, 0), sx, sy, fill=False, ec="0.3", lw=1.2))
+    for obs in sc.get("obstacles", []):
+        for b in obs.get("boxes", []):
+            box = Box(tuple(b["center_m"]), tuple(b["size_m"]), b["yaw_rad"])
+            ax.add_patch(Polygon(box.corners_xy(), closed=True, fc="0.55", ec="0.2", alpha=0.8))
+    x, y = run.state[:, S.X], run.state[:, S.Y]
+    ax.plot(x, y, color="tab:blue", lw=1.2, label="path")
+    idx = np.linspace(0, len(x) - 2, arrows + 2, dtype=int)[1:-1]
+    for i in idx:
+        j = min(i + 3, len(x) - 1)
+        if np.hypot(x[j] - x[i], y[j] - y[i]) > 1e-3:
+            ax.annotate("", xy=(x[j], y[j]), xytext=(x[i], y[i]),
+                        arrowprops=dict(arrowstyle="-|>", color="tab:blue", lw=1.2))
+    ax.plot(x[0], y[0], "o", color="tab:green", label="start")
+    ax.plot(x[-1], y[-1], "s", color="tab:red", label="end")
+    for p in sc["pois"]:
+        ax.add_patch(Circle(p["xy_m"], visit_radius_m, fill=False, ec="tab:orange", ls="--"))
+        ax.plot(*p["xy_m"], "x", color="tab:orange")
+        ax.annotate(p["name"], p["xy_m"], textcoords="offset points", xytext=(6, 6), fontsize=9)
+    ax.set(xlim=(-0.3, sx + 0.3), ylim=(-0.3, sy + 0.3), aspect="equal", xlabel="x [m]", ylabel="y [m]",
+           title=title or f"{sc['name']}: path ({run.meta.get('controller', '')})")
+    ax.legend(loc="upper right", fontsize=8)
+    return fig
+
+
+def heat_figure(run: RunData, title: str | None = None):
+    """Heat xi of every POI over time, with xi_max."""
+    fig, ax = plt.subplots(figsize=(6.5, 3.3))
+    for i, name in enumerate(run.poi_names):
+        ax.plot(run.t_s, run.heat[:, i], label=name)
+    xi_max = run.meta.get("params", {}).get("heat", {}).get("xi_max", 1.0)
+    ax.axhline(xi_max, color="0.5", ls=":", lw=1, label="$\\xi_{max}$")
+    ax.set(xlabel="time [s]", ylabel="heat $\\xi$", ylim=(-0.03, xi_max * 1.05),
+           title=title or f"{run.meta['scenario']['name']}: heat of each POI")
+    ax.legend(ncol=3, fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def cost_figure(run: RunData, title: str | None = None):
+    """The controller's cost J over time; without one (a baseline), the summed heat."""
+    fig, ax = plt.subplots(figsize=(6.5, 3.3))
+    has_cost = np.isfinite(run.cost[:-1]).any()
+    y = run.cost if has_cost else run.heat.sum(axis=1)
+    ax.plot(run.t_s, y, color="tab:purple")
+    ax.set(xlabel="time [s]", ylabel="cost J" if has_cost else "summed heat $\\sum_i \\xi_i$",
+           title=title or f"{run.meta['scenario']['name']}: {'cost' if has_cost else 'summed heat'}")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def distances_figure(run: RunData, d_min_m: float | None = None, title: str | None = None):
+    """Ray distances over time with the d_min bound (the paper's Fig. 8)."""
+    d_min_m = d_min_m if d_min_m is not None else run.meta.get("params", {}).get("bounds", {}).get("d_min_m", 0.4)
+    fig, ax = plt.subplots(figsize=(6.5, 3.3))
+    for i, name in enumerate(run.ray_names):
+        ax.plot(run.t_s, run.distances_m[:, i], label=f"d {name}")
+    ax.axhline(d_min_m, color="tab:red", ls="--", lw=1, label=f"$d_{{min}}$ = {d_min_m:g} m")
+    ax.set(xlabel="time [s]", ylabel="distance [m]", yscale="log",
+           title=title or f"{run.meta['scenario']['name']}: ray distances")
+    ax.legend(ncol=3, fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def run_figures(run: RunData) -> dict[str, "plt.Figure"]:
+    """Every figure of a run, by file stem."""
+    figs = {"path": path_figure(run), "heat": heat_figure(run), "cost": cost_figure(run)}
+    if run.meta.get("scenario", {}).get("obstacles"):
+        figs["distances"] = distances_figure(run)
+    return figs
