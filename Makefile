@@ -1,0 +1,29 @@
+# Two set-up commands: `make demo` (fly the default scenario) and `make test` (pass the tests).
+# Both create .venv if it is missing and install the project into it.
+
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test test-fast lessons clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	@touch $(STAMP)
+
+## demo: fly the default scenario headless; log and figures land in runs/demo/
+demo: $(STAMP)
+	$(VENV)/bin/recon run conglomerate --duration 60 --out runs/demo
+
+## test: the whole suite, slow closed-loop checks included (what CI runs)
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+## test-fast: the edit loop, without the slow closed-loop checks
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow"
+
+clean:
+	rm -rf runs .pytest_cache build *.egg-info
