@@ -50,8 +50,13 @@ def scenario_meta(scenario: Scenario) -> dict:
 
 def run(scenario: Scenario, controller: Controller, duration_s: float | None = None, seed: int = 0,
         gui: bool = False, progress: ProgressFn | None = None,
-        on_frame: Callable[[Plant, int], None] | None = None) -> RunData:
-    """Fly `controller` on `scenario` for duration_s (default: the scenario's) and return the log."""
+        on_frame: Callable[[Plant, int], None] | None = None,
+        initial_state: np.ndarray | None = None) -> RunData:
+    """Fly `controller` on `scenario` for duration_s (default: the scenario's) and return the log.
+
+    The drone starts hovering at the scenario's start pose unless `initial_state` (12-vector,
+    layout S) is given. `on_frame(plant, k)` is called after every control step (video frames).
+    """
     params = scenario.params
     duration_s = scenario.duration_s if duration_s is None else duration_s
     if duration_s <= 0:
@@ -65,7 +70,7 @@ def run(scenario: Scenario, controller: Controller, duration_s: float | None = N
     fallbacks = 0
 
     with Plant(params, scenario.obstacles, scenario.floor_urdf, gui=gui) as plant:
-        plant.reset(start_state(scenario))
+        plant.reset(start_state(scenario) if initial_state is None else initial_state)
         sensors = RaySensors(plant, params.sensors, seed=seed)
         heat = HeatField(scenario.poi_gains(), params.heat, scenario.xi0())
         controller.reset(scenario)

@@ -11,8 +11,11 @@ large steps inside the paper's bounds the position error is clipped to `max_pos_
 (a step of 2 m is flown as a moving carrot), and the command is clipped to the input bounds.
 
 `WaypointTracker` flies a list of waypoints in order at a cruise speed, one after the other
-(the demo's controller until the NMPC exists): it moves a carrot along the straight segment at
-`speed_m_s` and hands the carrot's position and velocity to the LQR.
+(the demo's controller until the NMPC exists): it moves a carrot along the straight segment with
+a trapezoidal speed profile (accelerate and brake at `accel_m_s2`, cruise at `speed_m_s`:
+speed = min(v_cruise, v_prev + a dt, sqrt(2 a d)) at distance d from the waypoint) and hands the
+carrot's position, velocity and feed-forward attitude (theta = a_x / g, phi = -a_y / g at yaw 0)
+to the LQR.
 """
 
 from __future__ import annotations
@@ -97,12 +100,13 @@ class WaypointTracker:
     name = "baseline"
 
     def __init__(self, waypoints_m=None, speed_m_s: float | None = None, tolerance_m: float = 0.15,
-                 loop: bool = True, weights: LQRWeights | None = None):
+                 loop: bool = True, weights: LQRWeights | None = None, accel_m_s2: float = 0.5):
         self._waypoints_arg = None if waypoints_m is None else np.asarray(waypoints_m, dtype=float).reshape(-1, 3)
         self._speed_arg = speed_m_s
         self.tolerance_m = tolerance_m
         self.loop = loop
         self.weights = weights
+        self.accel_m_s2 = accel_m_s2
         self.info = ControllerInfo()
 
     def reset(self, scenario: Scenario) -> None:
@@ -120,28 +124,39 @@ class WaypointTracker:
         self.dt = params.sim.control_period_s
         self.yaw = scenario.start_yaw_rad
         self.carrot = np.asarray(scenario.start_xyz_m, dtype=float)
+        self.carrot_speed, self.carrot_vel = 0.0, np.zeros(3)
         self.target = 0
         self.info = ControllerInfo(extra={"target": 0})
 
-    def _advance_carrot(self) -> np.ndarray:
-        """Move the carrot towards the current waypoint; returns the carrot's velocity."""
+    def _advance_carrot(self) -> tuple[np.ndarray, np.ndarray]:
+        """Move the carrot towards the current waypoint; returns its velocity and acceleration."""
         goal = self.waypoints[self.target]
         gap = goal - self.carrot
         dist = np.linalg.norm(gap)
-        step = self.speed_m_s * self.dt
-        if dist <= step:
-            self.carrot = goal.copy()
-            return np.zeros(3)
-        self.carrot = self.carrot + gap / dist * step
-        return gap / dist * self.speed_m_s
+        # trapezoidal profile: speed up and brake at accel_m_s2, cruise at speed_m_s
+        speed = min(self.speed_m_s, self.carrot_speed + self.accel_m_s2 * self.dt,
+                    np.sqrt(2.0 * self.accel_m_s2 * dist))
+        if dist <= speed * self.dt or dist < 1e-4:
+            self.carrot, speed, direction = goal.copy(), 0.0, np.zeros(3)
+        else:
+            direction = gap / dist
+            self.carrot = self.carrot + direction * speed * self.dt
+        vel = direction * speed
+        acc = (vel - self.carrot_vel) / self.dt
+        self.carrot_speed, self.carrot_vel = speed, vel
+        return vel, acc
 
     def act(self, obs: Observation) -> np.ndarray:
         x = obs.state
         if np.linalg.norm(x[POS] - self.waypoints[self.target]) < self.tolerance_m:
             if self.target + 1 < len(self.waypoints) or self.loop:
                 self.target = (self.target + 1) % len(self.waypoints)
-        vel = self._advance_carrot()
-        x_ref = make_state(self.carrot, (0.0, 0.0, self.yaw), vel)
+        vel, acc = self._advance_carrot()
+        # feed-forward attitude of the carrot's acceleration (small angles: a_x = g theta, a_y = -g phi)
+        g, c, s = self.lqr.model.drone.gravity_m_s2, np.cos(self.yaw), np.sin(self.yaw)
+        theta_ref = (c * acc[0] + s * acc[1]) / g
+        phi_ref = (s * acc[0] - c * acc[1]) / g
+        x_ref = make_state(self.carrot, (phi_ref, theta_ref, self.yaw), vel)
         self.info.extra["target"] = self.target
         return self.lqr.command(x, x_ref)
 
