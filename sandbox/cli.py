@@ -11,6 +11,7 @@ Errors are one line on stderr and exit code 2; never a traceback.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import time
 import tomllib
@@ -22,6 +23,11 @@ import numpy as np
 
 class CLIError(Exception):
     """A user error: printed as one line, exit code 2."""
+
+
+#: Modules that add sub-commands: each has `register(subparsers)` adding its parsers, with
+#: `set_defaults(func=...)`; a func raises CLIError (or ValueError) for user errors.
+COMMAND_MODULES: tuple[str, ...] = ()
 
 
 # -- helpers -------------------------------------------------------------------------------------
@@ -182,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("figures", help="redraw the figures of a run folder")
     p.add_argument("run_dir")
     p.set_defaults(func=cmd_figures)
+
+    for module in COMMAND_MODULES:
+        importlib.import_module(module).register(sub)
     return parser
 
 
