@@ -1,0 +1,245 @@
+"""The PyBullet plant: one rigid quadrotor in a static world, driven by a body wrench.
+
+Each physics step of dt = 1 / sim.physics_hz the held input u = [f_z, tau_phi, tau_theta,
+tau_psi] (N, N m, body frame) goes through the mixer (rotor thrusts clipped to
+[0, DroneParams.rotor_max_n()]) and the delivered wrench u_a is applied at the COM in the
+world frame:
+
+    F_w   = f_z,a R(eta) e3          tau_w = R(eta) tau_a
+
+R is read at the start of each physics step. Bullet integrates Newton-Euler (gyroscopic
+term omega x I omega included) with semi-implicit Euler; linear and angular damping are
+set to 0, and mass and inertia are params.drone's (loaded with URDF_USE_INERTIA_FROM_FILE,
+set again with changeDynamics and read back), so the plant is equation (1) up to Bullet's
+first-order integration error (tests/test_plant.py measures it: it halves when dt halves).
+
+State conversions (layout S of sandbox.model.layout):
+
+    write:  omega_b = T(eta) eta_dot,   omega_w = R omega_b     (resetBaseVelocity)
+    read:   eta from the quaternion (ZYX, psi in (-pi, pi]),
+            omega_b = R^T omega_w,      eta_dot = T(eta)^-1 omega_b
+
+Every PyBullet call names this plant's own physicsClientId, so plants can coexist.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pybullet as p
+
+from sandbox.model.layout import EULER, EULER_RATE, N_INPUT, N_STATE, POS, TAU, U, VEL, make_state
+from sandbox.model.rotations import (
+    body_rates_from_euler_rates,
+    euler_from_rotation,
+    euler_rates_from_body_rates,
+    quaternion_from_euler,
+    rotation_from_quaternion,
+    rotation_zyx,
+)
+from sandbox.params import Params
+from sandbox.scenario import WORLDS_DIR, Obstacle
+from sandbox.sim.mixer import Mixer
+
+DRONE_URDF = WORLDS_DIR / "quadrotor.urdf"
+#: Collision group bit of the drone; the ray sensors mask it out (sandbox.sim.sensors).
+DRONE_COLLISION_GROUP = 1 << 5
+#: Where the drone waits until the first reset: level, at rest, 1 m above the origin.
+_PARKED_STATE = make_state(pos_m=(0.0, 0.0, 1.0))
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class Contact:
+    """One contact point between the drone and another body (world frame)."""
+
+    body_id: int
+    body_name: str
+    position_m: tuple[float, float, float]  # on the other body
+    normal_force_n: float
+
+
+@dataclass
+class StepReport:
+    """What happened during one `Plant.step`."""
+
+    u_applied: np.ndarray  # the wrench the rotors delivered, after saturation (N, N m)
+    saturated: bool  # a rotor hit 0 or its limit (the input is held, so every step or none)
+    contacts: list[Contact] = field(default_factory=list)  # gathered after every physics step
+    t_s: float = 0.0  # plant time at the end of the step
+
+    @property
+    def collided(self) -> bool:
+        return bool(self.contacts)
+
+
+class Plant:
+    """A PyBullet world with the quadrotor, an optional floor and static obstacles.
+
+    Plant(params, obstacles=(), floor_urdf=None, gui=False); use as a context manager or call
+    close(). The drone starts parked at (0, 0, 1) m, level and at rest: call reset(state).
+    """
+
+    def __init__(self, params: Params, obstacles: Sequence[Obstacle] = (),
+                 floor_urdf: Path | None = None, gui: bool = False):
+        params.validate()
+        self.params = params
+        self.mixer = Mixer(params.drone)
+        self.dt_s = params.sim.physics_dt_s
+        self.time_s = 0.0
+        self.client = -1
+        drone_urdf = _resolve(DRONE_URDF, "the quadrotor")
+        floor_path = None if floor_urdf is None else _resolve(Path(floor_urdf), "floor_urdf")
+        obstacle_paths = [_resolve(Path(ob.urdf), f"obstacle {i}") for i, ob in enumerate(obstacles)]
+
+        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        if self.client < 0:
+            raise RuntimeError("Plant: could not connect to PyBullet (only one GUI per process; "
+                               "use gui=False for the others)")
+        try:
+            self._build(drone_urdf, floor_path, obstacle_paths, obstacles)
+        except BaseException:
+            self.close()
+            raise
+
+    def _build(self, drone_urdf: Path, floor_path: Path | None, obstacle_paths: list[Path],
+               obstacles: Sequence[Obstacle]) -> None:
+        cid = self.client
+        p.resetSimulation(physicsClientId=cid)
+        p.setGravity(0.0, 0.0, -self.params.drone.gravity_m_s2, physicsClientId=cid)
+        p.setTimeStep(self.dt_s, physicsClientId=cid)
+        p.setPhysicsEngineParameter(numSubSteps=0, physicsClientId=cid)
+
+        self.drone_id = self._load(drone_urdf, flags=p.URDF_USE_INERTIA_FROM_FILE | p.URDF_USE_IMPLICIT_CYLINDER)
+        self._set_drone_dynamics()
+        p.setCollisionFilterGroupMask(self.drone_id, -1, DRONE_COLLISION_GROUP, -1, physicsClientId=cid)
+
+        self.floor_id: int | None = None if floor_path is None else self._load(floor_path, fixed=True)
+        self.obstacle_ids: list[int] = [
+            self._load(path, position=ob.position_m, yaw_rad=ob.yaw_rad, fixed=True)
+            for path, ob in zip(obstacle_paths, obstacles)]
+        self._names = {i: p.getBodyInfo(i, physicsClientId=cid)[1].decode()
+                       for i in range(p.getNumBodies(physicsClientId=cid))}
+        self.reset(_PARKED_STATE)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def close(self) -> None:
+        if self.client >= 0:
+            p.disconnect(physicsClientId=self.client)
+            self.client = -1
+
+    def __enter__(self) -> "Plant":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- state -------------------------------------------------------------------------------
+    def reset(self, state, time_s: float = 0.0) -> None:
+        """Put the drone at the 12-state `state` (layout S) and set the clock to time_s."""
+        x = _as_vector(state, N_STATE, "Plant.reset: state", "layout S of sandbox.model.layout")
+        eta = x[EULER]
+        omega_w = rotation_zyx(*eta) @ body_rates_from_euler_rates(eta, x[EULER_RATE])
+        cid = self._cid()
+        p.resetBasePositionAndOrientation(self.drone_id, x[POS].tolist(),
+                                          quaternion_from_euler(*eta).tolist(), physicsClientId=cid)
+        p.resetBaseVelocity(self.drone_id, x[VEL].tolist(), omega_w.tolist(), physicsClientId=cid)
+        self.time_s = float(time_s)
+
+    def state(self) -> np.ndarray:
+        """The drone's 12-state (layout S): position, ZYX Euler, world velocity, Euler rates."""
+        cid = self._cid()
+        pos, quat = p.getBasePositionAndOrientation(self.drone_id, physicsClientId=cid)
+        vel, omega_w = p.getBaseVelocity(self.drone_id, physicsClientId=cid)
+        R = rotation_from_quaternion(quat)
+        eta = euler_from_rotation(R)
+        x = np.empty(N_STATE)
+        x[POS], x[EULER], x[VEL] = pos, eta, vel
+        x[EULER_RATE] = euler_rates_from_body_rates(eta, R.T @ np.asarray(omega_w))
+        return x
+
+    # -- stepping ----------------------------------------------------------------------------
+    def step(self, u, n_steps: int = 1) -> StepReport:
+        """Hold u = [f_z, tau_phi, tau_theta, tau_psi] (N, N m, body frame) for n_steps physics steps."""
+        u = _as_vector(u, N_INPUT, "Plant.step: u", "[f_z, tau_phi, tau_theta, tau_psi]")
+        if int(n_steps) != n_steps or n_steps < 1:
+            raise ValueError(f"Plant.step: n_steps must be a positive integer, got {n_steps}")
+        cid = self._cid()
+        u_applied, saturated = self.mixer.apply_limits(u)
+        contacts: list[Contact] = []
+        for _ in range(int(n_steps)):
+            pos, quat = p.getBasePositionAndOrientation(self.drone_id, physicsClientId=cid)
+            R = rotation_from_quaternion(quat)
+            force_w = u_applied[U.FZ] * (R @ _E3)
+            torque_w = R @ u_applied[TAU]
+            p.applyExternalForce(self.drone_id, -1, force_w.tolist(), pos, p.WORLD_FRAME, physicsClientId=cid)
+            p.applyExternalTorque(self.drone_id, -1, torque_w.tolist(), p.WORLD_FRAME, physicsClientId=cid)
+            p.stepSimulation(physicsClientId=cid)
+            self.time_s += self.dt_s
+            contacts += self.contacts()
+        return StepReport(u_applied=u_applied, saturated=saturated, contacts=contacts, t_s=self.time_s)
+
+    def contacts(self) -> list[Contact]:
+        """Contact points of the drone after the last physics step (touching or pushing only).
+
+        Bullet also lists points a few mm apart inside its contact margin; those with a
+        positive distance and no normal force are left out.
+        """
+        cid = self._cid()
+        found = []
+        for c in p.getContactPoints(bodyA=self.drone_id, physicsClientId=cid):
+            other, position_on_b, distance_m, normal_force_n = c[2], c[6], c[8], c[9]
+            if distance_m <= 0.0 or normal_force_n > 0.0:
+                found.append(Contact(body_id=other, body_name=self._names.get(other, "?"),
+                                     position_m=tuple(position_on_b), normal_force_n=float(normal_force_n)))
+        return found
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _cid(self) -> int:
+        if self.client < 0:
+            raise RuntimeError("Plant is closed; create a new Plant")
+        return self.client
+
+    def _load(self, path: Path, position=(0.0, 0.0, 0.0), yaw_rad: float = 0.0,
+              fixed: bool = False, flags: int = 0) -> int:
+        try:
+            return p.loadURDF(str(path), list(position), quaternion_from_euler(0.0, 0.0, yaw_rad).tolist(),
+                              useFixedBase=fixed, flags=flags, physicsClientId=self.client)
+        except p.error as err:
+            raise ValueError(f"Plant: PyBullet could not load {path} ({err}); check that it is valid URDF") from err
+
+    def _set_drone_dynamics(self) -> None:
+        """Zero damping, and DroneParams' mass and inertia (the URDF holds the defaults).
+
+        Setting them here lets a scenario override drone.mass_kg or drone.inertia_kg_m2; the
+        read-back catches an inertia Bullet would otherwise compute from the collision shape.
+        """
+        drone, cid = self.params.drone, self.client
+        p.changeDynamics(self.drone_id, -1, mass=drone.mass_kg, localInertiaDiagonal=list(drone.inertia_kg_m2),
+                         linearDamping=0.0, angularDamping=0.0, physicsClientId=cid)
+        info = p.getDynamicsInfo(self.drone_id, -1, physicsClientId=cid)
+        mass, inertia = info[0], np.asarray(info[2])
+        if not (np.isclose(mass, drone.mass_kg) and np.allclose(inertia, drone.inertia_kg_m2)):
+            raise RuntimeError(f"Plant: PyBullet reports mass {mass} kg and inertia {tuple(inertia)} kg m^2 "
+                               f"for {DRONE_URDF}, not params.drone's {drone.mass_kg} and {drone.inertia_kg_m2}")
+
+
+def _resolve(path: Path, what: str) -> Path:
+    """An absolute path to an existing URDF; a relative one is looked up in WORLDS_DIR too."""
+    for candidate in (path, WORLDS_DIR / path):
+        if candidate.is_file():
+            return candidate.resolve()
+    raise FileNotFoundError(f"Plant: URDF for {what} not found: {path} (looked in the working "
+                            f"directory and in {WORLDS_DIR})")
+
+
+def _as_vector(value, n: int, what: str, layout: str) -> np.ndarray:
+    x = np.asarray(value, dtype=float).ravel()
+    if x.size != n:
+        raise ValueError(f"{what} needs {n} entries ({layout}), got {x.size}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{what} has non-finite entries: {x}")
+    return x

@@ -1,0 +1,74 @@
+"""Horizontal distance rays from the drone's centre (the paper's N_d range sensors).
+
+Ray i leaves o = p + (0, 0, height_offset_m) along the world heading alpha_i + psi,
+
+    d_i = min{ s in [0, r_max] : o + s (cos(alpha_i + psi), sin(alpha_i + psi), 0) hits an obstacle },
+
+and d_i = r_max (sensors.max_range_m) when nothing is hit. Choice: the rays stay horizontal in
+the world whatever the roll and pitch (as if the sensors were on a gimbal), so that they never
+see the floor and match the distance law (4), which uses only the heading alpha_i + psi.
+
+The drone never sees itself: its collision shape is in its own collision group
+(sandbox.sim.plant.DRONE_COLLISION_GROUP) and the rays are cast with a collision filter mask
+that leaves that group out. (Bullet also ignores a ray that starts inside a convex shape, but
+with a height offset or a tilt the ray may start outside the thin cylinder and cross its rim.)
+
+Optional corruption, seeded (numpy Generator from `seed`): Gaussian noise of std noise_std_m on
+readings that hit something (a miss stays r_max), then clipping to [0, r_max], then dropout:
+with probability dropout_prob a reading is lost and reported as r_max.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+
+from sandbox.model.layout import POS, S
+from sandbox.params import SensorParams
+from sandbox.sim.plant import DRONE_COLLISION_GROUP, Plant
+
+#: Every collision group except the drone's.
+_RAY_MASK = ~DRONE_COLLISION_GROUP
+
+
+class RaySensors:
+    """N_d horizontal rays at body angles sensors.angles_rad, read with one rayTestBatch."""
+
+    def __init__(self, plant: Plant, sensors: SensorParams, seed: int = 0, height_offset_m: float = 0.0):
+        sensors.validate()
+        self.plant = plant
+        self.sensors = sensors
+        self.angles_rad = np.asarray(sensors.angles_rad, dtype=float)
+        self.max_range_m = float(sensors.max_range_m)
+        self.height_offset_m = float(height_offset_m)
+        self.rng = np.random.default_rng(seed)
+
+    @property
+    def n_rays(self) -> int:
+        return self.angles_rad.size
+
+    def headings_rad(self, psi_rad: float) -> np.ndarray:
+        """World heading of each ray for drone yaw psi_rad."""
+        return self.angles_rad + psi_rad
+
+    def true_distances(self) -> np.ndarray:
+        """Noise-free distances (N_d,) in m from the drone's current pose; r_max on a miss."""
+        x = self.plant.state()
+        origin = x[POS] + np.array([0.0, 0.0, self.height_offset_m])
+        heading = self.headings_rad(x[S.PSI])
+        directions = np.stack([np.cos(heading), np.sin(heading), np.zeros_like(heading)], axis=1)
+        starts = np.tile(origin, (self.n_rays, 1))
+        ends = starts + self.max_range_m * directions
+        hits = p.rayTestBatch(starts.tolist(), ends.tolist(), collisionFilterMask=_RAY_MASK,
+                              physicsClientId=self.plant.client)
+        fractions = np.array([h[2] if h[0] >= 0 else 1.0 for h in hits])
+        return fractions * self.max_range_m
+
+    def read(self) -> np.ndarray:
+        """Readings (N_d,) in m: true distances with the seeded noise and dropout of SensorParams."""
+        d = self.true_distances()
+        hit = d < self.max_range_m
+        noise = self.rng.normal(0.0, 1.0, self.n_rays) * self.sensors.noise_std_m
+        lost = self.rng.random(self.n_rays) < self.sensors.dropout_prob
+        d = np.clip(np.where(hit, d + noise, d), 0.0, self.max_range_m)
+        return np.where(lost, self.max_range_m, d)

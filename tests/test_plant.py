@@ -1,0 +1,234 @@
+"""The PyBullet plant against equation (1), its state read-back, contacts and saturation.
+
+Model-vs-plant, 1 s open loop, same zero-order-hold input, physics at 240 Hz, model RK4 at the
+same step. Measured (PyBullet 3.2.x, this repo's URDF), largest error over the trajectory:
+
+    case                         position     angles
+    (a) hover + small input      0.51 mm      0.31 mrad
+    (b) tilted, moving, rotating 5.59 mm      0.35 mrad
+
+The residual is Bullet's semi-implicit Euler step (first order): it halves when dt halves
+(test_residual_is_first_order_integration_error), so the bounds below are set from these
+figures with a 1.5-2x margin, not from the brief's 2 cm / 0.01 rad ceiling.
+"""
+
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from sandbox.model.layout import EULER, EULER_RATE, POS, S, U, VEL, make_input, make_state
+from sandbox.model.quadrotor import QuadrotorModel
+from sandbox.params import DroneParams, override, paper
+from sandbox.scenario import WORLDS_DIR, Obstacle
+from sandbox.sim.plant import DRONE_URDF, Plant, StepReport
+
+PARAMS = paper()
+DRONE = PARAMS.drone
+MG = DRONE.hover_thrust_n
+SMALL_TAU = (0.002, -0.002, 0.002)  # N m
+
+CASE_A = (make_state(pos_m=(5, 5, 2)), make_input(MG + 0.3, SMALL_TAU))
+CASE_B = (make_state(pos_m=(5, 5, 2), euler_rad=(0.2, -0.15, 0.7), vel_m_s=(0.5, -0.3, 0.2),
+                     euler_rate_rad_s=(0.3, -0.2, 0.4)),
+          make_input(MG / (math.cos(0.2) * math.cos(0.15)), SMALL_TAU))
+
+
+def open_loop_errors(params, x0, u, duration_s=1.0):
+    """Largest |model - plant| over the trajectory: (position m, angles rad)."""
+    hz = params.sim.physics_hz
+    xs_model = QuadrotorModel(params.drone).simulate(x0, u, duration_s, dt_s=1 / hz)
+    with Plant(params) as plant:
+        plant.reset(x0)
+        xs_plant = [plant.state()]
+        for _ in range(len(xs_model) - 1):
+            plant.step(u)
+            xs_plant.append(plant.state())
+    err = np.abs(xs_model - np.array(xs_plant))
+    return err[:, POS].max(), err[:, EULER].max()
+
+
+# -- the URDF and what Bullet loads ---------------------------------------------------------------
+def test_urdf_matches_drone_params():
+    link = ET.parse(DRONE_URDF).getroot().find("link")
+    inertial = link.find("inertial")
+    assert float(inertial.find("mass").get("value")) == DroneParams().mass_kg
+    inertia = inertial.find("inertia")
+    assert tuple(float(inertia.get(k)) for k in ("ixx", "iyy", "izz")) == DroneParams().inertia_kg_m2
+    assert all(float(inertia.get(k)) == 0.0 for k in ("ixy", "ixz", "iyz"))
+    assert inertial.find("origin").get("xyz").split() == ["0", "0", "0"]  # inertia about the COM
+    collisions = link.findall("collision")
+    assert len(collisions) == 1
+    cylinder = collisions[0].find("geometry/cylinder")
+    assert float(cylinder.get("radius")) == pytest.approx(DroneParams().arm_m + DroneParams().rotor_radius_m)
+    assert float(cylinder.get("length")) == 0.08
+
+
+def test_loaded_inertia_is_the_urdfs_not_the_collision_shapes():
+    with Plant(PARAMS) as plant:
+        mass, _, inertia = p.getDynamicsInfo(plant.drone_id, -1, physicsClientId=plant.client)[:3]
+    assert mass == DRONE.mass_kg
+    np.testing.assert_allclose(inertia, DRONE.inertia_kg_m2, rtol=1e-12)
+    # Without URDF_USE_INERTIA_FROM_FILE Bullet would use the solid cylinder's, ~4x too large.
+    cid = p.connect(p.DIRECT)
+    try:
+        body = p.loadURDF(str(DRONE_URDF), physicsClientId=cid)
+        default = p.getDynamicsInfo(body, -1, physicsClientId=cid)[2]
+    finally:
+        p.disconnect(cid)
+    assert default[0] > 3 * DRONE.inertia_kg_m2[0]
+
+
+def test_overridden_mass_reaches_bullet():
+    params = override(PARAMS, {"drone.mass_kg": 1.5})
+    with Plant(params) as plant:
+        assert p.getDynamicsInfo(plant.drone_id, -1, physicsClientId=plant.client)[0] == 1.5
+        plant.reset(make_state(pos_m=(0, 0, 2)))
+        plant.step(make_input(params.drone.hover_thrust_n), n_steps=240)
+        assert abs(plant.state()[S.Z] - 2.0) < 1e-9
+
+
+# -- state read-back ------------------------------------------------------------------------------
+@pytest.mark.parametrize("x", [
+    CASE_A[0],
+    CASE_B[0],
+    make_state((1, -2, 3), (-0.5, 0.4, -2.9), (1, 2, -3), (-1.0, 0.7, 1.5)),
+    make_state((0, 0, 1), (0.0, 0.0, math.pi / 2), (0, 0, 0), (0.0, 0.0, -2.0)),
+])
+def test_reset_then_state_round_trip(x):
+    with Plant(PARAMS) as plant:
+        plant.reset(x)
+        np.testing.assert_allclose(plant.state(), x, rtol=0, atol=1e-9)
+        assert plant.time_s == 0.0
+
+
+# -- model against plant --------------------------------------------------------------------------
+@pytest.mark.parametrize("case, pos_bound_m, angle_bound_rad", [
+    (CASE_A, 1.0e-3, 5e-4),  # measured 0.51 mm, 0.31 mrad
+    (CASE_B, 8.0e-3, 5e-4),  # measured 5.59 mm, 0.35 mrad
+], ids=["hover_small_input", "tilted_moving_rotating"])
+def test_model_matches_plant_open_loop(case, pos_bound_m, angle_bound_rad):
+    x0, u = case
+    assert PARAMS.sim.physics_hz == 240.0
+    pos_err, angle_err = open_loop_errors(PARAMS, x0, u)
+    assert pos_err < pos_bound_m
+    assert angle_err < angle_bound_rad
+
+
+def test_residual_is_first_order_integration_error():
+    """Doubling physics_hz halves the gap (ratio 2.00 measured): Bullet's step, not a modelling gap."""
+    x0, u = CASE_B
+    e240 = open_loop_errors(PARAMS, x0, u)
+    e480 = open_loop_errors(override(PARAMS, {"sim.physics_hz": 480.0}), x0, u)
+    np.testing.assert_allclose(np.divide(e240, e480), [2.0, 2.0], rtol=0.05)
+
+
+def test_bullet_includes_the_gyroscopic_term():
+    """Torque-free fast spin, omega_b = (2, 0, 4) rad/s, 0.5 s: the wobble comes from omega x I omega.
+
+    Measured 4.6 mrad (halving with dt); without the gyroscopic term theta would be off by 0.59 rad.
+    """
+    x0 = make_state(pos_m=(0, 0, 2), euler_rate_rad_s=(2.0, 0.0, 4.0))
+    _, angle_err = open_loop_errors(PARAMS, x0, make_input(MG), duration_s=0.5)
+    assert angle_err < 7e-3
+
+
+def test_body_torque_acts_about_body_axes_when_yawed():
+    """At psi = pi/2 the body x axis is world y: tau_phi must spin the drone about world y."""
+    with Plant(PARAMS) as plant:
+        plant.reset(make_state(pos_m=(0, 0, 2), euler_rad=(0, 0, math.pi / 2)))
+        plant.step(make_input(MG, (0.01, 0.0, 0.0)))
+        _, omega_w = p.getBaseVelocity(plant.drone_id, physicsClientId=plant.client)
+    dt = PARAMS.sim.physics_dt_s
+    np.testing.assert_allclose(omega_w, [0.0, 0.01 / DRONE.inertia_kg_m2[0] * dt, 0.0], atol=1e-12)
+
+
+def test_no_damping_when_coasting():
+    """Hover thrust, no torque: velocity and yaw rate are kept exactly (default damping would bleed them)."""
+    x0 = make_state(pos_m=(0, 0, 2), vel_m_s=(1.0, -0.5, 0.0), euler_rate_rad_s=(0, 0, 1.0))
+    with Plant(PARAMS) as plant:
+        plant.reset(x0)
+        plant.step(make_input(MG), n_steps=240)
+        x = plant.state()
+    np.testing.assert_allclose(x[VEL], x0[VEL], atol=1e-9)
+    np.testing.assert_allclose(x[EULER_RATE], x0[EULER_RATE], atol=1e-9)
+    np.testing.assert_allclose(x[POS], [1.0, -0.5, 2.0], atol=1e-9)
+    assert x[S.PSI] == pytest.approx(1.0, abs=1e-9)
+
+
+# -- contacts, obstacles and saturation -----------------------------------------------------------
+def test_drop_onto_floor_reports_floor_contacts():
+    with Plant(PARAMS, floor_urdf=WORLDS_DIR / "floor_10x10.urdf") as plant:
+        plant.reset(make_state(pos_m=(5, 5, 0.5)))
+        report = plant.step(make_input(0.0), n_steps=240)
+        assert report.contacts and report.collided
+        assert {c.body_id for c in report.contacts} == {plant.floor_id}
+        assert {c.body_name for c in report.contacts} == {"floor_10x10"}
+        assert all(abs(c.position_m[2]) < 5e-3 for c in report.contacts)  # on the floor's top, z = 0
+        resting = plant.contacts()
+        z = plant.state()[S.Z]
+    assert z == pytest.approx(0.04, abs=5e-3)  # half the 0.08 m cylinder
+    assert sum(c.normal_force_n for c in resting) == pytest.approx(MG, rel=0.02)
+
+
+def test_free_flight_reports_no_contacts():
+    with Plant(PARAMS, floor_urdf=WORLDS_DIR / "floor_10x10.urdf") as plant:
+        plant.reset(make_state(pos_m=(5, 5, 2)))
+        report = plant.step(make_input(MG + 0.3, SMALL_TAU), n_steps=240)
+        assert report.contacts == [] and plant.contacts() == []
+        assert not report.saturated
+
+
+def test_obstacles_are_placed_and_collide():
+    wall = Obstacle(urdf=WORLDS_DIR / "wall.urdf", position_m=(5.0, 5.0, 0.0), yaw_rad=0.3)
+    with Plant(PARAMS, obstacles=[wall]) as plant:
+        (wall_id,) = plant.obstacle_ids
+        pos, quat = p.getBasePositionAndOrientation(wall_id, physicsClientId=plant.client)
+        np.testing.assert_allclose(pos, (5, 5, 0), atol=1e-12)
+        assert p.getEulerFromQuaternion(quat)[2] == pytest.approx(0.3)
+        heading = np.array([math.cos(0.3), math.sin(0.3), 0.0])  # the wall's normal
+        plant.reset(make_state(pos_m=np.array([5, 5, 2]) - 1.0 * heading, vel_m_s=2.0 * heading))
+        report = plant.step(make_input(MG), n_steps=120)
+        assert {c.body_id for c in report.contacts} == {wall_id}
+        assert report.contacts[0].body_name == "wall"
+
+
+def test_saturation_applies_twice_the_weight():
+    with Plant(PARAMS) as plant:
+        plant.reset(make_state(pos_m=(0, 0, 2)))
+        report = plant.step(make_input(40.0), n_steps=24)
+        assert isinstance(report, StepReport) and report.saturated
+        assert report.u_applied[U.FZ] == pytest.approx(2 * MG, abs=1e-12)
+        assert report.t_s == pytest.approx(0.1)
+        # 2 m g up, m g down: a = g, and semi-implicit Euler is exact for velocity.
+        assert plant.state()[S.VZ] == pytest.approx(DRONE.gravity_m_s2 * 0.1, abs=1e-9)
+
+
+def test_plants_are_independent():
+    with Plant(PARAMS) as a, Plant(PARAMS) as b:
+        assert a.client != b.client
+        a.reset(make_state(pos_m=(0, 0, 2)))
+        b.reset(make_state(pos_m=(0, 0, 2)))
+        a.step(make_input(0.0), n_steps=24)
+        assert b.state()[S.Z] == 2.0 and a.state()[S.Z] < 2.0
+
+
+# -- errors ---------------------------------------------------------------------------------------
+def test_errors_say_what_to_fix(tmp_path):
+    with Plant(PARAMS) as plant:
+        with pytest.raises(ValueError, match="needs 12 entries"):
+            plant.reset(np.zeros(11))
+        with pytest.raises(ValueError, match="needs 4 entries"):
+            plant.step([1.0, 2.0])
+        with pytest.raises(ValueError, match="n_steps"):
+            plant.step(make_input(MG), n_steps=0)
+    with pytest.raises(RuntimeError, match="closed"):
+        plant.state()
+    with pytest.raises(FileNotFoundError, match="no_such.urdf"):
+        Plant(PARAMS, floor_urdf=tmp_path / "no_such.urdf")
+    broken = tmp_path / "broken.urdf"
+    broken.write_text("<robot><link></robot>")
+    with pytest.raises(ValueError, match="could not load .*broken.urdf"):
+        Plant(PARAMS, obstacles=[Obstacle(urdf=broken)])
