@@ -7,14 +7,19 @@ nothing is half-loaded.
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
+import math
+import tomllib
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from sandbox.model.heat import POIGains
-from sandbox.params import Params
+from sandbox.params import Params, keys as param_keys, override as params_override, paper
 
 #: Folder holding the URDFs and the scenario TOML files.
 WORLDS_DIR = Path(__file__).resolve().parent.parent / "worlds"
@@ -85,7 +90,9 @@ class Scenario:
     obstacles: tuple[Obstacle, ...]
     params: Params  # the preset with the scenario's [params] overrides and map bounds applied
     duration_s: float = 120.0
-    controller: dict[str, Any] = field(default_factory=dict)  # controller name -> settings
+    # The [controller] table: "name" (the controller a run uses unless told otherwise, default
+    # "baseline") and one free-form settings dict per controller name, e.g. controller["nmpc"].
+    controller: dict[str, Any] = field(default_factory=dict)
 
     def poi_gains(self) -> POIGains:
         """The POIs as arrays, the form the heat law broadcasts over."""
@@ -99,3 +106,540 @@ class Scenario:
 
     def xi0(self) -> np.ndarray:
         return np.array([p.xi0 for p in self.pois], dtype=float)
+
+
+# ---------------------------------------------------------------------------------------------
+# The loader. Format reference: worlds/README.md.
+#
+# Each section has one small builder. Builders raise `_Invalid(path, problem)` for the first
+# problem they meet; `load_scenario` adds the file name and re-raises it as ScenarioError, so
+# nothing is returned half-built.
+# ---------------------------------------------------------------------------------------------
+
+TOP_KEYS = ("name", "description", "duration_s", "map", "start", "pois", "defaults",
+            "obstacles", "params", "controller")
+MAP_KEYS = ("size_m", "floor")
+START_KEYS = ("xyz_m", "yaw_rad")
+OBSTACLE_KEYS = ("urdf", "position_m", "yaw_rad")
+POI_GAIN_KEYS = ("k_inc", "k_dec", "k_sigma", "l_max_m", "xi0")
+POI_KEYS = ("name", "xy_m", *POI_GAIN_KEYS)
+#: Gains a POI gets when neither it nor [defaults.poi] sets them: the POI dataclass defaults.
+POI_DEFAULT_GAINS = {f.name: f.default for f in dataclasses.fields(POI) if f.name in POI_GAIN_KEYS}
+DEFAULT_CONTROLLER = "baseline"
+
+Kind = Callable[[Any, str], Any]  # (raw TOML value, dotted path) -> checked value
+
+
+class _Invalid(Exception):
+    """One problem at one dotted key path; the loader turns it into a ScenarioError."""
+
+    def __init__(self, path: str, problem: str):
+        super().__init__(f"{path}: {problem}" if path else problem)
+
+
+# --- public API ------------------------------------------------------------------------------
+
+def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Load a scenario by bare name ("wall" -> WORLDS_DIR/wall.toml) or by path to a TOML file.
+
+    `overrides` are 'section.field' parameter changes (the CLI's --set) applied after the
+    file's [params]. Raises ScenarioError naming the file, the key and the fix.
+    """
+    source = _resolve(name_or_path)
+    raw = _read_toml(source)
+    try:
+        return _build(raw, source, dict(overrides or {}))
+    except _Invalid as err:
+        raise ScenarioError(f"{source}: {err}") from None
+
+
+def list_scenarios() -> list[tuple[str, str]]:
+    """(name, one-line description) of every scenario TOML in WORLDS_DIR, sorted by name."""
+    found = []
+    for path in sorted(WORLDS_DIR.glob("*.toml")):
+        description = _read_toml(path).get("description", "")
+        found.append((path.stem, description if isinstance(description, str) else ""))
+    return found
+
+
+def farthest_corner_m(xy_m: tuple[float, float], map_size_m: tuple[float, float]) -> float:
+    """Distance from xy_m to the farthest map corner: l_max_m = "auto" (PAPER-NOTES item 13)."""
+    corners = [(cx, cy) for cx in (0.0, map_size_m[0]) for cy in (0.0, map_size_m[1])]
+    return max(math.hypot(cx - xy_m[0], cy - xy_m[1]) for cx, cy in corners)
+
+
+# --- files -----------------------------------------------------------------------------------
+
+def _resolve(name_or_path: str | Path) -> Path:
+    text = str(name_or_path)
+    is_path = isinstance(name_or_path, Path) or text.endswith(".toml") or "/" in text or "\\" in text
+    if is_path:
+        path = Path(name_or_path).expanduser().resolve()
+        if not path.is_file():
+            raise ScenarioError(f"{path}: scenario file not found")
+        return path
+    path = WORLDS_DIR / f"{text}.toml"
+    if not path.is_file():
+        names = sorted(p.stem for p in WORLDS_DIR.glob("*.toml"))
+        raise ScenarioError(f"unknown scenario '{text}' (no file {path}){_did_you_mean(text, names)}; "
+                            f"available: {', '.join(names) or 'none'}; or pass a path to a .toml file")
+    return path
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{path}: TOML syntax error: {err}") from None
+    except OSError as err:
+        raise ScenarioError(f"{path}: cannot read the file: {err.strerror}") from None
+
+
+# --- value kinds -----------------------------------------------------------------------------
+
+def _describe(value: Any) -> str:
+    if isinstance(value, bool):
+        return f"boolean {str(value).lower()}"
+    if isinstance(value, str):
+        return f"string {value!r}"
+    if isinstance(value, (int, float)):
+        return f"{'integer' if isinstance(value, int) else 'number'} {value}"
+    if isinstance(value, list):
+        return f"an array of {len(value)}"
+    if isinstance(value, dict):
+        return "a table"
+    return f"{type(value).__name__} {value}"
+
+
+def _did_you_mean(word: str, options) -> str:
+    close = difflib.get_close_matches(word, list(options), n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _number(value: Any, path: str) -> float:
+    """A finite int or float; a TOML boolean is not a number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _Invalid(path, f"expected a number, got {_describe(value)}")
+    if not math.isfinite(value):
+        raise _Invalid(path, f"must be a finite number, got {value}")
+    return float(value)
+
+
+def _positive(value: Any, path: str) -> float:
+    number = _number(value, path)
+    if number <= 0:
+        raise _Invalid(path, f"must be positive, got {number:g}")
+    return number
+
+
+def _string(value: Any, path: str) -> str:
+    if not isinstance(value, str):
+        raise _Invalid(path, f"expected a string, got {_describe(value)}")
+    return value
+
+
+def _name(value: Any, path: str) -> str:
+    text = _string(value, path)
+    if not text.strip():
+        raise _Invalid(path, "must not be empty")
+    return text
+
+
+def _one_line(value: Any, path: str) -> str:
+    text = _string(value, path)
+    if "\n" in text.strip():
+        raise _Invalid(path, "must be a single line")
+    return text.strip()
+
+
+def _vector(n: int, hint: str, item: Kind = _number) -> Kind:
+    """An array of exactly n items, e.g. _vector(2, "[x, y]")."""
+    def check(value: Any, path: str) -> tuple:
+        if not isinstance(value, list) or len(value) != n:
+            raise _Invalid(path, f"expected an array of {n} numbers {hint}, got {_describe(value)}")
+        return tuple(item(v, f"{path}[{i}]") for i, v in enumerate(value))
+    return check
+
+
+def _l_max(value: Any, path: str) -> float | str:
+    if value == "auto":
+        return "auto"
+    if isinstance(value, str):
+        raise _Invalid(path, f"expected a positive number or \"auto\", got {_describe(value)}")
+    return _positive(value, path)
+
+
+def _heat_in(lo: float, hi: float) -> Kind:
+    def check(value: Any, path: str) -> float:
+        number = _number(value, path)
+        if not lo <= number <= hi:
+            raise _Invalid(path, f"must lie in [{lo:g}, {hi:g}] (0 to heat.xi_max), got {number:g}")
+        return number
+    return check
+
+
+# --- tables ----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Table:
+    """A TOML table with its dotted path ("pois[2]") and its label for messages ("[[pois]]")."""
+
+    data: dict[str, Any]
+    path: str
+    label: str
+
+    def key_path(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def missing(self, key: str, what: str) -> _Invalid:
+        """The error for a required key that is absent, spotting it misplaced in a sub-table."""
+        hosts = [name for name, value in self.data.items() if isinstance(value, dict) and key in value]
+        hint = (f"; found '{key}' inside [{self.key_path(hosts[0])}]: move it above the first "
+                "[table] header" if hosts else "")
+        return _Invalid(self.key_path(key), f"missing required {what}{hint}")
+
+    def require(self, key: str, kind: Kind) -> Any:
+        if key not in self.data:
+            raise self.missing(key, f"key '{key}' in {self.label}")
+        return kind(self.data[key], self.key_path(key))
+
+    def get(self, key: str, kind: Kind, default: Any) -> Any:
+        return kind(self.data[key], self.key_path(key)) if key in self.data else default
+
+    def only(self, allowed) -> None:
+        """Reject keys outside `allowed`, suggesting the closest allowed one."""
+        for key in self.data:
+            if key in allowed:
+                continue
+            hint = _did_you_mean(key, allowed) or f" (allowed: {', '.join(allowed)})"
+            if self.path and key in TOP_KEYS and key != "name":  # "name" is also a POI key
+                hint += "; top-level keys must come before the first [table] header"
+            raise _Invalid(self.key_path(key), f"unknown key '{key}' in {self.label}{hint}")
+
+    def table(self, key: str, required: bool = False) -> "_Table":
+        path, label = self.key_path(key), f"[{self.key_path(key)}]"
+        if key not in self.data:
+            if required:
+                raise self.missing(key, f"table {label}")
+            return _Table({}, path, label)
+        if not isinstance(self.data[key], dict):
+            raise _Invalid(path, f"expected a table {label}, got {_describe(self.data[key])}")
+        return _Table(self.data[key], path, label)
+
+    def tables(self, key: str, required: bool = False) -> list["_Table"]:
+        """An array of tables [[key]] (absent: empty unless required)."""
+        path, label = self.key_path(key), f"[[{self.key_path(key)}]]"
+        if key not in self.data:
+            if required:
+                raise self.missing(key, f"{label} entries")
+            return []
+        value = self.data[key]
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            raise _Invalid(path, f"expected an array of tables {label}, got {_describe(value)}")
+        return [_Table(v, f"{path}[{i}]", label) for i, v in enumerate(value)]
+
+
+# --- sections --------------------------------------------------------------------------------
+
+def _build(raw: dict[str, Any], source: Path, overrides: dict[str, Any]) -> Scenario:
+    top = _Table(raw, "", "the top level")
+    top.only(TOP_KEYS)
+    folder = source.parent
+    size, floor = _map(top, folder)
+    params = _params(top, size, overrides)
+    pois = _pois(top, size, params)
+    obstacles = _obstacles(top, folder)
+    start_xyz, start_yaw = _start(top, size, params, obstacles)
+    controller = _controller(top)
+    return Scenario(
+        name=top.get("name", _name, source.stem),
+        description=top.get("description", _one_line, ""),
+        source=source,
+        map_size_m=size,
+        pois=pois,
+        start_xyz_m=start_xyz,
+        start_yaw_rad=start_yaw,
+        floor_urdf=floor,
+        obstacles=obstacles,
+        params=params,
+        duration_s=top.get("duration_s", _positive, 120.0),
+        controller=controller,
+    )
+
+
+def _map(top: _Table, folder: Path) -> tuple[tuple[float, float], Path | None]:
+    section = top.table("map", required=True)
+    section.only(MAP_KEYS)
+    size = section.require("size_m", _vector(2, "[size_x, size_y]", _positive))
+    floor = _urdf_file(section, "floor", folder) if "floor" in section.data else None
+    return size, floor
+
+
+def _params(top: _Table, size: tuple[float, float], overrides: dict[str, Any]) -> Params:
+    """The paper preset, then the map's x/y bounds, then [params], then the caller's overrides."""
+    base = paper()
+    changes: dict[str, Any] = {"bounds.x_m": (0.0, size[0]), "bounds.y_m": (0.0, size[1])}
+    from_file = _param_entries(top.table("params"))
+    from_caller = {key: (value, f"override '{key}'") for key, value in overrides.items()}
+    for entries in (from_file, from_caller):
+        for key, (value, where) in entries.items():
+            _check_param(base, key, value, where)
+            changes[key] = value
+    try:
+        return params_override(base, changes)
+    except (TypeError, ValueError) as err:
+        raise _Invalid("params" + (" with overrides" if overrides else ""), str(err)) from None
+
+
+def _param_entries(section: _Table) -> dict[str, tuple[Any, str]]:
+    """Flatten [params]: nested tables ([params.heat] rate_factor = ...) and dotted string keys
+    ("heat.rate_factor" = ...) both give 'heat.rate_factor' -> (value, path for messages)."""
+    entries: dict[str, tuple[Any, str]] = {}
+    for key, value in section.data.items():
+        if isinstance(value, dict):
+            items = [(f"{key}.{name}", v) for name, v in value.items()]
+        elif "." in key:
+            items = [(key, value)]
+        else:
+            raise _Invalid(section.key_path(key), "expected a section table such as [params.heat] "
+                           "or a quoted dotted key such as \"heat.rate_factor\" = 0.05")
+        for full, v in items:
+            if full in entries:
+                raise _Invalid(f"params.{full}", "set twice in [params]")
+            entries[full] = (v, f"params.{full}")
+    return entries
+
+
+def _check_param(base: Params, key: Any, value: Any, where: str) -> None:
+    """Key known and value of the right type; bounds across keys are checked once all apply."""
+    valid = param_keys(base)
+    if key not in valid:
+        section = str(key).partition(".")[0]
+        same = [k for k in valid if k.startswith(f"{section}.")]
+        listing = (f"keys of '{section}': {', '.join(same)}" if same else
+                   f"sections: {', '.join(dict.fromkeys(k.partition('.')[0] for k in valid))}")
+        raise _Invalid(where, f"unknown parameter '{key}'{_did_you_mean(str(key), valid)}; {listing}")
+    try:
+        params_override(base, {key: value})
+    except TypeError as err:
+        raise _Invalid(where, str(err)) from None
+    except ValueError:
+        pass  # may hold once the other changes apply (sigma_min vs sigma_max): checked after
+
+
+def _pois(top: _Table, size: tuple[float, float], params: Params) -> tuple[POI, ...]:
+    kinds = {"k_inc": _positive, "k_dec": _positive, "k_sigma": _positive, "l_max_m": _l_max,
+             "xi0": _heat_in(0.0, params.heat.xi_max)}
+    defaults = top.table("defaults")
+    defaults.only(("poi",))
+    shared_table = defaults.table("poi")
+    shared_table.only(POI_GAIN_KEYS)
+    shared = _gains(shared_table, kinds)
+    entries = top.tables("pois", required=True)
+    if not entries:
+        raise _Invalid("pois", "needs at least one [[pois]] entry")
+    pois = tuple(_poi(entry, {**POI_DEFAULT_GAINS, **shared}, kinds, size) for entry in entries)
+    _check_unique_names(pois)
+    return pois
+
+
+def _gains(section: _Table, kinds: dict[str, Kind]) -> dict[str, Any]:
+    """The gains a table sets (only those it sets)."""
+    return {key: section.get(key, kind, None) for key, kind in kinds.items() if key in section.data}
+
+
+def _poi(entry: _Table, inherited: dict[str, Any], kinds: dict[str, Kind],
+         size: tuple[float, float]) -> POI:
+    entry.only(POI_KEYS)
+    name = entry.require("name", _name)
+    xy = entry.require("xy_m", _vector(2, "[x, y]"))
+    _check_on_map(xy, size, entry.key_path("xy_m"), f"POI '{name}'")
+    gains = {**inherited, **_gains(entry, kinds)}
+    if gains["l_max_m"] == "auto":
+        gains["l_max_m"] = farthest_corner_m(xy, size)
+    return POI(name=name, xy_m=xy, **gains)
+
+
+def _check_unique_names(pois: tuple[POI, ...]) -> None:
+    first: dict[str, int] = {}
+    for i, poi in enumerate(pois):
+        if poi.name in first:
+            raise _Invalid(f"pois[{i}].name", f"duplicate POI name '{poi.name}' (also pois[{first[poi.name]}]); "
+                           "names must be unique")
+        first[poi.name] = i
+
+
+def _check_on_map(xy: tuple[float, ...], size: tuple[float, float], path: str, what: str) -> None:
+    if not (0.0 <= xy[0] <= size[0] and 0.0 <= xy[1] <= size[1]):
+        raise _Invalid(path, f"{what} at ({xy[0]:g}, {xy[1]:g}) lies outside the map "
+                       f"[0, {size[0]:g}] x [0, {size[1]:g}] m; move it inside or enlarge map.size_m")
+
+
+def _obstacles(top: _Table, folder: Path) -> tuple[Obstacle, ...]:
+    return tuple(_obstacle(entry, folder) for entry in top.tables("obstacles"))
+
+
+def _obstacle(entry: _Table, folder: Path) -> Obstacle:
+    entry.only(OBSTACLE_KEYS)
+    urdf = _urdf_file(entry, "urdf", folder)
+    position = entry.get("position_m", _vector(3, "[x, y, z]"), (0.0, 0.0, 0.0))
+    yaw = entry.get("yaw_rad", _number, 0.0)
+    placement = (*position, yaw)
+    boxes = []
+    for xyz, box_yaw, size in _urdf_boxes(urdf, entry.key_path("urdf")):
+        world = _compose(placement, xyz, box_yaw)
+        boxes.append(Box(center_m=world[:3], size_m=size, yaw_rad=math.remainder(world[3], 2 * math.pi)))
+    return Obstacle(urdf=urdf, position_m=position, yaw_rad=yaw, boxes=tuple(boxes))
+
+
+def _start(top: _Table, size: tuple[float, float], params: Params,
+           obstacles: tuple[Obstacle, ...]) -> tuple[tuple[float, float, float], float]:
+    section = top.table("start", required=True)
+    section.only(START_KEYS)
+    xyz = section.require("xyz_m", _vector(3, "[x, y, z]"))
+    yaw = section.get("yaw_rad", _number, 0.0)
+    path = section.key_path("xyz_m")
+    _check_on_map(xyz, size, path, "the start")
+    b = params.bounds
+    for axis, value, (lo, hi) in zip("xyz", xyz, (b.x_m, b.y_m, b.z_m)):
+        if not lo <= value <= hi:
+            raise _Invalid(path, f"start {axis} = {value:g} m is outside bounds.{axis}_m [{lo:g}, {hi:g}]")
+    if abs(yaw) > b.psi_rad:
+        raise _Invalid(section.key_path("yaw_rad"), f"must lie in [-{b.psi_rad:g}, {b.psi_rad:g}] (bounds.psi_rad)")
+    _check_start_clear(xyz, params.drone.arm_m + params.drone.rotor_radius_m, obstacles, path)
+    return xyz, yaw
+
+
+def _check_start_clear(xyz: tuple[float, float, float], radius: float,
+                       obstacles: tuple[Obstacle, ...], path: str) -> None:
+    """The start must lie outside every obstacle box grown by the drone's collision radius
+    (boxes wholly below or above the drone, by more than that radius, do not count)."""
+    for i, obstacle in enumerate(obstacles):
+        for box in obstacle.boxes:
+            bottom, top = box.center_m[2] - box.size_m[2] / 2, box.center_m[2] + box.size_m[2] / 2
+            if bottom - radius <= xyz[2] <= top + radius and box.contains_xy(xyz[:2], radius):
+                raise _Invalid(path, f"the start ({xyz[0]:g}, {xyz[1]:g}) is inside obstacles[{i}] "
+                               f"({obstacle.urdf.name}) grown by the drone's collision radius "
+                               f"{radius:.3f} m (drone.arm_m + drone.rotor_radius_m); move the start clear of it")
+
+
+def _controller(top: _Table) -> dict[str, Any]:
+    """[controller] name = "..." plus free-form settings tables [controller.<name>], kept as dicts
+    (each controller checks its own settings)."""
+    section = top.table("controller")
+    controller: dict[str, Any] = {"name": section.get("name", _name, DEFAULT_CONTROLLER)}
+    for key, value in section.data.items():
+        if key == "name":
+            continue
+        if not isinstance(value, dict):
+            raise _Invalid(section.key_path(key), f"expected a settings table [controller.{key}], got "
+                           f"{_describe(value)}; the only plain key in [controller] is 'name'")
+        controller[key] = value
+    return controller
+
+
+# --- URDF files and their collision boxes ----------------------------------------------------
+
+Pose = tuple[float, float, float, float]  # x, y, z in metres, yaw in rad
+
+
+def _urdf_file(section: _Table, key: str, folder: Path) -> Path:
+    """A URDF path relative to the scenario file's folder; it must exist."""
+    path = (folder / section.require(key, _name)).resolve()
+    if not path.is_file():
+        raise _Invalid(section.key_path(key), f"URDF file not found: {path} (paths are relative to "
+                       f"the scenario file's folder {folder})")
+    return path
+
+
+def _compose(base: Pose, xyz: tuple[float, float, float], yaw: float) -> Pose:
+    """The pose (xyz, yaw) given in frame `base`, expressed in base's parent frame."""
+    c, s = math.cos(base[3]), math.sin(base[3])
+    return (base[0] + c * xyz[0] - s * xyz[1], base[1] + s * xyz[0] + c * xyz[1], base[2] + xyz[2], base[3] + yaw)
+
+
+def _urdf_boxes(urdf: Path, path: str) -> list[tuple[tuple[float, float, float], float, tuple]]:
+    """Every <collision> box of the URDF as (centre, yaw, size) in the root link's frame."""
+    def bad(problem: str) -> _Invalid:
+        return _Invalid(path, f"{urdf}: {problem}")
+
+    try:
+        root = ET.parse(urdf).getroot()
+    except ET.ParseError as err:
+        raise bad(f"not valid XML ({err})") from None
+    if root.tag != "robot":
+        raise bad(f"the root element must be <robot>, got <{root.tag}>")
+    poses = _link_poses(root, bad)
+    boxes = []
+    for link in root.findall("link"):
+        for collision in link.findall("collision"):
+            xyz, yaw = _origin(collision, f"link '{link.get('name')}' <collision>", bad)
+            pose = _compose(poses[link.get("name")], xyz, yaw)
+            boxes.append((pose[:3], pose[3], _box_size(collision, link.get("name"), bad)))
+    if not boxes:
+        raise bad("has no <collision> boxes, so it has no footprint")
+    return boxes
+
+
+def _origin(element: ET.Element, what: str, bad) -> tuple[tuple[float, float, float], float]:
+    """An element's <origin xyz rpy>; only yaw rotations are supported for footprints."""
+    origin = element.find("origin")
+    attrs = origin.attrib if origin is not None else {}
+    xyz = _floats(attrs.get("xyz", "0 0 0"), 3, f"{what} <origin xyz>", bad)
+    roll, pitch, yaw = _floats(attrs.get("rpy", "0 0 0"), 3, f"{what} <origin rpy>", bad)
+    if abs(roll) > 1e-9 or abs(pitch) > 1e-9:
+        raise bad(f"{what} <origin rpy> has roll {roll:g} and pitch {pitch:g}; only yaw rotations "
+                  "are supported for footprints (use roll = pitch = 0 and resize the box)")
+    return xyz, yaw
+
+
+def _floats(text: str, n: int, what: str, bad) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split())
+    except ValueError:
+        values = ()
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise bad(f"{what} must hold {n} numbers, got '{text}'")
+    return values
+
+
+def _box_size(collision: ET.Element, link: str, bad) -> tuple[float, float, float]:
+    geometry = collision.find("geometry")
+    shape = geometry[0] if geometry is not None and len(geometry) else None
+    if shape is None or shape.tag != "box":
+        tag = f"<{shape.tag}>" if shape is not None else "no"
+        raise bad(f"link '{link}' has {tag} collision geometry; only <box> is supported for "
+                  "obstacle footprints")
+    size = _floats(shape.get("size", ""), 3, f"link '{link}' <box size>", bad)
+    if min(size) <= 0:
+        raise bad(f"link '{link}' <box size> must be positive, got {size}")
+    return size
+
+
+def _link_poses(root: ET.Element, bad) -> dict[str, Pose]:
+    """Each link's pose in the root link's frame, composed along fixed joints."""
+    links = [link.get("name") for link in root.findall("link")]
+    parent_of: dict[str, tuple[str, tuple[float, float, float], float]] = {}
+    for joint in root.findall("joint"):
+        name = joint.get("name")
+        if joint.get("type") != "fixed":
+            raise bad(f"joint '{name}' is of type '{joint.get('type')}'; obstacles support fixed joints only")
+        parent, child = joint.find("parent"), joint.find("child")
+        if parent is None or child is None or parent.get("link") not in links or child.get("link") not in links:
+            raise bad(f"joint '{name}' needs <parent link> and <child link> naming links of this file")
+        parent_of[child.get("link")] = (parent.get("link"), *_origin(joint, f"joint '{name}'", bad))
+    poses: dict[str, Pose] = {}
+
+    def pose(link: str, depth: int = 0) -> Pose:
+        if depth > len(links):
+            raise bad("its joints form a cycle")
+        if link not in poses:
+            if link in parent_of:
+                parent, xyz, yaw = parent_of[link]
+                poses[link] = _compose(pose(parent, depth + 1), xyz, yaw)
+            else:
+                poses[link] = (0.0, 0.0, 0.0, 0.0)
+        return poses[link]
+
+    return {link: pose(link) for link in links}
