@@ -13,7 +13,8 @@ large steps inside the paper's bounds the position error is clipped to `max_pos_
 `WaypointTracker` flies a list of waypoints in order at a cruise speed, one after the other
 (the demo's controller until the NMPC exists): it moves a carrot along the straight segment with
 a trapezoidal speed profile (accelerate and brake at `accel_m_s2`, cruise at `speed_m_s`:
-speed = min(v_cruise, v_prev + a dt, sqrt(2 a d)) at distance d from the waypoint) and hands the
+speed = min(v_cruise, v_prev + a dt, sqrt(2 a d)) at distance d from the waypoint; the next
+waypoint is taken once the carrot is on the current one and the drone within `tolerance_m`) and hands the
 carrot's position, velocity and feed-forward attitude (theta = a_x / g, phi = -a_y / g at yaw 0)
 to the LQR.
 """
@@ -124,7 +125,7 @@ class WaypointTracker:
         self.dt = params.sim.control_period_s
         self.yaw = scenario.start_yaw_rad
         self.carrot = np.asarray(scenario.start_xyz_m, dtype=float)
-        self.carrot_speed, self.carrot_vel = 0.0, np.zeros(3)
+        self.carrot_vel = np.zeros(3)
         self.target = 0
         self.info = ControllerInfo(extra={"target": 0})
 
@@ -133,22 +134,29 @@ class WaypointTracker:
         goal = self.waypoints[self.target]
         gap = goal - self.carrot
         dist = np.linalg.norm(gap)
-        # trapezoidal profile: speed up and brake at accel_m_s2, cruise at speed_m_s
-        speed = min(self.speed_m_s, self.carrot_speed + self.accel_m_s2 * self.dt,
-                    np.sqrt(2.0 * self.accel_m_s2 * dist))
-        if dist <= speed * self.dt or dist < 1e-4:
-            self.carrot, speed, direction = goal.copy(), 0.0, np.zeros(3)
+        if dist < 1e-4:
+            self.carrot, vel = goal.copy(), np.zeros(3)
         else:
             direction = gap / dist
-            self.carrot = self.carrot + direction * speed * self.dt
-        vel = direction * speed
+            # trapezoidal profile: speed up and brake at accel_m_s2, cruise at speed_m_s; only the
+            # part of the current velocity along the new direction carries over a corner
+            v_along = max(0.0, float(self.carrot_vel @ direction))
+            speed = min(self.speed_m_s, v_along + self.accel_m_s2 * self.dt,
+                        np.sqrt(2.0 * self.accel_m_s2 * dist))
+            if dist <= speed * self.dt:
+                self.carrot, vel = goal.copy(), np.zeros(3)
+            else:
+                self.carrot = self.carrot + direction * speed * self.dt
+                vel = direction * speed
         acc = (vel - self.carrot_vel) / self.dt
-        self.carrot_speed, self.carrot_vel = speed, vel
+        self.carrot_vel = vel
         return vel, acc
 
     def act(self, obs: Observation) -> np.ndarray:
         x = obs.state
-        if np.linalg.norm(x[POS] - self.waypoints[self.target]) < self.tolerance_m:
+        goal = self.waypoints[self.target]
+        arrived = np.array_equal(self.carrot, goal) and np.linalg.norm(x[POS] - goal) < self.tolerance_m
+        if arrived:
             if self.target + 1 < len(self.waypoints) or self.loop:
                 self.target = (self.target + 1) % len(self.waypoints)
         vel, acc = self._advance_carrot()
