@@ -41,7 +41,7 @@ def path_figure(run: RunData, visit_radius_m: float = 1.0, arrows: int = 14, tit
         ax.annotate(p["name"], p["xy_m"], textcoords="offset points", xytext=(6, 6), fontsize=9)
     ax.set(xlim=(-0.3, sx + 0.3), ylim=(-0.3, sy + 0.3), aspect="equal", xlabel="x [m]", ylabel="y [m]",
            title=title or f"{sc['name']}: path ({run.meta.get('controller', '')})")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="best", fontsize=8, framealpha=0.8)
     return fig
 
 
