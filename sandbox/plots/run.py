@@ -2,6 +2,8 @@
 
 These are the panels of the paper's Figs. 5-12: (a) the path with the POIs and arrows along the
 direction of flight, (b) the heat of every POI, (c) the cost, and the ray distances of Fig. 8.
+Each `draw_*` function draws one panel into a given Axes; each `*_figure` wraps one panel in a
+Figure of its own. sandbox/plots/paper.py assembles them into the paper's figures.
 """
 
 from __future__ import annotations
@@ -15,10 +17,9 @@ from sandbox.model.layout import S
 from sandbox.scenario import Box
 
 
-def path_figure(run: RunData, visit_radius_m: float = 1.0, arrows: int = 14, title: str | None = None):
+def draw_path(ax, run: RunData, visit_radius_m: float = 1.0, arrows: int = 14, title: str | None = None):
     """Planar path with the map, obstacle footprints, POI circles (visit radius) and arrows."""
     sc = run.meta["scenario"]
-    fig, ax = plt.subplots(figsize=(5.5, 5.5))
     sx, sy = sc["map_size_m"]
     ax.add_patch(Rectangle((0, 0), sx, sy, fill=False, ec="0.3", lw=1.2))
     for obs in sc.get("obstacles", []):
@@ -42,12 +43,11 @@ def path_figure(run: RunData, visit_radius_m: float = 1.0, arrows: int = 14, tit
     ax.set(xlim=(-0.3, sx + 0.3), ylim=(-0.3, sy + 0.3), aspect="equal", xlabel="x [m]", ylabel="y [m]",
            title=title or f"{sc['name']}: path ({run.meta.get('controller', '')})")
     ax.legend(loc="best", fontsize=8, framealpha=0.8)
-    return fig
+    return ax
 
 
-def heat_figure(run: RunData, title: str | None = None):
+def draw_heat(ax, run: RunData, title: str | None = None):
     """Heat xi of every POI over time, with xi_max."""
-    fig, ax = plt.subplots(figsize=(6.5, 3.3))
     for i, name in enumerate(run.poi_names):
         ax.plot(run.t_s, run.heat[:, i], label=name)
     xi_max = run.meta.get("params", {}).get("heat", {}).get("xi_max", 1.0)
@@ -56,25 +56,30 @@ def heat_figure(run: RunData, title: str | None = None):
            title=title or f"{run.meta['scenario']['name']}: heat of each POI")
     ax.legend(ncol=3, fontsize=8)
     ax.grid(alpha=0.3)
-    return fig
+    return ax
 
 
-def cost_figure(run: RunData, title: str | None = None):
+def cost_series(run: RunData) -> tuple[np.ndarray, str]:
+    """The controller's cost J over time, or (a baseline without one) the summed heat."""
+    if np.isfinite(run.cost[:-1]).any():
+        return run.cost, "cost J"
+    return run.heat.sum(axis=1), "summed heat $\\sum_i \\xi_i$"
+
+
+def draw_cost(ax, run: RunData, title: str | None = None):
     """The controller's cost J over time; without one (a baseline), the summed heat."""
-    fig, ax = plt.subplots(figsize=(6.5, 3.3))
-    has_cost = np.isfinite(run.cost[:-1]).any()
-    y = run.cost if has_cost else run.heat.sum(axis=1)
+    y, label = cost_series(run)
     ax.plot(run.t_s, y, color="tab:purple")
-    ax.set(xlabel="time [s]", ylabel="cost J" if has_cost else "summed heat $\\sum_i \\xi_i$",
-           title=title or f"{run.meta['scenario']['name']}: {'cost' if has_cost else 'summed heat'}")
+    ax.set(xlabel="time [s]", ylabel=label,
+           title=title or f"{run.meta['scenario']['name']}: {label.split(' $')[0]}")
     ax.grid(alpha=0.3)
-    return fig
+    return ax
 
 
-def distances_figure(run: RunData, d_min_m: float | None = None, title: str | None = None):
+def draw_distances(ax, run: RunData, d_min_m: float | None = None, title: str | None = None):
     """Ray distances over time with the d_min bound (the paper's Fig. 8)."""
-    d_min_m = d_min_m if d_min_m is not None else run.meta.get("params", {}).get("bounds", {}).get("d_min_m", 0.4)
-    fig, ax = plt.subplots(figsize=(6.5, 3.3))
+    if d_min_m is None:
+        d_min_m = run.meta.get("params", {}).get("bounds", {}).get("d_min_m", 0.4)
     for i, name in enumerate(run.ray_names):
         ax.plot(run.t_s, run.distances_m[:, i], label=f"d {name}")
     ax.axhline(d_min_m, color="tab:red", ls="--", lw=1, label=f"$d_{{min}}$ = {d_min_m:g} m")
@@ -82,12 +87,40 @@ def distances_figure(run: RunData, d_min_m: float | None = None, title: str | No
            title=title or f"{run.meta['scenario']['name']}: ray distances")
     ax.legend(ncol=3, fontsize=8)
     ax.grid(alpha=0.3, which="both")
+    return ax
+
+
+def path_figure(run: RunData, **kw):
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    draw_path(ax, run, **kw)
+    return fig
+
+
+def heat_figure(run: RunData, **kw):
+    fig, ax = plt.subplots(figsize=(6.5, 3.3))
+    draw_heat(ax, run, **kw)
+    return fig
+
+
+def cost_figure(run: RunData, **kw):
+    fig, ax = plt.subplots(figsize=(6.5, 3.3))
+    draw_cost(ax, run, **kw)
+    return fig
+
+
+def distances_figure(run: RunData, **kw):
+    fig, ax = plt.subplots(figsize=(6.5, 3.3))
+    draw_distances(ax, run, **kw)
     return fig
 
 
 def run_figures(run: RunData) -> dict[str, "plt.Figure"]:
-    """Every figure of a run, by file stem."""
+    """Every figure of a run, by file stem: path, heat, cost (and distances with obstacles),
+    plus the paper's figures for its scenario (sandbox.plots.paper)."""
+    from sandbox.plots.paper import scenario_figures
+
     figs = {"path": path_figure(run), "heat": heat_figure(run), "cost": cost_figure(run)}
     if run.meta.get("scenario", {}).get("obstacles"):
         figs["distances"] = distances_figure(run)
+    figs.update(scenario_figures(run))
     return figs
