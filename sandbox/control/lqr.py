@@ -17,6 +17,12 @@ speed = min(v_cruise, v_prev + a dt, sqrt(2 a d)) at distance d from the waypoin
 waypoint is taken once the carrot is on the current one and the drone within `tolerance_m`) and hands the
 carrot's position, velocity and feed-forward attitude (theta = a_x / g, phi = -a_y / g at yaw 0)
 to the LQR.
+
+For controllers built on it (sandbox/control/baselines.py): `loop_start` makes the loop wrap to
+that waypoint index (a lead-in flown once, then a cycle); `_update_target(obs)` is the hook that
+chooses the target each period (a subclass may override it, as greedy does); `set_waypoints`
+replaces the list in flight; `carrot_at_target()` says whether the carrot has stopped on the
+current waypoint. The defaults keep the behaviour above.
 """
 
 from __future__ import annotations
@@ -101,11 +107,13 @@ class WaypointTracker:
     name = "baseline"
 
     def __init__(self, waypoints_m=None, speed_m_s: float | None = None, tolerance_m: float = 0.15,
-                 loop: bool = True, weights: LQRWeights | None = None, accel_m_s2: float = 0.5):
+                 loop: bool = True, weights: LQRWeights | None = None, accel_m_s2: float = 0.5,
+                 loop_start: int = 0):
         self._waypoints_arg = None if waypoints_m is None else np.asarray(waypoints_m, dtype=float).reshape(-1, 3)
         self._speed_arg = speed_m_s
         self.tolerance_m = tolerance_m
         self.loop = loop
+        self.loop_start = loop_start
         self.weights = weights
         self.accel_m_s2 = accel_m_s2
         self.info = ControllerInfo()
@@ -128,6 +136,32 @@ class WaypointTracker:
         self.carrot_vel = np.zeros(3)
         self.target = 0
         self.info = ControllerInfo(extra={"target": 0})
+
+    def set_waypoints(self, waypoints_m, target: int = 0, loop: bool | None = None) -> None:
+        """Replace the waypoint list in flight; the carrot keeps its position and velocity."""
+        waypoints = np.asarray(waypoints_m, dtype=float).reshape(-1, 3)
+        if len(waypoints) == 0:
+            raise ValueError("WaypointTracker.set_waypoints: no waypoints")
+        self.waypoints, self.target = waypoints, int(target)
+        if loop is not None:
+            self.loop = loop
+
+    def carrot_at_target(self) -> bool:
+        """True once the carrot has stopped on the current waypoint."""
+        return bool(np.array_equal(self.carrot, self.waypoints[self.target]))
+
+    def _update_target(self, obs: Observation) -> None:
+        """Choose the waypoint to fly to; called at the start of every `act`.
+
+        Default: the next waypoint once the carrot is on the current one and the drone within
+        tolerance_m of it; after the last, wrap to loop_start when looping, else stay.
+        """
+        goal = self.waypoints[self.target]
+        if self.carrot_at_target() and np.linalg.norm(obs.state[POS] - goal) < self.tolerance_m:
+            if self.target + 1 < len(self.waypoints):
+                self.target += 1
+            elif self.loop:
+                self.target = self.loop_start if 0 <= self.loop_start < len(self.waypoints) else 0
 
     def _advance_carrot(self) -> tuple[np.ndarray, np.ndarray]:
         """Move the carrot towards the current waypoint; returns its velocity and acceleration."""
@@ -154,11 +188,7 @@ class WaypointTracker:
 
     def act(self, obs: Observation) -> np.ndarray:
         x = obs.state
-        goal = self.waypoints[self.target]
-        arrived = np.array_equal(self.carrot, goal) and np.linalg.norm(x[POS] - goal) < self.tolerance_m
-        if arrived:
-            if self.target + 1 < len(self.waypoints) or self.loop:
-                self.target = (self.target + 1) % len(self.waypoints)
+        self._update_target(obs)
         vel, acc = self._advance_carrot()
         # feed-forward attitude of the carrot's acceleration (small angles: a_x = g theta, a_y = -g phi)
         g, c, s = self.lqr.model.drone.gravity_m_s2, np.cos(self.yaw), np.sin(self.yaw)
