@@ -1,0 +1,101 @@
+"""The claims checker on synthetic logs whose answers are known."""
+
+import numpy as np
+import pytest
+
+from sandbox.claims import check_run, claims_markdown
+from sandbox.log import RunData
+from sandbox.model.layout import S
+from sandbox.params import paper
+from sandbox.scenario import load_scenario
+from sandbox.loop import scenario_meta
+
+
+def synthetic_run(scenario_name, xy_path, heat=None, dt=0.5, distances=None, contact=None, cost=None):
+    sc = load_scenario(scenario_name)
+    xy = np.asarray(xy_path, dtype=float)
+    n = len(xy)
+    state = np.zeros((n, 12))
+    state[:, [S.X, S.Y]] = xy
+    state[:, S.Z] = 2.0
+    n_poi = len(sc.pois)
+    return RunData(
+        t_s=np.arange(n) * dt, state=state, u_cmd=np.tile([12.58, 0, 0, 0], (n, 1)),
+        u_applied=np.tile([12.58, 0, 0, 0], (n, 1)), saturated=np.zeros(n, bool),
+        heat=np.full((n, n_poi), 0.5) if heat is None else heat,
+        distances_m=np.full((n, 4), 12.0) if distances is None else distances,
+        contact=np.zeros(n, bool) if contact is None else contact, solve_time_s=np.zeros(n),
+        fallback=np.zeros(n, bool), cost=np.full(n, np.nan) if cost is None else cost,
+        meta={"scenario": scenario_meta(sc), "params": sc.params.to_dict(), "controller": "synthetic",
+              "duration_s": (n - 1) * dt})
+
+
+def _dwell(points, steps=4):
+    return [p for p in points for _ in range(steps)]
+
+
+def by_claim(claims, words):
+    [c] = [c for c in claims if words in c.claim]
+    return c
+
+
+def test_conglomerate_basin_cycle_then_escape():
+    sc = load_scenario("conglomerate")
+    xy = {p.name: p.xy_m for p in sc.pois}
+    # P1 -> P3 -> P5 -> P1 (a return) -> P4 -> P2
+    claims = check_run(synthetic_run("conglomerate", _dwell([xy["P1"], xy["P3"], xy["P5"], xy["P1"], xy["P4"], xy["P2"]])))
+    assert by_claim(claims, "cycles in the basin").holds
+    assert by_claim(claims, "every POI is visited").holds
+    assert "P2 first reached at 10.0 s" in by_claim(claims, "leaves the basin").measured
+    # straight out of the basin with no return: the cycle claim fails
+    claims = check_run(synthetic_run("conglomerate", _dwell([xy["P1"], xy["P3"], xy["P5"], xy["P4"], xy["P2"]])))
+    assert by_claim(claims, "cycles in the basin").holds is False
+
+
+def test_conglomerate_misses_a_poi():
+    sc = load_scenario("conglomerate")
+    xy = {p.name: p.xy_m for p in sc.pois}
+    claims = check_run(synthetic_run("conglomerate", _dwell([xy["P1"], xy["P3"], xy["P5"]])))
+    assert by_claim(claims, "every POI is visited").holds is False
+    assert "P2 never" in by_claim(claims, "every POI is visited").measured
+
+
+def test_distributed_cost_minimum_and_peak():
+    n = 200  # 100 s at 0.5 s
+    t = np.arange(n) * 0.5
+    cost = (t - 30.0) ** 2  # minimum at 30 s
+    heat = np.full((n, 5), 0.4)
+    claims = check_run(synthetic_run("distributed", np.full((n, 2), 5.0), heat=heat, cost=cost))
+    assert by_claim(claims, "minimum in under 45 s").holds
+    assert by_claim(claims, "no heat reaches").holds
+    heat[150, 2] = 1.0
+    cost = (t - 60.0) ** 2
+    claims = check_run(synthetic_run("distributed", np.full((n, 2), 5.0), heat=heat, cost=cost))
+    assert by_claim(claims, "minimum in under 45 s").holds is False
+    assert by_claim(claims, "no heat reaches").holds is False
+
+
+def test_wall_claims_read_position_distance_and_cost():
+    n = 100
+    xy = np.column_stack([np.linspace(1.0, 4.4, n), np.full(n, 5.0)])
+    d = np.full((n, 4), 12.0)
+    d[:, 0] = 4.9 - xy[:, 0]  # front ray to the wall face
+    heat = np.linspace(1.0, 3.0, n)[:, None] * np.full((1, 5), 0.2)
+    claims = check_run(synthetic_run("wall", xy, heat=heat, distances=d))
+    assert all(by_claim(claims, w).holds for w in ("stays on its side", "front distance", "cost grows"))
+    d[60, 0] = 0.30
+    contact = np.zeros(n, bool)
+    contact[61] = True
+    claims = check_run(synthetic_run("wall", xy, heat=heat, distances=d, contact=contact))
+    assert by_claim(claims, "front distance").holds is False
+    assert by_claim(claims, "stays on its side").holds is False
+
+
+def test_bounds_claim_names_what_broke():
+    n = 20
+    run = synthetic_run("arena", np.full((n, 2), 1.0))
+    run.state[5, S.VX] = 0.9  # arena bound 0.6 m/s
+    claims = check_run(run)
+    assert by_claim(claims, "constraints of Section IV").holds is False
+    assert "vx [m/s]" in by_claim(claims, "constraints of Section IV").measured
+    assert "\\|vx\\|" in claims_markdown(claims)  # pipes escaped in the Markdown table
