@@ -2,7 +2,8 @@
 
     recon list                                   the scenarios, a line each
     recon run SCENARIO [--controller NAME] [--duration S] [--out DIR] [--seed N]
-                       [--set section.key=value ...] [--gui] [--no-figures]
+                       [--set section.key=value ...] [--gui] [--record FILE.gif|.mp4] [--no-figures]
+    recon reproduce [--out DIR]                  the five scenarios, the gallery, the claims table
     recon figures RUN_DIR                        redraw a run's figures from its log
 
 Errors are one line on stderr and exit code 2; never a traceback.
@@ -129,6 +130,8 @@ def cmd_run(args) -> int:
         raise CLIError(str(exc)) from exc
     out = Path(args.out or f"runs/{scenario.name}_{name}")
     _check_writable(out)
+    if args.record and Path(args.record).suffix.lower() not in (".gif", ".mp4"):
+        raise CLIError(f"--record needs a .gif or .mp4 file name, got '{args.record}'")
     duration = args.duration if args.duration is not None else scenario.duration_s
     if duration <= 0:
         raise CLIError(f"--duration must be positive, got {duration}")
@@ -141,6 +144,12 @@ def cmd_run(args) -> int:
         paths = write_figures(data, out)
         print(f"figures: {', '.join(p.name for p in paths if p.suffix == '.png')} in {out}/")
     print(f"log: {out}/trajectory.npz, trajectory.csv, meta.json")
+    if args.record:
+        from sandbox.plots.animate import animate_run
+        try:
+            print(f"animation: {animate_run(data, args.record)}")
+        except (RuntimeError, ValueError) as exc:
+            raise CLIError(str(exc)) from exc
     return 0
 
 
@@ -181,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter, e.g. --set heat.rate_factor=0.1 (repeatable)")
     p.add_argument("--gui", action="store_true", help="open the PyBullet GUI (needs a display)")
+    p.add_argument("--record", metavar="FILE", help="write a top-view animation, FILE.gif or FILE.mp4")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)

@@ -90,3 +90,15 @@ def test_python_dash_m_lists_the_scenarios():
     res = subprocess.run([sys.executable, "-m", "sandbox", "list"], capture_output=True, text=True, check=True)
     names = [line.split()[0] for line in res.stdout.splitlines() if line.strip()]
     assert names == ["arena", "conglomerate", "distributed", "obstacle", "wall"]
+
+
+def test_animation_gif_has_one_frame_per_stride(short_run, tmp_path):
+    """3 s of log at 4x real time and 10 fps: 0.4 s of log per frame -> a frame every 8 rows."""
+    from PIL import Image
+
+    from sandbox.plots.animate import animate_run
+    path = animate_run(short_run, tmp_path / "flight.gif", fps=10, speedup=4.0)
+    with Image.open(path) as im:
+        assert im.n_frames == len(range(0, len(short_run.t_s), 8))
+    with pytest.raises(ValueError, match=".gif or .mp4"):
+        animate_run(short_run, tmp_path / "flight.avi")
