@@ -59,7 +59,13 @@ def _optional(name: str, module: str, cls: str) -> Callable[[dict[str, Any]], An
     return factory
 
 
+def _linear_mpc(settings: dict[str, Any]):
+    from sandbox.control.linear_mpc import LinearMPC
+    return LinearMPC(**settings)
+
+
 CONTROLLERS: dict[str, tuple[Callable[[dict[str, Any]], Any], str]] = {
+    "linear_mpc": (_linear_mpc, "linear MPC in CVXPY (hover model, Clarabel) flying the POIs in file order"),
     "baseline": (_baseline, "LQR about hover flying the POIs in file order (cruise at 0.7 v_max)"),
     "hover": (_hover, "LQR holding the start pose: the floor any controller must beat"),
     "tsp": (_tsp, "shortest-period cyclic tour over the reachable POIs (obstacle-aware), at the speed bound"),
