@@ -265,7 +265,7 @@ METRICS: tuple[Metric, ...] = (
     Metric("J", "J, whole run", "lower", "(1/T) int sum_i xi_i dt"),
     Metric("J_steady", "J, after full coverage", "lower", "same over [t_cov, t_end]"),
     Metric("peak_heat", "peak heat", "lower", "max_i max_t xi_i"),
-    Metric("time_at_max_s", "time at xi_max [s]", "lower", "sum_i time with xi_i = xi_max"),
+    Metric("time_at_max_s", "time at xi_max, summed over POIs [s]", "lower", "sum_i time with xi_i = xi_max"),
     Metric("visits_min", "visits of the least-visited POI", "higher", "min_i visits_i"),
     Metric("visits_total", "visits, all POIs", "higher", "sum_i visits_i"),
     Metric("coverage_time_s", "time to full coverage [s]", "lower", "max_i first visit_i"),

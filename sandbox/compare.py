@@ -1,0 +1,460 @@
+"""`recon compare`: every controller on every scenario (and on seeded random POI layouts).
+
+    recon compare SCENARIO... [--controllers nmpc,tsp,greedy,greedy-arrival,hover]
+                  [--random-layouts N --seed S] [--duration S] [--out DIR]
+                  [--heat-law calibrated|paper] [--set section.key=value ...] [--save-runs]
+
+writes, in DIR (default runs/compare):
+    compare.md     the tables: J per scenario and controller, the paired counts on the random
+                   layouts, and every metric of sandbox.metrics per group (median [q1, q3] over
+                   layouts)
+    compare.json   the same numbers, every run's metrics and the settings
+    compare.png/svg the figure (sandbox.plots.compare)
+
+Paired comparisons: in a group every controller flies the same scenario or layout, from the same
+start, with the same seed and the same parameters. The heat law is the NMPC's calibrated one by
+default (`--heat-law calibrated`: heat.gaussian_normalised = false, the cooling well without the
+1/(2 pi sigma^2) factor, so that touring pays; `paper` keeps the law as printed). A controller
+that is registered but not available yet (the NMPC until sandbox/control/nmpc.py exposes its
+class) is left out with a note, not an error.
+
+Random layouts of a scenario keep its map, obstacles, start, parameters and per-POI gains and
+initial heats, and draw new POI positions: uniform in the map less a margin, at least a minimum
+spacing apart and clear of every obstacle footprint by `obstacle_clearance_m`; layout k of seed
+S uses numpy's default_rng([S, k]), so every controller (and every later run) sees the same one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from sandbox.metrics import METRICS, format_value, jsonable, patrol_metrics
+from sandbox.scenario import POI, Scenario
+
+DEFAULT_CONTROLLERS = ("nmpc", "tsp", "greedy", "greedy-arrival", "hover")
+DEFAULT_DURATION_S = 120.0
+#: The heat law the comparison runs under; "calibrated" is replaced by the NMPC's own default
+#: preset when sandbox.control.nmpc provides one (so both always agree).
+HEAT_LAWS: dict[str, dict[str, Any]] = {
+    "calibrated": {"heat.gaussian_normalised": False},
+    "paper": {},
+}
+
+ProgressFn = Callable[[int, int, "RunRecord"], None]
+
+
+# ================================================================================================
+# Random layouts
+# ================================================================================================
+def random_layouts(base: Scenario, n: int, seed: int = 0, min_spacing_m: float | None = None,
+                   margin_m: float | None = None, obstacle_clearance_m: float = 1.0,
+                   max_tries: int = 20000) -> list[Scenario]:
+    """n scenarios like `base` with new POI positions (see the module docstring).
+
+    Defaults scale with the map: min_spacing_m = min(2, 0.5 sqrt(area / N_poi)) m and
+    margin_m = min(1, 0.2 * the shorter side) m. Raises ValueError if the POIs do not fit.
+    """
+    from sandbox.control.baselines import footprints
+
+    if n < 0:
+        raise ValueError(f"the number of random layouts must be >= 0, got {n}")
+    sx, sy = base.map_size_m
+    count = len(base.pois)
+    spacing = min(2.0, 0.5 * math.sqrt(sx * sy / max(count, 1))) if min_spacing_m is None else min_spacing_m
+    margin = min(1.0, 0.2 * min(sx, sy)) if margin_m is None else margin_m
+    if 2 * margin >= min(sx, sy):
+        raise ValueError(f"margin {margin:g} m leaves no room on the {sx:g} x {sy:g} m map")
+    boxes = footprints(base)
+    layouts = []
+    for k in range(n):
+        rng = np.random.default_rng([seed, k])
+        placed: list[np.ndarray] = []
+        tries = 0
+        while len(placed) < count:
+            tries += 1
+            if tries > max_tries:
+                raise ValueError(f"could not place {count} POIs at least {spacing:g} m apart, {margin:g} m from the "
+                                 f"map's edges and {obstacle_clearance_m:g} m from obstacles on '{base.name}' "
+                                 f"(layout {k}); lower the spacing")
+            p = np.array([rng.uniform(margin, sx - margin), rng.uniform(margin, sy - margin)])
+            if any(np.linalg.norm(p - q) < spacing for q in placed):
+                continue
+            if any(fp.contains(p, obstacle_clearance_m) for fp in boxes):
+                continue
+            placed.append(p)
+        pois = tuple(dataclasses.replace(poi, xy_m=(round(float(p[0]), 3), round(float(p[1]), 3)))
+                     for poi, p in zip(base.pois, placed))
+        layouts.append(dataclasses.replace(base, name=f"{base.name}-layout{k:02d}", pois=pois,
+                                           description=f"{base.name} with random POI layout {k} (seed {seed})"))
+    return layouts
+
+
+# ================================================================================================
+# Running
+# ================================================================================================
+@dataclass
+class RunRecord:
+    """One controller on one scenario or layout."""
+
+    group: str
+    scenario: str  # the scenario or layout name
+    layout: int | None  # None for the scenario's own layout
+    controller: str
+    pois_xy_m: list[list[float]]
+    metrics: dict[str, Any] = field(default_factory=dict)
+    plan: dict[str, Any] = field(default_factory=dict)  # tsp: tour and period model; unreachable POIs
+    wall_s: float = 0.0
+    error: str | None = None
+
+
+@dataclass
+class Group:
+    """Runs that are compared with each other: one scenario, or the random layouts of one."""
+
+    name: str
+    base: str
+    kind: str  # "scenario" or "random"
+    layouts: int
+
+
+@dataclass
+class Comparison:
+    controllers: list[str]
+    unavailable: dict[str, str]
+    groups: list[Group]
+    records: list[RunRecord]
+    settings: dict[str, Any]
+
+    def runs(self, group: str, controller: str) -> list[RunRecord]:
+        return [r for r in self.records if r.group == group and r.controller == controller]
+
+    def values(self, group: str, controller: str, key: str) -> np.ndarray:
+        """The metric over the group's runs (NaN for failed runs and missing values)."""
+        out = []
+        for r in self.runs(group, controller):
+            v = r.metrics.get(key) if r.error is None else None
+            out.append(np.nan if v is None else float(v))
+        return np.array(out, dtype=float)
+
+    def summary(self, group: str, controller: str, key: str) -> dict[str, float]:
+        """median, q1, q3 over the finite values (inf kept), with n and the number of runs."""
+        v = self.values(group, controller, key)
+        ok = v[~np.isnan(v)]
+        if ok.size == 0:
+            return {"median": float("nan"), "q1": float("nan"), "q3": float("nan"), "n": 0, "runs": int(v.size)}
+        q1, med, q3 = np.percentile(ok, [25, 50, 75])
+        return {"median": float(med), "q1": float(q1), "q3": float(q3), "n": int(ok.size), "runs": int(v.size)}
+
+
+def heat_law_overrides(name: str) -> dict[str, Any]:
+    """The parameter overrides of a heat law (see HEAT_LAWS)."""
+    if name not in HEAT_LAWS:
+        raise ValueError(f"unknown heat law '{name}'; choose one of: {', '.join(HEAT_LAWS)}")
+    if name == "calibrated":
+        try:
+            from sandbox.control.nmpc import preset_params
+            return dict(preset_params("default"))
+        except Exception:  # the NMPC module is optional here: fall back to the fixed choice
+            pass
+    return dict(HEAT_LAWS[name])
+
+
+def check_controllers(names: Sequence[str]) -> tuple[list[str], dict[str, str]]:
+    """(usable names, {unavailable name: reason}); ValueError for a name nobody registered."""
+    from sandbox.control.registry import CONTROLLERS, ControllerNotAvailable, make_controller
+
+    usable, unavailable = [], {}
+    for name in names:
+        if name not in CONTROLLERS:
+            raise ValueError(f"unknown controller '{name}'; choose among: {', '.join(CONTROLLERS)}")
+        if name in usable or name in unavailable:
+            continue
+        try:
+            make_controller(name)
+        except ControllerNotAvailable as exc:
+            unavailable[name] = str(exc)
+            continue
+        except ValueError:
+            pass  # available; its default settings may need the scenario's table
+        usable.append(name)
+    return usable, unavailable
+
+
+def compare(scenarios: Sequence[str | Scenario], controllers: Sequence[str] = DEFAULT_CONTROLLERS,
+            duration_s: float | None = None, random_layouts_n: int = 0, seed: int = 0, heat_law: str = "calibrated",
+            overrides: dict[str, Any] | None = None, visit_radius_m: float = 1.0,
+            progress: ProgressFn | None = None, save_runs_dir: str | Path | None = None) -> Comparison:
+    """Fly every controller on every scenario (and on its random layouts); returns the Comparison.
+
+    Scenario names are loaded with the heat law's overrides, then `overrides` (a Scenario given
+    as an object is taken as it is). Each run's controller settings are the scenario's
+    [controller.NAME] table. A run that raises is recorded with its error and the others go on.
+    """
+    from sandbox.control.registry import make_controller
+    from sandbox.log import save_run
+    from sandbox.loop import run
+    from sandbox.scenario import load_scenario
+
+    duration = DEFAULT_DURATION_S if duration_s is None else float(duration_s)
+    if duration <= 0:
+        raise ValueError(f"the duration must be positive, got {duration:g} s")
+    if random_layouts_n < 0:
+        raise ValueError(f"--random-layouts must be >= 0, got {random_layouts_n}")
+    if not scenarios:
+        raise ValueError("name at least one scenario")
+    changes = {**heat_law_overrides(heat_law), **(overrides or {})}
+    usable, unavailable = check_controllers(controllers)
+    bases = [s if isinstance(s, Scenario) else load_scenario(s, changes) for s in scenarios]
+
+    plan: list[tuple[Group, Scenario, int | None]] = []
+    groups = []
+    for base in bases:
+        g = Group(base.name, base.name, "scenario", 1)
+        groups.append(g)
+        plan.append((g, base, None))
+        if random_layouts_n:
+            rg = Group(f"{base.name}, {random_layouts_n} random layouts", base.name, "random", random_layouts_n)
+            groups.append(rg)
+            plan += [(rg, sc, k) for k, sc in enumerate(random_layouts(base, random_layouts_n, seed))]
+
+    records: list[RunRecord] = []
+    total = len(plan) * len(usable)
+    for group, scenario, layout in plan:
+        for name in usable:
+            rec = RunRecord(group.name, scenario.name, layout, name, [list(p.xy_m) for p in scenario.pois])
+            t0 = time.perf_counter()
+            try:
+                settings = scenario.controller.get(name, {})
+                controller = make_controller(name, settings if isinstance(settings, dict) else {})
+                data = run(scenario, controller, duration, seed=seed)
+                rec.metrics = jsonable(patrol_metrics(data, radius_m=visit_radius_m, rearm_m=max(1.5, visit_radius_m)))
+                rec.plan = _plan_info(controller)
+                if save_runs_dir is not None:
+                    save_run(data, Path(save_runs_dir) / scenario.name / name)
+            except Exception as exc:  # one failed run must not lose the others
+                rec.error = f"{type(exc).__name__}: {exc}"
+            rec.wall_s = time.perf_counter() - t0
+            records.append(rec)
+            if progress is not None:
+                progress(len(records), total, rec)
+
+    settings = {"scenarios": [b.name for b in bases], "controllers_requested": list(controllers),
+                "duration_s": duration, "random_layouts": random_layouts_n, "seed": seed, "heat_law": heat_law,
+                "overrides": changes, "visit_radius_m": visit_radius_m, "rearm_m": max(1.5, visit_radius_m)}
+    return Comparison(usable, unavailable, groups, records, settings)
+
+
+def _plan_info(controller) -> dict[str, Any]:
+    info: dict[str, Any] = {}
+    plan = getattr(controller, "plan", None)
+    if plan is not None:
+        info.update({"tour": plan.order_names, "tour_length_m": plan.length_m, "period_model_s": plan.period_s,
+                     "unreachable": plan.unreachable})
+    elif getattr(controller, "unreachable", None) is not None:
+        info["unreachable"] = list(controller.unreachable)
+    decisions = getattr(controller, "decisions", None)
+    if decisions is not None:
+        info["decisions"] = len(decisions)
+    return info
+
+
+# ================================================================================================
+# Tables
+# ================================================================================================
+def _cell(summary: dict[str, float], kind: str) -> str:
+    if summary["n"] == 0:
+        return "-"
+    if kind == "scenario":
+        return format_value(summary["median"])
+    text = f"{format_value(summary['median'])} [{format_value(summary['q1'])}, {format_value(summary['q3'])}]"
+    if summary["n"] < summary["runs"]:
+        text += f" ({summary['n']}/{summary['runs']})"
+    return text
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
+
+
+def paired_counts(cmp: Comparison, group: str, key: str = "J") -> dict[str, dict[str, int]]:
+    """Per controller, in how many runs of the group it is best / worst on `key` (lower is better;
+    runs where some controller has no value are skipped)."""
+    counts = {c: {"best": 0, "worst": 0, "paired": 0} for c in cmp.controllers}
+    if not cmp.controllers:
+        return counts
+    table = np.array([cmp.values(group, c, key) for c in cmp.controllers])  # (C, runs)
+    for col in table.T:
+        if np.isnan(col).any():
+            continue
+        for c in cmp.controllers:
+            counts[c]["paired"] += 1
+        for i in np.flatnonzero(col == col.min()):
+            counts[cmp.controllers[i]]["best"] += 1
+        for i in np.flatnonzero(col == col.max()):
+            counts[cmp.controllers[i]]["worst"] += 1
+    return counts
+
+
+def markdown(cmp: Comparison) -> str:
+    s = cmp.settings
+    ctrl = cmp.controllers
+    law = ", ".join(f"{k} = {json.dumps(v)}" for k, v in s["overrides"].items()) or "none (the law as printed)"
+    lines = ["# Controller comparison", "",
+             f"Made by `recon compare {' '.join(s['scenarios'])} --controllers {','.join(s['controllers_requested'])}"
+             + (f" --random-layouts {s['random_layouts']} --seed {s['seed']}" if s["random_layouts"] else "")
+             + f" --duration {s['duration_s']:g}`" + (f" --heat-law {s['heat_law']}" if s["heat_law"] != "calibrated" else "") + ".",
+             "",
+             f"- {s['duration_s']:g} s simulated per run, seed {s['seed']}; parameter overrides: {law}.",
+             f"- Visits: planar distance below {s['visit_radius_m']:g} m, re-armed beyond {s['rearm_m']:g} m.",
+             "- Random layouts: median [q1, q3] over the layouts; every controller flies the same layouts "
+             "(paired). A value marked (k/N) exists in k of the N runs only (e.g. J after full coverage).",
+             "- ↓: lower is better, ↑: higher is better. Definitions of every metric: sandbox/metrics.py "
+             "and docs/baselines.md."]
+    for name, reason in cmp.unavailable.items():
+        lines.append(f"- **{name}: not available yet**, its column is pending ({reason}).")
+    failed = [r for r in cmp.records if r.error]
+    for r in failed:
+        lines.append(f"- run failed: {r.controller} on {r.scenario}: {r.error}")
+    unreachable = {}
+    for r in cmp.records:
+        if r.layout is None and r.plan.get("unreachable"):
+            unreachable[r.scenario] = r.plan["unreachable"]
+    for sc, names in unreachable.items():
+        lines.append(f"- {sc}: POIs {', '.join(names)} cannot be reached from the start (no obstacle-free path).")
+    if not ctrl:
+        return "\n".join(lines) + "\n"
+    lines += ["", "## Time-averaged summed heat J (lower is better)", ""]
+    rows = [[g.name] + [_cell(cmp.summary(g.name, c, "J"), g.kind) for c in ctrl] for g in cmp.groups]
+    lines += _table(["scenario"] + ctrl, rows)
+    random_groups = [g for g in cmp.groups if g.kind == "random"]
+    if random_groups:
+        lines += ["", "## Paired counts on the random layouts (J)", "",
+                  "In how many layouts each controller has the lowest (best) and the highest (worst) J.", ""]
+        rows = []
+        for g in random_groups:
+            counts = paired_counts(cmp, g.name)
+            rows.append([g.name] + [f"best {counts[c]['best']}, worst {counts[c]['worst']} of {counts[c]['paired']}"
+                                    for c in ctrl])
+        lines += _table(["layouts"] + ctrl, rows)
+    for g in cmp.groups:
+        lines += ["", f"## {g.name}: every metric", ""]
+        rows = [[m.label + {"lower": " ↓", "higher": " ↑"}.get(m.better, "")]
+                + [_cell(cmp.summary(g.name, c, m.key), g.kind) for c in ctrl] for m in METRICS]
+        lines += _table(["metric"] + ctrl, rows)
+        if g.kind == "scenario":
+            for r in cmp.records:
+                if r.group == g.name and r.plan.get("tour"):
+                    lines += ["", f"tsp tour: {' -> '.join(r.plan['tour'])}, {r.plan['tour_length_m']:.2f} m, "
+                              f"modelled period {r.plan['period_model_s']:.1f} s."]
+    return "\n".join(lines) + "\n"
+
+
+def to_json(cmp: Comparison) -> dict[str, Any]:
+    return jsonable({
+        "settings": cmp.settings,
+        "controllers": cmp.controllers,
+        "unavailable": cmp.unavailable,
+        "groups": [{**dataclasses.asdict(g),
+                    "summary": {c: {m.key: cmp.summary(g.name, c, m.key) for m in METRICS} for c in cmp.controllers},
+                    "paired_counts_J": paired_counts(cmp, g.name) if g.kind == "random" else None}
+                   for g in cmp.groups],
+        "runs": [dataclasses.asdict(r) for r in cmp.records],
+    })
+
+
+def write_outputs(cmp: Comparison, out_dir: str | Path) -> list[Path]:
+    """compare.md, compare.json and the figure compare.png/svg in out_dir; returns the paths."""
+    from sandbox.plots import save_figure
+    from sandbox.plots.compare import compare_figure
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    md, js = out / "compare.md", out / "compare.json"
+    md.write_text(markdown(cmp))
+    js.write_text(json.dumps(to_json(cmp), indent=1, allow_nan=False))
+    paths = [md, js]
+    if cmp.controllers:
+        paths += save_figure(compare_figure(cmp), out / "compare")
+    return paths
+
+
+# ================================================================================================
+# Command line
+# ================================================================================================
+def cmd_compare(args) -> int:
+    from sandbox.cli import CLIError, parse_set
+    from sandbox.scenario import ScenarioError
+
+    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
+    if not names:
+        raise CLIError("--controllers needs at least one name, e.g. --controllers tsp,greedy,hover")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise CLIError(f"cannot write to the output folder '{out}' ({exc.strerror or exc}); choose another --out")
+    try:
+        usable, unavailable = check_controllers(names)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    for name, reason in unavailable.items():
+        print(f"recon compare: {reason}; its column is left out of the table", file=sys.stderr)
+    if not usable:
+        raise CLIError("none of the requested controllers is available")
+
+    def progress(i: int, n: int, rec: RunRecord) -> None:
+        where = rec.scenario if rec.layout is None else f"{rec.group.split(',')[0]} layout {rec.layout:02d}"
+        result = f"error: {rec.error}" if rec.error else f"J = {rec.metrics.get('J', float('nan')):.3f}"
+        print(f"[{i:>3}/{n}] {where:<24} {rec.controller:<15} {result}  ({rec.wall_s:.1f} s)", file=sys.stderr,
+              flush=True)
+
+    try:
+        cmp = compare(args.scenarios, usable, args.duration, args.random_layouts, args.seed, args.heat_law,
+                      parse_set(args.set), args.visit_radius, None if args.quiet else progress,
+                      out / "runs" if args.save_runs else None)
+    except (ScenarioError, KeyError, TypeError, ValueError) as exc:
+        raise CLIError(str(exc).strip("'\"")) from exc
+    cmp.unavailable.update(unavailable)
+    paths = write_outputs(cmp, out)
+    print("\n".join(str(p) for p in paths))
+    failed = [r for r in cmp.records if r.error]
+    if failed:
+        print(f"recon compare: {len(failed)} of {len(cmp.records)} runs failed (see {out / 'compare.md'})",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("compare", help="fly several controllers on scenarios and random layouts; "
+                                              "write a table (Markdown, JSON) and a figure")
+    p.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="names from `recon list` or paths to TOML files")
+    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
+                   help=f"comma-separated controller names (default {','.join(DEFAULT_CONTROLLERS)})")
+    p.add_argument("--random-layouts", type=int, default=0, metavar="N",
+                   help="also fly N seeded random POI layouts of each scenario (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the layouts and of every run (default 0)")
+    p.add_argument("--duration", type=float, help=f"simulated seconds per run (default {DEFAULT_DURATION_S:g})")
+    p.add_argument("--out", default="runs/compare", help="output folder (default runs/compare)")
+    p.add_argument("--heat-law", choices=tuple(HEAT_LAWS), default="calibrated",
+                   help="calibrated (default: the NMPC's, cooling well unnormalised) or paper (as printed)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter for every run, e.g. --set heat.rate_factor=0.1 (repeatable)")
+    p.add_argument("--visit-radius", type=float, default=1.0, help="visit radius in m (default 1)")
+    p.add_argument("--save-runs", action="store_true", help="also write every run's log under OUT/runs/")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=cmd_compare)
