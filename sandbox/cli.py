@@ -72,7 +72,7 @@ class Progress:
 
 
 def summary_text(run, visit_radius_m: float = 1.0) -> str:
-    from sandbox.metrics import constraint_table, mean_summed_heat, visit_times
+    from sandbox.metrics import constraint_table, mean_summed_heat, patrol_metrics, summary_lines, visit_times
 
     st = run.solve_time_s[:-1] * 1e3
     lines = [f"scenario {run.meta['scenario']['name']}, controller {run.meta['controller']}, "
@@ -85,6 +85,8 @@ def summary_text(run, visit_radius_m: float = 1.0) -> str:
     for name, times in zip(run.poi_names, visit_times(run, visit_radius_m)):
         first = f"first at {times[0]:.1f} s" if times else "never"
         lines.append(f"  {name}: {len(times)} visit(s), {first}")
+    lines.append("patrol metrics (definitions: sandbox/metrics.py, docs/baselines.md):")
+    lines += summary_lines(patrol_metrics(run, visit_radius_m, max(1.5, visit_radius_m)))
     lines.append("constraints on the plant trajectory (tolerance 1% of the bound's range):")
     lines.append(f"  {'bound':<18}{'lower':>9}{'upper':>9}{'min seen':>11}{'max seen':>11}  holds")
     for row in constraint_table(run):

@@ -392,4 +392,4 @@ def format_value(value: Any, digits: int = 3) -> str:
 
 def summary_lines(metrics: dict[str, Any]) -> list[str]:
     """The scalar metrics, one per line (for the run summary)."""
-    return [f"  {m.label:<34}{format_value(metrics.get(m.key))}" for m in METRICS]
+    return [f"  {m.label:<40}{format_value(metrics.get(m.key))}" for m in METRICS]
