@@ -143,7 +143,7 @@ def test_greedy_targets_only_the_hottest_at_its_decision_times():
         assert data.t_s[k] == pytest.approx(d.t_s)
         logged = data.heat[k]  # the heat the loop logged at that step: what the controller saw
         assert np.allclose(logged, d.heat)
-        assert d.target == int(np.argmax(logged)), (d, logged)
+        assert logged[d.target] >= logged.max() - 1e-9, (d, logged)  # the hottest (ties: any of them)
     assert broken_bounds(data) == [] and not data.contact.any()
     # it patrols: every POI visited
     assert min(len(v) for v in visit_times(data)) >= 1
@@ -157,7 +157,7 @@ def test_greedy_on_the_wall_targets_the_hottest_reachable_poi():
     dt = scenario.params.sim.control_period_s
     for d in controller.decisions:
         reachable_heat = data.heat[int(round(d.t_s / dt))][:3]
-        assert d.target == int(np.argmax(reachable_heat))
+        assert d.target < 3 and reachable_heat[d.target] >= reachable_heat.max() - 1e-9
 
 
 def free_scenario(pois, start=(5.0, 5.0, 1.8)) -> Scenario:
@@ -210,6 +210,14 @@ def test_greedy_arrival_scores_the_heat_gained_on_the_way_minus_the_flight_time(
     assert tau[1] == pytest.approx(segment_time_s(1.0, controller.speed_m_s, controller.accel_m_s2))
     fly_kinematic(controller, (0.5, 0.5, 0.5), 0.1)
     assert controller.decisions[0].target == int(np.argmax(scores))
+
+
+def test_greedy_breaks_ties_between_saturated_pois_by_flight_time():
+    scenario = free_scenario([(9.0, 9.0), (6.0, 5.0), (1.0, 1.0)], start=(5.0, 5.0, 1.8))
+    controller = Greedy()
+    controller.reset(scenario)
+    fly_kinematic(controller, (1.0, 1.0, 1.0), 0.1)
+    assert controller.decisions[0].target == 1  # all at xi_max: the nearest
 
 
 # --- the registry ----------------------------------------------------------------------------

@@ -37,7 +37,8 @@ it is on; and, while it dwells on a POI, every `check_period_s`, when another PO
 exceeds the current one's by more than `hysteresis` (heat units), the switch goes to the hottest.
 In flight the target never changes (no chattering there); the hysteresis stops it from
 alternating between dwelling and leaving. At every decision time the target is the argmax of
-the score over the reachable POIs (for `greedy`, the observed heat). The decisions are kept in
+the score over the reachable POIs (for `greedy`, the observed heat; among equal scores, as when
+several heats sit at xi_max, the one with the shortest flight). The decisions are kept in
 `controller.decisions` and flagged in info.extra ("decision", "target_poi").
 
 `greedy-arrival` (`GreedyArrival`): the same, with the score
@@ -553,7 +554,8 @@ class Greedy(WaypointTracker):
     # -- the decision logic ---------------------------------------------------------------------
     def _decide(self, obs: Observation, kind: str, scores: np.ndarray | None = None) -> None:
         scores = self.scores(obs) if scores is None else scores
-        target = int(np.argmax(scores))
+        best = np.flatnonzero(scores >= scores.max() - 1e-9)  # ties (saturated heats): the nearest
+        target = int(min(best, key=lambda j: (self.roadmap.time[self.at, j] if j != self.at else 0.0, j)))
         self.decisions.append(Decision(float(obs.t_s), kind, target, np.array(obs.heat, dtype=float), scores.copy()))
         self.info.extra["decision"] = True
         self.info.extra["target_poi"] = target
