@@ -72,6 +72,7 @@ CONTROLLERS: dict[str, tuple[Callable[[dict[str, Any]], Any], str]] = {
     "greedy": (_greedy, "fly to the hottest POI, re-target on arrival, dwell with hysteresis"),
     "greedy-arrival": (_greedy_arrival, "greedy on the heat expected on arrival minus the flight time"),
     "nmpc": (_optional("nmpc", "sandbox.control.nmpc", "NMPC"), "the paper's NMPC (CasADi/IPOPT)"),
+    "scp_mpc": (_optional("scp_mpc", "sandbox.control.scp_mpc", "SCPHeatMPC"), "heat MPC by sequential convex programming (CVXPY QP per step, linearised heat, trust region)"),
 }
 
 
