@@ -28,7 +28,7 @@ class CLIError(Exception):
 
 #: Modules that add sub-commands: each has `register(subparsers)` adding its parsers, with
 #: `set_defaults(func=...)`; a func raises CLIError (or ValueError) for user errors.
-COMMAND_MODULES: tuple[str, ...] = ("sandbox.reproduce", "sandbox.compare")
+COMMAND_MODULES: tuple[str, ...] = ("sandbox.reproduce", "sandbox.compare", "sandbox.grading.commands")
 
 
 # -- helpers -------------------------------------------------------------------------------------

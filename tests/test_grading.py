@@ -1,0 +1,258 @@
+"""Export and grading: regions, the student version, the loader, and every grader.
+
+Each grader must pass on the lesson's solution, fail on the exported stub, and fail on plausible
+wrong answers. The wrong answers are generated here: a small edit (a sign, a transposition, a
+missing term) applied to the solution's text inside its region, written to a copy of the lesson
+in tmp_path.
+"""
+
+import ast
+import json
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from sandbox.cli import main
+from sandbox.grading.export import LESSONS_DIR, ExportError, export_lessons, lesson_files
+from sandbox.grading.grader import GRADER_MODULES, Exercise, exercises_for, grade_exercise, grade_file
+from sandbox.grading.loader import LessonLoadError, load_lesson
+from sandbox.grading.probes import Probe, close
+from sandbox.grading.regions import RegionError, find_regions, student_version
+
+LESSONS = {p.stem: p for p in lesson_files()}
+
+
+def mutate(lesson: str, exercise: str, edits: list[tuple[str, str]], tmp_path: Path) -> Path:
+    """A copy of the lesson whose `exercise` region has each (old, new) edit applied once."""
+    text = LESSONS[lesson].read_text()
+    region = next(r for r in find_regions(text) if r.name == exercise)
+    lines = text.splitlines()
+    body = "\n".join(region.body(lines))
+    for old, new in edits:
+        assert old in body, f"mutation {old!r} not found in {lesson}:{exercise}; update the test"
+        body = body.replace(old, new, 1)
+    out = lines[:region.begin + 1] + body.splitlines() + lines[region.end:]
+    path = tmp_path / LESSONS[lesson].name
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+def replace_body(lesson: str, exercise: str, code: str, tmp_path: Path) -> Path:
+    text = LESSONS[lesson].read_text()
+    region = next(r for r in find_regions(text) if r.name == exercise)
+    lines = text.splitlines()
+    new = [region.indent + line if line else line for line in textwrap.dedent(code).strip("\n").splitlines()]
+    path = tmp_path / LESSONS[lesson].name
+    path.write_text("\n".join(lines[:region.begin + 1] + new + lines[region.end:]) + "\n")
+    return path
+
+
+def result_of(path: Path, exercise: str):
+    report = grade_file(path, only=[exercise])
+    (result,) = report.results
+    return result
+
+
+# -- regions and the student version ---------------------------------------------------------
+def test_every_lesson_has_regions_and_a_grader_for_each():
+    assert sorted(LESSONS) == sorted(GRADER_MODULES)
+    for stem, path in LESSONS.items():
+        regions = {r.name for r in find_regions(path.read_text())}
+        graded = {e.name for e in exercises_for(stem)}
+        assert regions and regions == graded, (stem, regions, graded)
+
+
+def test_student_version_stubs_each_region_and_keeps_the_instructions():
+    for path in LESSONS.values():
+        text = path.read_text()
+        student = student_version(text)
+        ast.parse(student)  # still valid Python
+        assert student_version(student) == student  # idempotent: re-exporting changes nothing
+        for region in find_regions(text):
+            assert f"NotImplementedError(\"exercise '{region.name}'" in student
+        # the solutions are gone: each region holds the one stub line, markers kept
+        student_lines = student.splitlines()
+        for region in find_regions(student):
+            (line,) = region.body(student_lines)
+            assert line.strip().startswith("raise NotImplementedError")
+        # the instructions (docstrings, markdown) survive; outside the regions nothing changed
+        for node in ast.parse(text).body:
+            if isinstance(node, ast.FunctionDef) and ast.get_docstring(node):
+                assert ast.get_docstring(node) in [ast.get_docstring(n) for n in ast.parse(student).body
+                                                   if isinstance(n, ast.FunctionDef)]
+        assert text.count("# %% [markdown]") == student.count("# %% [markdown]")
+        n_removed = sum(r.end - r.begin - 1 for r in find_regions(text))
+        assert len(text.splitlines()) - len(student_lines) == n_removed - len(find_regions(text))
+
+
+@pytest.mark.parametrize("text, match", [
+    ("# BEGIN EXERCISE a\nx = 1\n", "never closed"),
+    ("# END EXERCISE\n", "without a matching"),
+    ("# BEGIN EXERCISE a\n# BEGIN EXERCISE b\n# END EXERCISE\n", "inside exercise 'a'"),
+    ("# BEGIN EXERCISE a\n# END EXERCISE\n# BEGIN EXERCISE a\n# END EXERCISE\n", "used twice"),
+    ("#BEGIN EXERCISE a\n", "malformed exercise marker"),
+])
+def test_malformed_regions_are_reported_with_their_line(text, match):
+    with pytest.raises(RegionError, match=match):
+        find_regions(text, "lesson.py")
+
+
+def test_export_writes_student_versions_and_protects_work(tmp_path):
+    written = export_lessons(tmp_path / "student")
+    names = sorted(p.path.name for p in written)
+    assert names == sorted([*(p.name for p in LESSONS.values()), "README.md"])
+    target = tmp_path / "student" / "01_plant.py"
+    assert "raise NotImplementedError" in target.read_text()
+    target.write_text(target.read_text() + "\n# my work\n")
+    with pytest.raises(ExportError, match="--force"):
+        export_lessons(tmp_path / "student")
+    export_lessons(tmp_path / "student", force=True)
+    assert "# my work" not in target.read_text()
+    with pytest.raises(ExportError, match="lessons folder itself"):
+        export_lessons(LESSONS_DIR)
+
+
+# -- the loader ------------------------------------------------------------------------------
+def test_loader_defines_functions_without_running_the_lesson(tmp_path):
+    path = tmp_path / "01_plant.py"
+    path.write_text("import numpy as np\nLESSON_ID = '01_plant'\nraise SystemExit('the lesson ran')\n"
+                    "X = np.zeros(3)\nX[0] = 1.0\n\ndef f():\n    return np.ones(2)\n")
+    lesson = load_lesson(path)
+    assert lesson.lesson_id == "01_plant" and lesson.function("f")().sum() == 2.0
+    assert "X" not in lesson.namespace
+
+
+def test_loader_reports_syntax_errors_with_the_line(tmp_path):
+    path = tmp_path / "02_model.py"
+    path.write_text("def f(:\n    pass\n")
+    with pytest.raises(LessonLoadError, match=r"02_model.py:1: syntax error"):
+        load_lesson(path)
+
+
+def test_student_exceptions_and_endless_loops_fail_only_their_exercise(tmp_path):
+    path = tmp_path / "lesson.py"
+    path.write_text("def slow():\n    while True:\n        pass\n\ndef broken():\n    return 1 / 0\n")
+    lesson = load_lesson(path)
+    r = grade_exercise(Exercise("slow", lambda fn: [Probe("runs", fn() is None)], time_limit_s=0.5), lesson)
+    assert not r.passed and "timed out" in r.error
+    r = grade_exercise(Exercise("broken", lambda fn: [Probe("runs", fn() == 1)]), lesson)
+    assert not r.passed and "ZeroDivisionError" in r.error and "line 6" in r.error
+    r = grade_exercise(Exercise("missing", lambda fn: []), lesson)
+    assert "not found" in r.error
+
+
+def test_close_probe_explains_the_worst_entry():
+    p = close("probe", [[1.0, 2.0], [3.0, 4.5]], [[1.0, 2.0], [3.0, 4.0]], atol=1e-6)
+    assert not p.passed and "index (1, 1)" in p.detail and "off by 0.5" in p.detail
+    assert "transposed" in close("t", [[1.0, 2.0]], [[1.0], [2.0]]).detail
+
+
+# -- every grader: solution passes, stub fails, wrong answers fail ------------------------------
+FAST = ["01_plant", "02_model", "03_linear_mpc"]
+
+
+@pytest.mark.parametrize("lesson", FAST)
+def test_grader_passes_the_solution_and_fails_the_stub(lesson, tmp_path):
+    report = grade_file(LESSONS[lesson])
+    assert report.score == report.max_score, report.text()
+    stub = tmp_path / LESSONS[lesson].name
+    stub.write_text(student_version(LESSONS[lesson].read_text()))
+    report = grade_file(stub)
+    assert report.score == 0 and all("NotImplementedError" in r.error for r in report.results), report.text()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lesson", ["04_obstacles", "05_heat_scp"])
+def test_slow_graders_pass_the_solution_and_fail_the_stub(lesson, tmp_path):
+    test_grader_passes_the_solution_and_fails_the_stub(lesson, tmp_path)
+
+
+WRONG = [
+    # lesson 1
+    ("01_plant", "allocation_matrix", "transposed matrix",
+     [("return np.vstack([np.ones(4), y, -x, yaw_moment_per_thrust_m * spin])",
+       "return np.vstack([np.ones(4), y, -x, yaw_moment_per_thrust_m * spin]).T")]),
+    ("01_plant", "allocation_matrix", "sign error in the pitch row", [("y, -x,", "y, x,")]),
+    ("01_plant", "allocation_matrix", "spins swapped",
+     [("spin = np.array([-1.0, 1.0, -1.0, 1.0])", "spin = np.array([1.0, -1.0, 1.0, -1.0])")]),
+    ("01_plant", "ray_hit_distance", "yaw ignored", [("np.cos(alpha_rad + psi_rad)", "np.cos(alpha_rad)")]),
+    ("01_plant", "ray_hit_distance", "negative distances for rays pointing away",
+     [("if abs(c) < 1e-12 or gap / c <= 0.0:", "if abs(c) < 1e-12:")]),
+    ("01_plant", "ray_hit_distance", "sine instead of cosine", [("np.cos(alpha_rad + psi_rad)", "np.sin(alpha_rad + psi_rad)")]),
+    # lesson 2
+    ("02_model", "discretize_zoh", "missing Ts", [("scipy.linalg.expm(block * dt_s)", "scipy.linalg.expm(block)")]),
+    ("02_model", "discretize_zoh", "transposed Ad", [("return E[:n, :n], E[:n, n:]", "return E[:n, :n].T, E[:n, n:]")]),
+    ("02_model", "discretize_zoh", "forward Euler instead of ZOH",
+     [("E = scipy.linalg.expm(block * dt_s)", "E = np.eye(n + m) + block * dt_s")]),
+    ("02_model", "controllability_matrix", "transposed A", [("Ad @ blocks[-1]", "Ad.T @ blocks[-1]")]),
+    ("02_model", "controllability_matrix", "one block short", [("range(n - 1)", "range(n - 2)")]),
+    ("02_model", "controllability_matrix", "blocks reversed", [("np.hstack(blocks)", "np.hstack(blocks[::-1])")]),
+    # lesson 3
+    ("03_linear_mpc", "dynamics_constraints", "transposed Ad", [("Ad @ X[:, :N]", "Ad.T @ X[:, :N]")]),
+    ("03_linear_mpc", "dynamics_constraints", "gravity term c missing", [(" + np.outer(c, np.ones(N))", "")]),
+    ("03_linear_mpc", "dynamics_constraints", "sign error on Bd", [("+ Bd @ U", "- Bd @ U")]),
+    ("03_linear_mpc", "dynamics_constraints", "no initial condition", [("[X[:, 0] == x0,\n", "[\n")]),
+    ("03_linear_mpc", "tracking_cost", "quad_form: not DPP, recompiled every solve",
+     [("cp.sum_squares(L.T @ err[:, N])", "cp.quad_form(err[:, N], P)")]),
+    ("03_linear_mpc", "tracking_cost", "transposed Cholesky factor", [("L.T @ err[:, N]", "L @ err[:, N]")]),
+    ("03_linear_mpc", "tracking_cost", "terminal cost missing",
+     [("\n            + cp.sum_squares(L.T @ err[:, N]))", ")")]),
+    ("03_linear_mpc", "tracking_cost", "input not measured from u_ref",
+     [("(U - np.outer(u_ref, np.ones(N)))", "U")]),
+]
+
+SLOW_WRONG = [
+    ("04_obstacles", "augment_with_distances", "sign error",
+     [("= -np.cos(heading)", "= np.cos(heading)"), ("= -np.sin(heading)", "= np.sin(heading)")]),
+    ("04_obstacles", "augment_with_distances", "yaw ignored", [("+ psi_rad", "")]),
+    ("04_obstacles", "augment_with_distances", "v_x and v_y columns swapped",
+     [("Az[n:, S.VX] = -np.cos(heading)", "Az[n:, S.VY] = -np.cos(heading)"),
+      ("Az[n:, S.VY] = -np.sin(heading)", "Az[n:, S.VX] = -np.sin(heading)")]),
+    ("05_heat_scp", "heat_jacobians", "sigma's dependence on xi forgotten",
+     [("J_xi = -G - (pois.k_dec + xi) * dG_dsig * dsig_dxi", "J_xi = -G")]),
+    ("05_heat_scp", "heat_jacobians", "sign error in e = p - p_i",
+     [("e = np.asarray(pos_xy_m, dtype=float)[None, :2] - pois.xy_m",
+       "e = pois.xy_m - np.asarray(pos_xy_m, dtype=float)[None, :2]")]),
+    ("05_heat_scp", "heat_jacobians", "rate factor missing", [("c = heat.rate_factor", "c = 1.0")]),
+]
+
+
+@pytest.mark.parametrize("lesson, exercise, why, edits", WRONG, ids=[f"{w[1]}: {w[2]}" for w in WRONG])
+def test_grader_fails_a_wrong_answer(lesson, exercise, why, edits, tmp_path):
+    result = result_of(mutate(lesson, exercise, edits, tmp_path), exercise)
+    assert not result.passed, f"{exercise} with '{why}' passed"
+    assert result.error or any(not p.passed and p.detail for p in result.probes)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lesson, exercise, why, edits", SLOW_WRONG, ids=[f"{w[1]}: {w[2]}" for w in SLOW_WRONG])
+def test_slow_grader_fails_a_wrong_answer(lesson, exercise, why, edits, tmp_path):
+    test_grader_fails_a_wrong_answer(lesson, exercise, why, edits, tmp_path)
+
+
+def test_a_different_correct_answer_passes(tmp_path):
+    """Behaviour, not text: a loop over k instead of the vectorised line passes too."""
+    path = replace_body("03_linear_mpc", "dynamics_constraints", """
+        cons = [X[:, 0] == x0]
+        for k in range(U.shape[1]):
+            cons.append(X[:, k + 1] == Ad @ X[:, k] + Bd @ U[:, k] + c)
+        return cons
+    """, tmp_path)
+    assert result_of(path, "dynamics_constraints").passed
+
+
+# -- the command line ------------------------------------------------------------------------
+def test_cli_export_and_grade(tmp_path, capsys):
+    assert main(["lessons", "export", str(tmp_path / "s")]) == 0
+    assert main(["grade", str(tmp_path / "s" / "02_model.py")]) == 1
+    out = capsys.readouterr().out
+    assert "[FAIL] discretize_zoh" in out and "score: 0/2 (0%)" in out
+    assert main(["grade", str(LESSONS["02_model"]), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["score"] == report["max_score"] == 2
+    assert main(["grade", str(tmp_path / "nope.py")]) == 2
+    renamed = tmp_path / "submission.py"
+    renamed.write_text(LESSONS["02_model"].read_text())  # LESSON_ID inside the file tells the lesson
+    assert main(["grade", str(renamed), "--exercise", "discretize_zoh"]) == 0
+    assert main(["grade", str(renamed), "--exercise", "no_such"]) == 2
