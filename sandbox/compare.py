@@ -322,7 +322,7 @@ def markdown(cmp: Comparison) -> str:
              "- ↓: lower is better, ↑: higher is better. Definitions of every metric: sandbox/metrics.py "
              "and docs/baselines.md."]
     for name, reason in cmp.unavailable.items():
-        lines.append(f"- **{name}: not available yet**, its column is pending ({reason}).")
+        lines.append(f"- **{name}: column pending.** {reason[0].upper() + reason[1:]}.")
     failed = [r for r in cmp.records if r.error]
     for r in failed:
         lines.append(f"- run failed: {r.controller} on {r.scenario}: {r.error}")
@@ -429,6 +429,7 @@ def cmd_compare(args) -> int:
     except (ScenarioError, KeyError, TypeError, ValueError) as exc:
         raise CLIError(str(exc).strip("'\"")) from exc
     cmp.unavailable.update(unavailable)
+    cmp.settings["controllers_requested"] = names
     paths = write_outputs(cmp, out)
     print("\n".join(str(p) for p in paths))
     failed = [r for r in cmp.records if r.error]

@@ -83,7 +83,8 @@ def test_unavailable_controller_is_noted_not_fatal(tmp_path, capsys, monkeypatch
     err = capsys.readouterr().err
     assert "controller 'nmpc' is not available yet" in err
     md = (out / "compare.md").read_text()
-    assert "nmpc: not available yet" in md and "| arena |" in md
+    assert "nmpc: column pending" in md and "not available yet" in md and "| arena |" in md
+    assert "--controllers nmpc,hover" in md
 
 
 @pytest.mark.parametrize("argv, message", [
