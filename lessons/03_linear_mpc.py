@@ -40,8 +40,8 @@
 # %%
 LESSON_ID = "03_linear_mpc"
 
-import matplotlib.pyplot as plt
 import cvxpy as cp
+import matplotlib.pyplot as plt
 import numpy as np
 
 from sandbox.control.linear_mpc import (LinearMPC, LinearMPCProblem, LinearMPCSettings, LinearModel,
@@ -49,7 +49,7 @@ from sandbox.control.linear_mpc import (LinearMPC, LinearMPCProblem, LinearMPCSe
 from sandbox.grading import runtime
 from sandbox.loop import run
 from sandbox.metrics import constraint_table
-from sandbox.model.layout import N_STATE, POS, S, make_state
+from sandbox.model.layout import POS, S, make_state
 from sandbox.scenario import load_scenario
 
 TEST_MODE = runtime.test_mode()

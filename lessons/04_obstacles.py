@@ -39,7 +39,7 @@ LESSON_ID = "04_obstacles"
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sandbox.control.linear_mpc import LinearMPC, augment_with_distances as reference_augment
+from sandbox.control.linear_mpc import LinearMPC
 from sandbox.grading import runtime
 from sandbox.loop import run
 from sandbox.model.layout import N_STATE, POS, S, make_state

@@ -33,9 +33,6 @@
 # %%
 LESSON_ID = "05_heat_scp"
 
-import dataclasses
-
-import matplotlib.pyplot as plt
 import numpy as np
 
 from sandbox.control.lqr import HoldPosition

@@ -51,9 +51,8 @@ import numpy as np
 
 from sandbox.control.base import ControllerInfo, Observation
 from sandbox.control.linear_mpc import USABLE_STATUSES, LinearModel, is_dpp
-from sandbox.model import heat as heat_law
 from sandbox.model.heat import POIGains
-from sandbox.model.layout import N_INPUT, N_STATE, POS, S, make_state
+from sandbox.model.layout import N_INPUT, N_STATE, S, make_state
 from sandbox.params import HeatParams, Params
 from sandbox.scenario import Scenario
 

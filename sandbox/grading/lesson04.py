@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from sandbox.grading.grader import Exercise
-from sandbox.grading.probes import Probe, check, close
+from sandbox.grading.probes import check, close
 from sandbox.model.layout import N_STATE, S, make_state
 from sandbox.params import paper
 
