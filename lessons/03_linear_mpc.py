@@ -121,7 +121,7 @@ problem = LinearMPCProblem(model, params, LinearMPCSettings(steps=20), dynamics_
 first = problem.solve(x_start, make_state(goal))
 print(f"status {first.status}, DPP: {problem.problem.is_dpp()}, "
       f"{problem.problem.size_metrics.num_scalar_variables} variables, "
-      f"first solve {1e3 * first.wall_time_s:.0f} ms (compiles), solver {1e3 * first.solve_time_s:.1f} ms")
+      f"first solve {1e3 * first.wall_time_s:.0f} ms (it compiles)")
 again = problem.solve(x_start + 0.01, make_state(goal))
 print(f"second solve {1e3 * again.wall_time_s:.1f} ms wall: the parametric program is reused "
       f"(compilations: {problem.compilations}, builds: {problem.builds})")
@@ -140,11 +140,12 @@ controller = LinearMPC(waypoints_m=[goal], loop=False, steps=20, record=True,
 data = run(scenario, controller, duration_s, gui=runtime.gui())
 mpc = controller.mpc
 final_error_m = float(np.linalg.norm(data.state[-1, POS] - goal))
-solve_ms = 1e3 * np.array([s.solve_time_s for s in controller.history])
-wall_ms = 1e3 * np.array([s.wall_time_s for s in controller.history])
+solve_ms = 1e3 * np.array([s.wall_time_s for s in controller.history])  # wall clock of each re-solve
+reported_ms = 1e3 * np.array([s.solve_time_s for s in controller.history])  # Clarabel's own report
 print(f"final distance to the waypoint: {100 * final_error_m:.2f} cm after {duration_s:g} s")
-print(f"Clarabel solve time: median {np.median(solve_ms):.2f} ms (p95 {np.percentile(solve_ms, 95):.2f} ms); "
-      f"whole solve() call with CVXPY: median {np.median(wall_ms):.2f} ms")
+print(f"solve time (wall clock of Problem.solve: parameters -> Clarabel -> solution): median "
+      f"{np.median(solve_ms):.2f} ms, p95 {np.percentile(solve_ms, 95):.2f} ms "
+      f"(Clarabel's own report: median {np.median(reported_ms):.2f} ms)")
 
 # %% [markdown]
 # ## Does every bound hold?
@@ -191,11 +192,11 @@ visited = data.state[:-1:4]
 rows = []
 for x in visited:
     a, b = clarabel.solve(x, make_state(goal)), osqp.solve(x, make_state(goal))
-    rows.append((a.solve_time_s, b.solve_time_s, np.abs(a.u0 - b.u0).max(),
+    rows.append((a.wall_time_s, b.wall_time_s, np.abs(a.u0 - b.u0).max(),
                  bound_violation(clarabel, a)["state"], bound_violation(osqp, b)["state"], b.status))
 rows = np.array(rows, dtype=object)
 osqp_gap_n = float(np.max(rows[:, 2]))
-print(f"{len(visited)} states: median solve Clarabel {1e3 * np.median(rows[:, 0].astype(float)):.2f} ms, "
+print(f"{len(visited)} states: median solve time (wall clock) Clarabel {1e3 * np.median(rows[:, 0].astype(float)):.2f} ms, "
       f"OSQP {1e3 * np.median(rows[:, 1].astype(float)):.2f} ms")
 print(f"largest |u0 (Clarabel) - u0 (OSQP)| = {osqp_gap_n:.2e}; largest state-bound violation: "
       f"Clarabel {np.max(rows[:, 3].astype(float)):.1e}, OSQP {np.max(rows[:, 4].astype(float)):.1e}; "

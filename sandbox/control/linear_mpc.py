@@ -186,8 +186,8 @@ class MPCSolution:
     U: np.ndarray  # (4, N) predicted inputs
     slack: np.ndarray  # (n_d, N) d slack (empty without distances)
     status: str
-    solve_time_s: float  # the solver's own time
-    wall_time_s: float  # the whole `Problem.solve` call, CVXPY included
+    solve_time_s: float  # as the solver reports it (Clarabel's own clock; not always below wall_time_s)
+    wall_time_s: float  # wall clock of the whole `Problem.solve` call: what the controller waits for
     cost: float
 
 
@@ -434,9 +434,9 @@ class LinearMPC:
             k = self._since_last
             u = self._last.U[:, k] if (self._last is not None and k < self.mpc.steps) else self.mpc.model.u_hover
         u = np.clip(u, self.mpc.u_lo, self.mpc.u_hi)
-        self.info = ControllerInfo(solve_time_s=sol.solve_time_s, status=sol.status, fallback=not ok,
+        self.info = ControllerInfo(solve_time_s=sol.wall_time_s, status=sol.status, fallback=not ok,
                                    extra={"target": self.target, "cost": sol.cost, "solution": sol,
-                                          "wall_time_s": sol.wall_time_s,
+                                          "solver_reported_time_s": sol.solve_time_s,
                                           "max_slack_m": float(sol.slack.max()) if sol.slack.size else 0.0})
         return u
 
