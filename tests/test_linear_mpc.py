@@ -169,3 +169,14 @@ def test_tighter_velocity_bound_is_respected():
     sol = mpc.solve(make_state((2.0, 2.0, 2.0)), make_state((8.0, 8.0, 2.0)))
     assert np.abs(sol.X[S.VX]).max() <= 0.6 + 1e-6
     assert np.abs(sol.X[S.VX]).max() > 0.55  # it rides the bound
+
+
+def test_distance_states_default_on_only_where_there_are_obstacles():
+    c = LinearMPC()
+    c.reset(load_scenario("wall"))
+    assert c.mpc.model.n_d == 4
+    c.reset(load_scenario("distributed"))
+    assert c.mpc.model.n_d == 0
+    c = LinearMPC(with_distances=False)
+    c.reset(load_scenario("wall"))
+    assert c.mpc.model.n_d == 0

@@ -81,7 +81,7 @@ class LinearMPCSettings:
     q_iota: tuple[float, ...] | None = None  # diag(Q); None: the paper's Q
     r_u: tuple[float, ...] | None = None  # diag(R); None: the paper's R
     terminal: str = "dare"  # "dare": P from the discrete Riccati equation; "q": P = Q
-    with_distances: bool = False  # add the distance states (4) and d >= d_min
+    with_distances: bool | None = None  # distance states (4) and d >= d_min; None: if the world has obstacles
     slack_weight: float = 1e4  # rho, per metre of d below d_min (exact penalty)
     slack_weight_quad: float = 1e2  # a small quadratic slack term keeps the QP strictly convex
     bound_margin: float = 0.0  # shrink every state bound by this fraction of its half-width
@@ -392,7 +392,10 @@ class LinearMPC:
 
     def reset(self, scenario: Scenario) -> None:
         params = scenario.params
-        angles = params.sensors.angles_rad if self.settings.with_distances else ()
+        use_d = self.settings.with_distances
+        if use_d is None:
+            use_d = bool(scenario.obstacles)
+        angles = params.sensors.angles_rad if use_d else ()
         model = LinearModel.hover(params, angles_rad=angles, psi_rad=scenario.start_yaw_rad, augment=self._augment)
         self.mpc = LinearMPCProblem(model, params, self.settings, self._dynamics, self._cost)
         z = scenario.start_xyz_m[2]
