@@ -1,0 +1,190 @@
+"""The NMPC of sandbox/control/nmpc.py: built once, plans that obey the model and the bounds,
+a fallback that never raises, and (slow) a closed loop on the model itself."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from sandbox.control.base import Observation
+from sandbox.control.nmpc import NMPC, NMPCSettings, PRESETS, preset_params
+from sandbox.model import heat as heat_law
+from sandbox.model.layout import N_STATE, S
+from sandbox.model.quadrotor import QuadrotorModel, rk4
+from sandbox.params import override, paper
+from sandbox.scenario import POI, Scenario
+
+SPREAD = [(2.0, 2.0), (8.0, 2.0), (5.0, 5.0), (2.0, 8.0), (8.0, 8.0)]
+
+
+def make_scenario(pois=SPREAD, start=(5.0, 1.0), xi0=None, params_over=None):
+    # a short horizon (10 steps of 50 ms, one control period each) keeps the unit tests fast
+    over = {"heat.gaussian_normalised": False, "heat.rate_factor": 0.05, "mpc.steps": 10,
+            "mpc.horizon_s": 0.5}
+    over.update(params_over or {})
+    params = override(paper(), over)
+    xi0 = xi0 if xi0 is not None else [0.2] * len(pois)
+    P = tuple(POI(name=f"P{i + 1}", xy_m=xy, xi0=x0) for i, (xy, x0) in enumerate(zip(pois, xi0)))
+    return Scenario(name="test", description="unit test", source=Path("tests"), map_size_m=(10.0, 10.0),
+                    pois=P, start_xyz_m=(start[0], start[1], 1.5), start_yaw_rad=0.0, floor_urdf=None,
+                    obstacles=(), params=params, duration_s=30.0)
+
+
+def observation(sc, t=0.0, state=None, heat=None):
+    if state is None:
+        state = np.zeros(N_STATE)
+        state[[S.X, S.Y, S.Z]] = sc.start_xyz_m
+    d = np.full(len(sc.params.sensors.angles_rad), sc.params.sensors.max_range_m)
+    return Observation(t_s=t, state=np.asarray(state, float), distances_m=d,
+                       heat=sc.xi0() if heat is None else np.asarray(heat, float))
+
+
+@pytest.fixture(scope="module")
+def solved():
+    sc = make_scenario()
+    ctrl = NMPC()
+    ctrl.reset(sc)
+    u = ctrl.act(observation(sc))
+    return sc, ctrl, u
+
+
+def test_built_once_and_reused(solved):
+    sc, ctrl, _ = solved
+    solver = ctrl.solver
+    ctrl.act(observation(sc, t=0.05))
+    ctrl.reset(sc)  # same problem shape: no rebuild either
+    ctrl.act(observation(sc))
+    assert ctrl.n_builds == 1 and ctrl.solver is solver
+
+
+def test_plan_obeys_dynamics_and_bounds(solved):
+    sc, ctrl, u = solved
+    assert ctrl.info.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and not ctrl.info.fallback
+    ex = ctrl.info.extra
+    Z, Up = ex["plan_zeta"], ex["plan_u"]
+    defects = [np.abs(np.asarray(ctrl.F(Z[k], Up[k], ctrl._p_poi)).ravel() - Z[k + 1]).max() for k in range(len(Up))]
+    assert max(defects) < 1e-6
+    lo, hi = sc.params.u_lower(), sc.params.u_upper()
+    assert np.all(Up >= lo - 1e-9) and np.all(Up <= hi + 1e-9)  # hard input bounds, exactly
+    assert np.allclose(u, Up[0])
+    b = sc.params.bounds
+    iota = Z[1:, :N_STATE]
+    tol = 1e-3  # state bounds are soft (exact penalty): satisfied up to the solver tolerance
+    assert np.all(iota >= b.state_lower() - tol) and np.all(iota <= b.state_upper() + tol)
+    xi = Z[1:, ctrl.layout.xi]
+    assert xi.min() > -0.05 and xi.max() < b.xi[1] + 1e-3
+
+
+def test_predictor_uses_the_shared_heat_law(solved):
+    sc, ctrl, _ = solved
+    # one RK4 step of the shared heat law from zeta_0 must match the predictor's xi at node 1
+    Z, Up = ctrl.info.extra["plan_zeta"], ctrl.info.extra["plan_u"]
+    model = QuadrotorModel(sc.params.drone)
+    g = sc.poi_gains()
+
+    def f(z, u):
+        xi_dot = heat_law.heat_rates(z[:2], z[N_STATE:], g, sc.params.heat)
+        return np.concatenate([model.f(z[:N_STATE], u), xi_dot])
+
+    z0 = np.concatenate([Z[0, :N_STATE], Z[0, ctrl.layout.xi]])
+    z1 = rk4(f, z0, Up[0], ctrl.dt)
+    assert np.allclose(z1[N_STATE:], Z[1, ctrl.layout.xi], atol=1e-9)
+
+
+def test_info_reports_cost(solved):
+    sc, ctrl, _ = solved
+    ex = ctrl.info.extra
+    q = ctrl.weights()[0]
+    xi = sc.xi0()
+    assert ex["J_xi"] == pytest.approx(q[ctrl.layout.xi][0] * np.sum(xi ** 2))
+    assert ex["J"] == pytest.approx(ex["J_iota"] + ex["J_d"] + ex["J_xi"])
+    assert ex["sum_heat"] == pytest.approx(xi.sum())
+    assert ctrl.info.solve_time_s > 0
+
+
+def test_fallback_on_max_iter_zero():
+    sc = make_scenario()
+    ctrl = NMPC(max_iter=0)
+    ctrl.reset(sc)
+    u = ctrl.act(observation(sc))
+    assert ctrl.info.fallback and ctrl.n_failures == 1
+    assert np.all(np.isfinite(u)) and np.allclose(u, ctrl.u_hover)  # no plan yet: hover
+    ctrl.act(observation(sc, t=0.05))
+    assert ctrl.n_failures == 2
+
+
+def test_fallback_uses_previous_plan_then_hover(solved):
+    sc, _, _ = solved
+    ctrl = NMPC()
+    ctrl.reset(sc)
+    ctrl.act(observation(sc))
+    plan_u = ctrl.info.extra["plan_u"].copy()
+    bad = np.full(N_STATE, np.nan)
+    for k in range(1, ctrl.N + 2):
+        u = ctrl.act(observation(sc, t=0.05 * k, state=bad))  # NaN state: no solve, no exception
+        assert ctrl.info.fallback and ctrl.n_failures == k and np.all(np.isfinite(u))
+        if k < ctrl.N:
+            assert np.allclose(u, plan_u[k])
+        else:
+            assert np.allclose(u, ctrl.u_hover)
+    # a good observation afterwards recovers
+    ctrl.act(observation(sc, t=5.0))
+    assert not ctrl.info.fallback
+
+
+def test_infeasible_start_does_not_raise():
+    sc = make_scenario()
+    ctrl = NMPC(soft_iota=(), max_iter=30)
+    ctrl.reset(sc)
+    st = np.zeros(N_STATE)
+    st[[S.X, S.Y, S.Z]] = (5.0, 5.0, 1.5)
+    st[S.VX] = 5.0  # far outside |vx| <= 1 and too fast to brake within one step: infeasible
+    u = ctrl.act(observation(sc, state=st))
+    assert np.all(np.isfinite(u))
+    assert ctrl.info.fallback and ctrl.n_failures == 1
+
+
+def test_presets():
+    assert set(PRESETS) >= {"paper-literal", "default"}
+    assert NMPCSettings.from_preset("paper-literal").preset == "paper-literal"
+    assert preset_params("paper-literal")["heat.gaussian_normalised"] is True
+    with pytest.raises(KeyError):
+        NMPCSettings.from_preset("nope")
+
+
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_closed_loop_on_the_model_visits_pois():
+    """30 s on the spread layout with the model itself as plant: at least 3 POIs visited."""
+    sc = make_scenario(xi0=[0.0] * 5, params_over={"mpc.steps": 30, "mpc.horizon_s": 1.5})
+    model = QuadrotorModel(sc.params.drone)
+    g = sc.poi_gains()
+    x = ca.SX.sym("x", N_STATE + g.n)
+    u = ca.SX.sym("u", 4)
+
+    def f(z, uu):
+        xi_dot = heat_law.heat_rates(ca.vertcat(z[S.X], z[S.Y]), z[N_STATE:], g, sc.params.heat, xp=ca)
+        return ca.vertcat(model.f_sym(z[:N_STATE], uu), xi_dot)
+
+    z = x
+    for _ in range(5):  # 5 x 10 ms per 50 ms control period
+        z = rk4(f, z, u, 0.01)
+        z = ca.vertcat(z[:N_STATE], ca.fmin(ca.fmax(z[N_STATE:], 0.0), sc.params.heat.xi_max))
+    plant = ca.Function("plant", [x, u], [z])
+
+    ctrl = NMPC()
+    ctrl.reset(sc)
+    state = np.zeros(N_STATE)
+    state[[S.X, S.Y, S.Z]] = sc.start_xyz_m
+    zz = np.concatenate([state, sc.xi0()])
+    visited = set()
+    for k in range(600):
+        uk = ctrl.act(observation(sc, t=0.05 * k, state=zz[:N_STATE], heat=zz[N_STATE:]))
+        zz = np.asarray(plant(zz, uk)).ravel()
+        l = np.linalg.norm(g.xy_m - zz[:2], axis=1)
+        visited |= set(np.flatnonzero(l < 1.0).tolist())
+    assert len(visited) >= 3, f"visited {sorted(visited)}"
+    assert ctrl.n_failures <= 30
