@@ -25,5 +25,9 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
+## lessons: run every lesson short and headless, as the tests do (figures in runs/lessons/)
+lessons: $(STAMP)
+	@for f in lessons/[0-9]*.py; do echo "== $$f"; RECON_LESSON_TEST=1 $(PY) $$f || exit 1; done
+
 clean:
 	rm -rf runs .pytest_cache build *.egg-info
