@@ -64,7 +64,7 @@ class NMPCSettings:
 
     preset: str = "default"
     # -- cost --------------------------------------------------------------------------------
-    xy_pull: bool = True  # keep Q's x, y weights (zeta_ref = 0 pulls weakly towards the origin)
+    xy_pull: bool = False  # keep Q's x, y weights (with zeta_ref = 0 they pull to the corner (0, 0))
     stage_scaling: bool = True  # stage weights times dt / paper_step_s (PAPER-NOTES item 9)
     paper_step_s: float = 1e-3  # the paper's Ts
     u_ref_hover: bool = True  # u_ref = [m g, 0, 0, 0] (PAPER-NOTES item 8); False: u_ref = 0
@@ -116,9 +116,10 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # The printed formulation: cooling well normalised by 1 / (2 pi sigma^2), x-y pull kept.
     "paper-literal": {"settings": {"xy_pull": True},
                       "params": {"heat.gaussian_normalised": True}},
-    # The calibrated default (docs/calibration.md).
-    "default": {"settings": {"xy_pull": True},
-                "params": {"heat.gaussian_normalised": False, "heat.rate_factor": 0.05}},
+    # The calibrated default (docs/calibration.md): cooling without the 1 / (2 pi sigma^2)
+    # factor, no x-y pull towards the map's corner (the x, y weights of Q and Q_f set to 0).
+    "default": {"settings": {"xy_pull": False},
+                "params": {"heat.gaussian_normalised": False, "heat.rate_factor": 0.03}},
 }
 
 
