@@ -149,7 +149,7 @@ def test_close_probe_explains_the_worst_entry():
 
 
 # -- every grader: solution passes, stub fails, wrong answers fail ------------------------------
-FAST = ["01_plant", "02_model", "03_linear_mpc"]
+FAST = ["01_plant", "02_model", "03_linear_mpc", "06_nmpc"]
 
 
 @pytest.mark.parametrize("lesson", FAST)
@@ -200,6 +200,17 @@ WRONG = [
      [("\n            + cp.sum_squares(L.T @ err[:, N]))", ")")]),
     ("03_linear_mpc", "tracking_cost", "input not measured from u_ref",
      [("(U - np.outer(u_ref, np.ones(N)))", "U")]),
+    # lesson 6
+    ("06_nmpc", "rk4_step", "missing 1/6", [("x + dt / 6 * (", "x + dt * (")]),
+    ("06_nmpc", "rk4_step", "third stage from k1", [("k3 = f(x + dt / 2 * k2, u)", "k3 = f(x + dt / 2 * k1, u)")]),
+    ("06_nmpc", "rk4_step", "equal stage weights", [("k1 + 2 * k2 + 2 * k3 + k4", "k1 + k2 + k3 + k4")]),
+    ("06_nmpc", "rk4_step", "last stage at half a step", [("k4 = f(x + dt * k3, u)", "k4 = f(x + dt / 2 * k3, u)")]),
+    ("06_nmpc", "zeta_dot", "yaw ignored in (4)", [("iota[S.PSI], angles_rad", "0.0, angles_rad")]),
+    ("06_nmpc", "zeta_dot", "d_dot and xi_dot stacked in the wrong order",
+     [("ca.vertcat(f_iota(iota, u), d_dot, xi_dot)", "ca.vertcat(f_iota(iota, u), xi_dot, d_dot)")]),
+    ("06_nmpc", "zeta_dot", "heat from the velocity instead of the position",
+     [("ca.vertcat(iota[S.X], iota[S.Y])", "ca.vertcat(iota[S.VX], iota[S.VY])")]),
+    ("06_nmpc", "zeta_dot", "xi sliced from the distance states", [("xi = z[N_STATE + n_d:]", "xi = z[N_STATE:N_STATE + pois.n]")]),
 ]
 
 SLOW_WRONG = [
@@ -229,6 +240,36 @@ def test_grader_fails_a_wrong_answer(lesson, exercise, why, edits, tmp_path):
 @pytest.mark.parametrize("lesson, exercise, why, edits", SLOW_WRONG, ids=[f"{w[1]}: {w[2]}" for w in SLOW_WRONG])
 def test_slow_grader_fails_a_wrong_answer(lesson, exercise, why, edits, tmp_path):
     test_grader_fails_a_wrong_answer(lesson, exercise, why, edits, tmp_path)
+
+
+def test_lesson_6_heat_law_by_hand_without_the_rate_factor_fails(tmp_path):
+    """xi_dot written out from (6)-(7) but without heat.rate_factor: a plausible slip."""
+    path = replace_body("06_nmpc", "zeta_dot", """
+        from sandbox.model import heat as law
+        n_d = len(angles_rad)
+        iota = z[:N_STATE]
+        xi = z[N_STATE + n_d:]
+        d_dot = distance_rates(iota[S.VX], iota[S.VY], iota[S.PSI], angles_rad, xp=ca)
+        l = law.planar_distance(ca.vertcat(iota[S.X], iota[S.Y]), ca.DM(pois.xy_m), xp=ca)
+        xi_dot = (law.h_inc(l, ca.DM(pois.k_inc), ca.DM(pois.l_max_m), xp=ca)
+                  + law.h_dec(l, xi, ca.DM(pois.k_dec), ca.DM(pois.k_sigma), heat, xp=ca))
+        return ca.vertcat(f_iota(iota, u), d_dot, xi_dot)
+    """, tmp_path)
+    result = result_of(path, "zeta_dot")
+    assert not result.passed and any("xi_dot" in p.name and not p.passed for p in result.probes)
+    # the same by hand with the rate factor passes: behaviour, not text
+    path = replace_body("06_nmpc", "zeta_dot", """
+        from sandbox.model import heat as law
+        n_d = len(angles_rad)
+        iota = z[:N_STATE]
+        xi = z[N_STATE + n_d:]
+        d_dot = distance_rates(iota[S.VX], iota[S.VY], iota[S.PSI], angles_rad, xp=ca)
+        l = law.planar_distance(ca.vertcat(iota[S.X], iota[S.Y]), ca.DM(pois.xy_m), xp=ca)
+        xi_dot = heat.rate_factor * (law.h_inc(l, ca.DM(pois.k_inc), ca.DM(pois.l_max_m), xp=ca)
+                                     + law.h_dec(l, xi, ca.DM(pois.k_dec), ca.DM(pois.k_sigma), heat, xp=ca))
+        return ca.vertcat(f_iota(iota, u), d_dot, xi_dot)
+    """, tmp_path)
+    assert result_of(path, "zeta_dot").passed
 
 
 def test_a_different_correct_answer_passes(tmp_path):

@@ -30,6 +30,7 @@ GRADER_MODULES = {
     "03_linear_mpc": "sandbox.grading.lesson03",
     "04_obstacles": "sandbox.grading.lesson04",
     "05_heat_scp": "sandbox.grading.lesson05",
+    "06_nmpc": "sandbox.grading.lesson06",
 }
 
 

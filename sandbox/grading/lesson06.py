@@ -1,0 +1,139 @@
+"""Grader of lesson 6 (the NMPC in CasADi): rk4_step, zeta_dot.
+
+References: the library's RK4 (sandbox.model.quadrotor.rk4) on numbers, NumPy arrays and the
+quadrotor's CasADi dynamics; the library's model functions (quadrotor f of (1), distance_rates
+of (4), heat_rates of (5)-(7)) at seeded states, for both Gaussian forms, two rate factors and
+nonzero yaw; behaviour: one multiple-shooting step built from the student's functions against
+the NMPC's own transcription F (sandbox.control.nmpc).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from sandbox.grading.grader import Exercise
+from sandbox.grading.probes import check, close
+from sandbox.model.layout import N_STATE, S
+
+
+def _seeded_state(rng, n_d, n_xi):
+    iota = np.zeros(N_STATE)
+    iota[[S.X, S.Y, S.Z]] = rng.uniform([0.5, 0.5, 1.5], [9.5, 9.5, 2.5])
+    iota[[S.PHI, S.THETA]] = rng.uniform(-0.3, 0.3, 2)
+    iota[S.PSI] = rng.uniform(-1.0, 1.0)
+    iota[[S.VX, S.VY, S.VZ]] = rng.uniform(-1.0, 1.0, 3)
+    iota[[S.PHI_DOT, S.THETA_DOT, S.PSI_DOT]] = rng.uniform(-1.0, 1.0, 3)
+    return np.concatenate([iota, rng.uniform(0.4, 5.0, n_d), rng.uniform(0.0, 1.0, n_xi)])
+
+
+def grade_rk4_step(fn):
+    import casadi as ca
+    from sandbox.model.quadrotor import QuadrotorModel, rk4
+    from sandbox.params import paper
+
+    def scalar(x, u):
+        return -2.0 * x + u * x ** 2
+
+    for x0, u0, dt in ((1.0, 0.5, 0.1), (0.3, -1.0, 0.25)):
+        yield close(f"scalar ODE x' = -2x + u x^2, x = {x0}, u = {u0}, dt = {dt}", fn(scalar, x0, u0, dt),
+                    rk4(scalar, x0, u0, dt), atol=1e-12, rtol=1e-10)
+    A = np.array([[0.0, 1.0], [-4.0, -0.5]])
+    B = np.array([0.0, 1.0])
+
+    def linear(x, u):
+        return A @ x + B * u
+
+    rng = np.random.default_rng(6)
+    x = rng.normal(size=2)
+    yield close("linear ODE on NumPy arrays, dt = 0.3", fn(linear, x, 0.7, 0.3), rk4(linear, x, 0.7, 0.3),
+                atol=1e-12, rtol=1e-10)
+    # order: one step of a linear ODE against the exact solution; halving dt divides the error by ~32
+    import scipy.linalg
+    errs = []
+    for dt in (0.2, 0.1):
+        exact = scipy.linalg.expm(A * dt) @ x
+        errs.append(float(np.abs(np.asarray(fn(lambda z, u: A @ z, x, 0.0, dt), float) - exact).max()))
+    ratio = errs[0] / max(errs[1], 1e-300)
+    yield check("fourth order: halving dt divides the local error by about 32", 20.0 < ratio < 45.0,
+                f"local errors {errs[0]:.2e} (dt 0.2), {errs[1]:.2e} (dt 0.1): ratio {ratio:.1f}")
+    # CasADi symbols: the quadrotor's dynamics (1)
+    model = QuadrotorModel(paper().drone)
+    xs, us = ca.SX.sym("x", N_STATE), ca.SX.sym("u", 4)
+    expr = fn(model.f_sym, xs, us, 0.05)
+    yield check("works on CasADi symbols (returns an expression of x and u)", isinstance(expr, (ca.SX, ca.MX, ca.DM)),
+                f"returned {type(expr).__name__}")
+    F = ca.Function("F", [xs, us], [expr])
+    ref = model.rk4_sym(0.05)
+    for j in range(3):
+        xj = _seeded_state(rng, 0, 0)
+        uj = model.hover_input() + rng.uniform(-2.0, 2.0, 4) * np.array([1.0, 0.1, 0.1, 0.02])
+        yield close(f"quadrotor (1) in CasADi, dt = 50 ms, seeded state {j}", np.asarray(F(xj, uj)).ravel(),
+                    np.asarray(ref(xj, uj)).ravel(), atol=1e-10, rtol=1e-9)
+
+
+def _reference_zeta_dot(z, u, model, angles, pois, heat):
+    from sandbox.model.distance import distance_rates
+    from sandbox.model.heat import heat_rates
+    iota, xi = z[:N_STATE], z[N_STATE + len(angles):]
+    return np.concatenate([model.f(iota, u), distance_rates(iota[S.VX], iota[S.VY], iota[S.PSI], angles),
+                           heat_rates(iota[[S.X, S.Y]], xi, pois, heat)])
+
+
+def grade_zeta_dot(fn):
+    import casadi as ca
+    from sandbox.model.quadrotor import QuadrotorModel, rk4
+    from sandbox.scenario import load_scenario
+    rng = np.random.default_rng(66)
+    for world_name in ("distributed", "wall"):
+        world = load_scenario(world_name)
+        model = QuadrotorModel(world.params.drone)
+        pois, angles = world.poi_gains(), tuple(world.params.sensors.angles_rad)
+        nz = N_STATE + len(angles) + pois.n
+        zs, us = ca.SX.sym("z", nz), ca.SX.sym("u", 4)
+        base = world.params.heat
+        for normalised, rate in ((False, base.rate_factor), (True, 0.2)):
+            heat = dataclasses.replace(base, gaussian_normalised=normalised, rate_factor=rate)
+            expr = fn(zs, us, model.f_sym, angles, pois, heat)
+            f = ca.Function("f", [zs, us], [expr])
+            shape = f.size_out(0)
+            yield check(f"`{world_name}`: a column of {nz} = 12 + {len(angles)} + {pois.n}", shape == (nz, 1),
+                        f"shape {shape}")
+            if shape != (nz, 1):
+                return
+            label = f"`{world_name}`, {'normalised' if normalised else 'unnormalised'} (7), rate factor {rate:g}"
+            for j in range(3):
+                z = _seeded_state(rng, len(angles), pois.n)
+                u = model.hover_input() + rng.uniform(-1.0, 1.0, 4) * np.array([1.0, 0.1, 0.1, 0.02])
+                got = np.asarray(f(z, u)).ravel()
+                want = _reference_zeta_dot(z, u, model, angles, pois, heat)
+                where = f"{label}, seeded state {j} (psi = {z[S.PSI]:.2f})"
+                yield close(f"iota_dot = f(iota, u), {where}", got[:N_STATE], want[:N_STATE], atol=1e-10, rtol=1e-9)
+                yield close(f"d_dot of (4), {where}", got[N_STATE:N_STATE + len(angles)],
+                            want[N_STATE:N_STATE + len(angles)], atol=1e-10, rtol=1e-9)
+                yield close(f"xi_dot of (5)-(7), {where}", got[N_STATE + len(angles):],
+                            want[N_STATE + len(angles):], atol=1e-10, rtol=1e-8)
+    # behaviour: the NMPC's own transcription F, one shooting interval
+    from sandbox.control.nmpc import NMPC, preset_params
+    world = load_scenario("distributed", preset_params("default"))
+    ctrl = NMPC()
+    ctrl.reset(world)
+    model = QuadrotorModel(world.params.drone)
+    pois, angles = world.poi_gains(), tuple(world.params.sensors.angles_rad)
+    nz = N_STATE + len(angles) + pois.n
+    zs, us = ca.SX.sym("z", nz), ca.SX.sym("u", 4)
+    h = ctrl.dt / ctrl.settings.rk4_substeps
+    zn = zs
+    for _ in range(ctrl.settings.rk4_substeps):
+        zn = rk4(lambda z, u: fn(z, u, model.f_sym, angles, pois, world.params.heat), zn, us, h)
+    F_mine = ca.Function("F_mine", [zs, us], [zn])
+    for j in range(2):
+        z = _seeded_state(rng, len(angles), pois.n)
+        u = model.hover_input()
+        yield close(f"one shooting interval with your f_zeta equals the NMPC's F (seeded state {j})",
+                    np.asarray(F_mine(z, u)).ravel(), np.asarray(ctrl.F(z, u, ctrl._p_poi)).ravel(),
+                    atol=1e-9, rtol=1e-8)
+
+
+EXERCISES = (Exercise("rk4_step", grade_rk4_step, points=1), Exercise("zeta_dot", grade_zeta_dot, points=2))
