@@ -149,7 +149,7 @@ def test_close_probe_explains_the_worst_entry():
 
 
 # -- every grader: solution passes, stub fails, wrong answers fail ------------------------------
-FAST = ["01_plant", "02_model", "03_linear_mpc", "06_nmpc"]
+FAST = ["01_plant", "02_model", "03_linear_mpc", "06_nmpc", "07_obstacles_nmpc"]
 
 
 @pytest.mark.parametrize("lesson", FAST)
@@ -210,6 +210,14 @@ WRONG = [
      [("ca.vertcat(f_iota(iota, u), d_dot, xi_dot)", "ca.vertcat(f_iota(iota, u), xi_dot, d_dot)")]),
     ("06_nmpc", "zeta_dot", "heat from the velocity instead of the position",
      [("ca.vertcat(iota[S.X], iota[S.Y])", "ca.vertcat(iota[S.VX], iota[S.VY])")]),
+    # lesson 7
+    ("07_obstacles_nmpc", "soft_slack", "no floor at zero (negative slack inside the box)",
+     [("np.maximum(0.0, np.maximum(below, above))", "np.maximum(below, above)")]),
+    ("07_obstacles_nmpc", "soft_slack", "the upper bound ignored", [("np.maximum(0.0, np.maximum(below, above))", "np.maximum(0.0, below)")]),
+    ("07_obstacles_nmpc", "soft_slack", "sign error on the lower side",
+     [("below = np.asarray(lower, dtype=float) - z", "below = z - np.asarray(lower, dtype=float)")]),
+    ("07_obstacles_nmpc", "soft_slack", "distance to the nearer bound (abs) instead of the violation",
+     [("np.maximum(0.0, np.maximum(below, above))", "np.abs(np.maximum(below, above))")]),
     ("06_nmpc", "zeta_dot", "xi sliced from the distance states", [("xi = z[N_STATE + n_d:]", "xi = z[N_STATE:N_STATE + pois.n]")]),
 ]
 

@@ -31,6 +31,7 @@ GRADER_MODULES = {
     "04_obstacles": "sandbox.grading.lesson04",
     "05_heat_scp": "sandbox.grading.lesson05",
     "06_nmpc": "sandbox.grading.lesson06",
+    "07_obstacles_nmpc": "sandbox.grading.lesson07",
 }
 
 
