@@ -149,7 +149,7 @@ def test_close_probe_explains_the_worst_entry():
 
 
 # -- every grader: solution passes, stub fails, wrong answers fail ------------------------------
-FAST = ["01_plant", "02_model", "03_linear_mpc", "06_nmpc", "07_obstacles_nmpc"]
+FAST = ["01_plant", "02_model", "03_linear_mpc", "06_nmpc", "07_obstacles_nmpc", "08_arena"]
 
 
 @pytest.mark.parametrize("lesson", FAST)
@@ -218,6 +218,16 @@ WRONG = [
      [("below = np.asarray(lower, dtype=float) - z", "below = z - np.asarray(lower, dtype=float)")]),
     ("07_obstacles_nmpc", "soft_slack", "distance to the nearer bound (abs) instead of the violation",
      [("np.maximum(0.0, np.maximum(below, above))", "np.abs(np.maximum(below, above))")]),
+    # lesson 8
+    ("08_arena", "l_max_auto", "nearest corner instead of the farthest",
+     [("np.maximum(xy[:, 0], lx - xy[:, 0])", "np.minimum(xy[:, 0], lx - xy[:, 0])"),
+      ("np.maximum(xy[:, 1], ly - xy[:, 1])", "np.minimum(xy[:, 1], ly - xy[:, 1])")]),
+    ("08_arena", "l_max_auto", "squared distance", [("np.hypot(dx, dy)", "dx ** 2 + dy ** 2")]),
+    ("08_arena", "l_max_auto", "map sides swapped", [("lx, ly = map_size_m", "ly, lx = map_size_m")]),
+    ("08_arena", "visit_starts", "no hysteresis (re-armed at the visit radius)",
+     [("elif not armed and d > rearm_m:", "elif not armed and d >= radius_m:")]),
+    ("08_arena", "visit_starts", "never re-armed", [("            armed = True", "            armed = False")]),
+    ("08_arena", "visit_starts", "l <= r counted as a visit", [("if armed and d < radius_m:", "if armed and d <= radius_m:")]),
     ("06_nmpc", "zeta_dot", "xi sliced from the distance states", [("xi = z[N_STATE + n_d:]", "xi = z[N_STATE:N_STATE + pois.n]")]),
 ]
 

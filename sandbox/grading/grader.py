@@ -32,6 +32,7 @@ GRADER_MODULES = {
     "05_heat_scp": "sandbox.grading.lesson05",
     "06_nmpc": "sandbox.grading.lesson06",
     "07_obstacles_nmpc": "sandbox.grading.lesson07",
+    "08_arena": "sandbox.grading.lesson08",
 }
 
 
