@@ -195,6 +195,25 @@ print("figure:", runtime.show(path_figure(literal_run, title="NMPC (paper-litera
 # $Q$ plus shallow normalised wells that never beat it (PAPER-NOTES, last section).
 
 # %% [markdown]
+# ## `conglomerate` (outside test mode)
+#
+# Four POIs in a cluster and one far away (the paper's Fig. 5): the far POI heats while the
+# drone serves the cluster. The full lesson flies the scenario's 120 s with the default preset and
+# prints the paper's claims for it (`sandbox/claims.py`).
+
+# %%
+if not TEST_MODE:
+    from sandbox.claims import conglomerate as conglomerate_claims
+    cong = load_scenario("conglomerate", preset_params("default"))
+    cong_run = run(cong, NMPC(NMPCSettings.from_preset("default")), cong.duration_s, gui=runtime.gui())
+    print(f"conglomerate, {cong.duration_s:g} s: visits per POI {[len(v) for v in visit_times(cong_run)]}; "
+          f"fallbacks {int(cong_run.fallback.sum())}")
+    for c in conglomerate_claims(cong_run):
+        print(f"  claim: {c.claim} -- {c.measured} -- {c.verdict}")
+    print("figure:", runtime.show(path_figure(cong_run, title="NMPC (default preset) on `conglomerate`"),
+                                  LESSON_ID, "conglomerate_path"))
+
+# %% [markdown]
 # ## Checks
 
 # %%
@@ -209,8 +228,8 @@ print(f"lesson 6: all checks passed (defects {defects.max():.1e}; default visite
 
 # %% [markdown]
 # ## What to try
-# - Fly `conglomerate` with the default preset (`load_scenario("conglomerate", preset_params("default"))`):
-#   four POIs in a cluster and one far away. Does the drone leave the cluster for the lone POI?
+# - Run the lesson outside test mode to fly `conglomerate` for 120 s: does the drone leave the
+#   cluster for the lone POI, and when?
 # - `NMPC(NMPCSettings.from_preset("default", hessian="gauss-newton"))`: how many IPOPT
 #   iterations (`info.extra["iterations"]`) and how much solve time, against the default Hessian?
 # - Halve the horizon's steps (`{"mpc.steps": 15}` in the overrides): what changes in the path?

@@ -89,11 +89,19 @@ for r in (1.0, 3.0, 100.0):
 # A wall at x = 5 m splits the map; P4 and P5 lie behind it. The NMPC (the default preset, as in
 # lesson 6: `preset_params("default")` applied to the scenario) cools P1-P3 and then heads for
 # the POIs it cannot reach, until the front ray's bound stops it.
+#
+# The plant lags the model a little (the controller sees the drone every 50 ms; PyBullet's
+# motors are not the model's instantaneous forces), so a plan that touches $d_{\min}$ exactly
+# lets the plant overshoot it by a centimetre or two. The controller's predictor therefore keeps
+# $d \ge d_{\min} + $ `d_backoff_m`, a margin in `NMPCSettings`; the lesson prints the value in use
+# (it belongs to the NMPC's calibration, not to this lesson).
 
 # %%
 wall_s = 15.0 if TEST_MODE else 60.0
 wall = load_scenario("wall", preset_params("default"))
 nmpc = NMPC(NMPCSettings.from_preset("default"))
+backoff = getattr(nmpc.settings, "d_backoff_m", 0.0)
+print(f"predictor's distance margin d_backoff_m = {backoff:g} m (the plan keeps d >= {wall.params.bounds.d_min_m + backoff:g} m)")
 wall_run = run(wall, nmpc, wall_s, gui=runtime.gui())
 d_min = wall.params.bounds.d_min_m
 front = wall_run.distances_m[:, wall_run.ray_names.index("front")]
@@ -144,9 +152,9 @@ if not TEST_MODE:
 # %%
 assert abs(toy_x[100.0] - 1.0) < 1e-4 and abs(toy_x[3.0] - 1.0) < 1e-4, "the penalty should be exact for rho > 2"
 assert abs(toy_x[1.0] - 1.5) < 1e-4, "below the multiplier the penalty leaks: x = 2 - rho / 2"
-assert front.min() >= 0.38, f"front distance {front.min():.3f} m < 0.38 m"
+assert front.min() >= 0.38, f"front distance {front.min():.3f} m < 0.38 m (margin d_backoff_m = {backoff:g} m)"
 assert front.min() < 0.6, f"the drone never reached the wall (min front distance {front.min():.2f} m)"
-assert x_max < wall_face and not wall_run.contact.any(), "crossed or touched the wall"
+assert x_max < wall_face and not wall_run.contact.any(), f"crossed or touched the wall (margin d_backoff_m = {backoff:g} m)"
 assert plant_slack.max() <= 0.02, f"the plant's distance slack reached {plant_slack.max():.3f} m"
 assert plan_slack.max() < 1e-3, f"the plan needs a slack of {plan_slack.max():.2e} m: not exact"
 assert all(row.holds for row in constraint_table(wall_run)), "a bound broke on the plant"
@@ -156,6 +164,9 @@ print(f"lesson 7: all checks passed (front distance >= {front.min():.3f} m, plan
 # ## What to try
 # - Make the distance penalty weak: `NMPCSettings.from_preset("default", slack_weight_d=1.0)`. How
 #   far past $d_{\min}$ does the plan go before heat wins?
+# - Remove the predictor's margin (`NMPCSettings.from_preset("default", d_backoff_m=0.0)`): how
+#   close does the plant come to the wall? (Measured at the time of writing: 0.382 m and one
+#   contact step, against 0.401 m and none with 0.02 m.)
 # - Rotate the drone's start (`load_scenario("wall", {...})` with a different `start_yaw_rad` in a
 #   copy of `worlds/wall.toml`): the wall is then seen by a ray at $\alpha_i + \psi$.
 # - Fly `obstacle` for 90 s (run the lesson outside test mode) and look for the step where a ray
