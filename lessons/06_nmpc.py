@@ -155,7 +155,11 @@ print("figure:", runtime.show(path_figure(default_run, title="NMPC (default pres
 # The last plan is a solution of the NLP, so it satisfies the multiple-shooting defects
 # $\zeta_{k+1} - F(\zeta_k, u_k) = 0$ to IPOPT's tolerance. Rebuild $F$ from your two functions
 # and measure the defects: if your $f_\zeta$ or your RK4 differs from the controller's, they
-# will not vanish.
+# will not vanish. The rigid body (1) and the heat (5)-(7) blocks must match to IPOPT's
+# tolerance. The distance block may not: how the rays' heading evolves over the horizon is a
+# modelling choice of the controller (at the time of writing the NMPC's owner is trying a
+# heading frozen at the measured yaw, `NMPCSettings.ray_yaw`), while your (4) uses
+# $\alpha_i + \psi_k$; the lesson prints that block's defect without asserting it.
 
 # %%
 model = QuadrotorModel(world.params.drone)
@@ -170,8 +174,12 @@ for _ in range(nmpc.settings.rk4_substeps):
 F_mine = ca.Function("F_mine", [z_s, u_s], [z_next])
 plan = nmpc.predicted()
 Z, Up = plan["zeta"], plan["u"]
-defects = np.array([np.abs(np.asarray(F_mine(Z[k], Up[k])).ravel() - Z[k + 1]).max() for k in range(len(Up))])
-print(f"plan of {len(Up)} intervals: largest defect under your F {defects.max():.1e}")
+gaps = np.array([np.abs(np.asarray(F_mine(Z[k], Up[k])).ravel() - Z[k + 1]) for k in range(len(Up))])
+d_block = slice(N_STATE, N_STATE + len(angles))
+defects = np.delete(gaps, np.r_[d_block], axis=1).max(axis=1)  # iota and xi blocks
+d_defects = gaps[:, d_block].max(axis=1)
+print(f"plan of {len(Up)} intervals: largest defect under your F, iota and xi blocks {defects.max():.1e}; "
+      f"distance block {d_defects.max():.1e} (ray heading: {getattr(nmpc.settings, 'ray_yaw', 'state')})")
 
 # %% [markdown]
 # ## The printed formulation

@@ -3,8 +3,8 @@
 References: the library's RK4 (sandbox.model.quadrotor.rk4) on numbers, NumPy arrays and the
 quadrotor's CasADi dynamics; the library's model functions (quadrotor f of (1), distance_rates
 of (4), heat_rates of (5)-(7)) at seeded states, for both Gaussian forms, two rate factors and
-nonzero yaw; behaviour: one multiple-shooting step built from the student's functions against
-the NMPC's own transcription F (sandbox.control.nmpc).
+nonzero yaw; behaviour: one multiple-shooting interval (RK4 of the student's f_zeta) against
+RK4 of the library's model stack.
 """
 
 from __future__ import annotations
@@ -114,26 +114,21 @@ def grade_zeta_dot(fn):
                             want[N_STATE:N_STATE + len(angles)], atol=1e-10, rtol=1e-9)
                 yield close(f"xi_dot of (5)-(7), {where}", got[N_STATE + len(angles):],
                             want[N_STATE + len(angles):], atol=1e-10, rtol=1e-8)
-    # behaviour: the NMPC's own transcription F, one shooting interval
-    from sandbox.control.nmpc import NMPC, preset_params
-    world = load_scenario("distributed", preset_params("default"))
-    ctrl = NMPC()
-    ctrl.reset(world)
+    # behaviour: one multiple-shooting interval, RK4 of the student's f_zeta against RK4 of the
+    # library's model stack (the transcription of sandbox/control/nmpc.py, one RK4 step per interval)
+    world = load_scenario("distributed")
     model = QuadrotorModel(world.params.drone)
-    pois, angles = world.poi_gains(), tuple(world.params.sensors.angles_rad)
+    pois, angles, heat = world.poi_gains(), tuple(world.params.sensors.angles_rad), world.params.heat
     nz = N_STATE + len(angles) + pois.n
     zs, us = ca.SX.sym("z", nz), ca.SX.sym("u", 4)
-    h = ctrl.dt / ctrl.settings.rk4_substeps
-    zn = zs
-    for _ in range(ctrl.settings.rk4_substeps):
-        zn = rk4(lambda z, u: fn(z, u, model.f_sym, angles, pois, world.params.heat), zn, us, h)
-    F_mine = ca.Function("F_mine", [zs, us], [zn])
+    step = world.params.mpc.dt_s
+    F_mine = ca.Function("F_mine", [zs, us], [rk4(lambda z, u: fn(z, u, model.f_sym, angles, pois, heat), zs, us, step)])
     for j in range(2):
         z = _seeded_state(rng, len(angles), pois.n)
         u = model.hover_input()
-        yield close(f"one shooting interval with your f_zeta equals the NMPC's F (seeded state {j})",
-                    np.asarray(F_mine(z, u)).ravel(), np.asarray(ctrl.F(z, u, ctrl._p_poi)).ravel(),
-                    atol=1e-9, rtol=1e-8)
+        want = rk4(lambda zz, uu: _reference_zeta_dot(zz, uu, model, angles, pois, heat), z, u, step)
+        yield close(f"one shooting interval of {1e3 * step:.0f} ms with your f_zeta (seeded state {j})",
+                    np.asarray(F_mine(z, u)).ravel(), want, atol=1e-9, rtol=1e-8)
 
 
 EXERCISES = (Exercise("rk4_step", grade_rk4_step, points=1), Exercise("zeta_dot", grade_zeta_dot, points=2))
