@@ -65,7 +65,7 @@ def test_plan_obeys_dynamics_and_bounds(solved):
     assert ctrl.info.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and not ctrl.info.fallback
     ex = ctrl.info.extra
     Z, Up = ex["plan_zeta"], ex["plan_u"]
-    defects = [np.abs(np.asarray(ctrl.F(Z[k], Up[k], ctrl._p_poi)).ravel() - Z[k + 1]).max() for k in range(len(Up))]
+    defects = [np.abs(np.asarray(ctrl.F(Z[k], Up[k], ctrl.stage_params(Z[0]))).ravel() - Z[k + 1]).max() for k in range(len(Up))]
     assert max(defects) < 1e-6
     lo, hi = sc.params.u_lower(), sc.params.u_upper()
     assert np.all(Up >= lo - 1e-9) and np.all(Up <= hi + 1e-9)  # hard input bounds, exactly

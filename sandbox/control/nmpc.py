@@ -76,6 +76,14 @@ class NMPCSettings:
     # would otherwise make the problem infeasible. The other iota bounds are hard (nodes 1..N).
     soft_iota: tuple[str, ...] = ("X", "Y", "Z", "VX", "VY", "VZ")
     slack_weight_iota: float = 1e5
+    # the predictor keeps d >= d_min + d_backoff_m: a margin for the plant's lag behind the model
+    # (without it the plant overshot the 0.40 m bound by 5 mm at the wall)
+    d_backoff_m: float = 0.02
+    # heading of the rays in the distance model (4) over the horizon: "frozen" at the measured
+    # yaw psi_0, or "state" (alpha_i + psi_k). With "state" the NMPC learns to yaw a ray away
+    # from an obstacle, which (4) rewards (d stops falling) though the real ray would then just
+    # see the obstacle from another angle; it flew into the box's corner in `obstacle` that way.
+    ray_yaw: str = "frozen"
     # -- transcription -----------------------------------------------------------------------
     rk4_substeps: int = 1  # RK4 steps per shooting interval
     # IPOPT's Hessian of the Lagrangian (it changes how fast IPOPT converges, not the solution):
@@ -192,16 +200,20 @@ class NMPC:
         Sl = ca.MX.sym("s", n_soft, N)
         n_poi = 6 * n_xi  # POI x, y, K_inc, K_dec, K_sigma, l_max
         p = ca.MX.sym("p", nz + n_poi)
-        zeta0, p_poi = p[:nz], p[nz:]
+        zeta0 = p[:nz]
+        p_poi = ca.vertcat(p[nz:], zeta0[S.PSI])  # the stage parameters q
         self._n_soft = n_soft
 
         # ---------------------------------------------------------------- dynamics -----------
         # zeta_dot = [f(iota, u) of (1), d_dot of (4) with alpha_i + psi, xi_dot of (5)-(7)]:
         # the same functions as the plant (model/quadrotor, model/distance, model/heat).
+        # The stage parameters q = [POI data, psi_ray]: with ray_yaw = "frozen" the rays keep the
+        # measured heading psi_0 over the horizon (see NMPCSettings.ray_yaw).
         f_iota = self.model.f_sym
         angles = params.sensors.angles_rad
         heat = params.heat
-        poi = ca.SX.sym("poi", n_poi)
+        poi = ca.SX.sym("q", n_poi + 1)  # stage parameters: POI data, then psi_ray
+        psi_ray_s = poi[n_poi]
         poi_xy = ca.reshape(poi[: 2 * n_xi], n_xi, 2)
         k_inc, k_dec, k_sigma, l_max = (poi[(2 + j) * n_xi:(3 + j) * n_xi] for j in range(4))
 
@@ -210,7 +222,8 @@ class NMPC:
             pos_xy = ca.vertcat(iota[S.X], iota[S.Y])
             l = heat_law.planar_distance(pos_xy, poi_xy, xp=ca)
             xi_dot = heat_law.xi_dot(l, z[lay.xi], k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
-            d_dot = distance_rates(iota[S.VX], iota[S.VY], iota[S.PSI], angles, xp=ca)
+            psi_ray = psi_ray_s if st.ray_yaw == "frozen" else iota[S.PSI]
+            d_dot = distance_rates(iota[S.VX], iota[S.VY], psi_ray, angles, xp=ca)
             return ca.vertcat(f_iota(iota, u), d_dot, xi_dot)
 
         xy_s, xi_s = ca.SX.sym("xy", 2), ca.SX.sym("xi", n_xi)  # the heat law alone, for the Hessian
@@ -223,7 +236,7 @@ class NMPC:
         z_next = zs
         for _ in range(st.rk4_substeps):
             z_next = rk4(f_zeta, z_next, us, h)
-        self.F = ca.Function("F", [zs, us, poi], [z_next], ["zeta", "u", "poi"], ["zeta_next"])
+        self.F = ca.Function("F", [zs, us, poi], [z_next], ["zeta", "u", "q"], ["zeta_next"])
         F_all = self.F.map(N)  # one stage function, evaluated at every shooting interval
 
         # ---------------------------------------------------------------- constraints --------
@@ -295,6 +308,7 @@ class NMPC:
             hdiag = scale * np.concatenate([hz, hu, np.zeros(n_soft * N)])
             xs, ps = ca.SX.sym("x", self._nw), ca.SX.sym("p", p.numel())
             lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
+            qs = ca.vertcat(ps[nz:], ps[S.PSI])
             H = ca.SX(ca.DM(ca.Sparsity.diag(self._nw), hdiag)) * lam_f
             if st.hessian == "heat-curvature":
                 # + sum_k Hessian of lam_{k+1, xi} . (dt xi_dot(x_k, y_k, xi_k)) in (x_k, y_k, xi_k):
@@ -304,7 +318,7 @@ class NMPC:
                 L = 0
                 for k in range(N):
                     xy_k = ca.vertcat(Zx[S.X, k], Zx[S.Y, k])
-                    L += ca.dot(Lg[lay.xi, k + 1], dt * xi_dot_fn(xy_k, Zx[lay.xi, k], ps[nz:]))
+                    L += ca.dot(Lg[lay.xi, k + 1], dt * xi_dot_fn(xy_k, Zx[lay.xi, k], qs))
                 H = H + ca.hessian(L, xs)[0]
             elif st.hessian == "euler":
                 # + sum_k Hessian of lam_{k+1} . (dt f_zeta(Z_k, U_k)): the exact Hessian of the
@@ -314,7 +328,7 @@ class NMPC:
                 Lg = ca.reshape(lam_g[: nz * (N + 1)], nz, N + 1)
                 L = 0
                 for k in range(N):
-                    L += ca.dot(Lg[:, k + 1], dt * f_zeta_fn(Zx[:, k], Ux[:, k], ps[nz:]))
+                    L += ca.dot(Lg[:, k + 1], dt * f_zeta_fn(Zx[:, k], Ux[:, k], qs))
                 H = H + ca.hessian(L, xs)[0]
             opts["hess_lag"] = ca.Function("nlp_hess_l", [xs, ps, lam_f, lam_g], [ca.triu(H)],
                                            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
@@ -356,9 +370,13 @@ class NMPC:
         rho_d = params.mpc.slack_weight if st.slack_weight_d is None else st.slack_weight_d
         lo, hi = b.state_lower(), b.state_upper()
         soft = [(int(S[n]), lo[S[n]], hi[S[n]], st.slack_weight_iota) for n in st.soft_iota]
-        soft += [(lay.d.start + j, b.d_min_m, np.inf, rho_d) for j in range(lay.n_d)]
+        soft += [(lay.d.start + j, b.d_min_m + st.d_backoff_m, np.inf, rho_d) for j in range(lay.n_d)]
         soft += [(lay.xi.start + j, b.xi[0], b.xi[1], rho_xi) for j in range(lay.n_xi)]
         return soft
+
+    def stage_params(self, zeta0: np.ndarray) -> np.ndarray:
+        """The stage parameters q of F for a solve from zeta0: [POI data, psi_ray = psi_0]."""
+        return np.concatenate([self._p_poi, [zeta0[S.PSI]]])
 
     @staticmethod
     def _poi_vector(scenario: Scenario) -> np.ndarray:
