@@ -139,7 +139,10 @@ def heat_jacobians(pos_xy_m, xi, pois, heat):
 # Check it against central finite differences of the library's heat law at a few points:
 
 # %%
-distributed = load_scenario("distributed")
+# The printed law (7), normalised by 2 pi sigma^2, at rate factor 0.05: the sandbox's default
+# heat law is the calibrated one (docs/deviations.md), so the printed one is asked for by name.
+PRINTED = {"heat.gaussian_normalised": True, "heat.rate_factor": 0.05}
+distributed = load_scenario("distributed", PRINTED)
 pois = distributed.poi_gains()
 rng = np.random.default_rng(0)
 fd_gap = 0.0

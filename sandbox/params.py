@@ -116,12 +116,13 @@ class HeatParams:
     sigma_min_m: float = 0.5  # default 6
     sigma_max_m: float = 2.0  # default 6
     xi_max: float = 1.0  # paper
-    # default 5: multiplies xi_dot in the plant and in every predictor. Provisional value, to
-    # be calibrated against the paper's timelines with the NMPC (docs/deviations.md).
-    rate_factor: float = 0.05
-    # (7) divides the cooling well by 2 pi sigma^2 (paper). False drops that factor: the
-    # hypothesis of PAPER-NOTES' last section, kept as a switch, not a default.
-    gaussian_normalised: bool = True
+    # default 5: multiplies xi_dot in the plant and in every predictor; 0.03 is the NMPC's
+    # calibrated value (docs/calibration.md). 1.0 is the paper as printed.
+    rate_factor: float = 0.03
+    # (7) divides the cooling well by 2 pi sigma^2 in the paper. The calibrated default drops
+    # that factor (PAPER-NOTES' last section: with it, every controller that minimises the summed
+    # heat stalls near the POIs' centroid). True is the printed law, the `paper-literal` preset.
+    gaussian_normalised: bool = False
 
     def validate(self) -> None:
         if self.sigma_min_m <= 0 or self.sigma_max_m <= 0:

@@ -29,11 +29,12 @@ def test_h_inc_peaks_at_8_78_m():
 def test_h_dec_hand_values():
     # xi = 0.8, sigma = 1.5, K_dec = 3, l = 1: -(3.8) / (2 pi 2.25) exp(-1 / 4.5)
     assert heat.h_dec_at_sigma(1.0, 0.8, 3.0, 1.5) == pytest.approx(-0.2152342222278006, rel=1e-12)
-    # at the POI with xi = 0 the well is sigma_min wide: -K_dec / (2 pi 0.25)
-    assert heat.h_dec(0.0, 0.0, 3.0, 1.0, HeatParams()) == pytest.approx(-1.909859317102744, rel=1e-12)
-    # the unnormalised variant drops 1 / (2 pi sigma^2)
-    unnorm = HeatParams(gaussian_normalised=False)
-    assert heat.h_dec(0.0, 0.0, 3.0, 1.0, unnorm) == pytest.approx(-3.0, rel=1e-12)
+    # the printed (7) at the POI with xi = 0: the well is sigma_min wide, -K_dec / (2 pi 0.25)
+    printed = HeatParams(gaussian_normalised=True)
+    assert heat.h_dec(0.0, 0.0, 3.0, 1.0, printed) == pytest.approx(-1.909859317102744, rel=1e-12)
+    # the calibrated default drops 1 / (2 pi sigma^2): -K_dec at the centre
+    assert HeatParams().gaussian_normalised is False
+    assert heat.h_dec(0.0, 0.0, 3.0, 1.0, HeatParams()) == pytest.approx(-3.0, rel=1e-12)
 
 
 def test_sigma_law_defaults():
@@ -79,18 +80,24 @@ def test_heat_field_stays_in_bounds():
     assert xi[1] == h.xi_max
 
 
-def test_heat_field_integrates_the_law():
-    """Away from the clip, one step matches a fine Euler integration of the same law."""
-    pois, h = _pois(), HeatParams(rate_factor=0.05)
+@pytest.mark.parametrize("normalised, dt_s, atol", [(True, 0.5, 1e-6), (False, 0.5, 1e-5), (False, 0.05, 1e-9)])
+def test_heat_field_integrates_the_law(normalised, dt_s, atol):
+    """Away from the clip, one RK4 step matches a fine Euler integration of the same law.
+
+    The unnormalised well (the default) is deeper near a POI, so a 0.5 s step errs more
+    (6e-6); at the loop's 50 ms control period the error is below 1e-9.
+    """
+    pois, h = _pois(), HeatParams(rate_factor=0.05, gaussian_normalised=normalised)
     xi0 = np.array([0.3, 0.4, 0.5])
     field = HeatField(pois, h, xi0=xi0)
-    xi = field.step((3.0, 3.0), (3.5, 3.2), 0.5)
+    a, b = np.array([3.0, 3.0]), np.array([3.0, 3.0]) + dt_s * np.array([1.0, 0.4])
+    xi = field.step(a, b, dt_s)
     ref = xi0.copy()
-    for k in range(5000):
-        s = (k + 0.5) / 5000
-        pos = np.array([3.0, 3.0]) + s * np.array([0.5, 0.2])
-        ref = ref + heat.heat_rates(pos, ref, pois, h) * (0.5 / 5000)
-    np.testing.assert_allclose(xi, ref, atol=1e-6)
+    n = 5000
+    for k in range(n):
+        pos = a + (k + 0.5) / n * (b - a)
+        ref = ref + heat.heat_rates(pos, ref, pois, h) * (dt_s / n)
+    np.testing.assert_allclose(xi, ref, atol=atol)
 
 
 def test_heat_field_rejects_wrong_xi0():
