@@ -79,7 +79,7 @@ def test_shipped_scenario_loads_with_pois_on_the_map(name):
     x, y, z = sc.start_xyz_m
     assert 0 <= x <= sx and 0 <= y <= sy and 1.5 <= z <= 2.0
     assert sc.floor_urdf is not None and sc.floor_urdf.is_file()
-    assert sc.controller["name"] == "baseline"
+    assert sc.controller["name"] == "nmpc"
     assert sc.params.heat.rate_factor == type(sc.params.heat)().rate_factor  # left to calibration
     gains = sc.poi_gains()
     assert gains.n == len(sc.pois) and gains.xy_m.shape == (len(sc.pois), 2)
