@@ -87,6 +87,7 @@ def wall(run: RunData) -> list[Claim]:
     x_max = float(run.state[:, S.X].max())
     front = run.distances_m[:, run.ray_names.index("front")] if "front" in run.ray_names else run.distances_m[:, 0]
     J, _ = cost_series(run)
+    J_end = float(J[np.isfinite(J)][-1])  # the final row of a log has no command, so no cost
     i30 = int(np.searchsorted(run.t_s, 30.0))
     return [
         Claim("wall", "the drone stays on its side of the wall",
@@ -95,7 +96,7 @@ def wall(run: RunData) -> list[Claim]:
         Claim("wall", "it stops before the wall: front distance >= 0.38 m (bound 0.40 m)",
               f"min front distance {front.min():.3f} m", bool(front.min() >= 0.38)),
         Claim("wall", "the cost grows: the POIs behind the wall cannot be cooled",
-              f"J(30 s) = {J[i30]:.2f}, J(end) = {J[-1]:.2f}", bool(J[-1] > J[i30])),
+              f"J(30 s) = {J[i30]:.4g}, J(end) = {J_end:.4g}", bool(J_end > J[i30])),
     ]
 
 

@@ -83,6 +83,11 @@ def test_wall_claims_read_position_distance_and_cost():
     heat = np.linspace(1.0, 3.0, n)[:, None] * np.full((1, 5), 0.2)
     claims = check_run(synthetic_run("wall", xy, heat=heat, distances=d))
     assert all(by_claim(claims, w).holds for w in ("stays on its side", "front distance", "cost grows"))
+    # a controller's own cost, NaN on the final row as in every log: the last finite value counts
+    cost = np.linspace(1.0, 2.0, n)
+    cost[-1] = np.nan
+    claims = check_run(synthetic_run("wall", xy, heat=heat, distances=d, cost=cost))
+    assert by_claim(claims, "cost grows").holds
     d[60, 0] = 0.30
     contact = np.zeros(n, bool)
     contact[61] = True
