@@ -167,13 +167,11 @@ def cmd_figures(args) -> int:
 
 
 def _check_writable(out: Path) -> None:
+    from sandbox.log import ensure_writable_dir
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write_test"
-        probe.write_text("")
-        probe.unlink()
+        ensure_writable_dir(out)
     except OSError as exc:
-        raise CLIError(f"cannot write to the output folder '{out}' ({exc.strerror or exc}); choose another --out")
+        raise CLIError(str(exc)) from exc
 
 
 def build_parser() -> argparse.ArgumentParser:

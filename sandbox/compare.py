@@ -393,20 +393,14 @@ def write_outputs(cmp: Comparison, out_dir: str | Path) -> list[Path]:
 # Command line
 # ================================================================================================
 def cmd_compare(args) -> int:
-    from sandbox.cli import CLIError, parse_set
+    from sandbox.cli import CLIError, _check_writable, parse_set
     from sandbox.scenario import ScenarioError
 
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     if not names:
         raise CLIError("--controllers needs at least one name, e.g. --controllers tsp,greedy,hover")
     out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write_test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise CLIError(f"cannot write to the output folder '{out}' ({exc.strerror or exc}); choose another --out")
+    _check_writable(out)
     try:
         usable, unavailable = check_controllers(names)
     except ValueError as exc:

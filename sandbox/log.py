@@ -108,16 +108,23 @@ def csv_columns(run: RunData) -> list[str]:
              "contact", "solve_time_s", "fallback", "cost"])
 
 
-def save_run(run: RunData, out_dir: str | Path) -> Path:
-    """Write trajectory.npz, trajectory.csv and meta.json into out_dir (created if needed)."""
-    out = Path(out_dir)
+def ensure_writable_dir(path: str | Path) -> Path:
+    """Create folder `path` if needed and check that a file can be written in it."""
+    out = Path(path)
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write_test"
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
-        raise OSError(f"cannot write the run folder '{out}': {exc.strerror or exc}; choose another --out") from exc
+        raise OSError(f"cannot write to the output folder '{out}' ({exc.strerror or exc}); "
+                      f"choose another --out") from exc
+    return out
+
+
+def save_run(run: RunData, out_dir: str | Path) -> Path:
+    """Write trajectory.npz, trajectory.csv and meta.json into out_dir (created if needed)."""
+    out = ensure_writable_dir(out_dir)
     np.savez_compressed(out / "trajectory.npz", **{name: getattr(run, name) for name in RunData.ARRAYS})
     table = np.column_stack([run.t_s, run.state, run.u_cmd, run.u_applied, run.saturated, run.heat,
                              run.distances_m, run.contact, run.solve_time_s, run.fallback, run.cost])
@@ -151,4 +158,5 @@ def _json_default(obj):
     raise TypeError(f"cannot write {type(obj).__name__} to meta.json")
 
 
-__all__ = ["RunData", "RunRecorder", "save_run", "load_run", "package_versions", "csv_columns"]
+__all__ = ["RunData", "RunRecorder", "save_run", "load_run", "ensure_writable_dir", "package_versions",
+           "csv_columns"]
