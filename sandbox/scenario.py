@@ -104,6 +104,11 @@ class Scenario:
             l_max_m=np.array([p.l_max_m for p in self.pois], dtype=float),
         )
 
+    def poi_waypoints_m(self) -> np.ndarray:
+        """The POIs as 3-D waypoints (N, 3) at the start altitude, in file order."""
+        z = self.start_xyz_m[2]
+        return np.array([[p.xy_m[0], p.xy_m[1], z] for p in self.pois], dtype=float).reshape(-1, 3)
+
     def xi0(self) -> np.ndarray:
         return np.array([p.xi0 for p in self.pois], dtype=float)
 

@@ -398,11 +398,7 @@ class LinearMPC:
         angles = params.sensors.angles_rad if use_d else ()
         model = LinearModel.hover(params, angles_rad=angles, psi_rad=scenario.start_yaw_rad, augment=self._augment)
         self.mpc = LinearMPCProblem(model, params, self.settings, self._dynamics, self._cost)
-        z = scenario.start_xyz_m[2]
-        if self._waypoints_arg is not None:
-            self.waypoints = self._waypoints_arg
-        else:
-            self.waypoints = np.array([[p.xy_m[0], p.xy_m[1], z] for p in scenario.pois], dtype=float)
+        self.waypoints = self._waypoints_arg if self._waypoints_arg is not None else scenario.poi_waypoints_m()
         if len(self.waypoints) == 0:
             raise ValueError("LinearMPC: no waypoints (the scenario has no POIs; pass waypoints_m)")
         self.yaw_rad = scenario.start_yaw_rad

@@ -121,11 +121,7 @@ class WaypointTracker:
     def reset(self, scenario: Scenario) -> None:
         params = scenario.params
         self.lqr = HoverLQR(params, self.weights)
-        z = scenario.start_xyz_m[2]
-        if self._waypoints_arg is not None:
-            self.waypoints = self._waypoints_arg
-        else:
-            self.waypoints = np.array([[p.xy_m[0], p.xy_m[1], z] for p in scenario.pois], dtype=float)
+        self.waypoints = self._waypoints_arg if self._waypoints_arg is not None else scenario.poi_waypoints_m()
         if len(self.waypoints) == 0:
             raise ValueError("WaypointTracker: no waypoints (the scenario has no POIs; pass waypoints_m)")
         # cruise below the speed bound, so the carrot's lead does not push the drone past it
