@@ -126,8 +126,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                       "params": {"heat.gaussian_normalised": True}},
     # The calibrated default (docs/calibration.md): cooling without the 1 / (2 pi sigma^2)
     # factor, no x-y pull towards the map's corner (the x, y weights of Q and Q_f set to 0).
+    # The rate factor is HeatParams' default (sandbox/params.py): one place for the calibration.
     "default": {"settings": {"xy_pull": False},
-                "params": {"heat.gaussian_normalised": False, "heat.rate_factor": 0.03}},
+                "params": {"heat.gaussian_normalised": False}},
 }
 
 
