@@ -13,9 +13,11 @@ The problem, as the paper states it, on a coarse grid (docs/calibration.md, PAPE
     w = dt / Ts  (Ts = 1 ms): the stage weights are scaled by the step length, so the coarse sum
     approximates the paper's sum over 1500 steps of 1 ms and the stage/terminal balance is kept.
 
-The whole objective is divided by horizon / Ts (= 1500) before it reaches IPOPT: a constant
-factor that does not move the minimiser and keeps IPOPT's numbers near O(1e3). Every reported
-cost (`info.extra["J"]`) is in the paper's own units (unscaled Q, R).
+The whole objective is divided by N w^2 (= horizon / Ts times dt / Ts = 1500 x 50) before it
+reaches the solver (`objective_scale = "per-node"`): a constant factor that moves no minimiser
+but sets what the solver's tolerances mean (docs/calibration.md section 2, docs/speed.md). The
+older division by horizon / Ts alone is `objective_scale = "per-ms"`. Every reported cost
+(`info.extra["J"]`, `"objective"`) is in the paper's own units (unscaled Q, R).
 
 The NLP is built once per controller (per problem shape); each step only changes its parameter
 vector p = [zeta_0, POI data]. Warm start: the previous solution, primal and dual, shifted by one
@@ -67,6 +69,10 @@ class NMPCSettings:
     xy_pull: bool = False  # keep Q's x, y weights (with zeta_ref = 0 they pull to the corner (0, 0))
     stage_scaling: bool = True  # stage weights times dt / paper_step_s (PAPER-NOTES item 9)
     paper_step_s: float = 1e-3  # the paper's Ts
+    # the constant the NLP objective is divided by (no minimiser moves; it sets what `tol` means):
+    #  "per-node": N w^2 = (horizon / Ts) (dt / Ts) = 75000 (default: the same flights at about
+    #      half IPOPT's solve time, docs/calibration.md section 2);  "per-ms": horizon / Ts = 1500
+    objective_scale: str = "per-node"
     u_ref_hover: bool = True  # u_ref = [m g, 0, 0, 0] (PAPER-NOTES item 8); False: u_ref = 0
     # -- soft constraints (exact penalty rho * s, s >= 0, per unit of violation) ---------------
     slack_weight_xi: float | None = None  # None: params.mpc.slack_weight
@@ -97,10 +103,12 @@ class NMPCSettings:
     hessian: str = "euler"
     # -- solver ------------------------------------------------------------------------------
     max_iter: int = 100
-    tol: float = 1e-4  # IPOPT's tolerance on the scaled problem (objective ~1e3)
+    tol: float = 1e-4  # IPOPT's tolerance on the scaled problem (see objective_scale)
     acceptable_tol: float = 1e-2
     warm_start: bool = True  # shifted previous solution, primal and dual
-    max_cpu_time_s: float = 1.0
+    # IPOPT stops at max_iter only by default: a CPU-time cap makes closed-loop runs depend on the
+    # machine's load (not reproducible). Set a number of seconds to cap it anyway.
+    max_cpu_time_s: float | None = None
     expand: bool = True  # expand the MX graph to SX (faster virtual machine, no compile)
     jit: bool = False  # compile the NLP functions with the system C compiler (faster solves)
     ipopt_options: dict[str, Any] = field(default_factory=dict)  # extra "ipopt.*" options
@@ -273,11 +281,16 @@ class NMPC:
 
         # ---------------------------------------------------------------- cost ---------------
         # (3) with zeta_ref = 0: stage weights times w = dt / Ts, the terminal weight as printed,
-        # the exact penalty rho . s on every slack, the whole divided by horizon / Ts.
+        # the exact penalty rho . s on every slack, the whole divided by the objective scale.
         q, qf, r = self.weights(params)
         u_ref = ca.DM(self.u_ref())
         w = dt / st.paper_step_s if st.stage_scaling else 1.0
-        scale = 1.0 / (mpc.horizon_s / st.paper_step_s)
+        if st.objective_scale == "per-node":
+            scale = 1.0 / (mpc.horizon_s / st.paper_step_s * (dt / st.paper_step_s))
+        elif st.objective_scale == "per-ms":
+            scale = 1.0 / (mpc.horizon_s / st.paper_step_s)
+        else:
+            raise ValueError(f"NMPCSettings.objective_scale must be 'per-node' or 'per-ms', got {st.objective_scale!r}")
         rho = ca.DM([s[3] for s in soft])
         dU = Uk - ca.repmat(u_ref, 1, N)
         J_stage = ca.sum2(ca.mtimes(ca.DM(q).T, Z[:, :N] ** 2)) + ca.sum2(ca.mtimes(ca.DM(r).T, dU ** 2))
@@ -299,7 +312,6 @@ class NMPC:
             "ipopt.tol": st.tol,
             "ipopt.acceptable_tol": st.acceptable_tol,
             "ipopt.acceptable_iter": 5,
-            "ipopt.max_cpu_time": st.max_cpu_time_s,
             "ipopt.linear_solver": "mumps",
         }
         if st.hessian in ("gauss-newton", "heat-curvature", "euler"):
@@ -336,6 +348,8 @@ class NMPC:
         elif st.hessian != "exact":
             raise ValueError("NMPCSettings.hessian must be 'gauss-newton', 'heat-curvature', 'euler' or 'exact', "
                              f"got {st.hessian!r}")
+        if st.max_cpu_time_s is not None:
+            opts["ipopt.max_cpu_time"] = float(st.max_cpu_time_s)
         if st.warm_start:
             opts.update({
                 "ipopt.warm_start_init_point": "yes",
