@@ -41,6 +41,7 @@ import casadi as ca
 import numpy as np
 
 from sandbox.control.base import ControllerInfo, Observation
+from sandbox.control.nmpc_solvers import RTISolver, StageOCP, compiler_available
 from sandbox.model import heat as heat_law
 from sandbox.model.distance import distance_rates
 from sandbox.model.layout import N_INPUT, N_STATE, S, U, ZetaLayout
@@ -48,8 +49,16 @@ from sandbox.model.quadrotor import QuadrotorModel, rk4
 from sandbox.params import Params
 from sandbox.scenario import Scenario
 
-#: IPOPT return statuses accepted as a usable solution.
+#: IPOPT return statuses accepted as a usable solution (the RTI solvers report the first).
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+#: NMPCSettings.solver: name -> what it is (docs/speed.md has the measured comparison).
+SOLVERS: dict[str, str] = {
+    "ipopt": "IPOPT on the full NLP every step (interior point, MUMPS), warm-started; the reference",
+    "rti-hpipm": "real-time iteration: one SQP step per period, stage QP by HPIPM (Riccati interior point)",
+    "rti-osqp": "real-time iteration with OSQP (sparse ADMM) on the same stage QP",
+    "rti-qrqp": "real-time iteration with qrqp (CasADi's sparse active set) on the same stage QP",
+}
 
 
 # ================================================================================================
@@ -102,6 +111,18 @@ class NMPCSettings:
     #  "heat-curvature": Gauss-Newton plus an Euler model of the heat law's curvature only.
     hessian: str = "euler"
     # -- solver ------------------------------------------------------------------------------
+    # how the OCP is solved (SOLVERS; docs/speed.md): "ipopt" the full NLP to convergence every
+    # step; "rti-hpipm" (and -osqp, -qrqp) real-time iteration: `sqp_iterations` SQP steps on
+    # the stage QP linearised at the shifted previous plan (sandbox/control/nmpc_solvers.py)
+    solver: str = "ipopt"
+    sqp_iterations: int = 1  # SQP steps per control period (RTI: 1)
+    cold_start_iterations: int = 30  # SQP steps of a solve without a previous plan (the first)
+    qp_tol: float = 1e-4  # the QP solver's residual tolerances (on the scaled objective)
+    # compile the stage linearisation with the system C compiler (cached in cache_dir, default
+    # $RECON_CACHE_DIR or ~/.cache/recon): "auto" when a compiler is found, True, False
+    compile_stage: bool | str = "auto"
+    cache_dir: str | None = None
+    # -- IPOPT (solver = "ipopt") --------------------------------------------------------------
     max_iter: int = 100
     tol: float = 1e-4  # IPOPT's tolerance on the scaled problem (see objective_scale)
     acceptable_tol: float = 1e-2
@@ -169,6 +190,7 @@ class NMPC:
         self.n_failures = 0
         self._shape_key: tuple | None = None
         self.solver: ca.Function | None = None
+        self.rti = None  # the RTISolver when settings.solver is an "rti-*" one
         self.scenario: Scenario | None = None
 
     # -------------------------------------------------------------------------------------------
@@ -298,10 +320,23 @@ class NMPC:
         J_term = ca.mtimes(ca.DM(qf).T, Z[:, N] ** 2)
         J = scale * (w * (J_stage + J_slack) + J_term)
         self._stage_factor, self._scale = w, scale
+        self._rho = np.asarray(rho).ravel()
 
         # ---------------------------------------------------------------- solver -------------
         w_all = ca.vertcat(ca.vec(Z), ca.vec(Uk), ca.vec(Sl))
         self._nw = w_all.numel()
+        self._n_g = g.numel()
+        if st.solver not in SOLVERS:
+            raise ValueError(f"NMPCSettings.solver must be one of {', '.join(SOLVERS)}, got {st.solver!r}")
+        self.rti, self.solver = None, None
+        if st.solver != "ipopt":  # real-time iteration on the stage QP (nmpc_solvers.py)
+            ocp = StageOCP(F=self.F, nz=nz, nu=nu, N=N, n_q=n_poi + 1, soft_idx=np.array(idx, dtype=int),
+                           soft_lo=lo, soft_hi=hi, soft_rho=np.asarray(rho).ravel(),
+                           z_lo=z_lo[:, 1], z_hi=z_hi[:, 1], u_lo=params.u_lower(), u_hi=params.u_upper(),
+                           q=q, qf=qf, r=r, u_ref=self.u_ref(), stage_factor=w, scale=scale)
+            self.rti = self._build_rti(ocp)
+            self.n_builds += 1
+            return
         opts = {
             "print_time": False,
             "error_on_fail": False,
@@ -362,8 +397,23 @@ class NMPC:
             opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}})
         opts.update({k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in st.ipopt_options.items()})
         self.solver = ca.nlpsol("nmpc", "ipopt", {"x": w_all, "f": J, "g": g, "p": p}, opts)
-        self._n_g = g.numel()
         self.n_builds += 1
+
+    def _build_rti(self, ocp: StageOCP) -> RTISolver:
+        """The RTI solver; compile_stage "auto" falls back to CasADi's virtual machine without gcc."""
+        st = self.settings
+        qp = st.solver.split("-", 1)[1]
+        compile_stage = st.compile_stage
+        if compile_stage not in (True, False, "auto"):
+            raise ValueError(f"NMPCSettings.compile_stage must be True, False or 'auto', got {compile_stage!r}")
+        if compile_stage == "auto":
+            if compiler_available():
+                try:
+                    return RTISolver(ocp, qp, True, st.cache_dir, st.qp_tol)
+                except (RuntimeError, OSError):
+                    pass  # no usable compiler or cache folder: the virtual machine below
+            compile_stage = False
+        return RTISolver(ocp, qp, bool(compile_stage), st.cache_dir, st.qp_tol)
 
     # -------------------------------------------------------------------------------------------
     def weights(self, params: Params | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -388,6 +438,15 @@ class NMPC:
         soft += [(lay.d.start + j, b.d_min_m + st.d_backoff_m, np.inf, rho_d) for j in range(lay.n_d)]
         soft += [(lay.xi.start + j, b.xi[0], b.xi[1], rho_xi) for j in range(lay.n_xi)]
         return soft
+
+    def plan_cost(self, Z: np.ndarray, Uk: np.ndarray, Sl: np.ndarray) -> float:
+        """The OCP's cost (3) of a plan (Z (nz, N+1), U (4, N), S (n_soft, N)), paper's units."""
+        q, qf, r = self.weights()
+        w = self._stage_factor
+        dU = Uk - self.u_ref()[:, None]
+        stage = float(np.sum(q[:, None] * Z[:, :-1] ** 2) + np.sum(r[:, None] * dU ** 2))
+        slack = float(np.sum(self._rho[:, None] * Sl))
+        return w * (stage + slack) + float(np.sum(qf * Z[:, -1] ** 2))
 
     def stage_params(self, zeta0: np.ndarray) -> np.ndarray:
         """The stage parameters q of F for a solve from zeta0: [POI data, psi_ray = psi_0]."""
@@ -420,7 +479,7 @@ class NMPC:
     # Solve
     # ================================================================================================
     def act(self, obs: Observation) -> np.ndarray:
-        if self.solver is None:
+        if self.solver is None and self.rti is None:
             raise RuntimeError("NMPC.act called before reset(scenario)")
         lay, N = self.layout, self.N
         zeta0 = np.concatenate([np.asarray(obs.state, float).ravel(), np.asarray(obs.distances_m, float).ravel(),
@@ -430,7 +489,17 @@ class NMPC:
 
         t0 = time.perf_counter()
         status, sol, iters = "invalid_observation", None, 0
-        if np.all(np.isfinite(zeta0)):
+        if np.all(np.isfinite(zeta0)) and self.rti is not None:
+            try:  # real-time iteration: SQP step(s) from the shifted previous plan
+                n_it = self.settings.sqp_iterations if self._warm is not None else self.settings.cold_start_iterations
+                done, status, Zr, Ur, Sr, iters = self.rti.solve(zeta0, self.stage_params(zeta0),
+                                                                 *self._unpack(x0), iterations=n_it)
+                if done:
+                    sol = {"x": self._pack(Zr, Ur, Sr), "lam_x": None, "lam_g": None,
+                           "f": self._scale * self.plan_cost(Zr, Ur, Sr)}
+            except Exception as exc:  # never let a solver failure escape into the loop
+                status, sol = f"exception: {type(exc).__name__}: {exc}"[:200], None
+        elif np.all(np.isfinite(zeta0)):
             try:
                 kw = {"x0": x0, "p": p, "lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg}
                 if lam_x0 is not None:
@@ -450,8 +519,9 @@ class NMPC:
         ok = sol is not None and status in SUCCESS_STATUSES and np.all(np.isfinite(np.asarray(sol["x"])))
         if ok:
             wopt = np.asarray(sol["x"]).ravel()
-            self._warm = {"x": wopt, "lam_x": np.asarray(sol["lam_x"]).ravel(),
-                          "lam_g": np.asarray(sol["lam_g"]).ravel(), "f": float(sol["f"])}
+            self._warm = {"x": wopt, "f": float(sol["f"]),
+                          "lam_x": None if sol["lam_x"] is None else np.asarray(sol["lam_x"]).ravel(),
+                          "lam_g": None if sol["lam_g"] is None else np.asarray(sol["lam_g"]).ravel()}
             self._plan_age = 0
             Zp, Up, _ = self._unpack(wopt)
             u, fallback, source = Up[:, 0].copy(), False, "solver"
@@ -502,6 +572,8 @@ class NMPC:
             Z, Uk, Sl = self._shift_cols(Z, shift), self._shift_cols(Uk, shift), self._shift_cols(Sl, shift)
             if np.all(np.isfinite(zeta0)):
                 Z[:, 0] = zeta0
+            if self._warm["lam_x"] is None:  # RTI keeps no multipliers (Gauss-Newton needs none)
+                return self._pack(Z, Uk, Sl), None, None
             lx = self._warm["lam_x"]
             LZ, LU, LS = self._unpack(lx)
             lam_x = self._pack(self._shift_cols(LZ, shift), self._shift_cols(LU, shift), self._shift_cols(LS, shift))
