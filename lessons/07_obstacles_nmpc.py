@@ -134,13 +134,19 @@ print("figure:", runtime.show(fig, LESSON_ID, "wall"))
 # between the rays: (4) keeps predicting $d = $ the sensor's range for every ray, and the
 # prediction learns of the box only when a ray finally hits it, possibly already within
 # $d_{\min}$. The flat-obstacle model is exact for a wall normal to the ray, an approximation
-# for a box. The full run (outside test mode) flies `obstacle` for 90 s and prints what happens:
-# watch the contact steps and the smallest clearance.
+# for a box: a ray sweeping onto a corner, or meeting a face obliquely, changes faster than (4)
+# predicts. `worlds/obstacle.toml` therefore deviates from the paper in two scenario-local
+# settings (docs/calibration.md): eight rays every 45 degrees (`[params.sensors]`) and a 0.2 m
+# predictor margin (`[controller.nmpc] d_backoff_m`), so the plan keeps $d \ge$ 0.60 m near the
+# box. The full run (outside test mode) flies `obstacle` for 90 s with the scenario's own NMPC
+# settings and prints what happens: watch the contact steps and the smallest clearance.
 
 # %%
 if not TEST_MODE:
     box_world = load_scenario("obstacle", preset_params("default"))
-    box_run = run(box_world, NMPC(NMPCSettings.from_preset("default")), 90.0, gui=runtime.gui())
+    box_settings = box_world.controller.get("nmpc", {})
+    print(f"obstacle: {len(box_world.params.sensors.angles_rad)} rays; the scenario's NMPC settings {box_settings}")
+    box_run = run(box_world, NMPC(NMPCSettings.from_preset("default", **box_settings)), 90.0, gui=runtime.gui())
     print(f"obstacle, 90 s: visits per POI {[len(v) for v in visit_times(box_run)]}; smallest clearance to the box "
           f"{min_clearance_m(box_run):.3f} m; contact steps {int(box_run.contact.sum())}; "
           f"fallbacks {int(box_run.fallback.sum())}")
@@ -171,3 +177,6 @@ print(f"lesson 7: all checks passed (front distance >= {front.min():.3f} m, plan
 #   copy of `worlds/wall.toml`): the wall is then seen by a ray at $\alpha_i + \psi$.
 # - Fly `obstacle` for 90 s (run the lesson outside test mode) and look for the step where a ray
 #   first sees the box: what was the drone's velocity relative to the rays?
+# - Fly `obstacle` with the paper's four rays
+#   (`load_scenario("obstacle", {"sensors.angles_rad": [0.0, math.pi / 2, math.pi, 3 * math.pi / 2]})`)
+#   or with the default margin (`d_backoff_m=0.02`): does the drone touch the box, and where?

@@ -4,6 +4,7 @@ Each scenario has a list of checks; each check reads a RunData and returns a `Cl
 paper's words, the measured figure and a verdict. Shared definitions:
 - visited: planar distance below `VISIT_RADIUS_M` (1 m), re-armed beyond 1.5 m (sandbox.metrics);
 - the cost J: the controller's logged cost, or the summed heat for controllers without one;
+  `distributed`'s minimum counts only after the start transient (`START_TRANSIENT_S`);
 - every scenario also checks every bound of Section IV on the plant trajectory (1% tolerance)
   and that the controller never fell back.
 """
@@ -24,6 +25,11 @@ VISIT_RADIUS_M = 1.0
 REARM_M = 1.5
 #: The paper's names for the conglomerate's roles (Fig. 5): the basin and the far POI.
 BASIN, FAR = ("P1", "P3", "P5"), "P2"
+#: distributed: a cost minimum inside the start transient does not count as "reached". The
+#: altitude term alone (the start z = 1.8 m pulled to the 1.5 m bound, 500 (1.8^2 - 1.5^2) = 495
+#: off J) settles within 1 s on the plant; 5 s also covers the first POI's cooling, so a minimum
+#: after it is one the patrol reached, not an artefact of initial heats lower than the patrol's.
+START_TRANSIENT_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -70,12 +76,16 @@ def conglomerate(run: RunData) -> list[Claim]:
 
 def distributed(run: RunData) -> list[Claim]:
     J, _ = cost_series(run)
-    t_min = float(run.t_s[int(np.nanargmin(J))])
+    i_min = int(np.nanargmin(J))
+    t_min = float(run.t_s[i_min])
+    j_start = float(J[np.isfinite(J)][0])
     xi_max = run.meta["params"]["heat"]["xi_max"]
     peak = float(run.heat.max())
     return [
-        Claim("distributed", "the cost reaches its minimum in under 45 s",
-              f"minimum of J at t = {t_min:.1f} s", t_min < 45.0),
+        Claim("distributed", f"the cost reaches its minimum in under 45 s (reached by the patrol: after the "
+              f"first {START_TRANSIENT_S:g} s)",
+              f"minimum of J = {J[i_min]:.4g} at t = {t_min:.1f} s (J at start {j_start:.4g})",
+              START_TRANSIENT_S <= t_min < 45.0),
         Claim("distributed", "no heat reaches its maximum", f"peak heat {peak:.3f} (xi_max = {xi_max:g})",
               peak < xi_max),
     ]

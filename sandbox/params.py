@@ -116,9 +116,9 @@ class HeatParams:
     sigma_min_m: float = 0.5  # default 6
     sigma_max_m: float = 2.0  # default 6
     xi_max: float = 1.0  # paper
-    # default 5: multiplies xi_dot in the plant and in every predictor; 0.03 is the NMPC's
+    # default 5: multiplies xi_dot in the plant and in every predictor; 0.02 is the NMPC's
     # calibrated value (docs/calibration.md). 1.0 is the paper as printed.
-    rate_factor: float = 0.03
+    rate_factor: float = 0.02
     # (7) divides the cooling well by 2 pi sigma^2 in the paper. The calibrated default drops
     # that factor (PAPER-NOTES' last section: with it, every controller that minimises the summed
     # heat stalls near the POIs' centroid). True is the printed law, the `paper-literal` preset.

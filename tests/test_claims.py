@@ -68,6 +68,11 @@ def test_distributed_cost_minimum_and_peak():
     claims = check_run(synthetic_run("distributed", np.full((n, 2), 5.0), heat=heat, cost=cost))
     assert by_claim(claims, "minimum in under 45 s").holds
     assert by_claim(claims, "no heat reaches").holds
+    # a minimum inside the start transient (the altitude drop, cold initial heats) does not count
+    cost = np.where(t < 2.0, 10.0 - t, 9.0 + 0.01 * t)
+    claims = check_run(synthetic_run("distributed", np.full((n, 2), 5.0), heat=heat, cost=cost))
+    assert by_claim(claims, "minimum in under 45 s").holds is False
+    assert "at t = 1.5 s" in by_claim(claims, "minimum in under 45 s").measured
     heat[150, 2] = 1.0
     cost = (t - 60.0) ** 2
     claims = check_run(synthetic_run("distributed", np.full((n, 2), 5.0), heat=heat, cost=cost))
