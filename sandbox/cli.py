@@ -1,7 +1,7 @@
 """`recon`: the command line, thin over the library.
 
     recon list                                   the scenarios, a line each
-    recon run SCENARIO [--controller NAME] [--duration S] [--out DIR] [--seed N]
+    recon run SCENARIO [--controller NAME] [--solver NAME] [--duration S] [--out DIR] [--seed N]
                        [--set section.key=value ...] [--gui] [--record FILE.gif|.mp4] [--no-figures]
     recon reproduce [--out DIR]                  the five scenarios, the gallery, the claims table
     recon figures RUN_DIR                        redraw a run's figures from its log
@@ -126,8 +126,16 @@ def cmd_run(args) -> int:
         raise CLIError(str(exc).strip("'\"")) from exc
     name = args.controller or scenario.controller.get("name", "baseline")
     settings = scenario.controller.get(name, {})
+    settings = dict(settings) if isinstance(settings, dict) else {}
+    if args.solver is not None:
+        if name != "nmpc":
+            raise CLIError(f"--solver applies to the nmpc controller only, not '{name}'")
+        from sandbox.control.nmpc import SOLVERS
+        if args.solver not in SOLVERS:
+            raise CLIError(f"unknown --solver '{args.solver}'; choose one of: {', '.join(SOLVERS)}")
+        settings["solver"] = args.solver
     try:
-        controller = make_controller(name, settings if isinstance(settings, dict) else {})
+        controller = make_controller(name, settings)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     out = Path(args.out or f"runs/{scenario.name}_{name}")
@@ -185,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="a name from `recon list` or a path to a scenario TOML")
     p.add_argument("--controller", help="controller name (default: the scenario's [controller] name)")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's duration_s)")
+    p.add_argument("--solver", help="the NMPC's solver: rti-hpipm (default), ipopt (the reference), "
+                   "rti-osqp, rti-qrqp (docs/speed.md)")
     p.add_argument("--out", help="run folder (default runs/SCENARIO_CONTROLLER)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

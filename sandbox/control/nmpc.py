@@ -1,4 +1,4 @@
-"""The NMPC of Marcellini et al. (ICUAS 2023): the optimal control problem (2)-(7), IPOPT via CasADi.
+"""The NMPC of Marcellini et al. (ICUAS 2023): the optimal control problem (2)-(7) in CasADi.
 
 The problem, as the paper states it, on a coarse grid (docs/calibration.md, PAPER-NOTES item 9):
 
@@ -18,6 +18,11 @@ reaches the solver (`objective_scale = "per-node"`): a constant factor that move
 but sets what the solver's tolerances mean (docs/calibration.md section 2, docs/speed.md). The
 older division by horizon / Ts alone is `objective_scale = "per-ms"`. Every reported cost
 (`info.extra["J"]`, `"objective"`) is in the paper's own units (unscaled Q, R).
+
+Solvers (`NMPCSettings.solver`, docs/speed.md): "rti-hpipm" (default) is a real-time
+iteration: one SQP step per control period on the stage-structured QP, linearised at the shifted
+previous plan and solved by HPIPM (sandbox/control/nmpc_solvers.py); "ipopt" solves the full NLP
+to convergence every step and is the reference.
 
 The NLP is built once per controller (per problem shape); each step only changes its parameter
 vector p = [zeta_0, POI data]. Warm start: the previous solution, primal and dual, shifted by one
@@ -114,15 +119,20 @@ class NMPCSettings:
     # how the OCP is solved (SOLVERS; docs/speed.md): "ipopt" the full NLP to convergence every
     # step; "rti-hpipm" (and -osqp, -qrqp) real-time iteration: `sqp_iterations` SQP steps on
     # the stage QP linearised at the shifted previous plan (sandbox/control/nmpc_solvers.py)
-    solver: str = "ipopt"
+    solver: str = "rti-hpipm"
     sqp_iterations: int = 1  # SQP steps per control period (RTI: 1)
     cold_start_iterations: int = 30  # SQP steps of a solve without a previous plan (the first)
-    qp_tol: float = 1e-4  # the QP solver's residual tolerances (on the scaled objective)
+    qp_tol: float = 1e-6  # the QP solver's residual tolerances (on the scaled objective)
+    # the QP's slacks: "grouped" one per group of soft bounds and node (position, velocity, rays,
+    # heats; the same OCP while no soft bound is broken, smaller Riccati blocks) or "per-bound"
+    # (one per soft bound, as the NLP). With frozen rays, d leaves the QP's state (exact).
+    rti_slacks: str = "grouped"
+    rti_eliminate_d: bool = True
     # compile the stage linearisation with the system C compiler (cached in cache_dir, default
     # $RECON_CACHE_DIR or ~/.cache/recon): "auto" when a compiler is found, True, False
     compile_stage: bool | str = "auto"
     cache_dir: str | None = None
-    # -- IPOPT (solver = "ipopt") --------------------------------------------------------------
+    # -- IPOPT (solver = "ipopt"); max_iter also caps each QP's iterations of the RTI solvers --
     max_iter: int = 100
     tol: float = 1e-4  # IPOPT's tolerance on the scaled problem (see objective_scale)
     acceptable_tol: float = 1e-2
@@ -234,6 +244,7 @@ class NMPC:
         zeta0 = p[:nz]
         p_poi = ca.vertcat(p[nz:], zeta0[S.PSI])  # the stage parameters q
         self._n_soft = n_soft
+        self._soft = soft
 
         # ---------------------------------------------------------------- dynamics -----------
         # zeta_dot = [f(iota, u) of (1), d_dot of (4) with alpha_i + psi, xi_dot of (5)-(7)]:
@@ -330,8 +341,17 @@ class NMPC:
             raise ValueError(f"NMPCSettings.solver must be one of {', '.join(SOLVERS)}, got {st.solver!r}")
         self.rti, self.solver = None, None
         if st.solver != "ipopt":  # real-time iteration on the stage QP (nmpc_solvers.py)
+            if st.rti_slacks not in ("grouped", "per-bound"):
+                raise ValueError(f"NMPCSettings.rti_slacks must be 'grouped' or 'per-bound', got {st.rti_slacks!r}")
+            group = {**{int(S[n]): 0 for n in ("X", "Y", "Z")}, **{int(S[n]): 1 for n in ("VX", "VY", "VZ")}}
+            groups = [j if st.rti_slacks == "per-bound" else
+                      group.get(i, 2 if i in range(lay.d.start, lay.d.stop) else 3 if i in range(
+                          lay.xi.start, lay.xi.stop) else 4 + j) for j, i in enumerate(idx)]
+            elim = st.rti_eliminate_d and st.ray_yaw == "frozen" and n_d > 0
             ocp = StageOCP(F=self.F, nz=nz, nu=nu, N=N, n_q=n_poi + 1, soft_idx=np.array(idx, dtype=int),
-                           soft_lo=lo, soft_hi=hi, soft_rho=np.asarray(rho).ravel(),
+                           soft_lo=lo, soft_hi=hi, soft_rho=np.asarray(rho).ravel(), soft_group=np.array(groups),
+                           d_index=np.arange(lay.d.start, lay.d.stop) if elim else None,
+                           ray_angles=np.asarray(angles, float), x_index=int(S.X), y_index=int(S.Y),
                            z_lo=z_lo[:, 1], z_hi=z_hi[:, 1], u_lo=params.u_lower(), u_hi=params.u_upper(),
                            q=q, qf=qf, r=r, u_ref=self.u_ref(), stage_factor=w, scale=scale)
             self.rti = self._build_rti(ocp)
@@ -409,11 +429,11 @@ class NMPC:
         if compile_stage == "auto":
             if compiler_available():
                 try:
-                    return RTISolver(ocp, qp, True, st.cache_dir, st.qp_tol)
+                    return RTISolver(ocp, qp, True, st.cache_dir, st.qp_tol, st.max_iter)
                 except (RuntimeError, OSError):
                     pass  # no usable compiler or cache folder: the virtual machine below
             compile_stage = False
-        return RTISolver(ocp, qp, bool(compile_stage), st.cache_dir, st.qp_tol)
+        return RTISolver(ocp, qp, bool(compile_stage), st.cache_dir, st.qp_tol, st.max_iter)
 
     # -------------------------------------------------------------------------------------------
     def weights(self, params: Params | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -438,6 +458,14 @@ class NMPC:
         soft += [(lay.d.start + j, b.d_min_m + st.d_backoff_m, np.inf, rho_d) for j in range(lay.n_d)]
         soft += [(lay.xi.start + j, b.xi[0], b.xi[1], rho_xi) for j in range(lay.n_xi)]
         return soft
+
+    def _violations(self, Z: np.ndarray) -> np.ndarray:
+        """The smallest per-bound slacks of a plan (n_soft, N): its soft-bound violations, nodes 1..N."""
+        idx = [s[0] for s in self._soft]
+        lo = np.array([s[1] for s in self._soft])[:, None]
+        hi = np.array([s[2] for s in self._soft])[:, None]
+        Zs = Z[idx, 1:]
+        return np.maximum(0.0, np.maximum(lo - Zs, Zs - hi))
 
     def plan_cost(self, Z: np.ndarray, Uk: np.ndarray, Sl: np.ndarray) -> float:
         """The OCP's cost (3) of a plan (Z (nz, N+1), U (4, N), S (n_soft, N)), paper's units."""
@@ -492,8 +520,10 @@ class NMPC:
         if np.all(np.isfinite(zeta0)) and self.rti is not None:
             try:  # real-time iteration: SQP step(s) from the shifted previous plan
                 n_it = self.settings.sqp_iterations if self._warm is not None else self.settings.cold_start_iterations
-                done, status, Zr, Ur, Sr, iters = self.rti.solve(zeta0, self.stage_params(zeta0),
-                                                                 *self._unpack(x0), iterations=n_it)
+                Zg, Ug, _ = self._unpack(x0)
+                done, status, Zr, Ur, iters = self.rti.solve(zeta0, self.stage_params(zeta0), Zg, Ug,
+                                                             iterations=n_it)
+                Sr = self._violations(Zr)  # the NLP's per-bound slacks of this plan
                 if done:
                     sol = {"x": self._pack(Zr, Ur, Sr), "lam_x": None, "lam_g": None,
                            "f": self._scale * self.plan_cost(Zr, Ur, Sr)}
