@@ -42,6 +42,10 @@
 # ### Solve
 # One NLP `ca.nlpsol(..., "ipopt")`, built once with $p = [\hat\zeta, \text{POI data}]$ as a
 # parameter, solved every 50 ms from the previous solution shifted by one step (primal and dual).
+# This lesson flies that solver (`solver="ipopt"`, IPOPT to convergence every step). The
+# project's default NMPC solves the same OCP faster by real-time iteration (one SQP step per
+# period on the stage QP, `NMPCSettings.solver`, docs/speed.md); its plan is one step from
+# convergence, so the defect check below is a check of the converged NLP, i.e. of IPOPT.
 
 # %%
 LESSON_ID = "06_nmpc"
@@ -49,6 +53,7 @@ LESSON_ID = "06_nmpc"
 import casadi as ca
 import numpy as np
 
+from sandbox.control.base import Observation
 from sandbox.control.nmpc import NMPC, NMPCSettings, PRESETS, preset_params
 from sandbox.grading import runtime
 from sandbox.loop import run
@@ -125,7 +130,7 @@ for name, preset in PRESETS.items():
     print(f"preset {name!r}: settings {preset['settings']}, params {preset['params']}")
 
 world = load_scenario("distributed", preset_params("default"))
-nmpc = NMPC(NMPCSettings.from_preset("default"))
+nmpc = NMPC(NMPCSettings.from_preset("default", solver="ipopt"))
 print(f"horizon {world.params.mpc.horizon_s:g} s in {world.params.mpc.steps} steps; "
       f"heat rate factor {world.params.heat.rate_factor:g}, normalised (7): {world.params.heat.gaussian_normalised}")
 
@@ -135,7 +140,7 @@ print(f"horizon {world.params.mpc.horizon_s:g} s in {world.params.mpc.steps} ste
 # Five POIs over 10 x 10 m, the drone starting in the lower-left corner.
 
 # %%
-fly_s = 10.0 if TEST_MODE else 60.0
+fly_s = 15.0 if TEST_MODE else 60.0  # P5, the second POI, is reached at about 12 s
 default_run = run(world, nmpc, fly_s, gui=runtime.gui())
 default_visits = [len(v) for v in visit_times(default_run)]
 solve_ms = 1e3 * default_run.solve_time_s
@@ -152,11 +157,13 @@ print("figure:", runtime.show(path_figure(default_run, title="NMPC (default pres
 # %% [markdown]
 # ## Your model against the controller's plan
 #
-# The last plan is a solution of the NLP, so it satisfies the multiple-shooting defects
-# $\zeta_{k+1} - F(\zeta_k, u_k) = 0$ to IPOPT's tolerance. Rebuild $F$ from your two functions
-# and measure the defects: if your $f_\zeta$ or your RK4 differs from the controller's, they
-# will not vanish. The rigid body (1) and the heat (5)-(7) blocks must match to IPOPT's
-# tolerance. The distance block may not: how the rays' heading evolves over the horizon is a
+# A plan is a solution of the NLP, so it satisfies the multiple-shooting defects
+# $\zeta_{k+1} - F(\zeta_k, u_k) = 0$ to IPOPT's tolerance. The closed loop runs IPOPT at
+# `tol = 1e-4` (enough to fly; a plan's defects then reach 1e-5), so the lesson re-solves the
+# last measured state once, from a cold start, with `tol = 1e-8`. Rebuild
+# $F$ from your two functions and measure that plan's defects: if your $f_\zeta$ or your RK4
+# differs from the controller's, they will not vanish. The rigid body (1) and the heat (5)-(7)
+# blocks must match to 1e-6. The distance block may not: how the rays' heading evolves over the horizon is a
 # modelling choice of the controller (at the time of writing the NMPC's owner is trying a
 # heading frozen at the measured yaw, `NMPCSettings.ray_yaw`), while your (4) uses
 # $\alpha_i + \psi_k$; the lesson prints that block's defect without asserting it.
@@ -167,12 +174,17 @@ pois = world.poi_gains()
 angles = world.params.sensors.angles_rad
 nz = N_STATE + len(angles) + pois.n
 z_s, u_s = ca.SX.sym("z", nz), ca.SX.sym("u", 4)
-h = nmpc.dt / nmpc.settings.rk4_substeps
+checker = NMPC(NMPCSettings.from_preset("default", solver="ipopt", tol=1e-8, max_iter=500))
+checker.reset(world)
+checker.act(Observation(t_s=float(default_run.t_s[-1]), state=default_run.state[-1],
+                        distances_m=default_run.distances_m[-1], heat=default_run.heat[-1]))
+assert not checker.info.fallback, "the tight re-solve failed"
+h = checker.dt / checker.settings.rk4_substeps
 z_next = z_s
-for _ in range(nmpc.settings.rk4_substeps):
+for _ in range(checker.settings.rk4_substeps):
     z_next = rk4_step(lambda z, u: zeta_dot(z, u, model.f_sym, angles, pois, world.params.heat), z_next, u_s, h)
 F_mine = ca.Function("F_mine", [z_s, u_s], [z_next])
-plan = nmpc.predicted()
+plan = checker.predicted()
 Z, Up = plan["zeta"], plan["u"]
 gaps = np.array([np.abs(np.asarray(F_mine(Z[k], Up[k])).ravel() - Z[k + 1]) for k in range(len(Up))])
 d_block = slice(N_STATE, N_STATE + len(angles))
@@ -190,30 +202,37 @@ print(f"plan of {len(Up)} intervals: largest defect under your F, iota and xi bl
 
 # %%
 literal_world = load_scenario("distributed", preset_params("paper-literal"))
-literal = NMPC(NMPCSettings.from_preset("paper-literal"))
+literal = NMPC(NMPCSettings.from_preset("paper-literal", solver="ipopt"))
 literal_run = run(literal_world, literal, fly_s)
 literal_visits = [len(v) for v in visit_times(literal_run)]
 end_xy = literal_run.state[-1, [S.X, S.Y]]
-print(f"paper-literal, {fly_s:g} s: visits per POI {literal_visits}; ends at ({end_xy[0]:.2f}, {end_xy[1]:.2f}) m")
+start_xy = np.array(literal_world.start_xyz_m[:2])
+reach = {name: float(np.linalg.norm(r.state[:, [S.X, S.Y]] - start_xy, axis=1).max())
+         for name, r in (("default", default_run), ("paper-literal", literal_run))}
+print(f"paper-literal, {fly_s:g} s: visits per POI {literal_visits}; ends at ({end_xy[0]:.2f}, {end_xy[1]:.2f}) m; "
+      f"farthest from the start: paper-literal {reach['paper-literal']:.2f} m, default {reach['default']:.2f} m")
 print("figure:", runtime.show(path_figure(literal_run, title="NMPC (paper-literal preset) on `distributed`"),
                               LESSON_ID, "literal_path"))
 
 # %% [markdown]
-# The drone cools P1, the POI next to the start, then settles in the corner: the x-y pull of
-# $Q$ plus shallow normalised wells that never beat it (PAPER-NOTES, last section).
+# The drone creeps to P1, the POI next to the start, and stalls there: P1's normalised well is
+# shallow, and $Q$'s x, y weights with $\zeta_{ref} = 0$ pull it back towards the corner (0, 0),
+# so it never leaves for another POI while their heats grow (PAPER-NOTES, last section). Over
+# 30 s it drifts back towards the corner; with colder initial heats it settles in the corner
+# itself. The default preset leaves for P5 in the map's centre.
 
 # %% [markdown]
 # ## `conglomerate` (outside test mode)
 #
-# Four POIs in a cluster and one far away (the paper's Fig. 5): the far POI heats while the
-# drone serves the cluster. The full lesson flies the scenario's 120 s with the default preset and
+# Three POIs in a cluster (P1, P3, P5), P4 midway and P2 far away (the paper's Fig. 5): the far
+# POI heats while the drone serves the cluster. The full lesson flies the scenario's 120 s with the default preset and
 # prints the paper's claims for it (`sandbox/claims.py`).
 
 # %%
 if not TEST_MODE:
     from sandbox.claims import conglomerate as conglomerate_claims
     cong = load_scenario("conglomerate", preset_params("default"))
-    cong_run = run(cong, NMPC(NMPCSettings.from_preset("default")), cong.duration_s, gui=runtime.gui())
+    cong_run = run(cong, NMPC(NMPCSettings.from_preset("default", solver="ipopt")), cong.duration_s, gui=runtime.gui())
     print(f"conglomerate, {cong.duration_s:g} s: visits per POI {[len(v) for v in visit_times(cong_run)]}; "
           f"fallbacks {int(cong_run.fallback.sum())}")
     for c in conglomerate_claims(cong_run):
@@ -230,7 +249,7 @@ assert nmpc.n_builds == 1 and not default_run.fallback.any(), "rebuilt, or a sol
 assert all(row.holds for row in bounds), [row.name for row in bounds if not row.holds]
 assert sum(n > 0 for n in default_visits) >= 2, f"default preset visited only {default_visits}"
 assert sum(n > 0 for n in default_visits) > sum(n > 0 for n in literal_visits), "the printed formulation was expected to stall"
-assert np.hypot(*end_xy) < 1.0, f"paper-literal ended at {end_xy}, not in the corner"
+assert reach["paper-literal"] < 1.5 < reach["default"] - 2.0, f"the printed formulation was expected to stall near the start: {reach}"
 print(f"lesson 6: all checks passed (defects {defects.max():.1e}; default visited "
       f"{sum(n > 0 for n in default_visits)} POIs, paper-literal {sum(n > 0 for n in literal_visits)})")
 
@@ -238,7 +257,9 @@ print(f"lesson 6: all checks passed (defects {defects.max():.1e}; default visite
 # ## What to try
 # - Run the lesson outside test mode to fly `conglomerate` for 120 s: does the drone leave the
 #   cluster for the lone POI, and when?
-# - `NMPC(NMPCSettings.from_preset("default", hessian="gauss-newton"))`: how many IPOPT
+# - Fly the project's default solver (`NMPCSettings.from_preset("default")`, real-time
+#   iteration): how large are the defects of its plans under your F, and the solve times?
+# - `NMPC(NMPCSettings.from_preset("default", solver="ipopt", hessian="gauss-newton"))`: how many IPOPT
 #   iterations (`info.extra["iterations"]`) and how much solve time, against the default Hessian?
 # - Halve the horizon's steps (`{"mpc.steps": 15}` in the overrides): what changes in the path?
 # - `rk4_substeps=2` in the settings: do the defects under your one-step F still vanish? Why not?

@@ -87,8 +87,9 @@ for r in (1.0, 3.0, 100.0):
 # ## `wall`: stop in front of it
 #
 # A wall at x = 5 m splits the map; P4 and P5 lie behind it. The NMPC (the default preset, as in
-# lesson 6: `preset_params("default")` applied to the scenario) cools P1-P3 and then heads for
-# the POIs it cannot reach, until the front ray's bound stops it.
+# lesson 6: `preset_params("default")` applied to the scenario; here with the project's default
+# solver, the real-time iteration of docs/speed.md, which solves the same OCP) cools P1-P3 and
+# then, at about 19 s, heads for the POIs it cannot reach, until the front ray's bound stops it.
 #
 # The plant lags the model a little (the controller sees the drone every 50 ms; PyBullet's
 # motors are not the model's instantaneous forces), so a plan that touches $d_{\min}$ exactly
@@ -97,7 +98,7 @@ for r in (1.0, 3.0, 100.0):
 # (it belongs to the NMPC's calibration, not to this lesson).
 
 # %%
-wall_s = 15.0 if TEST_MODE else 60.0
+wall_s = 25.0 if TEST_MODE else 60.0  # the drone reaches the wall at about 19 s
 wall = load_scenario("wall", preset_params("default"))
 nmpc = NMPC(NMPCSettings.from_preset("default"))
 backoff = getattr(nmpc.settings, "d_backoff_m", 0.0)
@@ -171,8 +172,9 @@ print(f"lesson 7: all checks passed (front distance >= {front.min():.3f} m, plan
 # - Make the distance penalty weak: `NMPCSettings.from_preset("default", slack_weight_d=1.0)`. How
 #   far past $d_{\min}$ does the plan go before heat wins?
 # - Remove the predictor's margin (`NMPCSettings.from_preset("default", d_backoff_m=0.0)`): how
-#   close does the plant come to the wall? (Measured at the time of writing: 0.382 m and one
-#   contact step, against 0.401 m and none with 0.02 m.)
+#   close does the plant come to the wall? (Measured at the time of writing, 25 s: 0.401 m
+#   without it, 0.421 m with 0.02 m, no contact either way; with an earlier NMPC the plant
+#   overshot to 0.382 m and touched the wall without the margin.)
 # - Rotate the drone's start (`load_scenario("wall", {...})` with a different `start_yaw_rad` in a
 #   copy of `worlds/wall.toml`): the wall is then seen by a ray at $\alpha_i + \psi$.
 # - Fly `obstacle` for 90 s (run the lesson outside test mode) and look for the step where a ray

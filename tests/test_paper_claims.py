@@ -1,15 +1,15 @@
-"""The paper's claims on the PyBullet plant with the default NMPC: `recon reproduce`, 120 s each.
+"""The paper's claims on the PyBullet plant with the default NMPC: `recon reproduce` of the five
+scenarios, each for its own duration (conglomerate and obstacle 120 s, the others 60 s).
 
-Slow (about two minutes per scenario). `obstacle` is not flown here: with the current NMPC its
-solves often run into IPOPT's CPU cap near the box, so 120 s take far longer than CI allows,
-and its claims do not hold yet (see the closing note of the session and docs/calibration.md). Each claim of sandbox/claims.py is one test; a
-claim this reproduction does not meet yet is marked xfail(strict=True) with the measured figure,
-so that it is reported, never silently dropped, and turns into a failure the day it starts to hold.
+Slow (about 5.5 min of wall time on 2 cores for the five runs, `obstacle` about 1.7 min). Each
+claim of sandbox/claims.py is one test; a claim this reproduction does not meet is marked
+xfail(strict=True) with the measured figure, so that it is reported, never silently dropped, and
+turns into a failure the day it starts to hold.
 """
 
 import pytest
 
-from sandbox.reproduce import reproduce
+from sandbox.reproduce import SCENARIOS, reproduce
 
 pytestmark = pytest.mark.slow
 
@@ -22,22 +22,22 @@ CLAIMS = [
     ("wall", "stays on its side"),
     ("wall", "front distance >= 0.38 m"),
     ("wall", "the cost grows"),
+    ("obstacle", "no collision"),
+    ("obstacle", "all POIs visited"),
     ("arena", "visited at least as often"),
     ("arena", "<= 0.6 m/s"),
-] + [(name, words) for name in ("conglomerate", "distributed", "wall", "arena")
+] + [(name, words) for name in SCENARIOS
      for words in ("constraints of Section IV", "never fails")]
 
 #: Claims not met by this reproduction yet: (scenario, words) -> what was measured.
-NOT_MET: dict[tuple[str, str], str] = {
-    ("arena", "visited at least as often"):
-        "measured 2026-12-14: the K_inc = 1.5 POI (P2) 3 visits, the K_inc = 0.5 POI (P3) 6 visits in 120 s",
-}
+#: None at the time of writing (measured 2026-12-14, docs/calibration.md): every claim holds.
+NOT_MET: dict[tuple[str, str], str] = {}
 
 
 @pytest.fixture(scope="module")
 def claims(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    found, _ = reproduce(out, scenarios=("conglomerate", "distributed", "wall", "arena"))
+    found, _ = reproduce(out, scenarios=SCENARIOS)
     return found
 
 
