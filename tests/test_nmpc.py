@@ -157,9 +157,10 @@ def test_presets():
 
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured 2026-12-14 with the current default preset (no x-y pull, frozen "
-                   "ray heading): POIs 2 and 4 only in 30 s, not 3; the plant runs of tests/test_paper_claims.py "
-                   "are the closed-loop acceptance")
+@pytest.mark.xfail(strict=True, reason="measured 2026-12-14 with the default preset and solver (rti-hpipm): "
+                   "2 POIs in 30 s, not 3 (the centre one at 4.4 s, (2, 8) at 26.5 s; IPOPT: the centre at 4.4 s, "
+                   "(8, 8) at 25.7 s); from cold heats at this test's rate factor 0.05 the first lap is slower "
+                   "than 30 s. The plant runs of tests/test_paper_claims.py are the closed-loop acceptance")
 def test_closed_loop_on_the_model_visits_pois():
     """30 s on the spread layout with the model itself as plant: at least 3 POIs visited."""
     sc = make_scenario(xi0=[0.0] * 5, params_over={"mpc.steps": 30, "mpc.horizon_s": 1.5})
