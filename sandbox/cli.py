@@ -4,6 +4,7 @@
     recon run SCENARIO [--controller NAME] [--solver NAME] [--duration S] [--out DIR] [--seed N]
                        [--set section.key=value ...] [--gui] [--record FILE.gif|.mp4] [--no-figures]
     recon reproduce [--out DIR]                  the five scenarios, the gallery, the claims table
+    recon bench [--quick] [--configs A,B] [--no-closed-loop]   the NMPC solvers timed (docs/speed.md)
     recon figures RUN_DIR                        redraw a run's figures from its log
 
 Errors are one line on stderr and exit code 2; never a traceback.
@@ -28,7 +29,7 @@ class CLIError(Exception):
 
 #: Modules that add sub-commands: each has `register(subparsers)` adding its parsers, with
 #: `set_defaults(func=...)`; a func raises CLIError (or ValueError) for user errors.
-COMMAND_MODULES: tuple[str, ...] = ("sandbox.reproduce", "sandbox.compare", "sandbox.grading.commands")
+COMMAND_MODULES: tuple[str, ...] = ("sandbox.reproduce", "sandbox.compare", "sandbox.grading.commands", "sandbox.bench")
 
 
 # -- helpers -------------------------------------------------------------------------------------

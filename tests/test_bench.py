@@ -1,0 +1,81 @@
+"""`recon bench` (sandbox/bench.py): the quick version runs and writes its JSON; bad options fail
+with one clear line. No timing is asserted: the figures are what the benchmark prints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sandbox.bench import CONFIGS, STATES_PATH, format_table, load_states
+from sandbox.cli import main
+
+
+def test_recorded_states_cover_the_five_scenarios():
+    segs = load_states()
+    assert {s.scenario for s in segs} == {"conglomerate", "distributed", "wall", "obstacle", "arena"}
+    assert sum(len(s.t_s) for s in segs) >= 200 + len(segs)  # >= 200 warm steps
+    for s in segs:
+        assert s.state.shape == (len(s.t_s), 12) and np.all(np.isfinite(s.state))
+        assert np.allclose(np.diff(s.t_s), s.t_s[1] - s.t_s[0])  # consecutive control steps
+
+
+def test_bench_quick_writes_json(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    rc = main(["bench", "--quick", "--no-closed-loop", "--steps", "3", "--quiet", "--out", str(out),
+               "--cache-dir", str(tmp_path / "cache")])
+    assert rc == 0
+    result = json.loads(out.read_text())
+    assert result["reference"] == "ipopt"
+    labels = [c["label"] for c in result["configs"]]
+    assert labels == ["ipopt", "rti-hpipm"]
+    for c in result["configs"]:
+        assert c["error"] is None and c["failures"] == 0
+        assert set(c["latency"]) == {"median_ms", "p95_ms", "max_ms", "n_steps"} and c["latency"]["n_steps"] > 0
+        assert {"du0_max", "dcost_rel_max"} <= set(c["agreement"])
+        assert {"build_s", "rss_increase_mb", "python_peak_mb", "compiled_from_cache"} <= set(c["build"])
+        assert c["speedup_vs_ipopt"] > 0
+    rti = result["configs"][1]
+    assert rti["build"]["compiled"] is True and rti["build"]["compiled_from_cache"] is False  # fresh cache
+    printed = capsys.readouterr().out
+    assert "rti-hpipm" in printed and "json:" in printed
+
+
+@pytest.mark.slow
+def test_bench_quick_with_closed_loop(tmp_path):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--quick", "--steps", "3", "--duration", "3", "--quiet", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    for c in result["configs"]:
+        cl = c["closed_loop"]
+        assert {"wall_s", "rtf", "mean_summed_heat", "fallbacks", "bounds_broken", "heat_vs_ipopt"} <= set(cl)
+        assert cl["fallbacks"] == 0 and cl["bounds_broken"] == []
+    assert "held" in format_table(result)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["bench", "--configs", "ipopt,acados"], "unknown --configs acados"),
+    (["bench", "--configs", ","], "--configs needs at least one name"),
+    (["bench", "--steps", "1"], "--steps must be at least 2"),
+    (["bench", "--duration", "-1"], "--duration must be positive"),
+    (["bench", "--states", "/nonexistent/states.npz", "--no-closed-loop"], "no bench states"),
+])
+def test_bad_options_give_one_line(argv, message, capsys, tmp_path):
+    rc = main(argv + ["--out", str(tmp_path / "b.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and message in err[0]
+
+
+def test_run_solver_option_is_checked(capsys):
+    rc = main(["run", "conglomerate", "--solver", "acados", "--duration", "0.1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and "unknown --solver 'acados'" in err[-1] and "rti-hpipm" in err[-1]
+
+
+def test_configs_are_named_settings():
+    from sandbox.control.nmpc import NMPCSettings
+    for label, (changes, description) in CONFIGS.items():
+        NMPCSettings(**changes)  # every configuration is a valid settings change
+        assert description
+    assert STATES_PATH.name == "bench_states.npz"

@@ -1,0 +1,132 @@
+"""The NMPC's solver configurations (sandbox/control/nmpc_solvers.py, docs/speed.md): every one
+solves on states recorded from the five scenarios and agrees with the IPOPT reference.
+
+No timing is asserted here: speed is what `recon bench` prints.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sandbox.bench import CONFIGS, REFERENCE, load_states, measure_config
+from sandbox.control.nmpc import NMPC, SOLVERS
+from sandbox.control.nmpc_solvers import compiled_function, RTISolver
+from sandbox.scenario import load_scenario
+
+#: states per recorded window in these tests (the first is a cold start)
+STEPS = 4
+#: agreement with IPOPT on the recorded states: largest first-input difference (N or N m; the
+#: thrust is ~10 N, torques ~0.3 N m) and largest relative difference of the OCP's cost.
+#: An RTI step is one SQP iteration from the shifted plan, so its plan lags IPOPT's converged one
+#: a little; the measured figures are in docs/speed.md.
+TOL_U0 = {"ipopt-per-ms": 0.05, "sqp2-hpipm": 0.5}
+TOL_U0_DEFAULT = 0.3
+TOL_COST = 0.02
+
+FAST = ("rti-hpipm", "rti-hpipm-plain", "ipopt-per-ms")
+#: rti-osqp and rti-qrqp are bench-only: they fail on this QP (docs/speed.md)
+BENCH_ONLY = ("rti-osqp", "rti-qrqp")
+SLOW = tuple(c for c in CONFIGS if c not in FAST + BENCH_ONLY and c != REFERENCE)
+
+
+@pytest.fixture(scope="module")
+def segments():
+    return load_states()[::3]  # every third window: each scenario appears, the test stays short
+
+
+@pytest.fixture(scope="module")
+def reference(segments, tmp_path_factory):
+    changes, description = CONFIGS[REFERENCE]
+    return measure_config(REFERENCE, changes, description, segments, STEPS, None)
+
+
+def check_agreement(label, segments, reference):
+    changes, description = CONFIGS[label]
+    res = measure_config(label, changes, description, segments, STEPS, None)
+    assert res.error is None
+    assert res.failures == 0, f"{label}: {res.failures} fallbacks on recorded states"
+    du = np.abs(np.asarray(res.u0) - np.asarray(reference.u0)).max(axis=1)
+    assert du.max() <= TOL_U0.get(label, TOL_U0_DEFAULT), f"{label}: first inputs differ by {du.max():.3g}"
+    a, b = np.asarray(res.objective), np.asarray(reference.objective)
+    rel = np.abs(a - b) / np.abs(b)
+    assert np.all(np.isfinite(a)) and rel.max() <= TOL_COST, f"{label}: cost differs by {rel.max():.2%}"
+
+
+def test_every_solver_is_a_bench_config():
+    used = {CONFIGS[c][0].get("solver", "rti-hpipm") for c in CONFIGS}
+    assert used == set(SOLVERS)
+
+
+def test_reference_solves_every_recorded_state(reference):
+    assert reference.failures == 0 and len(reference.u0) > 0
+
+
+@pytest.mark.parametrize("label", FAST)
+def test_config_agrees_with_ipopt(label, segments, reference):
+    check_agreement(label, segments, reference)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("label", SLOW)
+def test_slow_config_agrees_with_ipopt(label, segments, reference):
+    check_agreement(label, segments, reference)
+
+
+def test_rti_plan_obeys_its_linearised_model_and_bounds():
+    sc = load_scenario("conglomerate")
+    seg = load_states()[0]
+    ctrl = NMPC()
+    ctrl.reset(sc)
+    for obs in seg.observations(3):
+        ctrl.act(obs)
+    plan = ctrl.predicted()
+    Z, U = plan["zeta"].T, plan["u"].T
+    lo, hi = sc.params.u_lower(), sc.params.u_upper()
+    assert np.all(U >= lo[:, None] - 1e-6) and np.all(U <= hi[:, None] + 1e-6)
+    # one RTI step from a good guess: the plan's defects against the nonlinear RK4 model are small
+    q = ctrl.stage_params(Z[:, 0])
+    defects = [np.abs(np.asarray(ctrl.F(Z[:, k], U[:, k], q)).ravel() - Z[:, k + 1]).max() for k in range(ctrl.N)]
+    assert max(defects) < 0.05
+    # the eliminated ray distances are rebuilt exactly from the position (frozen ray heading)
+    lay = ctrl.layout
+    assert np.allclose(Z[lay.d, 0], seg.distances_m[2])
+
+
+def test_rti_failure_uses_the_fallback_path():
+    sc = load_scenario("conglomerate")
+    seg = load_states()[0]
+    ctrl = NMPC(max_iter=0)  # zero QP iterations: HPIPM reports failure
+    ctrl.reset(sc)
+    u = ctrl.act(seg.observations(1)[0])
+    assert ctrl.info.fallback and ctrl.n_failures == 1 and np.all(np.isfinite(u))
+    assert ctrl.info.extra["u_source"] == "hover"
+
+
+def test_unknown_solver_says_what_is_valid():
+    sc = load_scenario("conglomerate")
+    with pytest.raises(ValueError, match="rti-hpipm"):
+        NMPC(solver="acados").reset(sc)
+
+
+def test_compiled_function_is_cached(tmp_path):
+    import casadi as ca
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("bench_test_fn", [x], [ca.sin(x) * 2])
+    g1, cached1 = compiled_function(f, tmp_path)
+    g2, cached2 = compiled_function(f, tmp_path)
+    assert (cached1, cached2) == (False, True)
+    assert np.allclose(np.asarray(g2([1.0, 2.0, 3.0])).ravel(), 2 * np.sin([1.0, 2.0, 3.0]))
+    assert len(list(tmp_path.glob("*.so"))) == 1
+
+
+def test_compile_off_gives_the_same_step():
+    sc = load_scenario("conglomerate")
+    obs = load_states()[0].observations(2)
+    us = []
+    for compile_stage in (True, False):
+        ctrl = NMPC(compile_stage=compile_stage)
+        ctrl.reset(sc)
+        us.append([ctrl.act(o) for o in obs])
+        assert isinstance(ctrl.rti, RTISolver) and ctrl.rti.compiled == compile_stage
+    assert np.allclose(us[0], us[1], atol=1e-6)
