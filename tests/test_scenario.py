@@ -128,6 +128,26 @@ def test_obstacle_box_sits_in_the_centre_clear_of_pois_and_start():
     assert not box.contains_xy(sc.start_xyz_m[:2], radius)
 
 
+def test_obstacle_has_eight_rays_and_its_own_nmpc_margin_that_reach_the_controller():
+    """docs/calibration.md section 4: 8 rays every 45 deg and d_backoff_m = 0.2 m, scenario-local."""
+    from sandbox.control.registry import make_controller
+
+    sc = load_scenario("obstacle")
+    np.testing.assert_allclose(sc.params.sensors.angles_rad, np.arange(8) * np.pi / 4, atol=1e-12)
+    assert sc.controller == {"name": "nmpc", "nmpc": {"d_backoff_m": 0.2}}
+    assert make_controller("nmpc", sc.controller["nmpc"]).settings.d_backoff_m == 0.2
+    for name in ("conglomerate", "distributed", "wall", "arena"):  # the others keep the paper's 4 rays
+        other = load_scenario(name)
+        np.testing.assert_allclose(other.params.sensors.angles_rad, np.arange(4) * np.pi / 2, atol=1e-12)
+        assert "nmpc" not in other.controller  # and the NMPC's default margin (lesson 7's wall)
+
+
+def test_obstacle_shares_distributed_p1_to_p4_and_its_initial_heats():
+    dist, obst = load_scenario("distributed"), load_scenario("obstacle")
+    assert [p.xy_m for p in dist.pois[:4]] == [p.xy_m for p in obst.pois[:4]]
+    assert [p.xi0 for p in dist.pois] == [p.xi0 for p in obst.pois] == [0.8, 0.3, 0.6, 0.2, 0.6]
+
+
 def test_arena_takes_the_experiments_numbers_and_auto_l_max():
     sc = load_scenario("arena")
     assert sc.map_size_m == (3.0, 5.0) and sc.floor_urdf.name == "arena_3x5.urdf"
