@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast lessons clean
+.PHONY: demo test test-fast lessons bench clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,10 @@ test-fast: $(STAMP)
 ## lessons: run every lesson short and headless, as the tests do (figures in runs/lessons/)
 lessons: $(STAMP)
 	@for f in lessons/[0-9]*.py; do echo "== $$f"; RECON_LESSON_TEST=1 $(PY) $$f || exit 1; done
+
+## bench: time the NMPC's solver configurations (table on stdout, JSON in runs/bench/; docs/speed.md)
+bench: $(STAMP)
+	$(VENV)/bin/recon bench --out runs/bench/bench.json
 
 clean:
 	rm -rf runs .pytest_cache build *.egg-info

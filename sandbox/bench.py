@@ -309,6 +309,93 @@ def _casadi_version() -> str:
 
 
 # ================================================================================================
+# Scaling: latency against the number of POIs and the horizon
+# ================================================================================================
+SCALING_POIS = (5, 10, 20, 50)
+SCALING_STEPS = (15, 30, 60)
+
+
+def scaled_scenario(n_pois: int, steps: int, seed: int = 0):
+    """`conglomerate` with n_pois seeded random POIs and mpc.steps = steps (horizon kept at 1.5 s)."""
+    import dataclasses
+
+    from sandbox.params import override
+    from sandbox.scenario import POI, load_scenario
+
+    base = load_scenario("conglomerate")
+    rng = np.random.default_rng(seed)
+    lo, hi = 1.0, min(base.map_size_m) - 1.0
+    pois = tuple(POI(name=f"P{i + 1}", xy_m=tuple(float(v) for v in rng.uniform(lo, hi, 2)),
+                     xi0=float(rng.uniform(0.1, 0.4))) for i in range(n_pois))
+    return dataclasses.replace(base, pois=pois, params=override(base.params, {"mpc.steps": int(steps)}))
+
+
+def scaling(configs=("ipopt", "rti-hpipm"), n_pois=SCALING_POIS, steps=SCALING_STEPS, n_steps: int = 12,
+            cache_dir: str | None = None, progress: ProgressFn | None = None) -> list[dict[str, Any]]:
+    """Per-step latency of each configuration on conglomerate's recorded motion, per POI count
+    (horizon 30 steps) and per horizon length (5 POIs). Heats follow the scenario's POIs."""
+    from sandbox.control.base import Observation
+    from sandbox.control.nmpc import NMPC
+
+    seg = next(s for s in load_states() if s.scenario == "conglomerate")
+    cases = [(n, 30) for n in n_pois] + [(5, N) for N in steps if N != 30]
+    rows, total, done = [], len(cases) * len(configs), 0
+    for n, N in cases:
+        sc = scaled_scenario(n, N)
+        xi = sc.xi0()
+        for label in configs:
+            settings = dict(CONFIGS[label][0])
+            if cache_dir is not None and settings.get("solver", "rti-hpipm") != "ipopt":
+                settings["cache_dir"] = cache_dir
+            ctrl = NMPC(**settings)
+            t0 = time.perf_counter()
+            ctrl.reset(sc)
+            build = time.perf_counter() - t0
+            ms, fails = [], 0
+            for i in range(min(n_steps, len(seg.t_s))):
+                obs = Observation(float(seg.t_s[i]), seg.state[i], seg.distances_m[i], xi)
+                t1 = time.perf_counter()
+                ctrl.act(obs)
+                if i > 0:
+                    ms.append(1e3 * (time.perf_counter() - t1))
+                fails += bool(ctrl.info.fallback)
+            rows.append({"config": label, "n_pois": n, "steps": N, "nz": ctrl.layout.size, "build_s": build,
+                         "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
+                         "failures": fails})
+            done += 1
+            if progress:
+                progress(done, total, f"{label} {n} POIs N={N}")
+    return rows
+
+
+def format_scaling(rows: list[dict[str, Any]]) -> str:
+    lines = [f"{'config':<12}{'POIs':>6}{'N':>5}{'nz':>5}{'median ms':>11}{'p95 ms':>9}{'fail':>6}{'build s':>9}"]
+    for r in rows:
+        lines.append(f"{r['config']:<12}{r['n_pois']:>6}{r['steps']:>5}{r['nz']:>5}{r['median_ms']:>11.2f}"
+                     f"{r['p95_ms']:>9.2f}{r['failures']:>6}{r['build_s']:>9.2f}")
+    return "\n".join(lines)
+
+
+def scaling_figure(rows: list[dict[str, Any]]):
+    """Two panels: median latency against POIs (N = 30) and against N (5 POIs), per configuration."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for label in dict.fromkeys(r["config"] for r in rows):
+        a = [r for r in rows if r["config"] == label and r["steps"] == 30]
+        b = sorted((r for r in rows if r["config"] == label and r["n_pois"] == 5), key=lambda r: r["steps"])
+        axes[0].plot([r["n_pois"] for r in a], [r["median_ms"] for r in a], "o-", label=label)
+        axes[1].plot([r["steps"] for r in b], [r["median_ms"] for r in b], "o-", label=label)
+    axes[0].set(xlabel="POIs (N = 30)", ylabel="median latency per step [ms]", yscale="log")
+    axes[1].set(xlabel="horizon steps N (5 POIs, 1.5 s)", yscale="log")
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    return fig
+
+
+# ================================================================================================
 # Report
 # ================================================================================================
 def _f(x, fmt: str) -> str:
@@ -351,6 +438,20 @@ def format_table(result: dict[str, Any]) -> str:
 def cmd_bench(args) -> int:
     from sandbox.cli import CLIError, _check_writable
 
+    if args.scaling:
+        out = Path(args.out).with_name("scaling.json")
+        _check_writable(out.parent)
+        configs = [c.strip() for c in (args.configs or "ipopt,rti-hpipm").split(",") if c.strip()]
+        unknown = [c for c in configs if c not in CONFIGS]
+        if unknown:
+            raise CLIError(f"unknown --configs {', '.join(unknown)}; choose from: {', '.join(CONFIGS)}")
+        rows = scaling(configs, cache_dir=args.cache_dir, progress=None if args.quiet else _bar("scaling"))
+        out.write_text(json.dumps(rows, indent=2))
+        from sandbox.plots import save_figure
+        paths = save_figure(scaling_figure(rows), out.with_name("scaling"))
+        print(format_scaling(rows))
+        print(f"json: {out}; figure: {', '.join(str(p) for p in paths)}")
+        return 0
     if args.record_states:
         path = Path(args.record_states)
         _check_writable(path.parent)
@@ -423,6 +524,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="runs/bench/bench.json", help="JSON output (default runs/bench/bench.json)")
     p.add_argument("--record-states", metavar="PATH",
                    help="record the states file from IPOPT closed loops of the five scenarios, then exit")
+    p.add_argument("--scaling", action="store_true",
+                   help="latency against the number of POIs (5, 10, 20, 50) and the horizon (15, 30, 60), then exit")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench)
 

@@ -135,7 +135,8 @@ class RTISolver:
     """
 
     def __init__(self, ocp: StageOCP, qp_solver: str = "hpipm", compile_stage: bool = True,
-                 cache: str | os.PathLike | None = None, qp_tol: float = 1e-6, qp_iter_max: int = 50):
+                 cache: str | os.PathLike | None = None, qp_tol: float = 1e-6, qp_iter_max: int = 50,
+                 qp_inf: float = 1e8):
         if qp_solver not in QP_SOLVERS:
             raise ValueError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {qp_solver!r}")
         self.ocp, self.qp_solver = ocp, qp_solver
@@ -250,6 +251,7 @@ class RTISolver:
         opts: dict = {"print_time": False, "error_on_fail": False}
         if qp_solver == "hpipm":
             opts.update({"N": N, "nx": [nx] * (N + 1), "nu": [nuk] * N + [0], "ng": [n_sr] * N + [0],
+                         "inf": float(qp_inf),
                          # speed_abs with the shifted plan as the primal guess: 6-8 iterations
                          # where "speed" without a guess takes 25 (docs/speed.md)
                          "hpipm": {"mode": "speed_abs", "warm_start": 1, "iter_max": int(qp_iter_max),
