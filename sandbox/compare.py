@@ -42,12 +42,15 @@ from sandbox.scenario import POI, Scenario
 
 DEFAULT_CONTROLLERS = ("nmpc", "tsp", "greedy", "greedy-arrival", "hover")
 DEFAULT_DURATION_S = 120.0
-#: The heat law the comparison runs under; "calibrated" is replaced by the NMPC's own default
-#: preset when sandbox.control.nmpc provides one (so both always agree).
+#: The heat law the comparison runs under: the parameter overrides of the NMPC's presets
+#: ("calibrated" = preset "default", "paper" = preset "paper-literal": the cooling well with its
+#: printed 1 / (2 pi sigma^2) factor), so that the baselines and the NMPC always fly the same law.
+#: The values here are used only when sandbox.control.nmpc cannot be imported.
 HEAT_LAWS: dict[str, dict[str, Any]] = {
     "calibrated": {"heat.gaussian_normalised": False},
-    "paper": {},
+    "paper": {"heat.gaussian_normalised": True},
 }
+HEAT_LAW_PRESETS = {"calibrated": "default", "paper": "paper-literal"}
 
 ProgressFn = Callable[[int, int, "RunRecord"], None]
 
@@ -159,13 +162,11 @@ def heat_law_overrides(name: str) -> dict[str, Any]:
     """The parameter overrides of a heat law (see HEAT_LAWS)."""
     if name not in HEAT_LAWS:
         raise ValueError(f"unknown heat law '{name}'; choose one of: {', '.join(HEAT_LAWS)}")
-    if name == "calibrated":
-        try:
-            from sandbox.control.nmpc import preset_params
-            return dict(preset_params("default"))
-        except Exception:  # the NMPC module is optional here: fall back to the fixed choice
-            pass
-    return dict(HEAT_LAWS[name])
+    try:
+        from sandbox.control.nmpc import preset_params
+    except ImportError:  # the NMPC module is optional here: fall back to the fixed choice
+        return dict(HEAT_LAWS[name])
+    return dict(preset_params(HEAT_LAW_PRESETS[name]))
 
 
 def check_controllers(names: Sequence[str]) -> tuple[list[str], dict[str, str]]:

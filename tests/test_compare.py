@@ -53,6 +53,18 @@ def test_compare_tables_on_short_runs(tmp_path):
     json.loads((tmp_path / "compare.json").read_text())  # strict JSON: no NaN
 
 
+def test_heat_law_paper_flies_the_printed_cooling_well():
+    """--heat-law paper must switch the law the plant integrates (the printed 1/(2 pi sigma^2) well
+    cools less), not just relabel the table."""
+    from sandbox.compare import heat_law_overrides
+
+    assert load_scenario("arena", heat_law_overrides("paper")).params.heat.gaussian_normalised is True
+    assert load_scenario("arena", heat_law_overrides("calibrated")).params.heat.gaussian_normalised is False
+    J = {law: compare(["arena"], ["tsp"], duration_s=10.0, heat_law=law).records[0].metrics["J"]
+         for law in ("calibrated", "paper")}
+    assert J["paper"] > 1.05 * J["calibrated"], J
+
+
 @pytest.mark.slow
 def test_recon_compare_distributed_five_layouts_hover_worst(tmp_path, capsys):
     """The issue's acceptance command (with 60 s runs to keep the suite short)."""
