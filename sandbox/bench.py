@@ -52,11 +52,14 @@ CONFIGS: dict[str, tuple[dict[str, Any], str]] = {
     "rti-hpipm-vm": ({"solver": "rti-hpipm", "compile_stage": False},
                      "default without compilation (CasADi's virtual machine)"),
     "sqp2-hpipm": ({"solver": "rti-hpipm", "sqp_iterations": 2}, "two SQP steps per control period"),
+    "rti-hpipm-direct": ({"solver": "rti-hpipm-direct"},
+                         "RTI, HPIPM called directly (ctypes): native soft constraints, no CasADi conic layer"),
     "rti-osqp": ({"solver": "rti-osqp"}, "RTI with OSQP (sparse ADMM) on the same QP"),
     "rti-qrqp": ({"solver": "rti-qrqp"}, "RTI with qrqp (CasADi's sparse active set) on the same QP"),
 }
 #: rti-osqp and rti-qrqp are left out by default: they fail on this QP (docs/speed.md) and take seconds a step
-DEFAULT_CONFIGS = ("ipopt", "ipopt-per-ms", "rti-hpipm", "rti-hpipm-plain", "rti-hpipm-vm", "sqp2-hpipm")
+DEFAULT_CONFIGS = ("ipopt", "ipopt-per-ms", "rti-hpipm", "rti-hpipm-plain", "rti-hpipm-vm", "rti-hpipm-direct",
+                   "sqp2-hpipm")
 QUICK_CONFIGS = ("ipopt", "rti-hpipm")
 REFERENCE = "ipopt"
 

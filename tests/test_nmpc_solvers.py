@@ -24,7 +24,7 @@ TOL_U0 = {"ipopt-per-ms": 0.05, "sqp2-hpipm": 0.5}
 TOL_U0_DEFAULT = 0.3
 TOL_COST = 0.02
 
-FAST = ("rti-hpipm", "rti-hpipm-plain", "ipopt-per-ms")
+FAST = ("rti-hpipm", "rti-hpipm-plain", "rti-hpipm-direct", "ipopt-per-ms")
 #: rti-osqp and rti-qrqp are bench-only: they fail on this QP (docs/speed.md)
 BENCH_ONLY = ("rti-osqp", "rti-qrqp")
 SLOW = tuple(c for c in CONFIGS if c not in FAST + BENCH_ONLY and c != REFERENCE)
@@ -130,3 +130,11 @@ def test_compile_off_gives_the_same_step():
         us.append([ctrl.act(o) for o in obs])
         assert isinstance(ctrl.rti, RTISolver) and ctrl.rti.compiled == compile_stage
     assert np.allclose(us[0], us[1], atol=1e-6)
+
+
+def test_direct_hpipm_failure_uses_the_fallback_path():
+    sc = load_scenario("conglomerate")
+    ctrl = NMPC(solver="rti-hpipm-direct", max_iter=0)
+    ctrl.reset(sc)
+    u = ctrl.act(load_states()[0].observations(1)[0])
+    assert ctrl.info.fallback and ctrl.n_failures == 1 and np.all(np.isfinite(u))

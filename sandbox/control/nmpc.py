@@ -61,6 +61,8 @@ SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 SOLVERS: dict[str, str] = {
     "ipopt": "IPOPT on the full NLP every step (interior point, MUMPS), warm-started; the reference",
     "rti-hpipm": "real-time iteration: one SQP step per period, stage QP by HPIPM (Riccati interior point)",
+    "rti-hpipm-direct": "the same real-time iteration with HPIPM called directly (ctypes): its own soft "
+                        "constraints, memory created once",
     "rti-osqp": "real-time iteration with OSQP (sparse ADMM) on the same stage QP",
     "rti-qrqp": "real-time iteration with qrqp (CasADi's sparse active set) on the same stage QP",
 }
@@ -426,14 +428,22 @@ class NMPC:
         compile_stage = st.compile_stage
         if compile_stage not in (True, False, "auto"):
             raise ValueError(f"NMPCSettings.compile_stage must be True, False or 'auto', got {compile_stage!r}")
+        if qp == "hpipm-direct":
+            from sandbox.control.hpipm_solver import DirectRTISolver
+
+            def make(compiled: bool):
+                return DirectRTISolver(ocp, compiled, st.cache_dir, st.qp_tol, st.max_iter)
+        else:
+            def make(compiled: bool):
+                return RTISolver(ocp, qp, compiled, st.cache_dir, st.qp_tol, st.max_iter)
         if compile_stage == "auto":
             if compiler_available():
                 try:
-                    return RTISolver(ocp, qp, True, st.cache_dir, st.qp_tol, st.max_iter)
+                    return make(True)
                 except (RuntimeError, OSError):
                     pass  # no usable compiler or cache folder: the virtual machine below
             compile_stage = False
-        return RTISolver(ocp, qp, bool(compile_stage), st.cache_dir, st.qp_tol, st.max_iter)
+        return make(bool(compile_stage))
 
     # -------------------------------------------------------------------------------------------
     def weights(self, params: Params | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

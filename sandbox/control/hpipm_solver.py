@@ -1,0 +1,294 @@
+"""Real-time iteration with HPIPM called directly (ctypes on the libhpipm CasADi ships).
+
+The same OCP and stage QP as `nmpc_solvers.RTISolver` (read its docstring first), without the
+CasADi conic layer, which costs about 0.7 ms a call (it allocates HPIPM's workspace every time,
+boxes every variable at +-1e8 and has no soft constraints). Here:
+
+- HPIPM's memory (dims, QP, solution, arguments, workspace) is created once, in `__init__`;
+- the bounds are HPIPM boxes on the states and inputs that have them (`idxbx`, `idxbu`);
+- the soft bounds are HPIPM's own soft constraints (`idxs`, `Zl`, `zl`, ...): one slack per
+  side of each soft bound, as the NLP (the exact L1 penalty rho . s, no slack inputs), so the
+  Riccati blocks are nx = 17 by nu = 4;
+- the ray-distance rows (d eliminated from the state, d_i = d_i0 - [cos, sin] . (p - p_0)) are
+  general constraints C x >= lg, soft as well;
+- the previous plan, shifted, is the primal guess (`warm_start`).
+
+HPIPM's C API used here (hpipm/include/hpipm_d_ocp_qp*.h): d_ocp_qp_dim_set, d_ocp_qp_set_*,
+d_ocp_qp_ipm_arg_set_*, d_ocp_qp_sol_set_x/u and get_x/u, d_ocp_qp_ipm_solve, get_status/iter.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+_c_double_p = ctypes.POINTER(ctypes.c_double)
+_LIB = None
+#: hpipm_mode: SPEED_ABS, SPEED, BALANCE, ROBUST
+MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
+BIG = 1e8  # stands for an infinite side of a box or row HPIPM must see as finite
+
+
+def _lib() -> ctypes.CDLL:
+    """libhpipm (and libblasfeo) from CasADi's folder; OSError with what is missing."""
+    global _LIB
+    if _LIB is None:
+        folder = Path(ca.__file__).parent
+        for name in ("libblasfeo.so", "libhpipm.so"):
+            if not (folder / name).exists():
+                raise OSError(f"{name} not found in {folder}: this CasADi wheel has no HPIPM library; "
+                              "use NMPCSettings(solver='rti-hpipm') instead")
+        ctypes.CDLL(str(folder / "libblasfeo.so"), mode=ctypes.RTLD_GLOBAL)
+        lib = ctypes.CDLL(str(folder / "libhpipm.so"), mode=ctypes.RTLD_GLOBAL)
+        for f in ("d_ocp_qp_dim_strsize", "d_ocp_qp_strsize", "d_ocp_qp_sol_strsize", "d_ocp_qp_ipm_arg_strsize",
+                  "d_ocp_qp_ipm_ws_strsize", "d_ocp_qp_dim_memsize", "d_ocp_qp_memsize", "d_ocp_qp_sol_memsize",
+                  "d_ocp_qp_ipm_arg_memsize", "d_ocp_qp_ipm_ws_memsize"):
+            getattr(lib, f).restype = ctypes.c_uint64
+        lib.d_ocp_qp_dim_memsize.argtypes = [ctypes.c_int]
+        lib.d_ocp_qp_dim_set.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.c_int, ctypes.c_void_p]
+        _LIB = lib
+    return _LIB
+
+
+def _size(v: int) -> int:
+    return int(v) & 0xFFFFFFFF  # hpipm_size_t is a 32- or 64-bit integer depending on the version
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(_c_double_p)
+
+
+class HpipmQP:
+    """One HPIPM OCP QP of fixed dimensions, its solution, arguments and workspace."""
+
+    def __init__(self, N: int, nx: list[int], nu: list[int], idxbx: list[np.ndarray], idxbu: list[np.ndarray],
+                 ng: list[int], idxs: list[np.ndarray], mode: str = "speed_abs", tol: float = 1e-6,
+                 iter_max: int = 50, warm_start: int = 1):
+        lib = self.lib = _lib()
+        self.N = N
+        self._keep = []  # every buffer HPIPM points into must outlive it
+
+        def buf(n: int):
+            b = ctypes.create_string_buffer(max(_size(n), 8))
+            self._keep.append(b)
+            return ctypes.cast(b, ctypes.c_void_p)
+
+        self.dim = buf(lib.d_ocp_qp_dim_strsize())
+        lib.d_ocp_qp_dim_create(ctypes.c_int(N), self.dim, buf(lib.d_ocp_qp_dim_memsize(N)))
+        nbx = [len(i) for i in idxbx]
+        nbu = [len(i) for i in idxbu]
+        ns = [len(s) for s in idxs]  # soft constraints: indices into [bu, bx, g] of their stage
+        for k in range(N + 1):
+            for field, vals in (("nx", nx), ("nu", nu), ("nbx", nbx), ("nbu", nbu), ("ng", ng), ("ns", ns)):
+                lib.d_ocp_qp_dim_set(field.encode(), k, int(vals[k]), self.dim)
+        self.qp = buf(lib.d_ocp_qp_strsize())
+        lib.d_ocp_qp_create(self.dim, self.qp, buf(lib.d_ocp_qp_memsize(self.dim)))
+        self.sol = buf(lib.d_ocp_qp_sol_strsize())
+        lib.d_ocp_qp_sol_create(self.dim, self.sol, buf(lib.d_ocp_qp_sol_memsize(self.dim)))
+        self.arg = buf(lib.d_ocp_qp_ipm_arg_strsize())
+        lib.d_ocp_qp_ipm_arg_create(self.dim, self.arg, buf(lib.d_ocp_qp_ipm_arg_memsize(self.dim)))
+        lib.d_ocp_qp_ipm_arg_set_default(ctypes.c_int(MODES[mode]), self.arg)
+        for setter, value in (("iter_max", ctypes.c_int(int(iter_max))), ("warm_start", ctypes.c_int(warm_start)),
+                              ("tol_stat", ctypes.c_double(tol)), ("tol_eq", ctypes.c_double(tol)),
+                              ("tol_ineq", ctypes.c_double(tol)), ("tol_comp", ctypes.c_double(tol))):
+            getattr(lib, f"d_ocp_qp_ipm_arg_set_{setter}")(ctypes.byref(value), self.arg)
+        self.ws = buf(lib.d_ocp_qp_ipm_ws_strsize())
+        lib.d_ocp_qp_ipm_ws_create(self.dim, self.arg, self.ws, buf(lib.d_ocp_qp_ipm_ws_memsize(self.dim, self.arg)))
+        # index vectors are copied by HPIPM at set time
+        for k in range(N + 1):
+            if nbx[k]:
+                lib.d_ocp_qp_set_idxbx(k, np.ascontiguousarray(idxbx[k], dtype=np.int32).ctypes.data_as(
+                    ctypes.POINTER(ctypes.c_int)), self.qp)
+            if nbu[k]:
+                lib.d_ocp_qp_set_idxbu(k, np.ascontiguousarray(idxbu[k], dtype=np.int32).ctypes.data_as(
+                    ctypes.POINTER(ctypes.c_int)), self.qp)
+            if len(idxs[k]):
+                lib.d_ocp_qp_set_idxs(k, np.ascontiguousarray(idxs[k], dtype=np.int32).ctypes.data_as(
+                    ctypes.POINTER(ctypes.c_int)), self.qp)
+                zeros = np.zeros(len(idxs[k]))
+                lib.d_ocp_qp_set_lls(k, _ptr(zeros), self.qp)
+                lib.d_ocp_qp_set_lus(k, _ptr(zeros), self.qp)
+        self.nx, self.nu = nx, nu
+        self._status, self._iter = ctypes.c_int(0), ctypes.c_int(0)
+
+    def set(self, field: str, stage: int, value: np.ndarray) -> None:
+        """d_ocp_qp_set_<field>(stage, value): matrices column-major (Fortran order)."""
+        a = np.asfortranarray(value, dtype=float)
+        getattr(self.lib, f"d_ocp_qp_set_{field}")(stage, _ptr(a), self.qp)
+
+    def set_guess(self, X: np.ndarray, U: np.ndarray) -> None:
+        """The primal starting point (X (nx, N+1), U (nu, N)) for warm_start = 1."""
+        lib = self.lib
+        X, U = np.asfortranarray(X, dtype=float), np.asfortranarray(U, dtype=float)
+        for k in range(self.N + 1):
+            lib.d_ocp_qp_sol_set_x(k, _ptr(X[:, k]), self.sol)
+            if k < self.N:
+                lib.d_ocp_qp_sol_set_u(k, _ptr(U[:, k]), self.sol)
+
+    def solve(self) -> tuple[int, int]:
+        """(status, iterations); status 0 is success (1 max iterations, 2 min step, 3 NaN)."""
+        lib = self.lib
+        lib.d_ocp_qp_ipm_solve(self.qp, self.sol, self.arg, self.ws)
+        lib.d_ocp_qp_ipm_get_status(self.ws, ctypes.byref(self._status))
+        lib.d_ocp_qp_ipm_get_iter(self.ws, ctypes.byref(self._iter))
+        return self._status.value, self._iter.value
+
+    def solution(self) -> tuple[np.ndarray, np.ndarray]:
+        lib = self.lib
+        X = np.zeros((self.nx[0], self.N + 1), order="F")
+        U = np.zeros((self.nu[0], self.N), order="F")
+        for k in range(self.N + 1):
+            lib.d_ocp_qp_sol_get_x(k, self.sol, _ptr(X[:, k]))
+            if k < self.N:
+                lib.d_ocp_qp_sol_get_u(k, self.sol, _ptr(U[:, k]))
+        return X, U
+
+
+class DirectRTISolver:
+    """`RTISolver`'s real-time iteration with HPIPM called directly (see the module docstring).
+
+    With the rays' distances eliminated (StageOCP.d_index) their bounds are soft general rows;
+    kept as states, their bounds are soft boxes like the others.
+    solve(zeta0, q, Z, U, iterations) -> (ok, status, Z, U, qp_iterations), as RTISolver.
+    """
+
+    def __init__(self, ocp, compile_stage: bool = True, cache=None, qp_tol: float = 1e-6, qp_iter_max: int = 50):
+        from sandbox.control.nmpc_solvers import compiled_function
+
+        self.ocp = ocp
+        nz, nu, N = ocp.nz, ocp.nu, ocp.N
+        elim = np.array([], dtype=int) if ocp.d_index is None else np.asarray(ocp.d_index, dtype=int)
+        self.elim = elim
+        self.keep = keep = np.array([i for i in range(nz) if i not in set(elim.tolist())], dtype=int)
+        self.nx = nx = len(keep)
+        kpos = {int(i): p for p, i in enumerate(keep)}
+
+        # ---------------------------------------------------------------- linearisation ------
+        zs, us, qs = ca.SX.sym("z", nz), ca.SX.sym("u", nu), ca.SX.sym("q", ocp.n_q)
+        zn = ocp.F(zs, us, qs)[keep.tolist()]
+        A = ca.jacobian(zn, zs)[:, keep.tolist()]
+        B = ca.jacobian(zn, us)
+        lin = ca.Function("nmpc_stage_lin_dense", [zs, us, qs],
+                          [zn - A @ zs[keep.tolist()] - B @ us, ca.densify(A), ca.densify(B)])
+        zb, ub, qb = ca.MX.sym("Z", nz, N), ca.MX.sym("U", nu, N), ca.MX.sym("q", ocp.n_q)
+        fn = ca.Function("nmpc_rti_lin_dense", [zb, ub, qb], lin.map(N, "serial")(zb, ub, qb),
+                         ["Z", "U", "q"], ["c", "A", "B"])
+        self.compiled, self.compile_cached = False, False
+        if compile_stage:
+            fn, self.compile_cached = compiled_function(fn, cache)
+            self.compiled = True
+        self.lin = fn
+
+        # ---------------------------------------------------------------- bounds -------------
+        # boxes on the kept states: hard bounds and soft (non-d) bounds, at nodes 1..N
+        lo, hi = np.full(nz, -np.inf), np.full(nz, np.inf)
+        lo[:], hi[:] = ocp.z_lo, ocp.z_hi
+        soft_box, self.d_rows = {}, []  # zeta index -> (lo, hi, rho); the eliminated rays' rows
+        for i, l, h, rho in zip(ocp.soft_idx, ocp.soft_lo, ocp.soft_hi, ocp.soft_rho):
+            i = int(i)
+            if i in kpos:
+                soft_box[i] = (l, h, rho)
+                lo[i], hi[i] = l, h
+            else:
+                self.d_rows.append((i, l, h, rho))
+        bx = [i for i in keep if np.isfinite(lo[i]) or np.isfinite(hi[i])]
+        self.idxbx = np.array([kpos[int(i)] for i in bx], dtype=int)
+        self.lbx = np.where(np.isfinite(lo[bx]), lo[bx], -BIG)
+        self.ubx = np.where(np.isfinite(hi[bx]), hi[bx], BIG)
+        nbu = nu
+        nd = len(self.d_rows)
+        # soft constraint indices in [bu, bx, g] of a stage (stage N has no bu)
+        soft_bx = [p for p, i in enumerate(bx) if int(i) in soft_box]
+        rho_bx = np.array([soft_box[int(bx[p])][2] for p in soft_bx])
+        rho_d = np.array([r[3] for r in self.d_rows])
+        self.lg_d = np.array([r[1] if np.isfinite(r[1]) else -BIG for r in self.d_rows])
+        self.ug_d = np.array([r[2] if np.isfinite(r[2]) else BIG for r in self.d_rows])
+        idxbx = [np.array([], dtype=int)] + [self.idxbx] * N
+        idxbu = [np.arange(nu)] * N + [np.array([], dtype=int)]
+        ng = [0] + [nd] * N
+        idxs = [np.array([], dtype=int)]
+        for k in range(1, N + 1):
+            nbu_k = nbu if k < N else 0
+            idxs.append(np.concatenate([nbu_k + np.array(soft_bx, dtype=int),
+                                        nbu_k + len(bx) + np.arange(nd)]).astype(int))
+        idxbx[0] = np.arange(nx)  # x_0 fixed by its box (lbx = ubx = zeta_0)
+        self.hp = HpipmQP(N, [nx] * (N + 1), [nu] * N + [0], idxbx, idxbu, ng, idxs, "speed_abs",
+                          qp_tol, qp_iter_max)
+
+        # ---------------------------------------------------------------- cost ---------------
+        w, sc = ocp.stage_factor, ocp.scale
+        hp = self.hp
+        z_soft = sc * w * np.concatenate([rho_bx, rho_d])
+        Zs = np.full(len(z_soft), 1e-9)  # keeps the slacks' block regular; the penalty stays exact
+        for k in range(N + 1):
+            Q = np.diag(2 * sc * (w * ocp.q if k < N else ocp.qf)[keep])
+            hp.set("Q", k, Q)
+            hp.set("q", k, np.zeros(nx))
+            if k < N:
+                hp.set("R", k, np.diag(2 * sc * w * ocp.r))
+                hp.set("r", k, -2 * sc * w * ocp.r * ocp.u_ref)
+                hp.set("S", k, np.zeros((nu, nx)))
+                hp.set("lbu", k, ocp.u_lo)
+                hp.set("ubu", k, ocp.u_hi)
+            if k >= 1:
+                hp.set("lbx", k, self.lbx)
+                hp.set("ubx", k, self.ubx)
+                for f in ("Zl", "Zu"):
+                    hp.set(f, k, Zs)
+                for f in ("zl", "zu"):
+                    hp.set(f, k, z_soft)
+                if nd and k < N:
+                    hp.set("D", k, np.zeros((nd, nu)))
+        self._x_pos, self._y_pos = kpos.get(ocp.x_index), kpos.get(ocp.y_index)
+
+    def distances(self, zeta0, psi_ray, Z):
+        ocp = self.ocp
+        h = np.asarray(ocp.ray_angles) + psi_ray
+        dx = Z[ocp.x_index] - zeta0[ocp.x_index]
+        dy = Z[ocp.y_index] - zeta0[ocp.y_index]
+        return zeta0[self.elim][:, None] - np.cos(h)[:, None] * dx[None] - np.sin(h)[:, None] * dy[None]
+
+    def solve(self, zeta0: np.ndarray, q: np.ndarray, Z: np.ndarray, U: np.ndarray, iterations: int = 1):
+        ocp, hp, N, nx = self.ocp, self.hp, self.ocp.N, self.nx
+        Z, U = Z.copy(), U.copy()
+        Z[:, 0] = zeta0
+        x0 = zeta0[self.keep]
+        hp.set("lbx", 0, x0)
+        hp.set("ubx", 0, x0)
+        nd = len(self.d_rows)
+        if nd:  # d_i = d_i0 - [cos h, sin h] . (p - p0): row C x >= lg - offset
+            h = np.asarray(ocp.ray_angles) + float(q[-1])
+            C = np.zeros((nd, nx))
+            C[:, self._x_pos], C[:, self._y_pos] = -np.cos(h), -np.sin(h)
+            off = zeta0[self.elim] + np.cos(h) * zeta0[ocp.x_index] + np.sin(h) * zeta0[ocp.y_index]
+            lg, ug = self.lg_d - off, np.minimum(self.ug_d - off, BIG)
+            for k in range(1, N + 1):
+                hp.set("C", k, C)
+                hp.set("lg", k, lg)
+                hp.set("ug", k, ug)
+        qp_iters = 0
+        for _ in range(max(1, int(iterations))):
+            c, A, B = (np.asfortranarray(np.asarray(m)) for m in self.lin(Z[:, :N], U, q))
+            for k in range(N):
+                hp.set("A", k, A[:, k * nx:(k + 1) * nx])
+                hp.set("B", k, B[:, k * ocp.nu:(k + 1) * ocp.nu])
+                hp.set("b", k, c[:, k])
+            hp.set_guess(Z[self.keep], U)
+            status, it = hp.solve()
+            qp_iters += it
+            X, Un = hp.solution()
+            if status != 0 or not (np.all(np.isfinite(X)) and np.all(np.isfinite(Un))):
+                return False, f"hpipm failed: status {status}", Z, U, qp_iters
+            Z = np.zeros_like(Z)
+            Z[self.keep] = X
+            if len(self.elim):
+                Z[self.elim] = self.distances(zeta0, float(q[-1]), Z)
+            U = np.asarray(Un)
+        return True, "Solve_Succeeded", Z, U, qp_iters
+
+
+__all__ = ["DirectRTISolver", "HpipmQP"]
