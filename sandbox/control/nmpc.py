@@ -345,10 +345,7 @@ class NMPC:
         if st.solver != "ipopt":  # real-time iteration on the stage QP (nmpc_solvers.py)
             if st.rti_slacks not in ("grouped", "per-bound"):
                 raise ValueError(f"NMPCSettings.rti_slacks must be 'grouped' or 'per-bound', got {st.rti_slacks!r}")
-            group = {**{int(S[n]): 0 for n in ("X", "Y", "Z")}, **{int(S[n]): 1 for n in ("VX", "VY", "VZ")}}
-            groups = [j if st.rti_slacks == "per-bound" else
-                      group.get(i, 2 if i in range(lay.d.start, lay.d.stop) else 3 if i in range(
-                          lay.xi.start, lay.xi.stop) else 4 + j) for j, i in enumerate(idx)]
+            groups = self._slack_groups(idx)
             elim = st.rti_eliminate_d and st.ray_yaw == "frozen" and n_d > 0
             ocp = StageOCP(F=self.F, nz=nz, nu=nu, N=N, n_q=n_poi + 1, soft_idx=np.array(idx, dtype=int),
                            soft_lo=lo, soft_hi=hi, soft_rho=np.asarray(rho).ravel(), soft_group=np.array(groups),
@@ -468,6 +465,18 @@ class NMPC:
         soft += [(lay.d.start + j, b.d_min_m + st.d_backoff_m, np.inf, rho_d) for j in range(lay.n_d)]
         soft += [(lay.xi.start + j, b.xi[0], b.xi[1], rho_xi) for j in range(lay.n_xi)]
         return soft
+
+    def _slack_groups(self, idx: list[int]) -> list[int]:
+        """The RTI QP's slack of each soft bound: "grouped" one per group (position, velocity, rays,
+        heats; any other soft iota bound alone), "per-bound" one each (NMPCSettings.rti_slacks)."""
+        if self.settings.rti_slacks == "per-bound":
+            return list(range(len(idx)))
+        lay = self.layout
+        named = {**{int(S[n]): "position" for n in ("X", "Y", "Z")}, **{int(S[n]): "velocity" for n in ("VX", "VY", "VZ")},
+                 **{i: "rays" for i in range(lay.d.start, lay.d.stop)}, **{i: "heats" for i in range(lay.xi.start, lay.xi.stop)}}
+        names = [named.get(i, f"bound {i}") for i in idx]
+        order = list(dict.fromkeys(names))
+        return [order.index(n) for n in names]
 
     def _violations(self, Z: np.ndarray) -> np.ndarray:
         """The smallest per-bound slacks of a plan (n_soft, N): its soft-bound violations, nodes 1..N."""

@@ -13,14 +13,19 @@ bounds); only the way it is solved differs. Each control period:
 
 Stage-wise layout of the QP (what HPIPM needs: variables [x_0, u_0, x_1, u_1, ..., x_N]):
 
-    x_k = zeta_k (nz),   u_k = [u_k (4), s_{k+1} (n_soft)]  for k = 0..N-1
+    x_k = zeta_k without d (nx = nz - N_d),   u_k = [u_k (4), s_{k+1} (one per slack group)]
     rows of stage k:     A_k x_k + B_k u_k - x_{k+1} = -c_k                     (dynamics)
-                         lo <= sel(A_k x_k + B_k u_k + c_k) + s_{k+1}            (soft, lower)
-                         sel(A_k x_k + B_k u_k + c_k) - s_{k+1} <= hi            (soft, upper)
+                         lo - m0 <= M(A_k x_k + B_k u_k + c_k) + s_{k+1}         (soft, lower)
+                         M(A_k x_k + B_k u_k + c_k) - s_{k+1} <= hi - m0         (soft, upper)
 
 The slack of node k+1 rides with the input of stage k and its soft rows are written through the
 linearised dynamics, so every row involves one stage only (CasADi's HPIPM interface has no
-input at the last node). x_0 is fixed by its bounds (lbx = ubx = zeta_0).
+input at the last node and no soft constraints). x_0 is fixed by its bounds (lbx = ubx = zeta_0).
+M x + m0 is each soft row's quantity: a state (M a unit row), or, for the ray distances d
+eliminated from the state (exact with the rays' heading frozen: RK4 integrates d and the position
+with the same velocities, and d drives nothing), d_i = d_i0 - [cos, sin](alpha_i + psi_0) . (p - p_0).
+Soft bounds share one slack per group (StageOCP.soft_group): the same OCP while no soft bound is
+broken, and HPIPM's cost per iteration grows like (nx + nu)^2 nx per stage (docs/speed.md).
 
 Compiled stage functions: `compiled_function` writes a function's C code, compiles it with the
 system C compiler into a cache folder (default ~/.cache/recon, or $RECON_CACHE_DIR) keyed by a
