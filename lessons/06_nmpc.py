@@ -206,20 +206,20 @@ literal = NMPC(NMPCSettings.from_preset("paper-literal", solver="ipopt"))
 literal_run = run(literal_world, literal, fly_s)
 literal_visits = [len(v) for v in visit_times(literal_run)]
 end_xy = literal_run.state[-1, [S.X, S.Y]]
-start_xy = np.array(literal_world.start_xyz_m[:2])
-reach = {name: float(np.linalg.norm(r.state[:, [S.X, S.Y]] - start_xy, axis=1).max())
+flown = {name: float(np.linalg.norm(np.diff(r.state[:, [S.X, S.Y]], axis=0), axis=1).sum())
          for name, r in (("default", default_run), ("paper-literal", literal_run))}
 print(f"paper-literal, {fly_s:g} s: visits per POI {literal_visits}; ends at ({end_xy[0]:.2f}, {end_xy[1]:.2f}) m; "
-      f"farthest from the start: paper-literal {reach['paper-literal']:.2f} m, default {reach['default']:.2f} m")
+      f"path flown: paper-literal {flown['paper-literal']:.1f} m, default {flown['default']:.1f} m")
 print("figure:", runtime.show(path_figure(literal_run, title="NMPC (paper-literal preset) on `distributed`"),
                               LESSON_ID, "literal_path"))
 
 # %% [markdown]
-# The drone creeps to P1, the POI next to the start, and stalls there: P1's normalised well is
-# shallow, and $Q$'s x, y weights with $\zeta_{ref} = 0$ pull it back towards the corner (0, 0),
-# so it never leaves for another POI while their heats grow (PAPER-NOTES, last section). Over
-# 30 s it drifts back towards the corner; with colder initial heats it settles in the corner
-# itself. The default preset leaves for P5 in the map's centre.
+# The drone creeps over P1, the POI next to the start, and then barely moves: the normalised
+# wells of hot POIs are shallow, $h_{inc}$ is a bowl around the POIs' centroid, and $Q$'s x, y
+# weights with $\zeta_{ref} = 0$ pull towards the corner (0, 0). It never reaches a second POI
+# while their heats grow (PAPER-NOTES, last section). Measured: 15 s, 0.8 m of path against the
+# default preset's 6.2 m; 60 s, a slow drift towards the centroid that stops short of P5, 5.8 m
+# against 29.8 m. (With colder initial heats it settled in the corner instead.)
 
 # %% [markdown]
 # ## `conglomerate` (outside test mode)
@@ -249,7 +249,8 @@ assert nmpc.n_builds == 1 and not default_run.fallback.any(), "rebuilt, or a sol
 assert all(row.holds for row in bounds), [row.name for row in bounds if not row.holds]
 assert sum(n > 0 for n in default_visits) >= 2, f"default preset visited only {default_visits}"
 assert sum(n > 0 for n in default_visits) > sum(n > 0 for n in literal_visits), "the printed formulation was expected to stall"
-assert reach["paper-literal"] < 1.5 < reach["default"] - 2.0, f"the printed formulation was expected to stall near the start: {reach}"
+assert sum(n > 0 for n in literal_visits) == 1 and literal_visits[0] > 0, f"paper-literal was expected to visit P1 only: {literal_visits}"
+assert flown["paper-literal"] < 0.5 * flown["default"], f"the printed formulation was expected to stall: path flown {flown}"
 print(f"lesson 6: all checks passed (defects {defects.max():.1e}; default visited "
       f"{sum(n > 0 for n in default_visits)} POIs, paper-literal {sum(n > 0 for n in literal_visits)})")
 
