@@ -333,10 +333,47 @@ def scaled_scenario(n_pois: int, steps: int, seed: int = 0):
     return dataclasses.replace(base, pois=pois, params=override(base.params, {"mpc.steps": int(steps)}))
 
 
-def scaling(configs=("ipopt", "rti-hpipm"), n_pois=SCALING_POIS, steps=SCALING_STEPS, n_steps: int = 12,
+#: the kinematic model's row of the scaling study (sandbox/model/kinematic.py): RTI with HPIPM
+KINEMATIC = "kinematic-rti"
+
+
+def _kinematic_latency(sc, seg, n_steps: int, cache_dir: str | None) -> dict[str, Any]:
+    """RTI (HPIPM) on the kinematic model's OCP along the recorded motion: the solver's time only."""
+    from sandbox.control.nmpc import NMPC
+    from sandbox.control.nmpc_solvers import RTISolver, compiler_available
+    from sandbox.model.kinematic import kinematic_stage_ocp
+
+    t0 = time.perf_counter()
+    ocp, lay = kinematic_stage_ocp(sc)
+    rti = RTISolver(ocp, "hpipm", compiler_available(), cache_dir, 1e-6, 100)
+    build = time.perf_counter() - t0
+    p_poi, xi = NMPC._poi_vector(sc), sc.xi0()
+    Z = U = None
+    ms, fails = [], 0
+    for i in range(min(n_steps, len(seg.t_s))):
+        zeta0 = np.concatenate([seg.state[i, :3], seg.distances_m[i], xi])
+        q = np.concatenate([p_poi, [seg.state[i, 5]]])  # rays frozen at the measured yaw
+        if Z is None:
+            Z, U, iters = np.repeat(zeta0[:, None], ocp.N + 1, axis=1), np.zeros((lay.N_INPUT, ocp.N)), 30
+        else:  # the previous plan shifted by one node
+            Z = np.concatenate([Z[:, 1:], Z[:, -1:]], axis=1)
+            U, iters = np.concatenate([U[:, 1:], U[:, -1:]], axis=1), 1
+        t1 = time.perf_counter()
+        ok, _, Zn, Un, _ = rti.solve(zeta0, q, Z, U, iters)
+        if i > 0:
+            ms.append(1e3 * (time.perf_counter() - t1))
+        fails += not ok
+        if ok:
+            Z, U = Zn, Un
+    return {"nz": lay.size, "build_s": build, "median_ms": float(np.median(ms)),
+            "p95_ms": float(np.percentile(ms, 95)), "failures": fails}
+
+
+def scaling(configs=("ipopt", "rti-hpipm", KINEMATIC), n_pois=SCALING_POIS, steps=SCALING_STEPS, n_steps: int = 12,
             cache_dir: str | None = None, progress: ProgressFn | None = None) -> list[dict[str, Any]]:
     """Per-step latency of each configuration on conglomerate's recorded motion, per POI count
-    (horizon 30 steps) and per horizon length (5 POIs). Heats follow the scenario's POIs."""
+    (horizon 30 steps) and per horizon length (5 POIs). Heats follow the scenario's POIs.
+    `KINEMATIC` is the kinematic model's OCP (RTI, HPIPM; the solver's time, no NMPC.act)."""
     from sandbox.control.base import Observation
     from sandbox.control.nmpc import NMPC
 
@@ -347,6 +384,12 @@ def scaling(configs=("ipopt", "rti-hpipm"), n_pois=SCALING_POIS, steps=SCALING_S
         sc = scaled_scenario(n, N)
         xi = sc.xi0()
         for label in configs:
+            if label == KINEMATIC:
+                rows.append({"config": label, "n_pois": n, "steps": N, **_kinematic_latency(sc, seg, n_steps, cache_dir)})
+                done += 1
+                if progress:
+                    progress(done, total, f"{label} {n} POIs N={N}")
+                continue
             settings = dict(CONFIGS[label][0])
             if cache_dir is not None and settings.get("solver", "rti-hpipm") != "ipopt":
                 settings["cache_dir"] = cache_dir
@@ -444,8 +487,8 @@ def cmd_bench(args) -> int:
     if args.scaling:
         out = Path(args.out).with_name("scaling.json")
         _check_writable(out.parent)
-        configs = [c.strip() for c in (args.configs or "ipopt,rti-hpipm").split(",") if c.strip()]
-        unknown = [c for c in configs if c not in CONFIGS]
+        configs = [c.strip() for c in (args.configs or f"ipopt,rti-hpipm,{KINEMATIC}").split(",") if c.strip()]
+        unknown = [c for c in configs if c not in CONFIGS and c != KINEMATIC]
         if unknown:
             raise CLIError(f"unknown --configs {', '.join(unknown)}; choose from: {', '.join(CONFIGS)}")
         rows = scaling(configs, cache_dir=args.cache_dir, progress=None if args.quiet else _bar("scaling"))

@@ -138,3 +138,10 @@ def test_direct_hpipm_failure_uses_the_fallback_path():
     ctrl.reset(sc)
     u = ctrl.act(load_states()[0].observations(1)[0])
     assert ctrl.info.fallback and ctrl.n_failures == 1 and np.all(np.isfinite(u))
+
+
+def test_kinematic_model_plans_with_the_rti():
+    from sandbox.bench import _kinematic_latency, scaled_scenario
+    seg = next(s for s in load_states() if s.scenario == "conglomerate")
+    row = _kinematic_latency(scaled_scenario(5, 15), seg, 4, None)
+    assert row["failures"] == 0 and row["nz"] == 3 + 4 + 5
