@@ -53,6 +53,18 @@ def test_compare_tables_on_short_runs(tmp_path):
     json.loads((tmp_path / "compare.json").read_text())  # strict JSON: no NaN
 
 
+def test_nmpc_column_in_the_comparison(tmp_path):
+    """The NMPC flies in `recon compare` like any baseline: a column of its own, paired layouts,
+    and it beats the floor (hover) on the arena within 20 s."""
+    code = cli.main(["compare", "arena", "--controllers", "nmpc,hover", "--duration", "20", "--out", str(tmp_path)])
+    assert code == 0
+    md = (tmp_path / "compare.md").read_text()
+    assert "| scenario | nmpc | hover |" in md and "pending" not in md
+    runs = {r["controller"]: r for r in json.loads((tmp_path / "compare.json").read_text())["runs"]}
+    assert runs["nmpc"]["error"] is None and runs["nmpc"]["metrics"]["fallbacks"] == 0
+    assert runs["nmpc"]["metrics"]["J"] < 0.8 * runs["hover"]["metrics"]["J"]
+
+
 def test_heat_law_paper_flies_the_printed_cooling_well():
     """--heat-law paper must switch the law the plant integrates (the printed 1/(2 pi sigma^2) well
     cools less), not just relabel the table."""
