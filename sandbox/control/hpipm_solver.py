@@ -67,7 +67,7 @@ class HpipmQP:
 
     def __init__(self, N: int, nx: list[int], nu: list[int], idxbx: list[np.ndarray], idxbu: list[np.ndarray],
                  ng: list[int], idxs: list[np.ndarray], mode: str = "speed_abs", tol: float = 1e-6,
-                 iter_max: int = 50, warm_start: int = 1):
+                 iter_max: int = 50, warm_start: int = 1, mu0: float | None = None):
         lib = self.lib = _lib()
         self.N = N
         self._keep = []  # every buffer HPIPM points into must outlive it
@@ -96,6 +96,8 @@ class HpipmQP:
                               ("tol_stat", ctypes.c_double(tol)), ("tol_eq", ctypes.c_double(tol)),
                               ("tol_ineq", ctypes.c_double(tol)), ("tol_comp", ctypes.c_double(tol))):
             getattr(lib, f"d_ocp_qp_ipm_arg_set_{setter}")(ctypes.byref(value), self.arg)
+        if mu0 is not None:
+            lib.d_ocp_qp_ipm_arg_set_mu0(ctypes.byref(ctypes.c_double(mu0)), self.arg)
         self.ws = buf(lib.d_ocp_qp_ipm_ws_strsize())
         lib.d_ocp_qp_ipm_ws_create(self.dim, self.arg, self.ws, buf(lib.d_ocp_qp_ipm_ws_memsize(self.dim, self.arg)))
         # index vectors are copied by HPIPM at set time
@@ -216,8 +218,10 @@ class DirectRTISolver:
             idxs.append(np.concatenate([nbu_k + np.array(soft_bx, dtype=int),
                                         nbu_k + len(bx) + np.arange(nd)]).astype(int))
         idxbx[0] = np.arange(nx)  # x_0 fixed by its box (lbx = ubx = zeta_0)
+        # mu0 = 100: 10.2 interior-point iterations a step on the recorded states, 12.3 with
+        # HPIPM's default, the same first inputs (docs/speed.md)
         self.hp = HpipmQP(N, [nx] * (N + 1), [nu] * N + [0], idxbx, idxbu, ng, idxs, "speed_abs",
-                          qp_tol, qp_iter_max)
+                          qp_tol, qp_iter_max, mu0=100.0)
 
         # ---------------------------------------------------------------- cost ---------------
         w, sc = ocp.stage_factor, ocp.scale
