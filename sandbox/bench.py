@@ -46,21 +46,21 @@ CONFIGS: dict[str, tuple[dict[str, Any], str]] = {
     "ipopt": ({"solver": "ipopt"}, "IPOPT on the full NLP each step (reference; nlpsol, Euler Hessian, warm start)"),
     "ipopt-per-ms": ({"solver": "ipopt", "objective_scale": "per-ms"},
                      "IPOPT with the older objective scaling (divided by horizon / Ts only)"),
-    "rti-hpipm": ({"solver": "rti-hpipm"}, "default: RTI, HPIPM, compiled stage function, d eliminated, grouped slacks"),
+    "rti-hpipm": ({"solver": "rti-hpipm"}, "RTI, HPIPM via CasADi's conic, compiled stage function, d eliminated, grouped slacks"),
     "rti-hpipm-plain": ({"solver": "rti-hpipm", "rti_slacks": "per-bound", "rti_eliminate_d": False},
                         "RTI, HPIPM on the NLP's own variables (d as states, one slack per soft bound)"),
     "rti-hpipm-vm": ({"solver": "rti-hpipm", "compile_stage": False},
-                     "default without compilation (CasADi's virtual machine)"),
+                     "rti-hpipm without compilation (CasADi's virtual machine)"),
     "sqp2-hpipm": ({"solver": "rti-hpipm", "sqp_iterations": 2}, "two SQP steps per control period"),
     "rti-hpipm-direct": ({"solver": "rti-hpipm-direct"},
-                         "RTI, HPIPM called directly (ctypes): native soft constraints, no CasADi conic layer"),
+                         "default: RTI, HPIPM called directly (ctypes), native soft constraints, d eliminated"),
     "rti-osqp": ({"solver": "rti-osqp"}, "RTI with OSQP (sparse ADMM) on the same QP"),
     "rti-qrqp": ({"solver": "rti-qrqp"}, "RTI with qrqp (CasADi's sparse active set) on the same QP"),
 }
 #: rti-osqp and rti-qrqp are left out by default: they fail on this QP (docs/speed.md) and take seconds a step
 DEFAULT_CONFIGS = ("ipopt", "ipopt-per-ms", "rti-hpipm", "rti-hpipm-plain", "rti-hpipm-vm", "rti-hpipm-direct",
                    "sqp2-hpipm")
-QUICK_CONFIGS = ("ipopt", "rti-hpipm")
+QUICK_CONFIGS = ("ipopt", "rti-hpipm-direct")
 REFERENCE = "ipopt"
 
 #: progress(done, total, what) after every unit of work (CLI draws the bar)

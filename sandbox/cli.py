@@ -194,8 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="a name from `recon list` or a path to a scenario TOML")
     p.add_argument("--controller", help="controller name (default: the scenario's [controller] name)")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's duration_s)")
-    p.add_argument("--solver", help="the NMPC's solver: rti-hpipm (default), ipopt (the reference), "
-                   "rti-hpipm-direct, rti-osqp, rti-qrqp (docs/speed.md)")
+    p.add_argument("--solver", help="the NMPC's solver: rti-hpipm-direct (default), ipopt (the reference), "
+                   "rti-hpipm, rti-osqp, rti-qrqp (docs/speed.md)")
     p.add_argument("--out", help="run folder (default runs/SCENARIO_CONTROLLER)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -29,7 +29,7 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     result = json.loads(out.read_text())
     assert result["reference"] == "ipopt"
     labels = [c["label"] for c in result["configs"]]
-    assert labels == ["ipopt", "rti-hpipm"]
+    assert labels == ["ipopt", "rti-hpipm-direct"]
     for c in result["configs"]:
         assert c["error"] is None and c["failures"] == 0
         assert set(c["latency"]) == {"median_ms", "p95_ms", "max_ms", "n_steps"} and c["latency"]["n_steps"] > 0
@@ -39,7 +39,7 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     rti = result["configs"][1]
     assert rti["build"]["compiled"] is True and rti["build"]["compiled_from_cache"] is False  # fresh cache
     printed = capsys.readouterr().out
-    assert "rti-hpipm" in printed and "json:" in printed
+    assert "rti-hpipm-direct" in printed and "json:" in printed
 
 
 @pytest.mark.slow

@@ -120,16 +120,25 @@ def test_compiled_function_is_cached(tmp_path):
     assert len(list(tmp_path.glob("*.so"))) == 1
 
 
-def test_compile_off_gives_the_same_step():
+@pytest.mark.parametrize("solver", ["rti-hpipm", "rti-hpipm-direct"])
+def test_compile_off_gives_the_same_step(solver):
     sc = load_scenario("conglomerate")
     obs = load_states()[0].observations(2)
     us = []
     for compile_stage in (True, False):
-        ctrl = NMPC(compile_stage=compile_stage)
+        ctrl = NMPC(solver=solver, compile_stage=compile_stage)
         ctrl.reset(sc)
         us.append([ctrl.act(o) for o in obs])
-        assert isinstance(ctrl.rti, RTISolver) and ctrl.rti.compiled == compile_stage
+        assert ctrl.rti.compiled == compile_stage and ctrl.solver_used == solver
     assert np.allclose(us[0], us[1], atol=1e-6)
+
+
+def test_default_is_the_direct_hpipm_rti():
+    from sandbox.control.hpipm_solver import DirectRTISolver, available
+    ctrl = NMPC()
+    ctrl.reset(load_scenario("conglomerate"))
+    assert ctrl.settings.solver == "rti-hpipm-direct"
+    assert isinstance(ctrl.rti, DirectRTISolver if available() else RTISolver)
 
 
 def test_direct_hpipm_failure_uses_the_fallback_path():

@@ -31,6 +31,16 @@ _LIB = None
 #: hpipm_mode: SPEED_ABS, SPEED, BALANCE, ROBUST
 MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
 BIG = 1e8  # stands for an infinite side of a box or row HPIPM must see as finite
+#: CasADi versions whose bundled libhpipm this binding was tested against: HPIPM's C API has
+#: changed between releases (field names; an unknown one makes HPIPM exit the process), so on
+#: any other version the NMPC uses the CasADi conic layer instead (`available`).
+TESTED_CASADI = ("3.8.2",)
+
+
+def available() -> bool:
+    """True when this CasADi is a tested one and ships libhpipm and libblasfeo."""
+    folder = Path(ca.__file__).parent
+    return ca.__version__ in TESTED_CASADI and all((folder / n).exists() for n in ("libblasfeo.so", "libhpipm.so"))
 
 
 def _lib() -> ctypes.CDLL:

@@ -19,10 +19,11 @@ but sets what the solver's tolerances mean (docs/calibration.md section 2, docs/
 older division by horizon / Ts alone is `objective_scale = "per-ms"`. Every reported cost
 (`info.extra["J"]`, `"objective"`) is in the paper's own units (unscaled Q, R).
 
-Solvers (`NMPCSettings.solver`, docs/speed.md): "rti-hpipm" (default) is a real-time
+Solvers (`NMPCSettings.solver`, docs/speed.md): "rti-hpipm-direct" (default) is a real-time
 iteration: one SQP step per control period on the stage-structured QP, linearised at the shifted
-previous plan and solved by HPIPM (sandbox/control/nmpc_solvers.py); "ipopt" solves the full NLP
-to convergence every step and is the reference.
+previous plan and solved by HPIPM called directly (sandbox/control/hpipm_solver.py; "rti-hpipm"
+is the same through CasADi's conic layer, sandbox/control/nmpc_solvers.py); "ipopt" solves the
+full NLP to convergence every step and is the reference.
 
 The NLP is built once per controller (per problem shape); each step only changes its parameter
 vector p = [zeta_0, POI data]. Warm start: the previous solution, primal and dual, shifted by one
@@ -119,9 +120,10 @@ class NMPCSettings:
     hessian: str = "euler"
     # -- solver ------------------------------------------------------------------------------
     # how the OCP is solved (SOLVERS; docs/speed.md): "ipopt" the full NLP to convergence every
-    # step; "rti-hpipm" (and -osqp, -qrqp) real-time iteration: `sqp_iterations` SQP steps on
-    # the stage QP linearised at the shifted previous plan (sandbox/control/nmpc_solvers.py)
-    solver: str = "rti-hpipm"
+    # step; "rti-hpipm-direct" (default; "rti-hpipm" on an untested CasADi), "rti-hpipm",
+    # "rti-osqp", "rti-qrqp": real-time iteration, `sqp_iterations` SQP steps on the stage QP
+    # linearised at the shifted previous plan (sandbox/control/nmpc_solvers.py, hpipm_solver.py)
+    solver: str = "rti-hpipm-direct"
     sqp_iterations: int = 1  # SQP steps per control period (RTI: 1)
     cold_start_iterations: int = 30  # SQP steps of a solve without a previous plan (the first)
     qp_tol: float = 1e-6  # the QP solver's residual tolerances (on the scaled objective)
@@ -202,7 +204,8 @@ class NMPC:
         self.n_failures = 0
         self._shape_key: tuple | None = None
         self.solver: ca.Function | None = None
-        self.rti = None  # the RTISolver when settings.solver is an "rti-*" one
+        self.rti = None  # the RTISolver / DirectRTISolver when settings.solver is an "rti-*" one
+        self.solver_used: str | None = None  # settings.solver, or what stood in for it (_build_rti)
         self.scenario: Scenario | None = None
 
     # -------------------------------------------------------------------------------------------
@@ -341,7 +344,7 @@ class NMPC:
         self._n_g = g.numel()
         if st.solver not in SOLVERS:
             raise ValueError(f"NMPCSettings.solver must be one of {', '.join(SOLVERS)}, got {st.solver!r}")
-        self.rti, self.solver = None, None
+        self.rti, self.solver, self.solver_used = None, None, st.solver
         if st.solver != "ipopt":  # real-time iteration on the stage QP (nmpc_solvers.py)
             if st.rti_slacks not in ("grouped", "per-bound"):
                 raise ValueError(f"NMPCSettings.rti_slacks must be 'grouped' or 'per-bound', got {st.rti_slacks!r}")
@@ -425,8 +428,12 @@ class NMPC:
         compile_stage = st.compile_stage
         if compile_stage not in (True, False, "auto"):
             raise ValueError(f"NMPCSettings.compile_stage must be True, False or 'auto', got {compile_stage!r}")
+        from sandbox.control import hpipm_solver
+        if qp == "hpipm-direct" and not hpipm_solver.available():
+            qp = "hpipm"  # an untested CasADi: the same RTI through CasADi's conic layer
+        self.solver_used = f"rti-{qp}"
         if qp == "hpipm-direct":
-            from sandbox.control.hpipm_solver import DirectRTISolver
+            DirectRTISolver = hpipm_solver.DirectRTISolver
 
             def make(compiled: bool):
                 return DirectRTISolver(ocp, compiled, st.cache_dir, st.qp_tol, st.max_iter)
