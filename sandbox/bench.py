@@ -140,6 +140,7 @@ class ConfigResult:
     build_s: float = math.nan
     compiled: bool | None = None
     compiled_from_cache: bool | None = None
+    solver_used: str | None = None  # NMPC.solver_used: what was built for settings.solver
     rss_increase_mb: float = math.nan  # resident memory growth over this configuration's build
     py_peak_mb: float = math.nan  # tracemalloc peak during the build
     latency_ms: list[float] = field(default_factory=list)  # warm steps
@@ -197,6 +198,7 @@ def measure_config(label: str, changes: dict[str, Any], description: str, segmen
             res.py_peak_mb = tracemalloc.get_traced_memory()[1] / 2 ** 20
             tracemalloc.stop()
             res.rss_increase_mb = _rss_now_mb() - rss0
+            res.solver_used = ctrl.solver_used
             if ctrl.rti is not None:
                 res.compiled, res.compiled_from_cache = ctrl.rti.compiled, ctrl.rti.compile_cached
             first = False
@@ -295,6 +297,7 @@ def bench(configs=DEFAULT_CONFIGS, states_path: str | Path = STATES_PATH, steps_
                "latency": lat, "cold_start_ms": (float(np.median(r.cold_ms)) if r.cold_ms else math.nan),
                "speedup_vs_ipopt": ref_med / lat["median_ms"] if lat["n_steps"] else math.nan,
                "agreement": agreement(r, ref), "failures": r.failures,
+               "solver_used": r.solver_used,
                "build": {"build_s": r.build_s, "compiled": r.compiled, "compiled_from_cache": r.compiled_from_cache,
                          "rss_increase_mb": r.rss_increase_mb, "python_peak_mb": r.py_peak_mb},
                "closed_loop": r.closed_loop}

@@ -35,7 +35,7 @@ def test_bench_quick_writes_json(tmp_path, capsys):
         assert set(c["latency"]) == {"median_ms", "p95_ms", "max_ms", "n_steps"} and c["latency"]["n_steps"] > 0
         assert {"du0_max", "dcost_rel_max"} <= set(c["agreement"])
         assert {"build_s", "rss_increase_mb", "python_peak_mb", "compiled_from_cache"} <= set(c["build"])
-        assert c["speedup_vs_ipopt"] > 0
+        assert c["speedup_vs_ipopt"] > 0 and c["solver_used"] in ("ipopt", "rti-hpipm-direct", "rti-hpipm")
     rti = result["configs"][1]
     assert rti["build"]["compiled"] is True and rti["build"]["compiled_from_cache"] is False  # fresh cache
     printed = capsys.readouterr().out
