@@ -157,9 +157,9 @@ def test_presets():
 
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured 2026-12-14 with the default preset and solver (rti-hpipm): "
-                   "2 POIs in 30 s, not 3 (the centre one at 4.4 s, (2, 8) at 26.5 s; IPOPT: the centre at 4.4 s, "
-                   "(8, 8) at 25.7 s); from cold heats at this test's rate factor 0.05 the first lap is slower "
+@pytest.mark.xfail(strict=True, reason="measured 2026-12-14 with the default preset and solver: "
+                   "2 POIs in 30 s, not 3 (rti-hpipm-direct: the centre one and (2, 8); rti-hpipm: the centre one at 4.4 s, "
+                   "(2, 8) at 26.5 s; IPOPT: the centre at 4.4 s, (8, 8) at 25.7 s); from cold heats at this test's rate factor 0.05 the first lap is slower "
                    "than 30 s. The plant runs of tests/test_paper_claims.py are the closed-loop acceptance")
 def test_closed_loop_on_the_model_visits_pois():
     """30 s on the spread layout with the model itself as plant: at least 3 POIs visited."""
