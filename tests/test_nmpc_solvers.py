@@ -154,3 +154,42 @@ def test_kinematic_model_plans_with_the_rti():
     seg = next(s for s in load_states() if s.scenario == "conglomerate")
     row = _kinematic_latency(scaled_scenario(5, 15), seg, 4, None)
     assert row["failures"] == 0 and row["nz"] == 3 + 4 + 5
+
+
+def test_compiled_stage_function_called_directly_matches_casadi(tmp_path):
+    import casadi as ca
+    from sandbox.control.hpipm_solver import CFunction
+    from sandbox.control.nmpc_solvers import compiled_library
+    x, y = ca.SX.sym("x", 3, 2), ca.SX.sym("y", 2)
+    f = ca.Function("bench_test_cfn", [x, y], [ca.sin(x) @ y, ca.densify(x * 3), ca.densify(ca.sum2(x).T)])
+    lib, _ = compiled_library(f, tmp_path)
+    g = CFunction(f, lib)
+    xv, yv = np.arange(6.0).reshape(3, 2), np.array([0.5, -2.0])
+    out = g(xv, yv)
+    ref = f(xv, yv)
+    for o, r in zip(out, ref):
+        assert o.shape == r.shape and np.allclose(o, np.asarray(r), rtol=0, atol=1e-14)
+
+
+def test_direct_hpipm_fast_paths_match_hpipm_getters():
+    """The default solver calls its compiled linearisation through ctypes and reads/writes the
+    primal solution through numpy views on HPIPM's memory; both agree with the slow paths."""
+    ctrl = NMPC(solver="rti-hpipm-direct")
+    ctrl.reset(load_scenario("conglomerate"))
+    for o in load_states()[0].observations(3):
+        ctrl.act(o)
+    rti = ctrl.rti
+    assert rti._lin_c is not None and rti.hp._ux is not None
+    X, U = rti.hp.solution()
+    views, rti.hp._ux = rti.hp._ux, None
+    try:
+        X2, U2 = rti.hp.solution()
+    finally:
+        rti.hp._ux = views
+    assert np.array_equal(X, X2) and np.array_equal(U, U2)
+    zeta = np.zeros((rti.ocp.nz, rti.ocp.N))
+    u = np.zeros((rti.ocp.nu, rti.ocp.N))
+    q = ctrl.stage_params(np.zeros(rti.ocp.nz))
+    zeta[:, :], u[:, :] = 0.1, 0.2
+    for a, b in zip(rti._lin_c(zeta, u, q), rti.lin(zeta, u, q)):
+        assert np.allclose(a, np.asarray(b), rtol=0, atol=1e-12)

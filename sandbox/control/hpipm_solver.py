@@ -72,6 +72,19 @@ def _ptr(a: np.ndarray):
     return a.ctypes.data_as(_c_double_p)
 
 
+def _blasfeo_dvecs(base: int, sizes: list[int]) -> list[np.ndarray]:
+    """numpy views on an array of struct blasfeo_dvec {double *mem, *pa; int m; ...} (32 bytes
+    each) at `base`; m is checked against `sizes`, so another layout raises before any write."""
+    out = []
+    for k, n in enumerate(sizes):
+        pa = ctypes.c_void_p.from_address(base + 32 * k + 8).value
+        m = ctypes.c_int.from_address(base + 32 * k + 16).value
+        if m != n or (n and not pa):
+            raise RuntimeError(f"unexpected blasfeo_dvec layout (size {m}, expected {n})")
+        out.append(np.ctypeslib.as_array((ctypes.c_double * max(n, 1)).from_address(pa))[:n] if n else np.zeros(0))
+    return out
+
+
 class HpipmQP:
     """One HPIPM OCP QP of fixed dimensions, its solution, arguments and workspace."""
 
@@ -126,14 +139,47 @@ class HpipmQP:
                 lib.d_ocp_qp_set_lus(k, _ptr(zeros), self.qp)
         self.nx, self.nu = nx, nu
         self._status, self._iter = ctypes.c_int(0), ctypes.c_int(0)
+        self._setters: dict[str, ctypes._CFuncPtr] = {}
+        # The solution's primal vectors ux[k] = [u_k, x_k, slacks], written and read as numpy views
+        # (no ctypes call per stage): struct d_ocp_qp_sol {d_ocp_qp_dim *dim; blasfeo_dvec *ux; ...}.
+        # The layout is checked (dim pointer, vector sizes) and cross-checked against HPIPM's own
+        # d_ocp_qp_sol_set_x/get_x; on any mismatch the setters are used instead.
+        self._ux = None
+        try:
+            ptrs = (ctypes.c_void_p * 2).from_address(self.sol.value)
+            if ptrs[0] == self.dim.value:
+                ux = _blasfeo_dvecs(ptrs[1], [nu[k] + nx[k] + 2 * ns[k] for k in range(N + 1)])
+                probe = np.arange(1.0, nx[N] + 1)
+                lib.d_ocp_qp_sol_set_x(N, _ptr(probe), self.sol)
+                if np.array_equal(ux[N][nu[N]:nu[N] + nx[N]], probe):
+                    self._ux = ux
+        except (RuntimeError, ValueError, OSError):
+            self._ux = None
+
+    def setter(self, field: str):
+        """d_ocp_qp_set_<field>, typed (stage, address of the column-major data, qp)."""
+        fn = self._setters.get(field)
+        if fn is None:
+            fn = getattr(self.lib, f"d_ocp_qp_set_{field}")
+            fn.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+            fn.restype = None
+            self._setters[field] = fn
+        return fn
 
     def set(self, field: str, stage: int, value: np.ndarray) -> None:
         """d_ocp_qp_set_<field>(stage, value): matrices column-major (Fortran order)."""
         a = np.asfortranarray(value, dtype=float)
-        getattr(self.lib, f"d_ocp_qp_set_{field}")(stage, _ptr(a), self.qp)
+        self.setter(field)(stage, a.ctypes.data, self.qp)
 
     def set_guess(self, X: np.ndarray, U: np.ndarray) -> None:
         """The primal starting point (X (nx, N+1), U (nu, N)) for warm_start = 1."""
+        if self._ux is not None:
+            for k, v in enumerate(self._ux):
+                nu = self.nu[k]
+                if nu:
+                    v[:nu] = U[:, k]
+                v[nu:nu + self.nx[k]] = X[:, k]
+            return
         lib = self.lib
         X, U = np.asfortranarray(X, dtype=float), np.asfortranarray(U, dtype=float)
         for k in range(self.N + 1):
@@ -153,11 +199,80 @@ class HpipmQP:
         lib = self.lib
         X = np.zeros((self.nx[0], self.N + 1), order="F")
         U = np.zeros((self.nu[0], self.N), order="F")
+        if self._ux is not None:
+            for k, v in enumerate(self._ux):
+                nu = self.nu[k]
+                if nu:
+                    U[:, k] = v[:nu]
+                X[:, k] = v[nu:nu + self.nx[k]]
+            return X, U
         for k in range(self.N + 1):
             lib.d_ocp_qp_sol_get_x(k, self.sol, _ptr(X[:, k]))
             if k < self.N:
                 lib.d_ocp_qp_sol_get_u(k, self.sol, _ptr(U[:, k]))
         return X, U
+
+
+class CFunction:
+    """A compiled CasADi function called through its C API (`name(arg, res, iw, w, mem)`) on
+    numpy buffers: no DM conversion of the inputs or the outputs (0.3 ms a step for A alone).
+
+    Dense inputs and outputs only (checked); outputs are written into preallocated Fortran-order
+    arrays, returned by `__call__` (overwritten by the next call).
+    """
+
+    def __init__(self, fn: ca.Function, lib_path: str | os.PathLike):
+        name = fn.name()
+        for i in range(fn.n_in()):
+            if not fn.sparsity_in(i).is_dense():
+                raise ValueError(f"{name}: input {i} is not dense")
+        for i in range(fn.n_out()):
+            if not fn.sparsity_out(i).is_dense():
+                raise ValueError(f"{name}: output {i} is not dense")
+        self.lib = lib = ctypes.CDLL(str(lib_path))
+        cint = ctypes.c_longlong  # casadi_int
+        work = getattr(lib, f"{name}_work")
+        work.argtypes = [ctypes.POINTER(cint)] * 4
+        work.restype = ctypes.c_int
+        sz = [cint(0) for _ in range(4)]
+        if work(*[ctypes.byref(v) for v in sz]) != 0:
+            raise RuntimeError(f"{name}_work failed")
+        n_arg, n_res, n_iw, n_w = (max(int(v.value), 1) for v in sz)
+        if n_arg < fn.n_in() or n_res < fn.n_out():
+            raise RuntimeError(f"{name}: unexpected work sizes")
+        for hook in ("incref",):
+            f = getattr(lib, f"{name}_{hook}", None)
+            if f is not None:
+                f.restype = None
+                f()
+        self._mem = 0
+        checkout = getattr(lib, f"{name}_checkout", None)
+        if checkout is not None:
+            checkout.restype = ctypes.c_int
+            self._mem = int(checkout())
+        self._f = getattr(lib, name)
+        self._f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        self._f.restype = ctypes.c_int
+        self._arg = (ctypes.c_void_p * n_arg)()
+        self._res = (ctypes.c_void_p * n_res)()
+        self._iw = np.zeros(n_iw, dtype=np.int64)
+        self._w = np.zeros(n_w)
+        self.out = [np.zeros(fn.size_out(i), order="F") for i in range(fn.n_out())]
+        for i, o in enumerate(self.out):
+            self._res[i] = o.ctypes.data
+        self._in_shapes = [fn.size_in(i) for i in range(fn.n_in())]
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        keep = []
+        for i, (a, shape) in enumerate(zip(args, self._in_shapes)):
+            a = np.asfortranarray(a, dtype=float)
+            if a.size != shape[0] * shape[1]:
+                raise ValueError(f"input {i}: size {a.size}, expected {shape}")
+            keep.append(a)
+            self._arg[i] = a.ctypes.data
+        if self._f(self._arg, self._res, self._iw.ctypes.data, self._w.ctypes.data, self._mem) != 0:
+            raise RuntimeError("compiled stage function failed")
+        return self.out
 
 
 class DirectRTISolver:
@@ -169,7 +284,7 @@ class DirectRTISolver:
     """
 
     def __init__(self, ocp, compile_stage: bool = True, cache=None, qp_tol: float = 1e-6, qp_iter_max: int = 50):
-        from sandbox.control.nmpc_solvers import compiled_function
+        from sandbox.control.nmpc_solvers import compiled_library
 
         self.ocp = ocp
         nz, nu, N = ocp.nz, ocp.nu, ocp.N
@@ -190,9 +305,15 @@ class DirectRTISolver:
         fn = ca.Function("nmpc_rti_lin_dense", [zb, ub, qb], lin.map(N, "serial")(zb, ub, qb),
                          ["Z", "U", "q"], ["c", "A", "B"])
         self.compiled, self.compile_cached = False, False
+        self._lin_c = None  # the compiled library called directly (CFunction), else the Function
         if compile_stage:
-            fn, self.compile_cached = compiled_function(fn, cache)
+            lib_path, self.compile_cached = compiled_library(fn, cache)
             self.compiled = True
+            try:
+                self._lin_c = CFunction(fn, lib_path)
+            except (OSError, AttributeError, ValueError, RuntimeError):
+                self._lin_c = None
+            fn = ca.external(fn.name(), str(lib_path))
         self.lin = fn
 
         # ---------------------------------------------------------------- bounds -------------
@@ -276,21 +397,32 @@ class DirectRTISolver:
         nd = len(self.d_rows)
         if nd:  # d_i = d_i0 - [cos h, sin h] . (p - p0): row C x >= lg - offset
             h = np.asarray(ocp.ray_angles) + float(q[-1])
-            C = np.zeros((nd, nx))
+            C = np.zeros((nd, nx), order="F")
             C[:, self._x_pos], C[:, self._y_pos] = -np.cos(h), -np.sin(h)
             off = zeta0[self.elim] + np.cos(h) * zeta0[ocp.x_index] + np.sin(h) * zeta0[ocp.y_index]
-            lg, ug = self.lg_d - off, np.minimum(self.ug_d - off, BIG)
+            lg = np.ascontiguousarray(self.lg_d - off)
+            ug = np.ascontiguousarray(np.minimum(self.ug_d - off, BIG))
+            qp, sC, slg, sug = hp.qp, hp.setter("C"), hp.setter("lg"), hp.setter("ug")
+            aC, alg, aug = C.ctypes.data, lg.ctypes.data, ug.ctypes.data
             for k in range(1, N + 1):
-                hp.set("C", k, C)
-                hp.set("lg", k, lg)
-                hp.set("ug", k, ug)
+                sC(k, aC, qp)
+                slg(k, alg, qp)
+                sug(k, aug, qp)
+        sA, sB, sb, qp = hp.setter("A"), hp.setter("B"), hp.setter("b"), hp.qp
+        nu8, nx8 = 8 * nx * ocp.nu, 8 * nx * nx
         qp_iters = 0
         for _ in range(max(1, int(iterations))):
-            c, A, B = (np.asfortranarray(np.asarray(m)) for m in self.lin(Z[:, :N], U, q))
+            if self._lin_c is not None:
+                c, A, B = self._lin_c(Z[:, :N], U, q)
+            else:
+                c, A, B = (np.asfortranarray(np.asarray(m)) for m in self.lin(Z[:, :N], U, q))
+            # stage k's blocks are contiguous in the Fortran-order outputs: pass their addresses
+            c, A, B = (np.asfortranarray(m, dtype=float) for m in (c, A, B))
+            ac, aA, aB = c.ctypes.data, A.ctypes.data, B.ctypes.data
             for k in range(N):
-                hp.set("A", k, A[:, k * nx:(k + 1) * nx])
-                hp.set("B", k, B[:, k * ocp.nu:(k + 1) * ocp.nu])
-                hp.set("b", k, c[:, k])
+                sA(k, aA + k * nx8, qp)
+                sB(k, aB + k * nu8, qp)
+                sb(k, ac + 8 * nx * k, qp)
             hp.set_guess(Z[self.keep], U)
             status, it = hp.solve()
             qp_iters += it

@@ -70,6 +70,13 @@ def compiled_function(fn: ca.Function, folder: str | os.PathLike | None = None,
 
     Raises RuntimeError saying what failed if the compiler does; callers fall back to `fn`.
     """
+    lib, cached = compiled_library(fn, folder, flags)
+    return ca.external(fn.name(), str(lib)), cached
+
+
+def compiled_library(fn: ca.Function, folder: str | os.PathLike | None = None,
+                     flags: tuple[str, ...] = ("-O2",)) -> tuple[Path, bool]:
+    """The shared library `compiled_function` loads: (path, was_cached); the same errors."""
     folder = cache_dir(folder)
     folder.mkdir(parents=True, exist_ok=True)
     cc = os.environ.get("CC", "gcc")
@@ -88,7 +95,7 @@ def compiled_function(fn: ca.Function, folder: str | os.PathLike | None = None,
             if proc.returncode != 0:
                 raise RuntimeError(f"compiling {fn.name()} failed ({' '.join(cmd)}): {proc.stderr.strip()[:300]}")
             part.replace(lib)  # atomic: a parallel process sees the whole library or none
-    return ca.external(fn.name(), str(lib)), cached
+    return lib, cached
 
 
 # ================================================================================================
