@@ -14,7 +14,8 @@ boxes every variable at +-1e8 and has no soft constraints). Here:
 - the previous plan, shifted, is the primal guess (`warm_start`).
 
 HPIPM's C API used here (hpipm/include/hpipm_d_ocp_qp*.h): d_ocp_qp_dim_set, d_ocp_qp_set_*,
-d_ocp_qp_ipm_arg_set_*, d_ocp_qp_sol_set_x/u and get_x/u, d_ocp_qp_ipm_solve, get_status/iter.
+d_ocp_qp_ipm_arg_set_* (mu0, var_init_scheme, tolerances), d_ocp_qp_sol_set_x/u and get_x/u, d_ocp_qp_ipm_solve,
+get_status/iter.
 """
 
 from __future__ import annotations
@@ -90,7 +91,7 @@ class HpipmQP:
 
     def __init__(self, N: int, nx: list[int], nu: list[int], idxbx: list[np.ndarray], idxbu: list[np.ndarray],
                  ng: list[int], idxs: list[np.ndarray], mode: str = "speed_abs", tol: float = 1e-6,
-                 iter_max: int = 50, warm_start: int = 1, mu0: float | None = None):
+                 iter_max: int = 50, warm_start: int = 1, mu0: float | None = None, var_init_scheme: int | None = None):
         lib = self.lib = _lib()
         self.N = N
         self._keep = []  # every buffer HPIPM points into must outlive it
@@ -121,6 +122,8 @@ class HpipmQP:
             getattr(lib, f"d_ocp_qp_ipm_arg_set_{setter}")(ctypes.byref(value), self.arg)
         if mu0 is not None:
             lib.d_ocp_qp_ipm_arg_set_mu0(ctypes.byref(ctypes.c_double(mu0)), self.arg)
+        if var_init_scheme is not None:
+            lib.d_ocp_qp_ipm_arg_set_var_init_scheme(ctypes.byref(ctypes.c_int(int(var_init_scheme))), self.arg)
         self.ws = buf(lib.d_ocp_qp_ipm_ws_strsize())
         lib.d_ocp_qp_ipm_ws_create(self.dim, self.arg, self.ws, buf(lib.d_ocp_qp_ipm_ws_memsize(self.dim, self.arg)))
         # index vectors are copied by HPIPM at set time
@@ -349,10 +352,11 @@ class DirectRTISolver:
             idxs.append(np.concatenate([nbu_k + np.array(soft_bx, dtype=int),
                                         nbu_k + len(bx) + np.arange(nd)]).astype(int))
         idxbx[0] = np.arange(nx)  # x_0 fixed by its box (lbx = ubx = zeta_0)
-        # mu0 = 100: 10.2 interior-point iterations a step on the recorded states, 12.3 with
-        # HPIPM's default, the same first inputs (docs/speed.md)
+        # HPIPM's second initialisation scheme (var_init_scheme = 1) with mu0 = 10: 8.3
+        # interior-point iterations a step on the recorded states; 10.2 with scheme 0 and
+        # mu0 = 100, 12.3 with HPIPM's defaults; first inputs within 0.002 N median (docs/speed.md)
         self.hp = HpipmQP(N, [nx] * (N + 1), [nu] * N + [0], idxbx, idxbu, ng, idxs, "speed_abs",
-                          qp_tol, qp_iter_max, mu0=100.0)
+                          qp_tol, qp_iter_max, mu0=10.0, var_init_scheme=1)
 
         # ---------------------------------------------------------------- cost ---------------
         w, sc = ocp.stage_factor, ocp.scale
