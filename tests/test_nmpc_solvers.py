@@ -12,7 +12,15 @@ import pytest
 from sandbox.bench import CONFIGS, REFERENCE, load_states, measure_config
 from sandbox.control.nmpc import NMPC, SOLVERS
 from sandbox.control.nmpc_solvers import compiled_function, RTISolver
+from sandbox.control.hpipm_solver import TESTED_CASADI, available as direct_hpipm_available
 from sandbox.scenario import load_scenario
+
+#: The direct HPIPM binding runs only on the CasADi versions it was tested against; elsewhere the
+#: NMPC falls back to rti-hpipm (test_default_is_the_direct_hpipm_rti checks that), and the tests
+#: of the binding itself are skipped with this reason instead of failing.
+needs_direct_hpipm = pytest.mark.skipif(
+    not direct_hpipm_available(),
+    reason=f"direct HPIPM binding tested on CasADi {', '.join(TESTED_CASADI)} only; the NMPC uses rti-hpipm here")
 
 #: states per recorded window in these tests (the first is a cold start)
 STEPS = 4
@@ -120,7 +128,7 @@ def test_compiled_function_is_cached(tmp_path):
     assert len(list(tmp_path.glob("*.so"))) == 1
 
 
-@pytest.mark.parametrize("solver", ["rti-hpipm", "rti-hpipm-direct"])
+@pytest.mark.parametrize("solver", ["rti-hpipm", pytest.param("rti-hpipm-direct", marks=needs_direct_hpipm)])
 def test_compile_off_gives_the_same_step(solver):
     sc = load_scenario("conglomerate")
     obs = load_states()[0].observations(2)
@@ -171,6 +179,7 @@ def test_compiled_stage_function_called_directly_matches_casadi(tmp_path):
         assert o.shape == r.shape and np.allclose(o, np.asarray(r), rtol=0, atol=1e-14)
 
 
+@needs_direct_hpipm
 def test_direct_hpipm_fast_paths_match_hpipm_getters():
     """The default solver calls its compiled linearisation through ctypes and reads/writes the
     primal solution through numpy views on HPIPM's memory; both agree with the slow paths."""
