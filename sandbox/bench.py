@@ -7,7 +7,8 @@ meaningful on a noisy, shared machine (absolute milliseconds are not):
               scenarios (worlds/bench_states.npz: consecutive control steps of IPOPT closed loops,
               several windows per scenario). Each window is flown in order, so every solver warm
               starts from its own previous step as in the closed loop; a window's first step (a
-              cold start) is reported apart, not in the median/p95/max;
+              cold start) is reported apart, not in the median/p95/max. The configurations are
+              interleaved window by window (order rotated), so load changes hit all alike;
 - agreement:  per state, the first input's largest difference to IPOPT's (N or N m) and the
               relative difference of the OCP's cost (`info.extra["objective"]`, paper units);
 - closed loop: a `conglomerate` run per configuration (120 s by default): wall time, real-time
@@ -173,27 +174,29 @@ def _rss_now_mb() -> float:
         return _rss_mb()
 
 
-def measure_config(label: str, changes: dict[str, Any], description: str, segments: list[Segment],
-                   steps_per_segment: int | None, cache_dir: str | None,
-                   progress: Callable[[], None] | None = None) -> ConfigResult:
-    """Latency, agreement data and build figures of one configuration on the recorded states."""
-    from sandbox.control.nmpc import NMPC
-    from sandbox.scenario import load_scenario
+class _ConfigRun:
+    """One configuration's controller and its measurements, fed one recorded window at a time
+    (so that `bench` can interleave the configurations: a change of the machine's load during a
+    run then hits every configuration alike, and the ratios stay meaningful)."""
 
-    settings = dict(changes)
-    if cache_dir is not None and settings.get("solver", "rti-hpipm") != "ipopt":
-        settings["cache_dir"] = cache_dir
-    res = ConfigResult(label, description, dict(changes))
-    ctrl = NMPC(**settings)
-    scenarios: dict[str, Any] = {}
-    first = True
-    for seg in segments:
-        sc = scenarios.setdefault(seg.scenario, load_scenario(seg.scenario))
-        if first:
+    def __init__(self, label: str, changes: dict[str, Any], description: str, cache_dir: str | None):
+        from sandbox.control.nmpc import NMPC
+
+        settings = dict(changes)
+        if cache_dir is not None and settings.get("solver", "rti-hpipm") != "ipopt":
+            settings["cache_dir"] = cache_dir
+        self.res = ConfigResult(label, description, dict(changes))
+        self.ctrl = NMPC(**settings)
+        self.built = False
+
+    def window(self, seg: Segment, scenario, steps_per_segment: int | None,
+               progress: Callable[[], None] | None = None) -> None:
+        res, ctrl = self.res, self.ctrl
+        if not self.built:  # the first reset builds the problem: time and memory of the build
             rss0 = _rss_now_mb()
             tracemalloc.start()
             t0 = time.perf_counter()
-            ctrl.reset(sc)
+            ctrl.reset(scenario)
             res.build_s = time.perf_counter() - t0
             res.py_peak_mb = tracemalloc.get_traced_memory()[1] / 2 ** 20
             tracemalloc.stop()
@@ -201,9 +204,9 @@ def measure_config(label: str, changes: dict[str, Any], description: str, segmen
             res.solver_used = ctrl.solver_used
             if ctrl.rti is not None:
                 res.compiled, res.compiled_from_cache = ctrl.rti.compiled, ctrl.rti.compile_cached
-            first = False
+            self.built = True
         else:
-            ctrl.reset(sc)
+            ctrl.reset(scenario)
         for i, obs in enumerate(seg.observations(steps_per_segment)):
             t0 = time.perf_counter()
             u = ctrl.act(obs)
@@ -214,7 +217,19 @@ def measure_config(label: str, changes: dict[str, Any], description: str, segmen
             res.objective.append(float(ctrl.info.extra.get("objective", math.nan)))
             if progress:
                 progress()
-    return res
+
+
+def measure_config(label: str, changes: dict[str, Any], description: str, segments: list[Segment],
+                   steps_per_segment: int | None, cache_dir: str | None,
+                   progress: Callable[[], None] | None = None) -> ConfigResult:
+    """Latency, agreement data and build figures of one configuration on the recorded states."""
+    from sandbox.scenario import load_scenario
+
+    run = _ConfigRun(label, changes, description, cache_dir)
+    scenarios: dict[str, Any] = {}
+    for seg in segments:
+        run.window(seg, scenarios.setdefault(seg.scenario, load_scenario(seg.scenario)), steps_per_segment, progress)
+    return run.res
 
 
 def closed_loop(changes: dict[str, Any], duration_s: float, scenario: str = "conglomerate",
@@ -274,16 +289,33 @@ def bench(configs=DEFAULT_CONFIGS, states_path: str | Path = STATES_PATH, steps_
         if progress:
             progress(done[0], total, what)
 
+    # Latency on the recorded states, interleaved: window by window, every configuration in
+    # turn (the order rotated each window), so that load changes hit all configurations alike.
+    from sandbox.scenario import load_scenario
+
     results: dict[str, ConfigResult] = {}
+    runs: dict[str, _ConfigRun] = {}
     for label in configs:
         changes, description = CONFIGS[label]
         try:
-            results[label] = measure_config(label, changes, description, segments, steps_per_segment, cache_dir,
-                                            lambda: tick(f"{label}: states"))
+            runs[label] = _ConfigRun(label, changes, description, cache_dir)
+            results[label] = runs[label].res
         except Exception as exc:  # one configuration failing to build must not end the benchmark
             results[label] = ConfigResult(label, description, dict(changes), error=f"{type(exc).__name__}: {exc}")
+    scenarios: dict[str, Any] = {}
+    for k, seg in enumerate(segments):
+        sc = scenarios.setdefault(seg.scenario, load_scenario(seg.scenario))
+        order = list(runs)[k % max(len(runs), 1):] + list(runs)[:k % max(len(runs), 1)]
+        for label in order:
+            if results[label].error is not None:
+                continue
+            try:
+                runs[label].window(seg, sc, steps_per_segment, lambda: tick(f"{label}: states"))
+            except Exception as exc:  # e.g. a build failing on the first window
+                results[label].error = f"{type(exc).__name__}: {exc}"
+    for label in configs:
         if closed_loop_s and results[label].error is None:
-            results[label].closed_loop = closed_loop(changes, closed_loop_s, cache_dir=cache_dir)
+            results[label].closed_loop = closed_loop(CONFIGS[label][0], closed_loop_s, cache_dir=cache_dir)
         if closed_loop_s:
             tick(f"{label}: closed loop")
 
