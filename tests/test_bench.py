@@ -21,6 +21,23 @@ def test_recorded_states_cover_the_five_scenarios():
         assert np.allclose(np.diff(s.t_s), s.t_s[1] - s.t_s[0])  # consecutive control steps
 
 
+def test_interleaved_bench_keeps_each_configuration_own_warm_start(monkeypatch):
+    """bench interleaves the configurations window by window; each controller must still see
+    only its own history: its agreement with IPOPT is the one of the two measured alone."""
+    from sandbox import bench as bench_mod
+
+    segs = load_states()[:3]
+    alone = {label: bench_mod.measure_config(label, *CONFIGS[label], segs, 3, None).u0
+             for label in (bench_mod.REFERENCE, "rti-hpipm")}
+    monkeypatch.setattr(bench_mod, "load_states", lambda path=None: segs)
+    result = bench_mod.bench(configs=[bench_mod.REFERENCE, "rti-hpipm"], steps_per_segment=3, closed_loop_s=None)
+    runs = {c["label"]: c for c in result["configs"]}
+    assert all(c["error"] is None for c in runs.values())
+    du = np.abs(np.asarray(alone["rti-hpipm"]) - np.asarray(alone[bench_mod.REFERENCE])).max(axis=1)
+    assert np.isclose(runs["rti-hpipm"]["agreement"]["du0_max"], du.max(), rtol=0, atol=1e-9)
+    assert runs[bench_mod.REFERENCE]["agreement"]["du0_max"] == 0.0
+
+
 def test_bench_quick_writes_json(tmp_path, capsys):
     out = tmp_path / "bench.json"
     rc = main(["bench", "--quick", "--no-closed-loop", "--steps", "3", "--quiet", "--out", str(out),
