@@ -60,23 +60,26 @@ DEFAULT_REARM_M = 1.5
 
 # --- visits ----------------------------------------------------------------------------------
 
+def visit_starts(t_s, dist_m, radius_m: float = DEFAULT_RADIUS_M, rearm_m: float = DEFAULT_REARM_M) -> list[float]:
+    """The times (s) at which visits of one POI start, from its planar distance samples (m):
+    the first sample with d < radius_m while armed; re-armed by a sample with d > rearm_m."""
+    times, armed = [], True
+    for t, d in zip(t_s, dist_m):
+        if armed and d < radius_m:
+            times.append(float(t))
+            armed = False
+        elif not armed and d > rearm_m:
+            armed = True
+    return times
+
+
 def visit_times(run: RunData, radius_m: float = DEFAULT_RADIUS_M, rearm_m: float = DEFAULT_REARM_M) -> list[list[float]]:
     """For each POI, the times (s) at which a visit starts."""
     if rearm_m < radius_m:
         raise ValueError(f"rearm_m ({rearm_m}) must be at least radius_m ({radius_m})")
     xy = run.state[:, [S.X, S.Y]]
-    out = []
-    for p in run.meta["scenario"]["pois"]:
-        dist = np.linalg.norm(xy - np.asarray(p["xy_m"]), axis=1)
-        times, armed = [], True
-        for t, d in zip(run.t_s, dist):
-            if armed and d < radius_m:
-                times.append(float(t))
-                armed = False
-            elif not armed and d > rearm_m:
-                armed = True
-        out.append(times)
-    return out
+    return [visit_starts(run.t_s, np.linalg.norm(xy - np.asarray(p["xy_m"]), axis=1), radius_m, rearm_m)
+            for p in run.meta["scenario"]["pois"]]
 
 
 def visit_sequence(visits: list[list[float]]) -> list[int]:

@@ -157,3 +157,19 @@ def test_dropout_rate_and_clipping():
     dropped = np.mean(front == MAX_RANGE_M)  # noise of 3 m never reaches 12 m from 1.9 m
     assert dropped == pytest.approx(0.2, abs=4 * math.sqrt(0.2 * 0.8 / 4000))
     assert np.mean(front == 0.0) > 0.2  # N(1.9, 3) is below 0 a quarter of the time: clipped
+
+
+def test_distances_moved_is_the_integral_of_equation_4():
+    """d(p) = d0 - [cos, sin](alpha + psi) . (p - p0) (the NMPC's eliminated rays) against a fine
+    integration of d_dot = distance_rates(v) along a curved path, heading frozen."""
+    from sandbox.model.distance import distance_rates, distances_moved
+
+    angles, psi = (0.0, np.pi / 2, np.pi, 1.5 * np.pi, 0.7), 0.4
+    d0 = np.array([3.0, 2.0, 5.0, 1.0, 4.0])
+    t = np.linspace(0.0, 2.0, 20001)
+    vx, vy = np.cos(t), 2 * t  # p(t) - p0 = (sin t, t^2)
+    rates = distance_rates(vx[None], vy[None], psi, np.asarray(angles)[:, None])
+    integrated = d0 + np.sum(0.5 * (rates[:, 1:] + rates[:, :-1]) * np.diff(t), axis=1)
+    moved = distances_moved(d0, np.sin(t[-1]), t[-1] ** 2, psi, angles)[:, 0]
+    assert np.allclose(moved, integrated, rtol=0, atol=1e-7)
+    assert np.allclose(distances_moved(d0, 0.0, 0.0, psi, angles)[:, 0], d0)

@@ -27,6 +27,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from sandbox.model.distance import distances_moved
+
 _c_double_p = ctypes.POINTER(ctypes.c_double)
 _LIB = None
 #: hpipm_mode: SPEED_ABS, SPEED, BALANCE, ROBUST
@@ -384,12 +386,11 @@ class DirectRTISolver:
                     hp.set("D", k, np.zeros((nd, nu)))
         self._x_pos, self._y_pos = kpos.get(ocp.x_index), kpos.get(ocp.y_index)
 
-    def distances(self, zeta0, psi_ray, Z):
+    def distances(self, zeta0: np.ndarray, psi_ray: float, Z: np.ndarray) -> np.ndarray:
+        """The eliminated d over the plan, from its position (exact for frozen rays)."""
         ocp = self.ocp
-        h = np.asarray(ocp.ray_angles) + psi_ray
-        dx = Z[ocp.x_index] - zeta0[ocp.x_index]
-        dy = Z[ocp.y_index] - zeta0[ocp.y_index]
-        return zeta0[self.elim][:, None] - np.cos(h)[:, None] * dx[None] - np.sin(h)[:, None] * dy[None]
+        return distances_moved(zeta0[self.elim], Z[ocp.x_index] - zeta0[ocp.x_index],
+                               Z[ocp.y_index] - zeta0[ocp.y_index], psi_ray, ocp.ray_angles)
 
     def solve(self, zeta0: np.ndarray, q: np.ndarray, Z: np.ndarray, U: np.ndarray, iterations: int = 1):
         ocp, hp, N, nx = self.ocp, self.hp, self.ocp.N, self.nx

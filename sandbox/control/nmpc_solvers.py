@@ -46,6 +46,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from sandbox.model.distance import distances_moved
+
 #: QP solvers of the stage QP: CasADi conic plugins. Only HPIPM uses the stage structure.
 QP_SOLVERS = ("hpipm", "osqp", "qrqp")
 
@@ -296,10 +298,8 @@ class RTISolver:
     def distances(self, zeta0: np.ndarray, psi_ray: float, Z: np.ndarray) -> np.ndarray:
         """The eliminated d over the plan, from its position (exact for frozen rays)."""
         ocp = self.ocp
-        h = np.asarray(ocp.ray_angles) + psi_ray
-        dx = Z[ocp.x_index] - zeta0[ocp.x_index]
-        dy = Z[ocp.y_index] - zeta0[ocp.y_index]
-        return zeta0[self.elim][:, None] - np.cos(h)[:, None] * dx[None] - np.sin(h)[:, None] * dy[None]
+        return distances_moved(zeta0[self.elim], Z[ocp.x_index] - zeta0[ocp.x_index],
+                               Z[ocp.y_index] - zeta0[ocp.y_index], psi_ray, ocp.ray_angles)
 
     def qp_data(self, zeta0: np.ndarray, q: np.ndarray, Z: np.ndarray, U: np.ndarray) -> dict:
         """The stage QP linearised at (Z, U): the arguments of the conic solver."""

@@ -1,8 +1,8 @@
 """Grader of lesson 8 (the flying arena): l_max_auto, visit_starts.
 
 References: sandbox.scenario.farthest_corner_m (the scenario's l_max_m = "auto") on seeded POIs
-in several map sizes, corners and centres; the visit counter of sandbox.metrics.visit_times
-(strict < radius, strict > re-arm, armed at the start) on seeded random-walk distance signals
+in several map sizes, corners and centres; the visit counter sandbox.metrics.visit_starts (what
+visit_times counts; strict < radius, strict > re-arm, armed at the start) on seeded random-walk signals
 and on hand-made edge cases (chatter at the radius, a start inside it, equality at the bounds).
 """
 
@@ -12,6 +12,7 @@ import numpy as np
 
 from sandbox.grading.grader import Exercise
 from sandbox.grading.probes import check, close
+from sandbox.metrics import visit_starts  # the one visit definition: the grader checks against it
 
 
 def grade_l_max_auto(fn):
@@ -28,17 +29,6 @@ def grade_l_max_auto(fn):
     yield close("a POI in the centre: half the diagonal", fn(np.array([[1.5, 2.0]]), (3.0, 4.0)), [2.5], atol=1e-12)
 
 
-def _reference_visits(t, d, radius, rearm):
-    out, armed = [], True
-    for tk, dk in zip(t, d):
-        if armed and dk < radius:
-            out.append(float(tk))
-            armed = False
-        elif not armed and dk > rearm:
-            armed = True
-    return out
-
-
 def _same(name, got, want):
     try:
         got_l = [float(x) for x in got]
@@ -53,13 +43,13 @@ def grade_visit_starts(fn):
     t = np.arange(12) * 0.5
     chatter = np.array([3.0, 1.2, 0.99, 1.01, 0.95, 1.2, 1.4, 0.9, 1.6, 0.8, 2.0, 3.0])
     yield _same("chatter at the radius: one visit until the drone leaves beyond 1.5 m", fn(t, chatter, 1.0, 1.5),
-                _reference_visits(t, chatter, 1.0, 1.5))
+                visit_starts(t, chatter, 1.0, 1.5))
     inside = np.array([0.2, 0.3, 0.5, 2.0, 0.4, 0.4, 0.4, 0.4, 0.4, 0.4, 0.4, 0.4])
     yield _same("starting on the POI counts a visit at t = 0", fn(t, inside, 1.0, 1.5),
-                _reference_visits(t, inside, 1.0, 1.5))
+                visit_starts(t, inside, 1.0, 1.5))
     edges = np.array([1.0, 1.0, 0.5, 1.5, 1.5, 0.5, 1.50001, 0.5, 3.0, 1.0, 0.999, 3.0])
     yield _same("strict inequalities: l = r is no visit, l = r_re-arm does not re-arm", fn(t, edges, 1.0, 1.5),
-                _reference_visits(t, edges, 1.0, 1.5))
+                visit_starts(t, edges, 1.0, 1.5))
     yield _same("never close: no visit", fn(t, np.full(12, 2.0), 1.0, 1.5), [])
     rng = np.random.default_rng(88)
     for j in range(4):
@@ -67,7 +57,7 @@ def grade_visit_starts(fn):
         d = np.abs(2.0 + np.cumsum(rng.normal(0.0, 0.12, 400)))
         radius, rearm = (1.0, 1.5) if j < 3 else (0.8, 0.8)
         yield _same(f"seeded random walk {j} (r = {radius:g} m, re-arm {rearm:g} m)", fn(tt, d, radius, rearm),
-                    _reference_visits(tt, d, radius, rearm))
+                    visit_starts(tt, d, radius, rearm))
 
 
 EXERCISES = (Exercise("l_max_auto", grade_l_max_auto, points=1), Exercise("visit_starts", grade_visit_starts, points=2))
