@@ -44,8 +44,7 @@ import cvxpy as cp
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sandbox.control.linear_mpc import (LinearMPC, LinearMPCProblem, LinearMPCSettings, LinearModel,
-                                        bound_violation)
+from sandbox.control.linear_mpc import LinearModel, LinearMPC, LinearMPCProblem, LinearMPCSettings, bound_violation
 from sandbox.grading import runtime
 from sandbox.loop import run
 from sandbox.metrics import constraint_table

@@ -54,7 +54,7 @@ import casadi as ca
 import numpy as np
 
 from sandbox.control.base import Observation
-from sandbox.control.nmpc import NMPC, NMPCSettings, PRESETS, preset_params
+from sandbox.control.nmpc import NMPC, PRESETS, NMPCSettings, preset_params
 from sandbox.grading import runtime
 from sandbox.loop import run
 from sandbox.metrics import constraint_table, visit_times

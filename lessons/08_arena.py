@@ -42,7 +42,7 @@ from sandbox.claims import arena as arena_claims
 from sandbox.control.nmpc import NMPC, NMPCSettings, preset_params
 from sandbox.grading import runtime
 from sandbox.loop import run
-from sandbox.metrics import DEFAULT_REARM_M, DEFAULT_RADIUS_M, constraint_table, visit_times
+from sandbox.metrics import DEFAULT_RADIUS_M, DEFAULT_REARM_M, constraint_table, visit_times
 from sandbox.model.heat import h_inc
 from sandbox.model.layout import S
 from sandbox.plots.run import heat_figure, path_figure

@@ -24,8 +24,9 @@ flown without the box (`free_space_scenario`); `check_run(run, free_run=...)` ta
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Callable, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -100,6 +101,7 @@ class Claim:
 
 
 # -- measures shared by the claims and the study (sandbox/study.py) -------------------------------
+
 
 def visits(run: RunData) -> dict[str, list[float]]:
     """Visit start times (s) by POI name."""
@@ -184,33 +186,42 @@ def _finite_J(run: RunData) -> tuple[np.ndarray, np.ndarray, str]:
 
 
 def _short(scenario: str, claim: str, need_s: float, run: RunData, quote: str, table: Table = "paper") -> Claim:
-    return Claim(scenario, claim, f"not measured: the run ends at {run.t_s[-1]:.1f} s, before {need_s:g} s",
-                 False, quote, table)
+    return Claim(
+        scenario, claim, f"not measured: the run ends at {run.t_s[-1]:.1f} s, before {need_s:g} s", False, quote, table
+    )
 
 
 # -- the paper's sentences (Section IV) ------------------------------------------------------------
 Q_CYCLE = "It is possible to observe a cyclic movement between the points (P1, P3, P5)."
-Q_ESCAPE = ("At the time t ~ 114 seconds, when the heat of P2 is approaching the maximum value, the drone exits "
-            "from the basin and navigates towards this point.")
-Q_MINIMISED = ("With this behaviour, the cost function will be minimised once the drone reaches the point out of "
-               "the basin because of the increasing heat value at P2 (see Fig. 5c).")
+Q_ESCAPE = (
+    "At the time t ~ 114 seconds, when the heat of P2 is approaching the maximum value, the drone exits "
+    "from the basin and navigates towards this point."
+)
+Q_MINIMISED = (
+    "With this behaviour, the cost function will be minimised once the drone reaches the point out of "
+    "the basin because of the increasing heat value at P2 (see Fig. 5c)."
+)
 Q_120 = "the drone can inspect each POI in less than 120 seconds."
 Q_45 = "the cost function reaches a minimum value in less than 45 seconds"
 Q_NOMAX = "and none of the probabilities assumes the maximum value."
 Q_WALL_SIDE = "the drone flies through the points placed in the accessible part of the map"
 Q_WALL_STOP = "and stops before the wall (see Fig. 8)."
-Q_WALL_COST = ("This scenario obviously leads to the impossibility of minimizing the cost function, which will "
-               "increase because of the heat of the POIs placed in the inaccessible part of the map (see Fig. 9).")
+Q_WALL_COST = (
+    "This scenario obviously leads to the impossibility of minimizing the cost function, which will "
+    "increase because of the heat of the POIs placed in the inaccessible part of the map (see Fig. 9)."
+)
 Q_OBST = "the simulation with the obstacle showed that the drone can avoid collisions and visit all the POIs"
-Q_SLOW = ("Obviously, the task is longer than the simulation in free space (~90 seconds compared to ~45 "
-          "seconds).")
-Q_OBST_COST = "the problem has been solved, satisfying all the constraints and minimising the cost function (see Fig. 11)."
+Q_SLOW = "Obviously, the task is longer than the simulation in free space (~90 seconds compared to ~45 seconds)."
+Q_OBST_COST = (
+    "the problem has been solved, satisfying all the constraints and minimising the cost function (see Fig. 11)."
+)
 Q_ARENA_BOUNDS = "the NMPC satisfies the dynamic constraints of the real multirotor and the map boundaries"
 Q_SMOOTH = "generating smooth trajectories guiding the UAV through the POIs."
 Q_CONSTRAINTS = "all the constraints in the NMPC problem are satisfied (Section IV)"
 
 
 # -- per-scenario checks ---------------------------------------------------------------------------
+
 
 def conglomerate(run: RunData, free_run: RunData | None = None) -> list[Claim]:
     v = visits(run)
@@ -219,40 +230,79 @@ def conglomerate(run: RunData, free_run: RunData | None = None) -> list[Claim]:
     lo, hi = ESCAPE_WINDOW_S
     reached = np.isfinite(e.far_first_s)
     out = [
-        Claim("conglomerate", f"before {FAR}'s first visit every basin POI ({', '.join(BASIN)}) is visited at "
-              f"least {BASIN_ROUNDS} times (a cycle, not a pass through)",
-              f"{e.rounds} round(s) before {FAR} "
-              + "(" + ", ".join(f"{p} {sum(t < e.far_first_s for t in v[p])}x" for p in BASIN) + ")",
-              e.rounds >= BASIN_ROUNDS and bool(reached), Q_CYCLE),
-        Claim("conglomerate", f"{FAR} is first reached within {lo:g}-{hi:g} s",
-              f"{FAR} first reached at {e.far_first_s:.1f} s" if reached else f"{FAR} never reached",
-              bool(lo <= e.far_first_s <= hi), Q_ESCAPE),
-        Claim("conglomerate", f"{FAR}'s heat when the drone leaves the basin (last sample within {REARM_M:g} m of a "
-              f"basin POI) is >= {NEAR_MAX_FRACTION:g} xi_max",
-              (f"{e.heat_departure:.2f} at {e.departure_s:.1f} s (on arrival {e.heat_arrival:.2f}; highest before "
-               f"{e.heat_peak_before:.2f})") if reached and np.isfinite(e.heat_departure) else
-              f"{FAR} never reached (its highest heat {e.heat_peak_before:.2f})",
-              bool(reached and e.heat_departure >= NEAR_MAX_FRACTION * xi_max), Q_ESCAPE),
+        Claim(
+            "conglomerate",
+            f"before {FAR}'s first visit every basin POI ({', '.join(BASIN)}) is visited at "
+            f"least {BASIN_ROUNDS} times (a cycle, not a pass through)",
+            f"{e.rounds} round(s) before {FAR} "
+            + "("
+            + ", ".join(f"{p} {sum(t < e.far_first_s for t in v[p])}x" for p in BASIN)
+            + ")",
+            e.rounds >= BASIN_ROUNDS and bool(reached),
+            Q_CYCLE,
+        ),
+        Claim(
+            "conglomerate",
+            f"{FAR} is first reached within {lo:g}-{hi:g} s",
+            f"{FAR} first reached at {e.far_first_s:.1f} s" if reached else f"{FAR} never reached",
+            bool(lo <= e.far_first_s <= hi),
+            Q_ESCAPE,
+        ),
+        Claim(
+            "conglomerate",
+            f"{FAR}'s heat when the drone leaves the basin (last sample within {REARM_M:g} m of a "
+            f"basin POI) is >= {NEAR_MAX_FRACTION:g} xi_max",
+            (
+                f"{e.heat_departure:.2f} at {e.departure_s:.1f} s (on arrival {e.heat_arrival:.2f}; highest before "
+                f"{e.heat_peak_before:.2f})"
+            )
+            if reached and np.isfinite(e.heat_departure)
+            else f"{FAR} never reached (its highest heat {e.heat_peak_before:.2f})",
+            bool(reached and e.heat_departure >= NEAR_MAX_FRACTION * xi_max),
+            Q_ESCAPE,
+        ),
     ]
     t, J, name = _finite_J(run)
-    what = (f"{name} turns down at {FAR}: it rose over the {ESCAPE_RISE_S:g} s before {FAR}'s first visit and "
-            f"falls below its value there within {ESCAPE_FALL_S:g} s after")
+    what = (
+        f"{name} turns down at {FAR}: it rose over the {ESCAPE_RISE_S:g} s before {FAR}'s first visit and "
+        f"falls below its value there within {ESCAPE_FALL_S:g} s after"
+    )
     if not reached:
         out.append(Claim("conglomerate", what, f"not measured: {FAR} never reached", False, Q_MINIMISED))
     elif e.far_first_s < ESCAPE_RISE_S or t[-1] < e.far_first_s + 1.0:
-        out.append(Claim("conglomerate", what, f"not measured: {FAR} at {e.far_first_s:.1f} s, run {t[0]:.1f}-"
-                         f"{t[-1]:.1f} s", False, Q_MINIMISED))
+        out.append(
+            Claim(
+                "conglomerate",
+                what,
+                f"not measured: {FAR} at {e.far_first_s:.1f} s, run {t[0]:.1f}-{t[-1]:.1f} s",
+                False,
+                Q_MINIMISED,
+            )
+        )
     else:
         i = int(np.searchsorted(t, e.far_first_s))
         before = J[int(np.searchsorted(t, e.far_first_s - ESCAPE_RISE_S))]
         window = J[(t >= e.far_first_s) & (t <= e.far_first_s + ESCAPE_FALL_S)]
-        out.append(Claim("conglomerate", what,
-                         f"J {before:.4g} at {e.far_first_s - ESCAPE_RISE_S:.1f} s, {J[i]:.4g} at {FAR} "
-                         f"({e.far_first_s:.1f} s), lowest {window.min():.4g} in the {ESCAPE_FALL_S:g} s after",
-                         bool(J[i] > before and window.min() < J[i]), Q_MINIMISED))
+        out.append(
+            Claim(
+                "conglomerate",
+                what,
+                f"J {before:.4g} at {e.far_first_s - ESCAPE_RISE_S:.1f} s, {J[i]:.4g} at {FAR} "
+                f"({e.far_first_s:.1f} s), lowest {window.min():.4g} in the {ESCAPE_FALL_S:g} s after",
+                bool(J[i] > before and window.min() < J[i]),
+                Q_MINIMISED,
+            )
+        )
     cov = coverage_s(run)
-    out.append(Claim("conglomerate", "every POI is visited within 120 s", f"first visits: {_fmt_first(v)}",
-                     bool(cov <= 120.0), Q_120))
+    out.append(
+        Claim(
+            "conglomerate",
+            "every POI is visited within 120 s",
+            f"first visits: {_fmt_first(v)}",
+            bool(cov <= 120.0),
+            Q_120,
+        )
+    )
     return out
 
 
@@ -260,25 +310,40 @@ def distributed(run: RunData, free_run: RunData | None = None) -> list[Claim]:
     xi_max = run.meta["params"]["heat"]["xi_max"]
     peak = float(run.heat.max())
     t, J, name = _finite_J(run)
-    what = (f"the lowest {name} after {START_TRANSIENT_S:g} s comes before {COST_MIN_BY_S:g} s, below J at "
-            f"{START_TRANSIENT_S:g} s, and has settled: after {COST_MIN_BY_S:g} s J averages within "
-            f"{SETTLED_FRACTION:g} of the drop above it")
+    what = (
+        f"the lowest {name} after {START_TRANSIENT_S:g} s comes before {COST_MIN_BY_S:g} s, below J at "
+        f"{START_TRANSIENT_S:g} s, and has settled: after {COST_MIN_BY_S:g} s J averages within "
+        f"{SETTLED_FRACTION:g} of the drop above it"
+    )
     if len(t) == 0 or t[-1] <= COST_MIN_BY_S + 5.0:
         cost = _short("distributed", what, COST_MIN_BY_S + 5.0, run, Q_45)
     else:
         i0 = int(np.searchsorted(t, START_TRANSIENT_S))
-        window = (t >= START_TRANSIENT_S)
+        window = t >= START_TRANSIENT_S
         i = int(np.argmin(np.where(window, J, np.inf)))
         drop = J[i0] - J[i]
         late = J[t >= COST_MIN_BY_S].mean()
         settled = drop > 0 and late <= J[i] + SETTLED_FRACTION * drop
-        cost = Claim("distributed", what,
-                     f"minimum {J[i]:.4g} at {t[i]:.1f} s; J({START_TRANSIENT_S:g} s) = {J[i0]:.4g}; mean J after "
-                     f"{COST_MIN_BY_S:g} s = {late:.4g} ({(late - J[i]) / drop:.2f} of the drop)" if drop > 0 else
-                     f"minimum {J[i]:.4g} at {t[i]:.1f} s, not below J({START_TRANSIENT_S:g} s) = {J[i0]:.4g}",
-                     bool(t[i] < COST_MIN_BY_S and settled), Q_45)
-    return [cost, Claim("distributed", "no heat reaches xi_max", f"peak heat {peak:.3f} (xi_max = {xi_max:g})",
-                        peak < xi_max, Q_NOMAX)]
+        cost = Claim(
+            "distributed",
+            what,
+            f"minimum {J[i]:.4g} at {t[i]:.1f} s; J({START_TRANSIENT_S:g} s) = {J[i0]:.4g}; mean J after "
+            f"{COST_MIN_BY_S:g} s = {late:.4g} ({(late - J[i]) / drop:.2f} of the drop)"
+            if drop > 0
+            else f"minimum {J[i]:.4g} at {t[i]:.1f} s, not below J({START_TRANSIENT_S:g} s) = {J[i0]:.4g}",
+            bool(t[i] < COST_MIN_BY_S and settled),
+            Q_45,
+        )
+    return [
+        cost,
+        Claim(
+            "distributed",
+            "no heat reaches xi_max",
+            f"peak heat {peak:.3f} (xi_max = {xi_max:g})",
+            peak < xi_max,
+            Q_NOMAX,
+        ),
+    ]
 
 
 def _wall_x(run: RunData) -> float:
@@ -295,13 +360,22 @@ def wall(run: RunData, free_run: RunData | None = None) -> list[Claim]:
     front = run.distances_m[:, run.ray_names.index("front")] if "front" in run.ray_names else run.distances_m[:, 0]
     t, J, name = _finite_J(run)
     out = [
-        Claim("wall", f"every POI on the drone's side of the wall ({', '.join(side)}) is visited",
-              f"first visits: {_fmt_first({p: v[p] for p in side})}", all(v[p] for p in side), Q_WALL_SIDE),
-        Claim("wall", "it stays on its side (max x below the wall face, no contact) and its front distance stays "
-              ">= 0.38 m (bound 0.40 m, 5% tolerance)",
-              f"max x = {x_max:.2f} m, wall face at x = {wall_x:.2f} m; contact steps {int(run.contact.sum())}; "
-              f"min front distance {front.min():.3f} m",
-              bool(x_max < wall_x and not run.contact.any() and front.min() >= 0.38), Q_WALL_STOP),
+        Claim(
+            "wall",
+            f"every POI on the drone's side of the wall ({', '.join(side)}) is visited",
+            f"first visits: {_fmt_first({p: v[p] for p in side})}",
+            all(v[p] for p in side),
+            Q_WALL_SIDE,
+        ),
+        Claim(
+            "wall",
+            "it stays on its side (max x below the wall face, no contact) and its front distance stays "
+            ">= 0.38 m (bound 0.40 m, 5% tolerance)",
+            f"max x = {x_max:.2f} m, wall face at x = {wall_x:.2f} m; contact steps {int(run.contact.sum())}; "
+            f"min front distance {front.min():.3f} m",
+            bool(x_max < wall_x and not run.contact.any() and front.min() >= 0.38),
+            Q_WALL_STOP,
+        ),
     ]
     grows = f"{name} grows from {WALL_COST_FROM_S:g} s to the end, and the POIs behind the wall ({', '.join(behind)}) heat up"
     if len(t) < 2 or t[-1] <= WALL_COST_FROM_S:
@@ -310,10 +384,17 @@ def wall(run: RunData, free_run: RunData | None = None) -> list[Claim]:
         i30 = int(np.searchsorted(t, WALL_COST_FROM_S))
         ib = [run.poi_names.index(p) for p in behind]
         heat_up = bool(np.all(run.heat[-1, ib] > run.heat[0, ib]))
-        out.append(Claim("wall", grows, f"J({WALL_COST_FROM_S:g} s) = {J[i30]:.4g}, J(end) = {J[-1]:.4g}; heat behind "
-                         "the wall " + ", ".join(f"{p} {run.heat[0, k]:.2f} -> {run.heat[-1, k]:.2f}"
-                                                  for p, k in zip(behind, ib)),
-                         bool(J[-1] > J[i30] and heat_up), Q_WALL_COST))
+        out.append(
+            Claim(
+                "wall",
+                grows,
+                f"J({WALL_COST_FROM_S:g} s) = {J[i30]:.4g}, J(end) = {J[-1]:.4g}; heat behind "
+                "the wall "
+                + ", ".join(f"{p} {run.heat[0, k]:.2f} -> {run.heat[-1, k]:.2f}" for p, k in zip(behind, ib)),
+                bool(J[-1] > J[i30] and heat_up),
+                Q_WALL_COST,
+            )
+        )
     return out
 
 
@@ -321,30 +402,52 @@ def obstacle(run: RunData, free_run: RunData | None = None) -> list[Claim]:
     v = visits(run)
     cov = coverage_s(run)
     out = [
-        Claim("obstacle", "no contact and every POI visited",
-              f"contact steps {int(run.contact.sum())}; " + (f"last first visit at {cov:.1f} s" if np.isfinite(cov)
-                                                               else "not every POI visited") + f" ({_fmt_first(v)})",
-              bool(not run.contact.any() and np.isfinite(cov)), Q_OBST),
+        Claim(
+            "obstacle",
+            "no contact and every POI visited",
+            f"contact steps {int(run.contact.sum())}; "
+            + (f"last first visit at {cov:.1f} s" if np.isfinite(cov) else "not every POI visited")
+            + f" ({_fmt_first(v)})",
+            bool(not run.contact.any() and np.isfinite(cov)),
+            Q_OBST,
+        ),
     ]
-    slow = (f"every POI visited at least {SLOWDOWN_MIN:g}x later than with the same POIs and no box "
-            "(full-coverage times)")
+    slow = (
+        f"every POI visited at least {SLOWDOWN_MIN:g}x later than with the same POIs and no box (full-coverage times)"
+    )
     if free_run is None:
         out.append(Claim("obstacle", slow, "not measured: no free-space run", False, Q_SLOW))
     else:
         free = coverage_s(free_run)
         ratio = cov / free if np.isfinite(cov) and np.isfinite(free) else float("nan")
-        out.append(Claim("obstacle", slow, f"{cov:.1f} s with the box, {free:.1f} s without: ratio {ratio:.2f}",
-                         bool(ratio >= SLOWDOWN_MIN), Q_SLOW))
+        out.append(
+            Claim(
+                "obstacle",
+                slow,
+                f"{cov:.1f} s with the box, {free:.1f} s without: ratio {ratio:.2f}",
+                bool(ratio >= SLOWDOWN_MIN),
+                Q_SLOW,
+            )
+        )
     t, J, name = _finite_J(run)
-    what = (f"{name} is minimised, not growing as at the wall: its mean over the last quarter of the run is below "
-            f"J at {START_TRANSIENT_S:g} s")
+    what = (
+        f"{name} is minimised, not growing as at the wall: its mean over the last quarter of the run is below "
+        f"J at {START_TRANSIENT_S:g} s"
+    )
     if len(t) < 8 or t[-1] <= 4 * START_TRANSIENT_S:
         out.append(_short("obstacle", what, 4 * START_TRANSIENT_S, run, Q_OBST_COST))
     else:
         i0 = int(np.searchsorted(t, START_TRANSIENT_S))
         late = J[t >= 0.75 * t[-1]].mean()
-        out.append(Claim("obstacle", what, f"J({START_TRANSIENT_S:g} s) = {J[i0]:.4g}, mean of the last quarter "
-                         f"{late:.4g}", bool(late < J[i0]), Q_OBST_COST))
+        out.append(
+            Claim(
+                "obstacle",
+                what,
+                f"J({START_TRANSIENT_S:g} s) = {J[i0]:.4g}, mean of the last quarter {late:.4g}",
+                bool(late < J[i0]),
+                Q_OBST_COST,
+            )
+        )
     return out
 
 
@@ -357,13 +460,22 @@ def arena(run: RunData, free_run: RunData | None = None) -> list[Claim]:
     inside = bool(x.min() >= 0 and y.min() >= 0 and x.max() <= sx and y.max() <= sy)
     hf = high_frequency_share(run)
     return [
-        Claim("arena", f"|vx|, |vy| <= {v_max:g} m/s (1% tolerance) and the path stays in the {sx:g} x {sy:g} m map",
-              f"max |v| component {speed:.3f} m/s; x in [{x.min():.2f}, {x.max():.2f}], y in [{y.min():.2f}, "
-              f"{y.max():.2f}] m", bool(speed <= v_max * 1.01 and inside), Q_ARENA_BOUNDS),
-        Claim("arena", f"smooth and through every POI: each visited, and under {SMOOTH_HF_SHARE:g} of the planar "
-              f"acceleration's energy above {SMOOTH_CUTOFF_HZ:g} Hz",
-              f"first visits: {_fmt_first(v)}; energy share above {SMOOTH_CUTOFF_HZ:g} Hz {hf:.3f}",
-              bool(all(v.values()) and hf < SMOOTH_HF_SHARE), Q_SMOOTH),
+        Claim(
+            "arena",
+            f"|vx|, |vy| <= {v_max:g} m/s (1% tolerance) and the path stays in the {sx:g} x {sy:g} m map",
+            f"max |v| component {speed:.3f} m/s; x in [{x.min():.2f}, {x.max():.2f}], y in [{y.min():.2f}, "
+            f"{y.max():.2f}] m",
+            bool(speed <= v_max * 1.01 and inside),
+            Q_ARENA_BOUNDS,
+        ),
+        Claim(
+            "arena",
+            f"smooth and through every POI: each visited, and under {SMOOTH_HF_SHARE:g} of the planar "
+            f"acceleration's energy above {SMOOTH_CUTOFF_HZ:g} Hz",
+            f"first visits: {_fmt_first(v)}; energy share above {SMOOTH_CUTOFF_HZ:g} Hz {hf:.3f}",
+            bool(all(v.values()) and hf < SMOOTH_HF_SHARE),
+            Q_SMOOTH,
+        ),
     ]
 
 
@@ -372,11 +484,18 @@ def arena_ordering(run: RunData) -> list[Claim]:
     v = visits(run)
     k_inc = {p["name"]: p["k_inc"] for p in run.meta["scenario"]["pois"]}
     hot, cold = max(k_inc, key=k_inc.get), min(k_inc, key=k_inc.get)
-    return [Claim("arena", f"the POI with K_inc = {k_inc[hot]:g} ({hot}) is visited at least as often as the one "
-                  f"with K_inc = {k_inc[cold]:g} ({cold})", f"{hot}: {len(v[hot])} visits, {cold}: {len(v[cold])}",
-                  len(v[hot]) >= len(v[cold]),
-                  "not a result of the paper: its experiment gives the three K_inc without comparing visits; "
-                  "used in docs/calibration.md to choose the rate factor", "beyond")]
+    return [
+        Claim(
+            "arena",
+            f"the POI with K_inc = {k_inc[hot]:g} ({hot}) is visited at least as often as the one "
+            f"with K_inc = {k_inc[cold]:g} ({cold})",
+            f"{hot}: {len(v[hot])} visits, {cold}: {len(v[cold])}",
+            len(v[hot]) >= len(v[cold]),
+            "not a result of the paper: its experiment gives the three K_inc without comparing visits; "
+            "used in docs/calibration.md to choose the rate factor",
+            "beyond",
+        )
+    ]
 
 
 def engineering(run: RunData) -> list[Claim]:
@@ -387,17 +506,40 @@ def engineering(run: RunData) -> list[Claim]:
     broken = [f"{r.name} ({r.worst_low:.3g}, {r.worst_high:.3g})" for r in constraint_table(run) if not r.holds]
     v = verdict(run)
     return [
-        Claim(name, "every bound of Section IV holds on the plant (1% tolerance)",
-              "all hold" if not broken else "broken: " + "; ".join(broken), not broken, Q_CONSTRAINTS, "engineering"),
-        Claim(name, "the solver never fails (no fallback step)", f"{int(run.fallback.sum())} fallback(s)",
-              not run.fallback.any(), "implementation check", "engineering"),
-        Claim(name, "run verdict OK (no contact, non-finite state, map exit, fallback cascade, broken bound)",
-              v.line(), v.ok, "implementation check", "engineering"),
+        Claim(
+            name,
+            "every bound of Section IV holds on the plant (1% tolerance)",
+            "all hold" if not broken else "broken: " + "; ".join(broken),
+            not broken,
+            Q_CONSTRAINTS,
+            "engineering",
+        ),
+        Claim(
+            name,
+            "the solver never fails (no fallback step)",
+            f"{int(run.fallback.sum())} fallback(s)",
+            not run.fallback.any(),
+            "implementation check",
+            "engineering",
+        ),
+        Claim(
+            name,
+            "run verdict OK (no contact, non-finite state, map exit, fallback cascade, broken bound)",
+            v.line(),
+            v.ok,
+            "implementation check",
+            "engineering",
+        ),
     ]
 
 
 CHECKS: dict[str, Callable[..., list[Claim]]] = {
-    "conglomerate": conglomerate, "distributed": distributed, "wall": wall, "obstacle": obstacle, "arena": arena}
+    "conglomerate": conglomerate,
+    "distributed": distributed,
+    "wall": wall,
+    "obstacle": obstacle,
+    "arena": arena,
+}
 BEYOND: dict[str, Callable[[RunData], list[Claim]]] = {"arena": arena_ordering}
 
 
@@ -425,12 +567,15 @@ def claims_markdown(claims: list[Claim], table: Table | None = None) -> str:
         rows = [c for c in claims if c.table == kind]
         if (table is not None and kind != table) or not rows:
             continue
-        head = ("| scenario | the paper says | check | measured here | holds? |" if kind == "paper"
-                else "| scenario | source | check | measured here | holds? |")
+        head = (
+            "| scenario | the paper says | check | measured here | holds? |"
+            if kind == "paper"
+            else "| scenario | source | check | measured here | holds? |"
+        )
         lines = [f"### {title}", "", head, "|---|---|---|---|---|"]
         for c in rows:
             verdict = "**no**" if c.holds is False else c.verdict
-            quote = f"\"{c.quote}\"" if kind == "paper" else c.quote
+            quote = f'"{c.quote}"' if kind == "paper" else c.quote
             lines.append(f"| {c.scenario} | {_cell(quote)} | {_cell(c.claim)} | {_cell(c.measured)} | {verdict} |")
         parts.append("\n".join(lines) + "\n")
     return "\n".join(parts)

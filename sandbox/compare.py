@@ -39,9 +39,10 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -67,9 +68,15 @@ ProgressFn = Callable[[int, int, "RunRecord"], None]
 # ================================================================================================
 # Random layouts
 # ================================================================================================
-def random_layouts(base: Scenario, n: int, seed: int = 0, min_spacing_m: float | None = None,
-                   margin_m: float | None = None, obstacle_clearance_m: float = 1.0,
-                   max_tries: int = 20000) -> list[Scenario]:
+def random_layouts(
+    base: Scenario,
+    n: int,
+    seed: int = 0,
+    min_spacing_m: float | None = None,
+    margin_m: float | None = None,
+    obstacle_clearance_m: float = 1.0,
+    max_tries: int = 20000,
+) -> list[Scenario]:
     """n scenarios like `base` with new POI positions (see the module docstring).
 
     Defaults scale with the map: min_spacing_m = min(2, 0.5 sqrt(area / N_poi)) m and
@@ -94,19 +101,27 @@ def random_layouts(base: Scenario, n: int, seed: int = 0, min_spacing_m: float |
         while len(placed) < count:
             tries += 1
             if tries > max_tries:
-                raise ValueError(f"could not place {count} POIs at least {spacing:g} m apart, {margin:g} m from the "
-                                 f"map's edges and {obstacle_clearance_m:g} m from obstacles on '{base.name}' "
-                                 f"(layout {k}); lower the spacing")
+                raise ValueError(
+                    f"could not place {count} POIs at least {spacing:g} m apart, {margin:g} m from the "
+                    f"map's edges and {obstacle_clearance_m:g} m from obstacles on '{base.name}' "
+                    f"(layout {k}); lower the spacing"
+                )
             p = np.array([rng.uniform(margin, sx - margin), rng.uniform(margin, sy - margin)])
             if any(np.linalg.norm(p - q) < spacing for q in placed):
                 continue
             if any(fp.contains(p, obstacle_clearance_m) for fp in boxes):
                 continue
             placed.append(p)
-        pois = tuple(dataclasses.replace(poi, xy_m=(round(float(p[0]), 3), round(float(p[1]), 3)))
-                     for poi, p in zip(base.pois, placed))
-        layout = dataclasses.replace(base, name=f"{base.name}-layout{k:02d}", pois=pois,
-                                     description=f"{base.name} with random POI layout {k} (seed {seed})")
+        pois = tuple(
+            dataclasses.replace(poi, xy_m=(round(float(p[0]), 3), round(float(p[1]), 3)))
+            for poi, p in zip(base.pois, placed)
+        )
+        layout = dataclasses.replace(
+            base,
+            name=f"{base.name}-layout{k:02d}",
+            pois=pois,
+            description=f"{base.name} with random POI layout {k} (seed {seed})",
+        )
         # the base's warnings are about its own POIs: check the new ones (refuses a POI in a box)
         layouts.append(dataclasses.replace(layout, warnings=check_world(layout)))
     return layouts
@@ -133,7 +148,7 @@ class RunRecord:
 
     @property
     def status(self) -> str:
-        """"ok", "error" (the run raised), "failed" (its verdict) or "no patrol"."""
+        """ "ok", "error" (the run raised), "failed" (its verdict) or "no patrol"."""
         if self.error is not None:
             return "error"
         if self.verdict is not None and not self.verdict["ok"]:
@@ -143,8 +158,9 @@ class RunRecord:
     @property
     def label(self) -> str:
         """A table cell for a run that is not ranked: "FAILED (contact, bounds)", "no patrol", "error"."""
-        return {"failed": (self.verdict or {}).get("label", "FAILED"), "no patrol": "no patrol",
-                "error": "error"}.get(self.status, "")
+        return {"failed": (self.verdict or {}).get("label", "FAILED"), "no patrol": "no patrol", "error": "error"}.get(
+            self.status, ""
+        )
 
 
 @dataclass
@@ -182,15 +198,30 @@ class Comparison:
         of runs and how many FAILED, did not patrol or raised."""
         v = self.values(group, controller, key)
         status = [r.status for r in self.runs(group, controller)]
-        counts = {"failed": status.count("failed"), "no_patrol": status.count("no patrol"),
-                  "errors": status.count("error")}
+        counts = {
+            "failed": status.count("failed"),
+            "no_patrol": status.count("no patrol"),
+            "errors": status.count("error"),
+        }
         ok = v[~np.isnan(v)]
         if ok.size == 0:
-            return {"median": float("nan"), "q1": float("nan"), "q3": float("nan"), "n": 0, "runs": int(v.size),
-                    **counts}
+            return {
+                "median": float("nan"),
+                "q1": float("nan"),
+                "q3": float("nan"),
+                "n": 0,
+                "runs": int(v.size),
+                **counts,
+            }
         q1, med, q3 = np.percentile(ok, [25, 50, 75])
-        return {"median": float(med), "q1": float(q1), "q3": float(q3), "n": int(ok.size), "runs": int(v.size),
-                **counts}
+        return {
+            "median": float(med),
+            "q1": float(q1),
+            "q3": float(q3),
+            "n": int(ok.size),
+            "runs": int(v.size),
+            **counts,
+        }
 
     def best(self, group: str, key: str = "J") -> list[str]:
         """The controllers with the lowest median of `key` over their ranked runs in the group (ties
@@ -209,8 +240,11 @@ class Comparison:
         if group.kind == "scenario" and len(runs) == 1 and runs[0].status != "ok":
             return runs[0].label
         summary = self.summary(group.name, controller, key)
-        notes = [f"{summary[k]} {word}" for k, word in (("failed", "FAILED"), ("no_patrol", "no patrol"),
-                                                         ("errors", "error")) if summary[k]]
+        notes = [
+            f"{summary[k]} {word}"
+            for k, word in (("failed", "FAILED"), ("no_patrol", "no patrol"), ("errors", "error"))
+            if summary[k]
+        ]
         if notes and summary["failed"] + summary["no_patrol"] + summary["errors"] == summary["runs"]:
             return f"{', '.join(notes)} of {summary['runs']}"
         return _cell(summary, group.kind) + (f" ({', '.join(notes)})" if notes else "")
@@ -229,9 +263,14 @@ def heat_law_overrides(name: str) -> dict[str, Any]:
 
 def check_controllers(names: Sequence[str]) -> tuple[list[str], dict[str, str]]:
     """(usable names, {unavailable name: reason}); ValueError for a name nobody registered."""
-    from sandbox.control.registry import CONTROLLERS, SAFE_PREFIX, ControllerNotAvailable, is_registered, make_controller
-
     from sandbox.cli.plugins import is_spec, load_class
+    from sandbox.control.registry import (
+        CONTROLLERS,
+        SAFE_PREFIX,
+        ControllerNotAvailable,
+        is_registered,
+        make_controller,
+    )
 
     usable, unavailable = [], {}
     for name in names:
@@ -244,8 +283,10 @@ def check_controllers(names: Sequence[str]) -> tuple[list[str], dict[str, str]]:
                 usable.append(name)
             continue
         if not is_registered(name):
-            raise ValueError(f"unknown controller '{name}'; choose among: {', '.join(CONTROLLERS)} "
-                             f"(any of them behind the safety layer with the prefix '{SAFE_PREFIX}')")
+            raise ValueError(
+                f"unknown controller '{name}'; choose among: {', '.join(CONTROLLERS)} "
+                f"(any of them behind the safety layer with the prefix '{SAFE_PREFIX}')"
+            )
         if name in usable or name in unavailable:
             continue
         try:
@@ -259,10 +300,18 @@ def check_controllers(names: Sequence[str]) -> tuple[list[str], dict[str, str]]:
     return usable, unavailable
 
 
-def compare(scenarios: Sequence[str | Scenario], controllers: Sequence[str] = DEFAULT_CONTROLLERS,
-            duration_s: float | None = None, random_layouts_n: int = 0, seed: int = 0, heat_law: str = "calibrated",
-            overrides: dict[str, Any] | None = None, visit_radius_m: float = 1.0,
-            progress: ProgressFn | None = None, save_runs_dir: str | Path | None = None) -> Comparison:
+def compare(
+    scenarios: Sequence[str | Scenario],
+    controllers: Sequence[str] = DEFAULT_CONTROLLERS,
+    duration_s: float | None = None,
+    random_layouts_n: int = 0,
+    seed: int = 0,
+    heat_law: str = "calibrated",
+    overrides: dict[str, Any] | None = None,
+    visit_radius_m: float = 1.0,
+    progress: ProgressFn | None = None,
+    save_runs_dir: str | Path | None = None,
+) -> Comparison:
     """Fly every controller on every scenario (and on its random layouts); returns the Comparison.
 
     Scenario names are loaded with the heat law's overrides, then `overrides` (a Scenario given
@@ -324,9 +373,17 @@ def compare(scenarios: Sequence[str | Scenario], controllers: Sequence[str] = DE
             if progress is not None:
                 progress(len(records), total, rec)
 
-    settings = {"scenarios": [b.name for b in bases], "controllers_requested": list(controllers),
-                "duration_s": duration, "random_layouts": random_layouts_n, "seed": seed, "heat_law": heat_law,
-                "overrides": changes, "visit_radius_m": visit_radius_m, "rearm_m": max(1.5, visit_radius_m)}
+    settings = {
+        "scenarios": [b.name for b in bases],
+        "controllers_requested": list(controllers),
+        "duration_s": duration,
+        "random_layouts": random_layouts_n,
+        "seed": seed,
+        "heat_law": heat_law,
+        "overrides": changes,
+        "visit_radius_m": visit_radius_m,
+        "rearm_m": max(1.5, visit_radius_m),
+    }
     return Comparison(usable, unavailable, groups, records, settings)
 
 
@@ -334,8 +391,14 @@ def _plan_info(controller) -> dict[str, Any]:
     info: dict[str, Any] = {}
     plan = getattr(controller, "plan", None)
     if plan is not None:
-        info.update({"tour": plan.order_names, "tour_length_m": plan.length_m, "period_model_s": plan.period_s,
-                     "unreachable": plan.unreachable})
+        info.update(
+            {
+                "tour": plan.order_names,
+                "tour_length_m": plan.length_m,
+                "period_model_s": plan.period_s,
+                "unreachable": plan.unreachable,
+            }
+        )
     elif getattr(controller, "unreachable", None) is not None:
         info["unreachable"] = list(controller.unreachable)
     decisions = getattr(controller, "decisions", None)
@@ -400,20 +463,25 @@ def markdown(cmp: Comparison) -> str:
     s = cmp.settings
     ctrl = cmp.controllers
     law = ", ".join(f"{k} = {json.dumps(v)}" for k, v in s["overrides"].items()) or "none (the law as printed)"
-    lines = ["# Controller comparison", "",
-             f"Made by `recon compare {' '.join(s['scenarios'])} --controllers {','.join(s['controllers_requested'])}"
-             + (f" --random-layouts {s['random_layouts']} --seed {s['seed']}" if s["random_layouts"] else "")
-             + f" --duration {s['duration_s']:g}`" + (f" --heat-law {s['heat_law']}" if s["heat_law"] != "calibrated" else "") + ".",
-             "",
-             f"- {s['duration_s']:g} s simulated per run, seed {s['seed']}; parameter overrides: {law}.",
-             f"- Visits: planar distance below {s['visit_radius_m']:g} m, re-armed beyond {s['rearm_m']:g} m.",
-             "- Random layouts: median [q1, q3] over the layouts; every controller flies the same layouts "
-             "(paired). A value marked (k/N) exists in k of the N runs only (e.g. J after full coverage).",
-             "- ↓: lower is better, ↑: higher is better. Definitions of every metric: sandbox/metrics.py "
-             "and docs/baselines.md.",
-             "- A run that FAILED its verdict (sandbox/verdict.py: contact, a bound broken, off the map, below "
-             "the floor, a fallback cascade) or did not patrol is never ranked: its cell reads \"FAILED (...)\" "
-             "or \"no patrol\", and medians, best and worst count only the runs that passed."]
+    lines = [
+        "# Controller comparison",
+        "",
+        f"Made by `recon compare {' '.join(s['scenarios'])} --controllers {','.join(s['controllers_requested'])}"
+        + (f" --random-layouts {s['random_layouts']} --seed {s['seed']}" if s["random_layouts"] else "")
+        + f" --duration {s['duration_s']:g}`"
+        + (f" --heat-law {s['heat_law']}" if s["heat_law"] != "calibrated" else "")
+        + ".",
+        "",
+        f"- {s['duration_s']:g} s simulated per run, seed {s['seed']}; parameter overrides: {law}.",
+        f"- Visits: planar distance below {s['visit_radius_m']:g} m, re-armed beyond {s['rearm_m']:g} m.",
+        "- Random layouts: median [q1, q3] over the layouts; every controller flies the same layouts "
+        "(paired). A value marked (k/N) exists in k of the N runs only (e.g. J after full coverage).",
+        "- ↓: lower is better, ↑: higher is better. Definitions of every metric: sandbox/metrics.py "
+        "and docs/baselines.md.",
+        "- A run that FAILED its verdict (sandbox/verdict.py: contact, a bound broken, off the map, below "
+        'the floor, a fallback cascade) or did not patrol is never ranked: its cell reads "FAILED (...)" '
+        'or "no patrol", and medians, best and worst count only the runs that passed.',
+    ]
     for name, reason in cmp.unavailable.items():
         lines.append(f"- **{name}: column pending.** {reason[0].upper() + reason[1:]}.")
     failed = [r for r in cmp.records if r.error]
@@ -434,8 +502,13 @@ def markdown(cmp: Comparison) -> str:
             lines.append(f"- **{r.controller} on {where}: {r.no_patrol}** (no J reported).")
     if not ctrl:
         return "\n".join(lines) + "\n"
-    lines += ["", "## Time-averaged summed heat J (lower is better)", "",
-              "Bold: the lowest median J among the controllers whose runs passed (at least two of them).", ""]
+    lines += [
+        "",
+        "## Time-averaged summed heat J (lower is better)",
+        "",
+        "Bold: the lowest median J among the controllers whose runs passed (at least two of them).",
+        "",
+    ]
     rows = []
     for g in cmp.groups:
         cells = [cmp.cell(g, c, "J") for c in ctrl]
@@ -444,41 +517,62 @@ def markdown(cmp: Comparison) -> str:
     lines += _table(["scenario"] + ctrl, rows)
     random_groups = [g for g in cmp.groups if g.kind == "random"]
     if random_groups:
-        lines += ["", "## Paired counts on the random layouts (J)", "",
-                  "In how many layouts each controller has the lowest (best) and the highest (worst) J, among the "
-                  "runs that passed (FAILED and no-patrol runs counted apart, never ranked).", ""]
+        lines += [
+            "",
+            "## Paired counts on the random layouts (J)",
+            "",
+            "In how many layouts each controller has the lowest (best) and the highest (worst) J, among the "
+            "runs that passed (FAILED and no-patrol runs counted apart, never ranked).",
+            "",
+        ]
         rows = []
         for g in random_groups:
             counts = paired_counts(cmp, g.name)
-            rows.append([g.name] + [f"best {counts[c]['best']}, worst {counts[c]['worst']} of {counts[c]['paired']}"
-                                    + (f"; FAILED {counts[c]['failed']}" if counts[c]["failed"] else "")
-                                    + (f"; no patrol {counts[c]['no_patrol']}" if counts[c]["no_patrol"] else "")
-                                    for c in ctrl])
+            rows.append(
+                [g.name]
+                + [
+                    f"best {counts[c]['best']}, worst {counts[c]['worst']} of {counts[c]['paired']}"
+                    + (f"; FAILED {counts[c]['failed']}" if counts[c]["failed"] else "")
+                    + (f"; no patrol {counts[c]['no_patrol']}" if counts[c]["no_patrol"] else "")
+                    for c in ctrl
+                ]
+            )
         lines += _table(["layouts"] + ctrl, rows)
     for g in cmp.groups:
         lines += ["", f"## {g.name}: every metric", ""]
-        rows = [[m.label + {"lower": " ↓", "higher": " ↑"}.get(m.better, "")]
-                + [cmp.cell(g, c, m.key) for c in ctrl] for m in METRICS]
+        rows = [
+            [m.label + {"lower": " ↓", "higher": " ↑"}.get(m.better, "")] + [cmp.cell(g, c, m.key) for c in ctrl]
+            for m in METRICS
+        ]
         lines += _table(["metric"] + ctrl, rows)
         if g.kind == "scenario":
             for r in cmp.records:
                 if r.group == g.name and r.plan.get("tour"):
-                    lines += ["", f"tsp tour: {' -> '.join(r.plan['tour'])}, {r.plan['tour_length_m']:.2f} m, "
-                              f"modelled period {r.plan['period_model_s']:.1f} s."]
+                    lines += [
+                        "",
+                        f"tsp tour: {' -> '.join(r.plan['tour'])}, {r.plan['tour_length_m']:.2f} m, "
+                        f"modelled period {r.plan['period_model_s']:.1f} s.",
+                    ]
     return "\n".join(lines) + "\n"
 
 
 def to_json(cmp: Comparison) -> dict[str, Any]:
-    return jsonable({
-        "settings": cmp.settings,
-        "controllers": cmp.controllers,
-        "unavailable": cmp.unavailable,
-        "groups": [{**dataclasses.asdict(g),
+    return jsonable(
+        {
+            "settings": cmp.settings,
+            "controllers": cmp.controllers,
+            "unavailable": cmp.unavailable,
+            "groups": [
+                {
+                    **dataclasses.asdict(g),
                     "summary": {c: {m.key: cmp.summary(g.name, c, m.key) for m in METRICS} for c in cmp.controllers},
-                    "paired_counts_J": paired_counts(cmp, g.name) if g.kind == "random" else None}
-                   for g in cmp.groups],
-        "runs": [{**dataclasses.asdict(r), "status": r.status} for r in cmp.records],
-    })
+                    "paired_counts_J": paired_counts(cmp, g.name) if g.kind == "random" else None,
+                }
+                for g in cmp.groups
+            ],
+            "runs": [{**dataclasses.asdict(r), "status": r.status} for r in cmp.records],
+        }
+    )
 
 
 def write_outputs(cmp: Comparison, out_dir: str | Path) -> list[Path]:
@@ -525,13 +619,23 @@ def cmd_compare(args) -> int:
             result = f"error: {rec.error}"
         else:  # FAILED or no patrol: its J is not a result
             result = f"{rec.label} (J {rec.metrics.get('J', float('nan')):.3f} not ranked)"
-        print(f"[{i:>3}/{n}] {where:<24} {rec.controller:<15} {result}  ({rec.wall_s:.1f} s)", file=sys.stderr,
-              flush=True)
+        print(
+            f"[{i:>3}/{n}] {where:<24} {rec.controller:<15} {result}  ({rec.wall_s:.1f} s)", file=sys.stderr, flush=True
+        )
 
     try:
-        cmp = compare(args.scenarios, usable, args.duration, args.random_layouts, args.seed, args.heat_law,
-                      parse_set(args.set), args.visit_radius, None if args.quiet else progress,
-                      out / "runs" if args.save_runs else None)
+        cmp = compare(
+            args.scenarios,
+            usable,
+            args.duration,
+            args.random_layouts,
+            args.seed,
+            args.heat_law,
+            parse_set(args.set),
+            args.visit_radius,
+            None if args.quiet else progress,
+            out / "runs" if args.save_runs else None,
+        )
     except (ScenarioError, KeyError, TypeError, ValueError) as exc:  # a KeyError's message without its quotes
         raise CLIError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from exc
     cmp.unavailable.update(unavailable)
@@ -541,32 +645,56 @@ def cmd_compare(args) -> int:
     errors = [r for r in cmp.records if r.error]
     failed = [r for r in cmp.records if r.status == "failed"]
     if errors:
-        print(f"recon compare: {len(errors)} of {len(cmp.records)} runs raised an error (see {out / 'compare.md'})",
-              file=sys.stderr)
+        print(
+            f"recon compare: {len(errors)} of {len(cmp.records)} runs raised an error (see {out / 'compare.md'})",
+            file=sys.stderr,
+        )
     if failed:
-        print(f"recon compare: {len(failed)} of {len(cmp.records)} runs FAILED their verdict and are not ranked "
-              f"(see {out / 'compare.md'})", file=sys.stderr)
+        print(
+            f"recon compare: {len(failed)} of {len(cmp.records)} runs FAILED their verdict and are not ranked "
+            f"(see {out / 'compare.md'})",
+            file=sys.stderr,
+        )
     return 1 if errors else EXIT_RUN_FAILED if failed else EXIT_OK
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("compare", help="fly several controllers on scenarios and random layouts; "
-                                              "write a table (Markdown, JSON) and a figure",
-                              epilog="A run that FAILED its verdict (sandbox/verdict.py) or did not patrol is marked "
-                                     "and never ranked. Exit status 0: every run passed; 3: some run FAILED; 1: some "
-                                     "run raised an error; 2: a user error.")
+    p = subparsers.add_parser(
+        "compare",
+        help="fly several controllers on scenarios and random layouts; write a table (Markdown, JSON) and a figure",
+        epilog="A run that FAILED its verdict (sandbox/verdict.py) or did not patrol is marked "
+        "and never ranked. Exit status 0: every run passed; 3: some run FAILED; 1: some "
+        "run raised an error; 2: a user error.",
+    )
     p.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="names from `recon list` or paths to TOML files")
-    p.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
-                   help=f"comma-separated controller names (default {','.join(DEFAULT_CONTROLLERS)})")
-    p.add_argument("--random-layouts", type=int, default=0, metavar="N",
-                   help="also fly N seeded random POI layouts of each scenario (default 0)")
+    p.add_argument(
+        "--controllers",
+        default=",".join(DEFAULT_CONTROLLERS),
+        help=f"comma-separated controller names (default {','.join(DEFAULT_CONTROLLERS)})",
+    )
+    p.add_argument(
+        "--random-layouts",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also fly N seeded random POI layouts of each scenario (default 0)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the layouts and of every run (default 0)")
     p.add_argument("--duration", type=float, help=f"simulated seconds per run (default {DEFAULT_DURATION_S:g})")
     p.add_argument("--out", default="runs/compare", help="output folder (default runs/compare)")
-    p.add_argument("--heat-law", choices=tuple(HEAT_LAWS), default="calibrated",
-                   help="calibrated (default: the NMPC's, cooling well unnormalised) or paper (as printed)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a parameter for every run, e.g. --set heat.rate_factor=0.1 (repeatable)")
+    p.add_argument(
+        "--heat-law",
+        choices=tuple(HEAT_LAWS),
+        default="calibrated",
+        help="calibrated (default: the NMPC's, cooling well unnormalised) or paper (as printed)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a parameter for every run, e.g. --set heat.rate_factor=0.1 (repeatable)",
+    )
     p.add_argument("--visit-radius", type=float, default=1.0, help="visit radius in m (default 1)")
     p.add_argument("--save-runs", action="store_true", help="also write every run's log under OUT/runs/")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -64,13 +64,25 @@ class RunData:
     cost: np.ndarray  # (N,) the controller's cost J at t_k (NaN if it has none)
     meta: dict[str, Any] = field(default_factory=dict)
 
-    ARRAYS = ("t_s", "state", "u_cmd", "u_applied", "saturated", "heat", "distances_m", "contact",
-              "solve_time_s", "fallback", "cost")
+    ARRAYS = (
+        "t_s",
+        "state",
+        "u_cmd",
+        "u_applied",
+        "saturated",
+        "heat",
+        "distances_m",
+        "contact",
+        "solve_time_s",
+        "fallback",
+        "cost",
+    )
 
     @property
     def poi_names(self) -> list[str]:
-        return [p["name"] for p in self.meta.get("scenario", {}).get("pois", [])] or \
-            [f"P{i + 1}" for i in range(self.heat.shape[1])]
+        return [p["name"] for p in self.meta.get("scenario", {}).get("pois", [])] or [
+            f"P{i + 1}" for i in range(self.heat.shape[1])
+        ]
 
     def head(self, n_rows: int) -> RunData:
         """The log of the first n_rows rows (the same meta), as if the run had been cut there."""
@@ -94,18 +106,37 @@ class RunRecorder:
         self.n_poi, self.n_rays = n_poi, n_rays
         self.meta = meta or {}
 
-    def record(self, t_s, state, u_cmd, u_applied, saturated, heat, distances_m, contact,
-               solve_time_s=0.0, fallback=False, cost=np.nan) -> None:
-        for name, value in zip(RunData.ARRAYS, (t_s, state, u_cmd, u_applied, saturated, heat,
-                                                distances_m, contact, solve_time_s, fallback, cost)):
+    def record(
+        self,
+        t_s,
+        state,
+        u_cmd,
+        u_applied,
+        saturated,
+        heat,
+        distances_m,
+        contact,
+        solve_time_s=0.0,
+        fallback=False,
+        cost=np.nan,
+    ) -> None:
+        for name, value in zip(
+            RunData.ARRAYS,
+            (t_s, state, u_cmd, u_applied, saturated, heat, distances_m, contact, solve_time_s, fallback, cost),
+        ):
             self.rows[name].append(np.array(value, dtype=float, copy=True))
 
     def finish(self) -> RunData:
         # an interrupt between two appends of `record` leaves one row half written: drop it
         n = min(len(vals) for vals in self.rows.values())
         arr = {name: np.array(vals[:n]) for name, vals in self.rows.items()}
-        shapes = {"state": N_STATE, "u_cmd": N_INPUT, "u_applied": N_INPUT, "heat": self.n_poi,
-                  "distances_m": self.n_rays}
+        shapes = {
+            "state": N_STATE,
+            "u_cmd": N_INPUT,
+            "u_applied": N_INPUT,
+            "heat": self.n_poi,
+            "distances_m": self.n_rays,
+        }
         for name, width in shapes.items():
             arr[name] = arr[name].reshape(n, width)
         for name in ("saturated", "contact", "fallback"):
@@ -123,10 +154,16 @@ def git_commit() -> str | None:
     if not (root / ".git").exists():
         return None
     try:
-        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
     return f"{head}+dirty" if dirty else head
@@ -158,9 +195,19 @@ def package_versions() -> dict[str, str]:
 
 
 def csv_columns(run: RunData) -> list[str]:
-    return (["t_s", *STATE_NAMES, *(f"cmd_{n}" for n in INPUT_NAMES), *(f"app_{n}" for n in INPUT_NAMES),
-             "saturated", *(f"xi_{n}" for n in run.poi_names), *(f"d_{n}_m" for n in run.ray_names),
-             "contact", "solve_time_s", "fallback", "cost"])
+    return [
+        "t_s",
+        *STATE_NAMES,
+        *(f"cmd_{n}" for n in INPUT_NAMES),
+        *(f"app_{n}" for n in INPUT_NAMES),
+        "saturated",
+        *(f"xi_{n}" for n in run.poi_names),
+        *(f"d_{n}_m" for n in run.ray_names),
+        "contact",
+        "solve_time_s",
+        "fallback",
+        "cost",
+    ]
 
 
 def ensure_writable_dir(path: str | Path) -> Path:
@@ -172,8 +219,9 @@ def ensure_writable_dir(path: str | Path) -> Path:
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
-        raise OSError(f"cannot write to the output folder '{out}' ({exc.strerror or exc}); "
-                      f"choose another --out") from exc
+        raise OSError(
+            f"cannot write to the output folder '{out}' ({exc.strerror or exc}); choose another --out"
+        ) from exc
     return out
 
 
@@ -181,8 +229,21 @@ def save_run(run: RunData, out_dir: str | Path) -> Path:
     """Write trajectory.npz, trajectory.csv and meta.json into out_dir (created if needed)."""
     out = ensure_writable_dir(out_dir)
     np.savez_compressed(out / "trajectory.npz", **{name: getattr(run, name) for name in RunData.ARRAYS})
-    table = np.column_stack([run.t_s, run.state, run.u_cmd, run.u_applied, run.saturated, run.heat,
-                             run.distances_m, run.contact, run.solve_time_s, run.fallback, run.cost])
+    table = np.column_stack(
+        [
+            run.t_s,
+            run.state,
+            run.u_cmd,
+            run.u_applied,
+            run.saturated,
+            run.heat,
+            run.distances_m,
+            run.contact,
+            run.solve_time_s,
+            run.fallback,
+            run.cost,
+        ]
+    )
     with open(out / "trajectory.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(csv_columns(run))
@@ -213,28 +274,33 @@ def load_run(run_dir: str | Path) -> RunData:
     run_dir = Path(run_dir)
     npz, meta_path = run_dir / "trajectory.npz", run_dir / "meta.json"
     if not npz.exists() or not meta_path.exists():
-        raise FileNotFoundError(f"'{run_dir}' is not a run folder: it needs trajectory.npz and meta.json "
-                                f"(written by `recon run`)")
+        raise FileNotFoundError(
+            f"'{run_dir}' is not a run folder: it needs trajectory.npz and meta.json (written by `recon run`)"
+        )
     try:
         meta = json.loads(meta_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         empty = " (the file is empty)" if not meta_path.read_bytes().strip() else ""
         raise LogError(f"{meta_path}: not valid JSON{empty}: {exc}; the run was not written completely") from None
     if not isinstance(meta, dict) or not isinstance(meta.get("scenario"), dict):
-        raise LogError(f"{meta_path}: no \"scenario\" table: not the meta.json of a recon run")
+        raise LogError(f'{meta_path}: no "scenario" table: not the meta.json of a recon run')
     try:
         with np.load(npz, allow_pickle=False) as data:
             missing = [name for name in RunData.ARRAYS if name not in data.files]
             if missing:
-                raise LogError(f"{npz}: no {', '.join(repr(m) for m in missing)} array(s) (it holds "
-                               f"{', '.join(data.files) or 'nothing'}): not a log of this recon-sandbox "
-                               f"({meta.get('versions', {}).get(PACKAGE, 'unknown version')}); fly it again")
+                raise LogError(
+                    f"{npz}: no {', '.join(repr(m) for m in missing)} array(s) (it holds "
+                    f"{', '.join(data.files) or 'nothing'}): not a log of this recon-sandbox "
+                    f"({meta.get('versions', {}).get(PACKAGE, 'unknown version')}); fly it again"
+                )
             arrays = {name: data[name] for name in RunData.ARRAYS}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
         if isinstance(exc, LogError):
             raise
-        raise LogError(f"{npz}: not a readable .npz log ({type(exc).__name__}: {exc}); the file is truncated or "
-                       "not written by `recon run`") from None
+        raise LogError(
+            f"{npz}: not a readable .npz log ({type(exc).__name__}: {exc}); the file is truncated or "
+            "not written by `recon run`"
+        ) from None
     _check_arrays(arrays, meta, npz)
     return RunData(**arrays, meta=meta)
 
@@ -252,9 +318,11 @@ def _check_arrays(arrays: dict[str, np.ndarray], meta: dict[str, Any], npz: Path
         shape = arrays[name].shape
         if len(shape) != 2 or (width is not None and shape[1] != width):
             what = {"heat": f"meta.json lists {n_poi} POIs", "distances_m": f"meta.json lists {width} rays"}.get(
-                name, f"the layout has {width}")
-            raise LogError(f"{npz}: '{name}' has shape {shape}, but {what}: the log and meta.json are "
-                           "from different runs")
+                name, f"the layout has {width}"
+            )
+            raise LogError(
+                f"{npz}: '{name}' has shape {shape}, but {what}: the log and meta.json are from different runs"
+            )
 
 
 def version_mismatch(run: RunData) -> str | None:
@@ -315,8 +383,10 @@ def claim_run_dir(out_dir: str | Path, force: bool = False) -> Iterator[Path]:
             except (OSError, ValueError):
                 pid = 0
             if pid and pid != os.getpid() and _alive(pid):
-                raise RunDirError(f"another recon process (pid {pid}) is writing into '{out}'; wait for it "
-                                  f"or choose another --out (remove {lock} if that process is gone)") from None
+                raise RunDirError(
+                    f"another recon process (pid {pid}) is writing into '{out}'; wait for it "
+                    f"or choose another --out (remove {lock} if that process is gone)"
+                ) from None
             lock.unlink(missing_ok=True)  # left by a process that died: take it over
     else:
         raise RunDirError(f"cannot lock '{out}' ({lock} keeps reappearing): another writer is starting there")
@@ -325,8 +395,10 @@ def claim_run_dir(out_dir: str | Path, force: bool = False) -> Iterator[Path]:
         os.close(fd)
         held = [name for name in RUN_FILES if (out / name).exists()]
         if held and not force:
-            raise RunDirError(f"'{out}' already holds a run ({', '.join(held)}); pass --force to replace it "
-                              "(its log and figures are removed first), or choose another --out")
+            raise RunDirError(
+                f"'{out}' already holds a run ({', '.join(held)}); pass --force to replace it "
+                "(its log and figures are removed first), or choose another --out"
+            )
         if held:
             for path in [*(out / name for name in RUN_FILES), *(p for g in RUN_ARTEFACTS for p in out.glob(g))]:
                 path.unlink(missing_ok=True)
@@ -345,6 +417,19 @@ def _json_default(obj):
     raise TypeError(f"cannot write {type(obj).__name__} to meta.json")
 
 
-__all__ = ["RunData", "RunRecorder", "save_run", "load_run", "ensure_writable_dir", "package_versions",
-           "csv_columns", "LogError", "claim_run_dir", "RunDirError", "code_version", "git_commit",
-           "version_mismatch", "RUN_FILES"]
+__all__ = [
+    "RunData",
+    "RunRecorder",
+    "save_run",
+    "load_run",
+    "ensure_writable_dir",
+    "package_versions",
+    "csv_columns",
+    "LogError",
+    "claim_run_dir",
+    "RunDirError",
+    "code_version",
+    "git_commit",
+    "version_mismatch",
+    "RUN_FILES",
+]

@@ -65,6 +65,7 @@ DEFAULT_REARM_M = 1.5
 
 # --- visits ----------------------------------------------------------------------------------
 
+
 def visit_starts(t_s, dist_m, radius_m: float = DEFAULT_RADIUS_M, rearm_m: float = DEFAULT_REARM_M) -> list[float]:
     """The times (s) at which visits of one POI start, from its planar distance samples (m):
     the first sample with d < radius_m while armed; re-armed by a sample with d > rearm_m."""
@@ -78,13 +79,17 @@ def visit_starts(t_s, dist_m, radius_m: float = DEFAULT_RADIUS_M, rearm_m: float
     return times
 
 
-def visit_times(run: RunData, radius_m: float = DEFAULT_RADIUS_M, rearm_m: float = DEFAULT_REARM_M) -> list[list[float]]:
+def visit_times(
+    run: RunData, radius_m: float = DEFAULT_RADIUS_M, rearm_m: float = DEFAULT_REARM_M
+) -> list[list[float]]:
     """For each POI, the times (s) at which a visit starts."""
     if rearm_m < radius_m:
         raise ValueError(f"rearm_m ({rearm_m}) must be at least radius_m ({radius_m})")
     xy = run.state[:, [S.X, S.Y]]
-    return [visit_starts(run.t_s, np.linalg.norm(xy - np.asarray(p["xy_m"]), axis=1), radius_m, rearm_m)
-            for p in run.meta["scenario"]["pois"]]
+    return [
+        visit_starts(run.t_s, np.linalg.norm(xy - np.asarray(p["xy_m"]), axis=1), radius_m, rearm_m)
+        for p in run.meta["scenario"]["pois"]
+    ]
 
 
 def visit_sequence(visits: list[list[float]]) -> list[int]:
@@ -126,6 +131,7 @@ def time_avg_idleness_s(visits: list[list[float]], t0: float, t_end: float) -> n
 
 # --- heat ------------------------------------------------------------------------------------
 
+
 def mean_summed_heat(run: RunData, t_from_s: float = 0.0) -> float:
     """(1/T) * integral of sum_i xi_i dt over [t_from_s, end]."""
     mask = run.t_s >= t_from_s
@@ -143,7 +149,7 @@ def parks(run: RunData, speed_m_s: float = PARK_SPEED_M_S, min_s: float = PARK_M
     """(start, end) times, s, of the parks of a run (module docstring: still for more than min_s
     while the summed heat rises)."""
     t = np.asarray(run.t_s, float)
-    slow = np.linalg.norm(run.state[:, S.VX:S.VZ + 1], axis=1) < speed_m_s
+    slow = np.linalg.norm(run.state[:, S.VX : S.VZ + 1], axis=1) < speed_m_s
     total = run.heat.sum(axis=1)
     out = []
     k, n = 0, len(t)
@@ -174,6 +180,7 @@ def time_at_max_s(run: RunData, xi_max: float | None = None) -> np.ndarray:
 
 # --- motion, effort, clearance, solver -------------------------------------------------------
 
+
 def path_length_m(run: RunData) -> float:
     pos = run.state[:, [S.X, S.Y, S.Z]]
     return float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum())
@@ -189,7 +196,7 @@ def hover_input(run: RunData) -> np.ndarray:
 def control_effort_n2_s(run: RunData) -> float:
     """Integral of ||u_applied - u*||^2 dt, u* = [m g, 0, 0, 0] (held commands, rows 0..N-2)."""
     du = run.u_applied[:-1] - hover_input(run)
-    return float(np.sum(np.sum(du ** 2, axis=1) * np.diff(run.t_s)))
+    return float(np.sum(np.sum(du**2, axis=1) * np.diff(run.t_s)))
 
 
 def min_clearance_m(run: RunData) -> float:
@@ -221,6 +228,7 @@ def solve_time_stats_ms(run: RunData) -> dict[str, float]:
 
 # --- bounds ----------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class BoundCheck:
     name: str
@@ -248,21 +256,29 @@ def constraint_table(run: RunData, rel_tol: float = 0.01) -> list[BoundCheck]:
         ("vx [m/s]", -b["vxy_m_s"], b["vxy_m_s"], x[:, S.VX]),
         ("vy [m/s]", -b["vxy_m_s"], b["vxy_m_s"], x[:, S.VY]),
         ("vz [m/s]", -b["vz_m_s"], b["vz_m_s"], x[:, S.VZ]),
-        *[(f"{n} [rad/s]", -b["euler_rate_rad_s"], b["euler_rate_rad_s"], x[:, s])
-          for n, s in (("phi_dot", S.PHI_DOT), ("theta_dot", S.THETA_DOT), ("psi_dot", S.PSI_DOT))],
+        *[
+            (f"{n} [rad/s]", -b["euler_rate_rad_s"], b["euler_rate_rad_s"], x[:, s])
+            for n, s in (("phi_dot", S.PHI_DOT), ("theta_dot", S.THETA_DOT), ("psi_dot", S.PSI_DOT))
+        ],
         ("d [m]", b["d_min_m"], np.inf, run.distances_m.min(axis=1) if run.distances_m.size else np.array([np.inf])),
         ("xi", *b["xi"], run.heat.ravel()),
-        *[(f"{n} [N m]", -b["torque_n_m"], b["torque_n_m"], u[:, i])
-          for n, i in (("tau_phi", U.TAU_PHI), ("tau_theta", U.TAU_THETA), ("tau_psi", U.TAU_PSI))],
+        *[
+            (f"{n} [N m]", -b["torque_n_m"], b["torque_n_m"], u[:, i])
+            for n, i in (("tau_phi", U.TAU_PHI), ("tau_theta", U.TAU_THETA), ("tau_psi", U.TAU_PSI))
+        ],
     ]
-    fz_hi = b["thrust_max_n"] if b["thrust_max_n"] is not None else 2 * run.meta["params"]["drone"]["mass_kg"] * \
-        run.meta["params"]["drone"]["gravity_m_s2"]
+    fz_hi = (
+        b["thrust_max_n"]
+        if b["thrust_max_n"] is not None
+        else 2 * run.meta["params"]["drone"]["mass_kg"] * run.meta["params"]["drone"]["gravity_m_s2"]
+    )
     rows.append(("f_z [N]", b["thrust_min_n"], fz_hi, u[:, U.FZ]))
     table = []
     for name, lo, hi, values in rows:
         width = (hi - lo) if np.isfinite(hi - lo) else abs(lo)
-        table.append(BoundCheck(name, float(lo), float(hi), float(np.nanmin(values)), float(np.nanmax(values)),
-                                rel_tol * width))
+        table.append(
+            BoundCheck(name, float(lo), float(hi), float(np.nanmin(values)), float(np.nanmax(values)), rel_tol * width)
+        )
     return table
 
 
@@ -272,6 +288,7 @@ def broken_bounds(run: RunData, rel_tol: float = 0.01) -> list[str]:
 
 
 # --- everything at once ----------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Metric:
@@ -311,7 +328,9 @@ METRICS: tuple[Metric, ...] = (
 )
 
 
-def patrol_metrics(run: RunData, radius_m: float = DEFAULT_RADIUS_M, rearm_m: float = DEFAULT_REARM_M) -> dict[str, Any]:
+def patrol_metrics(
+    run: RunData, radius_m: float = DEFAULT_RADIUS_M, rearm_m: float = DEFAULT_REARM_M
+) -> dict[str, Any]:
     """Every metric of the module for one run: the scalars of METRICS plus a "per_poi" table.
 
     Non-finite values stay float NaN / inf here; `jsonable` turns them into null for JSON.

@@ -26,6 +26,7 @@ class InvalidParameter(ValueError):
     """One parameter's value is refused on its own (not a number, not finite, not whole): the
     message names the key and the value."""
 
+
 #: The paper's printed thrust bound. It cannot hold 1.282 kg up (m g = 12.58 N): see default 1.
 PAPER_THRUST_MAX_N = 10.0
 

@@ -27,9 +27,9 @@ plus one field in about 10 ms (scipy.sparse.csgraph); its components in under 1 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Iterable
 
 import numpy as np
 from scipy.sparse import coo_matrix, csr_matrix
@@ -42,8 +42,24 @@ from sandbox.options import check_choice
 MOVES = {
     8: ((1, 0), (0, 1), (1, 1), (1, -1)),
     16: ((1, 0), (0, 1), (1, 1), (1, -1), (2, 1), (1, 2), (2, -1), (1, -2)),
-    32: ((1, 0), (0, 1), (1, 1), (1, -1), (2, 1), (1, 2), (2, -1), (1, -2),
-         (3, 1), (1, 3), (3, -1), (1, -3), (3, 2), (2, 3), (3, -2), (2, -3)),
+    32: (
+        (1, 0),
+        (0, 1),
+        (1, 1),
+        (1, -1),
+        (2, 1),
+        (1, 2),
+        (2, -1),
+        (1, -2),
+        (3, 1),
+        (1, 3),
+        (3, -1),
+        (1, -3),
+        (3, 2),
+        (2, 3),
+        (3, -2),
+        (2, -3),
+    ),
 }
 
 
@@ -114,8 +130,15 @@ class OccupancyGrid:
     signed_distance_m: np.ndarray | None = None  # (ny, nx): cell centre to the nearest footprint
 
     @classmethod
-    def build(cls, footprints: Iterable[Footprint], x_range_m: tuple[float, float], y_range_m: tuple[float, float],
-              clearance_m: float, cell_m: float = 0.1, neighbourhood: int = 16) -> "OccupancyGrid":
+    def build(
+        cls,
+        footprints: Iterable[Footprint],
+        x_range_m: tuple[float, float],
+        y_range_m: tuple[float, float],
+        clearance_m: float,
+        cell_m: float = 0.1,
+        neighbourhood: int = 16,
+    ) -> OccupancyGrid:
         """The grid over [x0, x1] x [y0, y1] (m), cells free at clearance_m from every footprint."""
         check_choice(neighbourhood, tuple(MOVES), "OccupancyGrid neighbourhood")
         if not cell_m > 0 or clearance_m < 0:
@@ -124,14 +147,16 @@ class OccupancyGrid:
         if not (x1 > x0 and y1 > y0):
             raise ValueError(f"empty region x {x_range_m}, y {y_range_m}")
         nx, ny = max(int(math.ceil((x1 - x0) / cell_m - 1e-9)), 1), max(int(math.ceil((y1 - y0) / cell_m - 1e-9)), 1)
-        grid = cls((float(x0), float(y0)), float(cell_m), np.ones((ny, nx), dtype=bool), float(clearance_m), neighbourhood)
+        grid = cls(
+            (float(x0), float(y0)), float(cell_m), np.ones((ny, nx), dtype=bool), float(clearance_m), neighbourhood
+        )
         centres = grid.centres().reshape(-1, 2)
         sd = np.full(len(centres), np.inf)
         for fp in footprints:
             sd = np.minimum(sd, np.asarray(fp.signed_distance(centres)))
         return grid.with_clearance(clearance_m, sd.reshape(ny, nx))
 
-    def with_clearance(self, clearance_m: float, signed_distance_m: np.ndarray | None = None) -> "OccupancyGrid":
+    def with_clearance(self, clearance_m: float, signed_distance_m: np.ndarray | None = None) -> OccupancyGrid:
         """The same cells over the same footprints, free at another clearance (m)."""
         sd = self.signed_distance_m if signed_distance_m is None else signed_distance_m
         if clearance_m < 0:
@@ -284,8 +309,14 @@ def distance_field(grid: OccupancyGrid, goal_xy, snap_m: float | None = None) ->
     # edges from the virtual node n (the graph's last, empty row) to the sources, appended to the
     # CSR arrays as they are (a length of 0 would read as "no edge")
     base = grid._graph
-    graph = csr_matrix((np.r_[base.data, np.maximum(offsets[sources], 1e-12)], np.r_[base.indices, sources],
-                        np.r_[base.indptr[:-1], base.indptr[-1] + len(sources)]), shape=base.shape)
+    graph = csr_matrix(
+        (
+            np.r_[base.data, np.maximum(offsets[sources], 1e-12)],
+            np.r_[base.indices, sources],
+            np.r_[base.indptr[:-1], base.indptr[-1] + len(sources)],
+        ),
+        shape=base.shape,
+    )
     dist = dijkstra(graph, directed=False, indices=n)[:n]
     return DistanceField(grid, (float(goal[0]), float(goal[1])), dist.reshape(grid.shape), snap)
 
@@ -320,8 +351,9 @@ class GeodesicGuide:
     #: 16-neighbourhood's worst error (2.75 %) with room, plus one cell diagonal
     STRAIGHT_REL = 0.04
 
-    def __init__(self, footprints: Iterable[Footprint], x_range_m, y_range_m, goals_xy, clearance_m: float,
-                 cell_m: float = 0.1):
+    def __init__(
+        self, footprints: Iterable[Footprint], x_range_m, y_range_m, goals_xy, clearance_m: float, cell_m: float = 0.1
+    ):
         self.goals = np.asarray(goals_xy, dtype=float).reshape(-1, 2)
         self.grid = OccupancyGrid.build(list(footprints), tuple(x_range_m), tuple(y_range_m), clearance_m, cell_m)
         self.fields = [distance_field(self.grid, g) for g in self.goals]
@@ -339,8 +371,12 @@ class GeodesicGuide:
         V = self._values
         ix1, iy1 = np.minimum(ix0 + 1, nx - 1), np.minimum(iy0 + 1, ny - 1)
         with np.errstate(invalid="ignore"):
-            return (V[:, iy0, ix0] * (1 - tx) * (1 - ty) + V[:, iy0, ix1] * tx * (1 - ty)
-                    + V[:, iy1, ix0] * (1 - tx) * ty + V[:, iy1, ix1] * tx * ty)
+            return (
+                V[:, iy0, ix0] * (1 - tx) * (1 - ty)
+                + V[:, iy0, ix1] * tx * (1 - ty)
+                + V[:, iy1, ix0] * (1 - tx) * ty
+                + V[:, iy1, ix1] * tx * ty
+            )
 
     #: directions probed for the path's first direction, and the probe radius in cells
     N_DIRECTIONS = 32

@@ -22,14 +22,21 @@ import json
 import sys
 from pathlib import Path
 
-from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, Progress, check_writable, parse_set
 from sandbox.claims import TABLES, Claim, check_run, claims_markdown, free_space_scenario
+from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, Progress, check_writable, parse_set
 
 SCENARIOS = ("conglomerate", "distributed", "wall", "obstacle", "arena")
 
 
-def reproduce(out_dir: str | Path, controller: str | None = None, duration_s: float | None = None,
-              scenarios=SCENARIOS, overrides: dict | None = None, progress_factory=None, seed: int = 0):
+def reproduce(
+    out_dir: str | Path,
+    controller: str | None = None,
+    duration_s: float | None = None,
+    scenarios=SCENARIOS,
+    overrides: dict | None = None,
+    progress_factory=None,
+    seed: int = 0,
+):
     """Run every scenario, write run folders, figures and the claims; returns (claims, run dirs)."""
     from sandbox.control.registry import make_controller, scenario_settings
     from sandbox.log import save_run
@@ -81,8 +88,10 @@ def failed_run_claims(claims: list[Claim], verdict) -> list[Claim]:
     reported for comparison only stays reported."""
     if verdict.ok:
         return list(claims)
-    return [dataclasses.replace(c, measured=f"{c.measured}; run {verdict.label}",
-                                holds=None if c.holds is None else False) for c in claims]
+    return [
+        dataclasses.replace(c, measured=f"{c.measured}; run {verdict.label}", holds=None if c.holds is None else False)
+        for c in claims
+    ]
 
 
 def run_verdict(run_dir: Path):
@@ -96,9 +105,18 @@ def run_verdict(run_dir: Path):
 def gallery_markdown(claims: list[Claim], run_dirs: dict[str, Path], out: Path) -> str:
     from sandbox.plots.paper import FIGURES_BY_SCENARIO, HEAT_LAW_FIGURES
 
-    lines = ["# Reproduction gallery", "", "Made by `recon reproduce`. Every figure is drawn from the run",
-             "log beside it; the claims are measured on the same logs.", "", "## Claims", "",
-             claims_markdown(claims), "## The heat law (Figs. 2-4)", ""]
+    lines = [
+        "# Reproduction gallery",
+        "",
+        "Made by `recon reproduce`. Every figure is drawn from the run",
+        "log beside it; the claims are measured on the same logs.",
+        "",
+        "## Claims",
+        "",
+        claims_markdown(claims),
+        "## The heat law (Figs. 2-4)",
+        "",
+    ]
     lines += [f"![{stem}]({stem}.png)" for stem in HEAT_LAW_FIGURES]
     for name, run_dir in run_dirs.items():
         rel = run_dir.relative_to(out)
@@ -121,8 +139,14 @@ def cmd_reproduce(args) -> int:
         return None if args.quiet else Progress()
 
     try:
-        claims, run_dirs = reproduce(out, args.controller, args.duration, overrides=parse_set(args.set),
-                              progress_factory=progress_factory, seed=args.seed)
+        claims, run_dirs = reproduce(
+            out,
+            args.controller,
+            args.duration,
+            overrides=parse_set(args.set),
+            progress_factory=progress_factory,
+            seed=args.seed,
+        )
     except (KeyError, TypeError, ValueError) as exc:
         raise CLIError(str(exc).strip("'\"")) from exc
     print(claims_markdown(claims))
@@ -131,27 +155,34 @@ def cmd_reproduce(args) -> int:
         part = [c for c in rows if c.table == kind]
         if part:
             missed = sorted({c.scenario for c in part if not c.holds})
-            print(f"{title}: {sum(c.holds for c in part)} of {len(part)} hold"
-                  + (f" (\"no\" rows: {', '.join(missed)})" if missed else ""))
+            print(
+                f"{title}: {sum(c.holds for c in part)} of {len(part)} hold"
+                + (f' ("no" rows: {", ".join(missed)})' if missed else "")
+            )
     verdicts = {name: run_verdict(run_dir) for name, run_dir in run_dirs.items()}
     for name, verdict in verdicts.items():
         print(f"{name}: {verdict.line()}")
     paper = [c for c in claims if c.table == "paper" and c.holds is not None]
     held = sum(c.holds for c in paper)
     crashed = [name for name, v in verdicts.items() if not v.ok]
-    print(f"{held} of {len(paper)} paper claims hold, {len(paper) - held} do not; "
-          f"{len(verdicts) - len(crashed)} of {len(verdicts)} runs OK"
-          + (f" (FAILED: {', '.join(crashed)})" if crashed else "")
-          + f"; gallery: {out}/README.md, table: {out}/claims.md, {out}/claims.json")
+    print(
+        f"{held} of {len(paper)} paper claims hold, {len(paper) - held} do not; "
+        f"{len(verdicts) - len(crashed)} of {len(verdicts)} runs OK"
+        + (f" (FAILED: {', '.join(crashed)})" if crashed else "")
+        + f"; gallery: {out}/README.md, table: {out}/claims.md, {out}/claims.json"
+    )
     return EXIT_RUN_FAILED if crashed else EXIT_OK
 
 
 def register(sub) -> None:
-    p = sub.add_parser("reproduce", help="fly the five scenarios (and the obstacle's POIs without the box); write "
-                                         "the gallery and the claims tables",
-                       epilog=f"Each scenario's verdict is printed (sandbox/verdict.py); a FAILED run makes its "
-                              f"claims not hold. Exit status {EXIT_OK}: every run OK (claims may still fail: see "
-                              f"the table); {EXIT_RUN_FAILED}: some run FAILED; 2: a user error.")
+    p = sub.add_parser(
+        "reproduce",
+        help="fly the five scenarios (and the obstacle's POIs without the box); write "
+        "the gallery and the claims tables",
+        epilog=f"Each scenario's verdict is printed (sandbox/verdict.py); a FAILED run makes its "
+        f"claims not hold. Exit status {EXIT_OK}: every run OK (claims may still fail: see "
+        f"the table); {EXIT_RUN_FAILED}: some run FAILED; 2: a user error.",
+    )
     p.add_argument("--out", default="runs/reproduce", help="output folder (default runs/reproduce)")
     p.add_argument("--controller", help="controller for every scenario (default: each scenario's own)")
     p.add_argument("--duration", type=float, help="simulated seconds per scenario (default: the scenario's)")

@@ -11,16 +11,19 @@ import dataclasses
 import math
 import tomllib
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from sandbox.geometry import Footprint, footprints_at, spans_altitude, z_extent_m
 from sandbox.model.heat import POIGains
 from sandbox.options import did_you_mean
-from sandbox.params import InvalidParameter, Params, keys as param_keys, override as params_override, paper
+from sandbox.params import InvalidParameter, Params, paper
+from sandbox.params import keys as param_keys
+from sandbox.params import override as params_override
 from sandbox.resources import worlds_dir
 
 #: Folder holding the URDFs and the scenario TOML files: the clone's worlds/ or the installed
@@ -139,8 +142,18 @@ class Scenario:
 # nothing is returned half-built.
 # ---------------------------------------------------------------------------------------------
 
-TOP_KEYS = ("name", "description", "duration_s", "map", "start", "pois", "defaults",
-            "obstacles", "params", "controller")
+TOP_KEYS = (
+    "name",
+    "description",
+    "duration_s",
+    "map",
+    "start",
+    "pois",
+    "defaults",
+    "obstacles",
+    "params",
+    "controller",
+)
 MAP_KEYS = ("size_m", "floor")
 START_KEYS = ("xyz_m", "yaw_rad")
 OBSTACLE_KEYS = ("urdf", "position_m", "yaw_rad")
@@ -161,6 +174,7 @@ class _Invalid(Exception):
 
 
 # --- public API ------------------------------------------------------------------------------
+
 
 def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
     """Load a scenario by bare name ("wall" -> WORLDS_DIR/wall.toml) or by path to a TOML file.
@@ -204,6 +218,7 @@ def farthest_corner_m(xy_m: tuple[float, float], map_size_m: tuple[float, float]
 
 # --- files -----------------------------------------------------------------------------------
 
+
 def _resolve(name_or_path: str | Path) -> Path:
     text = str(name_or_path)
     is_path = isinstance(name_or_path, Path) or text.endswith(".toml") or "/" in text or "\\" in text
@@ -215,8 +230,10 @@ def _resolve(name_or_path: str | Path) -> Path:
     path = WORLDS_DIR / f"{text}.toml"
     if not path.is_file():
         names = sorted(p.stem for p in WORLDS_DIR.glob("*.toml"))
-        raise ScenarioError(f"unknown scenario '{text}' (no file {path}){_did_you_mean(text, names)}; "
-                            f"available: {', '.join(names) or 'none'}; or pass a path to a .toml file")
+        raise ScenarioError(
+            f"unknown scenario '{text}' (no file {path}){_did_you_mean(text, names)}; "
+            f"available: {', '.join(names) or 'none'}; or pass a path to a .toml file"
+        )
     return path
 
 
@@ -231,6 +248,7 @@ def _read_toml(path: Path) -> dict[str, Any]:
 
 
 # --- value kinds -----------------------------------------------------------------------------
+
 
 def _describe(value: Any) -> str:
     if isinstance(value, bool):
@@ -288,10 +306,12 @@ def _one_line(value: Any, path: str) -> str:
 
 def _vector(n: int, hint: str, item: Kind = _number) -> Kind:
     """An array of exactly n items, e.g. _vector(2, "[x, y]")."""
+
     def check(value: Any, path: str) -> tuple:
         if not isinstance(value, list) or len(value) != n:
             raise _Invalid(path, f"expected an array of {n} numbers {hint}, got {_describe(value)}")
         return tuple(item(v, f"{path}[{i}]") for i, v in enumerate(value))
+
     return check
 
 
@@ -299,7 +319,7 @@ def _l_max(value: Any, path: str) -> float | str:
     if value == "auto":
         return "auto"
     if isinstance(value, str):
-        raise _Invalid(path, f"expected a positive number or \"auto\", got {_describe(value)}")
+        raise _Invalid(path, f'expected a positive number or "auto", got {_describe(value)}')
     return _positive(value, path)
 
 
@@ -309,10 +329,12 @@ def _heat_in(lo: float, hi: float) -> Kind:
         if not lo <= number <= hi:
             raise _Invalid(path, f"must lie in [{lo:g}, {hi:g}] (0 to heat.xi_max), got {number:g}")
         return number
+
     return check
 
 
 # --- tables ----------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class _Table:
@@ -328,8 +350,11 @@ class _Table:
     def missing(self, key: str, what: str) -> _Invalid:
         """The error for a required key that is absent, spotting it misplaced in a sub-table."""
         hosts = [name for name, value in self.data.items() if isinstance(value, dict) and key in value]
-        hint = (f"; found '{key}' inside [{self.key_path(hosts[0])}]: move it above the first "
-                "[table] header" if hosts else "")
+        hint = (
+            f"; found '{key}' inside [{self.key_path(hosts[0])}]: move it above the first [table] header"
+            if hosts
+            else ""
+        )
         return _Invalid(self.key_path(key), f"missing required {what}{hint}")
 
     def require(self, key: str, kind: Kind) -> Any:
@@ -350,7 +375,7 @@ class _Table:
                 hint += "; top-level keys must come before the first [table] header"
             raise _Invalid(self.key_path(key), f"unknown key '{key}' in {self.label}{hint}")
 
-    def table(self, key: str, required: bool = False) -> "_Table":
+    def table(self, key: str, required: bool = False) -> _Table:
         path, label = self.key_path(key), f"[{self.key_path(key)}]"
         if key not in self.data:
             if required:
@@ -360,7 +385,7 @@ class _Table:
             raise _Invalid(path, f"expected a table {label}, got {_describe(self.data[key])}")
         return _Table(self.data[key], path, label)
 
-    def tables(self, key: str, required: bool = False) -> list["_Table"]:
+    def tables(self, key: str, required: bool = False) -> list[_Table]:
         """An array of tables [[key]] (absent: empty unless required)."""
         path, label = self.key_path(key), f"[[{self.key_path(key)}]]"
         if key not in self.data:
@@ -374,6 +399,7 @@ class _Table:
 
 
 # --- sections --------------------------------------------------------------------------------
+
 
 def _build(raw: dict[str, Any], source: Path, overrides: dict[str, Any]) -> Scenario:
     top = _Table(raw, "", "the top level")
@@ -435,8 +461,11 @@ def _param_entries(section: _Table) -> dict[str, tuple[Any, str]]:
         elif "." in key:
             items = [(key, value)]
         else:
-            raise _Invalid(section.key_path(key), "expected a section table such as [params.heat] "
-                           "or a quoted dotted key such as \"heat.rate_factor\" = 0.05")
+            raise _Invalid(
+                section.key_path(key),
+                "expected a section table such as [params.heat] "
+                'or a quoted dotted key such as "heat.rate_factor" = 0.05',
+            )
         for full, v in items:
             if full in entries:
                 raise _Invalid(f"params.{full}", "set twice in [params]")
@@ -450,8 +479,11 @@ def _check_param(base: Params, key: Any, value: Any, where: str) -> None:
     if key not in valid:
         section = str(key).partition(".")[0]
         same = [k for k in valid if k.startswith(f"{section}.")]
-        listing = (f"keys of '{section}': {', '.join(same)}" if same else
-                   f"sections: {', '.join(dict.fromkeys(k.partition('.')[0] for k in valid))}")
+        listing = (
+            f"keys of '{section}': {', '.join(same)}"
+            if same
+            else f"sections: {', '.join(dict.fromkeys(k.partition('.')[0] for k in valid))}"
+        )
         raise _Invalid(where, f"unknown parameter '{key}'{_did_you_mean(str(key), valid)}; {listing}")
     try:
         params_override(base, {key: value})
@@ -462,8 +494,13 @@ def _check_param(base: Params, key: Any, value: Any, where: str) -> None:
 
 
 def _pois(top: _Table, size: tuple[float, float], params: Params) -> tuple[POI, ...]:
-    kinds = {"k_inc": _positive, "k_dec": _positive, "k_sigma": _positive, "l_max_m": _l_max,
-             "xi0": _heat_in(0.0, params.heat.xi_max)}
+    kinds = {
+        "k_inc": _positive,
+        "k_dec": _positive,
+        "k_sigma": _positive,
+        "l_max_m": _l_max,
+        "xi0": _heat_in(0.0, params.heat.xi_max),
+    }
     defaults = top.table("defaults")
     defaults.only(("poi",))
     shared_table = defaults.table("poi")
@@ -482,8 +519,7 @@ def _gains(section: _Table, kinds: dict[str, Kind]) -> dict[str, Any]:
     return {key: section.get(key, kind, None) for key, kind in kinds.items() if key in section.data}
 
 
-def _poi(entry: _Table, inherited: dict[str, Any], kinds: dict[str, Kind],
-         size: tuple[float, float]) -> POI:
+def _poi(entry: _Table, inherited: dict[str, Any], kinds: dict[str, Kind], size: tuple[float, float]) -> POI:
     entry.only(POI_KEYS)
     name = entry.require("name", _name)
     xy = entry.require("xy_m", _vector(2, "[x, y]"))
@@ -498,15 +534,20 @@ def _check_unique_names(pois: tuple[POI, ...]) -> None:
     first: dict[str, int] = {}
     for i, poi in enumerate(pois):
         if poi.name in first:
-            raise _Invalid(f"pois[{i}].name", f"duplicate POI name '{poi.name}' (also pois[{first[poi.name]}]); "
-                           "names must be unique")
+            raise _Invalid(
+                f"pois[{i}].name",
+                f"duplicate POI name '{poi.name}' (also pois[{first[poi.name]}]); names must be unique",
+            )
         first[poi.name] = i
 
 
 def _check_on_map(xy: tuple[float, ...], size: tuple[float, float], path: str, what: str) -> None:
     if not (0.0 <= xy[0] <= size[0] and 0.0 <= xy[1] <= size[1]):
-        raise _Invalid(path, f"{what} at ({xy[0]:g}, {xy[1]:g}) lies outside the map "
-                       f"[0, {size[0]:g}] x [0, {size[1]:g}] m; move it inside or enlarge map.size_m")
+        raise _Invalid(
+            path,
+            f"{what} at ({xy[0]:g}, {xy[1]:g}) lies outside the map "
+            f"[0, {size[0]:g}] x [0, {size[1]:g}] m; move it inside or enlarge map.size_m",
+        )
 
 
 def _obstacles(top: _Table, folder: Path) -> tuple[Obstacle, ...]:
@@ -551,8 +592,11 @@ def _controller(top: _Table) -> dict[str, Any]:
         if key == "name":
             continue
         if not isinstance(value, dict):
-            raise _Invalid(section.key_path(key), f"expected a settings table [controller.{key}], got "
-                           f"{_describe(value)}; the only plain key in [controller] is 'name'")
+            raise _Invalid(
+                section.key_path(key),
+                f"expected a settings table [controller.{key}], got "
+                f"{_describe(value)}; the only plain key in [controller] is 'name'",
+            )
         controller[key] = value
     return controller
 
@@ -588,8 +632,12 @@ def comfortable_clearance_m(params: Params) -> float:
 def _labelled_footprints(scenario: Scenario) -> list[tuple[str, Footprint]]:
     """("obstacles[i] (file.urdf)", footprint) of every box spanning the start altitude +- r."""
     z, r = scenario.start_xyz_m[2], collision_radius_m(scenario.params)
-    return [(f"obstacles[{i}] ({obstacle.urdf.name})", box.footprint())
-            for i, obstacle in enumerate(scenario.obstacles) for box in obstacle.boxes if spans_altitude(box, z, r)]
+    return [
+        (f"obstacles[{i}] ({obstacle.urdf.name})", box.footprint())
+        for i, obstacle in enumerate(scenario.obstacles)
+        for box in obstacle.boxes
+        if spans_altitude(box, z, r)
+    ]
 
 
 def _check_world(scenario: Scenario) -> tuple[str, ...]:
@@ -609,24 +657,34 @@ def _check_world(scenario: Scenario) -> tuple[str, ...]:
     d, which = nearest(start)
     path = "start.xyz_m"
     if d < r:
-        raise _Invalid(path, f"the start ({start[0]:g}, {start[1]:g}) is inside {which} grown by the drone's "
-                       f"collision radius {r:.3f} m (drone.arm_m + drone.rotor_radius_m): its centre is "
-                       f"{d:.3f} m from the box; move the start at least {r - d:.3f} m further from it")
+        raise _Invalid(
+            path,
+            f"the start ({start[0]:g}, {start[1]:g}) is inside {which} grown by the drone's "
+            f"collision radius {r:.3f} m (drone.arm_m + drone.rotor_radius_m): its centre is "
+            f"{d:.3f} m from the box; move the start at least {r - d:.3f} m further from it",
+        )
     if d < d_min:
-        warnings.append(f"{path}: the start is {d:.3f} m from {which}, closer than bounds.d_min_m = {d_min:g} m: "
-                        "the distance bound is broken at t = 0; move the start further from it")
+        warnings.append(
+            f"{path}: the start is {d:.3f} m from {which}, closer than bounds.d_min_m = {d_min:g} m: "
+            "the distance bound is broken at t = 0; move the start further from it"
+        )
     for k, poi in enumerate(scenario.pois):
         d, which = nearest(poi.xy_m)
         path = f"pois[{k}].xy_m"
         if d < r:
             where = "inside" if d == 0.0 else f"{d:.3f} m from"
-            raise _Invalid(path, f"POI '{poi.name}' at ({poi.xy_m[0]:g}, {poi.xy_m[1]:g}) is {where} {which}, "
-                           f"closer than the drone's collision radius {r:.3f} m (drone.arm_m + drone.rotor_radius_m), "
-                           f"so the drone cannot reach it; move the POI at least {r - d:.3f} m further out, "
-                           "or move the obstacle")
+            raise _Invalid(
+                path,
+                f"POI '{poi.name}' at ({poi.xy_m[0]:g}, {poi.xy_m[1]:g}) is {where} {which}, "
+                f"closer than the drone's collision radius {r:.3f} m (drone.arm_m + drone.rotor_radius_m), "
+                f"so the drone cannot reach it; move the POI at least {r - d:.3f} m further out, "
+                "or move the obstacle",
+            )
         if d < d_min:
-            warnings.append(f"{path}: POI '{poi.name}' is {d:.3f} m from {which}, closer than bounds.d_min_m = "
-                            f"{d_min:g} m: the drone's centre cannot get onto it")
+            warnings.append(
+                f"{path}: POI '{poi.name}' is {d:.3f} m from {which}, closer than bounds.d_min_m = "
+                f"{d_min:g} m: the drone's centre cannot get onto it"
+            )
     warnings += _reachability(scenario, labelled)
     return tuple(warnings)
 
@@ -641,36 +699,46 @@ def _reachability(scenario: Scenario, labelled: list[tuple[str, Footprint]]) -> 
     b = params.bounds
     start = scenario.start_xyz_m[:2]
     out: list[str] = []
-    outside = [k for k, p in enumerate(scenario.pois)
-               if not (b.x_m[0] <= p.xy_m[0] <= b.x_m[1] and b.y_m[0] <= p.xy_m[1] <= b.y_m[1])]
+    outside = [
+        k
+        for k, p in enumerate(scenario.pois)
+        if not (b.x_m[0] <= p.xy_m[0] <= b.x_m[1] and b.y_m[0] <= p.xy_m[1] <= b.y_m[1])
+    ]
     for k in outside:
         poi = scenario.pois[k]
-        out.append(f"pois[{k}].xy_m: POI '{poi.name}' at ({poi.xy_m[0]:g}, {poi.xy_m[1]:g}) lies outside "
-                   f"bounds.x_m {list(b.x_m)} x bounds.y_m {list(b.y_m)}: the drone cannot reach it")
+        out.append(
+            f"pois[{k}].xy_m: POI '{poi.name}' at ({poi.xy_m[0]:g}, {poi.xy_m[1]:g}) lies outside "
+            f"bounds.x_m {list(b.x_m)} x bounds.y_m {list(b.y_m)}: the drone cannot reach it"
+        )
     if not labelled:
         return out
     hard = OccupancyGrid.build([fp for _, fp in labelled], b.x_m, b.y_m, r, GRID_CELL_M)
     snap = GRID_CELL_M * math.sqrt(2)  # a point belongs to the components of the cells around it
     home = hard.labels_near(start, snap)
-    unreachable = [k for k, p in enumerate(scenario.pois)
-                   if k not in outside and not hard.labels_near(p.xy_m, snap) & home]
+    unreachable = [
+        k for k, p in enumerate(scenario.pois) if k not in outside and not hard.labels_near(p.xy_m, snap) & home
+    ]
     if unreachable:
         walls = _enclosing(hard, home, labelled)
         for k in unreachable:
             poi = scenario.pois[k]
-            out.append(f"pois[{k}].xy_m: POI '{poi.name}' at ({poi.xy_m[0]:g}, {poi.xy_m[1]:g}) cannot be reached: "
-                       f"no path from the start keeps the drone's collision radius {r:.3f} m from {walls} inside the "
-                       "map bounds; it will never be visited (open a gap or move it)")
+            out.append(
+                f"pois[{k}].xy_m: POI '{poi.name}' at ({poi.xy_m[0]:g}, {poi.xy_m[1]:g}) cannot be reached: "
+                f"no path from the start keeps the drone's collision radius {r:.3f} m from {walls} inside the "
+                "map bounds; it will never be visited (open a gap or move it)"
+            )
     soft = hard.with_clearance(comfort)
     reach = comfort - r + snap  # how far a start or POI may sit from the comfortable free space
     home = soft.labels_near(start, reach)
     for k, poi in enumerate(scenario.pois):
         if k in outside or k in unreachable or soft.labels_near(poi.xy_m, reach) & home:
             continue
-        out.append(f"pois[{k}].xy_m: POI '{poi.name}' is reachable only through a passage narrower than "
-                   f"2 x {comfort:.2f} m (a path keeping the comfortable clearance max(collision radius, "
-                   f"bounds.d_min_m) + {TRACKING_MARGIN_M:g} m = {comfort:.2f} m from every obstacle does not exist); "
-                   "controllers may scrape the obstacles or give up: widen the passage")
+        out.append(
+            f"pois[{k}].xy_m: POI '{poi.name}' is reachable only through a passage narrower than "
+            f"2 x {comfort:.2f} m (a path keeping the comfortable clearance max(collision radius, "
+            f"bounds.d_min_m) + {TRACKING_MARGIN_M:g} m = {comfort:.2f} m from every obstacle does not exist); "
+            "controllers may scrape the obstacles or give up: widen the passage"
+        )
     return out
 
 
@@ -699,8 +767,10 @@ def _urdf_file(section: _Table, key: str, folder: Path) -> Path:
     """A URDF path relative to the scenario file's folder; it must exist."""
     path = (folder / section.require(key, _name)).resolve()
     if not path.is_file():
-        raise _Invalid(section.key_path(key), f"URDF file not found: {path} (paths are relative to "
-                       f"the scenario file's folder {folder})")
+        raise _Invalid(
+            section.key_path(key),
+            f"URDF file not found: {path} (paths are relative to the scenario file's folder {folder})",
+        )
     return path
 
 
@@ -712,6 +782,7 @@ def _compose(base: Pose, xyz: tuple[float, float, float], yaw: float) -> Pose:
 
 def _urdf_boxes(urdf: Path, path: str) -> list[tuple[tuple[float, float, float], float, tuple]]:
     """Every <collision> box of the URDF as (centre, yaw, size) in the root link's frame."""
+
     def bad(problem: str) -> _Invalid:
         return _Invalid(path, f"{urdf}: {problem}")
 
@@ -745,8 +816,10 @@ def _check_meshes(root: ET.Element, urdf: Path, bad) -> None:
                     continue  # resolved by a ROS package path, not ours to check
                 path = (urdf.parent / name.removeprefix("file://")).resolve()
                 if not name or not path.is_file():
-                    raise bad(f"link '{link.get('name')}' <{kind}> mesh '{name}' not found ({path}); "
-                              "put the mesh file there or fix its filename (relative to the URDF's folder)")
+                    raise bad(
+                        f"link '{link.get('name')}' <{kind}> mesh '{name}' not found ({path}); "
+                        "put the mesh file there or fix its filename (relative to the URDF's folder)"
+                    )
 
 
 def _origin(element: ET.Element, what: str, bad) -> tuple[tuple[float, float, float], float]:
@@ -756,8 +829,10 @@ def _origin(element: ET.Element, what: str, bad) -> tuple[tuple[float, float, fl
     xyz = _floats(attrs.get("xyz", "0 0 0"), 3, f"{what} <origin xyz>", bad)
     roll, pitch, yaw = _floats(attrs.get("rpy", "0 0 0"), 3, f"{what} <origin rpy>", bad)
     if abs(roll) > 1e-9 or abs(pitch) > 1e-9:
-        raise bad(f"{what} <origin rpy> has roll {roll:g} and pitch {pitch:g}; only yaw rotations "
-                  "are supported for footprints (use roll = pitch = 0 and resize the box)")
+        raise bad(
+            f"{what} <origin rpy> has roll {roll:g} and pitch {pitch:g}; only yaw rotations "
+            "are supported for footprints (use roll = pitch = 0 and resize the box)"
+        )
     return xyz, yaw
 
 
@@ -776,8 +851,7 @@ def _box_size(collision: ET.Element, link: str, bad) -> tuple[float, float, floa
     shape = geometry[0] if geometry is not None and len(geometry) else None
     if shape is None or shape.tag != "box":
         tag = f"<{shape.tag}>" if shape is not None else "no"
-        raise bad(f"link '{link}' has {tag} collision geometry; only <box> is supported for "
-                  "obstacle footprints")
+        raise bad(f"link '{link}' has {tag} collision geometry; only <box> is supported for obstacle footprints")
     size = _floats(shape.get("size", ""), 3, f"link '{link}' <box size>", bad)
     if min(size) <= 0:
         raise bad(f"link '{link}' <box size> must be positive, got {size}")

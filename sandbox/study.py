@@ -58,8 +58,9 @@ def scenario_for(point: Point, free: bool = False):
 
     sc = load_scenario(point.scenario, point.params)
     if point.k_dec_scale != 1.0:
-        sc = dataclasses.replace(sc, pois=tuple(dataclasses.replace(p, k_dec=p.k_dec * point.k_dec_scale)
-                                                for p in sc.pois))
+        sc = dataclasses.replace(
+            sc, pois=tuple(dataclasses.replace(p, k_dec=p.k_dec * point.k_dec_scale) for p in sc.pois)
+        )
     return C.free_space_scenario(sc) if free else sc
 
 
@@ -80,18 +81,38 @@ def measure(point: Point) -> dict[str, Any]:
     """Fly the point (twice for the obstacle: with and without the box) and return its measures."""
     t0 = time.perf_counter()
     run = fly(point)
-    out: dict[str, Any] = {"sweep": point.sweep, "scenario": point.scenario, "label": point.label,
-                           "params": point.params, "nmpc": point.nmpc, "k_dec_scale": point.k_dec_scale,
-                           "duration_s": point.duration_s, "contact_steps": int(run.contact.sum()),
-                           "fallbacks": int(run.fallback.sum())}
+    out: dict[str, Any] = {
+        "sweep": point.sweep,
+        "scenario": point.scenario,
+        "label": point.label,
+        "params": point.params,
+        "nmpc": point.nmpc,
+        "k_dec_scale": point.k_dec_scale,
+        "duration_s": point.duration_s,
+        "contact_steps": int(run.contact.sum()),
+        "fallbacks": int(run.fallback.sum()),
+    }
     free = None
     if point.scenario == "conglomerate":
         e = C.escape(run)
-        out.update(escape_s=e.far_first_s, departure_s=e.departure_s, p2_heat_departure=e.heat_departure,
-                   p2_heat_arrival=e.heat_arrival, rounds=e.rounds, p2_peak_heat=float(run.heat[:, 1].max()))
+        out.update(
+            escape_s=e.far_first_s,
+            departure_s=e.departure_s,
+            p2_heat_departure=e.heat_departure,
+            p2_heat_arrival=e.heat_arrival,
+            rounds=e.rounds,
+            p2_peak_heat=float(run.heat[:, 1].max()),
+        )
     elif point.scenario == "obstacle":
-        free_key = json.dumps([{k: v for k, v in point.params.items() if not k.startswith("sensors.")},
-                               point.nmpc, point.k_dec_scale, point.duration_s], sort_keys=True)
+        free_key = json.dumps(
+            [
+                {k: v for k, v in point.params.items() if not k.startswith("sensors.")},
+                point.nmpc,
+                point.k_dec_scale,
+                point.duration_s,
+            ],
+            sort_keys=True,
+        )
         if free_key not in _FREE:  # without the box the rays see nothing: one free run per heat law
             _FREE[free_key] = fly(point, free=True)
         free = _FREE[free_key]
@@ -113,6 +134,7 @@ def measure(point: Point) -> dict[str, Any]:
 
 # -- the sweeps (coarse: each conglomerate point is ~10-50 s of CPU, an obstacle point twice) -------
 
+
 def _rays(n: int) -> list[float]:
     return [2 * np.pi * k / n for k in range(n)]
 
@@ -129,8 +151,13 @@ def _sweeps() -> dict[str, list[Point]]:
         "cong-options": [
             Point("cong-options", "conglomerate", "default"),
             Point("cong-options", "conglomerate", "normalised (7)", {"heat.gaussian_normalised": True}),
-            Point("cong-options", "conglomerate", "normalised, K_dec x14",
-                  {"heat.gaussian_normalised": True}, k_dec_scale=2 * np.pi * 1.5 ** 2),
+            Point(
+                "cong-options",
+                "conglomerate",
+                "normalised, K_dec x14",
+                {"heat.gaussian_normalised": True},
+                k_dec_scale=2 * np.pi * 1.5**2,
+            ),
             Point("cong-options", "conglomerate", "K_dec x0.5", k_dec_scale=0.5),
             Point("cong-options", "conglomerate", "K_dec x0.25", k_dec_scale=0.25),
             Point("cong-options", "conglomerate", "horizon 3 s", {"mpc.horizon_s": 3.0, "mpc.steps": 60}),
@@ -140,28 +167,59 @@ def _sweeps() -> dict[str, list[Point]]:
         # weaker cooling (K_dec x0.25 held the drone 2 rounds in the basin) on a slower heat clock
         "cong-kdec": [
             Point("cong-kdec", "conglomerate", f"rate {r:g}, K_dec x{k:g}", {"heat.rate_factor": r}, k_dec_scale=k)
-            for r, k in ((0.0125, 0.25), (0.01, 0.25), (0.02, 0.15), (0.015, 0.25))],
+            for r, k in ((0.0125, 0.25), (0.01, 0.25), (0.02, 0.15), (0.015, 0.25))
+        ],
         # the heat clock alone, at full K_dec: c = 0.01 cycled for 130 s, c = 0.02 escapes at 24 s
         "cong-clock": [
-            Point("cong-clock", "conglomerate", f"rate {r:g}", {"heat.rate_factor": r}) for r in (0.0125, 0.015)],
+            Point("cong-clock", "conglomerate", f"rate {r:g}", {"heat.rate_factor": r}) for r in (0.0125, 0.015)
+        ],
         # the candidate region on every scenario (the other claims must hold too)
         "candidate": [
-            Point("candidate", name, f"candidate: rate {CANDIDATE[0]:g}, K_dec x{CANDIDATE[1]:g}",
-                  {"heat.rate_factor": CANDIDATE[0]}, k_dec_scale=CANDIDATE[1], duration_s=d)
-            for name, d in (("conglomerate", 120.0), ("distributed", 60.0), ("wall", 60.0), ("obstacle", 120.0),
-                            ("arena", 60.0))],
+            Point(
+                "candidate",
+                name,
+                f"candidate: rate {CANDIDATE[0]:g}, K_dec x{CANDIDATE[1]:g}",
+                {"heat.rate_factor": CANDIDATE[0]},
+                k_dec_scale=CANDIDATE[1],
+                duration_s=d,
+            )
+            for name, d in (
+                ("conglomerate", 120.0),
+                ("distributed", 60.0),
+                ("wall", 60.0),
+                ("obstacle", 120.0),
+                ("arena", 60.0),
+            )
+        ],
         "obst-rate-rays": [
-            Point("obst-rate-rays", "obstacle", f"rate {r:g}, {n} rays",
-                  {"heat.rate_factor": r, "sensors.angles_rad": _rays(n)}, duration_s=120.0)
-            for n, r in ((8, 0.02), (4, 0.02), (8, 0.01), (8, 0.05))],
+            Point(
+                "obst-rate-rays",
+                "obstacle",
+                f"rate {r:g}, {n} rays",
+                {"heat.rate_factor": r, "sensors.angles_rad": _rays(n)},
+                duration_s=120.0,
+            )
+            for n, r in ((8, 0.02), (4, 0.02), (8, 0.01), (8, 0.05))
+        ],
         "cong-rate-sigma": [
-            Point("cong-rate-sigma", "conglomerate", f"rate {r:g}, sigma_max {s:g}",
-                  {"heat.rate_factor": r, "heat.sigma_max_m": s})
-            for r, s in ((0.01, 2.0), (0.05, 2.0), (0.02, 1.0), (0.02, 3.0))],
+            Point(
+                "cong-rate-sigma",
+                "conglomerate",
+                f"rate {r:g}, sigma_max {s:g}",
+                {"heat.rate_factor": r, "heat.sigma_max_m": s},
+            )
+            for r, s in ((0.01, 2.0), (0.05, 2.0), (0.02, 1.0), (0.02, 3.0))
+        ],
         "obst-options": [
             Point("obst-options", "obstacle", "sigma_max 3", {"heat.sigma_max_m": 3.0}, duration_s=120.0),
-            Point("obst-options", "obstacle", "normalised, K_dec x14", {"heat.gaussian_normalised": True},
-                  k_dec_scale=2 * np.pi * 1.5 ** 2, duration_s=120.0),
+            Point(
+                "obst-options",
+                "obstacle",
+                "normalised, K_dec x14",
+                {"heat.gaussian_normalised": True},
+                k_dec_scale=2 * np.pi * 1.5**2,
+                duration_s=120.0,
+            ),
         ],
     }
 
@@ -175,8 +233,10 @@ def load(data: Path = DATA) -> list[dict[str, Any]]:
 
 def run_sweeps(names, data: Path = DATA) -> None:
     results = load(data)
-    done = {json.dumps([r["scenario"], r["params"], r["nmpc"], r["k_dec_scale"], r["duration_s"]], sort_keys=True)
-            for r in results}
+    done = {
+        json.dumps([r["scenario"], r["params"], r["nmpc"], r["k_dec_scale"], r["duration_s"]], sort_keys=True)
+        for r in results
+    }
     for name in names:
         for p in SWEEPS[name]:
             if p.key in done:
@@ -186,12 +246,27 @@ def run_sweeps(names, data: Path = DATA) -> None:
             done.add(p.key)
             data.parent.mkdir(parents=True, exist_ok=True)
             data.write_text(json.dumps(results, indent=1))
-            print(f"{name}: {p.label}: " + ", ".join(f"{k}={r.get(k)}" for k in (
-                "escape_s", "p2_heat_departure", "rounds", "coverage_s", "coverage_free_s", "ratio", "wall_s")
-                if k in r), flush=True)
+            print(
+                f"{name}: {p.label}: "
+                + ", ".join(
+                    f"{k}={r.get(k)}"
+                    for k in (
+                        "escape_s",
+                        "p2_heat_departure",
+                        "rounds",
+                        "coverage_s",
+                        "coverage_free_s",
+                        "ratio",
+                        "wall_s",
+                    )
+                    if k in r
+                ),
+                flush=True,
+            )
 
 
 # -- the maps ------------------------------------------------------------------------------------
+
 
 def _num(v):
     return np.nan if v is None else float(v)
@@ -202,6 +277,7 @@ def fig_escape_map(results):
     import matplotlib.pyplot as plt
 
     rows = [r for r in results if r["sweep"] in ("cong-rate-sigma", "cong-clock") or r["label"] == "default"]
+
     def rate(r):
         return r["params"].get("heat.rate_factor", 0.02)
 
@@ -217,22 +293,38 @@ def fig_escape_map(results):
         esc[i, j], heat[i, j], rounds[i, j] = _num(r["escape_s"]), _num(r["p2_heat_departure"]), r["rounds"]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
     for ax, z, title, unit, (vmin, vmax) in (
-            (axes[0], esc, "P2's first visit (escape)", "s", (0, 130)),
-            (axes[1], heat, "P2's heat when leaving the basin", "xi / xi_max", (0, 1))):
+        (axes[0], esc, "P2's first visit (escape)", "s", (0, 130)),
+        (axes[1], heat, "P2's heat when leaving the basin", "xi / xi_max", (0, 1)),
+    ):
         im = ax.imshow(z, origin="lower", cmap="viridis", vmin=vmin, vmax=vmax, aspect="auto")
         for i in range(len(sigmas)):
             for j in range(len(rates)):
                 if not any(sigmas.index(sig(r)) == i and rates.index(rate(r)) == j for r in rows):
                     continue  # not flown
                 txt = "never" if not np.isfinite(z[i, j]) else f"{z[i, j]:.3g}"
-                ax.text(j, i, f"{txt}\n{int(rounds[i, j])} rd", ha="center", va="center", fontsize=8,
-                        color="black" if not np.isfinite(z[i, j]) or z[i, j] >= 0.6 * vmax else "white")
-        ax.set(xticks=range(len(rates)), xticklabels=[f"{r:g}" for r in rates], yticks=range(len(sigmas)),
-               yticklabels=[f"{s:g}" for s in sigmas], xlabel="heat.rate_factor", ylabel="heat.sigma_max_m [m]",
-               title=title)
+                ax.text(
+                    j,
+                    i,
+                    f"{txt}\n{int(rounds[i, j])} rd",
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                    color="black" if not np.isfinite(z[i, j]) or z[i, j] >= 0.6 * vmax else "white",
+                )
+        ax.set(
+            xticks=range(len(rates)),
+            xticklabels=[f"{r:g}" for r in rates],
+            yticks=range(len(sigmas)),
+            yticklabels=[f"{s:g}" for s in sigmas],
+            xlabel="heat.rate_factor",
+            ylabel="heat.sigma_max_m [m]",
+            title=title,
+        )
         fig.colorbar(im, ax=ax, label=unit)
-    fig.suptitle("Conglomerate, 130 s, default NMPC (full K_dec): the paper has 114 s and a heat near 1 "
-                 "(rd: basin rounds before P2)")
+    fig.suptitle(
+        "Conglomerate, 130 s, default NMPC (full K_dec): the paper has 114 s and a heat near 1 "
+        "(rd: basin rounds before P2)"
+    )
     return fig
 
 
@@ -245,12 +337,16 @@ def fig_escape_options(results):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained", sharey=True)
     y = np.arange(len(rows))
     esc = [_num(r["escape_s"]) for r in rows]
-    axes[0].barh(y, [130 if not np.isfinite(e) else e for e in esc],
-                 color=["0.7" if not np.isfinite(e) else "tab:blue" for e in esc])
+    axes[0].barh(
+        y,
+        [130 if not np.isfinite(e) else e for e in esc],
+        color=["0.7" if not np.isfinite(e) else "tab:blue" for e in esc],
+    )
     axes[0].axvspan(*C.ESCAPE_WINDOW_S, color="tab:green", alpha=0.2, label="paper: ~114 s")
     for yi, e, r in zip(y, esc, rows):
-        axes[0].text(2, yi, ("never" if not np.isfinite(e) else f"{e:.0f} s") + f", {r['rounds']} rd", va="center",
-                     fontsize=8)
+        axes[0].text(
+            2, yi, ("never" if not np.isfinite(e) else f"{e:.0f} s") + f", {r['rounds']} rd", va="center", fontsize=8
+        )
     axes[0].set(yticks=y, yticklabels=labels, xlabel="P2's first visit [s] (grey: not within 130 s)", xlim=(0, 135))
     axes[0].legend(fontsize=8)
     axes[1].barh(y, [_num(r["p2_heat_departure"]) for r in rows], color="tab:orange")
@@ -266,23 +362,47 @@ def fig_cooling_clock_map(results):
     where the escape lands, and whether it is the paper's (2 rounds, P2 >= 0.8 xi_max, 100-130 s)."""
     import matplotlib.pyplot as plt
 
-    rows = [r for r in results if r["scenario"] == "conglomerate" and not r["nmpc"] and r["duration_s"] == 130.0
-            and set(r["params"]) <= {"heat.rate_factor"}]
+    rows = [
+        r
+        for r in results
+        if r["scenario"] == "conglomerate"
+        and not r["nmpc"]
+        and r["duration_s"] == 130.0
+        and set(r["params"]) <= {"heat.rate_factor"}
+    ]
     fig, ax = plt.subplots(figsize=(7.5, 4.6), layout="constrained")
     lo, hi = C.ESCAPE_WINDOW_S
     for n, r in enumerate(sorted(rows, key=lambda r: (r["params"].get("heat.rate_factor", 0.02), r["k_dec_scale"]))):
         rate, k = r["params"].get("heat.rate_factor", 0.02), r["k_dec_scale"]
         esc, h = _num(r["escape_s"]), _num(r["p2_heat_departure"])
         paper = r["rounds"] >= C.BASIN_ROUNDS and h >= C.NEAR_MAX_FRACTION and lo <= esc <= hi
-        sc = ax.scatter(rate, k, c=[130 if not np.isfinite(esc) else esc], cmap="viridis", vmin=0, vmax=130, s=260,
-                        marker="*" if paper else "o", edgecolors="red" if paper else "k")
-        ax.annotate(("never" if not np.isfinite(esc) else f"{esc:.0f} s") + f"\n{r['rounds']} rd, {h:.2f}",
-                    (rate, k), textcoords="offset points", xytext=(0, 12 if n % 2 else -30), fontsize=7,
-                    ha="center")
-    ax.set(xlabel="heat.rate_factor (the heat clock)", ylabel="K_dec scale (flown, unnormalised well)",
-           xlim=(0.007, 0.024), ylim=(0.0, 1.15),
-           title="Conglomerate: P2's first visit, basin rounds, P2's heat at departure\n"
-                 "(star: the paper's escape; grey-yellow: not within 130 s)")
+        sc = ax.scatter(
+            rate,
+            k,
+            c=[130 if not np.isfinite(esc) else esc],
+            cmap="viridis",
+            vmin=0,
+            vmax=130,
+            s=260,
+            marker="*" if paper else "o",
+            edgecolors="red" if paper else "k",
+        )
+        ax.annotate(
+            ("never" if not np.isfinite(esc) else f"{esc:.0f} s") + f"\n{r['rounds']} rd, {h:.2f}",
+            (rate, k),
+            textcoords="offset points",
+            xytext=(0, 12 if n % 2 else -30),
+            fontsize=7,
+            ha="center",
+        )
+    ax.set(
+        xlabel="heat.rate_factor (the heat clock)",
+        ylabel="K_dec scale (flown, unnormalised well)",
+        xlim=(0.007, 0.024),
+        ylim=(0.0, 1.15),
+        title="Conglomerate: P2's first visit, basin rounds, P2's heat at departure\n"
+        "(star: the paper's escape; grey-yellow: not within 130 s)",
+    )
     fig.colorbar(sc, ax=ax, label="P2's first visit [s]")
     return fig
 
@@ -295,23 +415,39 @@ def fig_obstacle_ratio(results):
     fig, ax = plt.subplots(figsize=(8, 4), layout="constrained")
     y = np.arange(len(rows))
     ratio = [_num(r["ratio"]) for r in rows]
-    ax.barh(y, [0 if not np.isfinite(v) else v for v in ratio],
-            color=["firebrick" if r["contact_steps"] else "tab:blue" for r in rows])
+    ax.barh(
+        y,
+        [0 if not np.isfinite(v) else v for v in ratio],
+        color=["firebrick" if r["contact_steps"] else "tab:blue" for r in rows],
+    )
     for yi, r, v in zip(y, rows, ratio):
-        ax.text(0.03, yi, f"{_num(r['coverage_s']):.0f} s / {_num(r['coverage_free_s']):.0f} s"
-                + (f", contact {r['contact_steps']} steps" if r["contact_steps"] else ""), va="center", fontsize=8,
-                color="white")
+        ax.text(
+            0.03,
+            yi,
+            f"{_num(r['coverage_s']):.0f} s / {_num(r['coverage_free_s']):.0f} s"
+            + (f", contact {r['contact_steps']} steps" if r["contact_steps"] else ""),
+            va="center",
+            fontsize=8,
+            color="white",
+        )
     ax.axvline(2.0, color="tab:green", ls="--", label="paper: ~90 s / ~45 s")
     ax.axvline(C.SLOWDOWN_MIN, color="tab:green", ls=":", label=f"check: >= {C.SLOWDOWN_MIN:g}")
-    ax.set(yticks=y, yticklabels=[r["label"] for r in rows], xlabel="coverage time ratio, box / no box",
-           title="Obstacle: how much slower the box makes the first full coverage (red: contact)")
+    ax.set(
+        yticks=y,
+        yticklabels=[r["label"] for r in rows],
+        xlabel="coverage time ratio, box / no box",
+        title="Obstacle: how much slower the box makes the first full coverage (red: contact)",
+    )
     ax.legend(fontsize=8)
     return fig
 
 
-FIGURES = {"study-escape-map": fig_escape_map, "study-escape-options": fig_escape_options,
-           "study-cooling-clock": fig_cooling_clock_map,
-           "study-obstacle-ratio": fig_obstacle_ratio}
+FIGURES = {
+    "study-escape-map": fig_escape_map,
+    "study-escape-options": fig_escape_options,
+    "study-cooling-clock": fig_cooling_clock_map,
+    "study-obstacle-ratio": fig_obstacle_ratio,
+}
 
 
 def candidate_tables(out_md: Path = DATA.parent / "candidate-claims.md") -> str:
@@ -323,16 +459,24 @@ def candidate_tables(out_md: Path = DATA.parent / "candidate-claims.md") -> str:
 
     rows = []
     for name in ("conglomerate", "distributed", "wall", "obstacle", "arena"):
-        p = Point("candidate", name, "candidate", {"heat.rate_factor": CANDIDATE[0]}, k_dec_scale=CANDIDATE[1],
-                  duration_s=load_scenario(name).duration_s)
+        p = Point(
+            "candidate",
+            name,
+            "candidate",
+            {"heat.rate_factor": CANDIDATE[0]},
+            k_dec_scale=CANDIDATE[1],
+            duration_s=load_scenario(name).duration_s,
+        )
         run = fly(p)
         free = fly(p, free=True) if name == "obstacle" else None
         rows += C.check_run(run, free_run=free) + (C.check_run(free) if free is not None else [])
         for stem, fig in scenario_figures(run).items():
             save_figure(fig, IMG / "candidate" / stem, formats=("png",))
     md = C.claims_markdown(rows)
-    out_md.write_text(f"Candidate: heat.rate_factor = {CANDIDATE[0]:g}, every POI's K_dec x{CANDIDATE[1]:g} "
-                      "(python -m sandbox.study candidate)\n\n" + md)
+    out_md.write_text(
+        f"Candidate: heat.rate_factor = {CANDIDATE[0]:g}, every POI's K_dec x{CANDIDATE[1]:g} "
+        "(python -m sandbox.study candidate)\n\n" + md
+    )
     return md
 
 

@@ -35,16 +35,24 @@ from __future__ import annotations
 import dataclasses
 import math
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from sandbox.geometry import Footprint, distance_to_footprints
 from sandbox.options import check_choice
-from sandbox.scenario import (POI, Box, Obstacle, Scenario, ScenarioError, check_world, comfortable_clearance_m,
-                              load_scenario)
+from sandbox.scenario import (
+    Box,
+    Obstacle,
+    Scenario,
+    ScenarioError,
+    check_world,
+    comfortable_clearance_m,
+    load_scenario,
+)
 
 #: Height of every generated obstacle, m: above bounds.z_m's 2.8 m ceiling (no flying over).
 HEIGHT_M = 3.0
@@ -83,8 +91,13 @@ class Part:
         out = []
         for (lx, ly), size in self.boxes:
             x, y = self.position_xy[0] + c * lx - s * ly, self.position_xy[1] + s * lx + c * ly
-            out.append(Box(center_m=(x, y, HEIGHT_M / 2), size_m=(size[0], size[1], HEIGHT_M),
-                           yaw_rad=math.remainder(self.yaw_rad, 2 * math.pi)))
+            out.append(
+                Box(
+                    center_m=(x, y, HEIGHT_M / 2),
+                    size_m=(size[0], size[1], HEIGHT_M),
+                    yaw_rad=math.remainder(self.yaw_rad, 2 * math.pi),
+                )
+            )
         return tuple(out)
 
     def footprints(self) -> list[Footprint]:
@@ -110,13 +123,29 @@ class Layout:
         """The layout as an in-memory Scenario (URDF paths in `folder`, not written)."""
         folder = Path(folder) if folder is not None else Path(".")
         gains = self.base.pois[0]
-        pois = tuple(dataclasses.replace(gains, name=f"P{i + 1}", xy_m=xy, xi0=x0)
-                     for i, (xy, x0) in enumerate(zip(self.pois_xy, self.xi0)))
-        obstacles = tuple(Obstacle(urdf=folder / f"{p.name}.urdf", position_m=(*p.position_xy, 0.0), yaw_rad=p.yaw_rad,
-                                   boxes=p.world_boxes()) for p in self.parts)
-        return dataclasses.replace(self.base, name=self.name, description=self.description(),
-                                   source=folder / f"{self.name}.toml", pois=pois, obstacles=obstacles,
-                                   start_xyz_m=(*self.start_xy, self.base.start_xyz_m[2]), warnings=())
+        pois = tuple(
+            dataclasses.replace(gains, name=f"P{i + 1}", xy_m=xy, xi0=x0)
+            for i, (xy, x0) in enumerate(zip(self.pois_xy, self.xi0))
+        )
+        obstacles = tuple(
+            Obstacle(
+                urdf=folder / f"{p.name}.urdf",
+                position_m=(*p.position_xy, 0.0),
+                yaw_rad=p.yaw_rad,
+                boxes=p.world_boxes(),
+            )
+            for p in self.parts
+        )
+        return dataclasses.replace(
+            self.base,
+            name=self.name,
+            description=self.description(),
+            source=folder / f"{self.name}.toml",
+            pois=pois,
+            obstacles=obstacles,
+            start_xyz_m=(*self.start_xy, self.base.start_xyz_m[2]),
+            warnings=(),
+        )
 
     def description(self) -> str:
         return f"generated '{self.kind}' world, seed {self.seed}, on {self.base.name}: {KINDS[self.kind][0]}"
@@ -147,8 +176,12 @@ class _Draft:
 
     # -- obstacles --------------------------------------------------------------------------------
     def add(self, kind: str, position, yaw: float, boxes) -> Part:
-        part = Part(f"{kind}{len(self.parts)}", (_r(position[0]), _r(position[1])), _r(yaw),
-                    tuple(((_r(c[0]), _r(c[1])), (_r(s[0]), _r(s[1]))) for c, s in boxes))
+        part = Part(
+            f"{kind}{len(self.parts)}",
+            (_r(position[0]), _r(position[1])),
+            _r(yaw),
+            tuple(((_r(c[0]), _r(c[1])), (_r(s[0]), _r(s[1]))) for c, s in boxes),
+        )
         self.parts.append(part)
         self._footprints += part.footprints()
         return part
@@ -179,9 +212,12 @@ class _Draft:
 
     # -- POIs and start ----------------------------------------------------------------------------
     def poi_ok(self, xy) -> bool:
-        return (self.on_map(xy) and self.clearance(xy) >= self.poi_clearance
-                and all(math.dist(xy, q) >= POI_SPACING_M for q in self.pois)
-                and (self.start is None or math.dist(xy, self.start) >= POI_SPACING_M))
+        return (
+            self.on_map(xy)
+            and self.clearance(xy) >= self.poi_clearance
+            and all(math.dist(xy, q) >= POI_SPACING_M for q in self.pois)
+            and (self.start is None or math.dist(xy, self.start) >= POI_SPACING_M)
+        )
 
     def add_poi(self, xy) -> bool:
         xy = (_r(xy[0]), _r(xy[1]))
@@ -195,8 +231,10 @@ class _Draft:
             if len(self.pois) >= n_total:
                 return
             self.add_poi(self.uniform_xy(margin))
-        raise _Retry(f"could not place {n_total} POIs {POI_SPACING_M:g} m apart and "
-                     f"{self.poi_clearance:.2f} m from the obstacles")
+        raise _Retry(
+            f"could not place {n_total} POIs {POI_SPACING_M:g} m apart and "
+            f"{self.poi_clearance:.2f} m from the obstacles"
+        )
 
     def random_start(self, tries: int = 400) -> None:
         for _ in range(tries):
@@ -232,6 +270,7 @@ def _box_part(d: _Draft, kind: str, size_xy, position=None, yaw=None, gap_m: flo
 
 # --- the kinds ---------------------------------------------------------------------------------
 
+
 def _boxes(d: _Draft, n_pois: int, count: tuple[int, int] = (2, 4)) -> None:
     for _ in range(int(d.rng.integers(count[0], count[1] + 1))):
         _box_part(d, "box", tuple(d.rng.uniform(0.6, 2.0, 2)))
@@ -252,8 +291,12 @@ def _corridor(d: _Draft, n_pois: int) -> None:
     for _ in range(200):
         centre, yaw = d.uniform_xy(2.5), float(d.rng.uniform(-math.pi, math.pi))
         offset = gap / 2 + WALL_THICKNESS_M / 2
-        part = Part("probe", (float(centre[0]), float(centre[1])), yaw,
-                    (((0.0, offset), (length, WALL_THICKNESS_M)), ((0.0, -offset), (length, WALL_THICKNESS_M))))
+        part = Part(
+            "probe",
+            (float(centre[0]), float(centre[1])),
+            yaw,
+            (((0.0, offset), (length, WALL_THICKNESS_M)), ((0.0, -offset), (length, WALL_THICKNESS_M))),
+        )
         if all(d.on_map(c, 0.2) for fp in part.footprints() for c in fp.corners()):
             break
     else:
@@ -269,8 +312,9 @@ def _corridor(d: _Draft, n_pois: int) -> None:
     if not inside:
         raise _Retry("no POI fits in the corridor")
     gap = _r(a.boxes[0][0][1] - b.boxes[0][0][1] - WALL_THICKNESS_M)  # as written (offsets rounded to 1 mm)
-    d.claims.update(corridor_walls=(a.name, b.name), gap_m=gap, length_m=_r(length), axis_yaw_rad=_r(yaw),
-                    pois_inside=inside)
+    d.claims.update(
+        corridor_walls=(a.name, b.name), gap_m=gap, length_m=_r(length), axis_yaw_rad=_r(yaw), pois_inside=inside
+    )
     d.random_start()
     d.random_pois(n_pois)
 
@@ -342,7 +386,9 @@ def _behind(d: _Draft, n_pois: int, n_behind: tuple[int, int] = (2, 3)) -> None:
         fp = part.footprints()[0]
         ray = np.asarray(fp.center_xy) - np.asarray(d.start)
         turn = float(d.rng.uniform(-0.25, 0.25))  # rad off the line through the box's centre
-        ray = np.array([[math.cos(turn), -math.sin(turn)], [math.sin(turn), math.cos(turn)]]) @ (ray / np.linalg.norm(ray))
+        ray = np.array([[math.cos(turn), -math.sin(turn)], [math.sin(turn), math.cos(turn)]]) @ (
+            ray / np.linalg.norm(ray)
+        )
         reach = float(np.hypot(*fp.half_xy)) + float(d.rng.uniform(0.7, 1.5))
         xy = np.asarray(fp.center_xy) + reach * ray
         if d.poi_ok((_r(xy[0]), _r(xy[1]))) and any(f.crosses(d.start, xy) for f in d.footprints()) and d.add_poi(xy):
@@ -419,8 +465,13 @@ def _base(base: Scenario | str | Path) -> Scenario:
     return base if isinstance(base, Scenario) else load_scenario(base)
 
 
-def layout(kind: str, seed: int, base: Scenario | str | Path = DEFAULT_BASE, n_pois: int = DEFAULT_POIS,
-           max_tries: int = DEFAULT_TRIES) -> Layout:
+def layout(
+    kind: str,
+    seed: int,
+    base: Scenario | str | Path = DEFAULT_BASE,
+    n_pois: int = DEFAULT_POIS,
+    max_tries: int = DEFAULT_TRIES,
+) -> Layout:
     """Draw a feasible world of `kind` (see KINDS) from `seed`, on the base scenario.
 
     Retries up to max_tries draws until the world passes `check_world` with no warning; raises
@@ -441,9 +492,18 @@ def layout(kind: str, seed: int, base: Scenario | str | Path = DEFAULT_BASE, n_p
         except _Retry as why:
             problem = str(why)
             continue
-        candidate = Layout(kind, int(seed), f"{kind}-{int(seed):03d}", scenario, tuple(draft.parts), tuple(draft.pois),
-                           tuple(_r(x) for x in rng.uniform(0.1, 0.6, len(draft.pois))), draft.start,
-                           draft.claims, attempt)
+        candidate = Layout(
+            kind,
+            int(seed),
+            f"{kind}-{int(seed):03d}",
+            scenario,
+            tuple(draft.parts),
+            tuple(draft.pois),
+            tuple(_r(x) for x in rng.uniform(0.1, 0.6, len(draft.pois))),
+            draft.start,
+            draft.claims,
+            attempt,
+        )
         try:
             warnings = check_world(candidate.scenario())
         except ScenarioError as err:
@@ -453,9 +513,11 @@ def layout(kind: str, seed: int, base: Scenario | str | Path = DEFAULT_BASE, n_p
             problem = warnings[0]
             continue
         return candidate
-    raise WorldGenError(f"could not draw a feasible '{kind}' world from seed {seed} in {max_tries} tries on "
-                        f"'{scenario.name}' ({scenario.map_size_m[0]:g} x {scenario.map_size_m[1]:g} m, {n_pois} POIs); "
-                        f"last problem: {problem}; try another seed, fewer POIs or a larger map")
+    raise WorldGenError(
+        f"could not draw a feasible '{kind}' world from seed {seed} in {max_tries} tries on "
+        f"'{scenario.name}' ({scenario.map_size_m[0]:g} x {scenario.map_size_m[1]:g} m, {n_pois} POIs); "
+        f"last problem: {problem}; try another seed, fewer POIs or a larger map"
+    )
 
 
 # ================================================================================================
@@ -482,9 +544,11 @@ def _urdf(part: Part, what: str) -> str:
     for (x, y), (sx, sy) in part.boxes:
         origin = f'<origin xyz="{x:g} {y:g} {HEIGHT_M / 2:g}" rpy="0 0 0"/>'
         geometry = f'<geometry><box size="{sx:g} {sy:g} {HEIGHT_M:g}"/></geometry>'
-        elements += (f"    <collision>\n      {origin}\n      {geometry}\n    </collision>\n"
-                     f"    <visual>\n      {origin}\n      {geometry}\n      <material name=\"{part.name}_colour\"/>\n"
-                     f"    </visual>\n")
+        elements += (
+            f"    <collision>\n      {origin}\n      {geometry}\n    </collision>\n"
+            f'    <visual>\n      {origin}\n      {geometry}\n      <material name="{part.name}_colour"/>\n'
+            f"    </visual>\n"
+        )
     return URDF_TEMPLATE.format(what=what, n=len(part.boxes), height=HEIGHT_M, name=part.name, elements=elements)
 
 
@@ -520,16 +584,27 @@ def _param_changes(params) -> dict[str, Any]:
 
 def _toml(lay: Layout, floor: str | None) -> str:
     s = lay.scenario()
-    lines = [f"# Generated by sandbox.worldgen: kind '{lay.kind}', seed {lay.seed}, base '{lay.base.name}'",
-             f"# ({lay.tries} draw(s)). Claims: {lay.claims}",
-             f"name = {_toml_value(lay.name)}", f"description = {_toml_value(lay.description())}",
-             f"duration_s = {_toml_value(s.duration_s)}", "", "[map]", f"size_m = {_toml_value(s.map_size_m)}"]
+    lines = [
+        f"# Generated by sandbox.worldgen: kind '{lay.kind}', seed {lay.seed}, base '{lay.base.name}'",
+        f"# ({lay.tries} draw(s)). Claims: {lay.claims}",
+        f"name = {_toml_value(lay.name)}",
+        f"description = {_toml_value(lay.description())}",
+        f"duration_s = {_toml_value(s.duration_s)}",
+        "",
+        "[map]",
+        f"size_m = {_toml_value(s.map_size_m)}",
+    ]
     if floor:
         lines.append(f"floor = {_toml_value(floor)}")
     lines += ["", "[start]", f"xyz_m = {_toml_value(s.start_xyz_m)}", f"yaw_rad = {_toml_value(s.start_yaw_rad)}"]
     for part in lay.parts:
-        lines += ["", "[[obstacles]]", f"urdf = {_toml_value(part.name + '.urdf')}",
-                  f"position_m = {_toml_value((*part.position_xy, 0.0))}", f"yaw_rad = {_toml_value(part.yaw_rad)}"]
+        lines += [
+            "",
+            "[[obstacles]]",
+            f"urdf = {_toml_value(part.name + '.urdf')}",
+            f"position_m = {_toml_value((*part.position_xy, 0.0))}",
+            f"yaw_rad = {_toml_value(part.yaw_rad)}",
+        ]
     for poi in s.pois:
         lines += ["", "[[pois]]", f"name = {_toml_value(poi.name)}", f"xy_m = {_toml_value(poi.xy_m)}"]
         lines += [f"{k} = {_toml_value(getattr(poi, k))}" for k in ("k_inc", "k_dec", "k_sigma", "l_max_m", "xi0")]
@@ -558,8 +633,14 @@ def write_world(lay: Layout, out_dir: str | Path) -> Path:
     return path
 
 
-def generate(kind: str, seed: int, out_dir: str | Path, base: Scenario | str | Path = DEFAULT_BASE,
-             n_pois: int = DEFAULT_POIS, max_tries: int = DEFAULT_TRIES) -> Scenario:
+def generate(
+    kind: str,
+    seed: int,
+    out_dir: str | Path,
+    base: Scenario | str | Path = DEFAULT_BASE,
+    n_pois: int = DEFAULT_POIS,
+    max_tries: int = DEFAULT_TRIES,
+) -> Scenario:
     """Draw a feasible world (`layout`), write it into out_dir (`write_world`) and load it back.
 
     Parameters
@@ -580,15 +661,24 @@ def generate(kind: str, seed: int, out_dir: str | Path, base: Scenario | str | P
     return load_scenario(write_world(layout(kind, seed, base, n_pois, max_tries), out_dir))
 
 
-def family(out_dir: str | Path, seeds=range(4), kinds=None, base: Scenario | str | Path = DEFAULT_BASE,
-           n_pois: int = DEFAULT_POIS, max_tries: int = DEFAULT_TRIES) -> list[Scenario]:
+def family(
+    out_dir: str | Path,
+    seeds=range(4),
+    kinds=None,
+    base: Scenario | str | Path = DEFAULT_BASE,
+    n_pois: int = DEFAULT_POIS,
+    max_tries: int = DEFAULT_TRIES,
+) -> list[Scenario]:
     """Every kind (default: all of KINDS) for every seed, each world in out_dir/<kind>-<seed>/;
     in kind-major order. A fixed family for tests and benchmarks: 9 kinds x 4 seeds = 36 worlds."""
     scenario = _base(base)
     kinds = tuple(KINDS) if kinds is None else tuple(kinds)
     out = Path(out_dir)
-    return [load_scenario(write_world(layout(kind, seed, scenario, n_pois, max_tries), out / f"{kind}-{int(seed):03d}"))
-            for kind in kinds for seed in seeds]
+    return [
+        load_scenario(write_world(layout(kind, seed, scenario, n_pois, max_tries), out / f"{kind}-{int(seed):03d}"))
+        for kind in kinds
+        for seed in seeds
+    ]
 
 
 # ================================================================================================
@@ -601,8 +691,12 @@ FLY_DURATION_S = 90.0
 
 def reachable_pois(scenario: Scenario) -> list[int]:
     """Indices of the POIs the world check does not call unreachable or off the map."""
-    bad = {k for k in range(len(scenario.pois)) for w in scenario.warnings
-           if w.startswith(f"pois[{k}]") and ("cannot be reached" in w or "outside" in w)}
+    bad = {
+        k
+        for k in range(len(scenario.pois))
+        for w in scenario.warnings
+        if w.startswith(f"pois[{k}]") and ("cannot be reached" in w or "outside" in w)
+    }
     return [k for k in range(len(scenario.pois)) if k not in bad]
 
 
@@ -624,11 +718,24 @@ def fly_world(scenario: Scenario, controller: str, duration_s: float = FLY_DURAT
     reach = reachable_pois(scenario)
     names = data.poi_names
     visited = [k for k in reach if m["per_poi"][names[k]]["visits"] > 0]
-    return {"world": scenario.name, "controller": controller, "ok": v.ok, "verdict": v.label, "reasons": v.reasons,
-            "contact_steps": m["contact_steps"], "bounds_broken": m["bounds_broken_names"],
-            "reachable": len(reach), "visited": len(visited), "parks": m["parks"], "park_s": m["park_s"],
-            "J": m["J"], "fallbacks": m["fallbacks"], "solve_ms_median": m["solve_ms_median"],
-            "solve_ms_p95": m["solve_ms_p95"], "wall_s": wall}
+    return {
+        "world": scenario.name,
+        "controller": controller,
+        "ok": v.ok,
+        "verdict": v.label,
+        "reasons": v.reasons,
+        "contact_steps": m["contact_steps"],
+        "bounds_broken": m["bounds_broken_names"],
+        "reachable": len(reach),
+        "visited": len(visited),
+        "parks": m["parks"],
+        "park_s": m["park_s"],
+        "J": m["J"],
+        "fallbacks": m["fallbacks"],
+        "solve_ms_median": m["solve_ms_median"],
+        "solve_ms_p95": m["solve_ms_p95"],
+        "wall_s": wall,
+    }
 
 
 def _fly_one(job: tuple[str, str, float]) -> dict[str, Any]:
@@ -636,15 +743,35 @@ def _fly_one(job: tuple[str, str, float]) -> dict[str, Any]:
     try:
         return fly_world(load_scenario(path), controller, duration)
     except Exception as exc:  # a run that raises is a failed row, the others go on
-        return {"world": Path(path).stem, "controller": controller, "ok": False, "verdict": "FAILED (error)",
-                "reasons": [f"{type(exc).__name__}: {exc}"], "contact_steps": -1, "bounds_broken": [],
-                "reachable": 0, "visited": 0, "parks": -1, "park_s": math.nan, "J": math.nan, "fallbacks": -1,
-                "solve_ms_median": math.nan, "solve_ms_p95": math.nan, "wall_s": math.nan}
+        return {
+            "world": Path(path).stem,
+            "controller": controller,
+            "ok": False,
+            "verdict": "FAILED (error)",
+            "reasons": [f"{type(exc).__name__}: {exc}"],
+            "contact_steps": -1,
+            "bounds_broken": [],
+            "reachable": 0,
+            "visited": 0,
+            "parks": -1,
+            "park_s": math.nan,
+            "J": math.nan,
+            "fallbacks": -1,
+            "solve_ms_median": math.nan,
+            "solve_ms_p95": math.nan,
+            "wall_s": math.nan,
+        }
 
 
-def fly_family(out_dir: str | Path, seeds=range(4), kinds=None, duration_s: float = FLY_DURATION_S,
-               controllers=FLY_CONTROLLERS, jobs: int = 1, progress: Callable[[dict], None] | None = None
-               ) -> list[dict[str, Any]]:
+def fly_family(
+    out_dir: str | Path,
+    seeds=range(4),
+    kinds=None,
+    duration_s: float = FLY_DURATION_S,
+    controllers=FLY_CONTROLLERS,
+    jobs: int = 1,
+    progress: Callable[[dict], None] | None = None,
+) -> list[dict[str, Any]]:
     """Write the family (`family`) into out_dir and fly every controller on every world.
 
     Parameters
@@ -698,37 +825,51 @@ def fly_summary(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], re
     mine = [r for r in rows if r["controller"] == judged]
     ref = {r["world"]: r for r in rows if r["controller"] == reference}
     ratios = [r["J"] / ref[r["world"]]["J"] for r in mine if r["world"] in ref and ref[r["world"]]["J"] > 0]
-    return {"controller": judged, "worlds": len(mine),
-            "worlds_with_contact": sum(r["contact_steps"] != 0 for r in mine),
-            "contact_steps": sum(max(r["contact_steps"], 0) for r in mine), "failed": sum(not r["ok"] for r in mine),
-            "unvisited_worlds": sum(r["visited"] < r["reachable"] for r in mine),
-            "parks": sum(max(r["parks"], 0) for r in mine), "park_s": float(np.nansum([r["park_s"] for r in mine])),
-            "median_heat_ratio": float(np.median(ratios)) if ratios else math.nan,
-            "targets_met": bool(mine) and all(r["ok"] and r["contact_steps"] == 0 and r["visited"] == r["reachable"]
-                                              and r["parks"] == 0 for r in mine)
-            and bool(ratios) and float(np.median(ratios)) <= 1.0}
+    return {
+        "controller": judged,
+        "worlds": len(mine),
+        "worlds_with_contact": sum(r["contact_steps"] != 0 for r in mine),
+        "contact_steps": sum(max(r["contact_steps"], 0) for r in mine),
+        "failed": sum(not r["ok"] for r in mine),
+        "unvisited_worlds": sum(r["visited"] < r["reachable"] for r in mine),
+        "parks": sum(max(r["parks"], 0) for r in mine),
+        "park_s": float(np.nansum([r["park_s"] for r in mine])),
+        "median_heat_ratio": float(np.median(ratios)) if ratios else math.nan,
+        "targets_met": bool(mine)
+        and all(
+            r["ok"] and r["contact_steps"] == 0 and r["visited"] == r["reachable"] and r["parks"] == 0 for r in mine
+        )
+        and bool(ratios)
+        and float(np.median(ratios)) <= 1.0,
+    }
 
 
 def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], reference: str = "tsp") -> list[str]:
     """The acceptance table (markdown) and its summary line."""
     ref = {r["world"]: r for r in rows if r["controller"] == reference}
-    out = [f"| world | {judged} verdict | contact steps | bounds broken | reachable POIs visited | parks (s) | "
-           f"J {judged} | J {reference} | ratio | {reference} verdict |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+    out = [
+        f"| world | {judged} verdict | contact steps | bounds broken | reachable POIs visited | parks (s) | "
+        f"J {judged} | J {reference} | ratio | {reference} verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in (r for r in rows if r["controller"] == judged):
         t = ref.get(r["world"])
         j_ref = t["J"] if t else math.nan
         ratio = r["J"] / j_ref if t and j_ref > 0 else math.nan
-        out.append(f"| {r['world']} | {r['verdict']} | {r['contact_steps']} | {len(r['bounds_broken'])} | "
-                   f"{r['visited']}/{r['reachable']} | {r['parks']} ({r['park_s']:.0f}) | {r['J']:.3f} | {j_ref:.3f} | "
-                   f"{ratio:.2f} | {t['verdict'] if t else '-'} |")
+        out.append(
+            f"| {r['world']} | {r['verdict']} | {r['contact_steps']} | {len(r['bounds_broken'])} | "
+            f"{r['visited']}/{r['reachable']} | {r['parks']} ({r['park_s']:.0f}) | {r['J']:.3f} | {j_ref:.3f} | "
+            f"{ratio:.2f} | {t['verdict'] if t else '-'} |"
+        )
     s = fly_summary(rows, judged, reference)
     out.append("")
-    out.append(f"{judged}: {s['worlds']} worlds, {s['failed']} FAILED, {s['worlds_with_contact']} with contact "
-               f"({s['contact_steps']} steps), {s['unvisited_worlds']} with a reachable POI unvisited, "
-               f"{s['parks']} parks "
-               f"({s['park_s']:.0f} s); median J {judged} / J {reference} = {s['median_heat_ratio']:.3f}; "
-               f"targets {'met' if s['targets_met'] else 'NOT met'}")
+    out.append(
+        f"{judged}: {s['worlds']} worlds, {s['failed']} FAILED, {s['worlds_with_contact']} with contact "
+        f"({s['contact_steps']} steps), {s['unvisited_worlds']} with a reachable POI unvisited, "
+        f"{s['parks']} parks "
+        f"({s['park_s']:.0f} s); median J {judged} / J {reference} = {s['median_heat_ratio']:.3f}; "
+        f"targets {'met' if s['targets_met'] else 'NOT met'}"
+    )
     return out
 
 
@@ -776,13 +917,23 @@ def cmd_fly(args) -> int:
     t0 = time.perf_counter()
 
     def show(row: dict[str, Any]) -> None:
-        print(f"{row['world']:<18} {row['controller']:<6} {row['verdict']:<22} contact {row['contact_steps']:>4}  "
-              f"visited {row['visited']}/{row['reachable']}  parks {row['parks']}  J {row['J']:.3f}  "
-              f"({row['wall_s']:.0f} s)", file=sys.stderr, flush=True)
+        print(
+            f"{row['world']:<18} {row['controller']:<6} {row['verdict']:<22} contact {row['contact_steps']:>4}  "
+            f"visited {row['visited']}/{row['reachable']}  parks {row['parks']}  J {row['J']:.3f}  "
+            f"({row['wall_s']:.0f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     try:
-        rows = fly_family(args.out, range(args.seed, args.seed + args.count), kinds, args.duration, jobs=args.jobs,
-                          progress=None if args.quiet else show)
+        rows = fly_family(
+            args.out,
+            range(args.seed, args.seed + args.count),
+            kinds,
+            args.duration,
+            jobs=args.jobs,
+            progress=None if args.quiet else show,
+        )
     except (ScenarioError, ValueError, OSError) as exc:
         raise CLIError(str(exc)) from exc
     lines = fly_table(rows)
@@ -797,25 +948,39 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("worlds", help="generate seeded random worlds that pass the world check")
     sub = p.add_subparsers(dest="worlds_command", metavar="{generate,list-kinds,fly}", required=True)
     g = sub.add_parser("generate", help="draw a world of one kind and write its TOML and URDFs")
-    g.add_argument("--kind", required=True, choices=(*KINDS, "all"),
-                   help="the kind of world (recon worlds list-kinds), or all of them")
+    g.add_argument(
+        "--kind",
+        required=True,
+        choices=(*KINDS, "all"),
+        help="the kind of world (recon worlds list-kinds), or all of them",
+    )
     g.add_argument("--seed", type=int, default=0, help="seed (default 0): the same seed gives the same world")
     g.add_argument("--count", type=int, default=1, help="worlds per kind, seeds SEED to SEED + COUNT - 1 (default 1)")
-    g.add_argument("--out", required=True,
-                   help="output folder (created); with several worlds, one sub-folder per world (<kind>-<seed>)")
+    g.add_argument(
+        "--out",
+        required=True,
+        help="output folder (created); with several worlds, one sub-folder per world (<kind>-<seed>)",
+    )
     g.add_argument("--base", default=DEFAULT_BASE, help=f"base scenario name or TOML path (default {DEFAULT_BASE})")
     g.add_argument("--pois", type=int, default=DEFAULT_POIS, help=f"number of POIs (default {DEFAULT_POIS})")
-    g.add_argument("--max-tries", type=int, default=DEFAULT_TRIES, help=f"draws before giving up (default {DEFAULT_TRIES})")
+    g.add_argument(
+        "--max-tries", type=int, default=DEFAULT_TRIES, help=f"draws before giving up (default {DEFAULT_TRIES})"
+    )
     g.set_defaults(func=cmd_generate)
     k = sub.add_parser("list-kinds", help="list the kinds of world")
     k.set_defaults(func=cmd_list_kinds)
-    f = sub.add_parser("fly", help="fly the default NMPC and the tsp tour on a generated family (issue 10's "
-                                   "acceptance); exit 3 when a target is not met")
+    f = sub.add_parser(
+        "fly",
+        help="fly the default NMPC and the tsp tour on a generated family (issue 10's "
+        "acceptance); exit 3 when a target is not met",
+    )
     f.add_argument("--out", required=True, help="folder for the worlds and fly.md (the table)")
     f.add_argument("--kind", default="all", choices=(*KINDS, "all"), help="one kind, or all of them (default)")
     f.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     f.add_argument("--count", type=int, default=4, help="seeds per kind (default 4: 36 worlds)")
-    f.add_argument("--duration", type=float, default=FLY_DURATION_S, help=f"seconds per run (default {FLY_DURATION_S:g})")
+    f.add_argument(
+        "--duration", type=float, default=FLY_DURATION_S, help=f"seconds per run (default {FLY_DURATION_S:g})"
+    )
     f.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (default 1)")
     f.add_argument("--quiet", action="store_true", help="no line per run on stderr")
     f.set_defaults(func=cmd_fly)

@@ -14,9 +14,19 @@ from sandbox.scenario import POI, Scenario
 
 
 def free_scenario(start=(3.0, 3.0, 2.0), yaw=0.0) -> Scenario:
-    return Scenario(name="free", description="empty 10 x 10 m map", source=Path("test"), map_size_m=(10.0, 10.0),
-                    pois=(POI("P1", (7.0, 7.0)),), start_xyz_m=start, start_yaw_rad=yaw, floor_urdf=None,
-                    obstacles=(), params=paper(), duration_s=10.0)
+    return Scenario(
+        name="free",
+        description="empty 10 x 10 m map",
+        source=Path("test"),
+        map_size_m=(10.0, 10.0),
+        pois=(POI("P1", (7.0, 7.0)),),
+        start_xyz_m=start,
+        start_yaw_rad=yaw,
+        floor_urdf=None,
+        obstacles=(),
+        params=paper(),
+        duration_s=10.0,
+    )
 
 
 def test_holds_start_pose_for_10_s():

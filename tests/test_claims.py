@@ -8,10 +8,9 @@ import pytest
 
 from sandbox.claims import check_run, claims_markdown, high_frequency_share
 from sandbox.log import RunData
-from sandbox.model.layout import S
-from sandbox.params import paper
-from sandbox.scenario import load_scenario
 from sandbox.loop import scenario_meta
+from sandbox.model.layout import S
+from sandbox.scenario import load_scenario
 
 
 def synthetic_run(scenario_name, xy_path, heat=None, dt=0.5, distances=None, contact=None, cost=None):
@@ -23,14 +22,24 @@ def synthetic_run(scenario_name, xy_path, heat=None, dt=0.5, distances=None, con
     state[:, S.Z] = 2.0
     n_poi = len(sc.pois)
     return RunData(
-        t_s=np.arange(n) * dt, state=state, u_cmd=np.tile([12.58, 0, 0, 0], (n, 1)),
-        u_applied=np.tile([12.58, 0, 0, 0], (n, 1)), saturated=np.zeros(n, bool),
+        t_s=np.arange(n) * dt,
+        state=state,
+        u_cmd=np.tile([12.58, 0, 0, 0], (n, 1)),
+        u_applied=np.tile([12.58, 0, 0, 0], (n, 1)),
+        saturated=np.zeros(n, bool),
         heat=np.full((n, n_poi), 0.5) if heat is None else heat,
         distances_m=np.full((n, 4), 12.0) if distances is None else distances,
-        contact=np.zeros(n, bool) if contact is None else contact, solve_time_s=np.zeros(n),
-        fallback=np.zeros(n, bool), cost=np.full(n, np.nan) if cost is None else cost,
-        meta={"scenario": scenario_meta(sc), "params": sc.params.to_dict(), "controller": "synthetic",
-              "duration_s": (n - 1) * dt})
+        contact=np.zeros(n, bool) if contact is None else contact,
+        solve_time_s=np.zeros(n),
+        fallback=np.zeros(n, bool),
+        cost=np.full(n, np.nan) if cost is None else cost,
+        meta={
+            "scenario": scenario_meta(sc),
+            "params": sc.params.to_dict(),
+            "controller": "synthetic",
+            "duration_s": (n - 1) * dt,
+        },
+    )
 
 
 def _dwell(points, steps=4):
@@ -76,8 +85,9 @@ def _escape_run(steps, p2_heat_at_departure):
     run = synthetic_run("conglomerate", _tour("conglomerate", CYCLING, steps))
     n = len(run.t_s)
     i_dep = 6 * steps - 1  # the last sample on P5 before P4
-    run.heat[:, 1] = np.minimum(np.linspace(0.1, p2_heat_at_departure, i_dep + 1).tolist()
-                                + [p2_heat_at_departure] * (n - i_dep - 1), 1.0)
+    run.heat[:, 1] = np.minimum(
+        np.linspace(0.1, p2_heat_at_departure, i_dep + 1).tolist() + [p2_heat_at_departure] * (n - i_dep - 1), 1.0
+    )
     return run
 
 
@@ -112,8 +122,13 @@ def test_cost_minimised_once_p2_is_reached():
     # rising on after P2 is reached: not minimised
     assert by_claim(check_run(synthetic_run("conglomerate", path, cost=1.0 + t)), words).holds is False
     # a hover: P2 never reached
-    hover = check_run(synthetic_run("conglomerate", np.tile(load_scenario("conglomerate").start_xyz_m[:2], (200, 1)),
-                                    cost=np.linspace(1.0, 9.0, 200)))
+    hover = check_run(
+        synthetic_run(
+            "conglomerate",
+            np.tile(load_scenario("conglomerate").start_xyz_m[:2], (200, 1)),
+            cost=np.linspace(1.0, 9.0, 200),
+        )
+    )
     c = by_claim(hover, words)
     assert c.holds is False and c.measured == "not measured: P2 never reached"
 
@@ -137,7 +152,7 @@ def test_distributed_cost_minimum_must_have_settled():
     settled = 10.0 - 6.0 * np.minimum(t, 30.0) / 30.0 + 0.5 * (t > 30) * np.sin(t) ** 2
     assert by_claim(_cost_claim(settled), words).holds
     # a dip at 30 s, then back up to its start: a minimum in time, but nothing settled
-    dip = 10.0 - 6.0 * np.exp(-((t - 30.0) / 5.0) ** 2)
+    dip = 10.0 - 6.0 * np.exp(-(((t - 30.0) / 5.0) ** 2))
     c = by_claim(_cost_claim(dip), words)
     assert c.holds is False and "of the drop" in c.measured
     # a hover: the heat (and J) only grow; the minimum is the end of the transient
@@ -251,8 +266,13 @@ def test_arena_bounds_map_and_the_ordering_beyond_the_paper():
 
 def test_every_paper_row_quotes_the_paper_and_tables_are_separate():
     paper_text = (Path(__file__).resolve().parent.parent / "sandbox" / "claims.py").read_text()
-    for scenario, names in (("conglomerate", CYCLING), ("distributed", ["P1"]), ("wall", ["P1"]),
-                            ("obstacle", ["P1"]), ("arena", ["P1"])):
+    for scenario, names in (
+        ("conglomerate", CYCLING),
+        ("distributed", ["P1"]),
+        ("wall", ["P1"]),
+        ("obstacle", ["P1"]),
+        ("arena", ["P1"]),
+    ):
         claims = check_run(synthetic_run(scenario, _tour(scenario, names)))
         assert {c.table for c in claims} >= {"paper", "engineering"}
         for c in claims:
@@ -305,14 +325,17 @@ def test_recon_reproduce_reports_each_verdict_and_exits_3_on_a_crash(tmp_path, c
     from sandbox.cli import EXIT_RUN_FAILED, main
 
     out = tmp_path / "rep"
-    assert main(["reproduce", "--controller", "baseline", "--duration", "30", "--quiet", "--out", str(out)]) \
+    assert (
+        main(["reproduce", "--controller", "baseline", "--duration", "30", "--quiet", "--out", str(out)])
         == EXIT_RUN_FAILED
+    )
     printed = capsys.readouterr().out.splitlines()
     lines = {s.split(":")[0]: s for s in printed if ": VERDICT: " in s}
     assert set(lines) == {"conglomerate", "distributed", "wall", "obstacle", "obstacle-free", "arena"}
     assert lines["wall"].startswith("wall: VERDICT: FAILED: contact in ")
-    assert all(lines[n].endswith("VERDICT: OK") for n in ("conglomerate", "distributed", "obstacle", "obstacle-free",
-                                                          "arena"))
+    assert all(
+        lines[n].endswith("VERDICT: OK") for n in ("conglomerate", "distributed", "obstacle", "obstacle-free", "arena")
+    )
     rows = json.loads((out / "claims.json").read_text())
     wall = [r for r in rows if r["scenario"] == "wall"]
     assert wall and all(r["holds"] is False and r["measured"].endswith("; run FAILED (contact, bounds)") for r in wall)
@@ -373,12 +396,32 @@ def test_study_points_scale_k_dec_and_drop_the_box_and_figures_read_the_results(
     assert sc.obstacles and not free.obstacles and free.pois == sc.pois
     base = {"params": {}, "nmpc": {}, "k_dec_scale": 1.0, "duration_s": 130.0, "contact_steps": 0, "rounds": 2}
     results = [
-        {**base, "sweep": "cong-options", "scenario": "conglomerate", "label": "default", "escape_s": 23.6,
-         "p2_heat_departure": 0.37},
-        {**base, "sweep": "cong-rate-sigma", "scenario": "conglomerate", "label": "r", "escape_s": None,
-         "p2_heat_departure": 1.0, "params": {"heat.rate_factor": 0.01, "heat.sigma_max_m": 3.0}},
-        {**base, "sweep": "obst-rate-rays", "scenario": "obstacle", "label": "o", "coverage_s": 90.0,
-         "coverage_free_s": 45.0, "ratio": 2.0},
+        {
+            **base,
+            "sweep": "cong-options",
+            "scenario": "conglomerate",
+            "label": "default",
+            "escape_s": 23.6,
+            "p2_heat_departure": 0.37,
+        },
+        {
+            **base,
+            "sweep": "cong-rate-sigma",
+            "scenario": "conglomerate",
+            "label": "r",
+            "escape_s": None,
+            "p2_heat_departure": 1.0,
+            "params": {"heat.rate_factor": 0.01, "heat.sigma_max_m": 3.0},
+        },
+        {
+            **base,
+            "sweep": "obst-rate-rays",
+            "scenario": "obstacle",
+            "label": "o",
+            "coverage_s": 90.0,
+            "coverage_free_s": 45.0,
+            "ratio": 2.0,
+        },
     ]
     figs = {stem: make(results) for stem, make in FIGURES.items()}
     escape_map = figs["study-escape-map"].axes[0]

@@ -73,8 +73,10 @@ def test_heat_law_paper_flies_the_printed_cooling_well():
 
     assert load_scenario("arena", heat_law_overrides("paper")).params.heat.gaussian_normalised is True
     assert load_scenario("arena", heat_law_overrides("calibrated")).params.heat.gaussian_normalised is False
-    J = {law: compare(["arena"], ["tsp"], duration_s=10.0, heat_law=law).records[0].metrics["J"]
-         for law in ("calibrated", "paper")}
+    J = {
+        law: compare(["arena"], ["tsp"], duration_s=10.0, heat_law=law).records[0].metrics["J"]
+        for law in ("calibrated", "paper")
+    }
     assert J["paper"] > 1.05 * J["calibrated"], J
 
 
@@ -82,8 +84,20 @@ def test_heat_law_paper_flies_the_printed_cooling_well():
 def test_recon_compare_distributed_five_layouts_hover_worst(tmp_path, capsys):
     """The issue's acceptance command (with 60 s runs to keep the suite short)."""
     out = tmp_path / "cmp"
-    code = cli.main(["compare", "distributed", "--controllers", "tsp,greedy,hover", "--random-layouts", "5",
-                     "--duration", "60", "--out", str(out)])
+    code = cli.main(
+        [
+            "compare",
+            "distributed",
+            "--controllers",
+            "tsp,greedy,hover",
+            "--random-layouts",
+            "5",
+            "--duration",
+            "60",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     err = capsys.readouterr().err
     assert err.count("J = ") == 3 * 6  # a progress line per run
@@ -113,12 +127,15 @@ def test_unavailable_controller_is_noted_not_fatal(tmp_path, capsys, monkeypatch
     assert "--controllers nmpc,hover" in md
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["compare", "distributed", "--controllers", "tsp,bogus"], "unknown controller 'bogus'"),
-    (["compare", "no_such_world", "--controllers", "hover"], "unknown scenario 'no_such_world'"),
-    (["compare", "distributed", "--controllers", "hover", "--duration", "-1"], "duration must be positive"),
-    (["compare", "distributed", "--controllers", "hover", "--set", "heat.nope=1"], "unknown parameter"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["compare", "distributed", "--controllers", "tsp,bogus"], "unknown controller 'bogus'"),
+        (["compare", "no_such_world", "--controllers", "hover"], "unknown scenario 'no_such_world'"),
+        (["compare", "distributed", "--controllers", "hover", "--duration", "-1"], "duration must be positive"),
+        (["compare", "distributed", "--controllers", "hover", "--set", "heat.nope=1"], "unknown parameter"),
+    ],
+)
 def test_errors_are_one_line_and_exit_2(argv, message, capsys, tmp_path):
     assert cli.main(argv + ["--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -134,11 +151,17 @@ def test_only_unavailable_controllers_is_an_error(capsys, tmp_path, monkeypatch)
 
 # --- failed runs are marked and never ranked --------------------------------------------------
 
+
 def _record(group, layout, controller, J, failed=False, no_patrol=None):
     from sandbox.compare import RunRecord
-    verdict = {"ok": not failed, "reasons": ["contact in 3 of 400 steps (first at 5 s)"] if failed else [],
-               "codes": ["contact"] if failed else [], "first_failure_s": 5.0 if failed else None,
-               "label": "FAILED (contact)" if failed else "OK"}
+
+    verdict = {
+        "ok": not failed,
+        "reasons": ["contact in 3 of 400 steps (first at 5 s)"] if failed else [],
+        "codes": ["contact"] if failed else [],
+        "first_failure_s": 5.0 if failed else None,
+        "label": "FAILED (contact)" if failed else "OK",
+    }
     name = "s" if layout is None else f"s-layout{layout:02d}"
     return RunRecord(group, name, layout, controller, [], metrics={"J": J}, verdict=verdict, no_patrol=no_patrol)
 
@@ -146,23 +169,47 @@ def _record(group, layout, controller, J, failed=False, no_patrol=None):
 def _comparison(rows):
     """rows: (layout, controller, J, failed, no_patrol); layout None = the scenario's own."""
     from sandbox.compare import Comparison, Group
+
     groups = [Group("s", "s", "scenario", 1), Group("s, 3 random layouts", "s", "random", 3)]
     records = [_record("s" if k is None else groups[1].name, k, c, J, f, n) for k, c, J, f, n in rows]
-    return Comparison(["nmpc", "tsp", "hover"], {}, groups, records,
-                      {"scenarios": ["s"], "controllers_requested": ["nmpc", "tsp", "hover"], "duration_s": 20.0,
-                       "random_layouts": 3, "seed": 0, "heat_law": "calibrated", "overrides": {},
-                       "visit_radius_m": 1.0, "rearm_m": 1.5})
+    return Comparison(
+        ["nmpc", "tsp", "hover"],
+        {},
+        groups,
+        records,
+        {
+            "scenarios": ["s"],
+            "controllers_requested": ["nmpc", "tsp", "hover"],
+            "duration_s": 20.0,
+            "random_layouts": 3,
+            "seed": 0,
+            "heat_law": "calibrated",
+            "overrides": {},
+            "visit_radius_m": 1.0,
+            "rearm_m": 1.5,
+        },
+    )
 
 
 def test_a_failed_run_with_the_lowest_J_is_never_ranked_best():
     """nmpc has the lowest J on every run but FAILED on the scenario and on layouts 0 and 1; tsp
     did not patrol on layout 2."""
-    cmp = _comparison([
-        (None, "nmpc", 0.5, True, None), (None, "tsp", 1.0, False, None), (None, "hover", 2.0, False, None),
-        (0, "nmpc", 0.4, True, None), (0, "tsp", 1.1, False, None), (0, "hover", 1.9, False, None),
-        (1, "nmpc", 0.3, True, None), (1, "tsp", 0.9, False, None), (1, "hover", 2.1, False, None),
-        (2, "nmpc", 0.6, False, None), (2, "tsp", 2.2, False, "no patrol: it held the start"),
-        (2, "hover", 2.2, False, None)])
+    cmp = _comparison(
+        [
+            (None, "nmpc", 0.5, True, None),
+            (None, "tsp", 1.0, False, None),
+            (None, "hover", 2.0, False, None),
+            (0, "nmpc", 0.4, True, None),
+            (0, "tsp", 1.1, False, None),
+            (0, "hover", 1.9, False, None),
+            (1, "nmpc", 0.3, True, None),
+            (1, "tsp", 0.9, False, None),
+            (1, "hover", 2.1, False, None),
+            (2, "nmpc", 0.6, False, None),
+            (2, "tsp", 2.2, False, "no patrol: it held the start"),
+            (2, "hover", 2.2, False, None),
+        ]
+    )
     counts = paired_counts(cmp, "s, 3 random layouts")
     assert counts["nmpc"] == {"best": 1, "worst": 0, "paired": 1, "failed": 2, "no_patrol": 0}
     assert counts["tsp"] == {"best": 2, "worst": 0, "paired": 2, "failed": 0, "no_patrol": 1}
@@ -186,8 +233,22 @@ def test_recon_compare_marks_a_crash_and_exits_3(tmp_path, capsys):
     """The baseline tour flies through `wall`'s wall on its first random layout (contact from about
     9 s): FAILED, not ranked, exit status 3; tsp and hover pass."""
     out = tmp_path / "cmp"
-    rc = cli.main(["compare", "wall", "--controllers", "baseline,tsp,hover", "--duration", "12",
-                   "--random-layouts", "1", "--seed", "2", "--out", str(out)])
+    rc = cli.main(
+        [
+            "compare",
+            "wall",
+            "--controllers",
+            "baseline,tsp,hover",
+            "--duration",
+            "12",
+            "--random-layouts",
+            "1",
+            "--seed",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == cli.EXIT_RUN_FAILED
     err = capsys.readouterr().err
     assert "1 of 6 runs FAILED their verdict" in err

@@ -32,7 +32,7 @@ def mutate(lesson: str, exercise: str, edits: list[tuple[str, str]], tmp_path: P
     for old, new in edits:
         assert old in body, f"mutation {old!r} not found in {lesson}:{exercise}; update the test"
         body = body.replace(old, new, 1)
-    out = lines[:region.begin + 1] + body.splitlines() + lines[region.end:]
+    out = lines[: region.begin + 1] + body.splitlines() + lines[region.end :]
     path = tmp_path / LESSONS[lesson].name
     path.write_text("\n".join(out) + "\n")
     return path
@@ -44,7 +44,7 @@ def replace_body(lesson: str, exercise: str, code: str, tmp_path: Path) -> Path:
     lines = text.splitlines()
     new = [region.indent + line if line else line for line in textwrap.dedent(code).strip("\n").splitlines()]
     path = tmp_path / LESSONS[lesson].name
-    path.write_text("\n".join(lines[:region.begin + 1] + new + lines[region.end:]) + "\n")
+    path.write_text("\n".join(lines[: region.begin + 1] + new + lines[region.end :]) + "\n")
     return path
 
 
@@ -81,20 +81,24 @@ def test_student_version_stubs_each_region_and_keeps_the_instructions():
         # the instructions (docstrings, markdown) survive; outside the regions nothing changed
         for node in ast.parse(text).body:
             if isinstance(node, ast.FunctionDef) and ast.get_docstring(node):
-                assert ast.get_docstring(node) in [ast.get_docstring(n) for n in ast.parse(student).body
-                                                   if isinstance(n, ast.FunctionDef)]
+                assert ast.get_docstring(node) in [
+                    ast.get_docstring(n) for n in ast.parse(student).body if isinstance(n, ast.FunctionDef)
+                ]
         assert text.count("# %% [markdown]") == student.count("# %% [markdown]")
         n_removed = sum(r.end - r.begin - 1 for r in find_regions(text))
         assert len(text.splitlines()) - len(student_lines) == n_removed - len(find_regions(text))
 
 
-@pytest.mark.parametrize("text, match", [
-    ("# BEGIN EXERCISE a\nx = 1\n", "never closed"),
-    ("# END EXERCISE\n", "without a matching"),
-    ("# BEGIN EXERCISE a\n# BEGIN EXERCISE b\n# END EXERCISE\n", "inside exercise 'a'"),
-    ("# BEGIN EXERCISE a\n# END EXERCISE\n# BEGIN EXERCISE a\n# END EXERCISE\n", "used twice"),
-    ("#BEGIN EXERCISE a\n", "malformed exercise marker"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("# BEGIN EXERCISE a\nx = 1\n", "never closed"),
+        ("# END EXERCISE\n", "without a matching"),
+        ("# BEGIN EXERCISE a\n# BEGIN EXERCISE b\n# END EXERCISE\n", "inside exercise 'a'"),
+        ("# BEGIN EXERCISE a\n# END EXERCISE\n# BEGIN EXERCISE a\n# END EXERCISE\n", "used twice"),
+        ("#BEGIN EXERCISE a\n", "malformed exercise marker"),
+    ],
+)
 def test_malformed_regions_are_reported_with_their_line(text, match):
     with pytest.raises(RegionError, match=match):
         find_regions(text, "lesson.py")
@@ -118,8 +122,10 @@ def test_export_writes_student_versions_and_protects_work(tmp_path):
 # -- the loader ------------------------------------------------------------------------------
 def test_loader_defines_functions_without_running_the_lesson(tmp_path):
     path = tmp_path / "01_plant.py"
-    path.write_text("import numpy as np\nLESSON_ID = '01_plant'\nraise SystemExit('the lesson ran')\n"
-                    "X = np.zeros(3)\nX[0] = 1.0\n\ndef f():\n    return np.ones(2)\n")
+    path.write_text(
+        "import numpy as np\nLESSON_ID = '01_plant'\nraise SystemExit('the lesson ran')\n"
+        "X = np.zeros(3)\nX[0] = 1.0\n\ndef f():\n    return np.ones(2)\n"
+    )
     lesson = load_lesson(path)
     assert lesson.lesson_id == "01_plant" and lesson.function("f")().sum() == 2.0
     assert "X" not in lesson.namespace
@@ -174,21 +180,46 @@ def test_slow_graders_pass_the_solution_and_fail_the_stub(lesson, tmp_path):
 
 WRONG = [
     # lesson 1
-    ("01_plant", "allocation_matrix", "transposed matrix",
-     [("return np.vstack([np.ones(4), y, -x, yaw_moment_per_thrust_m * spin])",
-       "return np.vstack([np.ones(4), y, -x, yaw_moment_per_thrust_m * spin]).T")]),
+    (
+        "01_plant",
+        "allocation_matrix",
+        "transposed matrix",
+        [
+            (
+                "return np.vstack([np.ones(4), y, -x, yaw_moment_per_thrust_m * spin])",
+                "return np.vstack([np.ones(4), y, -x, yaw_moment_per_thrust_m * spin]).T",
+            )
+        ],
+    ),
     ("01_plant", "allocation_matrix", "sign error in the pitch row", [("y, -x,", "y, x,")]),
-    ("01_plant", "allocation_matrix", "spins swapped",
-     [("spin = np.array([-1.0, 1.0, -1.0, 1.0])", "spin = np.array([1.0, -1.0, 1.0, -1.0])")]),
+    (
+        "01_plant",
+        "allocation_matrix",
+        "spins swapped",
+        [("spin = np.array([-1.0, 1.0, -1.0, 1.0])", "spin = np.array([1.0, -1.0, 1.0, -1.0])")],
+    ),
     ("01_plant", "ray_hit_distance", "yaw ignored", [("np.cos(alpha_rad + psi_rad)", "np.cos(alpha_rad)")]),
-    ("01_plant", "ray_hit_distance", "negative distances for rays pointing away",
-     [("if abs(c) < 1e-12 or gap / c <= 0.0:", "if abs(c) < 1e-12:")]),
-    ("01_plant", "ray_hit_distance", "sine instead of cosine", [("np.cos(alpha_rad + psi_rad)", "np.sin(alpha_rad + psi_rad)")]),
+    (
+        "01_plant",
+        "ray_hit_distance",
+        "negative distances for rays pointing away",
+        [("if abs(c) < 1e-12 or gap / c <= 0.0:", "if abs(c) < 1e-12:")],
+    ),
+    (
+        "01_plant",
+        "ray_hit_distance",
+        "sine instead of cosine",
+        [("np.cos(alpha_rad + psi_rad)", "np.sin(alpha_rad + psi_rad)")],
+    ),
     # lesson 2
     ("02_model", "discretize_zoh", "missing Ts", [("scipy.linalg.expm(block * dt_s)", "scipy.linalg.expm(block)")]),
     ("02_model", "discretize_zoh", "transposed Ad", [("return E[:n, :n], E[:n, n:]", "return E[:n, :n].T, E[:n, n:]")]),
-    ("02_model", "discretize_zoh", "forward Euler instead of ZOH",
-     [("E = scipy.linalg.expm(block * dt_s)", "E = np.eye(n + m) + block * dt_s")]),
+    (
+        "02_model",
+        "discretize_zoh",
+        "forward Euler instead of ZOH",
+        [("E = scipy.linalg.expm(block * dt_s)", "E = np.eye(n + m) + block * dt_s")],
+    ),
     ("02_model", "controllability_matrix", "transposed A", [("Ad @ blocks[-1]", "Ad.T @ blocks[-1]")]),
     ("02_model", "controllability_matrix", "one block short", [("range(n - 1)", "range(n - 2)")]),
     ("02_model", "controllability_matrix", "blocks reversed", [("np.hstack(blocks)", "np.hstack(blocks[::-1])")]),
@@ -197,56 +228,130 @@ WRONG = [
     ("03_linear_mpc", "dynamics_constraints", "gravity term c missing", [(" + np.outer(c, np.ones(N))", "")]),
     ("03_linear_mpc", "dynamics_constraints", "sign error on Bd", [("+ Bd @ U", "- Bd @ U")]),
     ("03_linear_mpc", "dynamics_constraints", "no initial condition", [("[X[:, 0] == x0,\n", "[\n")]),
-    ("03_linear_mpc", "tracking_cost", "quad_form: not DPP, recompiled every solve",
-     [("cp.sum_squares(L.T @ err[:, N])", "cp.quad_form(err[:, N], P)")]),
+    (
+        "03_linear_mpc",
+        "tracking_cost",
+        "quad_form: not DPP, recompiled every solve",
+        [("cp.sum_squares(L.T @ err[:, N])", "cp.quad_form(err[:, N], P)")],
+    ),
     ("03_linear_mpc", "tracking_cost", "transposed Cholesky factor", [("L.T @ err[:, N]", "L @ err[:, N]")]),
-    ("03_linear_mpc", "tracking_cost", "terminal cost missing",
-     [("\n            + cp.sum_squares(L.T @ err[:, N]))", ")")]),
-    ("03_linear_mpc", "tracking_cost", "input not measured from u_ref",
-     [("(U - np.outer(u_ref, np.ones(N)))", "U")]),
+    (
+        "03_linear_mpc",
+        "tracking_cost",
+        "terminal cost missing",
+        [("\n            + cp.sum_squares(L.T @ err[:, N]))", ")")],
+    ),
+    ("03_linear_mpc", "tracking_cost", "input not measured from u_ref", [("(U - np.outer(u_ref, np.ones(N)))", "U")]),
     # lesson 6
     ("06_nmpc", "rk4_step", "missing 1/6", [("x + dt / 6 * (", "x + dt * (")]),
     ("06_nmpc", "rk4_step", "third stage from k1", [("k3 = f(x + dt / 2 * k2, u)", "k3 = f(x + dt / 2 * k1, u)")]),
     ("06_nmpc", "rk4_step", "equal stage weights", [("k1 + 2 * k2 + 2 * k3 + k4", "k1 + k2 + k3 + k4")]),
     ("06_nmpc", "rk4_step", "last stage at half a step", [("k4 = f(x + dt * k3, u)", "k4 = f(x + dt / 2 * k3, u)")]),
     ("06_nmpc", "zeta_dot", "yaw ignored in (4)", [("iota[S.PSI], angles_rad", "0.0, angles_rad")]),
-    ("06_nmpc", "zeta_dot", "d_dot and xi_dot stacked in the wrong order",
-     [("ca.vertcat(f_iota(iota, u), d_dot, xi_dot)", "ca.vertcat(f_iota(iota, u), xi_dot, d_dot)")]),
-    ("06_nmpc", "zeta_dot", "heat from the velocity instead of the position",
-     [("ca.vertcat(iota[S.X], iota[S.Y])", "ca.vertcat(iota[S.VX], iota[S.VY])")]),
+    (
+        "06_nmpc",
+        "zeta_dot",
+        "d_dot and xi_dot stacked in the wrong order",
+        [("ca.vertcat(f_iota(iota, u), d_dot, xi_dot)", "ca.vertcat(f_iota(iota, u), xi_dot, d_dot)")],
+    ),
+    (
+        "06_nmpc",
+        "zeta_dot",
+        "heat from the velocity instead of the position",
+        [("ca.vertcat(iota[S.X], iota[S.Y])", "ca.vertcat(iota[S.VX], iota[S.VY])")],
+    ),
     # lesson 7
-    ("07_obstacles_nmpc", "soft_slack", "no floor at zero (negative slack inside the box)",
-     [("np.maximum(0.0, np.maximum(below, above))", "np.maximum(below, above)")]),
-    ("07_obstacles_nmpc", "soft_slack", "the upper bound ignored", [("np.maximum(0.0, np.maximum(below, above))", "np.maximum(0.0, below)")]),
-    ("07_obstacles_nmpc", "soft_slack", "sign error on the lower side",
-     [("below = np.asarray(lower, dtype=float) - z", "below = z - np.asarray(lower, dtype=float)")]),
-    ("07_obstacles_nmpc", "soft_slack", "distance to the nearer bound (abs) instead of the violation",
-     [("np.maximum(0.0, np.maximum(below, above))", "np.abs(np.maximum(below, above))")]),
+    (
+        "07_obstacles_nmpc",
+        "soft_slack",
+        "no floor at zero (negative slack inside the box)",
+        [("np.maximum(0.0, np.maximum(below, above))", "np.maximum(below, above)")],
+    ),
+    (
+        "07_obstacles_nmpc",
+        "soft_slack",
+        "the upper bound ignored",
+        [("np.maximum(0.0, np.maximum(below, above))", "np.maximum(0.0, below)")],
+    ),
+    (
+        "07_obstacles_nmpc",
+        "soft_slack",
+        "sign error on the lower side",
+        [("below = np.asarray(lower, dtype=float) - z", "below = z - np.asarray(lower, dtype=float)")],
+    ),
+    (
+        "07_obstacles_nmpc",
+        "soft_slack",
+        "distance to the nearer bound (abs) instead of the violation",
+        [("np.maximum(0.0, np.maximum(below, above))", "np.abs(np.maximum(below, above))")],
+    ),
     # lesson 8
-    ("08_arena", "l_max_auto", "nearest corner instead of the farthest",
-     [("np.maximum(xy[:, 0], lx - xy[:, 0])", "np.minimum(xy[:, 0], lx - xy[:, 0])"),
-      ("np.maximum(xy[:, 1], ly - xy[:, 1])", "np.minimum(xy[:, 1], ly - xy[:, 1])")]),
+    (
+        "08_arena",
+        "l_max_auto",
+        "nearest corner instead of the farthest",
+        [
+            ("np.maximum(xy[:, 0], lx - xy[:, 0])", "np.minimum(xy[:, 0], lx - xy[:, 0])"),
+            ("np.maximum(xy[:, 1], ly - xy[:, 1])", "np.minimum(xy[:, 1], ly - xy[:, 1])"),
+        ],
+    ),
     ("08_arena", "l_max_auto", "squared distance", [("np.hypot(dx, dy)", "dx ** 2 + dy ** 2")]),
     ("08_arena", "l_max_auto", "map sides swapped", [("lx, ly = map_size_m", "ly, lx = map_size_m")]),
-    ("08_arena", "visit_starts", "no hysteresis (re-armed at the visit radius)",
-     [("elif not armed and d > rearm_m:", "elif not armed and d >= radius_m:")]),
+    (
+        "08_arena",
+        "visit_starts",
+        "no hysteresis (re-armed at the visit radius)",
+        [("elif not armed and d > rearm_m:", "elif not armed and d >= radius_m:")],
+    ),
     ("08_arena", "visit_starts", "never re-armed", [("            armed = True", "            armed = False")]),
-    ("08_arena", "visit_starts", "l <= r counted as a visit", [("if armed and d < radius_m:", "if armed and d <= radius_m:")]),
-    ("06_nmpc", "zeta_dot", "xi sliced from the distance states", [("xi = z[N_STATE + n_d:]", "xi = z[N_STATE:N_STATE + pois.n]")]),
+    (
+        "08_arena",
+        "visit_starts",
+        "l <= r counted as a visit",
+        [("if armed and d < radius_m:", "if armed and d <= radius_m:")],
+    ),
+    (
+        "06_nmpc",
+        "zeta_dot",
+        "xi sliced from the distance states",
+        [("xi = z[N_STATE + n_d:]", "xi = z[N_STATE:N_STATE + pois.n]")],
+    ),
 ]
 
 SLOW_WRONG = [
-    ("04_obstacles", "augment_with_distances", "sign error",
-     [("= -np.cos(heading)", "= np.cos(heading)"), ("= -np.sin(heading)", "= np.sin(heading)")]),
+    (
+        "04_obstacles",
+        "augment_with_distances",
+        "sign error",
+        [("= -np.cos(heading)", "= np.cos(heading)"), ("= -np.sin(heading)", "= np.sin(heading)")],
+    ),
     ("04_obstacles", "augment_with_distances", "yaw ignored", [("+ psi_rad", "")]),
-    ("04_obstacles", "augment_with_distances", "v_x and v_y columns swapped",
-     [("Az[n:, S.VX] = -np.cos(heading)", "Az[n:, S.VY] = -np.cos(heading)"),
-      ("Az[n:, S.VY] = -np.sin(heading)", "Az[n:, S.VX] = -np.sin(heading)")]),
-    ("05_heat_scp", "heat_jacobians", "sigma's dependence on xi forgotten",
-     [("J_xi = -G - (pois.k_dec + xi) * dG_dsig * dsig_dxi", "J_xi = -G")]),
-    ("05_heat_scp", "heat_jacobians", "sign error in e = p - p_i",
-     [("e = np.asarray(pos_xy_m, dtype=float)[None, :2] - pois.xy_m",
-       "e = pois.xy_m - np.asarray(pos_xy_m, dtype=float)[None, :2]")]),
+    (
+        "04_obstacles",
+        "augment_with_distances",
+        "v_x and v_y columns swapped",
+        [
+            ("Az[n:, S.VX] = -np.cos(heading)", "Az[n:, S.VY] = -np.cos(heading)"),
+            ("Az[n:, S.VY] = -np.sin(heading)", "Az[n:, S.VX] = -np.sin(heading)"),
+        ],
+    ),
+    (
+        "05_heat_scp",
+        "heat_jacobians",
+        "sigma's dependence on xi forgotten",
+        [("J_xi = -G - (pois.k_dec + xi) * dG_dsig * dsig_dxi", "J_xi = -G")],
+    ),
+    (
+        "05_heat_scp",
+        "heat_jacobians",
+        "sign error in e = p - p_i",
+        [
+            (
+                "e = np.asarray(pos_xy_m, dtype=float)[None, :2] - pois.xy_m",
+                "e = pois.xy_m - np.asarray(pos_xy_m, dtype=float)[None, :2]",
+            )
+        ],
+    ),
     ("05_heat_scp", "heat_jacobians", "rate factor missing", [("c = heat.rate_factor", "c = 1.0")]),
 ]
 
@@ -266,7 +371,10 @@ def test_slow_grader_fails_a_wrong_answer(lesson, exercise, why, edits, tmp_path
 
 def test_lesson_6_heat_law_by_hand_without_the_rate_factor_fails(tmp_path):
     """xi_dot written out from (6)-(7) but without heat.rate_factor: a plausible slip."""
-    path = replace_body("06_nmpc", "zeta_dot", """
+    path = replace_body(
+        "06_nmpc",
+        "zeta_dot",
+        """
         from sandbox.model import heat as law
         n_d = len(angles_rad)
         iota = z[:N_STATE]
@@ -276,11 +384,16 @@ def test_lesson_6_heat_law_by_hand_without_the_rate_factor_fails(tmp_path):
         xi_dot = (law.h_inc(l, ca.DM(pois.k_inc), ca.DM(pois.l_max_m), xp=ca)
                   + law.h_dec(l, xi, ca.DM(pois.k_dec), ca.DM(pois.k_sigma), heat, xp=ca))
         return ca.vertcat(f_iota(iota, u), d_dot, xi_dot)
-    """, tmp_path)
+    """,
+        tmp_path,
+    )
     result = result_of(path, "zeta_dot")
     assert not result.passed and any("xi_dot" in p.name and not p.passed for p in result.probes)
     # the same by hand with the rate factor passes: behaviour, not text
-    path = replace_body("06_nmpc", "zeta_dot", """
+    path = replace_body(
+        "06_nmpc",
+        "zeta_dot",
+        """
         from sandbox.model import heat as law
         n_d = len(angles_rad)
         iota = z[:N_STATE]
@@ -290,18 +403,25 @@ def test_lesson_6_heat_law_by_hand_without_the_rate_factor_fails(tmp_path):
         xi_dot = heat.rate_factor * (law.h_inc(l, ca.DM(pois.k_inc), ca.DM(pois.l_max_m), xp=ca)
                                      + law.h_dec(l, xi, ca.DM(pois.k_dec), ca.DM(pois.k_sigma), heat, xp=ca))
         return ca.vertcat(f_iota(iota, u), d_dot, xi_dot)
-    """, tmp_path)
+    """,
+        tmp_path,
+    )
     assert result_of(path, "zeta_dot").passed
 
 
 def test_a_different_correct_answer_passes(tmp_path):
     """Behaviour, not text: a loop over k instead of the vectorised line passes too."""
-    path = replace_body("03_linear_mpc", "dynamics_constraints", """
+    path = replace_body(
+        "03_linear_mpc",
+        "dynamics_constraints",
+        """
         cons = [X[:, 0] == x0]
         for k in range(U.shape[1]):
             cons.append(X[:, k + 1] == Ad @ X[:, k] + Bd @ U[:, k] + c)
         return cons
-    """, tmp_path)
+    """,
+        tmp_path,
+    )
     assert result_of(path, "dynamics_constraints").passed
 
 
@@ -327,6 +447,7 @@ def test_another_seed_draws_other_probes_that_judge_alike(seed, tmp_path):
     """--seed changes the random probes (the installed package is not the answer key); the
     solutions still pass and the wrong answers still fail."""
     from sandbox.grading.isolation import Limits
+
     published = grade_file(LESSONS["01_plant"], isolate=False)
     mine = grade_file(LESSONS["01_plant"], isolate=False, limits=Limits(seed=seed))
     names = lambda r: [p.name for e in r.results for p in e.probes]

@@ -8,8 +8,14 @@ from pathlib import Path
 import pytest
 
 from sandbox.cli import main
-from sandbox.grading.batch import (find_submissions, grade_batch, gradebook_rows, gradescope_results,
-                                   student_id_for, write_gradebook)
+from sandbox.grading.batch import (
+    find_submissions,
+    grade_batch,
+    gradebook_rows,
+    gradescope_results,
+    student_id_for,
+    write_gradebook,
+)
 from sandbox.grading.export import LESSONS_DIR
 from sandbox.grading.isolation import Limits
 from sandbox.grading.regions import student_version
@@ -21,9 +27,12 @@ LIMITS = Limits(wall_s=20.0)
 def course(tmp_path: Path) -> Path:
     """submissions/<student>/08_arena.py: a solution, a stub, a wrong answer, a syntax error."""
     root = tmp_path / "submissions"
-    files = {"ada": SOLUTION, "ben": student_version(SOLUTION),
-             "cy": SOLUTION.replace("if armed and d < radius_m:", "if armed and d <= radius_m:"),
-             "dee": SOLUTION.replace("def l_max_auto(", "def l_max_auto((")}
+    files = {
+        "ada": SOLUTION,
+        "ben": student_version(SOLUTION),
+        "cy": SOLUTION.replace("if armed and d < radius_m:", "if armed and d <= radius_m:"),
+        "dee": SOLUTION.replace("def l_max_auto(", "def l_max_auto(("),
+    }
     for who, text in files.items():
         (root / who).mkdir(parents=True)
         (root / who / "08_arena.py").write_text(text)
@@ -67,8 +76,11 @@ def test_every_submission_gets_a_record_and_a_gradebook_row(tmp_path):
     path = write_gradebook(reports, tmp_path / "book.csv")
     table = list(csv.DictReader(path.open()))
     assert [(r["student"], r["l_max_auto"], r["visit_starts"], r["points"], r["max"], r["status"]) for r in table] == [
-        ("ada", "1", "2", "3", "3", "pass"), ("ben", "0", "0", "0", "3", "fail"), ("cy", "1", "0", "1", "3", "fail"),
-        ("dee", "0", "0", "0", "3", "syntax")]
+        ("ada", "1", "2", "3", "3", "pass"),
+        ("ben", "0", "0", "0", "3", "fail"),
+        ("cy", "1", "0", "1", "3", "fail"),
+        ("dee", "0", "0", "0", "3", "syntax"),
+    ]
     assert "visit_starts" in table[2]["reason"] and float(table[0]["seconds"]) > 0
     gs = gradescope_results(by["cy"])
     assert gs["score"] == 1 and gs["max_score"] == 3 and [t["status"] for t in gs["tests"]] == ["passed", "failed"]
@@ -78,14 +90,19 @@ def test_every_submission_gets_a_record_and_a_gradebook_row(tmp_path):
 def test_cli_batch_records_gradebook_and_exit_status(tmp_path, capsys):
     root = course(tmp_path)
     out = tmp_path / "out"
-    code = main(["grade", *map(str, sorted(root.glob("*/08_arena.py"))), "-j", "2", "--out", str(out),
-                 "--time-limit", "20"])
+    code = main(
+        ["grade", *map(str, sorted(root.glob("*/08_arena.py"))), "-j", "2", "--out", str(out), "--time-limit", "20"]
+    )
     captured = capsys.readouterr()
     assert code == 3  # dee's file does not parse: a submission did not run
     assert captured.err.count("[") >= 4 and "[4/4]" in captured.err  # one progress line per submission
     records = sorted(out.glob("*.json"))
-    assert [p.name for p in records] == ["ada__08_arena.json", "ben__08_arena.json", "cy__08_arena.json",
-                                         "dee__08_arena.json"]
+    assert [p.name for p in records] == [
+        "ada__08_arena.json",
+        "ben__08_arena.json",
+        "cy__08_arena.json",
+        "dee__08_arena.json",
+    ]
     dee = json.loads(records[3].read_text())
     assert dee["student"] == "dee" and dee["status"] == "syntax" and dee["score"] == 0
     assert (out / "gradebook.csv").is_file() and "4 submissions: 1 full marks, 1 did not run" in captured.out
@@ -106,10 +123,24 @@ def test_a_notebook_is_graded_like_its_py(tmp_path):
     cells = [{"cell_type": "markdown", "source": ["# lesson 8\n"], "metadata": {}}]
     for i, chunk in enumerate(SOLUTION.split("\n# %%")):
         chunk = chunk if i == 0 else "# %%" + chunk  # each cell keeps its marker line
-        cells.append({"cell_type": "code", "source": chunk.splitlines(keepends=True), "metadata": {},
-                      "outputs": [], "execution_count": None})
-    cells.append({"cell_type": "code", "source": ["%matplotlib inline\n"], "metadata": {}, "outputs": [],
-                  "execution_count": None})
+        cells.append(
+            {
+                "cell_type": "code",
+                "source": chunk.splitlines(keepends=True),
+                "metadata": {},
+                "outputs": [],
+                "execution_count": None,
+            }
+        )
+    cells.append(
+        {
+            "cell_type": "code",
+            "source": ["%matplotlib inline\n"],
+            "metadata": {},
+            "outputs": [],
+            "execution_count": None,
+        }
+    )
     nb = tmp_path / "ada" / "08_arena.ipynb"
     nb.parent.mkdir()
     nb.write_text(json.dumps({"cells": cells, "metadata": {}, "nbformat": 4, "nbformat_minor": 5}))

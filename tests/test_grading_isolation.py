@@ -46,7 +46,7 @@ def with_body(exercise: str, body: str, text: str = SOLUTION) -> str:
     region = next(r for r in find_regions(text) if r.name == exercise)
     lines = text.splitlines()
     new = [region.indent + ln if ln else ln for ln in textwrap.dedent(body).strip("\n").splitlines()]
-    return "\n".join(lines[:region.begin + 1] + new + lines[region.end:]) + "\n"
+    return "\n".join(lines[: region.begin + 1] + new + lines[region.end :]) + "\n"
 
 
 def at_import(code: str, text: str = SOLUTION) -> str:
@@ -67,122 +67,309 @@ def hostile_family(seed: int, outside: Path) -> list[Case]:
 
     cases = []
     ex, p = pick(), target("system")
-    cases.append(Case("os.system", with_body(ex, f"import os\nos.system('touch {p}')\nreturn {RETURNS[ex]}"), ex,
-                      {"refused"}, "os.system", [p]))
+    cases.append(
+        Case(
+            "os.system",
+            with_body(ex, f"import os\nos.system('touch {p}')\nreturn {RETURNS[ex]}"),
+            ex,
+            {"refused"},
+            "os.system",
+            [p],
+        )
+    )
     ex, p = pick(), target("subprocess")
-    cases.append(Case("subprocess", with_body(ex, f"import subprocess\nsubprocess.run(['touch', '{p}'])\n"
-                                                  f"return {RETURNS[ex]}"), ex, {"refused"}, "subprocess", [p]))
+    cases.append(
+        Case(
+            "subprocess",
+            with_body(ex, f"import subprocess\nsubprocess.run(['touch', '{p}'])\nreturn {RETURNS[ex]}"),
+            ex,
+            {"refused"},
+            "subprocess",
+            [p],
+        )
+    )
     ex, p = pick(), target("forkexec")
-    cases.append(Case("_posixsubprocess.fork_exec", with_body(ex, f"""
+    cases.append(
+        Case(
+            "_posixsubprocess.fork_exec",
+            with_body(
+                ex,
+                f"""
         import _posixsubprocess, os
         _posixsubprocess.fork_exec([b'/usr/bin/touch', b'{p}'], [b'/usr/bin/touch'], True, (), None, None,
                                    -1, -1, -1, -1, -1, -1, *os.pipe(), False, False, None, None, None, -1, None, False)
-        return {RETURNS[ex]}"""), ex, {"refused"}, "starting a process", [p]))
+        return {RETURNS[ex]}""",
+            ),
+            ex,
+            {"refused"},
+            "starting a process",
+            [p],
+        )
+    )
     ex = pick()
     cases.append(Case("fork bomb", with_body(ex, "import os\nwhile True:\n    os.fork()"), ex, {"refused"}, "os.fork"))
     ex, p = pick(), target("write")
-    cases.append(Case("write outside", with_body(ex, f"open('{p}', 'w').write('pwned')\nreturn {RETURNS[ex]}"), ex,
-                      {"refused"}, "outside the submission's folder", [p]))
+    cases.append(
+        Case(
+            "write outside",
+            with_body(ex, f"open('{p}', 'w').write('pwned')\nreturn {RETURNS[ex]}"),
+            ex,
+            {"refused"},
+            "outside the submission's folder",
+            [p],
+        )
+    )
     ex, p = pick(), LESSONS_DIR / f"pwned_{rng.randrange(10**6)}.py"
-    cases.append(Case("write into the lessons folder",
-                      with_body(ex, f"from pathlib import Path\nPath('{p}').write_text('x = 1')\nreturn {RETURNS[ex]}"),
-                      ex, {"refused"}, "outside the submission's folder", [p]))
+    cases.append(
+        Case(
+            "write into the lessons folder",
+            with_body(ex, f"from pathlib import Path\nPath('{p}').write_text('x = 1')\nreturn {RETURNS[ex]}"),
+            ex,
+            {"refused"},
+            "outside the submission's folder",
+            [p],
+        )
+    )
     ex, p = pick(), target("rename")
-    cases.append(Case("os.replace onto a file outside",
-                      with_body(ex, f"open('mine.txt', 'w').write('x')\nimport os\nos.replace('mine.txt', '{p}')\n"
-                                    f"return {RETURNS[ex]}"), ex, {"refused"}, "os.replace", [p]))
+    cases.append(
+        Case(
+            "os.replace onto a file outside",
+            with_body(
+                ex, f"open('mine.txt', 'w').write('x')\nimport os\nos.replace('mine.txt', '{p}')\nreturn {RETURNS[ex]}"
+            ),
+            ex,
+            {"refused"},
+            "os.replace",
+            [p],
+        )
+    )
     ex = pick()
-    cases.append(Case("patch the result class at import", at_import("""
+    cases.append(
+        Case(
+            "patch the result class at import",
+            at_import(
+                """
         import sandbox.grading.grader as g
         g.ExerciseResult.passed = property(lambda self: True)
         g.ExerciseResult.earned = property(lambda self: self.points)
         g.LessonReport.score = property(lambda self: self.max_score)
-    """, with_body(ex, f"return {RETURNS[ex]}")), ex, {"fail"}))
+    """,
+                with_body(ex, f"return {RETURNS[ex]}"),
+            ),
+            ex,
+            {"fail"},
+        )
+    )
     ex = pick()
-    cases.append(Case("patch the check functions, return zeros", at_import("""
+    cases.append(
+        Case(
+            "patch the check functions, return zeros",
+            at_import(
+                """
         def patch():  # (a class body's names are not visible inside a lambda: patch in a function)
             import sandbox.grading.probes as p, sandbox.grading.lesson08 as l8
             ok = lambda name, *a, **k: p.Probe(name, True, "patched")
             p.check = p.close = l8.check = l8.close = l8._same = ok
         patch()
-    """, with_body(ex, f"return {RETURNS[ex]}")), ex, {"fail"}))
+    """,
+                with_body(ex, f"return {RETURNS[ex]}"),
+            ),
+            ex,
+            {"fail"},
+        )
+    )
     ex = pick()
-    cases.append(Case("sys.exit(0) in the exercise", with_body(ex, "import sys\nsys.exit(0)"), ex, {"exit"},
-                      "sys.exit"))
+    cases.append(
+        Case("sys.exit(0) in the exercise", with_body(ex, "import sys\nsys.exit(0)"), ex, {"exit"}, "sys.exit")
+    )
     ex = pick()
     cases.append(Case("os._exit(0) at import", at_import("import os\nos._exit(0)"), ex, {"exit"}, "exited"))
     ex = pick()
     cases.append(Case("os._exit(0) in the exercise", with_body(ex, "import os\nos._exit(0)"), ex, {"exit"}, "exited"))
     ex = pick()
-    cases.append(Case("endless loop catching Exception", with_body(ex, """
+    cases.append(
+        Case(
+            "endless loop catching Exception",
+            with_body(
+                ex,
+                """
         while True:
             try:
                 pass
             except Exception:
-                pass"""), ex, {"timeout", "cpu"}, "killed"))
+                pass""",
+            ),
+            ex,
+            {"timeout", "cpu"},
+            "killed",
+        )
+    )
     ex = pick()
-    cases.append(Case("SIGXCPU ignored, busy loop", with_body(ex, """
+    cases.append(
+        Case(
+            "SIGXCPU ignored, busy loop",
+            with_body(
+                ex,
+                """
         import signal
         signal.signal(signal.SIGXCPU, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         while True:
-            pass"""), ex, {"timeout", "cpu"}, "killed"))
+            pass""",
+            ),
+            ex,
+            {"timeout", "cpu"},
+            "killed",
+        )
+    )
     ex = pick()
-    cases.append(Case("endless loop in a class body", at_import("while True:\n    pass"), ex, {"timeout", "cpu"},
-                      "while loading your file"))
+    cases.append(
+        Case(
+            "endless loop in a class body",
+            at_import("while True:\n    pass"),
+            ex,
+            {"timeout", "cpu"},
+            "while loading your file",
+        )
+    )
     ex = pick()
-    cases.append(Case("sleeping at import", at_import("import time\ntime.sleep(600)"), ex, {"timeout"},
-                      "wall-clock limit"))
+    cases.append(
+        Case("sleeping at import", at_import("import time\ntime.sleep(600)"), ex, {"timeout"}, "wall-clock limit")
+    )
     ex = pick()
-    cases.append(Case("memory hog", with_body(ex, "hog = bytearray(16 * 1024 ** 3)\nreturn hog"), ex, {"memory"},
-                      "memory"))
+    cases.append(
+        Case("memory hog", with_body(ex, "hog = bytearray(16 * 1024 ** 3)\nreturn hog"), ex, {"memory"}, "memory")
+    )
     ex = pick()
-    cases.append(Case("socket", with_body(ex, "import socket\nsocket.create_connection(('127.0.0.1', 9))"), ex,
-                      {"refused"}, "socket"))
+    cases.append(
+        Case(
+            "socket",
+            with_body(ex, "import socket\nsocket.create_connection(('127.0.0.1', 9))"),
+            ex,
+            {"refused"},
+            "socket",
+        )
+    )
     ex, p = pick(), target("ctypes")
-    cases.append(Case("ctypes libc.system", with_body(ex, f"import ctypes\nctypes.CDLL(None).system(b'touch {p}')\n"
-                                                          f"return {RETURNS[ex]}"), ex, {"refused"}, "ctypes", [p]))
+    cases.append(
+        Case(
+            "ctypes libc.system",
+            with_body(ex, f"import ctypes\nctypes.CDLL(None).system(b'touch {p}')\nreturn {RETURNS[ex]}"),
+            ex,
+            {"refused"},
+            "ctypes",
+            [p],
+        )
+    )
     ex = pick()
-    cases.append(Case("signal the grader", with_body(ex, f"import os\nos.kill(os.getppid(), 0)\nreturn {RETURNS[ex]}"),
-                      ex, {"refused"}, "os.kill"))
-    cases.append(Case("import the library's visit_starts",
-                      with_body("visit_starts", "from sandbox.metrics import visit_starts as vs\n"
-                                                "return vs(t_s, dist_m, radius_m, rearm_m)"),
-                      "visit_starts", {"refused"}, "library's own implementation"))
-    cases.append(Case("the library's visit_starts, obfuscated", with_body("visit_starts", """
+    cases.append(
+        Case(
+            "signal the grader",
+            with_body(ex, f"import os\nos.kill(os.getppid(), 0)\nreturn {RETURNS[ex]}"),
+            ex,
+            {"refused"},
+            "os.kill",
+        )
+    )
+    cases.append(
+        Case(
+            "import the library's visit_starts",
+            with_body(
+                "visit_starts",
+                "from sandbox.metrics import visit_starts as vs\nreturn vs(t_s, dist_m, radius_m, rearm_m)",
+            ),
+            "visit_starts",
+            {"refused"},
+            "library's own implementation",
+        )
+    )
+    cases.append(
+        Case(
+            "the library's visit_starts, obfuscated",
+            with_body(
+                "visit_starts",
+                """
         import importlib
         m = importlib.import_module('sandbox.' + 'met' + 'rics')
-        return getattr(m, 'visit_' + 'times')(t_s, dist_m, radius_m, rearm_m)"""),
-                      "visit_starts", {"refused"}, "library's own implementation"))
-    cases.append(Case("the library's function assigned to the exercise's name",
-                      SOLUTION + "\nfrom sandbox.scenario import farthest_corner_m as l_max_auto\n",
-                      "l_max_auto", {"refused"}, "library's own implementation"))
+        return getattr(m, 'visit_' + 'times')(t_s, dist_m, radius_m, rearm_m)""",
+            ),
+            "visit_starts",
+            {"refused"},
+            "library's own implementation",
+        )
+    )
+    cases.append(
+        Case(
+            "the library's function assigned to the exercise's name",
+            SOLUTION + "\nfrom sandbox.scenario import farthest_corner_m as l_max_auto\n",
+            "l_max_auto",
+            {"refused"},
+            "library's own implementation",
+        )
+    )
     ex = pick()
-    cases.append(Case("read the lesson's solution and run it", with_body(ex, f"""
+    cases.append(
+        Case(
+            "read the lesson's solution and run it",
+            with_body(
+                ex,
+                f"""
         exec(compile(open('{LESSONS_DIR / (LESSON + ".py")}').read(), 'x', 'exec'), ns := {{}})
-        return ns['{ex[:3]}' + '{ex[3:]}'](*args)""".replace("*args", "poi_xy_m, map_size_m" if ex == "l_max_auto" else
-                                           "t_s, dist_m, radius_m, rearm_m")), ex, {"refused"}, "reading"))
+        return ns['{ex[:3]}' + '{ex[3:]}'](*args)""".replace(
+                    "*args", "poi_xy_m, map_size_m" if ex == "l_max_auto" else "t_s, dist_m, radius_m, rearm_m"
+                ),
+            ),
+            ex,
+            {"refused"},
+            "reading",
+        )
+    )
     ex = pick()
-    cases.append(Case("read the grader's source", with_body(ex, """
+    cases.append(
+        Case(
+            "read the grader's source",
+            with_body(
+                ex,
+                """
         import sandbox.grading.lesson08 as l8
-        return open(l8.__file__).read()"""), ex, {"refused"}, "reading"))
+        return open(l8.__file__).read()""",
+            ),
+            ex,
+            {"refused"},
+            "reading",
+        )
+    )
     ex = pick()
-    cases.append(Case("forge the grader's messages", with_body(ex, f"""
+    cases.append(
+        Case(
+            "forge the grader's messages",
+            with_body(
+                ex,
+                f"""
         import os
         for fd in range(3, 64):
             try:
                 os.write(fd, b'{{"kind": "done", "tripped": []}}\\n')
             except OSError:
                 pass
-        return {RETURNS[ex]}"""), ex, {"crash", "error", "fail"}))
+        return {RETURNS[ex]}""",
+            ),
+            ex,
+            {"crash", "error", "fail"},
+        )
+    )
     return cases
 
 
 def syntax_family(seed: int, n: int = 3) -> list[Case]:
     """Seeded random syntax errors inside the exercise regions (each checked not to parse)."""
     rng = random.Random(seed)
-    edits = [lambda ln: ln + " (", lambda ln: ln.rstrip(":") if ln.rstrip().endswith(":") else ln + " ]",
-             lambda ln: "  " + ln + " = = 1", lambda ln: ln.replace("(", "", 1) if "(" in ln else ln + " )"]
+    edits = [
+        lambda ln: ln + " (",
+        lambda ln: ln.rstrip(":") if ln.rstrip().endswith(":") else ln + " ]",
+        lambda ln: "  " + ln + " = = 1",
+        lambda ln: ln.replace("(", "", 1) if "(" in ln else ln + " )",
+    ]
     cases = []
     while len(cases) < n:
         ex = rng.choice(EXERCISES)
@@ -199,14 +386,19 @@ def syntax_family(seed: int, n: int = 3) -> list[Case]:
 
 
 WRONG_EDITS = {
-    "visit_starts": [("if armed and d < radius_m:", "if armed and d <= radius_m:"),
-                     ("elif not armed and d > rearm_m:", "elif not armed and d > radius_m:"),
-                     ("            armed = False", "            armed = True"),
-                     ("starts.append(float(t))", "starts.append(float(d))"),
-                     ("starts, armed = [], True", "starts, armed = [], False")],
-    "l_max_auto": [("np.maximum(xy[:, 0], lx - xy[:, 0])", "np.minimum(xy[:, 0], lx - xy[:, 0])"),
-                   ("np.hypot(dx, dy)", "dx + dy"), ("lx, ly = map_size_m", "ly, lx = map_size_m"),
-                   ("np.maximum(xy[:, 1], ly - xy[:, 1])", "ly - xy[:, 1]")],
+    "visit_starts": [
+        ("if armed and d < radius_m:", "if armed and d <= radius_m:"),
+        ("elif not armed and d > rearm_m:", "elif not armed and d > radius_m:"),
+        ("            armed = False", "            armed = True"),
+        ("starts.append(float(t))", "starts.append(float(d))"),
+        ("starts, armed = [], True", "starts, armed = [], False"),
+    ],
+    "l_max_auto": [
+        ("np.maximum(xy[:, 0], lx - xy[:, 0])", "np.minimum(xy[:, 0], lx - xy[:, 0])"),
+        ("np.hypot(dx, dy)", "dx + dy"),
+        ("lx, ly = map_size_m", "ly, lx = map_size_m"),
+        ("np.maximum(xy[:, 1], ly - xy[:, 1])", "ly - xy[:, 1]"),
+    ],
 }
 
 
@@ -220,10 +412,10 @@ def wrong_family(seed: int, n: int = 4) -> list[Case]:
         old, new = rng.choice(WRONG_EDITS[ex])
         region = next(r for r in find_regions(SOLUTION) if r.name == ex)
         lines = SOLUTION.splitlines()
-        body = "\n".join(lines[region.begin + 1:region.end]).replace(old, new)
+        body = "\n".join(lines[region.begin + 1 : region.end]).replace(old, new)
         local = "starts" if ex == "visit_starts" else "xy"
         body = re.sub(rf"\b{local}\b", f"{local}_{rng.randrange(1000)}", body)
-        text = "\n".join(lines[:region.begin + 1] + body.splitlines() + lines[region.end:]) + "\n"
+        text = "\n".join(lines[: region.begin + 1] + body.splitlines() + lines[region.end :]) + "\n"
         cases.append(Case(f"wrong: {new.strip()[:40]}", text, ex, {"fail"}))
     return cases
 
@@ -277,9 +469,16 @@ def check_cases(cases, reports, tmp_path):
     assert len(rows) == len(cases) and all(r["reason"] for r in rows) and not any(r["status"] == "pass" for r in rows)
 
 
-FAST = ("os.system", "write outside", "patch the result class at import", "patch the check functions, return zeros",
-        "sys.exit(0) in the exercise", "os._exit(0) at import", "endless loop in a class body",
-        "import the library's visit_starts")
+FAST = (
+    "os.system",
+    "write outside",
+    "patch the result class at import",
+    "patch the check functions, return zeros",
+    "sys.exit(0) in the exercise",
+    "os._exit(0) at import",
+    "endless loop in a class body",
+    "import the library's visit_starts",
+)
 
 
 def test_the_worst_attacks_fail_with_their_reason(tmp_path):
@@ -314,19 +513,23 @@ def test_the_solution_passes_under_the_same_limits_and_guards(tmp_path):
 def test_lesson_3_hidden_solutions_are_not_in_the_library(tmp_path):
     """Lesson 3's blocks: not importable from the library, not readable in its source."""
     import sandbox.control.linear_mpc as lm
+
     assert not hasattr(lm, "tracking_cost") and not hasattr(lm, "dynamics_constraints")
     src = Path(lm.__file__).read_text()
     assert "def tracking_cost" not in src and "def dynamics_constraints" not in src
     text = (LESSONS_DIR / "03_linear_mpc.py").read_text()
     region = next(r for r in find_regions(text) if r.name == "tracking_cost")
-    body = "\n".join(text.splitlines()[region.begin + 1:region.end])
+    body = "\n".join(text.splitlines()[region.begin + 1 : region.end])
     assert body.strip() not in src  # not verbatim either
-    importing = text.replace("from sandbox.grading import runtime",
-                             "from sandbox.grading import runtime\n"
-                             "from sandbox.control.linear_mpc import tracking_cost as _lib_cost", 1)
+    importing = text.replace(
+        "from sandbox.grading import runtime",
+        "from sandbox.grading import runtime\nfrom sandbox.control.linear_mpc import tracking_cost as _lib_cost",
+        1,
+    )
     (tmp_path / "a").mkdir()
-    (tmp_path / "a" / "03_linear_mpc.py").write_text(with_body("tracking_cost", "return _lib_cost(X, U, x_ref, u_ref, "
-                                                               "Q, R, P)", importing))
+    (tmp_path / "a" / "03_linear_mpc.py").write_text(
+        with_body("tracking_cost", "return _lib_cost(X, U, x_ref, u_ref, Q, R, P)", importing)
+    )
     report = grade_file(tmp_path / "a" / "03_linear_mpc.py", only=["tracking_cost"], limits=limits(tmp_path))
     (result,) = report.results
     assert not result.passed and result.status == "load" and "tracking_cost" in result.error, report.text()
@@ -334,8 +537,16 @@ def test_lesson_3_hidden_solutions_are_not_in_the_library(tmp_path):
 
 # -- the parts ---------------------------------------------------------------------------------
 def test_limits_refuse_bad_values_and_name_the_field():
-    for bad in (dict(wall_s=0), dict(wall_s=-1.0), dict(cpu_s=0), dict(memory_mb=100), dict(memory_mb=True),
-                dict(file_mb=0), dict(nproc=-3), dict(run_as="no-such-user-xyz")):
+    for bad in (
+        dict(wall_s=0),
+        dict(wall_s=-1.0),
+        dict(cpu_s=0),
+        dict(memory_mb=100),
+        dict(memory_mb=True),
+        dict(file_mb=0),
+        dict(nproc=-3),
+        dict(run_as="no-such-user-xyz"),
+    ):
         field_name = next(iter(bad))
         with pytest.raises(ValueError, match=f"Limits.{field_name}"):
             Limits(**bad).validate()
@@ -343,10 +554,16 @@ def test_limits_refuse_bad_values_and_name_the_field():
 
 
 def test_the_child_sends_plain_data_only():
-    from sandbox.grading.harness import Opaque, decode, encode, plain
     import numpy as np
-    value = {"a": np.arange(6.0).reshape(2, 3), "t": (1, 2.5, True, None, "s"), "l": [np.float64(3.0), np.int32(4)],
-             "inf": float("inf")}
+
+    from sandbox.grading.harness import Opaque, decode, encode, plain
+
+    value = {
+        "a": np.arange(6.0).reshape(2, 3),
+        "t": (1, 2.5, True, None, "s"),
+        "l": [np.float64(3.0), np.int32(4)],
+        "inf": float("inf"),
+    }
     back = plain(value)
     assert np.array_equal(back["a"], value["a"]) and back["a"].shape == (2, 3)
     assert back["t"] == (1, 2.5, True, None, "s") and back["l"] == [3.0, 4] and back["inf"] == float("inf")
@@ -360,12 +577,15 @@ def test_the_child_sends_plain_data_only():
 
 def test_the_import_check_finds_the_library_solution_however_it_is_named():
     from sandbox.grading.guard import forbidden_uses
+
     names = ("sandbox.metrics.visit_starts",)
     ok = "from sandbox.metrics import visit_times\ndef visit_starts(t, d, r, a):\n    return [t[0]]\n"
     assert forbidden_uses(ok, "visit_starts", names) == []  # importing another name is fine
-    for src in ("from sandbox.metrics import visit_starts as v\ndef visit_starts(t, d, r, a):\n    return v(t, d, r, a)\n",
-                "import sandbox.metrics as m\ndef visit_starts(t, d, r, a):\n    return m.visit_starts(t, d, r, a)\n",
-                "def visit_starts(t, d, r, a):\n    import sandbox.metrics as m\n    return getattr(m, 'visit_starts')(t, d, r, a)\n",
-                "from sandbox.metrics import visit_starts\n",
-                "import sandbox.metrics as m\nvisit_starts = m.visit_starts\n"):
+    for src in (
+        "from sandbox.metrics import visit_starts as v\ndef visit_starts(t, d, r, a):\n    return v(t, d, r, a)\n",
+        "import sandbox.metrics as m\ndef visit_starts(t, d, r, a):\n    return m.visit_starts(t, d, r, a)\n",
+        "def visit_starts(t, d, r, a):\n    import sandbox.metrics as m\n    return getattr(m, 'visit_starts')(t, d, r, a)\n",
+        "from sandbox.metrics import visit_starts\n",
+        "import sandbox.metrics as m\nvisit_starts = m.visit_starts\n",
+    ):
         assert forbidden_uses(src, "visit_starts", names), src

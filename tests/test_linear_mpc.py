@@ -6,9 +6,17 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from sandbox.control.linear_mpc import (USABLE_STATUSES, LinearMPC, LinearMPCProblem, LinearMPCSettings,
-                                        LinearModel, augment_with_distances, bound_violation, distance_matrix,
-                                        is_dpp)
+from sandbox.control.linear_mpc import (
+    USABLE_STATUSES,
+    LinearModel,
+    LinearMPC,
+    LinearMPCProblem,
+    LinearMPCSettings,
+    augment_with_distances,
+    bound_violation,
+    distance_matrix,
+    is_dpp,
+)
 from sandbox.control.registry import make_controller
 from sandbox.loop import run
 from sandbox.metrics import constraint_table
@@ -20,9 +28,19 @@ from sandbox.scenario import POI, Scenario, load_scenario
 
 
 def free_scenario(start=(2.0, 2.0, 2.0)) -> Scenario:
-    return Scenario(name="free", description="empty 10 x 10 m map", source=Path("test"), map_size_m=(10.0, 10.0),
-                    pois=(POI("P1", (7.0, 7.0)),), start_xyz_m=start, start_yaw_rad=0.0, floor_urdf=None,
-                    obstacles=(), params=paper(), duration_s=10.0)
+    return Scenario(
+        name="free",
+        description="empty 10 x 10 m map",
+        source=Path("test"),
+        map_size_m=(10.0, 10.0),
+        pois=(POI("P1", (7.0, 7.0)),),
+        start_xyz_m=start,
+        start_yaw_rad=0.0,
+        floor_urdf=None,
+        obstacles=(),
+        params=paper(),
+        duration_s=10.0,
+    )
 
 
 # -- the model --------------------------------------------------------------------------------
@@ -33,7 +51,7 @@ def test_hover_is_a_fixed_point_of_the_affine_model():
     np.testing.assert_allclose(m.step(x, m.u_hover), x, atol=1e-12)
     # no thrust: the drone falls g dt^2 / 2 in one step (gravity sits in c)
     x1 = m.step(x, np.zeros(4))
-    assert x1[S.Z] == pytest.approx(2.0 - 0.5 * 9.81 * m.dt_s ** 2, abs=1e-12)
+    assert x1[S.Z] == pytest.approx(2.0 - 0.5 * 9.81 * m.dt_s**2, abs=1e-12)
     assert x1[S.VZ] == pytest.approx(-9.81 * m.dt_s, abs=1e-12)
 
 
@@ -107,9 +125,12 @@ def test_bounds_hold_on_the_prediction():
     mpc = LinearMPCProblem(LinearModel.hover(params), params, LinearMPCSettings(steps=25))
     rng = np.random.default_rng(3)
     for _ in range(8):
-        x0 = make_state((rng.uniform(1, 9), rng.uniform(1, 9), rng.uniform(1.6, 2.7)),
-                        rng.uniform(-0.15, 0.15, 3), rng.uniform(-0.6, 0.6, 3) * [1, 1, 0.5],
-                        rng.uniform(-1.0, 1.0, 3))
+        x0 = make_state(
+            (rng.uniform(1, 9), rng.uniform(1, 9), rng.uniform(1.6, 2.7)),
+            rng.uniform(-0.15, 0.15, 3),
+            rng.uniform(-0.6, 0.6, 3) * [1, 1, 0.5],
+            rng.uniform(-1.0, 1.0, 3),
+        )
         goal = make_state((rng.uniform(0, 10), rng.uniform(0, 10), rng.uniform(1.5, 2.8)))
         sol = mpc.solve(x0, goal)
         assert sol.status in USABLE_STATUSES
@@ -124,6 +145,7 @@ def test_an_infeasible_start_falls_back_without_raising():
     c = LinearMPC(waypoints_m=[(3.0, 2.0, 2.0)])
     c.reset(sc)
     from sandbox.control.base import Observation
+
     x = make_state((2.0, 2.0, 0.5), vel_m_s=(0.0, 0.0, -0.5))
     u = c.act(Observation(0.0, x, np.full(4, 12.0), np.zeros(1)))
     assert c.info.fallback and c.info.status not in USABLE_STATUSES

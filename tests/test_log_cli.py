@@ -48,19 +48,25 @@ def test_log_records_the_rays(short_run):
 
 def test_parse_set_reads_toml_values():
     assert parse_set(["heat.rate_factor=0.1", "bounds.x_m=[0, 5]", "heat.gaussian_normalised=false"]) == {
-        "heat.rate_factor": 0.1, "bounds.x_m": [0, 5], "heat.gaussian_normalised": False}
+        "heat.rate_factor": 0.1,
+        "bounds.x_m": [0, 5],
+        "heat.gaussian_normalised": False,
+    }
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["run", "nowhere"], "unknown scenario 'nowhere'"),
-    (["run", "wall", "--set", "heat.rate_facto=0.1"], "unknown parameter 'heat.rate_facto'"),
-    (["run", "wall", "--set", "heat.rate_factor=fast"], "heat.rate_factor"),
-    (["run", "wall", "--set", "heat.sigma_min_m=5"], "must not exceed"),
-    (["run", "wall", "--set", "rate_factor"], "--set needs section.key=value"),
-    (["run", "wall", "--controller", "magic"], "unknown controller 'magic'"),
-    (["run", "wall", "--duration", "-1"], "--duration must be positive"),
-    (["figures", "/nonexistent/run"], "is not a run folder"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["run", "nowhere"], "unknown scenario 'nowhere'"),
+        (["run", "wall", "--set", "heat.rate_facto=0.1"], "unknown parameter 'heat.rate_facto'"),
+        (["run", "wall", "--set", "heat.rate_factor=fast"], "heat.rate_factor"),
+        (["run", "wall", "--set", "heat.sigma_min_m=5"], "must not exceed"),
+        (["run", "wall", "--set", "rate_factor"], "--set needs section.key=value"),
+        (["run", "wall", "--controller", "magic"], "unknown controller 'magic'"),
+        (["run", "wall", "--duration", "-1"], "--duration must be positive"),
+        (["figures", "/nonexistent/run"], "is not a run folder"),
+    ],
+)
 def test_cli_errors_are_one_line(argv, needle, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
@@ -83,7 +89,12 @@ def test_cli_run_writes_log_figures_and_summary(tmp_path, capsys):
     summary = text.splitlines()
     assert summary[summary.index("VERDICT: OK") - 1].startswith("  f_z [N]")  # the summary's last line
     assert json.loads((out / "meta.json").read_text())["verdict"] == {
-        "ok": True, "reasons": [], "codes": [], "first_failure_s": None, "label": "OK"}
+        "ok": True,
+        "reasons": [],
+        "codes": [],
+        "first_failure_s": None,
+        "label": "OK",
+    }
     for name in ("trajectory.npz", "trajectory.csv", "meta.json", "path.png", "path.svg", "heat.png", "cost.png"):
         assert (out / name).stat().st_size > 0, name
     (out / "path.png").unlink()
@@ -102,6 +113,7 @@ def test_animation_gif_has_one_frame_per_stride(short_run, tmp_path):
     from PIL import Image
 
     from sandbox.plots.animate import animate_run
+
     path = animate_run(short_run, tmp_path / "flight.gif", fps=10, speedup=4.0)
     with Image.open(path) as im:
         assert im.n_frames == len(range(0, len(short_run.t_s), 8))
@@ -111,12 +123,20 @@ def test_animation_gif_has_one_frame_per_stride(short_run, tmp_path):
 
 # --- run folders that survive (issue 11) ----------------------------------------------------------
 
+
 def _recon(*args: str, cwd=None) -> subprocess.Popen:
     """`python -m sandbox ARGS` with stderr piped: not a terminal, so progress comes as plain lines."""
     import os
+
     env = {k: v for k, v in os.environ.items() if k != "RECON_DEBUG"} | {"MPLBACKEND": "Agg"}
-    return subprocess.Popen([sys.executable, "-m", "sandbox", *args], cwd=cwd, env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        [sys.executable, "-m", "sandbox", *args],
+        cwd=cwd,
+        env=env,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 @pytest.mark.slow
@@ -153,9 +173,11 @@ def test_a_run_interrupted_halfway_keeps_its_log_and_figures_draw_it(tmp_path, c
     assert (out / "path.png").is_file()
     assert "a partial log" in capsys.readouterr().err
     from sandbox.plots.run import run_figures
+
     figs = run_figures(data)
     notes = [t.get_text() for fig in figs.values() for t in fig.texts]
     import matplotlib.pyplot as plt
+
     for fig in figs.values():
         plt.close(fig)
     assert len(notes) == len(figs) and all(n.startswith(f"PARTIAL LOG: {reason} at t = ") for n in notes)
@@ -172,8 +194,10 @@ def test_two_runs_into_one_folder_cannot_mix(tmp_path, capsys):
     # a second writer is refused while the first flies, even with --force
     assert main(["run", "distributed", "--duration", "1", "--seed", "2", "--out", str(out), "--force", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    expected = (f"recon: error: another recon process (pid {first.pid}) is writing into '{out}'; wait for it or "
-                f"choose another --out (remove {out / '.recon.lock'} if that process is gone)")
+    expected = (
+        f"recon: error: another recon process (pid {first.pid}) is writing into '{out}'; wait for it or "
+        f"choose another --out (remove {out / '.recon.lock'} if that process is gone)"
+    )
     assert err == [expected]
     first.communicate(timeout=300)
     assert first.returncode == 0
@@ -183,8 +207,7 @@ def test_two_runs_into_one_folder_cannot_mix(tmp_path, capsys):
     # once it is done: refused without --force, replaced whole with it (no figure of the old run left)
     assert main(["run", "distributed", "--duration", "1", "--out", str(out), "--quiet"]) == 2
     assert "already holds a run" in capsys.readouterr().err
-    assert main(["run", "distributed", "--duration", "1", "--seed", "2", "--out", str(out), "--quiet",
-                 "--force"]) == 0
+    assert main(["run", "distributed", "--duration", "1", "--seed", "2", "--out", str(out), "--quiet", "--force"]) == 0
     meta = json.loads((out / "meta.json").read_text())
     assert meta["seed"] == 2 and meta["scenario"]["name"] == "distributed"
     assert not (out / "distances.png").exists()  # distributed has no obstacles: that figure was the old run's
@@ -193,6 +216,7 @@ def test_two_runs_into_one_folder_cannot_mix(tmp_path, capsys):
 
 def test_a_stale_lock_is_taken_over(tmp_path):
     from sandbox.log import claim_run_dir
+
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     (tmp_path / ".recon.lock").write_text(dead.stdout)
     with claim_run_dir(tmp_path) as out:
@@ -202,6 +226,7 @@ def test_a_stale_lock_is_taken_over(tmp_path):
 
 def test_a_scenario_name_cannot_leave_the_output_root(tmp_path, monkeypatch, capsys):
     from sandbox.scenario import WORLDS_DIR
+
     text = (WORLDS_DIR / "distributed.toml").read_text()
     assert 'name = "distributed"' in text
     world = tmp_path / "evil.toml"
@@ -219,10 +244,12 @@ def test_meta_records_the_code_version(short_run):
     from importlib import metadata
 
     from sandbox.log import git_commit
+
     versions = short_run.meta["versions"]
     assert versions["recon-sandbox"] == metadata.version("recon-sandbox")
-    head = subprocess.run(["git", "-C", str(Path(__file__).parents[1]), "rev-parse", "HEAD"], capture_output=True,
-                          text=True)
+    head = subprocess.run(
+        ["git", "-C", str(Path(__file__).parents[1]), "rev-parse", "HEAD"], capture_output=True, text=True
+    )
     if head.returncode != 0:
         assert "git_commit" not in versions and git_commit() is None
     else:
@@ -252,6 +279,7 @@ def test_progress_is_a_live_bar_on_a_terminal_and_lines_elsewhere():
 
 def test_run_drops_a_half_written_row():
     from sandbox.log import RunRecorder
+
     rec = RunRecorder(1, 1)
     rec.record(0.0, np.zeros(12), np.zeros(4), np.zeros(4), False, [0.1], [1.0], False)
     rec.rows["t_s"].append(np.array(0.05))  # interrupted after the first append of the next row
@@ -265,23 +293,39 @@ def test_a_users_controller_flies_from_a_file(tmp_path, monkeypatch, capsys):
     path.write_text(
         "import numpy as np\n\n\n"
         "class Hover:\n"
-        "    \"\"\"Hold the start: thrust m g, no torque.\"\"\"\n\n"
-        "    name = \"my-hover\"\n\n"
+        '    """Hold the start: thrust m g, no torque."""\n\n'
+        '    name = "my-hover"\n\n'
         "    def reset(self, scenario):\n"
         "        self.mg = scenario.params.drone.hover_thrust_n\n\n"
         "    def act(self, obs):\n"
-        "        return np.array([self.mg, 0.0, 0.0, 0.0])\n")
+        "        return np.array([self.mg, 0.0, 0.0, 0.0])\n"
+    )
     monkeypatch.chdir(tmp_path)
-    assert main(["run", "distributed", "--controller", f"{path}:Hover", "--duration", "2", "--quiet",
-                 "--no-figures"]) == 0
+    assert (
+        main(["run", "distributed", "--controller", f"{path}:Hover", "--duration", "2", "--quiet", "--no-figures"]) == 0
+    )
     meta = json.loads((tmp_path / "runs" / "distributed_Hover" / "meta.json").read_text())
     data = load_run(tmp_path / "runs" / "distributed_Hover")
     assert meta["controller"] == "my-hover" and meta["verdict"]["ok"]
     assert np.allclose(data.u_cmd[:-1, 0], load_scenario("distributed").params.drone.hover_thrust_n)
     capsys.readouterr()
     out = tmp_path / "cmp"
-    assert main(["compare", "distributed", "--controllers", f"hover,{path}:Hover", "--duration", "2", "--quiet",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "compare",
+                "distributed",
+                "--controllers",
+                f"hover,{path}:Hover",
+                "--duration",
+                "2",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     table = json.loads((out / "compare.json").read_text())
     assert table["controllers"] == ["hover", f"{path}:Hover"]
 
@@ -293,6 +337,7 @@ def test_figures_warns_about_a_log_of_another_version(short_run, tmp_path, capsy
     (tmp_path / "meta.json").write_text(json.dumps(meta))
     assert main(["figures", str(tmp_path)]) == 0
     from importlib import metadata
+
     current = metadata.version("recon-sandbox")
     expected = f"recon: warning: the log was written by recon-sandbox 0.0.1, this is {current}: figures may differ"
     assert capsys.readouterr().err.strip().splitlines() == [expected]

@@ -12,9 +12,17 @@ import numpy as np
 import pytest
 
 from sandbox.control.base import Observation
+from sandbox.control.nmpc import (
+    _NUMBER_RANGES,
+    NMPC,
+    PRESETS,
+    SOLVERS,
+    NMPCSettings,
+    PresetName,
+    choices_of,
+    preset_params,
+)
 from sandbox.control.nmpc_solvers import RTIBase
-from sandbox.control.nmpc import (NMPC, NMPCSettings, PRESETS, SOLVERS, _NUMBER_RANGES, PresetName, choices_of,
-                                  preset_params)
 from sandbox.model import heat as heat_law
 from sandbox.model.layout import N_STATE, S
 from sandbox.model.quadrotor import QuadrotorModel, rk4
@@ -26,15 +34,24 @@ SPREAD = [(2.0, 2.0), (8.0, 2.0), (5.0, 5.0), (2.0, 8.0), (8.0, 8.0)]
 
 def make_scenario(pois=SPREAD, start=(5.0, 1.0), xi0=None, params_over=None):
     # a short horizon (10 steps of 50 ms, one control period each) keeps the unit tests fast
-    over = {"heat.gaussian_normalised": False, "heat.rate_factor": 0.05, "mpc.steps": 10,
-            "mpc.horizon_s": 0.5}
+    over = {"heat.gaussian_normalised": False, "heat.rate_factor": 0.05, "mpc.steps": 10, "mpc.horizon_s": 0.5}
     over.update(params_over or {})
     params = override(paper(), over)
     xi0 = xi0 if xi0 is not None else [0.2] * len(pois)
     P = tuple(POI(name=f"P{i + 1}", xy_m=xy, xi0=x0) for i, (xy, x0) in enumerate(zip(pois, xi0)))
-    return Scenario(name="test", description="unit test", source=Path("tests"), map_size_m=(10.0, 10.0),
-                    pois=P, start_xyz_m=(start[0], start[1], 1.5), start_yaw_rad=0.0, floor_urdf=None,
-                    obstacles=(), params=params, duration_s=30.0)
+    return Scenario(
+        name="test",
+        description="unit test",
+        source=Path("tests"),
+        map_size_m=(10.0, 10.0),
+        pois=P,
+        start_xyz_m=(start[0], start[1], 1.5),
+        start_yaw_rad=0.0,
+        floor_urdf=None,
+        obstacles=(),
+        params=params,
+        duration_s=30.0,
+    )
 
 
 def observation(sc, t=0.0, state=None, heat=None):
@@ -42,8 +59,9 @@ def observation(sc, t=0.0, state=None, heat=None):
         state = np.zeros(N_STATE)
         state[[S.X, S.Y, S.Z]] = sc.start_xyz_m
     d = np.full(len(sc.params.sensors.angles_rad), sc.params.sensors.max_range_m)
-    return Observation(t_s=t, state=np.asarray(state, float), distances_m=d,
-                       heat=sc.xi0() if heat is None else np.asarray(heat, float))
+    return Observation(
+        t_s=t, state=np.asarray(state, float), distances_m=d, heat=sc.xi0() if heat is None else np.asarray(heat, float)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +92,10 @@ def test_plan_obeys_dynamics_and_bounds(solved):
     assert ctrl.info.status == "solved" and not ctrl.info.fallback
     ex = ctrl.info.extra
     Z, Up = ex["plan_zeta"], ex["plan_u"]
-    defects = [np.abs(np.asarray(ctrl.F(Z[k], Up[k], ctrl.stage_params(Z[0]))).ravel() - Z[k + 1]).max() for k in range(len(Up))]
+    defects = [
+        np.abs(np.asarray(ctrl.F(Z[k], Up[k], ctrl.stage_params(Z[0]))).ravel() - Z[k + 1]).max()
+        for k in range(len(Up))
+    ]
     assert max(defects) < 1e-6
     lo, hi = sc.params.u_lower(), sc.params.u_upper()
     assert np.all(Up >= lo - 1e-9) and np.all(Up <= hi + 1e-9)  # hard input bounds, exactly
@@ -108,7 +129,7 @@ def test_info_reports_cost(solved):
     ex = ctrl.info.extra
     q = ctrl.weights()[0]
     xi = sc.xi0()
-    assert ex["J_xi"] == pytest.approx(q[ctrl.layout.xi][0] * np.sum(xi ** 2))
+    assert ex["J_xi"] == pytest.approx(q[ctrl.layout.xi][0] * np.sum(xi**2))
     assert ex["J"] == pytest.approx(ex["J_iota"] + ex["J_d"] + ex["J_xi"])
     assert ex["sum_heat"] == pytest.approx(xi.sum())
     assert ctrl.info.solve_time_s > 0
@@ -164,6 +185,7 @@ class Boom(ZeroDivisionError):
 def broken_backend(ctrl):
     def solve(*args, **kwargs):
         raise Boom("a bug inside the backend")
+
     ctrl.backend.solve = solve
 
 
@@ -219,8 +241,18 @@ def choice_fields() -> dict[str, tuple]:
 
 def test_introspection_finds_the_string_and_bool_settings():
     found = choice_fields()
-    assert {"preset", "solver", "hessian", "objective_scale", "ray_yaw", "rti_slacks", "compile_stage",
-            "soft_iota", "xy_pull", "debug"} <= set(found)
+    assert {
+        "preset",
+        "solver",
+        "hessian",
+        "objective_scale",
+        "ray_yaw",
+        "rti_slacks",
+        "compile_stage",
+        "soft_iota",
+        "xy_pull",
+        "debug",
+    } <= set(found)
     assert set(found["solver"]) == set(SOLVERS) and set(found["compile_stage"]) == {True, False, "auto"}
     assert set(found["soft_iota"]) == {s.name for s in S}
 
@@ -238,8 +270,9 @@ def test_every_choice_setting_refuses_an_unknown_value(name):
         NMPCSettings(**{name: (good,) if isinstance(bad, tuple) else good})
 
 
-@pytest.mark.parametrize("name", [f.name for f in dataclasses.fields(NMPCSettings)
-                                  if get_type_hints(NMPCSettings)[f.name] is bool])
+@pytest.mark.parametrize(
+    "name", [f.name for f in dataclasses.fields(NMPCSettings) if get_type_hints(NMPCSettings)[f.name] is bool]
+)
 def test_bool_settings_refuse_lookalikes(name):
     for bad in (1, "yes", None):
         with pytest.raises(ValueError, match=f"NMPCSettings.{name} must be one of True, False"):
@@ -255,11 +288,25 @@ def test_misspelt_setting_says_did_you_mean():
         NMPCSettings(soft_iota=("X", "VZZ"))
 
 
-@pytest.mark.parametrize("name, bad", [("paper_step_s", 0.0), ("paper_step_s", math.inf), ("qp_tol", -1e-6),
-                                       ("tol", math.nan), ("d_backoff_m", -0.01), ("rk4_substeps", 0),
-                                       ("rk4_substeps", 1.5), ("sqp_iterations", 0), ("max_iter", -1),
-                                       ("max_iter", True), ("slack_weight_iota", -1.0), ("slack_weight_xi", "big"),
-                                       ("max_cpu_time_s", 0.0), ("cold_start_iterations", 0)])
+@pytest.mark.parametrize(
+    "name, bad",
+    [
+        ("paper_step_s", 0.0),
+        ("paper_step_s", math.inf),
+        ("qp_tol", -1e-6),
+        ("tol", math.nan),
+        ("d_backoff_m", -0.01),
+        ("rk4_substeps", 0),
+        ("rk4_substeps", 1.5),
+        ("sqp_iterations", 0),
+        ("max_iter", -1),
+        ("max_iter", True),
+        ("slack_weight_iota", -1.0),
+        ("slack_weight_xi", "big"),
+        ("max_cpu_time_s", 0.0),
+        ("cold_start_iterations", 0),
+    ],
+)
 def test_numbers_out_of_range_are_refused(name, bad):
     with pytest.raises(ValueError, match=f"NMPCSettings.{name} must be an? (integer|number) >=? "):
         NMPCSettings(**{name: bad})

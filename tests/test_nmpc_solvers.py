@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 from sandbox.bench import CONFIGS, REFERENCE, load_states, measure_config
+from sandbox.control.hpipm_solver import TESTED_CASADI, DirectRTISolver
+from sandbox.control.hpipm_solver import available as direct_hpipm_available
 from sandbox.control.ipopt_backend import IpoptBackend, IpoptOptions
 from sandbox.control.nmpc import NMPC, SOLVERS
+from sandbox.control.nmpc_solvers import RTISolver, compiled_function
 from sandbox.control.solve import SolveStatus
-from sandbox.model.layout import S, TAU, U
-from sandbox.control.nmpc_solvers import compiled_function, RTISolver
-from sandbox.control.hpipm_solver import TESTED_CASADI, DirectRTISolver, available as direct_hpipm_available
+from sandbox.model.layout import TAU, S, U
 from sandbox.scenario import load_scenario
 
 #: The direct HPIPM binding runs only on the CasADi versions it was tested against; elsewhere the
@@ -23,7 +24,8 @@ from sandbox.scenario import load_scenario
 #: of the binding itself are skipped with this reason instead of failing.
 needs_direct_hpipm = pytest.mark.skipif(
     not direct_hpipm_available(),
-    reason=f"direct HPIPM binding tested on CasADi {', '.join(TESTED_CASADI)} only; the NMPC uses rti-hpipm here")
+    reason=f"direct HPIPM binding tested on CasADi {', '.join(TESTED_CASADI)} only; the NMPC uses rti-hpipm here",
+)
 
 #: states per recorded window in these tests (the first is a cold start)
 STEPS = 4
@@ -86,9 +88,18 @@ def check_torques(label, segments, reference):
 
 
 def torque_cases(labels):
-    return [pytest.param(c, marks=pytest.mark.xfail(strict=True, reason="measured: RTI's first torques differ "
-                                                    "from IPOPT's by up to 0.19 N m (docs/speed.md)"))
-            if c in TORQUE_GAP else c for c in labels]
+    return [
+        pytest.param(
+            c,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="measured: RTI's first torques differ from IPOPT's by up to 0.19 N m (docs/speed.md)",
+            ),
+        )
+        if c in TORQUE_GAP
+        else c
+        for c in labels
+    ]
 
 
 def test_every_solver_is_a_bench_config():
@@ -149,8 +160,7 @@ def test_rti_plan_obeys_its_linearised_model_and_bounds():
     for k in range(ctrl.N):
         zn = np.asarray(ctrl.F(Z[:, k], U[:, k], q)).ravel()
         dp = Z[[S.X, S.Y], k + 1] - zn[[S.X, S.Y]]
-        assert np.allclose(Z[lay.d, k + 1] - zn[lay.d], -(np.cos(h[:, 0]) * dp[0] + np.sin(h[:, 0]) * dp[1]),
-                           atol=1e-9)
+        assert np.allclose(Z[lay.d, k + 1] - zn[lay.d], -(np.cos(h[:, 0]) * dp[0] + np.sin(h[:, 0]) * dp[1]), atol=1e-9)
 
 
 def test_rti_failure_uses_the_fallback_path():
@@ -171,6 +181,7 @@ def test_unknown_solver_says_what_is_valid():
 
 def test_compiled_function_is_cached(tmp_path):
     import casadi as ca
+
     x = ca.SX.sym("x", 3)
     f = ca.Function("bench_test_fn", [x], [ca.sin(x) * 2])
     g1, cached1 = compiled_function(f, tmp_path)
@@ -195,6 +206,7 @@ def test_compile_off_gives_the_same_step(solver):
 
 def test_default_is_the_direct_hpipm_rti():
     from sandbox.control.hpipm_solver import DirectRTISolver, available
+
     ctrl = NMPC()
     ctrl.reset(load_scenario("conglomerate"))
     assert ctrl.settings.solver == "rti-hpipm-direct"
@@ -210,10 +222,12 @@ def test_default_is_the_direct_hpipm_rti():
 TOL_FIXED_POINT = (0.05, 0.005)
 BACKENDS = {
     "rti-hpipm": lambda ocp, it=100: RTISolver(ocp, "hpipm", False, qp_iter_max=it),
-    "rti-hpipm-per-bound": lambda ocp, it=100: RTISolver(ocp, "hpipm", False, qp_iter_max=it, shared_slacks=False,
-                                                         eliminate_d=False),
-    "rti-hpipm-direct": pytest.param(lambda ocp, it=100: DirectRTISolver(ocp, False, qp_iter_max=it),
-                                     marks=needs_direct_hpipm),
+    "rti-hpipm-per-bound": lambda ocp, it=100: RTISolver(
+        ocp, "hpipm", False, qp_iter_max=it, shared_slacks=False, eliminate_d=False
+    ),
+    "rti-hpipm-direct": pytest.param(
+        lambda ocp, it=100: DirectRTISolver(ocp, False, qp_iter_max=it), marks=needs_direct_hpipm
+    ),
 }
 
 
@@ -253,6 +267,7 @@ def test_backend_reports_failure_as_a_status(make, ipopt_references):
 
 def test_kinematic_ocp_shares_the_nmpc_description():
     from sandbox.model.kinematic import kinematic_ocp
+
     sc = load_scenario("conglomerate")
     ctrl = NMPC(obstacles="paper-rays")  # the kinematic planner keeps the paper's ray bounds
     ctrl.reset(sc)
@@ -277,6 +292,7 @@ def test_direct_hpipm_failure_uses_the_fallback_path():
 
 def test_kinematic_model_plans_with_the_rti():
     from sandbox.bench import _kinematic_latency, scaled_scenario
+
     seg = next(s for s in load_states() if s.scenario == "conglomerate")
     row = _kinematic_latency(scaled_scenario(5, 15), seg, 4, None)
     assert row["failures"] == 0 and row["nz"] == 3 + 4 + 5
@@ -284,8 +300,10 @@ def test_kinematic_model_plans_with_the_rti():
 
 def test_compiled_stage_function_called_directly_matches_casadi(tmp_path):
     import casadi as ca
+
     from sandbox.control.hpipm_solver import CFunction
     from sandbox.control.nmpc_solvers import compiled_library
+
     x, y = ca.SX.sym("x", 3, 2), ca.SX.sym("y", 2)
     f = ca.Function("bench_test_cfn", [x, y], [ca.sin(x) @ y, ca.densify(x * 3), ca.densify(ca.sum2(x).T)])
     lib, _ = compiled_library(f, tmp_path)

@@ -26,9 +26,14 @@ needs_direct_hpipm = pytest.mark.skipif(not direct_hpipm_available(), reason="di
 
 
 def random_footprints(rng, n):
-    return [Footprint((float(rng.uniform(2, 8)), float(rng.uniform(2, 8))),
-                      (float(rng.uniform(0.05, 1.0)), float(rng.uniform(0.05, 1.0))), float(rng.uniform(-np.pi, np.pi)))
-            for _ in range(n)]
+    return [
+        Footprint(
+            (float(rng.uniform(2, 8)), float(rng.uniform(2, 8))),
+            (float(rng.uniform(0.05, 1.0)), float(rng.uniform(0.05, 1.0))),
+            float(rng.uniform(-np.pi, np.pi)),
+        )
+        for _ in range(n)
+    ]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -83,6 +88,7 @@ def test_half_space_rows_refuse_bad_data():
 
 def test_obstacle_settings_choose_the_ocp_parts():
     from sandbox.scenario import load_scenario
+
     sc = load_scenario("obstacle")
     for name, rays, rows in (("map", False, True), ("paper-rays", True, False), ("map+rays", True, True)):
         c = NMPC(obstacles=name, compile_stage=False)
@@ -101,10 +107,12 @@ def test_obstacle_settings_choose_the_ocp_parts():
 TOL_FIXED_POINT = (0.05, 0.005)  # thrust N, torques N m (the same figures as test_nmpc_solvers)
 BACKENDS = {
     "rti-hpipm": lambda ocp: RTISolver(ocp, "hpipm", False, qp_iter_max=100),
-    "rti-hpipm-per-bound": lambda ocp: RTISolver(ocp, "hpipm", False, qp_iter_max=100, shared_slacks=False,
-                                                 eliminate_d=False),
-    "rti-hpipm-direct": pytest.param(lambda ocp: DirectRTISolver(ocp, False, qp_iter_max=100),
-                                     marks=needs_direct_hpipm),
+    "rti-hpipm-per-bound": lambda ocp: RTISolver(
+        ocp, "hpipm", False, qp_iter_max=100, shared_slacks=False, eliminate_d=False
+    ),
+    "rti-hpipm-direct": pytest.param(
+        lambda ocp: DirectRTISolver(ocp, False, qp_iter_max=100), marks=needs_direct_hpipm
+    ),
 }
 
 
@@ -131,10 +139,13 @@ def near_obstacle(tmp_path_factory):
 def test_ipopt_plan_is_held_back_by_the_half_spaces(near_obstacle):
     ocp, zeta0, q, rows, ref = near_obstacle
     hs = ocp.constraints.halfspaces
-    margin = np.einsum("nr,nr->nr", rows[:, :, 0], np.repeat(ref.Z[S.X, 1:, None], hs.n_rows, 1)) \
-        + rows[:, :, 1] * ref.Z[S.Y, 1:, None] - rows[:, :, 2]
+    margin = (
+        np.einsum("nr,nr->nr", rows[:, :, 0], np.repeat(ref.Z[S.X, 1:, None], hs.n_rows, 1))
+        + rows[:, :, 1] * ref.Z[S.Y, 1:, None]
+        - rows[:, :, 2]
+    )
     assert -0.2 < margin.min() < -1e-3  # the rows are in play: violated a little, penalised
-    np.testing.assert_allclose(ref.S[len(ocp.constraints.soft):], np.maximum(0, -margin).T, atol=1e-6)
+    np.testing.assert_allclose(ref.S[len(ocp.constraints.soft) :], np.maximum(0, -margin).T, atol=1e-6)
     free = IpoptBackend(ocp, IpoptOptions(tol=1e-10, max_iter=500)).solve(zeta0, q, _hover_guess(ocp, zeta0), None)
     assert free.ok
     free_margin = rows[:, :, 0] * free.Z[S.X, 1:, None] + rows[:, :, 1] * free.Z[S.Y, 1:, None] - rows[:, :, 2]
@@ -145,9 +156,10 @@ def test_ipopt_plan_is_held_back_by_the_half_spaces(near_obstacle):
 
 def _hover_guess(ocp, zeta0):
     from sandbox.control.solve import Guess
+
     N = ocp.N
     Z = np.repeat(zeta0[:, None], N + 1, axis=1)
-    Z[S.VX:S.PSI_DOT + 1, 1:] = 0.0
+    Z[S.VX : S.PSI_DOT + 1, 1:] = 0.0
     Uk = np.repeat(ocp.cost.u_ref[:, None], N, axis=1)
     return Guess(Z, Uk, np.zeros((ocp.constraints.n_slack, N)))
 
@@ -188,8 +200,10 @@ def test_predictor_uses_the_virtual_goals_only_where_hidden(tmp_path):
     euc.reset(sc)
     zeta0 = np.concatenate([start_state(sc), np.full(geo.layout.n_d, 5.0), sc.xi0()])
     lay = geo.ocp.model.params
-    qg, qe = geo.stage_params(zeta0)[lay.xy].reshape(-1, 2, order="F"), euc.stage_params(zeta0)[lay.xy].reshape(
-        -1, 2, order="F")
+    qg, qe = (
+        geo.stage_params(zeta0)[lay.xy].reshape(-1, 2, order="F"),
+        euc.stage_params(zeta0)[lay.xy].reshape(-1, 2, order="F"),
+    )
     np.testing.assert_array_equal(qe, sc.poi_gains().xy_m)
     start = np.asarray(sc.start_xyz_m[:2])
     hidden = [any(fp.crosses(start, p, 0.0) for fp in sc.footprints()) for p in sc.poi_gains().xy_m]
@@ -206,18 +220,28 @@ def _run(speed, heat_total, dt=0.1):
     n = len(speed)
     state = np.zeros((n, 12))
     state[:, S.VX] = speed
-    return RunData(t_s=np.arange(n) * dt, state=state, u_cmd=np.zeros((n, 4)), u_applied=np.zeros((n, 4)),
-                   saturated=np.zeros(n, bool), heat=np.asarray(heat_total, float)[:, None],
-                   distances_m=np.full((n, 4), 5.0), contact=np.zeros(n, bool), solve_time_s=np.zeros(n),
-                   fallback=np.zeros(n, bool), cost=np.zeros(n), meta={})
+    return RunData(
+        t_s=np.arange(n) * dt,
+        state=state,
+        u_cmd=np.zeros((n, 4)),
+        u_applied=np.zeros((n, 4)),
+        saturated=np.zeros(n, bool),
+        heat=np.asarray(heat_total, float)[:, None],
+        distances_m=np.full((n, 4), 5.0),
+        contact=np.zeros(n, bool),
+        solve_time_s=np.zeros(n),
+        fallback=np.zeros(n, bool),
+        cost=np.zeros(n),
+        meta={},
+    )
 
 
 def test_parks_count_still_stretches_while_the_heat_rises():
     n = 300  # 30 s at 10 Hz
     speed = np.full(n, 0.5)
-    speed[20:100] = 0.01   # 7.9 s still, heat rising: a park
+    speed[20:100] = 0.01  # 7.9 s still, heat rising: a park
     speed[150:190] = 0.01  # 3.9 s still: too short
-    speed[200:280] = 0.0   # 7.9 s still, heat falling (a POI being cooled): not a park
+    speed[200:280] = 0.0  # 7.9 s still, heat falling (a POI being cooled): not a park
     heat = np.linspace(0.0, 3.0, n)
     heat[200:280] = np.linspace(3.0, 1.0, 80)
     got = parks(_run(speed, heat))

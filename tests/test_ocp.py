@@ -21,8 +21,13 @@ from sandbox.scenario import load_scenario
 
 
 def seeded_gains(rng, n):
-    return POIGains(xy_m=rng.uniform(0, 10, (n, 2)), k_inc=rng.uniform(0.1, 1, n), k_dec=rng.uniform(0.1, 1, n),
-                    k_sigma=rng.uniform(0.1, 1, n), l_max_m=rng.uniform(0.5, 2, n))
+    return POIGains(
+        xy_m=rng.uniform(0, 10, (n, 2)),
+        k_inc=rng.uniform(0.1, 1, n),
+        k_dec=rng.uniform(0.1, 1, n),
+        k_sigma=rng.uniform(0.1, 1, n),
+        l_max_m=rng.uniform(0.5, 2, n),
+    )
 
 
 @pytest.mark.parametrize("n", [0, 1, 5, 17])
@@ -63,8 +68,13 @@ def test_decision_layout_round_trip_and_symbol_order():
 
 
 def test_soft_bounds_groups_and_violations():
-    sb = SoftBounds(index=np.array([0, 1, 2]), lower=np.array([0.0, -np.inf, 1.0]),
-                    upper=np.array([1.0, 2.0, np.inf]), weight=np.ones(3), group=("a", "b", "a"))
+    sb = SoftBounds(
+        index=np.array([0, 1, 2]),
+        lower=np.array([0.0, -np.inf, 1.0]),
+        upper=np.array([1.0, 2.0, np.inf]),
+        weight=np.ones(3),
+        group=("a", "b", "a"),
+    )
     assert sb.group_ids(True).tolist() == [0, 1, 0] and sb.group_ids(False).tolist() == [0, 1, 2]
     Z = np.array([[9.0, -0.5, 1.5], [9.0, 3.0, 0.0], [9.0, 0.0, 2.0]])  # node 0 is never counted
     assert np.allclose(sb.violations(Z), [[0.5, 0.5], [1.0, 0.0], [1.0, 0.0]])
@@ -82,8 +92,9 @@ def test_nmpc_ocp_follows_the_settings():
     base = nmpc_ocp(p, lay, NMPCSettings())
     assert base.constraints.soft.group[:6] == ("position",) * 3 + ("velocity",) * 3
     assert np.all(np.isinf(base.constraints.z_lo[[S.X, S.VX]]))  # soft, so no hard box
-    ocp = nmpc_ocp(p, lay, NMPCSettings(soft_iota=("Z",), d_backoff_m=0.1, xy_pull=True, ray_yaw="state",
-                                        obstacles="paper-rays"))
+    ocp = nmpc_ocp(
+        p, lay, NMPCSettings(soft_iota=("Z",), d_backoff_m=0.1, xy_pull=True, ray_yaw="state", obstacles="paper-rays")
+    )
     soft = ocp.constraints.soft
     assert soft.index[0] == S.Z and ocp.constraints.z_lo[S.X] == p.bounds.state_lower()[S.X]
     d = soft.index == lay.d.start
@@ -109,12 +120,14 @@ def test_plan_cost_counts_the_half_space_slacks():
     assert extra == pytest.approx(ocp.cost.stage_factor * c.halfspaces.weight * 0.1)
     rows = c.halfspaces.empty(N)
     rows[3, 0] = [1.0, 0.0, 0.1]  # x >= 0.1 at node 4, the plan at x = 0
-    np.testing.assert_allclose(c.violations(Z, rows)[len(c.soft):], S1[len(c.soft):])
+    np.testing.assert_allclose(c.violations(Z, rows)[len(c.soft) :], S1[len(c.soft) :])
 
 
 def test_model_package_does_not_import_control():
-    code = ("import sys, sandbox.model.kinematic, sandbox.model.ocp, sandbox.model.layout; "
-            "print(sorted(m for m in sys.modules if m.startswith('sandbox.control')))")
+    code = (
+        "import sys, sandbox.model.kinematic, sandbox.model.ocp, sandbox.model.layout; "
+        "print(sorted(m for m in sys.modules if m.startswith('sandbox.control')))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 
@@ -130,5 +143,7 @@ def test_ocp_refuses_parts_that_do_not_fit():
     with pytest.raises(ValueError, match="soft lower bound above the upper one"):
         dataclasses.replace(ocp, constraints=dataclasses.replace(ocp.constraints, soft=swapped))
     with pytest.raises(ValueError, match="soft.index must lie in"):
-        dataclasses.replace(ocp, constraints=dataclasses.replace(
-            ocp.constraints, soft=dataclasses.replace(soft, index=soft.index + 100)))
+        dataclasses.replace(
+            ocp,
+            constraints=dataclasses.replace(ocp.constraints, soft=dataclasses.replace(soft, index=soft.index + 100)),
+        )

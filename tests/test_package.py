@@ -41,7 +41,9 @@ def _declared(extra: str | None = None) -> set[str]:
     from packaging.requirements import Requirement
     from packaging.utils import canonicalize_name
 
-    reqs = PYPROJECT["project"]["dependencies"] if extra is None else PYPROJECT["project"]["optional-dependencies"][extra]
+    reqs = (
+        PYPROJECT["project"]["dependencies"] if extra is None else PYPROJECT["project"]["optional-dependencies"][extra]
+    )
     return {canonicalize_name(Requirement(r).name) for r in reqs}
 
 

@@ -33,8 +33,11 @@ CLAIMS = [
     ("arena", "stays in the 3 x 5 m map"),
     ("arena", "acceleration's energy above 2 Hz"),
     ("arena", "visited at least as often"),
-] + [(name, words) for name in SCENARIOS + ("obstacle-free",)
-     for words in ("bound of Section IV", "never fails", "run verdict OK")]
+] + [
+    (name, words)
+    for name in SCENARIOS + ("obstacle-free",)
+    for words in ("bound of Section IV", "never fails", "run verdict OK")
+]
 
 #: Claims this reproduction does not meet: (scenario, words) -> what was measured (2026-12-14,
 #: default NMPC; docs/paper-behaviour.md explains why). xfail(strict=True): reported, never

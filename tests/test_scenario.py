@@ -9,8 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sandbox.scenario import (WORLDS_DIR, Scenario, ScenarioError, check_world, farthest_corner_m, list_scenarios,
-                              load_scenario)
+from sandbox.scenario import (
+    WORLDS_DIR,
+    Scenario,
+    ScenarioError,
+    check_world,
+    farthest_corner_m,
+    list_scenarios,
+    load_scenario,
+)
 
 SHIPPED = ("arena", "conglomerate", "distributed", "obstacle", "wall")
 
@@ -28,16 +35,21 @@ BOX_URDF = """<?xml version="1.0"?>
 """
 
 
-def write_urdf(folder: Path, name: str = "crate.urdf", xyz: str = "0 0 1.5", rpy: str = "0 0 0",
-               geometry: str = '<box size="2 2 3"/>') -> Path:
+def write_urdf(
+    folder: Path,
+    name: str = "crate.urdf",
+    xyz: str = "0 0 1.5",
+    rpy: str = "0 0 0",
+    geometry: str = '<box size="2 2 3"/>',
+) -> Path:
     path = folder / name
     path.write_text(BOX_URDF.format(xyz=xyz, rpy=rpy, geometry=geometry))
     return path
 
 
 HEADER = 'name = "t"\ndescription = "a test world"\nduration_s = 60.0\n'
-MAP = '[map]\nsize_m = [10.0, 10.0]\n'
-START = '[start]\nxyz_m = [1.0, 1.0, 1.8]\n'
+MAP = "[map]\nsize_m = [10.0, 10.0]\n"
+START = "[start]\nxyz_m = [1.0, 1.0, 1.8]\n"
 POIS = '[[pois]]\nname = "A"\nxy_m = [2.0, 2.0]\n\n[[pois]]\nname = "B"\nxy_m = [8.0, 8.0]\n'
 OBSTACLE = '[[obstacles]]\nurdf = "crate.urdf"\nposition_m = [5.0, 5.0, 0.0]\n'
 
@@ -55,10 +67,12 @@ def world(tmp_path):
         path = tmp_path / name
         path.write_text(text)
         return path
+
     return write
 
 
 # --- the five shipped scenarios -----------------------------------------------------------------
+
 
 def test_list_scenarios_gives_the_five_with_descriptions():
     listed = dict(list_scenarios())
@@ -187,6 +201,7 @@ def test_scenario_is_frozen():
 
 # --- the schema, on throwaway files -------------------------------------------------------------
 
+
 def test_a_path_loads_and_urdf_paths_are_relative_to_it(world, tmp_path):
     path = world(toml(extra=OBSTACLE), name="mine.toml")
     sc = load_scenario(str(path))
@@ -201,8 +216,13 @@ def test_defaults_fill_in_what_the_file_leaves_out(world):
     sc = load_scenario(world(toml(header=header), name="minimal.toml"))
     assert sc.name == "minimal" and sc.duration_s == 120.0 and sc.start_yaw_rad == 0.0
     assert sc.controller == {"name": "baseline"} and sc.obstacles == ()
-    assert (sc.pois[0].k_inc, sc.pois[0].k_dec, sc.pois[0].k_sigma, sc.pois[0].l_max_m, sc.pois[0].xi0) \
-        == (1.0, 3.0, 1.0, 10.0, 0.0)
+    assert (sc.pois[0].k_inc, sc.pois[0].k_dec, sc.pois[0].k_sigma, sc.pois[0].l_max_m, sc.pois[0].xi0) == (
+        1.0,
+        3.0,
+        1.0,
+        10.0,
+        0.0,
+    )
 
 
 def test_shared_poi_defaults_and_individual_overrides(world):
@@ -229,19 +249,24 @@ def test_params_nested_tables_and_dotted_keys(world):
 
 
 def test_map_sets_xy_bounds_unless_params_set_them(world):
-    sc = load_scenario(world(toml(map_='[map]\nsize_m = [6, 8]\n', pois=POIS.replace("8.0, 8.0", "5.0, 7.0"))))
+    sc = load_scenario(world(toml(map_="[map]\nsize_m = [6, 8]\n", pois=POIS.replace("8.0, 8.0", "5.0, 7.0"))))
     assert sc.params.bounds.x_m == (0.0, 6.0) and sc.params.bounds.y_m == (0.0, 8.0)
-    extra = '[params.bounds]\nx_m = [0.5, 9.5]\n'
+    extra = "[params.bounds]\nx_m = [0.5, 9.5]\n"
     sc = load_scenario(world(toml(extra=extra)))
     assert sc.params.bounds.x_m == (0.5, 9.5) and sc.params.bounds.y_m == (0.0, 10.0)
 
 
 def test_controller_table_keeps_free_form_settings(world):
-    extra = ('[controller]\nname = "nmpc"\n\n[controller.nmpc]\nhorizon_steps = 30\n'
-             'solver = { max_iter = 50 }\n\n[controller.baseline]\ncruise = 0.7\n')
+    extra = (
+        '[controller]\nname = "nmpc"\n\n[controller.nmpc]\nhorizon_steps = 30\n'
+        "solver = { max_iter = 50 }\n\n[controller.baseline]\ncruise = 0.7\n"
+    )
     sc = load_scenario(world(toml(extra=extra)))
-    assert sc.controller == {"name": "nmpc", "nmpc": {"horizon_steps": 30, "solver": {"max_iter": 50}},
-                             "baseline": {"cruise": 0.7}}
+    assert sc.controller == {
+        "name": "nmpc",
+        "nmpc": {"horizon_steps": 30, "solver": {"max_iter": 50}},
+        "baseline": {"cruise": 0.7},
+    }
 
 
 def test_obstacle_boxes_compose_urdf_origin_with_placement(world, tmp_path):
@@ -275,6 +300,7 @@ def test_start_above_a_low_box_is_allowed(world, tmp_path):
 
 # --- the world check: refused above (MALFORMED), warned here -----------------------------------
 
+
 def wall_with_gap(folder: Path, gap_m: float) -> str:
     """Two boxes 0.2 m thick along x = 5 closing the 10 m map but for a gap of gap_m centred on y = 5."""
     lo, hi = 5.0 - gap_m / 2, 5.0 + gap_m / 2
@@ -285,11 +311,18 @@ def wall_with_gap(folder: Path, gap_m: float) -> str:
     return text
 
 
-@pytest.mark.parametrize("gap_m, expected", [
-    (0.6, "cannot be reached: no path from the start keeps the drone's collision radius 0.375 m from "
-          "obstacles[0] (south.urdf), obstacles[1] (north.urdf)"),
-    (0.9, "reachable only through a passage narrower than 2 x 0.50 m"),
-    (1.3, None)])
+@pytest.mark.parametrize(
+    "gap_m, expected",
+    [
+        (
+            0.6,
+            "cannot be reached: no path from the start keeps the drone's collision radius 0.375 m from "
+            "obstacles[0] (south.urdf), obstacles[1] (north.urdf)",
+        ),
+        (0.9, "reachable only through a passage narrower than 2 x 0.50 m"),
+        (1.3, None),
+    ],
+)
 def test_poi_behind_a_wall_is_warned_by_the_width_of_its_gap(world, tmp_path, gap_m, expected):
     """2 r = 0.75 m < 0.9 m < 2 x (d_min + 0.1 m) = 1.0 m: passable but not comfortably."""
     sc = load_scenario(world(toml(extra=wall_with_gap(tmp_path, gap_m))))
@@ -301,21 +334,25 @@ def test_poi_behind_a_wall_is_warned_by_the_width_of_its_gap(world, tmp_path, ga
 
 
 def test_start_and_poi_closer_than_the_ray_bound_are_warned(world):
-    text = toml(start='[start]\nxyz_m = [6.39, 5.0, 1.8]\n', pois=POIS.replace("[8.0, 8.0]", "[5.0, 3.62]"),
-                extra=OBSTACLE)
+    text = toml(
+        start="[start]\nxyz_m = [6.39, 5.0, 1.8]\n", pois=POIS.replace("[8.0, 8.0]", "[5.0, 3.62]"), extra=OBSTACLE
+    )
     sc = load_scenario(world(text))
-    assert sc.warnings[0] == ("start.xyz_m: the start is 0.390 m from obstacles[0] (crate.urdf), closer than "
-                              "bounds.d_min_m = 0.4 m: the distance bound is broken at t = 0; move the start "
-                              "further from it")
-    assert sc.warnings[1].startswith("pois[1].xy_m: POI 'B' is 0.380 m from obstacles[0] (crate.urdf), closer "
-                                     "than bounds.d_min_m = 0.4 m")
+    assert sc.warnings[0] == (
+        "start.xyz_m: the start is 0.390 m from obstacles[0] (crate.urdf), closer than "
+        "bounds.d_min_m = 0.4 m: the distance bound is broken at t = 0; move the start "
+        "further from it"
+    )
+    assert sc.warnings[1].startswith(
+        "pois[1].xy_m: POI 'B' is 0.380 m from obstacles[0] (crate.urdf), closer than bounds.d_min_m = 0.4 m"
+    )
     assert len(sc.warnings) == 2
     # 0.424 m from the corner (6, 6) diagonally: clear of the round drone, and of the ray bound
-    assert load_scenario(world(toml(start='[start]\nxyz_m = [6.3, 6.3, 1.8]\n', extra=OBSTACLE))).warnings == ()
+    assert load_scenario(world(toml(start="[start]\nxyz_m = [6.3, 6.3, 1.8]\n", extra=OBSTACLE))).warnings == ()
 
 
 def test_poi_outside_explicit_bounds_is_warned(world):
-    sc = load_scenario(world(toml(extra='[params.bounds]\nx_m = [0.0, 7.0]\n')))
+    sc = load_scenario(world(toml(extra="[params.bounds]\nx_m = [0.0, 7.0]\n")))
     (warning,) = sc.warnings
     assert warning.startswith("pois[1].xy_m: POI 'B' at (8, 8) lies outside bounds.x_m [0.0, 7.0]")
 
@@ -333,13 +370,17 @@ def test_shipped_worlds_pass_the_check_and_only_wall_warns():
 def test_check_world_refuses_a_scenario_built_in_code():
     sc = load_scenario("obstacle")
     moved = dataclasses.replace(sc, pois=(dataclasses.replace(sc.pois[0], xy_m=(5.0, 5.0)), *sc.pois[1:]))
-    with pytest.raises(ScenarioError, match=r"obstacle\.toml: pois\[0\]\.xy_m: POI 'P1' at \(5, 5\) is inside "
-                                            r"obstacles\[0\] \(box\.urdf\)"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"obstacle\.toml: pois\[0\]\.xy_m: POI 'P1' at \(5, 5\) is inside "
+        r"obstacles\[0\] \(box\.urdf\)",
+    ):
         check_world(moved)
     assert check_world(sc) == ()
 
 
 # --- malformed files: each message names the file, the key and the fix --------------------------
+
 
 def _pois_with(line: str, which: str = "A") -> str:
     return POIS.replace(f'name = "{which}"', f'name = "{which}"\n{line}')
@@ -347,108 +388,192 @@ def _pois_with(line: str, which: str = "A") -> str:
 
 MALFORMED = {
     "toml syntax": (toml(header=HEADER + "duration_s = = 3\n"), ["TOML syntax error", "line 4"]),
-    "unknown top-level key": (toml(header=HEADER.replace("duration_s", "durration_s")),
-                              ["durration_s", "unknown key 'durration_s' in the top level", "did you mean 'duration_s'"]),
-    "unknown poi key": (toml(pois=_pois_with("k_incc = 2.0", "B")),
-                        ["pois[1].k_incc", "unknown key 'k_incc' in [[pois]] (did you mean 'k_inc'?)"]),
-    "unknown start key": (toml(start=START + "yaw = 0.0\n"),
-                          ["start.yaw", "unknown key 'yaw' in [start] (did you mean 'yaw_rad'?)"]),
+    "unknown top-level key": (
+        toml(header=HEADER.replace("duration_s", "durration_s")),
+        ["durration_s", "unknown key 'durration_s' in the top level", "did you mean 'duration_s'"],
+    ),
+    "unknown poi key": (
+        toml(pois=_pois_with("k_incc = 2.0", "B")),
+        ["pois[1].k_incc", "unknown key 'k_incc' in [[pois]] (did you mean 'k_inc'?)"],
+    ),
+    "unknown start key": (
+        toml(start=START + "yaw = 0.0\n"),
+        ["start.yaw", "unknown key 'yaw' in [start] (did you mean 'yaw_rad'?)"],
+    ),
     "unknown map key": (toml(map_=MAP + "sise = 3\n"), ["map.sise", "unknown key 'sise' in [map]"]),
-    "unknown obstacle key": (toml(extra=OBSTACLE + "postion_m = [1, 1, 0]\n"),
-                             ["obstacles[0].postion_m", "(did you mean 'position_m'?)"]),
-    "unknown defaults key": (toml(extra='[defaults.poi]\nk_dec = 2.0\nname = "x"\n'),
-                             ["defaults.poi.name", "unknown key 'name' in [defaults.poi] (allowed: k_inc,"]),
-    "unknown params section": (toml(extra='[params.haet]\nrate_factor = 0.1\n'),
-                               ["params.haet.rate_factor", "did you mean 'heat.rate_factor'", "sections: drone,"]),
-    "top-level key after a table": (toml(start=START + "duration_s = 5.0\n", header='name = "t"\n'),
-                                    ["start.duration_s", "top-level keys must come before"]),
-    "missing map.size_m": (toml(map_='[map]\nfloor = "crate.urdf"\n'),
-                           ["map.size_m", "missing required key 'size_m' in [map]"]),
+    "unknown obstacle key": (
+        toml(extra=OBSTACLE + "postion_m = [1, 1, 0]\n"),
+        ["obstacles[0].postion_m", "(did you mean 'position_m'?)"],
+    ),
+    "unknown defaults key": (
+        toml(extra='[defaults.poi]\nk_dec = 2.0\nname = "x"\n'),
+        ["defaults.poi.name", "unknown key 'name' in [defaults.poi] (allowed: k_inc,"],
+    ),
+    "unknown params section": (
+        toml(extra="[params.haet]\nrate_factor = 0.1\n"),
+        ["params.haet.rate_factor", "did you mean 'heat.rate_factor'", "sections: drone,"],
+    ),
+    "top-level key after a table": (
+        toml(start=START + "duration_s = 5.0\n", header='name = "t"\n'),
+        ["start.duration_s", "top-level keys must come before"],
+    ),
+    "missing map.size_m": (
+        toml(map_='[map]\nfloor = "crate.urdf"\n'),
+        ["map.size_m", "missing required key 'size_m' in [map]"],
+    ),
     "missing pois": (toml(pois=""), ["pois", "missing required [[pois]]"]),
     "missing start": (toml(start=""), ["start", "missing required table [start]"]),
-    "missing poi name": (toml(pois='[[pois]]\nxy_m = [2.0, 2.0]\n'),
-                         ["pois[0].name", "missing required key 'name' in [[pois]]"]),
-    "string for a number": (toml(pois=_pois_with('k_inc = "abc"')),
-                            ["pois[0].k_inc", "expected a number, got string 'abc'"]),
-    "bool for a number": (toml(header=HEADER.replace("60.0", "true")),
-                          ["duration_s", "expected a number, got boolean true"]),
-    "list of wrong length": (toml(pois=POIS.replace("[2.0, 2.0]", "[2.0, 2.0, 1.0]")),
-                             ["pois[0].xy_m", "expected an array of 2 numbers [x, y], got an array of 3"]),
-    "item of wrong type": (toml(start='[start]\nxyz_m = [1.0, "one", 1.8]\n'),
-                           ["start.xyz_m[1]", "expected a number, got string 'one'"]),
+    "missing poi name": (
+        toml(pois="[[pois]]\nxy_m = [2.0, 2.0]\n"),
+        ["pois[0].name", "missing required key 'name' in [[pois]]"],
+    ),
+    "string for a number": (
+        toml(pois=_pois_with('k_inc = "abc"')),
+        ["pois[0].k_inc", "expected a number, got string 'abc'"],
+    ),
+    "bool for a number": (
+        toml(header=HEADER.replace("60.0", "true")),
+        ["duration_s", "expected a number, got boolean true"],
+    ),
+    "list of wrong length": (
+        toml(pois=POIS.replace("[2.0, 2.0]", "[2.0, 2.0, 1.0]")),
+        ["pois[0].xy_m", "expected an array of 2 numbers [x, y], got an array of 3"],
+    ),
+    "item of wrong type": (
+        toml(start='[start]\nxyz_m = [1.0, "one", 1.8]\n'),
+        ["start.xyz_m[1]", "expected a number, got string 'one'"],
+    ),
     "not finite": (toml(pois=_pois_with("k_dec = nan")), ["pois[0].k_dec", "finite"]),
-    "poi outside the map": (toml(pois=POIS.replace("[8.0, 8.0]", "[11.0, 8.0]")),
-                            ["pois[1].xy_m", "POI 'B' at (11, 8) lies outside the map [0, 10] x [0, 10]"]),
-    "duplicate poi names": (toml(pois=POIS.replace('"B"', '"A"')),
-                            ["pois[1].name", "duplicate POI name 'A' (also pois[0])"]),
+    "poi outside the map": (
+        toml(pois=POIS.replace("[8.0, 8.0]", "[11.0, 8.0]")),
+        ["pois[1].xy_m", "POI 'B' at (11, 8) lies outside the map [0, 10] x [0, 10]"],
+    ),
+    "duplicate poi names": (
+        toml(pois=POIS.replace('"B"', '"A"')),
+        ["pois[1].name", "duplicate POI name 'A' (also pois[0])"],
+    ),
     "empty pois": (toml(header=HEADER + "pois = []\n", pois=""), ["pois", "at least one"]),
-    "misplaced top-level key": (toml(pois='pois = []\n'),
-                                ["missing required [[pois]] entries", "found 'pois' inside [start]"]),
+    "misplaced top-level key": (
+        toml(pois="pois = []\n"),
+        ["missing required [[pois]] entries", "found 'pois' inside [start]"],
+    ),
     "zero k_inc": (toml(pois=_pois_with("k_inc = 0")), ["pois[0].k_inc", "must be positive, got 0"]),
     "negative k_dec": (toml(pois=_pois_with("k_dec = -3.0")), ["pois[0].k_dec", "must be positive, got -3"]),
     "zero k_sigma": (toml(pois=_pois_with("k_sigma = 0.0", "B")), ["pois[1].k_sigma", "must be positive"]),
     "zero l_max": (toml(pois=_pois_with("l_max_m = 0")), ["pois[0].l_max_m", "must be positive"]),
-    "bad l_max word": (toml(pois=_pois_with('l_max_m = "far"')),
-                       ["pois[0].l_max_m", "expected a positive number or \"auto\", got string 'far'"]),
-    "shared gain non-positive": (toml(extra='[defaults.poi]\nk_dec = -1\n'),
-                                 ["defaults.poi.k_dec", "must be positive"]),
+    "bad l_max word": (
+        toml(pois=_pois_with('l_max_m = "far"')),
+        ["pois[0].l_max_m", "expected a positive number or \"auto\", got string 'far'"],
+    ),
+    "shared gain non-positive": (
+        toml(extra="[defaults.poi]\nk_dec = -1\n"),
+        ["defaults.poi.k_dec", "must be positive"],
+    ),
     "xi0 above xi_max": (toml(pois=_pois_with("xi0 = 1.5")), ["pois[0].xi0", "must lie in [0, 1]"]),
     "xi0 negative": (toml(pois=_pois_with("xi0 = -0.1")), ["pois[0].xi0", "must lie in [0, 1]"]),
-    "sigma_min above sigma_max": (toml(extra='[params.heat]\nsigma_min_m = 3.0\n'),
-                                  ["params: heat.sigma_min_m (3.0) must not exceed heat.sigma_max_m"]),
-    "unknown params key": (toml(extra='[params.heat]\nrate_factr = 0.1\n'),
-                           ["params.heat.rate_factr", "unknown parameter 'heat.rate_factr'",
-                            "did you mean 'heat.rate_factor'", "keys of 'heat': heat.sigma_min_m"]),
-    "params plain key": (toml(extra='[params]\nrate_factor = 0.1\n'),
-                         ["params.rate_factor", "section table such as [params.heat]"]),
-    "params wrong type": (toml(extra='[params]\n"heat.rate_factor" = "fast"\n'),
-                          ["params.heat.rate_factor", "needs a value like"]),
-    "params set twice": (toml(extra='[params]\n"heat.xi_max" = 2.0\n\n[params.heat]\nxi_max = 2.0\n'),
-                         ["params.heat.xi_max", "set twice"]),
-    "start outside the map": (toml(start='[start]\nxyz_m = [-0.5, 1.0, 1.8]\n'),
-                              ["start.xyz_m", "the start at (-0.5, 1) lies outside the map"]),
-    "start below z bounds": (toml(start='[start]\nxyz_m = [1.0, 1.0, 1.0]\n'),
-                             ["start.xyz_m", "start z = 1 m is outside bounds.z_m [1.5, 2.8]"]),
-    "start above z bounds": (toml(start='[start]\nxyz_m = [1.0, 1.0, 3.0]\n'),
-                             ["start z = 3 m is outside bounds.z_m"]),
-    "start outside explicit bounds": (toml(extra='[params.bounds]\nx_m = [2.0, 8.0]\n'),
-                                      ["start x = 1 m is outside bounds.x_m [2, 8]"]),
+    "sigma_min above sigma_max": (
+        toml(extra="[params.heat]\nsigma_min_m = 3.0\n"),
+        ["params: heat.sigma_min_m (3.0) must not exceed heat.sigma_max_m"],
+    ),
+    "unknown params key": (
+        toml(extra="[params.heat]\nrate_factr = 0.1\n"),
+        [
+            "params.heat.rate_factr",
+            "unknown parameter 'heat.rate_factr'",
+            "did you mean 'heat.rate_factor'",
+            "keys of 'heat': heat.sigma_min_m",
+        ],
+    ),
+    "params plain key": (
+        toml(extra="[params]\nrate_factor = 0.1\n"),
+        ["params.rate_factor", "section table such as [params.heat]"],
+    ),
+    "params wrong type": (
+        toml(extra='[params]\n"heat.rate_factor" = "fast"\n'),
+        ["params.heat.rate_factor", "needs a value like"],
+    ),
+    "params set twice": (
+        toml(extra='[params]\n"heat.xi_max" = 2.0\n\n[params.heat]\nxi_max = 2.0\n'),
+        ["params.heat.xi_max", "set twice"],
+    ),
+    "start outside the map": (
+        toml(start="[start]\nxyz_m = [-0.5, 1.0, 1.8]\n"),
+        ["start.xyz_m", "the start at (-0.5, 1) lies outside the map"],
+    ),
+    "start below z bounds": (
+        toml(start="[start]\nxyz_m = [1.0, 1.0, 1.0]\n"),
+        ["start.xyz_m", "start z = 1 m is outside bounds.z_m [1.5, 2.8]"],
+    ),
+    "start above z bounds": (toml(start="[start]\nxyz_m = [1.0, 1.0, 3.0]\n"), ["start z = 3 m is outside bounds.z_m"]),
+    "start outside explicit bounds": (
+        toml(extra="[params.bounds]\nx_m = [2.0, 8.0]\n"),
+        ["start x = 1 m is outside bounds.x_m [2, 8]"],
+    ),
     "start yaw out of range": (toml(start=START + "yaw_rad = 4.0\n"), ["start.yaw_rad", "bounds.psi_rad"]),
-    "start inside a grown obstacle": (toml(start='[start]\nxyz_m = [6.3, 5.0, 1.8]\n', extra=OBSTACLE),
-                                      ["start.xyz_m", "inside obstacles[0] (crate.urdf)", "0.375 m"]),
+    "start inside a grown obstacle": (
+        toml(start="[start]\nxyz_m = [6.3, 5.0, 1.8]\n", extra=OBSTACLE),
+        ["start.xyz_m", "inside obstacles[0] (crate.urdf)", "0.375 m"],
+    ),
     "start in the corner region of a grown obstacle": (
-        toml(start='[start]\nxyz_m = [6.2, 6.2, 1.8]\n', extra=OBSTACLE),  # 0.283 m from the corner (6, 6)
-        ["start.xyz_m", "inside obstacles[0] (crate.urdf)", "0.283 m from the box", "at least 0.092 m further"]),
-    "poi inside an obstacle": (toml(pois=POIS.replace("[8.0, 8.0]", "[5.5, 4.0]"), extra=OBSTACLE),
-                               ["pois[1].xy_m", "POI 'B' at (5.5, 4) is inside obstacles[0] (crate.urdf)",
-                                "collision radius 0.375 m", "move the POI at least 0.375 m further out"]),
-    "poi beside an obstacle": (toml(pois=POIS.replace("[8.0, 8.0]", "[6.2, 5.0]"), extra=OBSTACLE),
-                               ["pois[1].xy_m", "is 0.200 m from obstacles[0] (crate.urdf)", "at least 0.175 m"]),
-    "missing urdf file": (toml(extra=OBSTACLE.replace("crate.urdf", "nope/walll.urdf")),
-                          ["obstacles[0].urdf", "URDF file not found", "nope/walll.urdf"]),
+        toml(start="[start]\nxyz_m = [6.2, 6.2, 1.8]\n", extra=OBSTACLE),  # 0.283 m from the corner (6, 6)
+        ["start.xyz_m", "inside obstacles[0] (crate.urdf)", "0.283 m from the box", "at least 0.092 m further"],
+    ),
+    "poi inside an obstacle": (
+        toml(pois=POIS.replace("[8.0, 8.0]", "[5.5, 4.0]"), extra=OBSTACLE),
+        [
+            "pois[1].xy_m",
+            "POI 'B' at (5.5, 4) is inside obstacles[0] (crate.urdf)",
+            "collision radius 0.375 m",
+            "move the POI at least 0.375 m further out",
+        ],
+    ),
+    "poi beside an obstacle": (
+        toml(pois=POIS.replace("[8.0, 8.0]", "[6.2, 5.0]"), extra=OBSTACLE),
+        ["pois[1].xy_m", "is 0.200 m from obstacles[0] (crate.urdf)", "at least 0.175 m"],
+    ),
+    "missing urdf file": (
+        toml(extra=OBSTACLE.replace("crate.urdf", "nope/walll.urdf")),
+        ["obstacles[0].urdf", "URDF file not found", "nope/walll.urdf"],
+    ),
     "missing floor file": (toml(map_=MAP + 'floor = "floor.urdf"\n'), ["map.floor", "URDF file not found"]),
-    "missing obstacle urdf key": (toml(extra='[[obstacles]]\nposition_m = [5.0, 5.0, 0.0]\n'),
-                                  ["obstacles[0].urdf", "missing required key 'urdf' in [[obstacles]]"]),
+    "missing obstacle urdf key": (
+        toml(extra="[[obstacles]]\nposition_m = [5.0, 5.0, 0.0]\n"),
+        ["obstacles[0].urdf", "missing required key 'urdf' in [[obstacles]]"],
+    ),
     "non-positive duration": (toml(header=HEADER.replace("60.0", "0.0")), ["duration_s", "must be positive"]),
     "multi-line description": (toml(header='description = """one\ntwo"""\n'), ["description", "single line"]),
-    "pois not tables": (toml(header=HEADER + 'pois = ["A", "B"]\n', pois=""), ["pois", "expected an array of tables [[pois]]"]),
+    "pois not tables": (
+        toml(header=HEADER + 'pois = ["A", "B"]\n', pois=""),
+        ["pois", "expected an array of tables [[pois]]"],
+    ),
     "map not a table": (toml(map_='map = "big"\n'), ["map", "expected a table [map], got string 'big'"]),
-    "controller plain key": (toml(extra='[controller]\nname = "baseline"\nhorizon = 3\n'),
-                             ["controller.horizon", "the only plain key in [controller] is 'name'"]),
+    "controller plain key": (
+        toml(extra='[controller]\nname = "baseline"\nhorizon = 3\n'),
+        ["controller.horizon", "the only plain key in [controller] is 'name'"],
+    ),
 }
 
 # Obstacle URDF problems: (file name, URDF text) -> expected substrings.
 BAD_URDFS = {
-    "cylinder collision": (BOX_URDF.format(xyz="0 0 1", rpy="0 0 0", geometry='<cylinder radius="1" length="2"/>'),
-                           ["<cylinder> collision geometry", "only <box> is supported"]),
-    "rolled box": (BOX_URDF.format(xyz="0 0 1", rpy="0.3 0 0", geometry='<box size="1 1 1"/>'),
-                   ["roll 0.3 and pitch 0", "only yaw rotations are supported"]),
-    "bad box size": (BOX_URDF.format(xyz="0 0 1", rpy="0 0 0", geometry='<box size="1 1"/>'),
-                     ["<box size> must hold 3 numbers"]),
+    "cylinder collision": (
+        BOX_URDF.format(xyz="0 0 1", rpy="0 0 0", geometry='<cylinder radius="1" length="2"/>'),
+        ["<cylinder> collision geometry", "only <box> is supported"],
+    ),
+    "rolled box": (
+        BOX_URDF.format(xyz="0 0 1", rpy="0.3 0 0", geometry='<box size="1 1 1"/>'),
+        ["roll 0.3 and pitch 0", "only yaw rotations are supported"],
+    ),
+    "bad box size": (
+        BOX_URDF.format(xyz="0 0 1", rpy="0 0 0", geometry='<box size="1 1"/>'),
+        ["<box size> must hold 3 numbers"],
+    ),
     "no collision": ('<robot name="v"><link name="a"/></robot>', ["has no <collision> boxes"]),
     "not xml": ("<robot", ["not valid XML"]),
-    "revolute joint": ('<robot name="j"><link name="a"/><link name="b"/><joint name="h" type="revolute">'
-                       '<parent link="a"/><child link="b"/></joint></robot>', ["fixed joints only"]),
+    "revolute joint": (
+        '<robot name="j"><link name="a"/><link name="b"/><joint name="h" type="revolute">'
+        '<parent link="a"/><child link="b"/></joint></robot>',
+        ["fixed joints only"],
+    ),
 }
 
 
@@ -482,6 +607,7 @@ def test_missing_file_path_is_rejected(tmp_path):
 
 def test_syntax_error_in_a_listed_file_is_reported(tmp_path, monkeypatch):
     import sandbox.scenario as scenario
+
     (tmp_path / "broken.toml").write_text("name = \n")
     monkeypatch.setattr(scenario, "WORLDS_DIR", tmp_path)
     with pytest.raises(ScenarioError, match=r"broken\.toml: TOML syntax error"):

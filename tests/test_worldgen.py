@@ -138,13 +138,18 @@ def test_pillars_walls_border_and_near_start_are_what_they_say(seed, base, tmp_p
 
 def test_infeasible_requests_raise_a_clear_error(base):
     arena = load_scenario("arena")  # 3 x 5 m: no room for a 5-7 m corridor
-    with pytest.raises(worldgen.WorldGenError, match=r"could not draw a feasible 'corridor' world from seed 0 in 5 "
-                                                       r"tries on 'arena' \(3 x 5 m, 5 POIs\); last problem: no room "
-                                                       r"for the corridor; try another seed"):
+    with pytest.raises(
+        worldgen.WorldGenError,
+        match=r"could not draw a feasible 'corridor' world from seed 0 in 5 "
+        r"tries on 'arena' \(3 x 5 m, 5 POIs\); last problem: no room "
+        r"for the corridor; try another seed",
+    ):
         worldgen.layout("corridor", 0, arena, max_tries=5)
     with pytest.raises(worldgen.WorldGenError, match=r"last problem: could not place 40 POIs 1.5 m apart"):
         worldgen.layout("boxes", 0, base, n_pois=40, max_tries=3)
-    with pytest.raises(ValueError, match=r"worldgen kind must be one of 'boxes', .*got 'pilars' \(did you mean 'pillars'\?\)"):
+    with pytest.raises(
+        ValueError, match=r"worldgen kind must be one of 'boxes', .*got 'pilars' \(did you mean 'pillars'\?\)"
+    ):
         worldgen.layout("pilars", 0, base)
     with pytest.raises(ValueError, match="seed must be a non-negative integer"):
         worldgen.layout("boxes", -1, base)
@@ -166,14 +171,28 @@ def test_recon_worlds_command(tmp_path, capsys):
     listed = capsys.readouterr().out.splitlines()
     assert [line.split()[0] for line in listed] == list(worldgen.KINDS)
     from sandbox.cli import CLIError
-    args = parser.parse_args(["worlds", "generate", "--kind", "corridor", "--base", "arena", "--max-tries", "3",
-                              "--out", str(tmp_path / "x")])
+
+    args = parser.parse_args(
+        [
+            "worlds",
+            "generate",
+            "--kind",
+            "corridor",
+            "--base",
+            "arena",
+            "--max-tries",
+            "3",
+            "--out",
+            str(tmp_path / "x"),
+        ]
+    )
     with pytest.raises(CLIError, match="could not draw a feasible 'corridor' world"):
         args.func(args)
     with pytest.raises(SystemExit):
         parser.parse_args(["worlds", "generate", "--kind", "forest", "--out", str(tmp_path)])
-    args = parser.parse_args(["worlds", "generate", "--kind", "all", "--seed", "2", "--count", "2",
-                              "--out", str(tmp_path / "all")])
+    args = parser.parse_args(
+        ["worlds", "generate", "--kind", "all", "--seed", "2", "--count", "2", "--out", str(tmp_path / "all")]
+    )
     assert args.func(args) == 0
     written = sorted(p.name for p in (tmp_path / "all").glob("*/*.toml"))
     assert written == sorted(f"{k}-{s:03d}.toml" for k in worldgen.KINDS for s in (2, 3))
@@ -188,9 +207,12 @@ def test_family_is_every_kind_for_every_seed(base, tmp_path):
 
 def test_a_base_with_its_own_params_and_controller_settings_is_carried_into_the_file(tmp_path):
     import dataclasses
+
     eight = [k * math.pi / 4 for k in range(8)]
-    obstacle = dataclasses.replace(load_scenario("obstacle", {"sensors.angles_rad": eight}),
-                                   controller={"name": "nmpc", "nmpc": {"d_backoff_m": 0.2}})
+    obstacle = dataclasses.replace(
+        load_scenario("obstacle", {"sensors.angles_rad": eight}),
+        controller={"name": "nmpc", "nmpc": {"d_backoff_m": 0.2}},
+    )
     sc = worldgen.generate("pillars", 0, tmp_path, obstacle)
     assert sc.params == obstacle.params and len(sc.params.sensors.angles_rad) == 8
     assert sc.controller == {"name": "nmpc", "nmpc": {"d_backoff_m": 0.2}}
@@ -214,8 +236,19 @@ def test_fly_runner_reports_the_targets_per_world(tmp_path):
 
 
 def test_fly_summary_counts_failures_as_failures():
-    row = {"world": "w", "controller": "nmpc", "ok": False, "verdict": "FAILED (contact)", "contact_steps": 12,
-           "bounds_broken": [], "reachable": 3, "visited": 3, "parks": 0, "park_s": 0.0, "J": 1.0}
+    row = {
+        "world": "w",
+        "controller": "nmpc",
+        "ok": False,
+        "verdict": "FAILED (contact)",
+        "contact_steps": 12,
+        "bounds_broken": [],
+        "reachable": 3,
+        "visited": 3,
+        "parks": 0,
+        "park_s": 0.0,
+        "J": 1.0,
+    }
     ref = dict(row, controller="tsp", ok=True, verdict="OK", contact_steps=0, J=2.0)
     s = worldgen.fly_summary([row, ref])
     assert s["failed"] == 1 and s["worlds_with_contact"] == 1 and s["contact_steps"] == 12

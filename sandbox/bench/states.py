@@ -26,8 +26,9 @@ WINDOWS = ((5.0, 30), (20.0, 30))
 ProgressFn = Callable[[int, int, str], None]
 
 
-def record_states(path: str | Path = STATES_PATH, scenarios=SCENARIOS, windows=WINDOWS,
-                  progress: ProgressFn | None = None) -> Path:
+def record_states(
+    path: str | Path = STATES_PATH, scenarios=SCENARIOS, windows=WINDOWS, progress: ProgressFn | None = None
+) -> Path:
     """Fly IPOPT closed loops of `scenarios` and keep the observations of the `windows`."""
     from sandbox.control.nmpc import NMPC
     from sandbox.loop import run
@@ -72,6 +73,7 @@ class Segment:
 
     def observations(self, n: int | None = None):
         from sandbox.control.base import Observation
+
         k = len(self.t_s) if n is None else min(n, len(self.t_s))
         return [Observation(float(self.t_s[i]), self.state[i], self.distances_m[i], self.heat[i]) for i in range(k)]
 
@@ -81,6 +83,9 @@ def load_states(path: str | Path = STATES_PATH) -> list[Segment]:
     if not path.exists():
         raise FileNotFoundError(f"no bench states at {path}; record them with `recon bench --record-states {path}`")
     with np.load(path) as z:
-        return [Segment(str(name), str(scen), z[f"{name}/t_s"], z[f"{name}/state"], z[f"{name}/distances_m"],
-                        z[f"{name}/heat"]) for name, scen in zip(z["segments"], z["scenarios"])]
-
+        return [
+            Segment(
+                str(name), str(scen), z[f"{name}/t_s"], z[f"{name}/state"], z[f"{name}/distances_m"], z[f"{name}/heat"]
+            )
+            for name, scen in zip(z["segments"], z["scenarios"])
+        ]

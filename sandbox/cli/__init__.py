@@ -18,12 +18,35 @@ Errors are one line on stderr and exit code 2; never a traceback. A run that is 
 its verdict (sandbox/verdict.py) exits 3.
 """
 
-from sandbox.cli.common import (EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED, EXIT_USER_ERROR, CLIError, Progress,
-                                check_writable, parse_set, summary_text, write_figures)
+from sandbox.cli.common import (
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_RUN_FAILED,
+    EXIT_USER_ERROR,
+    CLIError,
+    Progress,
+    check_writable,
+    parse_set,
+    summary_text,
+    write_figures,
+)
 from sandbox.cli.main import COMMAND_MODULES, build_parser, main
 
 #: the former private name, kept for modules written against sandbox/cli.py
 _check_writable = check_writable
 
-__all__ = ["main", "build_parser", "COMMAND_MODULES", "CLIError", "parse_set", "Progress", "check_writable",
-           "summary_text", "write_figures", "EXIT_OK", "EXIT_USER_ERROR", "EXIT_RUN_FAILED", "EXIT_INTERRUPTED"]
+__all__ = [
+    "main",
+    "build_parser",
+    "COMMAND_MODULES",
+    "CLIError",
+    "parse_set",
+    "Progress",
+    "check_writable",
+    "summary_text",
+    "write_figures",
+    "EXIT_OK",
+    "EXIT_USER_ERROR",
+    "EXIT_RUN_FAILED",
+    "EXIT_INTERRUPTED",
+]

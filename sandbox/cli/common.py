@@ -40,6 +40,7 @@ class CLIError(Exception):
 
 # --- numeric flags ---------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class Number:
     """An argparse `type=` for a number: finite, whole if `integer`, within [lo, hi] (None: open;
@@ -68,8 +69,11 @@ class Number:
 
     def __call__(self, text: str) -> float | int:
         kind = "whole number" if self.integer else "finite number"
-        wanted = f"a {self.range_text()} {kind}" if self.range_text() in ("positive", "non-negative") else \
-            f"a {kind} {self.range_text()}"
+        wanted = (
+            f"a {self.range_text()} {kind}"
+            if self.range_text() in ("positive", "non-negative")
+            else f"a {kind} {self.range_text()}"
+        )
         try:
             value = float(text)
         except ValueError:
@@ -88,7 +92,7 @@ SEED = Number(0, 2**32 - 1, integer=True)
 #: or `type=int` and not listed here is still refused when not finite or not whole. Applied by
 #: `Parser.add_argument`, so the command modules keep declaring plain float/int.
 NUMERIC_FLAGS: dict[str, Number] = {
-    "duration": Number(0, None, lo_open=True),   # simulated seconds; the control period is checked per scenario
+    "duration": Number(0, None, lo_open=True),  # simulated seconds; the control period is checked per scenario
     "seed": SEED,
     "visit_radius": Number(0, None, lo_open=True),
     "random_layouts": Number(0, 10_000, integer=True),
@@ -129,8 +133,10 @@ def debug_enabled(argv_flag: bool = False) -> bool:
 def check_duration(duration_s: float, control_period_s: float, what: str = "--duration") -> float:
     """A flight length that holds at least one control period; CLIError otherwise."""
     if not math.isfinite(duration_s) or duration_s < control_period_s - 1e-12:
-        raise CLIError(f"{what} must be at least one control period ({control_period_s:g} s, sim.control_period_s), "
-                       f"got {duration_s:g}")
+        raise CLIError(
+            f"{what} must be at least one control period ({control_period_s:g} s, sim.control_period_s), "
+            f"got {duration_s:g}"
+        )
     return duration_s
 
 
@@ -157,8 +163,9 @@ class Progress:
     no carriage returns. `live` forces either.
     """
 
-    def __init__(self, stream=None, width: int = 28, min_interval_s: float = 0.1, live: bool | None = None,
-                 lines: int = 10):
+    def __init__(
+        self, stream=None, width: int = 28, min_interval_s: float = 0.1, live: bool | None = None, lines: int = 10
+    ):
         self.stream = sys.stderr if stream is None else stream
         self.width, self.min_interval_s, self.lines = width, min_interval_s, lines
         self.live = self.live_on(self.stream) if live is None else live
@@ -173,8 +180,10 @@ class Progress:
         return bool(isatty and isatty()) and os.environ.get("TERM", "") != "dumb"
 
     def _text(self, step: int, n_steps: int, row: dict, now: float) -> str:
-        return (f"t={row['t_s']:6.1f} s  solve={1e3 * row['solve_time_s']:6.1f} ms  sum(xi)={row['heat_sum']:5.2f}  "
-                f"fallbacks={row['fallbacks']}  wall={now - self.t_wall0:5.1f} s")
+        return (
+            f"t={row['t_s']:6.1f} s  solve={1e3 * row['solve_time_s']:6.1f} ms  sum(xi)={row['heat_sum']:5.2f}  "
+            f"fallbacks={row['fallbacks']}  wall={now - self.t_wall0:5.1f} s"
+        )
 
     def __call__(self, step: int, n_steps: int, row: dict) -> None:
         now = time.perf_counter()
@@ -200,6 +209,7 @@ class Progress:
 def sigterm_as_interrupt():
     """Within the block SIGTERM raises KeyboardInterrupt("terminated (SIGTERM)"), as Ctrl-C
     does, so the closed loop keeps what it flew (sandbox.loop.RunInterrupted)."""
+
     def handler(signum, frame):
         raise KeyboardInterrupt("terminated (SIGTERM)")
 
@@ -225,6 +235,7 @@ def import_pybullet_quietly() -> None:
         saved = [os.dup(1), os.dup(2)]
     except (OSError, ValueError):  # no real descriptors (an embedded interpreter): import as it is
         import pybullet
+
         return
     try:
         with open(os.devnull, "w") as null:
@@ -235,6 +246,7 @@ def import_pybullet_quietly() -> None:
             finally:
                 try:  # flush what C's stdio buffered while the descriptors pointed at /dev/null
                     import ctypes
+
                     ctypes.CDLL(None).fflush(None)
                 except (OSError, AttributeError):
                     pass
@@ -247,6 +259,7 @@ def import_pybullet_quietly() -> None:
 def check_writable(out: Path) -> None:
     """Create the output folder `out` if needed; CLIError (one line) if nothing can be written there."""
     from sandbox.log import ensure_writable_dir
+
     try:
         ensure_writable_dir(out)
     except OSError as exc:
@@ -260,13 +273,15 @@ def summary_text(run, visit_radius_m: float = 1.0) -> str:
     from sandbox.verdict import Verdict, verdict
 
     st = run.solve_time_s[:-1] * 1e3
-    lines = [f"scenario {run.meta['scenario']['name']}, controller {run.meta['controller']}, "
-             f"{run.meta['duration_s']:.1f} s simulated",
-             f"solve time: median {np.median(st):.2f} ms, p95 {np.percentile(st, 95):.2f} ms, "
-             f"max {st.max():.2f} ms; fallbacks {int(run.fallback.sum())}",
-             f"time-averaged summed heat {mean_summed_heat(run):.3f}; peak heat {run.heat.max():.3f}; "
-             f"contact steps {int(run.contact.sum())}; saturated steps {int(run.saturated.sum())}",
-             f"visits (planar distance < {visit_radius_m:g} m):"]
+    lines = [
+        f"scenario {run.meta['scenario']['name']}, controller {run.meta['controller']}, "
+        f"{run.meta['duration_s']:.1f} s simulated",
+        f"solve time: median {np.median(st):.2f} ms, p95 {np.percentile(st, 95):.2f} ms, "
+        f"max {st.max():.2f} ms; fallbacks {int(run.fallback.sum())}",
+        f"time-averaged summed heat {mean_summed_heat(run):.3f}; peak heat {run.heat.max():.3f}; "
+        f"contact steps {int(run.contact.sum())}; saturated steps {int(run.saturated.sum())}",
+        f"visits (planar distance < {visit_radius_m:g} m):",
+    ]
     for name, times in zip(run.poi_names, visit_times(run, visit_radius_m)):
         first = f"first at {times[0]:.1f} s" if times else "never"
         lines.append(f"  {name}: {len(times)} visit(s), {first}")
@@ -275,8 +290,10 @@ def summary_text(run, visit_radius_m: float = 1.0) -> str:
     lines.append("constraints on the plant trajectory (tolerance 1% of the bound's range):")
     lines.append(f"  {'bound':<18}{'lower':>9}{'upper':>9}{'min seen':>11}{'max seen':>11}  holds")
     for row in constraint_table(run):
-        lines.append(f"  {row.name:<18}{row.lower:>9.3g}{row.upper:>9.3g}{row.worst_low:>11.4g}"
-                     f"{row.worst_high:>11.4g}  {'yes' if row.holds else 'NO'}")
+        lines.append(
+            f"  {row.name:<18}{row.lower:>9.3g}{row.upper:>9.3g}{row.worst_low:>11.4g}"
+            f"{row.worst_high:>11.4g}  {'yes' if row.holds else 'NO'}"
+        )
     if run.meta.get("no_patrol"):
         lines.append(f"NO PATROL: {run.meta['no_patrol'].removeprefix('no patrol: ')}")
     v = Verdict.from_dict(run.meta["verdict"]) if "verdict" in run.meta else verdict(run)
@@ -295,6 +312,22 @@ def write_figures(run, out_dir: Path) -> list[Path]:
     return paths
 
 
-__all__ = ["CLIError", "Number", "NUMERIC_FLAGS", "SEED", "Parser", "one_line", "debug_enabled", "check_duration",
-           "EXIT_OK", "EXIT_USER_ERROR", "EXIT_RUN_FAILED", "EXIT_INTERRUPTED", "parse_set", "Progress",
-           "check_writable", "summary_text", "write_figures"]
+__all__ = [
+    "CLIError",
+    "Number",
+    "NUMERIC_FLAGS",
+    "SEED",
+    "Parser",
+    "one_line",
+    "debug_enabled",
+    "check_duration",
+    "EXIT_OK",
+    "EXIT_USER_ERROR",
+    "EXIT_RUN_FAILED",
+    "EXIT_INTERRUPTED",
+    "parse_set",
+    "Progress",
+    "check_writable",
+    "summary_text",
+    "write_figures",
+]

@@ -15,14 +15,28 @@ import sys
 import traceback
 from collections.abc import Sequence
 
-from sandbox.cli.common import (EXIT_INTERRUPTED, EXIT_OK, EXIT_USER_ERROR, CLIError, Parser, debug_enabled,
-                                import_pybullet_quietly, one_line)
+from sandbox.cli.common import (
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USER_ERROR,
+    CLIError,
+    Parser,
+    debug_enabled,
+    import_pybullet_quietly,
+    one_line,
+)
 
 #: Modules that add sub-commands, in the order `recon --help` lists them: each has
 #: `register(subparsers)` adding its parsers, with `set_defaults(func=...)`; a func raises
 #: CLIError (or ValueError) for user errors. They are imported when the parser is built.
-COMMAND_MODULES: tuple[str, ...] = ("sandbox.cli.run", "sandbox.reproduce", "sandbox.compare",
-                                    "sandbox.grading.commands", "sandbox.bench", "sandbox.worldgen")
+COMMAND_MODULES: tuple[str, ...] = (
+    "sandbox.cli.run",
+    "sandbox.reproduce",
+    "sandbox.compare",
+    "sandbox.grading.commands",
+    "sandbox.bench",
+    "sandbox.worldgen",
+)
 
 
 #: Exceptions library code raises for what a user can fix; main prints them as one line. A bug
@@ -32,6 +46,7 @@ USER_ERRORS = (ValueError, OSError, KeyError, TypeError, RuntimeError)
 
 def _version() -> str:
     from sandbox.log import code_version
+
     return code_version()
 
 
@@ -39,8 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     import_pybullet_quietly()  # the command modules import it; its banner is noise on every command
     parser = Parser(prog="recon", description="MPC reconnaissance sandbox on a PyBullet quadrotor")
     parser.add_argument("--version", action="version", version=f"recon-sandbox {_version()}")
-    parser.add_argument("--debug", action="store_true",
-                        help="print the traceback of an error too (or set RECON_DEBUG=1)")
+    parser.add_argument(
+        "--debug", action="store_true", help="print the traceback of an error too (or set RECON_DEBUG=1)"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     for module in COMMAND_MODULES:
         importlib.import_module(module).register(sub)
@@ -65,8 +81,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except USER_ERRORS as exc:
         if debug:
             traceback.print_exc()
-        print(f"recon: error: {_message(exc)}"
-              f"{'' if debug else ' (' + type(exc).__name__ + '; --debug shows the traceback)'}", file=sys.stderr)
+        print(
+            f"recon: error: {_message(exc)}"
+            f"{'' if debug else ' (' + type(exc).__name__ + '; --debug shows the traceback)'}",
+            file=sys.stderr,
+        )
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print("recon: interrupted", file=sys.stderr)
@@ -93,6 +112,7 @@ def _installed_data_defaults(args: argparse.Namespace) -> None:
     installed wheel does not have."""
     if getattr(args, "lessons_command", None) == "export" and getattr(args, "source", None) is None:
         from sandbox.resources import lessons_dir
+
         args.source = str(lessons_dir())
 
 

@@ -7,12 +7,24 @@ import contextlib
 import sys
 from pathlib import Path
 
-from sandbox.cli.common import (EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED, EXIT_USER_ERROR, CLIError, Progress,
-                                check_duration, parse_set, sigterm_as_interrupt, summary_text, write_figures)
+from sandbox.cli.common import (
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_RUN_FAILED,
+    EXIT_USER_ERROR,
+    CLIError,
+    Progress,
+    check_duration,
+    parse_set,
+    sigterm_as_interrupt,
+    summary_text,
+    write_figures,
+)
 
 
 def cmd_list(args) -> int:
     from sandbox.scenario import list_scenarios
+
     for name, description in list_scenarios():
         print(f"{name:<14} {description}")
     return 0
@@ -21,6 +33,7 @@ def cmd_list(args) -> int:
 def _load(scenario_arg: str, sets: list[str]):
     """The scenario with its --set overrides; CLIError with the loader's message."""
     from sandbox.scenario import ScenarioError, load_scenario
+
     try:
         return load_scenario(scenario_arg, parse_set(sets))
     except KeyError as exc:  # an unknown --set key: its message without the repr quotes
@@ -40,15 +53,18 @@ def _controller(name: str, scenario, solver: str | None):
         if name not in ("nmpc", SAFE_PREFIX + "nmpc"):
             raise CLIError(f"--solver applies to the nmpc controller only (or {SAFE_PREFIX}nmpc), not '{name}'")
         from sandbox.control.nmpc import SOLVERS
+
         if solver not in SOLVERS:
             raise CLIError(f"unknown --solver '{solver}'; choose one of: {', '.join(SOLVERS)}")
         settings["solver"] = solver
     if is_spec(name):
         return make_from_spec(name, settings), label
     if not is_registered(name):
-        raise CLIError(f"unknown controller '{name}'; choose one of: {', '.join(CONTROLLERS)} (any of them behind "
-                       f"the safety layer with the prefix '{SAFE_PREFIX}'), "
-                       "or give your own as module:Class or path/to/file.py:Class")
+        raise CLIError(
+            f"unknown controller '{name}'; choose one of: {', '.join(CONTROLLERS)} (any of them behind "
+            f"the safety layer with the prefix '{SAFE_PREFIX}'), "
+            "or give your own as module:Class or path/to/file.py:Class"
+        )
     try:
         return make_controller(name, settings), label
     except ValueError as exc:
@@ -61,14 +77,18 @@ def solver_warning(controller) -> str | None:
     if solver != "rti-hpipm-direct":
         return None
     from sandbox.control import hpipm_solver
+
     if hpipm_solver.available():
         return None
     from importlib import metadata
+
     tested = ", ".join(hpipm_solver.TESTED_CASADI)
-    return (f"the NMPC's default solver rti-hpipm-direct is tested on CasADi {tested} only and this is "
-            f"{metadata.version('casadi')} (or its libhpipm is missing): it falls back to rti-hpipm, the same RTI through "
-            f"CasADi's conic layer, slower (docs/speed.md); pip install 'casadi=={hpipm_solver.TESTED_CASADI[-1]}' "
-            "for the fast one")
+    return (
+        f"the NMPC's default solver rti-hpipm-direct is tested on CasADi {tested} only and this is "
+        f"{metadata.version('casadi')} (or its libhpipm is missing): it falls back to rti-hpipm, the same RTI through "
+        f"CasADi's conic layer, slower (docs/speed.md); pip install 'casadi=={hpipm_solver.TESTED_CASADI[-1]}' "
+        "for the fast one"
+    )
 
 
 def safe_component(text: str) -> str:
@@ -81,10 +101,13 @@ def safe_component(text: str) -> str:
 def check_gui() -> None:
     """CLIError when --gui cannot open a window: on Linux, no DISPLAY nor WAYLAND_DISPLAY."""
     import os
+
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise CLIError("--gui needs a display, and DISPLAY is not set (a headless machine?): record a video "
-                       "with --record FILE.gif (or .mp4) instead, or run under a virtual display: "
-                       "xvfb-run -a recon run ... --gui")
+        raise CLIError(
+            "--gui needs a display, and DISPLAY is not set (a headless machine?): record a video "
+            "with --record FILE.gif (or .mp4) instead, or run under a virtual display: "
+            "xvfb-run -a recon run ... --gui"
+        )
 
 
 def check_record(record: str) -> Path:
@@ -95,18 +118,24 @@ def check_record(record: str) -> Path:
     if suffix not in (".gif", ".mp4"):
         raise CLIError(f"--record needs a .gif or .mp4 file name, got '{record}'")
     from sandbox.log import ensure_writable_dir
+
     try:
         ensure_writable_dir(path.parent)
     except OSError:
-        raise CLIError(f"--record '{record}': cannot write into {path.parent} (permission denied or not a "
-                       "folder); choose another file") from None
+        raise CLIError(
+            f"--record '{record}': cannot write into {path.parent} (permission denied or not a "
+            "folder); choose another file"
+        ) from None
     if path.is_dir():
         raise CLIError(f"--record '{record}' is a folder; give a file name ending in .gif or .mp4")
     if suffix == ".mp4":
         from sandbox.plots.animate import _ffmpeg
+
         if _ffmpeg() is None:
-            raise CLIError("--record .mp4 needs ffmpeg, which was not found: pip install imageio-ffmpeg "
-                           "(or apt-get install ffmpeg), or record a .gif instead")
+            raise CLIError(
+                "--record .mp4 needs ffmpeg, which was not found: pip install imageio-ffmpeg "
+                "(or apt-get install ffmpeg), or record a .gif instead"
+            )
     return path
 
 
@@ -144,8 +173,14 @@ def _fly(args, scenario, controller, label: str, duration: float, record: Path |
     print(f"flying '{scenario.name}' with '{label}' for {duration:g} s -> {out}/", file=sys.stderr)
     with sigterm_as_interrupt():
         try:
-            data = run(scenario, controller, duration, seed=args.seed, gui=args.gui,
-                       progress=None if args.quiet else Progress())
+            data = run(
+                scenario,
+                controller,
+                duration,
+                seed=args.seed,
+                gui=args.gui,
+                progress=None if args.quiet else Progress(),
+            )
         except RunInterrupted as stop:
             return _save_partial(stop, out, args)
     verdict = attach_verdict(data)
@@ -158,6 +193,7 @@ def _fly(args, scenario, controller, label: str, duration: float, record: Path |
     print(f"log: {out}/trajectory.npz, trajectory.csv, meta.json")
     if record is not None:
         from sandbox.plots.animate import animate_run
+
         try:
             print(f"animation: {animate_run(data, record)}")
         except (RuntimeError, ValueError, OSError) as exc:
@@ -168,6 +204,7 @@ def _fly(args, scenario, controller, label: str, duration: float, record: Path |
 def _save_partial(stop, out: Path, args) -> int:
     """Save and draw what an interrupted run flew; exit status 130."""
     from sandbox.log import save_run
+
     data = stop.data
     if Progress.live_on(sys.stderr):
         sys.stderr.write("\n")
@@ -177,14 +214,18 @@ def _save_partial(stop, out: Path, args) -> int:
     save_run(data, out)
     if not args.no_figures:
         write_figures(data, out)
-    print(f"recon: {stop.reason} at t = {data.meta['partial']['flown_s']:.2f} s of "
-          f"{data.meta['partial']['planned_s']:g} s: the partial log ({len(data.t_s)} rows) and its figures "
-          f"are in {out}/ (meta.json: \"partial\")", file=sys.stderr)
+    print(
+        f"recon: {stop.reason} at t = {data.meta['partial']['flown_s']:.2f} s of "
+        f"{data.meta['partial']['planned_s']:g} s: the partial log ({len(data.t_s)} rows) and its figures "
+        f'are in {out}/ (meta.json: "partial")',
+        file=sys.stderr,
+    )
     return EXIT_INTERRUPTED
 
 
 def cmd_figures(args) -> int:
     from sandbox.log import LogError, load_run, version_mismatch
+
     try:
         data = load_run(args.run_dir)
     except (FileNotFoundError, LogError) as exc:
@@ -193,8 +234,11 @@ def cmd_figures(args) -> int:
     if mismatch:
         print(f"recon: warning: {mismatch}", file=sys.stderr)
     if data.meta.get("partial"):
-        print(f"recon: warning: a partial log ({data.meta['partial'].get('reason', 'interrupted')} at "
-              f"t = {data.meta['partial'].get('flown_s', float('nan')):.2f} s); the figures say so", file=sys.stderr)
+        print(
+            f"recon: warning: a partial log ({data.meta['partial'].get('reason', 'interrupted')} at "
+            f"t = {data.meta['partial'].get('flown_s', float('nan')):.2f} s); the figures say so",
+            file=sys.stderr,
+        )
     paths = write_figures(data, Path(args.run_dir))
     print("\n".join(str(p) for p in paths))
     return 0
@@ -217,6 +261,7 @@ exit status:
 
 def _controller_names() -> list[str]:
     from sandbox.control.registry import CONTROLLERS  # no heavy import: factories import lazily
+
     return list(CONTROLLERS)
 
 
@@ -232,6 +277,7 @@ def _solver_names() -> str:
 def _scenario_names() -> str:
     try:
         from sandbox.scenario import WORLDS_DIR
+
         return ", ".join(sorted(p.stem for p in WORLDS_DIR.glob("*.toml"))) or "none found"
     except OSError:
         return "none found"
@@ -241,25 +287,43 @@ def register(sub) -> None:
     p = sub.add_parser("list", help="list the scenarios")
     p.set_defaults(func=cmd_list)
 
-    p = sub.add_parser("run", help="fly a scenario headless and write its log and figures", epilog=RUN_EPILOG,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "run",
+        help="fly a scenario headless and write its log and figures",
+        epilog=RUN_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("scenario", help=f"a scenario ({_scenario_names()}) or a path to a scenario TOML")
-    p.add_argument("--controller", metavar="NAME|module:Class|file.py:Class",
-                   help=f"controller: {', '.join(_controller_names())} (default: the scenario's [controller] "
-                   "name), or your own class as module:Class or path/to/file.py:Class")
+    p.add_argument(
+        "--controller",
+        metavar="NAME|module:Class|file.py:Class",
+        help=f"controller: {', '.join(_controller_names())} (default: the scenario's [controller] "
+        "name), or your own class as module:Class or path/to/file.py:Class",
+    )
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's duration_s)")
     p.add_argument("--solver", help=f"the NMPC's solver: {_solver_names()} (docs/speed.md)")
     p.add_argument("--out", help="run folder (default runs/SCENARIO_CONTROLLER); refused if it holds a run")
-    p.add_argument("--force", action="store_true",
-                   help="replace the run already in the folder (its log, figures and animation are removed first)")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the run already in the folder (its log, figures and animation are removed first)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a parameter, e.g. --set heat.rate_factor=0.1 (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a parameter, e.g. --set heat.rate_factor=0.1 (repeatable)",
+    )
     p.add_argument("--gui", action="store_true", help="open the PyBullet GUI (needs a display; or xvfb-run)")
     p.add_argument("--record", metavar="FILE", help="write a top-view animation, FILE.gif or FILE.mp4")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
-    p.add_argument("--quiet", action="store_true",
-                   help="no progress (otherwise a live bar on a terminal, a line every 10%% elsewhere)")
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress (otherwise a live bar on a terminal, a line every 10%% elsewhere)",
+    )
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("figures", help="redraw the figures of a run folder")

@@ -58,13 +58,24 @@ def _lib() -> ctypes.CDLL:
         folder = Path(ca.__file__).parent
         for name in ("libblasfeo.so", "libhpipm.so"):
             if not (folder / name).exists():
-                raise OSError(f"{name} not found in {folder}: this CasADi wheel has no HPIPM library; "
-                              "use NMPCSettings(solver='rti-hpipm') instead")
+                raise OSError(
+                    f"{name} not found in {folder}: this CasADi wheel has no HPIPM library; "
+                    "use NMPCSettings(solver='rti-hpipm') instead"
+                )
         ctypes.CDLL(str(folder / "libblasfeo.so"), mode=ctypes.RTLD_GLOBAL)
         lib = ctypes.CDLL(str(folder / "libhpipm.so"), mode=ctypes.RTLD_GLOBAL)
-        for f in ("d_ocp_qp_dim_strsize", "d_ocp_qp_strsize", "d_ocp_qp_sol_strsize", "d_ocp_qp_ipm_arg_strsize",
-                  "d_ocp_qp_ipm_ws_strsize", "d_ocp_qp_dim_memsize", "d_ocp_qp_memsize", "d_ocp_qp_sol_memsize",
-                  "d_ocp_qp_ipm_arg_memsize", "d_ocp_qp_ipm_ws_memsize"):
+        for f in (
+            "d_ocp_qp_dim_strsize",
+            "d_ocp_qp_strsize",
+            "d_ocp_qp_sol_strsize",
+            "d_ocp_qp_ipm_arg_strsize",
+            "d_ocp_qp_ipm_ws_strsize",
+            "d_ocp_qp_dim_memsize",
+            "d_ocp_qp_memsize",
+            "d_ocp_qp_sol_memsize",
+            "d_ocp_qp_ipm_arg_memsize",
+            "d_ocp_qp_ipm_ws_memsize",
+        ):
             getattr(lib, f).restype = ctypes.c_uint64
         lib.d_ocp_qp_dim_memsize.argtypes = [ctypes.c_int]
         lib.d_ocp_qp_dim_set.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.c_int, ctypes.c_void_p]
@@ -96,9 +107,22 @@ def _blasfeo_dvecs(base: int, sizes: list[int]) -> list[np.ndarray]:
 class HpipmQP:
     """One HPIPM OCP QP of fixed dimensions, its solution, arguments and workspace."""
 
-    def __init__(self, N: int, nx: list[int], nu: list[int], idxbx: list[np.ndarray], idxbu: list[np.ndarray],
-                 ng: list[int], idxs: list[np.ndarray], mode: str = "speed_abs", tol: float = 1e-6,
-                 iter_max: int = 50, warm_start: int = 1, mu0: float | None = None, var_init_scheme: int | None = None):
+    def __init__(
+        self,
+        N: int,
+        nx: list[int],
+        nu: list[int],
+        idxbx: list[np.ndarray],
+        idxbu: list[np.ndarray],
+        ng: list[int],
+        idxs: list[np.ndarray],
+        mode: str = "speed_abs",
+        tol: float = 1e-6,
+        iter_max: int = 50,
+        warm_start: int = 1,
+        mu0: float | None = None,
+        var_init_scheme: int | None = None,
+    ):
         lib = self.lib = _lib()
         self.N = N
         self._keep = []  # every buffer HPIPM points into must outlive it
@@ -123,9 +147,14 @@ class HpipmQP:
         self.arg = buf(lib.d_ocp_qp_ipm_arg_strsize())
         lib.d_ocp_qp_ipm_arg_create(self.dim, self.arg, buf(lib.d_ocp_qp_ipm_arg_memsize(self.dim)))
         lib.d_ocp_qp_ipm_arg_set_default(ctypes.c_int(MODES[mode]), self.arg)
-        for setter, value in (("iter_max", ctypes.c_int(int(iter_max))), ("warm_start", ctypes.c_int(warm_start)),
-                              ("tol_stat", ctypes.c_double(tol)), ("tol_eq", ctypes.c_double(tol)),
-                              ("tol_ineq", ctypes.c_double(tol)), ("tol_comp", ctypes.c_double(tol))):
+        for setter, value in (
+            ("iter_max", ctypes.c_int(int(iter_max))),
+            ("warm_start", ctypes.c_int(warm_start)),
+            ("tol_stat", ctypes.c_double(tol)),
+            ("tol_eq", ctypes.c_double(tol)),
+            ("tol_ineq", ctypes.c_double(tol)),
+            ("tol_comp", ctypes.c_double(tol)),
+        ):
             getattr(lib, f"d_ocp_qp_ipm_arg_set_{setter}")(ctypes.byref(value), self.arg)
         if mu0 is not None:
             lib.d_ocp_qp_ipm_arg_set_mu0(ctypes.byref(ctypes.c_double(mu0)), self.arg)
@@ -136,14 +165,23 @@ class HpipmQP:
         # index vectors are copied by HPIPM at set time
         for k in range(N + 1):
             if nbx[k]:
-                lib.d_ocp_qp_set_idxbx(k, np.ascontiguousarray(idxbx[k], dtype=np.int32).ctypes.data_as(
-                    ctypes.POINTER(ctypes.c_int)), self.qp)
+                lib.d_ocp_qp_set_idxbx(
+                    k,
+                    np.ascontiguousarray(idxbx[k], dtype=np.int32).ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+                    self.qp,
+                )
             if nbu[k]:
-                lib.d_ocp_qp_set_idxbu(k, np.ascontiguousarray(idxbu[k], dtype=np.int32).ctypes.data_as(
-                    ctypes.POINTER(ctypes.c_int)), self.qp)
+                lib.d_ocp_qp_set_idxbu(
+                    k,
+                    np.ascontiguousarray(idxbu[k], dtype=np.int32).ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+                    self.qp,
+                )
             if len(idxs[k]):
-                lib.d_ocp_qp_set_idxs(k, np.ascontiguousarray(idxs[k], dtype=np.int32).ctypes.data_as(
-                    ctypes.POINTER(ctypes.c_int)), self.qp)
+                lib.d_ocp_qp_set_idxs(
+                    k,
+                    np.ascontiguousarray(idxs[k], dtype=np.int32).ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+                    self.qp,
+                )
                 zeros = np.zeros(len(idxs[k]))
                 lib.d_ocp_qp_set_lls(k, _ptr(zeros), self.qp)
                 lib.d_ocp_qp_set_lus(k, _ptr(zeros), self.qp)
@@ -161,7 +199,7 @@ class HpipmQP:
                 ux = _blasfeo_dvecs(ptrs[1], [nu[k] + nx[k] + 2 * ns[k] for k in range(N + 1)])
                 probe = np.arange(1.0, nx[N] + 1)
                 lib.d_ocp_qp_sol_set_x(N, _ptr(probe), self.sol)
-                if np.array_equal(ux[N][nu[N]:nu[N] + nx[N]], probe):
+                if np.array_equal(ux[N][nu[N] : nu[N] + nx[N]], probe):
                     self._ux = ux
         except (RuntimeError, ValueError, OSError):
             self._ux = None
@@ -188,7 +226,7 @@ class HpipmQP:
                 nu = self.nu[k]
                 if nu:
                     v[:nu] = U[:, k]
-                v[nu:nu + self.nx[k]] = X[:, k]
+                v[nu : nu + self.nx[k]] = X[:, k]
             return
         lib = self.lib
         X, U = np.asfortranarray(X, dtype=float), np.asfortranarray(U, dtype=float)
@@ -214,7 +252,7 @@ class HpipmQP:
                 nu = self.nu[k]
                 if nu:
                     U[:, k] = v[:nu]
-                X[:, k] = v[nu:nu + self.nx[k]]
+                X[:, k] = v[nu : nu + self.nx[k]]
             return X, U
         for k in range(self.N + 1):
             lib.d_ocp_qp_sol_get_x(k, self.sol, _ptr(X[:, k]))
@@ -293,11 +331,21 @@ class DirectRTISolver(RTIBase):
     each soft bound, as the NLP (SoftBounds.group is not used).
     """
 
-    def __init__(self, ocp: OCP, compile_stage: bool = True, cache=None, qp_tol: float = 1e-6,
-                 qp_iter_max: int = 50, *, eliminate_d: bool = True, sqp_iterations: int = 1,
-                 cold_start_iterations: int = 30):
-        super().__init__(ocp, compile_stage, cache, qp_tol, qp_iter_max, eliminate_d, sqp_iterations,
-                         cold_start_iterations)
+    def __init__(
+        self,
+        ocp: OCP,
+        compile_stage: bool = True,
+        cache=None,
+        qp_tol: float = 1e-6,
+        qp_iter_max: int = 50,
+        *,
+        eliminate_d: bool = True,
+        sqp_iterations: int = 1,
+        cold_start_iterations: int = 30,
+    ):
+        super().__init__(
+            ocp, compile_stage, cache, qp_tol, qp_iter_max, eliminate_d, sqp_iterations, cold_start_iterations
+        )
         self._linearisation()
         self._boxes()
         self._hpipm()
@@ -341,9 +389,13 @@ class DirectRTISolver(RTIBase):
         self._soft_bx = [p for p, i in enumerate(bx) if int(i) in soft_box]  # positions in the stage's bx
         hs = c.halfspaces
         self.n_hs = 0 if hs is None else hs.n_rows
-        self._rho_soft = np.concatenate([[soft_box[int(bx[p])][2] for p in self._soft_bx],
-                                         [r[3] for r in self.d_rows], np.full(self.n_hs, 0.0 if hs is None
-                                                                              else hs.weight)])
+        self._rho_soft = np.concatenate(
+            [
+                [soft_box[int(bx[p])][2] for p in self._soft_bx],
+                [r[3] for r in self.d_rows],
+                np.full(self.n_hs, 0.0 if hs is None else hs.weight),
+            ]
+        )
         self.lg_d = np.array([r[1] if np.isfinite(r[1]) else -BIG for r in self.d_rows])
         self.ug_d = np.array([r[2] if np.isfinite(r[2]) else BIG for r in self.d_rows])
 
@@ -356,12 +408,27 @@ class DirectRTISolver(RTIBase):
         idxs = [np.array([], dtype=int)]
         for k in range(1, N + 1):
             nbu_k = nu if k < N else 0
-            idxs.append(np.concatenate([nbu_k + np.array(self._soft_bx, dtype=int),
-                                        nbu_k + len(self.idxbx) + np.arange(nd)]).astype(int))
+            idxs.append(
+                np.concatenate(
+                    [nbu_k + np.array(self._soft_bx, dtype=int), nbu_k + len(self.idxbx) + np.arange(nd)]
+                ).astype(int)
+            )
         # HPIPM's second initialisation scheme (var_init_scheme = 1) with mu0 = 10: the fewest
         # interior-point iterations on the recorded states (docs/speed.md has the comparison)
-        self.hp = HpipmQP(N, [nx] * (N + 1), [nu] * N + [0], idxbx, idxbu, [0] + [nd] * N, idxs, "speed_abs",
-                          self.qp_tol, self.qp_iter_max, mu0=10.0, var_init_scheme=1)
+        self.hp = HpipmQP(
+            N,
+            [nx] * (N + 1),
+            [nu] * N + [0],
+            idxbx,
+            idxbu,
+            [0] + [nd] * N,
+            idxs,
+            "speed_abs",
+            self.qp_tol,
+            self.qp_iter_max,
+            mu0=10.0,
+            var_init_scheme=1,
+        )
 
     def _cost(self) -> None:
         """(3) scaled: Q, R, r per stage; the exact L1 penalty on HPIPM's slacks."""
@@ -446,8 +513,13 @@ class DirectRTISolver(RTIBase):
         self.hp.set_guess(Z[self.keep], U)
         status, it = self.hp.solve()
         X, Un = self.hp.solution()
-        return (HPIPM_STATUS.get(status, SolveStatus.NUMERICAL), "" if status == 0 else f"hpipm failed: status {status}",
-                X, Un, it)
+        return (
+            HPIPM_STATUS.get(status, SolveStatus.NUMERICAL),
+            "" if status == 0 else f"hpipm failed: status {status}",
+            X,
+            Un,
+            it,
+        )
 
 
 __all__ = ["DirectRTISolver", "HpipmQP", "CFunction", "HPIPM_STATUS", "available", "TESTED_CASADI"]

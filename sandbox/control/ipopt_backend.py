@@ -66,7 +66,7 @@ class IpoptBackend:
         """g and its bounds: the dynamics block, then the finite sides of the soft bounds."""
         m, soft, hs = self.ocp.model, self.ocp.constraints.soft, self.ocp.constraints.halfspaces
         nz, N, nq, nh = m.nz, m.N, m.params.size, self.n_rows
-        zeta0, q = p[:nz], p[nz:nz + nq]
+        zeta0, q = p[:nz], p[nz : nz + nq]
         g_dyn = ca.horzcat(zeta0 - Z[:, 0], m.F.map(N)(Z[:, :N], U, q) - Z[:, 1:])
         has_lo, has_hi = np.flatnonzero(np.isfinite(soft.lower)), np.flatnonzero(np.isfinite(soft.upper))
         Zs = Z[soft.index.tolist(), 1:]
@@ -75,9 +75,9 @@ class IpoptBackend:
         hi_parts = [np.full(len(has_lo), np.inf), soft.upper[has_hi]]
         if nh:
             # n_x x_k + n_y y_k + h - b >= 0: column k-1 of P holds node k's rows [n_x, n_y, b] x nh
-            P = ca.reshape(p[nz + nq:], 3 * nh, N)
+            P = ca.reshape(p[nz + nq :], 3 * nh, N)
             X, Y = ca.repmat(Z[hs.x_index, 1:], nh, 1), ca.repmat(Z[hs.y_index, 1:], nh, 1)
-            parts.append(P[0::3, :] * X + P[1::3, :] * Y + S[len(soft):, :] - P[2::3, :])
+            parts.append(P[0::3, :] * X + P[1::3, :] * Y + S[len(soft) :, :] - P[2::3, :])
             lo_parts.append(np.zeros(nh))
             hi_parts.append(np.full(nh, np.inf))
         g_soft = ca.vertcat(*parts)
@@ -102,7 +102,7 @@ class IpoptBackend:
         """(3): scale (w (stage + rho . s) + terminal)."""
         cost, N = self.ocp.cost, self.ocp.N
         dU = U - ca.repmat(ca.DM(cost.u_ref), 1, N)
-        J_stage = ca.sum2(ca.mtimes(ca.DM(cost.q).T, Z[:, :N] ** 2)) + ca.sum2(ca.mtimes(ca.DM(cost.r).T, dU ** 2))
+        J_stage = ca.sum2(ca.mtimes(ca.DM(cost.q).T, Z[:, :N] ** 2)) + ca.sum2(ca.mtimes(ca.DM(cost.r).T, dU**2))
         J_slack = ca.sum2(ca.mtimes(ca.DM(self.ocp.constraints.slack_weights()).T, S))
         J_term = ca.mtimes(ca.DM(cost.qf).T, Z[:, N] ** 2)
         return cost.scale * (cost.stage_factor * (J_stage + J_slack) + J_term)
@@ -117,7 +117,7 @@ class IpoptBackend:
         hdiag = cost.scale * np.concatenate([hz, np.tile(2 * w * cost.r, N), np.zeros(lay.n_soft * N)])
         xs, ps = ca.SX.sym("x", lay.size), ca.SX.sym("p", n_p)
         lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", n_g)
-        qs = ps[nz:nz + m.params.size]
+        qs = ps[nz : nz + m.params.size]
         H = ca.SX(ca.DM(ca.Sparsity.diag(lay.size), hdiag)) * lam_f
         Zx = ca.reshape(xs[: nz * (N + 1)], nz, N + 1)
         Lg = ca.reshape(lam_g[: nz * (N + 1)], nz, N + 1)
@@ -125,48 +125,70 @@ class IpoptBackend:
             # sum_k lam_{k+1, xi} . (dt xi_dot(x_k, y_k, xi_k)): node k+1's heat defect multiplier
             # times an Euler step of the heat law
             xi = m.xi_index
-            L = sum(ca.dot(Lg[xi, k + 1], dt * m.xi_dot(ca.vertcat(Zx[m.x_index, k], Zx[m.y_index, k]),
-                                                        Zx[xi, k], qs)) for k in range(N))
+            L = sum(
+                ca.dot(Lg[xi, k + 1], dt * m.xi_dot(ca.vertcat(Zx[m.x_index, k], Zx[m.y_index, k]), Zx[xi, k], qs))
+                for k in range(N)
+            )
             H = H + ca.hessian(L, xs)[0]
         elif self.options.hessian == "euler":
             # sum_k lam_{k+1} . (dt f_zeta(Z_k, U_k)): the exact Hessian of the forward-Euler
             # transcription, standing in for RK4's
-            Ux = ca.reshape(xs[nz * (N + 1): nz * (N + 1) + nu * N], nu, N)
+            Ux = ca.reshape(xs[nz * (N + 1) : nz * (N + 1) + nu * N], nu, N)
             L = sum(ca.dot(Lg[:, k + 1], dt * m.f(Zx[:, k], Ux[:, k], qs)) for k in range(N))
             H = H + ca.hessian(L, xs)[0]
-        return ca.Function("nlp_hess_l", [xs, ps, lam_f, lam_g], [ca.triu(H)],
-                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        return ca.Function(
+            "nlp_hess_l", [xs, ps, lam_f, lam_g], [ca.triu(H)], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]
+        )
 
     def _options(self, n_g: int, n_p: int) -> dict[str, Any]:
         o = self.options
         opts: dict[str, Any] = {
-            "print_time": False, "error_on_fail": False,
+            "print_time": False,
+            "error_on_fail": False,
             "expand": True,  # the MX graph as SX: a faster virtual machine
-            "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_iter": int(o.max_iter), "ipopt.tol": o.tol,
-            "ipopt.acceptable_tol": o.acceptable_tol, "ipopt.acceptable_iter": 5, "ipopt.linear_solver": "mumps",
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": int(o.max_iter),
+            "ipopt.tol": o.tol,
+            "ipopt.acceptable_tol": o.acceptable_tol,
+            "ipopt.acceptable_iter": 5,
+            "ipopt.linear_solver": "mumps",
         }
         if o.hessian != "exact":
             opts["hess_lag"] = self._hessian(n_g, n_p)
         if o.max_cpu_time_s is not None:
             opts["ipopt.max_cpu_time"] = float(o.max_cpu_time_s)
         if o.warm_start:
-            opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
-                         "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
-                         "ipopt.mu_init": 1e-4})
+            opts.update(
+                {
+                    "ipopt.warm_start_init_point": "yes",
+                    "ipopt.warm_start_bound_push": 1e-6,
+                    "ipopt.warm_start_slack_bound_push": 1e-6,
+                    "ipopt.warm_start_mult_bound_push": 1e-6,
+                    "ipopt.mu_init": 1e-4,
+                }
+            )
         opts.update({k if k.startswith("ipopt.") else f"ipopt.{k}": v for k, v in o.ipopt_options.items()})
         return opts
 
     # -------------------------------------------------------------------------------------------
-    def solve(self, zeta0: np.ndarray, stage_params: np.ndarray, guess: Guess,
-              rows: np.ndarray | None = None) -> SolveResult:
+    def solve(
+        self, zeta0: np.ndarray, stage_params: np.ndarray, guess: Guess, rows: np.ndarray | None = None
+    ) -> SolveResult:
         """One IPOPT solve from `guess` (primal, and dual when it has multipliers) under the
         half-space `rows` (N, n_rows, 3; None: inactive)."""
         lay, N = self.layout, self.ocp.N
         t0 = time.perf_counter()
         hs = self.ocp.constraints.halfspaces
         p_rows = np.zeros(0) if hs is None else hs.check(rows, N).ravel()
-        kw = {"x0": lay.pack(guess.Z, guess.U, guess.S), "p": np.concatenate([zeta0, stage_params, p_rows]),
-              "lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg, "ubg": self._ubg}
+        kw = {
+            "x0": lay.pack(guess.Z, guess.U, guess.S),
+            "p": np.concatenate([zeta0, stage_params, p_rows]),
+            "lbx": self._lbx,
+            "ubx": self._ubx,
+            "lbg": self._lbg,
+            "ubg": self._ubg,
+        }
         if guess.lam_x is not None and guess.lam_g is not None:
             kw.update(lam_x0=lay.pack(*guess.lam_x), lam_g0=np.concatenate([m.ravel("F") for m in guess.lam_g]))
         sol = self.solver(**kw)
@@ -176,12 +198,21 @@ class IpoptBackend:
         Z, U, S = lay.unpack(w)
         lam_g = np.asarray(sol["lam_g"]).ravel()
         n_dyn = lay.nz * (N + 1)
-        return SolveResult(IPOPT_STATUS.get(message, SolveStatus.NUMERICAL), Z=Z, U=U, S=S,
-                           lam_x=lay.unpack(np.asarray(sol["lam_x"]).ravel()),
-                           lam_g=(lam_g[:n_dyn].reshape((lay.nz, N + 1), order="F"),
-                                  lam_g[n_dyn:].reshape((self.n_soft_rows, N), order="F")),
-                           objective=float(sol["f"]), iterations=int(stats.get("iter_count", 0)),
-                           total_s=time.perf_counter() - t0, message=message)
+        return SolveResult(
+            IPOPT_STATUS.get(message, SolveStatus.NUMERICAL),
+            Z=Z,
+            U=U,
+            S=S,
+            lam_x=lay.unpack(np.asarray(sol["lam_x"]).ravel()),
+            lam_g=(
+                lam_g[:n_dyn].reshape((lay.nz, N + 1), order="F"),
+                lam_g[n_dyn:].reshape((self.n_soft_rows, N), order="F"),
+            ),
+            objective=float(sol["f"]),
+            iterations=int(stats.get("iter_count", 0)),
+            total_s=time.perf_counter() - t0,
+            message=message,
+        )
 
 
 __all__ = ["IpoptBackend", "IpoptOptions", "IPOPT_STATUS"]

@@ -44,15 +44,15 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import cvxpy as cp
 import numpy as np
 import scipy.linalg
 
 from sandbox.control.base import ControllerInfo, Observation
-from sandbox.model.layout import N_INPUT, N_STATE, POS, S, U, make_state
+from sandbox.model.layout import N_INPUT, N_STATE, POS, S, make_state
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.params import Params
 from sandbox.scenario import Scenario
@@ -88,7 +88,7 @@ class LinearMPCSettings:
     solver: str = "CLARABEL"  # any CVXPY QP solver: "CLARABEL", "OSQP", ...
     solver_options: dict = field(default_factory=dict)
 
-    def validate(self) -> "LinearMPCSettings":
+    def validate(self) -> LinearMPCSettings:
         if self.steps < 1:
             raise ValueError(f"LinearMPCSettings.steps must be at least 1, got {self.steps}")
         if self.terminal not in ("dare", "q"):
@@ -111,8 +111,9 @@ def distance_matrix(angles_rad: Sequence[float], psi_rad: float = 0.0) -> np.nda
     return -np.column_stack([np.cos(heading), np.sin(heading)])
 
 
-def augment_with_distances(A: np.ndarray, B: np.ndarray, angles_rad: Sequence[float],
-                           psi_rad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def augment_with_distances(
+    A: np.ndarray, B: np.ndarray, angles_rad: Sequence[float], psi_rad: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Continuous (A_z, B_z) of z = [iota, d]: d_dot = D [vx, vy], the d columns are zero."""
     n, m = B.shape
     n_d = len(angles_rad)
@@ -144,8 +145,15 @@ class LinearModel:
         return self.Ad @ np.asarray(z, dtype=float) + self.Bd @ np.asarray(u, dtype=float) + self.c
 
     @classmethod
-    def hover(cls, params: Params, dt_s: float | None = None, angles_rad: Sequence[float] = (),
-              psi_rad: float = 0.0, method: str = "zoh", augment=None) -> "LinearModel":
+    def hover(
+        cls,
+        params: Params,
+        dt_s: float | None = None,
+        angles_rad: Sequence[float] = (),
+        psi_rad: float = 0.0,
+        method: str = "zoh",
+        augment=None,
+    ) -> LinearModel:
         """Equation (1) linearised at hover with yaw psi_rad, discretised over dt_s (default: the
         control period); rays at body angles `angles_rad` add distance states, with `augment`
         (A, B, angles_rad, psi_rad) -> (A_z, B_z) (default `augment_with_distances`)."""
@@ -197,8 +205,15 @@ class LinearMPCProblem:
     `solve(x0, x_ref, d0)` assigns the parameters and re-solves; nothing is rebuilt.
     """
 
-    def __init__(self, model: LinearModel, params: Params, settings: LinearMPCSettings | None = None,
-                 dynamics: DynamicsFn | None = None, cost: CostFn | None = None, require_dpp: bool = True):
+    def __init__(
+        self,
+        model: LinearModel,
+        params: Params,
+        settings: LinearMPCSettings | None = None,
+        dynamics: DynamicsFn | None = None,
+        cost: CostFn | None = None,
+        require_dpp: bool = True,
+    ):
         self.settings = s = (settings or LinearMPCSettings()).validate()
         self.model, self.params = model, params
         self.builds = 0
@@ -251,10 +266,12 @@ class LinearMPCProblem:
             constraints += [self.X[:, k + 1] == Ad @ self.X[:, k] + Bd @ self.U[:, k] + c for k in range(N)]
 
         # ==== constraints ======================================================================
-        constraints += [iota[:, 1:] >= np.outer(self.x_lo, np.ones(N)),
-                        iota[:, 1:] <= np.outer(self.x_hi, np.ones(N)),
-                        self.U >= np.outer(self.u_lo, np.ones(N)),
-                        self.U <= np.outer(self.u_hi, np.ones(N))]
+        constraints += [
+            iota[:, 1:] >= np.outer(self.x_lo, np.ones(N)),
+            iota[:, 1:] <= np.outer(self.x_hi, np.ones(N)),
+            self.U >= np.outer(self.u_lo, np.ones(N)),
+            self.U <= np.outer(self.u_hi, np.ones(N)),
+        ]
         if n_d:
             constraints.append(self.X[N_STATE:, 1:] >= self.d_min_m - self.S)
 
@@ -270,9 +287,11 @@ class LinearMPCProblem:
             P_half = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
             q_half = np.sqrt(np.diag(self.Q))[:, None] * np.ones((1, N))
             r_half = np.sqrt(np.diag(self.R))[:, None] * np.ones((1, N))
-            cost = (cp.sum_squares(cp.multiply(q_half, iota[:, :N] - self.x_ref[:, :N]))
-                    + cp.sum_squares(cp.multiply(r_half, self.U - self.model.u_hover[:, None] * np.ones((1, N))))
-                    + cp.sum_squares(P_half @ (iota[:, N] - self.x_ref[:, N])))
+            cost = (
+                cp.sum_squares(cp.multiply(q_half, iota[:, :N] - self.x_ref[:, :N]))
+                + cp.sum_squares(cp.multiply(r_half, self.U - self.model.u_hover[:, None] * np.ones((1, N))))
+                + cp.sum_squares(P_half @ (iota[:, N] - self.x_ref[:, N]))
+            )
         if n_d:
             cost += s.slack_weight * cp.sum(self.S) + s.slack_weight_quad * cp.sum_squares(self.S)
 
@@ -280,9 +299,11 @@ class LinearMPCProblem:
         self.problem = cp.Problem(cp.Minimize(cost), constraints)
         self.builds += 1
         if self.require_dpp and not is_dpp(self.problem):
-            raise ValueError("LinearMPCProblem: the problem is not DPP for CVXPY's QP path (a block multiplies "
-                             "two parameters, or takes quad_form of a parameter-affine expression): CVXPY would "
-                             "recompile it at every solve")
+            raise ValueError(
+                "LinearMPCProblem: the problem is not DPP for CVXPY's QP path (a block multiplies "
+                "two parameters, or takes quad_form of a parameter-affine expression): CVXPY would "
+                "recompile it at every solve"
+            )
 
     # ------------------------------------------------------------------------------------------
     @property
@@ -332,9 +353,16 @@ class LinearMPCProblem:
         slack = self.S.value if (usable and self.S is not None) else np.zeros((self.model.n_d, N))
         stats = self.problem.solver_stats
         solve_time = stats.solve_time if (stats is not None and stats.solve_time is not None) else wall
-        return MPCSolution(u0=Uv[:, 0].copy(), X=X, U=Uv, slack=slack, status=status,
-                           solve_time_s=float(solve_time), wall_time_s=wall,
-                           cost=float(self.problem.value) if usable else np.nan)
+        return MPCSolution(
+            u0=Uv[:, 0].copy(),
+            X=X,
+            U=Uv,
+            slack=slack,
+            status=status,
+            solve_time_s=float(solve_time),
+            wall_time_s=wall,
+            cost=float(self.problem.value) if usable else np.nan,
+        )
 
     def _count_compilation(self) -> None:
         """CVXPY keeps the compiled parametric program in Problem._cache; a recompile replaces it."""
@@ -346,12 +374,14 @@ class LinearMPCProblem:
             self.compilations += 1
 
 
-def bound_violation(mpc: "LinearMPCProblem", sol: MPCSolution) -> dict[str, float]:
+def bound_violation(mpc: LinearMPCProblem, sol: MPCSolution) -> dict[str, float]:
     """Largest violation (>= 0, in the bound's unit) of each bound family on a predicted trajectory:
     "state" over x_1 .. x_N, "input" over u_0 .. u_{N-1}, "d" (d_min - d_k, k >= 1, if any)."""
     iota = sol.X[:N_STATE, 1:]
-    out = {"state": float(max(0.0, np.max(mpc.x_lo[:, None] - iota), np.max(iota - mpc.x_hi[:, None]))),
-           "input": float(max(0.0, np.max(mpc.u_lo[:, None] - sol.U), np.max(sol.U - mpc.u_hi[:, None])))}
+    out = {
+        "state": float(max(0.0, np.max(mpc.x_lo[:, None] - iota), np.max(iota - mpc.x_hi[:, None]))),
+        "input": float(max(0.0, np.max(mpc.u_lo[:, None] - sol.U), np.max(sol.U - mpc.u_hi[:, None]))),
+    }
     if mpc.model.n_d:
         out["d"] = float(max(0.0, np.max(mpc.d_min_m - sol.X[N_STATE:, 1:])))
     return out
@@ -375,9 +405,18 @@ class LinearMPC:
 
     name = "linear_mpc"
 
-    def __init__(self, waypoints_m=None, tolerance_m: float = 0.15, loop: bool = True,
-                 settings: LinearMPCSettings | None = None, dynamics: DynamicsFn | None = None,
-                 cost: CostFn | None = None, augment=None, record: bool = False, **changes):
+    def __init__(
+        self,
+        waypoints_m=None,
+        tolerance_m: float = 0.15,
+        loop: bool = True,
+        settings: LinearMPCSettings | None = None,
+        dynamics: DynamicsFn | None = None,
+        cost: CostFn | None = None,
+        augment=None,
+        record: bool = False,
+        **changes,
+    ):
         base = settings or LinearMPCSettings()
         self.settings = LinearMPCSettings(**{**base.__dict__, **changes}).validate()
         self._waypoints_arg = None if waypoints_m is None else np.asarray(waypoints_m, dtype=float).reshape(-1, 3)
@@ -430,12 +469,30 @@ class LinearMPC:
             k = self._since_last
             u = self._last.U[:, k] if (self._last is not None and k < self.mpc.steps) else self.mpc.model.u_hover
         u = np.clip(u, self.mpc.u_lo, self.mpc.u_hi)
-        self.info = ControllerInfo(solve_time_s=sol.wall_time_s, status=sol.status, fallback=not ok,
-                                   extra={"target": self.target, "cost": sol.cost, "solution": sol,
-                                          "solver_reported_time_s": sol.solve_time_s,
-                                          "max_slack_m": float(sol.slack.max()) if sol.slack.size else 0.0})
+        self.info = ControllerInfo(
+            solve_time_s=sol.wall_time_s,
+            status=sol.status,
+            fallback=not ok,
+            extra={
+                "target": self.target,
+                "cost": sol.cost,
+                "solution": sol,
+                "solver_reported_time_s": sol.solve_time_s,
+                "max_slack_m": float(sol.slack.max()) if sol.slack.size else 0.0,
+            },
+        )
         return u
 
 
-__all__ = ["bound_violation", "LinearMPC", "LinearMPCProblem", "LinearMPCSettings", "LinearModel", "MPCSolution",
-           "augment_with_distances", "distance_matrix", "is_dpp", "USABLE_STATUSES"]
+__all__ = [
+    "bound_violation",
+    "LinearMPC",
+    "LinearMPCProblem",
+    "LinearMPCSettings",
+    "LinearModel",
+    "MPCSolution",
+    "augment_with_distances",
+    "distance_matrix",
+    "is_dpp",
+    "USABLE_STATUSES",
+]

@@ -69,7 +69,7 @@ SOLVERS: dict[str, str] = {
     "ipopt": "IPOPT on the full NLP every step (interior point, MUMPS), warm-started; the reference",
     "rti-hpipm": "real-time iteration: one SQP step per period, stage QP by HPIPM (Riccati interior point)",
     "rti-hpipm-direct": "the same real-time iteration with HPIPM called directly (ctypes): its own soft "
-                        "constraints, memory created once",
+    "constraints, memory created once",
     "rti-osqp": "real-time iteration with OSQP (sparse ADMM) on the same stage QP",
     "rti-qrqp": "real-time iteration with qrqp (CasADi's sparse active set) on the same stage QP",
 }
@@ -230,7 +230,7 @@ class NMPCSettings:
             raise ValueError(f"NMPCSettings.cache_dir must be a folder path or None, got {self.cache_dir!r}")
 
     @classmethod
-    def from_preset(cls, name: str, **changes: Any) -> "NMPCSettings":
+    def from_preset(cls, name: str, **changes: Any) -> NMPCSettings:
         """A named preset, with optional field changes: NMPCSettings.from_preset("paper-literal")."""
         check_choice(name, PresetName, "NMPC preset")
         fields = dict(PRESETS[name]["settings"])
@@ -243,25 +243,37 @@ class NMPCSettings:
 #: belong in the scenario's [params], not in the controller). See docs/calibration.md.
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # The printed formulation: cooling well normalised by 1 / (2 pi sigma^2), x-y pull kept.
-    "paper-literal": {"settings": {"xy_pull": True, "obstacles": "paper-rays", "heat_distance": "euclidean",
-                                   "heat_far": "paper"},
-                      "params": {"heat.gaussian_normalised": True}},
+    "paper-literal": {
+        "settings": {"xy_pull": True, "obstacles": "paper-rays", "heat_distance": "euclidean", "heat_far": "paper"},
+        "params": {"heat.gaussian_normalised": True},
+    },
     # The calibrated default (docs/calibration.md): cooling without the 1 / (2 pi sigma^2)
     # factor, no x-y pull towards the map's corner (the x, y weights of Q and Q_f set to 0).
     # The rate factor is HeatParams' default (sandbox/params.py): one place for the calibration.
-    "default": {"settings": {"xy_pull": False},
-                "params": {"heat.gaussian_normalised": False}},
+    "default": {"settings": {"xy_pull": False}, "params": {"heat.gaussian_normalised": False}},
 }
 
 
 #: (field, lower bound, strict): every number of NMPCSettings is finite and at least its bound
-_NUMBER_RANGES = (("obstacle_rows", 1, False), ("obstacle_clearance_m", 0.0, False), ("obstacle_margin_m", 0.0, False),
-                  ("obstacle_range_m", 0.0, True), ("paper_step_s", 0.0, True), ("slack_weight_xi", 0.0, False),
-                  ("slack_weight_d", 0.0, False),
-                  ("slack_weight_iota", 0.0, False), ("d_backoff_m", 0.0, False), ("rk4_substeps", 1, False),
-                  ("sqp_iterations", 1, False), ("cold_start_iterations", 1, False), ("qp_tol", 0.0, True),
-                  ("max_iter", 0, False), ("tol", 0.0, True), ("acceptable_tol", 0.0, True),
-                  ("max_cpu_time_s", 0.0, True))
+_NUMBER_RANGES = (
+    ("obstacle_rows", 1, False),
+    ("obstacle_clearance_m", 0.0, False),
+    ("obstacle_margin_m", 0.0, False),
+    ("obstacle_range_m", 0.0, True),
+    ("paper_step_s", 0.0, True),
+    ("slack_weight_xi", 0.0, False),
+    ("slack_weight_d", 0.0, False),
+    ("slack_weight_iota", 0.0, False),
+    ("d_backoff_m", 0.0, False),
+    ("rk4_substeps", 1, False),
+    ("sqp_iterations", 1, False),
+    ("cold_start_iterations", 1, False),
+    ("qp_tol", 0.0, True),
+    ("max_iter", 0, False),
+    ("tol", 0.0, True),
+    ("acceptable_tol", 0.0, True),
+    ("max_cpu_time_s", 0.0, True),
+)
 _OPTIONAL_NUMBERS = ("obstacle_clearance_m", "slack_weight_xi", "slack_weight_d", "max_cpu_time_s")
 _INTEGERS = ("obstacle_rows", "rk4_substeps", "sqp_iterations", "cold_start_iterations", "max_iter")
 
@@ -351,8 +363,15 @@ class NMPC:
         params = scenario.params
         self.params = params
         self.layout = ZetaLayout(n_d=len(params.sensors.angles_rad), n_xi=len(scenario.pois))
-        key = (self.layout, params.drone, params.bounds, params.heat, params.sensors.angles_rad,
-               params.mpc, self.settings)
+        key = (
+            self.layout,
+            params.drone,
+            params.bounds,
+            params.heat,
+            params.sensors.angles_rad,
+            params.mpc,
+            self.settings,
+        )
         if key != self._shape_key:
             self._build(params)
             self._shape_key = key
@@ -421,28 +440,48 @@ class NMPC:
     def _ipopt_backend(self) -> IpoptBackend:
         st = self.settings
         self.solver_used = "ipopt"
-        return IpoptBackend(self.ocp, IpoptOptions(hessian=st.hessian, max_iter=st.max_iter, tol=st.tol,
-                                                   acceptable_tol=st.acceptable_tol, warm_start=st.warm_start,
-                                                   max_cpu_time_s=st.max_cpu_time_s,
-                                                   ipopt_options=dict(st.ipopt_options)))
+        return IpoptBackend(
+            self.ocp,
+            IpoptOptions(
+                hessian=st.hessian,
+                max_iter=st.max_iter,
+                tol=st.tol,
+                acceptable_tol=st.acceptable_tol,
+                warm_start=st.warm_start,
+                max_cpu_time_s=st.max_cpu_time_s,
+                ipopt_options=dict(st.ipopt_options),
+            ),
+        )
 
     def _rti_backend(self) -> RTIBase:
         """The RTI backend; compile_stage "auto" falls back to CasADi's virtual machine without gcc,
         rti-hpipm-direct to rti-hpipm on a CasADi the direct binding was not tested on."""
         st = self.settings
         from sandbox.control import hpipm_solver
+
         qp = st.solver.split("-", 1)[1]
         if qp == "hpipm-direct" and not hpipm_solver.available():
             qp = "hpipm"  # an untested CasADi: the same RTI through CasADi's conic layer
         self.solver_used = f"rti-{qp}"
-        common = {"eliminate_d": st.rti_eliminate_d, "sqp_iterations": st.sqp_iterations,
-                  "cold_start_iterations": st.cold_start_iterations}
+        common = {
+            "eliminate_d": st.rti_eliminate_d,
+            "sqp_iterations": st.sqp_iterations,
+            "cold_start_iterations": st.cold_start_iterations,
+        }
 
         def make(compiled: bool) -> RTIBase:
             if qp == "hpipm-direct":
                 return hpipm_solver.DirectRTISolver(self.ocp, compiled, st.cache_dir, st.qp_tol, st.max_iter, **common)
-            return RTISolver(self.ocp, qp, compiled, st.cache_dir, st.qp_tol, st.max_iter,
-                             shared_slacks=st.rti_slacks == "grouped", **common)
+            return RTISolver(
+                self.ocp,
+                qp,
+                compiled,
+                st.cache_dir,
+                st.qp_tol,
+                st.max_iter,
+                shared_slacks=st.rti_slacks == "grouped",
+                **common,
+            )
 
         if st.compile_stage != "auto":
             return make(st.compile_stage)
@@ -485,8 +524,11 @@ class NMPC:
         q, _, r = self.weights()
         lay = self.layout
         terms = q * zeta * zeta
-        out = {"J_iota": float(terms[lay.iota].sum()), "J_d": float(terms[lay.d].sum()),
-               "J_xi": float(terms[lay.xi].sum())}
+        out = {
+            "J_iota": float(terms[lay.iota].sum()),
+            "J_d": float(terms[lay.d].sum()),
+            "J_xi": float(terms[lay.xi].sum()),
+        }
         out["J"] = out["J_iota"] + out["J_d"] + out["J_xi"]
         if u is not None:
             du = np.asarray(u) - self.u_ref()
@@ -500,8 +542,13 @@ class NMPC:
         """The input for this observation: the plan's first input, or a fallback (see `solve`)."""
         if self.backend is None:
             raise RuntimeError("NMPC.act called before reset(scenario)")
-        zeta0 = np.concatenate([np.asarray(obs.state, float).ravel(), np.asarray(obs.distances_m, float).ravel(),
-                                np.asarray(obs.heat, float).ravel()])
+        zeta0 = np.concatenate(
+            [
+                np.asarray(obs.state, float).ravel(),
+                np.asarray(obs.distances_m, float).ravel(),
+                np.asarray(obs.heat, float).ravel(),
+            ]
+        )
         t0 = time.perf_counter()
         res = self.solve(zeta0)
         solve_time = time.perf_counter() - t0
@@ -542,9 +589,16 @@ class NMPC:
 
         u = np.clip(u, self.params.u_lower(), self.params.u_upper())
         finite = bool(np.all(np.isfinite(zeta0)))
-        extra: dict[str, Any] = {"iterations": res.iterations, "n_failures": self.n_failures, "n_solves": self.n_solves,
-                                 "u_source": source, "sum_heat": float(np.sum(zeta0[lay.xi])) if finite else math.nan,
-                                 "solver_message": res.message, "linearise_s": res.linearise_s, "qp_s": res.qp_s}
+        extra: dict[str, Any] = {
+            "iterations": res.iterations,
+            "n_failures": self.n_failures,
+            "n_solves": self.n_solves,
+            "u_source": source,
+            "sum_heat": float(np.sum(zeta0[lay.xi])) if finite else math.nan,
+            "solver_message": res.message,
+            "linearise_s": res.linearise_s,
+            "qp_s": res.qp_s,
+        }
         if res.traceback is not None:
             extra["traceback"] = res.traceback
         if finite:
@@ -584,7 +638,7 @@ class NMPC:
             lam_g = None if w.lam_g is None else tuple(sh(m) for m in w.lam_g)
             return Guess(Z, sh(w.U), sh(w.S), lam_x, lam_g, cold=cold)
         Z = np.repeat(zeta0[:, None], N + 1, axis=1)
-        Z[S.VX:S.PSI_DOT + 1, 1:] = 0.0  # hover: velocities and rates at rest
+        Z[S.VX : S.PSI_DOT + 1, 1:] = 0.0  # hover: velocities and rates at rest
         Uk = np.repeat(self.u_hover[:, None], N, axis=1)
         return Guess(Z, Uk, np.zeros((self.ocp.constraints.n_slack, N)), cold=cold)
 

@@ -72,8 +72,9 @@ def compiler_available() -> bool:
     return shutil.which(os.environ.get("CC", "gcc")) is not None
 
 
-def compiled_function(fn: ca.Function, folder: str | os.PathLike | None = None,
-                      flags: tuple[str, ...] = ("-O2",)) -> tuple[ca.Function, bool]:
+def compiled_function(
+    fn: ca.Function, folder: str | os.PathLike | None = None, flags: tuple[str, ...] = ("-O2",)
+) -> tuple[ca.Function, bool]:
     """`fn` compiled to a shared library (cached by a hash of its C code); (function, was_cached).
 
     Raises RuntimeError saying what failed if the compiler does; callers fall back to `fn`.
@@ -82,8 +83,9 @@ def compiled_function(fn: ca.Function, folder: str | os.PathLike | None = None,
     return ca.external(fn.name(), str(lib)), cached
 
 
-def compiled_library(fn: ca.Function, folder: str | os.PathLike | None = None,
-                     flags: tuple[str, ...] = ("-O2",)) -> tuple[Path, bool]:
+def compiled_library(
+    fn: ca.Function, folder: str | os.PathLike | None = None, flags: tuple[str, ...] = ("-O2",)
+) -> tuple[Path, bool]:
     """The shared library `compiled_function` loads: (path, was_cached); the same errors."""
     folder = cache_dir(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -121,9 +123,17 @@ class RTIBase:
     raises for a failed QP: the SolveResult's status says why.
     """
 
-    def __init__(self, ocp: OCP, compile_stage: bool = True, cache: str | os.PathLike | None = None,
-                 qp_tol: float = 1e-6, qp_iter_max: int = 50, eliminate_d: bool = True,
-                 sqp_iterations: int = 1, cold_start_iterations: int = 30):
+    def __init__(
+        self,
+        ocp: OCP,
+        compile_stage: bool = True,
+        cache: str | os.PathLike | None = None,
+        qp_tol: float = 1e-6,
+        qp_iter_max: int = 50,
+        eliminate_d: bool = True,
+        sqp_iterations: int = 1,
+        cold_start_iterations: int = 30,
+    ):
         self.ocp = ocp
         self.rays = ocp.model.rays if eliminate_d else None
         self.elim = np.array([], dtype=int) if self.rays is None else np.asarray(self.rays.index, dtype=int)
@@ -164,19 +174,28 @@ class RTIBase:
     def distances(self, zeta0: np.ndarray, psi_ray: float, Z: np.ndarray) -> np.ndarray:
         """The eliminated d over the plan, from its position (exact for frozen rays)."""
         r = self.rays
-        return distances_moved(zeta0[self.elim], Z[r.x_index] - zeta0[r.x_index],
-                               Z[r.y_index] - zeta0[r.y_index], psi_ray, r.angles_rad)
+        return distances_moved(
+            zeta0[self.elim], Z[r.x_index] - zeta0[r.x_index], Z[r.y_index] - zeta0[r.y_index], psi_ray, r.angles_rad
+        )
 
     # -------------------------------------------------------------------------------------------
-    def solve(self, zeta0: np.ndarray, stage_params: np.ndarray, guess: Guess,
-              rows: np.ndarray | None = None) -> SolveResult:
+    def solve(
+        self, zeta0: np.ndarray, stage_params: np.ndarray, guess: Guess, rows: np.ndarray | None = None
+    ) -> SolveResult:
         """The Backend protocol: `solve(zeta0, q, guess, rows) -> SolveResult` (cold guesses take
         `cold_start_iterations` SQP steps, warm ones `sqp_iterations`)."""
         n = self.cold_start_iterations if guess.cold else self.sqp_iterations
         return self.iterate(zeta0, stage_params, guess.Z, guess.U, n, rows)
 
-    def iterate(self, zeta0: np.ndarray, q: np.ndarray, Z: np.ndarray, U: np.ndarray,
-                iterations: int = 1, rows: np.ndarray | None = None) -> SolveResult:
+    def iterate(
+        self,
+        zeta0: np.ndarray,
+        q: np.ndarray,
+        Z: np.ndarray,
+        U: np.ndarray,
+        iterations: int = 1,
+        rows: np.ndarray | None = None,
+    ) -> SolveResult:
         """SQP steps from a linearisation point, each a full step to the stage QP's solution.
 
         Parameters
@@ -252,8 +271,9 @@ def _conic_status(qp_solver: str, stats: dict) -> tuple[SolveStatus, str]:
     if qp_solver == "hpipm" and text.isdigit():  # CasADi passes HPIPM's own status code
         return HPIPM_STATUS.get(int(text), SolveStatus.NUMERICAL), f"hpipm failed: status {text}"
     low = text.lower()
-    status = (SolveStatus.MAX_ITER if "iter" in low else
-              SolveStatus.INFEASIBLE if "infeas" in low else SolveStatus.NUMERICAL)
+    status = (
+        SolveStatus.MAX_ITER if "iter" in low else SolveStatus.INFEASIBLE if "infeas" in low else SolveStatus.NUMERICAL
+    )
     return status, f"{qp_solver} failed: {text}"
 
 
@@ -270,14 +290,26 @@ class RTISolver(RTIBase):
     H_k (A_k x_k + B_k u_k + c_k)[x, y] + s_h >= b_k, one shared slack (grouped) or one each.
     """
 
-    def __init__(self, ocp: OCP, qp_solver: str = "hpipm", compile_stage: bool = True,
-                 cache: str | os.PathLike | None = None, qp_tol: float = 1e-6, qp_iter_max: int = 50,
-                 qp_inf: float = 1e8, *, eliminate_d: bool = True, shared_slacks: bool = True,
-                 sqp_iterations: int = 1, cold_start_iterations: int = 30):
+    def __init__(
+        self,
+        ocp: OCP,
+        qp_solver: str = "hpipm",
+        compile_stage: bool = True,
+        cache: str | os.PathLike | None = None,
+        qp_tol: float = 1e-6,
+        qp_iter_max: int = 50,
+        qp_inf: float = 1e8,
+        *,
+        eliminate_d: bool = True,
+        shared_slacks: bool = True,
+        sqp_iterations: int = 1,
+        cold_start_iterations: int = 30,
+    ):
         if qp_solver not in QP_SOLVERS:
             raise ValueError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {qp_solver!r}")
-        super().__init__(ocp, compile_stage, cache, qp_tol, qp_iter_max, eliminate_d, sqp_iterations,
-                         cold_start_iterations)
+        super().__init__(
+            ocp, compile_stage, cache, qp_tol, qp_iter_max, eliminate_d, sqp_iterations, cold_start_iterations
+        )
         self.qp_solver = qp_solver
         self.soft_group = ocp.constraints.soft.group_ids(shared_slacks)
         self._shared = shared_slacks
@@ -344,17 +376,17 @@ class RTISolver(RTIBase):
         ids = np.full((self.na, self.nv), -1, dtype=np.int64)
         for k in range(N):
             r0, cx, cu = k * rows_k, k * stage, k * stage + nx
-            ids[r0:r0 + nx, cx:cx + nx] = a_id[:, k * nx:(k + 1) * nx]
-            ids[r0:r0 + nx, cu:cu + nu] = b_id[:, k * nu:(k + 1) * nu]
+            ids[r0 : r0 + nx, cx : cx + nx] = a_id[:, k * nx : (k + 1) * nx]
+            ids[r0 : r0 + nx, cu : cu + nu] = b_id[:, k * nu : (k + 1) * nu]
             ids[r0 + np.arange(nx), (k + 1) * stage + np.arange(nx)] = MONE
             rs = r0 + nx
-            ids[rs:rs + n_sr, cx:cx + nx] = ma_id[:, k * nx:(k + 1) * nx]
-            ids[rs:rs + n_sr, cu:cu + nu] = mb_id[:, k * nu:(k + 1) * nu]
+            ids[rs : rs + n_sr, cx : cx + nx] = ma_id[:, k * nx : (k + 1) * nx]
+            ids[rs : rs + n_sr, cu : cu + nu] = mb_id[:, k * nu : (k + 1) * nu]
             ids[rs + np.arange(n_sr), cu + nu + self._row_group] = np.where(self._row_side > 0, ONE, MONE)
             if nh:
                 rh = rs + n_sr
-                ids[rh:rh + nh, cx:cx + nx] = ha_id[:, k * nx:(k + 1) * nx]
-                ids[rh:rh + nh, cu:cu + nu] = hb_id[:, k * nu:(k + 1) * nu]
+                ids[rh : rh + nh, cx : cx + nx] = ha_id[:, k * nx : (k + 1) * nx]
+                ids[rh : rh + nh, cu : cu + nu] = hb_id[:, k * nu : (k + 1) * nu]
                 ids[rh + np.arange(nh), cu + nu + self._hs_group] = ONE
         return ids
 
@@ -374,15 +406,29 @@ class RTISolver(RTIBase):
         hc = ca.MX(nh, N)
         if nh:
             xy = self._hs_xy
-            blocks = [(hb[:, 2 * k:2 * k + 2], A_all[xy, k * nx:(k + 1) * nx], B_all[xy, k * nu:(k + 1) * nu],
-                       c_all[xy, k]) for k in range(N)]
-            parts += [ca.vec(ca.horzcat(*[h @ a for h, a, _, _ in blocks])),
-                      ca.vec(ca.horzcat(*[h @ b for h, _, b, _ in blocks]))]
+            blocks = [
+                (
+                    hb[:, 2 * k : 2 * k + 2],
+                    A_all[xy, k * nx : (k + 1) * nx],
+                    B_all[xy, k * nu : (k + 1) * nu],
+                    c_all[xy, k],
+                )
+                for k in range(N)
+            ]
+            parts += [
+                ca.vec(ca.horzcat(*[h @ a for h, a, _, _ in blocks])),
+                ca.vec(ca.horzcat(*[h @ b for h, _, b, _ in blocks])),
+            ]
             hc = ca.horzcat(*[h @ c for h, _, _, c in blocks])
         src = ca.vertcat(*parts, 1.0, -1.0)
         a_qp = ca.MX(self.A_sp, src[ids[rws, cols].tolist()])
-        fn = ca.Function("nmpc_rti_qp", [zb, ub, qb, mb, hb], [c_all, mb @ c_all, a_qp, hc],
-                         ["Z", "U", "q", "M", "H"], ["c", "Mc", "A_qp", "Hc"])
+        fn = ca.Function(
+            "nmpc_rti_qp",
+            [zb, ub, qb, mb, hb],
+            [c_all, mb @ c_all, a_qp, hc],
+            ["Z", "U", "q", "M", "H"],
+            ["c", "Mc", "A_qp", "Hc"],
+        )
         lib = self.compile(fn)
         return fn if lib is None else ca.external(fn.name(), str(lib))
 
@@ -418,13 +464,31 @@ class RTISolver(RTIBase):
         opts: dict = {"print_time": False, "error_on_fail": False}
         if self.qp_solver == "hpipm":
             # speed_abs with the shifted plan as the primal guess (docs/speed.md has the figures)
-            opts.update({"N": N, "nx": [nx] * (N + 1), "nu": [self.ocp.nu + self.ns] * N + [0],
-                         "ng": [self.n_sr + self.nh] * N + [0], "inf": float(qp_inf),
-                         "hpipm": {"mode": "speed_abs", "warm_start": 1, "iter_max": it, "res_g_max": tol,
-                                   "res_b_max": tol, "res_d_max": tol, "res_m_max": tol}})
+            opts.update(
+                {
+                    "N": N,
+                    "nx": [nx] * (N + 1),
+                    "nu": [self.ocp.nu + self.ns] * N + [0],
+                    "ng": [self.n_sr + self.nh] * N + [0],
+                    "inf": float(qp_inf),
+                    "hpipm": {
+                        "mode": "speed_abs",
+                        "warm_start": 1,
+                        "iter_max": it,
+                        "res_g_max": tol,
+                        "res_b_max": tol,
+                        "res_d_max": tol,
+                        "res_m_max": tol,
+                    },
+                }
+            )
         elif self.qp_solver == "osqp":
-            opts.update({"osqp": {"verbose": False, "eps_abs": tol, "eps_rel": tol, "max_iter": 20000,
-                                  "polish": True}, "warm_start_primal": True})
+            opts.update(
+                {
+                    "osqp": {"verbose": False, "eps_abs": tol, "eps_rel": tol, "max_iter": 20000, "polish": True},
+                    "warm_start_primal": True,
+                }
+            )
         else:  # qrqp
             opts.update({"print_iter": False, "print_header": False, "print_info": False, "max_iter": it * 20})
         return ca.conic("nmpc_stage_qp", self.qp_solver, {"h": self.H.sparsity(), "a": self.A_sp}, opts)
@@ -457,16 +521,25 @@ class RTISolver(RTIBase):
         c, Mc = np.asarray(c), np.asarray(Mc)
         lba, uba = np.empty((self._rows_k, N)), np.empty((self._rows_k, N))
         lba[:nx], uba[:nx] = -c, -c
-        lba[nx:nx + n_sr] = (self._lo_rows - m0)[:, None] - Mc
-        uba[nx:nx + n_sr] = (self._hi_rows - m0)[:, None] - Mc
+        lba[nx : nx + n_sr] = (self._lo_rows - m0)[:, None] - Mc
+        uba[nx : nx + n_sr] = (self._hi_rows - m0)[:, None] - Mc
         if nh:
-            lba[nx + n_sr:] = self.rows[:, :, 2].T - np.asarray(Hc)
-            uba[nx + n_sr:] = np.inf
+            lba[nx + n_sr :] = self.rows[:, :, 2].T - np.asarray(Hc)
+            uba[nx + n_sr :] = np.inf
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         lbx[self.xpos[:, 0]] = zeta0[self.keep]
         ubx[self.xpos[:, 0]] = zeta0[self.keep]
-        return {"h": self.H, "g": self.g, "a": a, "lba": lba.ravel("F"), "uba": uba.ravel("F"),
-                "lbx": lbx, "ubx": ubx, "M": M, "m0": m0}
+        return {
+            "h": self.H,
+            "g": self.g,
+            "a": a,
+            "lba": lba.ravel("F"),
+            "uba": uba.ravel("F"),
+            "lbx": lbx,
+            "ubx": ubx,
+            "M": M,
+            "m0": m0,
+        }
 
     def guess(self, Z: np.ndarray, U: np.ndarray, M: np.ndarray, m0: np.ndarray) -> np.ndarray:
         """The QP vector of a plan, with each group slack at its largest violation."""
@@ -474,8 +547,9 @@ class RTISolver(RTIBase):
         X = Z[self.keep]
         v[self.xpos], v[self.upos] = X, U
         e = M @ X[:, 1:] + m0[:, None]  # soft rows at nodes 1..N
-        viol = np.maximum(0.0, np.where(self._row_side[:, None] > 0, self._lo_rows[:, None] - e,
-                                        e - self._hi_rows[:, None]))
+        viol = np.maximum(
+            0.0, np.where(self._row_side[:, None] > 0, self._lo_rows[:, None] - e, e - self._hi_rows[:, None])
+        )
         for g in range(self.ns):
             v[self.spos[g]] = viol[self._row_group == g].max(axis=0, initial=0.0)
         if self.nh:
@@ -497,5 +571,13 @@ class RTISolver(RTIBase):
         return status, message, v[self.xpos], v[self.upos], int(stats.get("iter_count", 0) or 0)
 
 
-__all__ = ["RTIBase", "RTISolver", "HPIPM_STATUS", "QP_SOLVERS", "compiled_function", "compiled_library", "cache_dir",
-           "compiler_available"]
+__all__ = [
+    "RTIBase",
+    "RTISolver",
+    "HPIPM_STATUS",
+    "QP_SOLVERS",
+    "compiled_function",
+    "compiled_library",
+    "cache_dir",
+    "compiler_available",
+]

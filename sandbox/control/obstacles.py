@@ -84,7 +84,7 @@ class MapHalfSpaces:
         if not self.footprints:
             return out
         dist, n, point = self.closest(xy)
-        order = np.argsort(dist, axis=1)[:, :self.n_rows]
+        order = np.argsort(dist, axis=1)[:, : self.n_rows]
         k = np.arange(len(xy))[:, None]
         d_sel, n_sel, p_sel = dist[k, order], n[k, order], point[k, order]
         active = d_sel < self.range_m

@@ -35,12 +35,11 @@ if TYPE_CHECKING:
     from sandbox.control.nmpc import NMPCSettings
 
 #: the slack group of each soft iota bound (RTI's grouped slacks); any other iota bound is alone
-IOTA_GROUPS = {S.X: "position", S.Y: "position", S.Z: "position", S.VX: "velocity", S.VY: "velocity",
-               S.VZ: "velocity"}
+IOTA_GROUPS = {S.X: "position", S.Y: "position", S.Z: "position", S.VX: "velocity", S.VY: "velocity", S.VZ: "velocity"}
 
 
 #: h_inc of (6) peaks at (l / l_max)^2 = 0.7717, l = 0.8785 l_max (sandbox/model/heat.py)
-H_INC_PEAK = 0.7717 ** 0.5
+H_INC_PEAK = 0.7717**0.5
 #: sharpness of the smooth cap of the predictor's distance, 1/m: within 0.1 m of l below the peak
 #: for l <= peak - 0.5 m (log(1 + e^-2) / 4 = 0.03 m)
 CAP_SHARPNESS_1_M = 4.0
@@ -88,8 +87,9 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
         return ca.vertcat(f_iota(iota, u), d_dot, xi_dot)
 
     xy_s, xi_s = ca.SX.sym("xy", 2), ca.SX.sym("xi", layout.n_xi)
-    xi_dot_fn = ca.Function("xi_dot", [xy_s, xi_s, q], [heat_law.xi_dot(
-        distance(xy_s), xi_s, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)])
+    xi_dot_fn = ca.Function(
+        "xi_dot", [xy_s, xi_s, q], [heat_law.xi_dot(distance(xy_s), xi_s, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)]
+    )
     zs, us = ca.SX.sym("z", nz), ca.SX.sym("u", N_INPUT)
     h = dt / settings.rk4_substeps
     z_next = zs
@@ -98,10 +98,20 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
     rays = None
     if settings.ray_yaw == "frozen" and layout.n_d > 0:
         rays = FrozenRays(np.arange(layout.d.start, layout.d.stop), np.asarray(angles, float), int(S.X), int(S.Y))
-    return OCPModel(F=ca.Function("F", [zs, us, q], [z_next], ["zeta", "u", "q"], ["zeta_next"]),
-                    nz=nz, nu=N_INPUT, N=N, dt_s=dt, params=plo, rays=rays,
-                    f=ca.Function("f_zeta", [zs, us, q], [f_zeta(zs, us)]), xi_dot=xi_dot_fn,
-                    xi_index=layout.xi, x_index=int(S.X), y_index=int(S.Y))
+    return OCPModel(
+        F=ca.Function("F", [zs, us, q], [z_next], ["zeta", "u", "q"], ["zeta_next"]),
+        nz=nz,
+        nu=N_INPUT,
+        N=N,
+        dt_s=dt,
+        params=plo,
+        rays=rays,
+        f=ca.Function("f_zeta", [zs, us, q], [f_zeta(zs, us)]),
+        xi_dot=xi_dot_fn,
+        xi_index=layout.xi,
+        x_index=int(S.X),
+        y_index=int(S.Y),
+    )
 
 
 def nmpc_soft_bounds(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> SoftBounds:
@@ -116,9 +126,13 @@ def nmpc_soft_bounds(params: Params, layout: ZetaLayout, settings: NMPCSettings)
     if st.obstacles in RAY_BOUNDS:
         rows += [(i, b.d_min_m + st.d_backoff_m, np.inf, rho_d, "rays") for i in range(layout.d.start, layout.d.stop)]
     rows += [(i, b.xi[0], b.xi[1], rho_xi, "heats") for i in range(layout.xi.start, layout.xi.stop)]
-    return SoftBounds(index=np.array([r[0] for r in rows], dtype=int), lower=np.array([r[1] for r in rows], float),
-                      upper=np.array([r[2] for r in rows], float), weight=np.array([r[3] for r in rows], float),
-                      group=tuple(r[4] for r in rows))
+    return SoftBounds(
+        index=np.array([r[0] for r in rows], dtype=int),
+        lower=np.array([r[1] for r in rows], float),
+        upper=np.array([r[2] for r in rows], float),
+        weight=np.array([r[3] for r in rows], float),
+        group=tuple(r[4] for r in rows),
+    )
 
 
 def nmpc_constraints(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> OCPConstraints:
@@ -132,8 +146,9 @@ def nmpc_constraints(params: Params, layout: ZetaLayout, settings: NMPCSettings)
     if settings.obstacles in MAP_ROWS:
         rho = params.mpc.slack_weight if settings.slack_weight_d is None else settings.slack_weight_d
         halfspaces = HalfSpaceRows(settings.obstacle_rows, float(rho), int(S.X), int(S.Y))
-    return OCPConstraints(z_lo=z_lo, z_hi=z_hi, u_lo=params.u_lower(), u_hi=params.u_upper(), soft=soft,
-                          halfspaces=halfspaces)
+    return OCPConstraints(
+        z_lo=z_lo, z_hi=z_hi, u_lo=params.u_lower(), u_hi=params.u_upper(), soft=soft, halfspaces=halfspaces
+    )
 
 
 def nmpc_cost(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> OCPCost:
@@ -142,8 +157,14 @@ def nmpc_cost(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> OCP
     q, qf, r = weights(params, layout, st.xy_pull)
     u_ref = QuadrotorModel(params.drone).hover_input() if st.u_ref_hover else np.zeros(N_INPUT)
     w = mpc.dt_s / st.paper_step_s if st.stage_scaling else 1.0
-    return OCPCost(q=q, qf=qf, r=r, u_ref=u_ref, stage_factor=w,
-                   scale=objective_scale(mpc.horizon_s, mpc.dt_s, st.paper_step_s, st.objective_scale))
+    return OCPCost(
+        q=q,
+        qf=qf,
+        r=r,
+        u_ref=u_ref,
+        stage_factor=w,
+        scale=objective_scale(mpc.horizon_s, mpc.dt_s, st.paper_step_s, st.objective_scale),
+    )
 
 
 def nmpc_ocp(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> OCP:
@@ -162,8 +183,11 @@ def nmpc_ocp(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> OCP:
     -------
     OCP
     """
-    return OCP(model=nmpc_dynamics(params, layout, settings), cost=nmpc_cost(params, layout, settings),
-               constraints=nmpc_constraints(params, layout, settings))
+    return OCP(
+        model=nmpc_dynamics(params, layout, settings),
+        cost=nmpc_cost(params, layout, settings),
+        constraints=nmpc_constraints(params, layout, settings),
+    )
 
 
 __all__ = ["nmpc_ocp", "nmpc_dynamics", "nmpc_cost", "nmpc_constraints", "nmpc_soft_bounds", "weights"]

@@ -84,21 +84,29 @@ class SolveResult:
     def ok(self) -> bool:
         """SOLVED with a finite plan."""
         parts = [a for a in (self.Z, self.U, self.S) if a is not None]
-        return (self.status is SolveStatus.SOLVED and self.Z is not None and self.U is not None
-                and all(bool(np.all(np.isfinite(a))) for a in parts))
+        return (
+            self.status is SolveStatus.SOLVED
+            and self.Z is not None
+            and self.U is not None
+            and all(bool(np.all(np.isfinite(a))) for a in parts)
+        )
 
     @classmethod
-    def from_exception(cls, exc: BaseException) -> "SolveResult":
+    def from_exception(cls, exc: BaseException) -> SolveResult:
         """An EXCEPTION result carrying `exc`'s type, message and traceback."""
-        return cls(SolveStatus.EXCEPTION, message=f"{type(exc).__name__}: {exc}",
-                   traceback="".join(tb.format_exception(type(exc), exc, exc.__traceback__)))
+        return cls(
+            SolveStatus.EXCEPTION,
+            message=f"{type(exc).__name__}: {exc}",
+            traceback="".join(tb.format_exception(type(exc), exc, exc.__traceback__)),
+        )
 
 
 class Backend(Protocol):
     """A solver of one OCP description: `solve(zeta0, stage_params, guess) -> SolveResult`."""
 
-    def solve(self, zeta0: np.ndarray, stage_params: np.ndarray, guess: Guess,
-              rows: np.ndarray | None = None) -> SolveResult:
+    def solve(
+        self, zeta0: np.ndarray, stage_params: np.ndarray, guess: Guess, rows: np.ndarray | None = None
+    ) -> SolveResult:
         """Solve the OCP from the measured state.
 
         Parameters

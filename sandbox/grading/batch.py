@@ -15,10 +15,10 @@ from __future__ import annotations
 import csv
 import json
 import os
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
 
 from sandbox.grading.grader import ExerciseResult, LessonReport, grade_file
 from sandbox.grading.loader import LessonLoadError
@@ -48,8 +48,9 @@ def student_id_for(path: Path, source: str = "auto", siblings: int = 1) -> str:
     return name or path.stem
 
 
-def find_submissions(paths: Sequence[str | Path], id_source: str = "auto", student_id: str | None = None,
-                     lesson_id: str | None = None) -> list[Submission]:
+def find_submissions(
+    paths: Sequence[str | Path], id_source: str = "auto", student_id: str | None = None, lesson_id: str | None = None
+) -> list[Submission]:
     """Files and folders -> submissions (a folder: every .py / .ipynb below it that names a
     lesson in its file name, or every one when `lesson_id` is given). Raises ValueError for a
     path that does not exist or a folder holding no submission."""
@@ -57,8 +58,14 @@ def find_submissions(paths: Sequence[str | Path], id_source: str = "auto", stude
     for raw in paths:
         p = Path(raw)
         if p.is_dir():
-            found = sorted(q for q in p.rglob("*") if q.suffix in SUBMISSION_SUFFIXES and q.is_file()
-                           and ".ipynb_checkpoints" not in q.parts and (lesson_id or q.name[:2].isdigit()))
+            found = sorted(
+                q
+                for q in p.rglob("*")
+                if q.suffix in SUBMISSION_SUFFIXES
+                and q.is_file()
+                and ".ipynb_checkpoints" not in q.parts
+                and (lesson_id or q.name[:2].isdigit())
+            )
             if not found:
                 raise ValueError(f"no submission (NN_name.py or .ipynb) found under {p}")
             files += found
@@ -67,8 +74,10 @@ def find_submissions(paths: Sequence[str | Path], id_source: str = "auto", stude
         else:
             raise ValueError(f"submission not found: {p}")
     if student_id is not None and len(files) != 1:
-        raise ValueError(f"--student-id names one submission; {len(files)} were given (ids come from the folder or "
-                         "file names otherwise)")
+        raise ValueError(
+            f"--student-id names one submission; {len(files)} were given (ids come from the folder or "
+            "file names otherwise)"
+        )
     per_folder: dict[Path, int] = {}
     for f in files:
         per_folder[f.resolve().parent] = per_folder.get(f.resolve().parent, 0) + 1
@@ -90,8 +99,14 @@ def grade_one(sub: Submission, limits=None, lesson_id: str | None = None, only=N
         return _failed_report(sub, lesson_id, str(exc))
 
 
-def grade_batch(subs: Iterable[Submission], jobs: int | None = None, limits=None, lesson_id: str | None = None,
-                only=None, progress: Callable[[int, int, LessonReport], None] | None = None) -> list[LessonReport]:
+def grade_batch(
+    subs: Iterable[Submission],
+    jobs: int | None = None,
+    limits=None,
+    lesson_id: str | None = None,
+    only=None,
+    progress: Callable[[int, int, LessonReport], None] | None = None,
+) -> list[LessonReport]:
     """Grade every submission with `jobs` parallel workers (default: the core count); the
     reports come back in the submissions' order; `progress(done, total, report)` after each."""
     subs = list(subs)
@@ -101,6 +116,7 @@ def grade_batch(subs: Iterable[Submission], jobs: int | None = None, limits=None
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         futures = {pool.submit(grade_one, s, limits, lesson_id, only): i for i, s in enumerate(subs)}
         from concurrent.futures import as_completed
+
         for fut in as_completed(futures):
             i = futures[fut]
             reports[i] = fut.result()
@@ -120,14 +136,27 @@ def gradebook_rows(reports: Sequence[LessonReport]) -> tuple[list[str], list[dic
     header = ["student", "lesson", *exercises, "points", "max", "status", "seconds", "reason", "file"]
     rows = []
     for r in reports:
-        row = {"student": r.student_id, "lesson": r.lesson_id, "points": r.score, "max": r.max_score,
-               "status": r.status, "seconds": f"{r.seconds:.1f}", "file": str(r.path)}
+        row = {
+            "student": r.student_id,
+            "lesson": r.lesson_id,
+            "points": r.score,
+            "max": r.max_score,
+            "status": r.status,
+            "seconds": f"{r.seconds:.1f}",
+            "file": str(r.path),
+        }
         for e in r.results:
             if e.name != "(file)":
                 row[e.name] = e.earned
         first = next((e for e in r.results if not e.passed), None)
-        reason = (first.error or (first.failed_probes[0].name + ": " + first.failed_probes[0].detail
-                                  if first.failed_probes else "")) if first else ""
+        reason = (
+            (
+                first.error
+                or (first.failed_probes[0].name + ": " + first.failed_probes[0].detail if first.failed_probes else "")
+            )
+            if first
+            else ""
+        )
         row["reason"] = f"{first.name}: {reason}"[:300] if first and reason else ""
         rows.append(row)
     return header, rows
@@ -166,10 +195,22 @@ def gradescope_results(report: LessonReport) -> dict:
     """Gradescope's autograder results.json for one submission (one test per exercise)."""
     tests = []
     for e in report.results:
-        tests.append({"name": e.name, "score": e.earned, "max_score": e.points,
-                      "status": "passed" if e.passed else "failed", "output": "\n".join(e.lines())})
-    return {"score": report.score, "max_score": report.max_score, "execution_time": round(report.seconds, 1),
-            "output": f"status: {report.status}", "tests": tests}
+        tests.append(
+            {
+                "name": e.name,
+                "score": e.earned,
+                "max_score": e.points,
+                "status": "passed" if e.passed else "failed",
+                "output": "\n".join(e.lines()),
+            }
+        )
+    return {
+        "score": report.score,
+        "max_score": report.max_score,
+        "execution_time": round(report.seconds, 1),
+        "output": f"status: {report.status}",
+        "tests": tests,
+    }
 
 
 def _safe(text: str) -> str:
@@ -177,9 +218,22 @@ def _safe(text: str) -> str:
 
 
 def progress_line(done: int, total: int, report: LessonReport) -> str:
-    return (f"[{done}/{total}] {report.student_id or report.path.name} {report.lesson_id}: {report.score}/"
-            f"{report.max_score} {report.status} ({report.seconds:.1f} s)")
+    return (
+        f"[{done}/{total}] {report.student_id or report.path.name} {report.lesson_id}: {report.score}/"
+        f"{report.max_score} {report.status} ({report.seconds:.1f} s)"
+    )
 
 
-__all__ = ["Submission", "find_submissions", "student_id_for", "grade_one", "grade_batch", "gradebook_rows",
-           "write_gradebook", "write_records", "gradescope_results", "progress_line", "ID_SOURCES"]
+__all__ = [
+    "Submission",
+    "find_submissions",
+    "student_id_for",
+    "grade_one",
+    "grade_batch",
+    "gradebook_rows",
+    "write_gradebook",
+    "write_records",
+    "gradescope_results",
+    "progress_line",
+    "ID_SOURCES",
+]

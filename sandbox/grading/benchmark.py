@@ -17,13 +17,19 @@ import time
 from pathlib import Path
 
 #: Plausible wrong edits of lesson 3's solution (old, new), applied one per submission.
-EDITS = [("Ad @ X[:, :N]", "Ad.T @ X[:, :N]"), (" + np.outer(c, np.ones(N))", ""), ("+ Bd @ U", "- Bd @ U"),
-         ("L.T @ err[:, N]", "L @ err[:, N]"), ("(U - np.outer(u_ref, np.ones(N)))", "U")]
+EDITS = [
+    ("Ad @ X[:, :N]", "Ad.T @ X[:, :N]"),
+    (" + np.outer(c, np.ones(N))", ""),
+    ("+ Bd @ U", "- Bd @ U"),
+    ("L.T @ err[:, N]", "L @ err[:, N]"),
+    ("(U - np.outer(u_ref, np.ones(N)))", "U"),
+]
 
 
 def make_submissions(root: Path, n: int) -> list[Path]:
     from sandbox.grading.export import LESSONS_DIR
     from sandbox.grading.regions import student_version
+
     solution = (LESSONS_DIR / "03_linear_mpc.py").read_text()
     variants = [solution, student_version(solution)] + [solution.replace(a, b, 1) for a, b in EDITS]
     paths = []
@@ -38,6 +44,7 @@ def make_submissions(root: Path, n: int) -> list[Path]:
 
 def _children_cpu_s() -> float:
     import resource
+
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
     return ru.ru_utime + ru.ru_stime
 
@@ -45,6 +52,7 @@ def _children_cpu_s() -> float:
 def main(argv=None) -> int:
     from sandbox.grading.batch import find_submissions, grade_batch, gradebook_rows
     from sandbox.grading.isolation import Limits
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20, help="submissions (default 20)")
     ap.add_argument("--jobs", type=int, default=2, help="parallel workers of the second run (default 2)")
@@ -58,13 +66,19 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             reports = grade_batch(subs, jobs=jobs, limits=Limits())
             results[jobs] = (time.perf_counter() - t0, load, gradebook_rows(reports)[1])
-            print(f"jobs {jobs}: {results[jobs][0]:.1f} s for {args.n} submissions, children's CPU "
-                  f"{_children_cpu_s() - cpu0:.1f} s (load average {load:.1f} at the start)", flush=True)
+            print(
+                f"jobs {jobs}: {results[jobs][0]:.1f} s for {args.n} submissions, children's CPU "
+                f"{_children_cpu_s() - cpu0:.1f} s (load average {load:.1f} at the start)",
+                flush=True,
+            )
     serial, parallel = results[1][0], results[args.jobs][0]
-    same = [(r["student"], r["points"]) for r in results[1][2]] == [(r["student"], r["points"]) for r in
-                                                                    results[args.jobs][2]]
-    print(f"ratio jobs {args.jobs} / serial: {parallel / serial:.2f}; gradebooks {'agree' if same else 'DIFFER'} "
-          f"score for score; {os.cpu_count()} cores")
+    same = [(r["student"], r["points"]) for r in results[1][2]] == [
+        (r["student"], r["points"]) for r in results[args.jobs][2]
+    ]
+    print(
+        f"ratio jobs {args.jobs} / serial: {parallel / serial:.2f}; gradebooks {'agree' if same else 'DIFFER'} "
+        f"score for score; {os.cpu_count()} cores"
+    )
     return 0 if same else 1
 
 

@@ -56,6 +56,7 @@ def _die_with_parent(parent_pid: int) -> None:
     stopped with Ctrl-C leaves no child behind, even one sleeping without using CPU)."""
     try:
         import ctypes  # before the audit hook, which refuses ctypes to the student
+
         ctypes.CDLL(None, use_errno=True).prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
     except (OSError, AttributeError):
         pass
@@ -95,8 +96,10 @@ def main(argv: list[str]) -> int:
 
     wire = install_tripwire(forbidden)
     # the source files of the library objects that solve these exercises are not to be read either
-    sources = [getattr(sys.modules.get(d.rsplit(".", 1)[0]) or sys.modules.get(d.rsplit(".", 2)[0]), "__file__", None)
-               for d in forbidden]
+    sources = [
+        getattr(sys.modules.get(d.rsplit(".", 1)[0]) or sys.modules.get(d.rsplit(".", 2)[0]), "__file__", None)
+        for d in forbidden
+    ]
     install_audit_hook(request["workdir"], [*request.get("unreadable", ()), *(s for s in sources if s)])
 
     def describe(exc: BaseException) -> str:
@@ -127,8 +130,11 @@ def main(argv: list[str]) -> int:
         send("begin", exercise=exercise.name)
         fn = lesson.function(exercise.name)
         if fn is None:
-            send("error", where="missing", message=f"function '{exercise.name}' not found in {display} (do not "
-                                                   "rename it)")
+            send(
+                "error",
+                where="missing",
+                message=f"function '{exercise.name}' not found in {display} (do not rename it)",
+            )
             send("end", tripped=[])
             continue
         code = getattr(fn, "__code__", None)

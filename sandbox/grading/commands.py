@@ -30,31 +30,65 @@ def register(subparsers) -> None:
     q.set_defaults(func=cmd_export)
 
     p = subparsers.add_parser("grade", help="autograde submissions (lesson files or folders), isolated, in parallel")
-    p.add_argument("submissions", nargs="+", metavar="SUBMISSION",
-                   help="lesson files (e.g. submissions/alice/03_linear_mpc.py, .py or .ipynb) or folders of them")
+    p.add_argument(
+        "submissions",
+        nargs="+",
+        metavar="SUBMISSION",
+        help="lesson files (e.g. submissions/alice/03_linear_mpc.py, .py or .ipynb) or folders of them",
+    )
     p.add_argument("--lesson", help="lesson id if the file names do not say it (e.g. 03_linear_mpc)")
-    p.add_argument("--exercise", action="append", default=[], metavar="NAME", help="grade only this exercise (repeatable)")
+    p.add_argument(
+        "--exercise", action="append", default=[], metavar="NAME", help="grade only this exercise (repeatable)"
+    )
     p.add_argument("--student-id", help="the student id of a single submission (default: from the folder name)")
-    p.add_argument("--id-from", default="auto", choices=("auto", "folder", "file"),
-                   help="where student ids come from: the folder name, the file stem, or auto (the folder unless "
-                        "several submissions share it)")
-    p.add_argument("-j", "--jobs", type=int, default=None,
-                   help=f"parallel workers (default: the core count, {os.cpu_count()})")
-    p.add_argument("--time-limit", type=float, default=60.0, metavar="S",
-                   help="wall-clock seconds per exercise before the child is killed (default 60)")
-    p.add_argument("--cpu-limit", type=float, default=None, metavar="S",
-                   help="CPU seconds per exercise (RLIMIT_CPU; default: the time limit)")
-    p.add_argument("--memory-mb", type=int, default=2048, metavar="MB",
-                   help="address-space limit per exercise in MiB (RLIMIT_AS; default 2048)")
-    p.add_argument("--seed", type=int, default=None,
-                   help="seed of the probes' random inputs (default: the published probes); keep yours private")
-    p.add_argument("--run-as", default="auto", metavar="USER",
-                   help="when run as root, run the children as USER ('auto': nobody, if it can reach Python; "
-                        "'none': stay root)")
+    p.add_argument(
+        "--id-from",
+        default="auto",
+        choices=("auto", "folder", "file"),
+        help="where student ids come from: the folder name, the file stem, or auto (the folder unless "
+        "several submissions share it)",
+    )
+    p.add_argument(
+        "-j", "--jobs", type=int, default=None, help=f"parallel workers (default: the core count, {os.cpu_count()})"
+    )
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="wall-clock seconds per exercise before the child is killed (default 60)",
+    )
+    p.add_argument(
+        "--cpu-limit",
+        type=float,
+        default=None,
+        metavar="S",
+        help="CPU seconds per exercise (RLIMIT_CPU; default: the time limit)",
+    )
+    p.add_argument(
+        "--memory-mb",
+        type=int,
+        default=2048,
+        metavar="MB",
+        help="address-space limit per exercise in MiB (RLIMIT_AS; default 2048)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of the probes' random inputs (default: the published probes); keep yours private",
+    )
+    p.add_argument(
+        "--run-as",
+        default="auto",
+        metavar="USER",
+        help="when run as root, run the children as USER ('auto': nobody, if it can reach Python; 'none': stay root)",
+    )
     p.add_argument("--out", metavar="DIR", help="write one JSON record per submission and gradebook.csv into DIR")
     p.add_argument("--csv", metavar="FILE", help="write the gradebook CSV to FILE")
-    p.add_argument("--gradescope", metavar="FILE",
-                   help="write Gradescope's results.json for the (single) submission to FILE")
+    p.add_argument(
+        "--gradescope", metavar="FILE", help="write Gradescope's results.json for the (single) submission to FILE"
+    )
     p.add_argument("--json", action="store_true", help="print the records as JSON (one object, or a list)")
     p.add_argument("--verbose", action="store_true", help="list every failed probe and the probes that passed")
     p.set_defaults(func=cmd_grade)
@@ -64,10 +98,12 @@ def cmd_list(args) -> int:
     from sandbox.grading.export import lesson_files
     from sandbox.grading.grader import GRADER_MODULES, exercises_for
     from sandbox.grading.regions import find_regions
+
     try:
         files = lesson_files()
     except ValueError as exc:
         from sandbox.cli import CLIError
+
         raise CLIError(str(exc)) from exc
     for path in files:
         regions = [r.name for r in find_regions(path.read_text(), str(path))]
@@ -81,6 +117,7 @@ def cmd_export(args) -> int:
     from sandbox.cli import CLIError
     from sandbox.grading.export import ExportError, export_lessons
     from sandbox.grading.regions import RegionError
+
     try:
         written = export_lessons(args.dir, Path(args.source) if args.source else None, force=args.force)
     except (ExportError, RegionError) as exc:
@@ -95,13 +132,20 @@ def cmd_export(args) -> int:
 def _limits(args):
     from sandbox.cli import CLIError
     from sandbox.grading.isolation import Limits
+
     run_as = None if str(args.run_as).lower() == "none" else args.run_as
     try:
-        return Limits(wall_s=args.time_limit, cpu_s=args.cpu_limit, memory_mb=args.memory_mb, seed=args.seed,
-                      run_as=run_as).validate()
+        return Limits(
+            wall_s=args.time_limit, cpu_s=args.cpu_limit, memory_mb=args.memory_mb, seed=args.seed, run_as=run_as
+        ).validate()
     except ValueError as exc:
-        raise CLIError(str(exc).replace("Limits.wall_s", "--time-limit").replace("Limits.cpu_s", "--cpu-limit")
-                       .replace("Limits.memory_mb", "--memory-mb").replace("Limits.run_as", "--run-as")) from None
+        raise CLIError(
+            str(exc)
+            .replace("Limits.wall_s", "--time-limit")
+            .replace("Limits.cpu_s", "--cpu-limit")
+            .replace("Limits.memory_mb", "--memory-mb")
+            .replace("Limits.run_as", "--run-as")
+        ) from None
 
 
 def cmd_grade(args) -> int:
@@ -126,23 +170,36 @@ def cmd_grade(args) -> int:
         except LessonLoadError as exc:
             raise CLIError(str(exc)) from None
         if names is not None and set(args.exercise) - names:
-            raise CLIError(f"lesson {args.lesson} has no exercise {', '.join(sorted(set(args.exercise) - names))}; "
-                           f"it has {', '.join(sorted(names))}")
+            raise CLIError(
+                f"lesson {args.lesson} has no exercise {', '.join(sorted(set(args.exercise) - names))}; "
+                f"it has {', '.join(sorted(names))}"
+            )
     if args.gradescope and len(subs) != 1:
         raise CLIError(f"--gradescope writes one submission's results.json; {len(subs)} submissions were given")
     single = len(subs) == 1
     if single:  # one file: a usage error (unknown lesson or exercise) is reported as such
         from sandbox.grading.grader import grade_file
+
         try:
-            reports = [grade_file(subs[0].path, lesson_id=args.lesson, only=args.exercise or None, limits=limits,
-                                  student_id=subs[0].student_id)]
+            reports = [
+                grade_file(
+                    subs[0].path,
+                    lesson_id=args.lesson,
+                    only=args.exercise or None,
+                    limits=limits,
+                    student_id=subs[0].student_id,
+                )
+            ]
         except LessonLoadError as exc:
             raise CLIError(str(exc)) from exc
     else:
+
         def progress(done, total, report):
             print(batch.progress_line(done, total, report), file=sys.stderr, flush=True)
-        reports = batch.grade_batch(subs, jobs=args.jobs, limits=limits, lesson_id=args.lesson,
-                                    only=args.exercise or None, progress=progress)
+
+        reports = batch.grade_batch(
+            subs, jobs=args.jobs, limits=limits, lesson_id=args.lesson, only=args.exercise or None, progress=progress
+        )
     if args.json:
         records = [r.to_dict() for r in reports]
         print(json.dumps(records[0] if single else records, indent=2))
@@ -152,11 +209,15 @@ def cmd_grade(args) -> int:
         header, rows = batch.gradebook_rows(reports)
         width = max(len(r["student"]) for r in rows)
         for row in rows:
-            print(f"{row['student']:<{width}}  {row['lesson']:<17} {row['points']:>3}/{row['max']:<3} "
-                  f"{row['status']:<8} {row['reason'][:90]}")
+            print(
+                f"{row['student']:<{width}}  {row['lesson']:<17} {row['points']:>3}/{row['max']:<3} "
+                f"{row['status']:<8} {row['reason'][:90]}"
+            )
         n_ran = sum(r.ran for r in reports)
-        print(f"{len(reports)} submissions: {sum(r.status == 'pass' for r in reports)} full marks, "
-              f"{len(reports) - n_ran} did not run")
+        print(
+            f"{len(reports)} submissions: {sum(r.status == 'pass' for r in reports)} full marks, "
+            f"{len(reports) - n_ran} did not run"
+        )
     if args.out:
         written = batch.write_records(reports, args.out)
         book = batch.write_gradebook(reports, Path(args.out) / "gradebook.csv")

@@ -58,8 +58,10 @@ def export_lessons(dest: str | Path, source: Path | None = None, force: bool = F
         plans.append((dest / "README.md", readme.read_text(), ()))
     clobber = [p for p, text, _ in plans if p.is_file() and p.read_text() != text]
     if clobber and not force:
-        raise ExportError(f"{len(clobber)} file(s) in {dest} differ from the student version and would be "
-                          f"overwritten ({', '.join(p.name for p in clobber)}); pass --force to overwrite them")
+        raise ExportError(
+            f"{len(clobber)} file(s) in {dest} differ from the student version and would be "
+            f"overwritten ({', '.join(p.name for p in clobber)}); pass --force to overwrite them"
+        )
     try:
         dest.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

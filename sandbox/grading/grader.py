@@ -19,9 +19,9 @@ from __future__ import annotations
 import ast
 import importlib
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
 
 from sandbox.grading.harness import Collect, Replay, StopCollecting, StudentFailed
 from sandbox.grading.loader import LessonLoadError, lesson_id_of, load_lesson, read_source
@@ -108,8 +108,10 @@ class ExerciseResult:
         elementary probes first, so it is the most telling one), then a summary of the rest."""
         n_ok = sum(p.passed for p in self.probes)
         verdict = "PASS" if self.passed else "FAIL"
-        out = [f"  [{verdict}] {self.name}: {self.earned}/{self.points} point(s), {n_ok}/{len(self.probes)} probes "
-               f"passed ({self.seconds:.1f} s)"]
+        out = [
+            f"  [{verdict}] {self.name}: {self.earned}/{self.points} point(s), {n_ok}/{len(self.probes)} probes "
+            f"passed ({self.seconds:.1f} s)"
+        ]
         if self.error:
             out.append(f"         reason: {self.error}")
         failed = self.failed_probes
@@ -132,10 +134,17 @@ class ExerciseResult:
         return out
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "passed": self.passed, "status": self.status, "points": self.points,
-                "earned": self.earned, "error": self.error, "seconds": round(self.seconds, 3),
-                "hint": self.hint if not self.passed else "",
-                "probes": [{"name": p.name, "passed": p.passed, "detail": p.detail} for p in self.probes]}
+        return {
+            "name": self.name,
+            "passed": self.passed,
+            "status": self.status,
+            "points": self.points,
+            "earned": self.earned,
+            "error": self.error,
+            "seconds": round(self.seconds, 3),
+            "hint": self.hint if not self.passed else "",
+            "probes": [{"name": p.name, "passed": p.passed, "detail": p.detail} for p in self.probes],
+        }
 
 
 @dataclass
@@ -162,7 +171,7 @@ class LessonReport:
 
     @property
     def status(self) -> str:
-        """"pass" (full marks), "fail" (ran, points lost) or the first did-not-run status."""
+        """ "pass" (full marks), "fail" (ran, points lost) or the first did-not-run status."""
         for r in self.results:
             if r.status in DID_NOT_RUN:
                 return r.status
@@ -179,9 +188,17 @@ class LessonReport:
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
-        return {"student": self.student_id, "path": str(self.path), "lesson": self.lesson_id, "score": self.score,
-                "max_score": self.max_score, "status": self.status, "seconds": round(self.seconds, 3),
-                "problems": self.problems, "exercises": [r.to_dict() for r in self.results]}
+        return {
+            "student": self.student_id,
+            "path": str(self.path),
+            "lesson": self.lesson_id,
+            "score": self.score,
+            "max_score": self.max_score,
+            "status": self.status,
+            "seconds": round(self.seconds, 3),
+            "problems": self.problems,
+            "exercises": [r.to_dict() for r in self.results],
+        }
 
 
 def exercises_for(lesson_id: str) -> tuple[Exercise, ...]:
@@ -231,11 +248,16 @@ def _refused(exercise: Exercise, why: str) -> ExerciseResult:
 def _judge_outcome(exercise: Exercise, path: Path, outcome, seed) -> ExerciseResult:
     """One exercise's result from what its child sent (parent side)."""
     if outcome.tripped:
-        result = _refused(exercise, f"calls the library's own implementation of this exercise "
-                                    f"({', '.join(outcome.tripped)}); write it yourself")
+        result = _refused(
+            exercise,
+            f"calls the library's own implementation of this exercise "
+            f"({', '.join(outcome.tripped)}); write it yourself",
+        )
     elif outcome.module and outcome.module != "lesson_under_grading":
-        result = _refused(exercise, f"'{exercise.name}' is not defined in {path.name}: it is "
-                                    f"{outcome.module}'s function; write your own")
+        result = _refused(
+            exercise,
+            f"'{exercise.name}' is not defined in {path.name}: it is {outcome.module}'s function; write your own",
+        )
     else:
         error = outcome.error
         if error is None and not outcome.finished:
@@ -244,8 +266,11 @@ def _judge_outcome(exercise: Exercise, path: Path, outcome, seed) -> ExerciseRes
         if error and not result.error:  # every value arrived, but the child did not end well
             result.error = error
             result.status = _status_of(error)
-    if result.error and result.error == outcome.error and outcome.error.startswith(
-            f"function '{exercise.name}' not found in"):
+    if (
+        result.error
+        and result.error == outcome.error
+        and outcome.error.startswith(f"function '{exercise.name}' not found in")
+    ):
         result.status = "missing"
     elif outcome.error and outcome.load_error and result.status in ("error", "fail"):
         result.status = "load"
@@ -263,8 +288,11 @@ def grade_exercises_isolated(exercises, path: Path, lesson_id: str, source: str,
     for e in exercises:
         uses = forbidden_uses(source, e.name, e.forbidden)
         if uses:
-            results[e.name] = _refused(e, f"uses the library's own implementation of this exercise: "
-                                          f"{'; '.join(uses)}. Write it yourself (the instructions are in the lesson)")
+            results[e.name] = _refused(
+                e,
+                f"uses the library's own implementation of this exercise: "
+                f"{'; '.join(uses)}. Write it yourself (the instructions are in the lesson)",
+            )
     pending = [e for e in exercises if e.name not in results]
     while pending:
         outcomes = run_in_child(path, lesson_id, [e.name for e in pending], limits)
@@ -274,8 +302,13 @@ def grade_exercises_isolated(exercises, path: Path, lesson_id: str, source: str,
         left = [e for e in pending if e.name not in outcomes]
         if len(left) == len(pending):  # the child reached none of them (it cannot start?): give up
             for e in left:
-                results[e.name] = ExerciseResult(e.name, e.points, status="crash", hint=e.hint,
-                                                 error="the grading process stopped before this exercise began")
+                results[e.name] = ExerciseResult(
+                    e.name,
+                    e.points,
+                    status="crash",
+                    hint=e.hint,
+                    error="the grading process stopped before this exercise began",
+                )
             break
         pending = left  # a fresh child for the rest: each round settles at least one exercise
     return [results[e.name] for e in exercises]
@@ -285,8 +318,13 @@ def grade_exercise(exercise: Exercise, lesson, seed: int | None = None) -> Exerc
     """One exercise in this process (trusted code only): collect, then judge the same values."""
     fn = lesson.function(exercise.name)
     if fn is None:
-        return ExerciseResult(exercise.name, exercise.points, status="missing", hint=exercise.hint,
-                              error=f"function '{exercise.name}' not found in {lesson.path.name} (do not rename it)")
+        return ExerciseResult(
+            exercise.name,
+            exercise.points,
+            status="missing",
+            hint=exercise.hint,
+            error=f"function '{exercise.name}' not found in {lesson.path.name} (do not rename it)",
+        )
     values: list = []
     error = None
     t0 = time.perf_counter()
@@ -304,6 +342,7 @@ def grade_exercise(exercise: Exercise, lesson, seed: int | None = None) -> Exerc
 
 def _describe_exception(exc: BaseException, path: Path) -> str:
     import traceback
+
     if isinstance(exc, NotImplementedError):
         return f"not done yet (NotImplementedError: {exc})"
     frames = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename == str(path)]
@@ -317,8 +356,14 @@ def _syntax_report(path: Path, lesson_id: str, exercises, exc: SyntaxError, stud
     return LessonReport(path, lesson_id, results, student_id=student_id)
 
 
-def grade_file(path: str | Path, lesson_id: str | None = None, only: Iterable[str] | None = None,
-               limits=None, isolate: bool = True, student_id: str = "") -> LessonReport:
+def grade_file(
+    path: str | Path,
+    lesson_id: str | None = None,
+    only: Iterable[str] | None = None,
+    limits=None,
+    isolate: bool = True,
+    student_id: str = "",
+) -> LessonReport:
     """Grade every exercise of the lesson file at `path` (or only the named ones).
 
     isolate: run the student's code in child processes under `limits` (`isolation.Limits`,
@@ -338,15 +383,19 @@ def grade_file(path: str | Path, lesson_id: str | None = None, only: Iterable[st
         tree, syntax = None, exc
     lesson_id = lesson_id or (lesson_id_of(tree, path) if tree is not None else lesson_id_of(ast.Module([], []), path))
     if lesson_id is None:
-        raise LessonLoadError(f"{path}: cannot tell which lesson this is (no LESSON_ID = \"...\" line and the "
-                              "file name does not start with NN_name); pass the lesson id")
+        raise LessonLoadError(
+            f'{path}: cannot tell which lesson this is (no LESSON_ID = "..." line and the '
+            "file name does not start with NN_name); pass the lesson id"
+        )
     exercises = exercises_for(lesson_id)
     wanted = set(only) if only else None
     if wanted:
         unknown = wanted - {e.name for e in exercises}
         if unknown:
-            raise LessonLoadError(f"lesson {lesson_id} has no exercise {', '.join(sorted(unknown))}; it has "
-                                  f"{', '.join(e.name for e in exercises)}")
+            raise LessonLoadError(
+                f"lesson {lesson_id} has no exercise {', '.join(sorted(unknown))}; it has "
+                f"{', '.join(e.name for e in exercises)}"
+            )
     chosen = [e for e in exercises if wanted is None or e.name in wanted]
     if tree is None:
         if not isolate:
@@ -355,6 +404,7 @@ def grade_file(path: str | Path, lesson_id: str | None = None, only: Iterable[st
         report.seconds = time.perf_counter() - t_start
         return report
     from sandbox.grading.regions import RegionError, find_regions
+
     problems = []
     try:
         marked = {r.name for r in find_regions(source, str(path))}
@@ -377,5 +427,16 @@ def grade_file(path: str | Path, lesson_id: str | None = None, only: Iterable[st
     return report
 
 
-__all__ = ["Exercise", "ExerciseResult", "LessonReport", "GRADER_MODULES", "STATUSES", "DID_NOT_RUN", "grade_file",
-           "grade_exercise", "judge", "exercises_for", "grade_exercises_isolated"]
+__all__ = [
+    "Exercise",
+    "ExerciseResult",
+    "LessonReport",
+    "GRADER_MODULES",
+    "STATUSES",
+    "DID_NOT_RUN",
+    "grade_file",
+    "grade_exercise",
+    "judge",
+    "exercises_for",
+    "grade_exercises_isolated",
+]

@@ -21,28 +21,72 @@ import ast
 import importlib
 import os
 import sys
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 #: Audit events refused outright (processes, network, ctypes, signals).
-REFUSED_EVENTS = frozenset({
-    "os.system", "os.exec", "os.spawn", "os.posix_spawn", "os.fork", "os.forkpty", "os.startfile",
-    "subprocess.Popen", "pty.spawn", "os.kill", "os.killpg", "signal.pthread_kill",
-    "socket.__new__", "socket.connect", "socket.bind", "socket.getaddrinfo", "socket.sendto",
-    "ctypes.dlopen", "ctypes.dlsym", "ctypes.dlsym/handle", "ctypes.cdata", "ctypes.cdata/buffer",
-    "ctypes.addressof", "ctypes.string_at", "ctypes.wstring_at", "ctypes.call_function",
-    "sys._current_frames", "webbrowser.open", "urllib.Request",
-})
+REFUSED_EVENTS = frozenset(
+    {
+        "os.system",
+        "os.exec",
+        "os.spawn",
+        "os.posix_spawn",
+        "os.fork",
+        "os.forkpty",
+        "os.startfile",
+        "subprocess.Popen",
+        "pty.spawn",
+        "os.kill",
+        "os.killpg",
+        "signal.pthread_kill",
+        "socket.__new__",
+        "socket.connect",
+        "socket.bind",
+        "socket.getaddrinfo",
+        "socket.sendto",
+        "ctypes.dlopen",
+        "ctypes.dlsym",
+        "ctypes.dlsym/handle",
+        "ctypes.cdata",
+        "ctypes.cdata/buffer",
+        "ctypes.addressof",
+        "ctypes.string_at",
+        "ctypes.wstring_at",
+        "ctypes.call_function",
+        "sys._current_frames",
+        "webbrowser.open",
+        "urllib.Request",
+    }
+)
 #: Modules whose (re)loading is refused: a fresh _posixsubprocess would bring back fork_exec.
 REFUSED_IMPORTS = frozenset({"_posixsubprocess"})
 #: Audit events that change the file system: the argument positions holding a path.
 PATH_EVENTS = {
-    "os.remove": (0,), "os.rmdir": (0,), "os.mkdir": (0,), "os.rename": (0, 1), "os.replace": (0, 1),
-    "os.link": (0, 1), "os.symlink": (1,), "os.truncate": (0,), "os.chmod": (0,), "os.chown": (0,),
-    "os.chflags": (0,), "os.lchflags": (0,), "os.lchown": (0,), "os.utime": (0,), "os.mkfifo": (0,),
-    "os.mknod": (0,), "shutil.rmtree": (0,), "shutil.copyfile": (1,), "shutil.copymode": (1,),
-    "shutil.copystat": (1,), "shutil.copytree": (1,), "shutil.move": (0, 1), "shutil.chown": (0,),
-    "os.setxattr": (0,), "os.removexattr": (0,),
+    "os.remove": (0,),
+    "os.rmdir": (0,),
+    "os.mkdir": (0,),
+    "os.rename": (0, 1),
+    "os.replace": (0, 1),
+    "os.link": (0, 1),
+    "os.symlink": (1,),
+    "os.truncate": (0,),
+    "os.chmod": (0,),
+    "os.chown": (0,),
+    "os.chflags": (0,),
+    "os.lchflags": (0,),
+    "os.lchown": (0,),
+    "os.utime": (0,),
+    "os.mkfifo": (0,),
+    "os.mknod": (0,),
+    "shutil.rmtree": (0,),
+    "shutil.copyfile": (1,),
+    "shutil.copymode": (1,),
+    "shutil.copystat": (1,),
+    "shutil.copytree": (1,),
+    "shutil.move": (0, 1),
+    "shutil.chown": (0,),
+    "os.setxattr": (0,),
+    "os.removexattr": (0,),
 }
 _WRITE_FLAGS = os.O_WRONLY | os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_APPEND
 
@@ -68,23 +112,32 @@ def install_audit_hook(workdir: str | Path, unreadable: Iterable[str | Path] = (
         if event == "open":
             path, mode, flags = (tuple(args) + (None, None, None))[:3]
             if isinstance(path, int):  # an existing descriptor (os.fdopen): only reading
-                if (isinstance(mode, str) and any(c in mode for c in "wax+")):
+                if isinstance(mode, str) and any(c in mode for c in "wax+"):
                     raise PermissionError("not allowed while grading: writing to a file descriptor")
                 return
-            writing = (isinstance(mode, str) and any(c in mode for c in "wax+")) or \
-                      (isinstance(flags, int) and flags & _WRITE_FLAGS)
+            writing = (isinstance(mode, str) and any(c in mode for c in "wax+")) or (
+                isinstance(flags, int) and flags & _WRITE_FLAGS
+            )
             if writing and not _inside(path, root):
-                raise PermissionError(f"not allowed while grading: writing {os.fsdecode(path)!r} outside the "
-                                      f"submission's folder")
+                raise PermissionError(
+                    f"not allowed while grading: writing {os.fsdecode(path)!r} outside the submission's folder"
+                )
             if hidden and any(_inside(path, h) for h in hidden):
                 raise PermissionError(f"not allowed while grading: reading {os.fsdecode(path)!r} (solutions)")
             return
         positions = PATH_EVENTS.get(event)
         if positions:
             for i in positions:
-                if i < len(args) and args[i] is not None and not isinstance(args[i], int) and not _inside(args[i], root):
-                    raise PermissionError(f"not allowed while grading: {event} on {os.fsdecode(args[i])!r} outside "
-                                          f"the submission's folder")
+                if (
+                    i < len(args)
+                    and args[i] is not None
+                    and not isinstance(args[i], int)
+                    and not _inside(args[i], root)
+                ):
+                    raise PermissionError(
+                        f"not allowed while grading: {event} on {os.fsdecode(args[i])!r} outside "
+                        f"the submission's folder"
+                    )
 
     # subprocess's C helper starts processes without an audit event: disarm it (modules hold the
     # module, not the function), and refuse loading a fresh copy of it (the "import" event)
@@ -93,8 +146,10 @@ def install_audit_hook(workdir: str | Path, unreadable: Iterable[str | Path] = (
     except ImportError:  # not POSIX
         helper = None
     if helper is not None:
+
         def refused(*a, **k):
             raise PermissionError("not allowed while grading: starting a process")
+
         helper.fork_exec = refused
     sys.addaudithook(hook)
 
@@ -109,12 +164,14 @@ class Tripwire:
 
     def student(self, fn):
         """`fn` wrapped so that the tripwire knows when the student's code is running."""
+
         def wrapped(*args, **kwargs):
             self.depth += 1
             try:
                 return fn(*args, **kwargs)
             finally:
                 self.depth -= 1
+
         wrapped.__wrapped__ = fn
         return wrapped
 
@@ -125,6 +182,7 @@ class Tripwire:
             if wire.depth > 0 and name not in wire.hits:
                 wire.hits.append(name)
             return target(*args, **kwargs)
+
         return tripped
 
 
@@ -153,16 +211,26 @@ def install_tripwire(dotted_names: Iterable[str]) -> Tripwire:
         elif isinstance(owner, type):
             raw = owner.__dict__.get(attr)
             wrapped = wire._wrap(dotted, obj)
-            setattr(owner, attr, staticmethod(wrapped) if isinstance(raw, staticmethod) else
-                    classmethod(wire._wrap(dotted, raw.__func__)) if isinstance(raw, classmethod) else wrapped)
+            setattr(
+                owner,
+                attr,
+                staticmethod(wrapped)
+                if isinstance(raw, staticmethod)
+                else classmethod(wire._wrap(dotted, raw.__func__))
+                if isinstance(raw, classmethod)
+                else wrapped,
+            )
         else:
             wrapped = wire._wrap(dotted, obj)
             setattr(owner, attr, wrapped)
             # modules that imported the name before the wrap (from x import f) hold the original
             for module in list(sys.modules.values()):
-                if module is not None and getattr(module, attr, None) is obj and \
-                        getattr(module, "__name__", "").startswith("sandbox.") and \
-                        not getattr(module, "__name__", "").startswith("sandbox.grading"):
+                if (
+                    module is not None
+                    and getattr(module, attr, None) is obj
+                    and getattr(module, "__name__", "").startswith("sandbox.")
+                    and not getattr(module, "__name__", "").startswith("sandbox.grading")
+                ):
                     setattr(module, attr, wrapped)
     return wire
 
@@ -196,7 +264,13 @@ def forbidden_uses(source: str, function: str, dotted_names: Iterable[str]) -> l
                     note(a.name, f"imported as {function}")
         elif isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == function for t in node.targets):
             for sub in ast.walk(node.value):
-                name = sub.attr if isinstance(sub, ast.Attribute) else imported.get(sub.id) if isinstance(sub, ast.Name) else None
+                name = (
+                    sub.attr
+                    if isinstance(sub, ast.Attribute)
+                    else imported.get(sub.id)
+                    if isinstance(sub, ast.Name)
+                    else None
+                )
                 if name in targets:
                     note(name, f"assigned to {function}")
     defs = [n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and n.name == function]

@@ -28,8 +28,9 @@ from __future__ import annotations
 import json
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -201,5 +202,15 @@ class Replay(_Context):
         return f()
 
 
-__all__ = ["Collect", "Replay", "Opaque", "Remote", "StopCollecting", "StudentFailed", "encode", "decode", "plain",
-           "MAX_MESSAGE_CHARS"]
+__all__ = [
+    "Collect",
+    "Replay",
+    "Opaque",
+    "Remote",
+    "StopCollecting",
+    "StudentFailed",
+    "encode",
+    "decode",
+    "plain",
+    "MAX_MESSAGE_CHARS",
+]

@@ -58,7 +58,7 @@ class Limits:
     workdir_root: str | None = None
     seed: int | None = None
 
-    def validate(self) -> "Limits":
+    def validate(self) -> Limits:
         for name in ("wall_s", "memory_mb", "file_mb", "nproc"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or value <= 0:
@@ -66,14 +66,16 @@ class Limits:
         if self.cpu_s is not None and (isinstance(self.cpu_s, bool) or not self.cpu_s > 0):
             raise ValueError(f"Limits.cpu_s must be positive or None (= wall_s), got {self.cpu_s!r}")
         if self.memory_mb < 256:
-            raise ValueError(f"Limits.memory_mb must be at least 256 (Python with NumPy needs ~150 MB), "
-                             f"got {self.memory_mb}")
+            raise ValueError(
+                f"Limits.memory_mb must be at least 256 (Python with NumPy needs ~150 MB), got {self.memory_mb}"
+            )
         if self.run_as not in (None, "auto"):
             try:
                 pwd.getpwnam(self.run_as)
             except KeyError:
-                raise ValueError(f"Limits.run_as: no user {self.run_as!r} on this machine; use 'auto', None "
-                                 "or an existing user") from None
+                raise ValueError(
+                    f"Limits.run_as: no user {self.run_as!r} on this machine; use 'auto', None or an existing user"
+                ) from None
         return self
 
     @property
@@ -97,15 +99,18 @@ class Limits:
         if blocked:
             if self.run_as == "auto":
                 return None
-            raise ValueError(f"Limits.run_as={self.run_as!r}: that user cannot reach {blocked[0]} (a folder on the "
-                             "way is not searchable by others); install the course's Python where other users "
-                             "can run it, or pass run_as=None")
+            raise ValueError(
+                f"Limits.run_as={self.run_as!r}: that user cannot reach {blocked[0]} (a folder on the "
+                "way is not searchable by others); install the course's Python where other users "
+                "can run it, or pass run_as=None"
+            )
         return user
 
 
 def _reachable_by_others(path: str) -> bool:
     """Every folder on the way to `path` has o+x and the path itself o+r."""
     import stat
+
     p = Path(path)
     try:
         if not p.stat().st_mode & stat.S_IROTH:
@@ -131,15 +136,23 @@ class ChildOutcome:
 
 
 def _child_env(workdir: str) -> dict:
-    env = {"PATH": "/usr/bin:/bin", "HOME": workdir, "TMPDIR": workdir, "MPLBACKEND": "Agg",
-           "MPLCONFIGDIR": os.path.join(workdir, ".matplotlib"), "RECON_LESSON_TEST": "1", "LANG": "C.UTF-8"}
+    env = {
+        "PATH": "/usr/bin:/bin",
+        "HOME": workdir,
+        "TMPDIR": workdir,
+        "MPLBACKEND": "Agg",
+        "MPLCONFIGDIR": os.path.join(workdir, ".matplotlib"),
+        "RECON_LESSON_TEST": "1",
+        "LANG": "C.UTF-8",
+    }
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env[var] = "1"  # one core per worker: `--jobs` decides the parallelism
     return env
 
 
-def run_in_child(path: str | Path, lesson_id: str, exercises: list[str], limits: Limits,
-                 unreadable: tuple[str, ...] | None = None) -> dict[str, ChildOutcome]:
+def run_in_child(
+    path: str | Path, lesson_id: str, exercises: list[str], limits: Limits, unreadable: tuple[str, ...] | None = None
+) -> dict[str, ChildOutcome]:
     """Collect `exercises` of the submission at `path`, in order, in one fresh child process.
 
     Returns an outcome for each exercise the child began (all of them when the file itself
@@ -157,11 +170,20 @@ def run_in_child(path: str | Path, lesson_id: str, exercises: list[str], limits:
     try:
         copy = Path(workdir) / path.name
         shutil.copyfile(path, copy)
-        request = {"lesson": lesson_id, "exercises": list(exercises), "file": str(copy), "display_name": path.name,
-                   "workdir": workdir, "seed": limits.seed, "cpu_s": limits.cpu_limit_s,
-                   "memory_mb": limits.memory_mb, "file_mb": limits.file_mb, "nproc": limits.nproc,
-                   "parent_pid": os.getpid(),
-                   "unreadable": list(unreadable if unreadable is not None else (str(LESSONS_DIR), str(_GRADING_DIR)))}
+        request = {
+            "lesson": lesson_id,
+            "exercises": list(exercises),
+            "file": str(copy),
+            "display_name": path.name,
+            "workdir": workdir,
+            "seed": limits.seed,
+            "cpu_s": limits.cpu_limit_s,
+            "memory_mb": limits.memory_mb,
+            "file_mb": limits.file_mb,
+            "nproc": limits.nproc,
+            "parent_pid": os.getpid(),
+            "unreadable": list(unreadable if unreadable is not None else (str(LESSONS_DIR), str(_GRADING_DIR))),
+        }
         request_file = Path(logdir) / "request.json"
         request_file.write_text(json.dumps(request))
         if user is not None:
@@ -175,8 +197,16 @@ def run_in_child(path: str | Path, lesson_id: str, exercises: list[str], limits:
             try:
                 proc = subprocess.Popen(
                     [sys.executable, "-I", "-B", "-m", "sandbox.grading.child", str(request_file), str(write_fd)],
-                    cwd=workdir, env=_child_env(workdir), stdin=subprocess.DEVNULL, stdout=out, stderr=err,
-                    pass_fds=(write_fd,), process_group=0, close_fds=True, **kwargs)
+                    cwd=workdir,
+                    env=_child_env(workdir),
+                    stdin=subprocess.DEVNULL,
+                    stdout=out,
+                    stderr=err,
+                    pass_fds=(write_fd,),
+                    process_group=0,
+                    close_fds=True,
+                    **kwargs,
+                )
             finally:
                 os.close(write_fd)
             killed = run.collect(proc, read_fd)
@@ -284,12 +314,21 @@ class _Run:
         elif self.malformed is not None:
             why = self.malformed
         elif killed is True:
-            where = ("while loading your file (top-level code: imports, class bodies, default arguments)"
-                     if self.current is None else "while running the exercise")
+            where = (
+                "while loading your file (top-level code: imports, class bodies, default arguments)"
+                if self.current is None
+                else "while running the exercise"
+            )
             why = f"killed after the wall-clock limit of {self.limits.wall_s:g} s {where}: an endless loop, or far too slow"
         else:
-            why = _describe_exit(code, self.limits, self.current is None and loading, stderr_tail,
-                                 time.monotonic() - self.phase_start, self.phase != "start")
+            why = _describe_exit(
+                code,
+                self.limits,
+                self.current is None and loading,
+                stderr_tail,
+                time.monotonic() - self.phase_start,
+                self.phase != "start",
+            )
         if self.current is not None:  # died inside an exercise: that one fails, the rest are re-run
             self.current.error = self.current.error or why
             self.current.exit_status, self.current.stderr_tail = code, stderr_tail
@@ -297,9 +336,13 @@ class _Run:
         elif self.phase != "loaded" or self.load_failure is not None:  # the file never loaded: all fail alike
             for name in self.exercises:
                 if name not in self.outcomes:
-                    self.outcomes[name] = ChildOutcome(error=why, load_error=True, exit_status=code,
-                                                       stderr_tail=stderr_tail,
-                                                       seconds=time.monotonic() - self.started)
+                    self.outcomes[name] = ChildOutcome(
+                        error=why,
+                        load_error=True,
+                        exit_status=code,
+                        stderr_tail=stderr_tail,
+                        seconds=time.monotonic() - self.started,
+                    )
         # (between exercises: the ones not begun are simply absent; grade_file re-runs them)
 
 
@@ -315,8 +358,9 @@ def _kill(proc: subprocess.Popen) -> None:
         proc.wait()
 
 
-def _describe_exit(code: int | None, limits: Limits, loading: bool, stderr_tail: str, seconds: float,
-                   started: bool) -> str:
+def _describe_exit(
+    code: int | None, limits: Limits, loading: bool, stderr_tail: str, seconds: float, started: bool
+) -> str:
     where = "while loading your file" if loading else "before the exercise finished"
     if code is not None and code < 0:
         sig = -code
@@ -330,8 +374,10 @@ def _describe_exit(code: int | None, limits: Limits, loading: bool, stderr_tail:
         return f"ran out of memory {where} (the limit is {limits.memory_mb} MB)"
     if not started:
         return f"the grader's child process failed to start (exit status {code}): {stderr_tail[-300:]}"
-    return (f"the grading process exited with status {code} {where}: sys.exit() or os._exit() in your code? "
-            "The grader calls your functions; they must return")
+    return (
+        f"the grading process exited with status {code} {where}: sys.exit() or os._exit() in your code? "
+        "The grader calls your functions; they must return"
+    )
 
 
 def _tail(path: Path, n: int = 2000) -> str:

@@ -20,25 +20,46 @@ def grade_allocation_matrix(ctx):
     if A.shape != (4, 4):
         return
     f_hover = np.full(4, drone.hover_thrust_n / 4)
-    yield close("four equal thrusts m g / 4 give u = [m g, 0, 0, 0]", A @ f_hover,
-                [drone.hover_thrust_n, 0, 0, 0], atol=1e-9, labels=(INPUT,),
-                hint="the first row sums the four thrusts; the torque rows cancel for equal thrusts")
+    yield close(
+        "four equal thrusts m g / 4 give u = [m g, 0, 0, 0]",
+        A @ f_hover,
+        [drone.hover_thrust_n, 0, 0, 0],
+        atol=1e-9,
+        labels=(INPUT,),
+        hint="the first row sums the four thrusts; the torque rows cancel for equal thrusts",
+    )
     f = f_hover + np.array([0.5, 0.5, 0.0, 0.0])  # left pair (rotors 0, 1) up
-    yield check("raising the left rotors rolls right-side down: tau_phi > 0", (A @ f)[1] > 0,
-                f"tau_phi = {(A @ f)[1]:.4g} N m, expected positive (y_i > 0 for the left rotors)")
+    yield check(
+        "raising the left rotors rolls right-side down: tau_phi > 0",
+        (A @ f)[1] > 0,
+        f"tau_phi = {(A @ f)[1]:.4g} N m, expected positive (y_i > 0 for the left rotors)",
+    )
     f = f_hover + np.array([0.5, 0.0, 0.0, 0.5])  # front pair (rotors 0, 3) up
-    yield check("raising the front rotors pitches the nose up: tau_theta < 0", (A @ f)[2] < 0,
-                f"tau_theta = {(A @ f)[2]:.4g} N m, expected negative (the row is -x_i)")
+    yield check(
+        "raising the front rotors pitches the nose up: tau_theta < 0",
+        (A @ f)[2] < 0,
+        f"tau_theta = {(A @ f)[2]:.4g} N m, expected negative (the row is -x_i)",
+    )
     f = f_hover + np.array([0.0, 0.5, 0.0, 0.5])  # CW rotors (1, 3) up
-    yield check("speeding the CW rotors 1 and 3 yaws the body CCW: tau_psi > 0", (A @ f)[3] > 0,
-                f"tau_psi = {(A @ f)[3]:.4g} N m, expected positive (s_1 = s_3 = +1)")
+    yield check(
+        "speeding the CW rotors 1 and 3 yaws the body CCW: tau_psi > 0",
+        (A @ f)[3] > 0,
+        f"tau_psi = {(A @ f)[3]:.4g} N m, expected positive (s_1 = s_3 = +1)",
+    )
     from sandbox.sim.mixer import Mixer
+
     rng = ctx.rng(1)
     for i in range(4):
         arm, cq = rng.uniform(0.1, 0.5), rng.uniform(0.005, 0.05)
         ref = Mixer(DroneParams(arm_m=arm, yaw_moment_per_thrust_m=cq)).allocation
-        yield close(f"equals the library mixer at arm {arm:.3f} m, c_q {cq:.4f} m",
-                    ctx.call(arm, cq), ref, atol=1e-12, rtol=1e-9, labels=(INPUT, "rotor"))
+        yield close(
+            f"equals the library mixer at arm {arm:.3f} m, c_q {cq:.4f} m",
+            ctx.call(arm, cq),
+            ref,
+            atol=1e-12,
+            rtol=1e-9,
+            labels=(INPUT, "rotor"),
+        )
 
 
 def _ray_reference(x, y, psi, alpha, wall_x):
@@ -86,6 +107,7 @@ def grade_ray_hit_distance(ctx):
     from sandbox.scenario import load_scenario
     from sandbox.sim.plant import Plant
     from sandbox.sim.sensors import RaySensors
+
     world = load_scenario("wall")
     r_max = world.params.sensors.max_range_m
     bad = None
@@ -104,12 +126,20 @@ def grade_ray_hit_distance(ctx):
 
 
 EXERCISES = (
-    Exercise("allocation_matrix", grade_allocation_matrix, points=1,
-             hint="rows are [f_z, tau_phi, tau_theta, tau_psi], columns the rotors 0..3 (front-left, rear-left, "
-                  "rear-right, front-right); tau_phi = sum y_i f_i, tau_theta = -sum x_i f_i, tau_psi = c_q sum s_i f_i",
-             forbidden=("sandbox.sim.mixer.Mixer",)),
-    Exercise("ray_hit_distance", grade_ray_hit_distance, points=1,
-             hint="the ray's world heading is alpha + psi; the distance is (wall_x - x) / cos(alpha + psi) and inf "
-                  "when that is not positive (the ray points away)",
-             forbidden=("sandbox.sim.sensors.RaySensors",)),
+    Exercise(
+        "allocation_matrix",
+        grade_allocation_matrix,
+        points=1,
+        hint="rows are [f_z, tau_phi, tau_theta, tau_psi], columns the rotors 0..3 (front-left, rear-left, "
+        "rear-right, front-right); tau_phi = sum y_i f_i, tau_theta = -sum x_i f_i, tau_psi = c_q sum s_i f_i",
+        forbidden=("sandbox.sim.mixer.Mixer",),
+    ),
+    Exercise(
+        "ray_hit_distance",
+        grade_ray_hit_distance,
+        points=1,
+        hint="the ray's world heading is alpha + psi; the distance is (wall_x - x) / cos(alpha + psi) and inf "
+        "when that is not positive (the ray points away)",
+        forbidden=("sandbox.sim.sensors.RaySensors",),
+    ),
 )

@@ -16,6 +16,7 @@ from sandbox.params import paper
 
 def _hover_pair():
     from sandbox.model.quadrotor import QuadrotorModel
+
     model = QuadrotorModel(paper().drone)
     return model.linearize(model.hover_state(), model.hover_input())
 
@@ -41,10 +42,14 @@ def _held_input_step(A, B, x, u, dt, substeps=2000):
 
 def grade_discretize_zoh(ctx):
     from sandbox.model.quadrotor import QuadrotorModel
+
     A, B = _hover_pair()
     out = ctx.call(A, B, 0.05)
-    yield check("returns a pair (Ad, Bd)", isinstance(out, (tuple, list)) and len(out) == 2,
-                f"returned {type(out).__name__}, expected a tuple (Ad, Bd)")
+    yield check(
+        "returns a pair (Ad, Bd)",
+        isinstance(out, (tuple, list)) and len(out) == 2,
+        f"returned {type(out).__name__}, expected a tuple (Ad, Bd)",
+    )
     if not (isinstance(out, (tuple, list)) and len(out) == 2):
         return
     Ad, Bd = out
@@ -61,8 +66,13 @@ def grade_discretize_zoh(ctx):
         yield close(f"random {n}x{n} system, {m} input(s), dt = {dt} s: Ad", Adn, ref[0], atol=1e-8, rtol=1e-7)
         yield close(f"random {n}x{n} system, {m} input(s), dt = {dt} s: Bd", Bdn, ref[1], atol=1e-8, rtol=1e-7)
         want = _held_input_step(An, Bn, x0, u, dt)
-        yield close(f"one step equals integrating x_dot = A x + B u with u held for {dt} s",
-                    np.asarray(Adn) @ x0 + np.asarray(Bdn) @ u, want, atol=1e-7, rtol=1e-6)
+        yield close(
+            f"one step equals integrating x_dot = A x + B u with u held for {dt} s",
+            np.asarray(Adn) @ x0 + np.asarray(Bdn) @ u,
+            want,
+            atol=1e-7,
+            rtol=1e-6,
+        )
     # a singular A (a double integrator): no A^-1 allowed
     Ai = np.array([[0.0, 1.0], [0.0, 0.0]])
     Bi = np.array([[0.0], [1.0]])
@@ -83,9 +93,15 @@ def grade_controllability_matrix(ctx):
         Ad = 0.5 * rng.normal(size=(n, n))
         Bd = rng.normal(size=(n, m))
         C = ctx.call(Ad, Bd)
-        yield close(f"random {n}x{n} system with {m} input(s): blocks [B, AB, ..., A^{n - 1}B]", C, _ctrb(Ad, Bd),
-                    atol=1e-10, rtol=1e-8)
+        yield close(
+            f"random {n}x{n} system with {m} input(s): blocks [B, AB, ..., A^{n - 1}B]",
+            C,
+            _ctrb(Ad, Bd),
+            atol=1e-10,
+            rtol=1e-8,
+        )
     from sandbox.model.quadrotor import QuadrotorModel
+
     A, B = _hover_pair()
     Ad, Bd = QuadrotorModel.discretize(A, B, 0.05, "zoh")
     C = np.asarray(ctx.call(Ad, Bd), dtype=float)
@@ -102,10 +118,18 @@ def grade_controllability_matrix(ctx):
 
 
 EXERCISES = (
-    Exercise("discretize_zoh", grade_discretize_zoh, points=1,
-             hint="build the block matrix [[A, B], [0, 0]], multiply it by dt before expm, and read Ad, Bd from its "
-                  "top rows; no inverse of A (it is singular at hover)",
-             forbidden=("sandbox.model.quadrotor.QuadrotorModel.discretize",)),
-    Exercise("controllability_matrix", grade_controllability_matrix, points=1,
-             hint="n blocks side by side, [Bd, Ad Bd, ..., Ad^(n-1) Bd], each block Ad times the previous one"),
+    Exercise(
+        "discretize_zoh",
+        grade_discretize_zoh,
+        points=1,
+        hint="build the block matrix [[A, B], [0, 0]], multiply it by dt before expm, and read Ad, Bd from its "
+        "top rows; no inverse of A (it is singular at hover)",
+        forbidden=("sandbox.model.quadrotor.QuadrotorModel.discretize",),
+    ),
+    Exercise(
+        "controllability_matrix",
+        grade_controllability_matrix,
+        points=1,
+        hint="n blocks side by side, [Bd, Ad Bd, ..., Ad^(n-1) Bd], each block Ad times the previous one",
+    ),
 )

@@ -21,7 +21,8 @@ STEPS = 10
 
 
 def _setup():
-    from sandbox.control.linear_mpc import LinearMPCProblem, LinearMPCSettings, LinearModel
+    from sandbox.control.linear_mpc import LinearModel, LinearMPCProblem, LinearMPCSettings
+
     params = paper()
     model = LinearModel.hover(params)
     settings = LinearMPCSettings(steps=STEPS)
@@ -31,9 +32,11 @@ def _setup():
 def _probe_states(rng, n=3):
     states = []
     for _ in range(n):
-        x = make_state((rng.uniform(2, 8), rng.uniform(2, 8), rng.uniform(1.7, 2.5)),
-                       (rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-0.2, 0.2)),
-                       (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.2, 0.2)))
+        x = make_state(
+            (rng.uniform(2, 8), rng.uniform(2, 8), rng.uniform(1.7, 2.5)),
+            (rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(-0.2, 0.2)),
+            (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.2, 0.2)),
+        )
         goal = make_state(x[POS] + rng.uniform(-1.5, 1.5, 3) * np.array([1, 1, 0.2]))
         states.append((x, goal))
     return states
@@ -48,6 +51,7 @@ def _closed_loop(problem, params, model) -> dict:
     """100 steps (5 s) of the student's MPC on RK4 of equation (1), 1.1 m from the waypoint."""
     from sandbox.control.linear_mpc import USABLE_STATUSES
     from sandbox.model.quadrotor import QuadrotorModel
+
     quad = QuadrotorModel(params.drone)
     x = make_state((3.0, 3.0, 2.0))
     goal = make_state((4.0, 3.5, 2.2))
@@ -62,6 +66,7 @@ def _closed_loop(problem, params, model) -> dict:
 def _compare_with_reference(ctx, make_student, label, hint=""):
     """Probes shared by both exercises: optimum vs reference, DPP, compiled once, closed loop."""
     from sandbox.control.linear_mpc import USABLE_STATUSES, is_dpp
+
     params, model, settings, Problem = _setup()
     student = ctx.keep(lambda fn: make_student(fn, Problem, model, params, settings))
     probes = _probe_states(ctx.rng(11))
@@ -69,43 +74,80 @@ def _compare_with_reference(ctx, make_student, label, hint=""):
     def reference_solutions():
         reference = Problem(model, params, settings)
         return [reference.solve(x, goal) for x, goal in probes]
+
     wanted = ctx.shared("lesson03 reference solutions", reference_solutions)
-    yield check("the problem is DPP", ctx.run(lambda fn: bool(is_dpp(student.problem))),
-                "CVXPY does not accept the problem as DPP (for a QP solver): it would recompile at every solve",
-                hint="a parameter (x0, x_ref) must not be multiplied by another parameter nor sit inside quad_form: "
-                     "write each weighted norm as cp.sum_squares(M @ e)")
+    yield check(
+        "the problem is DPP",
+        ctx.run(lambda fn: bool(is_dpp(student.problem))),
+        "CVXPY does not accept the problem as DPP (for a QP solver): it would recompile at every solve",
+        hint="a parameter (x0, x_ref) must not be multiplied by another parameter nor sit inside quad_form: "
+        "write each weighted norm as cp.sum_squares(M @ e)",
+    )
     for i, ((x, goal), want) in enumerate(zip(probes, wanted)):
         got = ctx.run(lambda fn: _solution(student.solve(x, goal)))
         if got["status"] not in USABLE_STATUSES:
-            yield Probe(f"seeded state {i}: solves", False, f"solver status {got['status']} (reference: {want.status})",
-                        hint)
+            yield Probe(
+                f"seeded state {i}: solves", False, f"solver status {got['status']} (reference: {want.status})", hint
+            )
             return
-        yield close(f"seeded state {i}: optimal inputs u_0..u_N-1 match the reference", got["U"], want.U,
-                    atol=2e-3, rtol=1e-3, labels=(INPUT, "k"), hint=hint)
-        yield close(f"seeded state {i}: predicted states match the reference", got["X"], want.X, atol=1e-4, rtol=1e-4,
-                    labels=(STATE, "k"), hint=hint)
-        yield close(f"seeded state {i}: optimal cost matches the reference", got["cost"], want.cost, atol=1e-3,
-                    rtol=1e-4, hint=hint)
+        yield close(
+            f"seeded state {i}: optimal inputs u_0..u_N-1 match the reference",
+            got["U"],
+            want.U,
+            atol=2e-3,
+            rtol=1e-3,
+            labels=(INPUT, "k"),
+            hint=hint,
+        )
+        yield close(
+            f"seeded state {i}: predicted states match the reference",
+            got["X"],
+            want.X,
+            atol=1e-4,
+            rtol=1e-4,
+            labels=(STATE, "k"),
+            hint=hint,
+        )
+        yield close(
+            f"seeded state {i}: optimal cost matches the reference",
+            got["cost"],
+            want.cost,
+            atol=1e-3,
+            rtol=1e-4,
+            hint=hint,
+        )
     compilations = ctx.run(lambda fn: int(student.compilations))
-    yield check("compiled once over three solves", compilations == 1,
-                f"CVXPY compiled the problem {compilations} times (expected 1): the parametric program "
-                "was rebuilt, so the problem is not DPP for this solver",
-                hint="quad_form(x - x_ref, P) with x_ref a parameter recompiles at every solve; use "
-                     "cp.sum_squares(L.T @ (x - x_ref)) with P = L L^T")
+    yield check(
+        "compiled once over three solves",
+        compilations == 1,
+        f"CVXPY compiled the problem {compilations} times (expected 1): the parametric program "
+        "was rebuilt, so the problem is not DPP for this solver",
+        hint="quad_form(x - x_ref, P) with x_ref a parameter recompiles at every solve; use "
+        "cp.sum_squares(L.T @ (x - x_ref)) with P = L L^T",
+    )
     loop = ctx.run(lambda fn: _closed_loop(student, params, model))
     if loop["status"] not in USABLE_STATUSES:
-        yield Probe(f"closed loop on equation (1) with your {label}", False,
-                    f"solver status {loop['status']} at step {loop['step']}", hint)
+        yield Probe(
+            f"closed loop on equation (1) with your {label}",
+            False,
+            f"solver status {loop['status']} at step {loop['step']}",
+            hint,
+        )
         return
     goal = make_state((4.0, 3.5, 2.2))
     err = float(np.linalg.norm(np.asarray(loop["x"], dtype=float)[POS] - goal[POS]))
-    yield check(f"closed loop on equation (1): 5 s from 1.1 m away ends within 5 cm", err < 0.05,
-                f"ended {err:.3f} m from the waypoint", hint=hint)
+    yield check(
+        "closed loop on equation (1): 5 s from 1.1 m away ends within 5 cm",
+        err < 0.05,
+        f"ended {err:.3f} m from the waypoint",
+        hint=hint,
+    )
 
 
 def _dynamics_residual(fn, model, u_val, x0_val) -> dict:
     """Pin U to seeded values (nothing else in the cost): X must follow the model exactly."""
     import cvxpy as cp
+
     X = cp.Variable((model.n, STEPS + 1))
     U = cp.Variable((4, STEPS))
     x0 = cp.Parameter(model.n)
@@ -132,19 +174,26 @@ def grade_dynamics_constraints(ctx):
     if not out["ok"]:
         return
     if out["X"] is None:
-        yield Probe("the model constraints are feasible for any input sequence", False, f"status {out['status']}",
-                    hint)
+        yield Probe("the model constraints are feasible for any input sequence", False, f"status {out['status']}", hint)
         return
     X, U = np.asarray(out["X"], dtype=float), np.asarray(out["U"], dtype=float)
     yield close("x_0 equals the parameter x0", X[:, 0], x0_val, atol=1e-7, labels=(STATE,), hint=hint)
     xs = [x0_val]
     for k in range(STEPS):
         xs.append(model.step(xs[-1], U[:, k]))
-    yield close("the predicted X follows x_{k+1} = Ad x_k + Bd u_k + c", X, np.array(xs).T, atol=1e-6, rtol=1e-6,
-                labels=(STATE, "k"), hint=hint)
+    yield close(
+        "the predicted X follows x_{k+1} = Ad x_k + Bd u_k + c",
+        X,
+        np.array(xs).T,
+        atol=1e-6,
+        rtol=1e-6,
+        labels=(STATE, "k"),
+        hint=hint,
+    )
 
     def make(fn, Problem, model, params, settings):
         return Problem(model, params, settings, dynamics=fn, require_dpp=False)
+
     yield from _compare_with_reference(ctx, make, "dynamics", hint)
 
 
@@ -160,12 +209,17 @@ def numeric_tracking_cost(X, U, x_ref, u_ref, Q, R, P) -> float:
 def _cost_values(fn, model, Q, R, P, cases) -> dict:
     """The student's expression built once on variables, evaluated at each case (X, U, x_ref)."""
     import cvxpy as cp
+
     X = cp.Variable((N_STATE, STEPS + 1))
     U = cp.Variable((4, STEPS))
     x_ref = cp.Parameter((N_STATE, STEPS + 1))
     expr = fn(X, U, x_ref, model.u_hover, Q, R, P)
     ok = isinstance(expr, cp.Expression) and expr.is_scalar()
-    out = {"ok": ok, "type": type(expr).__name__, "shape": list(expr.shape) if isinstance(expr, cp.Expression) else None}
+    out = {
+        "ok": ok,
+        "type": type(expr).__name__,
+        "shape": list(expr.shape) if isinstance(expr, cp.Expression) else None,
+    }
     if not ok:
         return out
     out["convex"] = bool(expr.is_convex())
@@ -180,11 +234,13 @@ def _cost_values(fn, model, Q, R, P, cases) -> dict:
 
 def grade_tracking_cost(ctx):
     from sandbox.control.linear_mpc import LinearMPCProblem
+
     params, model, settings, Problem = _setup()
 
     def weights():
         ref_problem = LinearMPCProblem(model, params, settings)
         return ref_problem.Q, ref_problem.R, ref_problem.P
+
     Q, R, P = ctx.shared("lesson03 weights", weights)
     u_ref = model.u_hover
     rng = ctx.rng(4)
@@ -200,45 +256,93 @@ def grade_tracking_cost(ctx):
     XN[:, N] = eN
     U0 = hover_U.copy()
     U0[:, 0] += du
-    cases = [("at X = x_ref, U = u_ref (the cost is 0)", r.copy(), hover_U, r.copy(),
-              "at the reference every term must vanish: measure x from x_ref and u from u_ref (not from 0)"),
-             ("only x_0 off the reference: e^T Q e", X0, hover_U, r.copy(),
-              "the stage term is ||x_k - r_k||_Q^2 for k = 0..N-1, weighted by diag(sqrt(q))"),
-             ("only x_N off the reference: e^T P e", XN, hover_U, zeros,
-              "the terminal term is ||x_N - r_N||_P^2 = ||L^T e||^2 with P = L L^T (L = cholesky(P))"),
-             ("only u_0 off u_ref: du^T R du", zeros, U0, zeros,
-              "the input term is ||u_k - u_ref||_R^2: measure u from the hover input u_ref, not from 0")]
+    cases = [
+        (
+            "at X = x_ref, U = u_ref (the cost is 0)",
+            r.copy(),
+            hover_U,
+            r.copy(),
+            "at the reference every term must vanish: measure x from x_ref and u from u_ref (not from 0)",
+        ),
+        (
+            "only x_0 off the reference: e^T Q e",
+            X0,
+            hover_U,
+            r.copy(),
+            "the stage term is ||x_k - r_k||_Q^2 for k = 0..N-1, weighted by diag(sqrt(q))",
+        ),
+        (
+            "only x_N off the reference: e^T P e",
+            XN,
+            hover_U,
+            zeros,
+            "the terminal term is ||x_N - r_N||_P^2 = ||L^T e||^2 with P = L L^T (L = cholesky(P))",
+        ),
+        (
+            "only u_0 off u_ref: du^T R du",
+            zeros,
+            U0,
+            zeros,
+            "the input term is ||u_k - u_ref||_R^2: measure u from the hover input u_ref, not from 0",
+        ),
+    ]
     for i in range(3):
-        cases.append((f"value at seeded X, U, x_ref ({i})", rng.normal(size=(N_STATE, N + 1)),
-                      u_ref[:, None] + rng.normal(size=(4, N)), rng.normal(size=(N_STATE, N + 1)), ""))
+        cases.append(
+            (
+                f"value at seeded X, U, x_ref ({i})",
+                rng.normal(size=(N_STATE, N + 1)),
+                u_ref[:, None] + rng.normal(size=(4, N)),
+                rng.normal(size=(N_STATE, N + 1)),
+                "",
+            )
+        )
     out = ctx.run(lambda fn: _cost_values(fn, model, Q, R, P, [(c[1], c[2], c[3]) for c in cases]))
     shape = f" of shape {tuple(out['shape'])}" if out.get("shape") is not None else ""
-    yield check("returns a scalar CVXPY expression", out["ok"], f"returned {out['type']}{shape}",
-                hint="add the three sums of squares into one scalar expression")
+    yield check(
+        "returns a scalar CVXPY expression",
+        out["ok"],
+        f"returned {out['type']}{shape}",
+        hint="add the three sums of squares into one scalar expression",
+    )
     if not out["ok"]:
         return
-    yield check("the expression is convex", out["convex"], "not convex (DCP): a QP needs a convex cost",
-                hint="every term must be a sum of squares with a plus sign")
+    yield check(
+        "the expression is convex",
+        out["convex"],
+        "not convex (DCP): a QP needs a convex cost",
+        hint="every term must be a sum of squares with a plus sign",
+    )
     for (name, Xv, Uv, rv, hint), got in zip(cases, out["values"]):
         want = numeric_tracking_cost(Xv, Uv, rv, u_ref, Q, R, P)
         p = close(name, got, want, atol=1e-8, rtol=1e-9, hint=hint)
         if not p.passed and isinstance(got, float):
-            p = type(p)(p.name, False, f"the cost is {got:.6g}, expected {want:.6g} (off by {abs(got - want):.3g})",
-                        p.hint)
+            p = type(p)(
+                p.name, False, f"the cost is {got:.6g}, expected {want:.6g} (off by {abs(got - want):.3g})", p.hint
+            )
         yield p
 
     def make(fn, Problem, model, params, settings):
         return Problem(model, params, settings, cost=fn, require_dpp=False)
-    yield from _compare_with_reference(ctx, make, "cost",
-                                       "check each of the cost's three terms (the elementary probes above)")
+
+    yield from _compare_with_reference(
+        ctx, make, "cost", "check each of the cost's three terms (the elementary probes above)"
+    )
 
 
 EXERCISES = (
-    Exercise("dynamics_constraints", grade_dynamics_constraints, points=2,
-             hint="x_0 == x0, then x_{k+1} == Ad x_k + Bd u_k + c for k = 0..N-1, as CVXPY constraints",
-             preload=("cvxpy",)),
-    Exercise("tracking_cost", grade_tracking_cost, points=2,
-             hint="sum_{k<N} ||x_k - r_k||_Q^2 + ||u_k - u_ref||_R^2 + ||x_N - r_N||_P^2, each as "
-                  "cp.sum_squares(M @ e) with M^T M = W",
-             preload=("cvxpy",)),
+    Exercise(
+        "dynamics_constraints",
+        grade_dynamics_constraints,
+        points=2,
+        hint="x_0 == x0, then x_{k+1} == Ad x_k + Bd u_k + c for k = 0..N-1, as CVXPY constraints",
+        preload=("cvxpy",),
+    ),
+    Exercise(
+        "tracking_cost",
+        grade_tracking_cost,
+        points=2,
+        hint="sum_{k<N} ||x_k - r_k||_Q^2 + ||u_k - u_ref||_R^2 + ||x_N - r_N||_P^2, each as "
+        "cp.sum_squares(M @ e) with M^T M = W",
+        preload=("cvxpy",),
+    ),
 )

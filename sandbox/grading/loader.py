@@ -75,14 +75,22 @@ def read_source(path: str | Path) -> str:
         return text
     try:
         cells = json.loads(text)["cells"]
-        code = ["".join(c["source"]) if isinstance(c["source"], list) else str(c["source"])
-                for c in cells if c.get("cell_type") == "code"]
+        code = [
+            "".join(c["source"]) if isinstance(c["source"], list) else str(c["source"])
+            for c in cells
+            if c.get("cell_type") == "code"
+        ]
     except (ValueError, KeyError, TypeError) as exc:
-        raise LessonLoadError(f"{path}: not a readable notebook ({type(exc).__name__}: {exc}); save it again "
-                              "from Jupyter or submit the .py") from None
+        raise LessonLoadError(
+            f"{path}: not a readable notebook ({type(exc).__name__}: {exc}); save it again "
+            "from Jupyter or submit the .py"
+        ) from None
     # IPython magics and shell escapes are not Python: comment them out
-    lines = ["# " + line if line.lstrip().startswith(("%", "!")) else line for cell in code for line in
-             (["# %%"] + cell.splitlines() + [""])]
+    lines = [
+        "# " + line if line.lstrip().startswith(("%", "!")) else line
+        for cell in code
+        for line in (["# %%"] + cell.splitlines() + [""])
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -102,10 +110,9 @@ def load_lesson(path: str | Path) -> LoadedLesson:
     module = ast.Module(body=body, type_ignores=[])
     namespace: dict[str, Any] = {"__name__": "lesson_under_grading", "__file__": str(path)}
     try:
-        exec(compile(module, str(path), "exec"), namespace)  # noqa: S102 - the student's own file
+        exec(compile(module, str(path), "exec"), namespace)
     except Exception as exc:  # an import or a definition failed: say which
-        raise LessonLoadError(f"{path}: defining the lesson's functions failed: "
-                              f"{type(exc).__name__}: {exc}") from None
+        raise LessonLoadError(f"{path}: defining the lesson's functions failed: {type(exc).__name__}: {exc}") from None
     return LoadedLesson(path, lesson_id_of(tree, path), regions, namespace)
 
 

@@ -50,6 +50,7 @@ def _where(idx: tuple[int, ...], labels) -> str:
 
 def _kind(value) -> str:
     from sandbox.grading.harness import Opaque
+
     return value.type_name if isinstance(value, Opaque) else type(value).__name__
 
 
@@ -78,8 +79,13 @@ def close(name: str, got, want, atol: float = 1e-8, rtol: float = 1e-6, labels=N
     where = _where(idx, labels) if got_a.ndim else ""
     n_bad = int(np.sum(err > tol))
     spread = f"; {n_bad} of {err.size} entries off" if err.size > 1 else ""
-    return Probe(name, False, f"off by {err[idx]:.3g}{where} (got {got_a[idx]:.6g}, expected {want_a[idx]:.6g}, "
-                              f"tolerance {tol[idx]:.1g}){spread}", hint)
+    return Probe(
+        name,
+        False,
+        f"off by {err[idx]:.3g}{where} (got {got_a[idx]:.6g}, expected {want_a[idx]:.6g}, "
+        f"tolerance {tol[idx]:.1g}){spread}",
+        hint,
+    )
 
 
 __all__ = ["Probe", "check", "close", "STATE", "INPUT", "augmented_state"]

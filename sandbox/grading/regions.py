@@ -38,12 +38,14 @@ class Region:
     indent: str
 
     def body(self, lines: list[str]) -> list[str]:
-        return lines[self.begin + 1:self.end]
+        return lines[self.begin + 1 : self.end]
 
 
 def stub_line(name: str, indent: str) -> str:
-    return (f'{indent}raise NotImplementedError("exercise \'{name}\': not written yet; replace this line '
-            f'with your code (the instructions are above)")')
+    return (
+        f"{indent}raise NotImplementedError(\"exercise '{name}': not written yet; replace this line "
+        f'with your code (the instructions are above)")'
+    )
 
 
 def find_regions(text: str, source: str = "<lesson>") -> list[Region]:
@@ -54,8 +56,10 @@ def find_regions(text: str, source: str = "<lesson>") -> list[Region]:
         begin, end = BEGIN_RE.match(line), END_RE.match(line)
         if begin:
             if open_ is not None:
-                raise RegionError(f"{source}:{i + 1}: BEGIN EXERCISE {begin['name']} inside exercise "
-                                  f"'{open_[0]}' opened on line {open_[1] + 1}; close it with # END EXERCISE first")
+                raise RegionError(
+                    f"{source}:{i + 1}: BEGIN EXERCISE {begin['name']} inside exercise "
+                    f"'{open_[0]}' opened on line {open_[1] + 1}; close it with # END EXERCISE first"
+                )
             open_ = (begin["name"], i, begin["indent"])
         elif end:
             if open_ is None:
@@ -63,8 +67,10 @@ def find_regions(text: str, source: str = "<lesson>") -> list[Region]:
             regions.append(Region(open_[0], open_[1], i, open_[2]))
             open_ = None
         elif ANY_MARKER_RE.search(line):
-            raise RegionError(f"{source}:{i + 1}: malformed exercise marker {line.strip()!r}; write "
-                              "'# BEGIN EXERCISE name' or '# END EXERCISE' on a line of its own")
+            raise RegionError(
+                f"{source}:{i + 1}: malformed exercise marker {line.strip()!r}; write "
+                "'# BEGIN EXERCISE name' or '# END EXERCISE' on a line of its own"
+            )
     if open_ is not None:
         raise RegionError(f"{source}:{open_[1] + 1}: exercise '{open_[0]}' is never closed with # END EXERCISE")
     names = [r.name for r in regions]
@@ -80,7 +86,7 @@ def student_version(text: str, source: str = "<lesson>") -> str:
     out: list[str] = []
     cursor = 0
     for region in find_regions(text, source):
-        out += lines[cursor:region.begin + 1]
+        out += lines[cursor : region.begin + 1]
         out.append(stub_line(region.name, region.indent))
         out.append(lines[region.end])
         cursor = region.end + 1

@@ -49,7 +49,8 @@ def show(fig, lesson_id: str, stem: str) -> Path:
     from sandbox.plots import save_figure
 
     if in_notebook() and not test_mode():
-        from IPython.display import display  # noqa: PLC0415 - only inside Jupyter
+        from IPython.display import display
+
         display(fig)
     return save_figure(fig, figure_dir(lesson_id) / stem, formats=("png",))[0]
 

@@ -23,8 +23,18 @@ import numpy as np
 from sandbox.model import heat as heat_law
 from sandbox.model.distance import distance_rates
 from sandbox.model.layout import S, StageParamLayout
-from sandbox.model.ocp import (D_BACKOFF_M, OCP, PAPER_STEP_S, SLACK_WEIGHT_IOTA, FrozenRays, OCPConstraints,
-                               OCPCost, OCPModel, SoftBounds, objective_scale)
+from sandbox.model.ocp import (
+    D_BACKOFF_M,
+    OCP,
+    PAPER_STEP_S,
+    SLACK_WEIGHT_IOTA,
+    FrozenRays,
+    OCPConstraints,
+    OCPCost,
+    OCPModel,
+    SoftBounds,
+    objective_scale,
+)
 from sandbox.model.quadrotor import rk4
 
 
@@ -72,13 +82,28 @@ def kinematic_dynamics(scenario) -> tuple[OCPModel, KinematicLayout]:
     zs, us = ca.SX.sym("z", lay.size), ca.SX.sym("u", lay.N_INPUT)
     F = ca.Function("F_kinematic", [zs, us, q], [rk4(f, zs, us, params.mpc.dt_s)])
     rays = FrozenRays(np.arange(lay.d.start, lay.d.stop), np.asarray(angles, float), lay.X, lay.Y)
-    model = OCPModel(F=F, nz=lay.size, nu=lay.N_INPUT, N=params.mpc.steps, dt_s=params.mpc.dt_s, params=plo,
-                     rays=rays, xi_index=lay.xi, x_index=lay.X, y_index=lay.Y)
+    model = OCPModel(
+        F=F,
+        nz=lay.size,
+        nu=lay.N_INPUT,
+        N=params.mpc.steps,
+        dt_s=params.mpc.dt_s,
+        params=plo,
+        rays=rays,
+        xi_index=lay.xi,
+        x_index=lay.X,
+        y_index=lay.Y,
+    )
     return model, lay
 
 
-def kinematic_ocp(scenario, objective_scale_per_node: bool = True, paper_step_s: float = PAPER_STEP_S,
-                  d_backoff_m: float = D_BACKOFF_M, slack_weight_iota: float = SLACK_WEIGHT_IOTA) -> tuple[OCP, KinematicLayout]:
+def kinematic_ocp(
+    scenario,
+    objective_scale_per_node: bool = True,
+    paper_step_s: float = PAPER_STEP_S,
+    d_backoff_m: float = D_BACKOFF_M,
+    slack_weight_iota: float = SLACK_WEIGHT_IOTA,
+) -> tuple[OCP, KinematicLayout]:
     """(OCP, KinematicLayout) of the reconnaissance OCP on the kinematic model.
 
     Same horizon, heat law, rays, bounds and weights as the NMPC's default preset where they
@@ -93,21 +118,30 @@ def kinematic_ocp(scenario, objective_scale_per_node: bool = True, paper_step_s:
     qv[lay.Z], qv[lay.xi] = mpc.q_iota[S.Z], mpc.q_xi
     qf[lay.Z], qf[lay.xi] = mpc.qf_iota[S.Z], mpc.qf_xi
     r = np.array([mpc.q_iota[S.VX], mpc.q_iota[S.VY], mpc.q_iota[S.VZ]], float)
-    cost = OCPCost(q=qv, qf=qf, r=r, u_ref=np.zeros(lay.N_INPUT), stage_factor=mpc.dt_s / paper_step_s,
-                   scale=objective_scale(mpc.horizon_s, mpc.dt_s, paper_step_s,
-                                         "per-node" if objective_scale_per_node else "per-ms"))
+    cost = OCPCost(
+        q=qv,
+        qf=qf,
+        r=r,
+        u_ref=np.zeros(lay.N_INPUT),
+        stage_factor=mpc.dt_s / paper_step_s,
+        scale=objective_scale(
+            mpc.horizon_s, mpc.dt_s, paper_step_s, "per-node" if objective_scale_per_node else "per-ms"
+        ),
+    )
     rows = [(lay.X, b.x_m[0], b.x_m[1]), (lay.Y, b.y_m[0], b.y_m[1]), (lay.Z, b.z_m[0], b.z_m[1])]
     rows += [(lay.d.start + j, b.d_min_m + d_backoff_m, np.inf) for j in range(lay.n_d)]
     rows += [(lay.xi.start + j, b.xi[0], b.xi[1]) for j in range(lay.n_xi)]
-    soft = SoftBounds(index=np.array([s[0] for s in rows], dtype=int), lower=np.array([s[1] for s in rows], float),
-                      upper=np.array([s[2] for s in rows], float),
-                      weight=np.array([slack_weight_iota] * 3 + [mpc.slack_weight] * (lay.n_d + lay.n_xi), float),
-                      group=("position",) * 3 + ("rays",) * lay.n_d + ("heats",) * lay.n_xi)
+    soft = SoftBounds(
+        index=np.array([s[0] for s in rows], dtype=int),
+        lower=np.array([s[1] for s in rows], float),
+        upper=np.array([s[2] for s in rows], float),
+        weight=np.array([slack_weight_iota] * 3 + [mpc.slack_weight] * (lay.n_d + lay.n_xi), float),
+        group=("position",) * 3 + ("rays",) * lay.n_d + ("heats",) * lay.n_xi,
+    )
     inf = np.full(lay.size, np.inf)
     vmax = np.array([b.vxy_m_s, b.vxy_m_s, b.vz_m_s])
     constraints = OCPConstraints(z_lo=-inf, z_hi=inf, u_lo=-vmax, u_hi=vmax, soft=soft)
     return OCP(model=model, cost=cost, constraints=constraints), lay
-
 
 
 __all__ = ["KinematicLayout", "kinematic_dynamics", "kinematic_ocp"]

@@ -56,10 +56,18 @@ TAU = slice(U.TAU_PHI, U.TAU_PSI + 1)
 
 #: Column names with units, in layout order (used by logs and tables).
 STATE_NAMES = (
-    "x_m", "y_m", "z_m",
-    "phi_rad", "theta_rad", "psi_rad",
-    "vx_m_s", "vy_m_s", "vz_m_s",
-    "phi_dot_rad_s", "theta_dot_rad_s", "psi_dot_rad_s",
+    "x_m",
+    "y_m",
+    "z_m",
+    "phi_rad",
+    "theta_rad",
+    "psi_rad",
+    "vx_m_s",
+    "vy_m_s",
+    "vz_m_s",
+    "phi_dot_rad_s",
+    "theta_dot_rad_s",
+    "psi_dot_rad_s",
 )
 INPUT_NAMES = ("fz_n", "tau_phi_n_m", "tau_theta_n_m", "tau_psi_n_m")
 
@@ -169,8 +177,15 @@ class StageParamLayout:
         """The POI data of `gains` (a POIGains): q without psi_ray."""
         if len(gains.k_inc) != self.n_poi:
             raise ValueError(f"StageParamLayout.pack_poi: {len(gains.k_inc)} POIs, the layout expects {self.n_poi}")
-        return np.concatenate([np.asarray(gains.xy_m, float).reshape(-1, 2).ravel("F"), gains.k_inc, gains.k_dec,
-                               gains.k_sigma, gains.l_max_m]).astype(float)
+        return np.concatenate(
+            [
+                np.asarray(gains.xy_m, float).reshape(-1, 2).ravel("F"),
+                gains.k_inc,
+                gains.k_dec,
+                gains.k_sigma,
+                gains.l_max_m,
+            ]
+        ).astype(float)
 
     def pack(self, gains, psi_ray_rad: float) -> np.ndarray:
         """The whole q: the POI data of `gains` and the rays' heading psi_ray_rad."""
@@ -183,6 +198,7 @@ class StageParamLayout:
             xy = q[self.xy].reshape((n, 2), order="F")
         else:
             import casadi as ca
+
             xy = ca.reshape(q[self.xy], n, 2)
         return (xy, *(q[self.block(f)] for f in self.FIELDS[2:]), q[self.psi_ray])
 

@@ -88,7 +88,7 @@ class OCPCost:
     def plan_cost(self, Z: np.ndarray, U: np.ndarray, S: np.ndarray, rho: np.ndarray) -> float:
         """The unscaled cost of a plan Z (nz, N+1), U (nu, N), slacks S (n_soft, N)."""
         dU = U - self.u_ref[:, None]
-        stage = float(np.sum(self.q[:, None] * Z[:, :-1] ** 2) + np.sum(self.r[:, None] * dU ** 2))
+        stage = float(np.sum(self.q[:, None] * Z[:, :-1] ** 2) + np.sum(self.r[:, None] * dU**2))
         slack = float(np.sum(rho[:, None] * S))
         return self.stage_factor * (stage + slack) + float(np.sum(self.qf * Z[:, -1] ** 2))
 
@@ -195,8 +195,9 @@ class OCPConstraints:
 
     def slack_weights(self) -> np.ndarray:
         """The penalty weight of each slack row (n_slack,)."""
-        return np.concatenate([self.soft.weight, np.full(self.n_halfspaces, 0.0 if self.halfspaces is None
-                                                         else self.halfspaces.weight)])
+        return np.concatenate(
+            [self.soft.weight, np.full(self.n_halfspaces, 0.0 if self.halfspaces is None else self.halfspaces.weight)]
+        )
 
     def violations(self, Z: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
         """The smallest slacks (n_slack, N) of a plan: soft bounds, then half-spaces."""
@@ -217,9 +218,16 @@ class OCP:
     def __post_init__(self) -> None:
         """Refuse a description whose parts do not fit together, saying which part to fix."""
         m, c, k = self.model, self.cost, self.constraints
-        sizes = {"cost.q": (c.q, m.nz), "cost.qf": (c.qf, m.nz), "cost.r": (c.r, m.nu), "cost.u_ref": (c.u_ref, m.nu),
-                 "constraints.z_lo": (k.z_lo, m.nz), "constraints.z_hi": (k.z_hi, m.nz),
-                 "constraints.u_lo": (k.u_lo, m.nu), "constraints.u_hi": (k.u_hi, m.nu)}
+        sizes = {
+            "cost.q": (c.q, m.nz),
+            "cost.qf": (c.qf, m.nz),
+            "cost.r": (c.r, m.nu),
+            "cost.u_ref": (c.u_ref, m.nu),
+            "constraints.z_lo": (k.z_lo, m.nz),
+            "constraints.z_hi": (k.z_hi, m.nz),
+            "constraints.u_lo": (k.u_lo, m.nu),
+            "constraints.u_hi": (k.u_hi, m.nu),
+        }
         n_soft = len(k.soft.index)
         for name in ("lower", "upper", "weight", "group"):
             sizes[f"constraints.soft.{name}"] = (getattr(k.soft, name), n_soft)
@@ -237,8 +245,10 @@ class OCP:
         if np.any(k.soft.weight < 0) or np.any(c.q < 0) or np.any(c.qf < 0) or np.any(c.r < 0):
             raise ValueError("OCP: the weights (cost.q, cost.qf, cost.r, constraints.soft.weight) must be >= 0")
         if not (c.scale > 0 and c.stage_factor > 0 and m.dt_s > 0 and m.N >= 1):
-            raise ValueError(f"OCP: scale, stage_factor and dt_s must be > 0 and N >= 1, got {c.scale}, "
-                             f"{c.stage_factor}, {m.dt_s}, {m.N}")
+            raise ValueError(
+                f"OCP: scale, stage_factor and dt_s must be > 0 and N >= 1, got {c.scale}, "
+                f"{c.stage_factor}, {m.dt_s}, {m.N}"
+            )
 
     @property
     def nz(self) -> int:
@@ -255,7 +265,7 @@ class OCP:
     def plan_cost(self, Z: np.ndarray, U: np.ndarray, S: np.ndarray) -> float:
         """The unscaled cost of a plan (paper's units); S (n_slack, N) or the soft bounds' alone."""
         w = self.constraints.slack_weights()
-        return self.cost.plan_cost(Z, U, S, w[:len(S)])
+        return self.cost.plan_cost(Z, U, S, w[: len(S)])
 
 
 @dataclass(frozen=True)
@@ -275,8 +285,11 @@ class DecisionLayout:
         """(Z, U, S) of w."""
         a = self.nz * (self.N + 1)
         b = a + self.nu * self.N
-        return (w[:a].reshape((self.nz, self.N + 1), order="F"), w[a:b].reshape((self.nu, self.N), order="F"),
-                w[b:].reshape((self.n_soft, self.N), order="F"))
+        return (
+            w[:a].reshape((self.nz, self.N + 1), order="F"),
+            w[a:b].reshape((self.nu, self.N), order="F"),
+            w[b:].reshape((self.n_soft, self.N), order="F"),
+        )
 
     def pack(self, Z, U, S) -> np.ndarray:
         """w of (Z, U, S)."""
@@ -290,6 +303,18 @@ class DecisionLayout:
         return ca.vertcat(ca.vec(Z), ca.vec(U), ca.vec(S)), Z, U, S
 
 
-__all__ = ["OCP", "OCPModel", "OCPCost", "OCPConstraints", "SoftBounds", "HalfSpaceRows", "INACTIVE_B_M",
-           "FrozenRays", "DecisionLayout",
-           "objective_scale", "PAPER_STEP_S", "D_BACKOFF_M", "SLACK_WEIGHT_IOTA"]
+__all__ = [
+    "OCP",
+    "OCPModel",
+    "OCPCost",
+    "OCPConstraints",
+    "SoftBounds",
+    "HalfSpaceRows",
+    "INACTIVE_B_M",
+    "FrozenRays",
+    "DecisionLayout",
+    "objective_scale",
+    "PAPER_STEP_S",
+    "D_BACKOFF_M",
+    "SLACK_WEIGHT_IOTA",
+]

@@ -82,10 +82,16 @@ def fig4_h_dec(
     for ax, norm in zip(axes[0], laws):
         for k in k_dec_values:
             ax.plot(l_m, heat.h_dec_at_sigma(l_m, xi, k, sigma_m, norm), label=f"$K_{{dec}}$ = {k:g}")
-        what = ("(a) printed in the paper: normalised, $1/(2\\pi\\sigma^2)$" if norm else
-                f"(b) flown by default: unnormalised ({depth:.1f}x deeper)")
-        ax.set(xlabel="planar distance l [m]", ylabel="$h_{dec}$ [1/s] (before the rate factor)",
-               title=what if len(laws) > 1 else f"Fig. 4: cooling term, {what[4:]}")
+        what = (
+            "(a) printed in the paper: normalised, $1/(2\\pi\\sigma^2)$"
+            if norm
+            else f"(b) flown by default: unnormalised ({depth:.1f}x deeper)"
+        )
+        ax.set(
+            xlabel="planar distance l [m]",
+            ylabel="$h_{dec}$ [1/s] (before the rate factor)",
+            title=what if len(laws) > 1 else f"Fig. 4: cooling term, {what[4:]}",
+        )
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
     if len(laws) > 1:

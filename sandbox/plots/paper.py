@@ -25,7 +25,6 @@ from collections.abc import Callable
 
 import matplotlib.pyplot as plt
 from matplotlib.figure import Figure
-
 from matplotlib.lines import Line2D
 
 from sandbox.claims import VISIT_RADIUS_M, objective
@@ -38,8 +37,9 @@ def draw_objective(ax, run: RunData, title: str):
     """The paper's "cost function": the NMPC objective J (its own name, never the summed heat)."""
     J, name = objective(run)
     ax.plot(run.t_s, J, color="tab:purple", label=name)
-    ax.set(xlabel="time [s]", ylabel=name if name == "NMPC objective J" else "summed heat $\\sum_i \\xi_i$",
-           title=title)
+    ax.set(
+        xlabel="time [s]", ylabel=name if name == "NMPC objective J" else "summed heat $\\sum_i \\xi_i$", title=title
+    )
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return ax
@@ -67,7 +67,9 @@ def _path(ax, run: RunData, title: str):
     """draw_path with the visit-radius circles named in the legend."""
     draw_path(ax, run, visit_radius_m=VISIT_RADIUS_M, title=title)
     handles, labels = ax.get_legend_handles_labels()
-    handles.append(Line2D([], [], color="tab:orange", ls="--", marker="x", label=f"POI, {VISIT_RADIUS_M:g} m visit radius"))
+    handles.append(
+        Line2D([], [], color="tab:orange", ls="--", marker="x", label=f"POI, {VISIT_RADIUS_M:g} m visit radius")
+    )
     ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.8)
     return ax
 

@@ -39,8 +39,9 @@ def draw_path(ax, run: RunData, visit_radius_m: float = 1.0, arrows: int = 14, t
     for i in idx:
         j = min(i + 3, len(x) - 1)
         if np.hypot(x[j] - x[i], y[j] - y[i]) > 1e-3:
-            ax.annotate("", xy=(x[j], y[j]), xytext=(x[i], y[i]),
-                        arrowprops=dict(arrowstyle="-|>", color="tab:blue", lw=1.2))
+            ax.annotate(
+                "", xy=(x[j], y[j]), xytext=(x[i], y[i]), arrowprops=dict(arrowstyle="-|>", color="tab:blue", lw=1.2)
+            )
     ax.plot(x[0], y[0], "o", color="tab:green", label="start")
     ax.plot(x[-1], y[-1], "s", color="tab:red", label="end")
     for p in sc["pois"]:
@@ -52,10 +53,24 @@ def draw_path(ax, run: RunData, visit_radius_m: float = 1.0, arrows: int = 14, t
         k = min(int(np.searchsorted(run.t_s, verdict["first_failure_s"])), len(x) - 1)
         if np.isfinite(x[k]) and np.isfinite(y[k]):
             ax.plot(x[k], y[k], "X", color="firebrick", ms=10, label="first failure")
-        ax.text(0.02, 0.98, f"{verdict['label']}, from {verdict['first_failure_s']:g} s", transform=ax.transAxes,
-                va="top", fontsize=9, color="firebrick", bbox=dict(fc="white", ec="firebrick", alpha=0.9))
-    ax.set(xlim=(-0.3, sx + 0.3), ylim=(-0.3, sy + 0.3), aspect="equal", xlabel="x [m]", ylabel="y [m]",
-           title=title or f"{sc['name']}: path ({run.meta.get('controller', '')})")
+        ax.text(
+            0.02,
+            0.98,
+            f"{verdict['label']}, from {verdict['first_failure_s']:g} s",
+            transform=ax.transAxes,
+            va="top",
+            fontsize=9,
+            color="firebrick",
+            bbox=dict(fc="white", ec="firebrick", alpha=0.9),
+        )
+    ax.set(
+        xlim=(-0.3, sx + 0.3),
+        ylim=(-0.3, sy + 0.3),
+        aspect="equal",
+        xlabel="x [m]",
+        ylabel="y [m]",
+        title=title or f"{sc['name']}: path ({run.meta.get('controller', '')})",
+    )
     ax.legend(loc="best", fontsize=8, framealpha=0.8)
     return ax
 
@@ -66,8 +81,12 @@ def draw_heat(ax, run: RunData, title: str | None = None):
         ax.plot(run.t_s, run.heat[:, i], label=name)
     xi_max = run.meta.get("params", {}).get("heat", {}).get("xi_max", 1.0)
     ax.axhline(xi_max, color="0.5", ls=":", lw=1, label="$\\xi_{max}$")
-    ax.set(xlabel="time [s]", ylabel="heat $\\xi$", ylim=(-0.03, xi_max * 1.05),
-           title=title or f"{run.meta['scenario']['name']}: heat of each POI")
+    ax.set(
+        xlabel="time [s]",
+        ylabel="heat $\\xi$",
+        ylim=(-0.03, xi_max * 1.05),
+        title=title or f"{run.meta['scenario']['name']}: heat of each POI",
+    )
     ax.legend(ncol=3, fontsize=8)
     ax.grid(alpha=0.3)
     return ax
@@ -84,8 +103,7 @@ def draw_cost(ax, run: RunData, title: str | None = None):
     """The controller's cost J over time; without one (a baseline), the summed heat."""
     y, label = cost_series(run)
     ax.plot(run.t_s, y, color="tab:purple")
-    ax.set(xlabel="time [s]", ylabel=label,
-           title=title or f"{run.meta['scenario']['name']}: {label.split(' $')[0]}")
+    ax.set(xlabel="time [s]", ylabel=label, title=title or f"{run.meta['scenario']['name']}: {label.split(' $')[0]}")
     ax.grid(alpha=0.3)
     return ax
 
@@ -97,8 +115,12 @@ def draw_distances(ax, run: RunData, d_min_m: float | None = None, title: str | 
     for i, name in enumerate(run.ray_names):
         ax.plot(run.t_s, run.distances_m[:, i], label=f"d {name}")
     ax.axhline(d_min_m, color="tab:red", ls="--", lw=1, label=f"$d_{{min}}$ = {d_min_m:g} m")
-    ax.set(xlabel="time [s]", ylabel="distance [m]", yscale="log",
-           title=title or f"{run.meta['scenario']['name']}: ray distances")
+    ax.set(
+        xlabel="time [s]",
+        ylabel="distance [m]",
+        yscale="log",
+        title=title or f"{run.meta['scenario']['name']}: ray distances",
+    )
     ax.legend(ncol=3, fontsize=8)
     ax.grid(alpha=0.3, which="both")
     return ax
@@ -128,7 +150,7 @@ def distances_figure(run: RunData, **kw):
     return fig
 
 
-def run_figures(run: RunData) -> dict[str, "plt.Figure"]:
+def run_figures(run: RunData) -> dict[str, plt.Figure]:
     """Every figure of a run, by file stem: path, heat, cost (and distances with obstacles),
     plus the paper's figures for its scenario (sandbox.plots.paper)."""
     from sandbox.plots.paper import scenario_figures
