@@ -57,7 +57,7 @@ duration_s = 0.5 if TEST_MODE else 1.0
 x_model = model.simulate(x0, u_const, duration_s, dt_s=1e-3)[-1]
 with Plant(params, gui=runtime.gui()) as plant:
     plant.reset(x0)
-    plant.step(u_const, int(round(duration_s * params.sim.physics_hz)))
+    plant.step(u_const, round(duration_s * params.sim.physics_hz))
     x_plant = plant.state()
 model_plant_pos_m = np.linalg.norm(x_model[POS] - x_plant[POS])
 model_plant_angle_rad = np.abs(x_model[EULER] - x_plant[EULER]).max()
@@ -126,7 +126,7 @@ u_seq[:4, U.TAU_PHI], u_seq[4:8, U.TAU_PHI] = 0.02, -0.02
 
 def exact_linear_step(x, u, dt_s, h=1e-4):
     """RK4 on x_dot = A x + B u with a fine step (the reference)."""
-    for _ in range(int(round(dt_s / h))):
+    for _ in range(round(dt_s / h)):
         k1 = A @ x + B @ u
         k2 = A @ (x + h / 2 * k1) + B @ u
         k3 = A @ (x + h / 2 * k2) + B @ u

@@ -97,7 +97,8 @@ controller = LinearMPC(waypoints_m=[goal_behind_wall], loop=False, with_distance
                        record=True, augment=augment_with_distances)
 wall_run = run(wall, controller, duration_s, gui=runtime.gui())
 front = wall_run.distances_m[:, 0]
-print(f"front distance: min {front.min():.4f} m, final {front[-1]:.4f} m; largest x {wall_run.state[:, S.X].max():.3f} m "
+print(f"front distance: min {front.min():.4f} m, final {front[-1]:.4f} m; "
+      f"largest x {wall_run.state[:, S.X].max():.3f} m "
       f"(wall face at 4.9 m); contacts: {int(wall_run.contact.sum())}")
 print(f"largest d slack used: {max(s.slack.max() for s in controller.history):.1e} m")
 
@@ -153,7 +154,8 @@ corner = LinearMPC(waypoints_m=[(8.0, 6.2, 1.8)], loop=False, with_distances=Tru
 corner_run = run(box, corner, box_s, initial_state=make_state((2.0, 5.0, 1.8)))
 stuck_gap_m = float(np.linalg.norm(stuck_run.state[-1, POS] - (8.0, 5.0, 1.8)))
 print(f"goal behind the box: stopped at x = {stuck_run.state[-1, S.X]:.3f} m, front d = "
-      f"{stuck_run.distances_m[-1, 0]:.3f} m, still {stuck_gap_m:.2f} m from the goal; contacts {int(stuck_run.contact.sum())}")
+      f"{stuck_run.distances_m[-1, 0]:.3f} m, still {stuck_gap_m:.2f} m from the goal; "
+      f"contacts {int(stuck_run.contact.sum())}")
 print(f"goal 0.2 m past the edge: {int(corner_run.contact.sum())} control periods in contact with the box")
 fig = path_figure(stuck_run, title="Goal straight behind the box: stuck at d = 0.40 m")
 fig.axes[0].plot(8.0, 5.0, "*", ms=12, color="tab:purple", label="goal")

@@ -102,12 +102,14 @@ wall_s = 25.0 if TEST_MODE else 60.0  # the drone reaches the wall at about 19 s
 wall = load_scenario("wall", preset_params("default"))
 nmpc = NMPC(NMPCSettings.from_preset("default"))
 backoff = getattr(nmpc.settings, "d_backoff_m", 0.0)
-print(f"predictor's distance margin d_backoff_m = {backoff:g} m (the plan keeps d >= {wall.params.bounds.d_min_m + backoff:g} m)")
+print(f"predictor's distance margin d_backoff_m = {backoff:g} m "
+      f"(the plan keeps d >= {wall.params.bounds.d_min_m + backoff:g} m)")
 wall_run = run(wall, nmpc, wall_s, gui=runtime.gui())
 d_min = wall.params.bounds.d_min_m
 front = wall_run.distances_m[:, wall_run.ray_names.index("front")]
 plant_slack = soft_slack(wall_run.distances_m, d_min, np.inf)
-wall_face = min(b["center_m"][0] - b["size_m"][0] / 2 for o in wall_run.meta["scenario"]["obstacles"] for b in o["boxes"])
+wall_boxes = [b for o in wall_run.meta["scenario"]["obstacles"] for b in o["boxes"]]
+wall_face = min(b["center_m"][0] - b["size_m"][0] / 2 for b in wall_boxes)
 x_max = float(wall_run.state[:, S.X].max())
 print(f"wall, {wall_s:g} s: visits per POI {[len(v) for v in visit_times(wall_run)]}; max x {x_max:.2f} m "
       f"(wall face at {wall_face:.2f} m); min front distance {front.min():.3f} m (bound {d_min:g} m); "
@@ -161,7 +163,8 @@ assert abs(toy_x[100.0] - 1.0) < 1e-4 and abs(toy_x[3.0] - 1.0) < 1e-4, "the pen
 assert abs(toy_x[1.0] - 1.5) < 1e-4, "below the multiplier the penalty leaks: x = 2 - rho / 2"
 assert front.min() >= 0.38, f"front distance {front.min():.3f} m < 0.38 m (margin d_backoff_m = {backoff:g} m)"
 assert front.min() < 0.6, f"the drone never reached the wall (min front distance {front.min():.2f} m)"
-assert x_max < wall_face and not wall_run.contact.any(), f"crossed or touched the wall (margin d_backoff_m = {backoff:g} m)"
+assert x_max < wall_face and not wall_run.contact.any(), (
+    f"crossed or touched the wall (margin d_backoff_m = {backoff:g} m)")
 assert plant_slack.max() <= 0.02, f"the plant's distance slack reached {plant_slack.max():.3f} m"
 assert plan_slack.max() < 1e-3, f"the plan needs a slack of {plan_slack.max():.2e} m: not exact"
 assert all(row.holds for row in constraint_table(wall_run)), "a bound broke on the plant"

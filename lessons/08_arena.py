@@ -74,7 +74,7 @@ poi_xy = np.array([p.xy_m for p in world.pois])
 mine = l_max_auto(poi_xy, world.map_size_m)
 lib = world.poi_gains().l_max_m
 print(f"arena {world.map_size_m[0]:g} x {world.map_size_m[1]:g} m; |vx|, |vy| <= {world.params.bounds.vxy_m_s:g} m/s")
-for p, l_mine, l_lib in zip(world.pois, mine, lib):
+for p, l_mine, l_lib in zip(world.pois, mine, lib, strict=True):
     print(f"  {p.name} at {p.xy_m}: K_inc {p.k_inc:g}, l_max yours {l_mine:.3f} m, scenario's {l_lib:.3f} m")
 
 l = np.linspace(0, np.hypot(*world.map_size_m), 200)
@@ -97,7 +97,7 @@ def visit_starts(t_s, dist_m, radius_m, rearm_m):
     """Start times (list of float, s) of the visits of one POI from its distance samples."""
     # BEGIN EXERCISE visit_starts
     starts, armed = [], True
-    for t, d in zip(t_s, dist_m):
+    for t, d in zip(t_s, dist_m, strict=True):
         if armed and d < radius_m:
             starts.append(float(t))
             armed = False
@@ -119,12 +119,13 @@ fly_s = 25.0 if TEST_MODE else world.duration_s
 nmpc = NMPC(NMPCSettings.from_preset("default"))
 arena_run = run(world, nmpc, fly_s, gui=runtime.gui())
 xy = arena_run.state[:, [S.X, S.Y]]
-visits = [visit_starts(arena_run.t_s, np.linalg.norm(xy - p, axis=1), DEFAULT_RADIUS_M, DEFAULT_REARM_M) for p in poi_xy]
+visits = [visit_starts(arena_run.t_s, np.linalg.norm(xy - p, axis=1), DEFAULT_RADIUS_M, DEFAULT_REARM_M)
+          for p in poi_xy]
 v_axis = float(np.abs(arena_run.state[:, [S.VX, S.VY]]).max())
 v_norm = float(np.hypot(arena_run.state[:, S.VX], arena_run.state[:, S.VY]).max())
 print(f"arena, {fly_s:g} s: fallbacks {int(arena_run.fallback.sum())}; max |vx|, |vy| {v_axis:.3f} m/s, "
       f"max planar speed {v_norm:.3f} m/s")
-for p, times in zip(world.pois, visits):
+for p, times in zip(world.pois, visits, strict=True):
     print(f"  {p.name} (K_inc {p.k_inc:g}): {len(times)} visit(s) at {', '.join(f'{t:.1f}' for t in times)} s")
 claims = arena_claims(arena_run)
 for c in claims:

@@ -105,7 +105,7 @@ class Claim:
 
 def visits(run: RunData) -> dict[str, list[float]]:
     """Visit start times (s) by POI name."""
-    return dict(zip(run.poi_names, visit_times(run, VISIT_RADIUS_M, REARM_M)))
+    return dict(zip(run.poi_names, visit_times(run, VISIT_RADIUS_M, REARM_M), strict=True))
 
 
 def coverage_s(run: RunData) -> float:
@@ -377,7 +377,10 @@ def wall(run: RunData, free_run: RunData | None = None) -> list[Claim]:
             Q_WALL_STOP,
         ),
     ]
-    grows = f"{name} grows from {WALL_COST_FROM_S:g} s to the end, and the POIs behind the wall ({', '.join(behind)}) heat up"
+    grows = (
+        f"{name} grows from {WALL_COST_FROM_S:g} s to the end, "
+        f"and the POIs behind the wall ({', '.join(behind)}) heat up"
+    )
     if len(t) < 2 or t[-1] <= WALL_COST_FROM_S:
         out.append(_short("wall", grows, WALL_COST_FROM_S, run, Q_WALL_COST))
     else:
@@ -390,7 +393,9 @@ def wall(run: RunData, free_run: RunData | None = None) -> list[Claim]:
                 grows,
                 f"J({WALL_COST_FROM_S:g} s) = {J[i30]:.4g}, J(end) = {J[-1]:.4g}; heat behind "
                 "the wall "
-                + ", ".join(f"{p} {run.heat[0, k]:.2f} -> {run.heat[-1, k]:.2f}" for p, k in zip(behind, ib)),
+                + ", ".join(
+                    f"{p} {run.heat[0, k]:.2f} -> {run.heat[-1, k]:.2f}" for p, k in zip(behind, ib, strict=True)
+                ),
                 bool(J[-1] > J[i30] and heat_up),
                 Q_WALL_COST,
             )
@@ -483,7 +488,7 @@ def arena_ordering(run: RunData) -> list[Claim]:
     """Beyond the paper: the hottest POI (largest K_inc) is visited at least as often as the coldest."""
     v = visits(run)
     k_inc = {p["name"]: p["k_inc"] for p in run.meta["scenario"]["pois"]}
-    hot, cold = max(k_inc, key=k_inc.get), min(k_inc, key=k_inc.get)
+    hot, cold = max(k_inc, key=lambda p: k_inc[p]), min(k_inc, key=lambda p: k_inc[p])
     return [
         Claim(
             "arena",

@@ -230,7 +230,6 @@ def test_obstacle_cost_is_minimised_not_growing():
 
 
 def _arena_run(vxy, dt=0.05):
-    n = len(vxy)
     xy = np.column_stack([1.5 + np.cumsum(vxy[:, 0]) * dt, 2.5 + np.cumsum(vxy[:, 1]) * dt])
     run = synthetic_run("arena", xy, dt=dt)
     run.state[:, [S.VX, S.VY]] = vxy
@@ -258,7 +257,7 @@ def test_arena_bounds_map_and_the_ordering_beyond_the_paper():
     [order] = [c for c in claims if c.table == "beyond"]
     assert order.holds and "P2: 3 visits, P3: 1" in order.measured
     claims = check_run(synthetic_run("arena", _tour("arena", ["P3", "P1", "P3", "P2"], 10)))
-    assert [c for c in claims if c.table == "beyond"][0].holds is False
+    assert next(c for c in claims if c.table == "beyond").holds is False
     out = synthetic_run("arena", xy)
     out.state[5, S.X] = 3.2
     assert by_claim(check_run(out), "stays in the 3 x 5 m map").holds is False
@@ -298,8 +297,6 @@ def test_a_failed_run_makes_its_claims_not_hold():
     from sandbox.reproduce import failed_run_claims
     from sandbox.verdict import verdict
 
-    sc = load_scenario("conglomerate")
-    xy = {p.name: p.xy_m for p in sc.pois}
     path = _tour("conglomerate", CYCLING)
     clean = synthetic_run("conglomerate", path)
     assert verdict(clean).ok and failed_run_claims(check_run(clean), verdict(clean)) == check_run(clean)
@@ -311,7 +308,7 @@ def test_a_failed_run_makes_its_claims_not_hold():
     before, after = check_run(crashed), failed_run_claims(check_run(crashed), v)
     assert by_claim(before, "every POI is visited").holds is True
     assert [c.claim for c in after] == [c.claim for c in before]
-    for b, a in zip(before, after):
+    for b, a in zip(before, after, strict=True):
         assert a.holds is (None if b.holds is None else False)
         assert a.measured == f"{b.measured}; run FAILED (contact)"
 
@@ -381,7 +378,7 @@ def test_fig4_shows_the_printed_and_the_flown_cooling_law():
     fig = fig4_h_dec()
     printed, flown = fig.axes
     assert "printed" in printed.get_title() and "flown" in flown.get_title()
-    for a, b in zip(printed.get_lines(), flown.get_lines()):
+    for a, b in zip(printed.get_lines(), flown.get_lines(), strict=True):
         np.testing.assert_allclose(b.get_ydata(), a.get_ydata() * 2 * np.pi * 1.5**2, rtol=1e-12)
 
 

@@ -450,7 +450,10 @@ def test_another_seed_draws_other_probes_that_judge_alike(seed, tmp_path):
 
     published = grade_file(LESSONS["01_plant"], isolate=False)
     mine = grade_file(LESSONS["01_plant"], isolate=False, limits=Limits(seed=seed))
-    names = lambda r: [p.name for e in r.results for p in e.probes]
+
+    def names(r):
+        return [p.name for e in r.results for p in e.probes]
+
     assert names(published) != names(mine)  # e.g. "equals the library mixer at arm 0.213 m, ..."
     for lesson in FAST:
         report = grade_file(LESSONS[lesson], isolate=False, limits=Limits(seed=seed))

@@ -177,7 +177,7 @@ def is_dpp(problem: cp.Problem) -> bool:
     if not problem.is_dpp():
         return False
     try:
-        return problem.is_dpp("dcp", quad_form_dpp="qp")
+        return problem.is_dpp("dcp", quad_form_dpp="qp")  # type: ignore[call-arg]
     except TypeError:  # an older CVXPY without the QP-specific check
         return True
 
@@ -272,7 +272,7 @@ class LinearMPCProblem:
             self.U >= np.outer(self.u_lo, np.ones(N)),
             self.U <= np.outer(self.u_hi, np.ones(N)),
         ]
-        if n_d:
+        if self.S is not None:
             constraints.append(self.X[N_STATE:, 1:] >= self.d_min_m - self.S)
 
         # ==== cost =============================================================================
@@ -348,9 +348,9 @@ class LinearMPCProblem:
         self._count_compilation()
         usable = status in USABLE_STATUSES and self.U.value is not None
         N, n = self.steps, self.model.n
-        X = self.X.value if usable else np.full((n, N + 1), np.nan)
-        Uv = self.U.value if usable else np.full((N_INPUT, N), np.nan)
-        slack = self.S.value if (usable and self.S is not None) else np.zeros((self.model.n_d, N))
+        X = np.asarray(self.X.value) if usable else np.full((n, N + 1), np.nan)
+        Uv = np.asarray(self.U.value) if usable else np.full((N_INPUT, N), np.nan)
+        slack = np.asarray(self.S.value) if (usable and self.S is not None) else np.zeros((self.model.n_d, N))
         stats = self.problem.solver_stats
         solve_time = stats.solve_time if (stats is not None and stats.solve_time is not None) else wall
         return MPCSolution(

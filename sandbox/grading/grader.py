@@ -109,8 +109,10 @@ class ExerciseResult:
         n_ok = sum(p.passed for p in self.probes)
         verdict = "PASS" if self.passed else "FAIL"
         out = [
-            f"  [{verdict}] {self.name}: {self.earned}/{self.points} point(s), {n_ok}/{len(self.probes)} probes "
-            f"passed ({self.seconds:.1f} s)"
+            (
+                f"  [{verdict}] {self.name}: {self.earned}/{self.points} point(s), {n_ok}/{len(self.probes)} probes "
+                f"passed ({self.seconds:.1f} s)"
+            )
         ]
         if self.error:
             out.append(f"         reason: {self.error}")
@@ -235,7 +237,7 @@ def judge(exercise: Exercise, values: list, error: str | None, seed: int | None 
             result.probes.append(probe)
     except StudentFailed as exc:
         result.error = str(exc)
-    except Exception as exc:  # the judge met an output it cannot use (a wrong type, shape)
+    except Exception as exc:  # noqa: BLE001 - the judge met an output it cannot use (a wrong type, shape)
         result.error = f"your function's output could not be checked: {type(exc).__name__}: {exc}"
     result.status = _status_of(result.error) if result.error else ("pass" if result.passed else "fail")
     return result
@@ -333,7 +335,7 @@ def grade_exercise(exercise: Exercise, lesson, seed: int | None = None) -> Exerc
             pass
     except StopCollecting:
         pass
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - any error in the student's code is that exercise's 0, with its reason
         error = _describe_exception(exc, lesson.path)
     result = judge(exercise, values, error, seed)
     result.seconds = time.perf_counter() - t0

@@ -93,7 +93,7 @@ def encode(value: Any, depth: int = 0) -> Any:
 def _short_repr(value) -> str:
     try:
         text = repr(value)
-    except Exception:  # a student's object whose __repr__ fails
+    except Exception:  # noqa: BLE001 - a student's object whose __repr__ fails
         text = "?"
     return text[:200]
 

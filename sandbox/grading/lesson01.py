@@ -49,7 +49,7 @@ def grade_allocation_matrix(ctx):
     from sandbox.sim.mixer import Mixer
 
     rng = ctx.rng(1)
-    for i in range(4):
+    for _i in range(4):
         arm, cq = rng.uniform(0.1, 0.5), rng.uniform(0.005, 0.05)
         ref = Mixer(DroneParams(arm_m=arm, yaw_moment_per_thrust_m=cq)).allocation
         yield close(
@@ -116,7 +116,7 @@ def grade_ray_hit_distance(ctx):
         for x, y, psi in [(2.5, 5.0, 0.2), (4.0, 3.0, -1.0), (3.3, 7.0, 2.0)]:
             plant.reset(make_state(pos_m=(x, y, 1.8), euler_rad=(0.0, 0.0, psi)))
             measured = sensors.read()
-            for a, d in zip(sensors.angles_rad, measured):
+            for a, d in zip(sensors.angles_rad, measured, strict=True):
                 s = _ray_reference(x, y, psi, a, 4.9)
                 if np.isfinite(s) and 0.0 <= y + s * np.sin(a + psi) <= 10.0 and s < r_max:
                     got = float(ctx.call(x, y, psi, a, 4.9))

@@ -76,7 +76,7 @@ def grade_discretize_zoh(ctx):
     # a singular A (a double integrator): no A^-1 allowed
     Ai = np.array([[0.0, 1.0], [0.0, 0.0]])
     Bi = np.array([[0.0], [1.0]])
-    Adi, Bdi = ctx.call(Ai, Bi, 0.1)
+    _Adi, Bdi = ctx.call(Ai, Bi, 0.1)
     yield close("double integrator (singular A): Bd = [dt^2/2, dt]", Bdi, [[0.005], [0.1]], atol=1e-12)
 
 

@@ -83,8 +83,8 @@ def _compare_with_reference(ctx, make_student, label, hint=""):
         hint="a parameter (x0, x_ref) must not be multiplied by another parameter nor sit inside quad_form: "
         "write each weighted norm as cp.sum_squares(M @ e)",
     )
-    for i, ((x, goal), want) in enumerate(zip(probes, wanted)):
-        got = ctx.run(lambda fn: _solution(student.solve(x, goal)))
+    for i, ((x, goal), want) in enumerate(zip(probes, wanted, strict=True)):
+        got = ctx.run(lambda fn, x=x, goal=goal: _solution(student.solve(x, goal)))
         if got["status"] not in USABLE_STATUSES:
             yield Probe(
                 f"seeded state {i}: solves", False, f"solver status {got['status']} (reference: {want.status})", hint
@@ -164,7 +164,7 @@ def _dynamics_residual(fn, model, u_val, x0_val) -> dict:
 
 
 def grade_dynamics_constraints(ctx):
-    params, model, settings, Problem = _setup()
+    _params, model, _settings, _Problem = _setup()
     hint = "x_0 == x0, then x_{k+1} == Ad x_k + Bd u_k + c for every k = 0..N-1 (c carries gravity)"
     rng = ctx.rng(2)
     x0_val = make_state((5.0, 5.0, 2.0), (0.05, -0.05, 0.1), (0.2, -0.1, 0.0))
@@ -235,7 +235,7 @@ def _cost_values(fn, model, Q, R, P, cases) -> dict:
 def grade_tracking_cost(ctx):
     from sandbox.control.linear_mpc import LinearMPCProblem
 
-    params, model, settings, Problem = _setup()
+    params, model, settings, _Problem = _setup()
 
     def weights():
         ref_problem = LinearMPCProblem(model, params, settings)
@@ -312,7 +312,7 @@ def grade_tracking_cost(ctx):
         "not convex (DCP): a QP needs a convex cost",
         hint="every term must be a sum of squares with a plus sign",
     )
-    for (name, Xv, Uv, rv, hint), got in zip(cases, out["values"]):
+    for (name, Xv, Uv, rv, hint), got in zip(cases, out["values"], strict=True):
         want = numeric_tracking_cost(Xv, Uv, rv, u_ref, Q, R, P)
         p = close(name, got, want, atol=1e-8, rtol=1e-9, hint=hint)
         if not p.passed and isinstance(got, float):

@@ -70,7 +70,7 @@ def grade_augment_with_distances(ctx):
         labels=(augmented_state(3), augmented_state(3)),
     )
     # one ZOH step of the augmented model: moving at 1 m/s towards the front wall
-    Azd, Bzd = QuadrotorModel.discretize(Az, Bz, 0.05, "zoh")
+    Azd, _Bzd = QuadrotorModel.discretize(Az, Bz, 0.05, "zoh")
     z = np.concatenate([make_state((2.0, 2.0, 2.0), vel_m_s=(1.0, 0.0, 0.0)), [3.0, 5.0, 4.0, 6.0]])
     z1 = Azd @ z  # inputs at zero deviation
     yield close(

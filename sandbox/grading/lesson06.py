@@ -76,7 +76,7 @@ def grade_rk4_step(ctx):
     # CasADi symbols: the quadrotor's dynamics (1)
     model = QuadrotorModel(paper().drone)
     points = []
-    for j in range(3):
+    for _ in range(3):
         xj = _seeded_state(rng, 0, 0)
         uj = model.hover_input() + rng.uniform(-2.0, 2.0, 4) * np.array([1.0, 0.1, 0.1, 0.02])
         points.append((xj, uj))
@@ -86,7 +86,7 @@ def grade_rk4_step(ctx):
         expr = fn(model.f_sym, xs, us, 0.05)
         if not isinstance(expr, (ca.SX, ca.MX, ca.DM)):
             return {"ok": False, "type": type(expr).__name__}
-        F = ca.Function("F", [xs, us], [expr])
+        F = ca.Function("F", [xs, us], [expr])  # type: ignore[list-item]  # an SX, MX or DM, checked above
         return {"ok": True, "type": type(expr).__name__, "values": [np.asarray(F(x, u)).ravel() for x, u in points]}
 
     out = ctx.run(on_symbols)
@@ -94,7 +94,7 @@ def grade_rk4_step(ctx):
     if not out["ok"]:
         return
     ref = model.rk4_sym(0.05)
-    for j, ((xj, uj), got) in enumerate(zip(points, out["values"])):
+    for j, ((xj, uj), got) in enumerate(zip(points, out["values"], strict=True)):
         yield close(
             f"quadrotor (1) in CasADi, dt = 50 ms, seeded state {j}",
             got,
@@ -135,7 +135,7 @@ def grade_zeta_dot(ctx):
         for normalised, rate in ((False, base.rate_factor), (True, 0.2)):
             heat = dataclasses.replace(base, gaussian_normalised=normalised, rate_factor=rate)
             points = []
-            for j in range(3):
+            for _ in range(3):
                 z = _seeded_state(rng, len(angles), pois.n)
                 u = model.hover_input() + rng.uniform(-1.0, 1.0, 4) * np.array([1.0, 0.1, 0.1, 0.02])
                 points.append((z, u))
@@ -156,7 +156,7 @@ def grade_zeta_dot(ctx):
             if shape != (nz, 1):
                 return
             label = f"`{world_name}`, {'normalised' if normalised else 'unnormalised'} (7), rate factor {rate:g}"
-            for j, ((z, u), got) in enumerate(zip(points, out["values"])):
+            for j, ((z, u), got) in enumerate(zip(points, out["values"], strict=True)):
                 got = np.asarray(got, dtype=float)
                 want = _reference_zeta_dot(z, u, model, angles, pois, heat)
                 where = f"{label}, seeded state {j} (psi = {z[S.PSI]:.2f})"
@@ -205,7 +205,7 @@ def grade_zeta_dot(ctx):
 
     values = ctx.run(interval)
     names = augmented_state(len(angles), pois.n)
-    for j, ((z, u), got) in enumerate(zip(points, values)):
+    for j, ((z, u), got) in enumerate(zip(points, values, strict=True)):
         want = rk4(lambda zz, uu: _reference_zeta_dot(zz, uu, model, angles, pois, heat), z, u, step)
         yield close(
             f"one shooting interval of {1e3 * step:.0f} ms with your f_zeta (seeded state {j})",

@@ -37,7 +37,7 @@ def grade_soft_slack(ctx):
     got = np.asarray(ctx.call(inside, 0.0, 1.0), float)
     yield check(
         "zero everywhere inside the box",
-        got.shape == inside.shape and np.all(got == 0.0),
+        bool(got.shape == inside.shape and np.all(got == 0.0)),
         f"got {got[:4]}... (shape {got.shape})",
     )
     yield close("scalar below the box", ctx.call(-0.25, 0.0, 1.0), 0.25, atol=1e-12)

@@ -111,7 +111,7 @@ def load_lesson(path: str | Path) -> LoadedLesson:
     namespace: dict[str, Any] = {"__name__": "lesson_under_grading", "__file__": str(path)}
     try:
         exec(compile(module, str(path), "exec"), namespace)
-    except Exception as exc:  # an import or a definition failed: say which
+    except Exception as exc:  # noqa: BLE001 - an import or a definition failed: say which
         raise LessonLoadError(f"{path}: defining the lesson's functions failed: {type(exc).__name__}: {exc}") from None
     return LoadedLesson(path, lesson_id_of(tree, path), regions, namespace)
 

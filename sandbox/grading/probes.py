@@ -70,13 +70,15 @@ def close(name: str, got, want, atol: float = 1e-8, rtol: float = 1e-6, labels=N
         return Probe(name, False, f"shape {got_a.shape}, expected {want_a.shape}{transposed}", hint)
     if not np.all(np.isfinite(got_a)) and np.all(np.isfinite(want_a)):
         bad = np.unravel_index(np.argmax(~np.isfinite(got_a)), got_a.shape) if got_a.ndim else ()
-        return Probe(name, False, "contains NaN or inf" + (_where(bad, labels) if got_a.ndim else ""), hint)
+        return Probe(
+            name, False, "contains NaN or inf" + (_where(tuple(map(int, bad)), labels) if got_a.ndim else ""), hint
+        )
     err = np.abs(got_a - want_a)
     tol = atol + rtol * np.abs(want_a)
     if np.all(err <= tol) or got_a.size == 0:
         return Probe(name, True, f"max error {err.max() if err.size else 0.0:.2e}")
     idx = np.unravel_index(np.argmax(err - tol), err.shape)
-    where = _where(idx, labels) if got_a.ndim else ""
+    where = _where(tuple(map(int, idx)), labels) if got_a.ndim else ""
     n_bad = int(np.sum(err > tol))
     spread = f"; {n_bad} of {err.size} entries off" if err.size > 1 else ""
     return Probe(

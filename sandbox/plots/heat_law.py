@@ -79,7 +79,7 @@ def fig4_h_dec(
     laws = (True, False) if normalised is None else (normalised,)
     fig, axes = plt.subplots(1, len(laws), figsize=(5.5 * len(laws), 3.5), layout="constrained", squeeze=False)
     depth = 2 * np.pi * sigma_m**2
-    for ax, norm in zip(axes[0], laws):
+    for ax, norm in zip(axes[0], laws, strict=True):
         for k in k_dec_values:
             ax.plot(l_m, heat.h_dec_at_sigma(l_m, xi, k, sigma_m, norm), label=f"$K_{{dec}}$ = {k:g}")
         what = (

@@ -66,7 +66,7 @@ def _three_panels(run: RunData, number: int, what: str, labels=("a", "b", "c"), 
 def _path(ax, run: RunData, title: str):
     """draw_path with the visit-radius circles named in the legend."""
     draw_path(ax, run, visit_radius_m=VISIT_RADIUS_M, title=title)
-    handles, labels = ax.get_legend_handles_labels()
+    handles, _labels = ax.get_legend_handles_labels()
     handles.append(
         Line2D([], [], color="tab:orange", ls="--", marker="x", label=f"POI, {VISIT_RADIUS_M:g} m visit radius")
     )
