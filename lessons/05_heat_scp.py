@@ -195,14 +195,14 @@ print(f"printed (7), {literal_s:g} s: J = {J_literal:.3f} vs hover {J_literal_ho
 
 # %% [markdown]
 # The drone cools P1 and P5, then parks near the POIs' centroid while the far ones saturate:
-# the stall of PAPER-NOTES' last section, here with an SCP instead of IPOPT. It is the
+# the stall of docs/paper.md (the printed formulation stalls), here with an SCP instead of IPOPT. It is the
 # objective, not the solver: $h_{inc}$ grows with $l^2$, so "heat up as little as possible" is
 # a bowl centred on the POIs' centroid, and the cooling wells of (7) are divided by
 # $2\pi\sigma^2$, so the wide well of a hot POI is also a shallow one. With $K_{dec}$ = 3 the
 # wells never beat the bowl, and a 1.5 s horizon cannot see the pay-off of a 6 m trip.
 #
 # **This lesson's formulation.** Drop the normalisation, `heat.gaussian_normalised = False`
-# (a scenario override, the hypothesis of PAPER-NOTES that the authors' code used an
+# (a scenario override, the hypothesis of docs/paper.md that the authors' code used an
 # unnormalised Gaussian): a hot POI's well is then both wide and deep enough to pull the drone
 # across the map. The lesson also pins the heat rate factor to 0.05, the value it was measured
 # with, so that its numbers do not move if the project's default is recalibrated.

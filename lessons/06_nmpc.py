@@ -120,7 +120,8 @@ def zeta_dot(z, u, f_iota, angles_rad, pois, heat):
 # %% [markdown]
 # ## The formulation: presets
 #
-# PAPER-NOTES (last section) and lesson 5 found that the printed formulation stalls. The
+# The notes in docs/paper.md#the-printed-formulation-stalls and lesson 5 found that the printed
+# formulation stalls. The
 # controller names its formulations as presets: NMPC settings plus the `Params` overrides the
 # shared model (plant *and* controller) needs, applied through `load_scenario(name, overrides)`.
 # The lesson reads them at run time (the project's calibration may move them):
@@ -217,7 +218,7 @@ print("figure:", runtime.show(path_figure(literal_run, title="NMPC (paper-litera
 # The drone creeps over P1, the POI next to the start, and then barely moves: the normalised
 # wells of hot POIs are shallow, $h_{inc}$ is a bowl around the POIs' centroid, and $Q$'s x, y
 # weights with $\zeta_{ref} = 0$ pull towards the corner (0, 0). It never reaches a second POI
-# while their heats grow (PAPER-NOTES, last section). Measured: 15 s, 0.8 m of path against the
+# while their heats grow (docs/paper.md#the-printed-formulation-stalls). Measured: 15 s, 0.8 m of path against the
 # default preset's 6.2 m; 60 s, a slow drift towards the centroid that stops short of P5, 5.8 m
 # against 29.8 m. (With colder initial heats it settled in the corner instead.)
 

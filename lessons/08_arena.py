@@ -25,7 +25,7 @@
 # **The heating scale.** With the paper's $l_{\max}$ = 10 m, $s = (l/l_{\max})^2 \le 0.34$ in a
 # 3 x 5 m room, and $h_{inc} = 2K_{inc}\, s\, \operatorname{sech}^2 s$ of (6) only ever runs on its
 # lower, slow branch. The scenario sets `l_max_m = "auto"`: each POI's $l_{\max}$ is its distance
-# to the farthest corner of the map (PAPER-NOTES item 13), so the far end of the room is near the
+# to the farthest corner of the map (docs/paper.md#d13-l_max), so the far end of the room is near the
 # peak of (6) at $l = 0.878\, l_{\max}$.
 #
 # **Visits.** A visit starts when the drone comes within $r$ = 1 m of a POI; the next one counts

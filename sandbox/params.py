@@ -2,7 +2,7 @@
 
 `paper()` returns the default preset. Each field says where its number comes from:
 "paper" (Section IV as printed) or "default N" (item N of the deviations list in
-docs/deviations.md, which follows shared/paper/PAPER-NOTES.md).
+docs/deviations.md, which follows docs/paper.md#defaults).
 
 Presets are frozen dataclasses; change one with `override(params, {"heat.rate_factor": 0.1})`,
 which is what a scenario's `[params]` table and `recon run --set key=value` use.
@@ -160,7 +160,7 @@ class HeatParams:
     # calibrated value (docs/calibration.md). 1.0 is the paper as printed.
     rate_factor: float = 0.02
     # (7) divides the cooling well by 2 pi sigma^2 in the paper. The calibrated default drops
-    # that factor (PAPER-NOTES' last section: with it, every controller that minimises the summed
+    # that factor (docs/paper.md#the-printed-formulation-stalls: with it, every controller that minimises the summed
     # heat stalls near the POIs' centroid). True is the printed law, the `paper-literal` preset.
     gaussian_normalised: bool = False
 

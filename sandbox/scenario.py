@@ -211,7 +211,7 @@ def list_scenarios() -> list[tuple[str, str]]:
 
 
 def farthest_corner_m(xy_m: tuple[float, float], map_size_m: tuple[float, float]) -> float:
-    """Distance from xy_m to the farthest map corner: l_max_m = "auto" (PAPER-NOTES item 13)."""
+    """Distance from xy_m to the farthest map corner: l_max_m = "auto" (docs/paper.md#d13-l_max)."""
     corners = [(cx, cy) for cx in (0.0, map_size_m[0]) for cy in (0.0, map_size_m[1])]
     return max(math.hypot(cx - xy_m[0], cy - xy_m[1]) for cx, cy in corners)
 

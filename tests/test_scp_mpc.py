@@ -107,7 +107,7 @@ def test_tours_distributed_for_120_s():
 
 @pytest.mark.slow
 def test_printed_formulation_stalls():
-    """The paper's normalised (7): after 40 s, at least two POIs were never visited (PAPER-NOTES)."""
+    """The paper's normalised (7): after 40 s, at least two POIs were never visited (docs/paper.md)."""
     sc = load_scenario("distributed", {"heat.rate_factor": 0.05, "heat.gaussian_normalised": True})
     data = run(sc, SCPHeatMPC(), duration_s=40.0)
     assert sum(len(v) == 0 for v in visit_times(data)) >= 2

@@ -1,6 +1,6 @@
 """The NMPC of Marcellini et al. (ICUAS 2023): the optimal control problem (2)-(7) in CasADi.
 
-The problem, as the paper states it, on a coarse grid (docs/calibration.md, PAPER-NOTES item 9):
+The problem, as the paper states it, on a coarse grid (docs/calibration.md, docs/paper.md#d9-discretisation):
 
     min   sum_{k=0}^{N-1} w ( ||zeta_k - zeta_ref||_Q^2 + ||u_k - u_ref||_R^2 ) + ||zeta_N - zeta_ref||_Qf^2
           + sum_{k=1}^{N} w rho . s_k                                        (exact penalty, L1)
@@ -111,13 +111,13 @@ class NMPCSettings:
     preset: PresetName = "default"
     # -- cost --------------------------------------------------------------------------------
     xy_pull: bool = False  # keep Q's x, y weights (with zeta_ref = 0 they pull to the corner (0, 0))
-    stage_scaling: bool = True  # stage weights times dt / paper_step_s (PAPER-NOTES item 9)
+    stage_scaling: bool = True  # stage weights times dt / paper_step_s (docs/paper.md#d9-discretisation)
     paper_step_s: float = PAPER_STEP_S  # the paper's Ts, s
     # the constant the NLP objective is divided by (no minimiser moves; it sets what `tol` means):
     #  "per-node": N w^2 = (horizon / Ts) (dt / Ts) (default, docs/calibration.md section 2);
     #  "per-ms": horizon / Ts
     objective_scale: ObjectiveScale = "per-node"
-    u_ref_hover: bool = True  # u_ref = [m g, 0, 0, 0] (PAPER-NOTES item 8); False: u_ref = 0
+    u_ref_hover: bool = True  # u_ref = [m g, 0, 0, 0] (docs/paper.md#d8-input-reference); False: u_ref = 0
     # -- obstacles (docs/safety.md, NMPC section) ---------------------------------------------
     # how the OCP keeps off obstacles:
     #  "map" (default): per node, soft half-spaces separating the previous plan's position from

@@ -30,7 +30,7 @@ import numpy as np
 
 from sandbox.model.layout import StageParamLayout
 
-#: The paper's sampling step Ts, s: the stage weights are scaled by dt / Ts (PAPER-NOTES item 9)
+#: The paper's sampling step Ts, s: the stage weights are scaled by dt / Ts (docs/paper.md#d9-discretisation)
 PAPER_STEP_S = 1e-3
 #: Default margin kept above the ray distance bound d_min, m (NMPCSettings.d_backoff_m)
 D_BACKOFF_M = 0.02
