@@ -1,7 +1,7 @@
 # ---
 # jupyter:
 #   jupytext:
-#     formats: py:percent
+#     formats: ipynb,py:percent
 #     text_representation:
 #       extension: .py
 #       format_name: percent
@@ -83,6 +83,22 @@ print(f"Figs. 2-4: {sum(len(curves(f)) for f in (fig2, fig3, fig4))} curves, lar
 print(f"h_inc peaks at l = {10 * np.sqrt(0.7717):.2f} m for l_max = 10 m, with value 0.8955 K_inc")
 for fig, stem in ((fig2, "fig2_h_inc"), (fig3, "fig3_sigma"), (fig4, "fig4_h_dec")):
     print("figure:", runtime.show(fig, LESSON_ID, stem))
+
+# %% [markdown]
+# **Move the gains.** In a notebook (the `notebook` extra), the sliders below redraw Figs. 2-4 for
+# your $K_{inc}$, $K_\sigma$, $K_{dec}$ and $\sigma$, the paper's curve dashed beside each
+# (`sandbox/widgets.py`). How large must $K_{dec}$ be for the cooling at 1 m to outweigh the
+# heating of a POI 8 m away? Run as a script, the cell only says why it shows no sliders.
+
+# %%
+from sandbox import widgets
+
+if widgets.available() and runtime.in_notebook():
+    from IPython.display import display
+
+    display(widgets.heat_law_sliders())
+else:
+    print(widgets.unavailable_reason())
 
 # %% [markdown]
 # ## Exercise: the linearised heat dynamics

@@ -1,7 +1,7 @@
 # ---
 # jupyter:
 #   jupytext:
-#     formats: py:percent
+#     formats: ipynb,py:percent
 #     text_representation:
 #       extension: .py
 #       format_name: percent
@@ -154,6 +154,26 @@ for row in bounds:
           f"  {'ok' if row.holds else 'BROKEN'}")
 print("figure:", runtime.show(path_figure(default_run, title="NMPC (default preset) on `distributed`"),
                               LESSON_ID, "default_path"))
+
+# %% [markdown]
+# **The run, animated, and one weight to move.** The top view below is drawn from the run's log
+# (`sandbox/plots/animate.py`, a GIF): each POI coloured by its heat, the drone's trail behind it.
+# In a notebook, the slider under it flies the default NMPC for 8 s again with another heat
+# weight $q_\xi$ (the diagonal of $Q$ on every heat, the paper's 5000, on a log scale): when does
+# the drone stop caring about the heats, and what does a larger weight change?
+
+# %%
+from sandbox import widgets
+
+gif = widgets.animation(default_run, runtime.figure_dir(LESSON_ID) / "default_run.gif", speedup=6.0)
+print("animation:", gif)
+if widgets.available() and runtime.in_notebook():
+    from IPython.display import Image, display
+
+    display(Image(filename=str(gif)))
+    display(widgets.weight_sliders(duration_s=8.0))
+else:
+    print(widgets.unavailable_reason())
 
 # %% [markdown]
 # ## Your model against the controller's plan
