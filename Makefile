@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint format lessons bench clean
+.PHONY: demo test test-fast lint format lessons notebooks docs bench clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -39,6 +39,26 @@ format: $(STAMP)
 ## lessons: run every lesson short and headless, as the tests do (figures in runs/lessons/)
 lessons: $(STAMP)
 	@for f in lessons/[0-9]*.py; do echo "== $$f"; RECON_LESSON_TEST=1 $(PY) $$f || exit 1; done
+
+## notebooks: a paired .ipynb beside each lesson (git-ignored); then `.venv/bin/jupyter lab lessons/`
+## (needs the notebook extra: .venv/bin/pip install -e '.[notebook]'); saving in Jupyter updates the .py
+notebooks: $(STAMP)
+	$(VENV)/bin/jupytext --to ipynb --update lessons/[0-9]*.py
+
+# The lesson pages' figures: each lesson run short and headless once, again when a lesson changes
+DOC_FIGURES := runs/docs/figures
+$(DOC_FIGURES)/.stamp: $(STAMP) $(wildcard lessons/[0-9]*.py)
+	@mkdir -p $(DOC_FIGURES)
+	@for f in lessons/[0-9]*.py; do echo "== $$f"; \
+		RECON_LESSON_TEST=1 MPLBACKEND=Agg RECON_LESSON_FIGURES=$(DOC_FIGURES) $(PY) $$f > $(DOC_FIGURES)/$$(basename $$f .py).log \
+		|| { tail -20 $(DOC_FIGURES)/$$(basename $$f .py).log; exit 1; }; done
+	@touch $@
+
+## docs: the documentation site into runs/site/ (mkdocs.yml), strict: any warning fails the build.
+## Offline; the lesson pages' figures come from a short headless run of each lesson (cached).
+docs: $(DOC_FIGURES)/.stamp
+	NO_MKDOCS_2_WARNING=1 RECON_LESSON_FIGURES=$(DOC_FIGURES) $(VENV)/bin/mkdocs build --strict --quiet
+	@echo "site: runs/site/index.html"
 
 ## bench: time the NMPC's solver configurations (table on stdout, JSON in runs/bench/; docs/speed.md)
 bench: $(STAMP)

@@ -48,7 +48,7 @@ def objective_scale(horizon_s: float, dt_s: float, paper_step_s: float, kind: st
 @dataclass(frozen=True)
 class FrozenRays:
     """Ray distances whose heading is frozen over the horizon: d is an exact function of the
-    planar position, d_i = d_i0 - [cos, sin](alpha_i + psi_ray) . (p - p_0) (equation (4))."""
+    planar position, `d_i = d_i0 - [cos, sin](alpha_i + psi_ray) . (p - p_0)` (equation (4))."""
 
     index: np.ndarray  # state indices of d
     angles_rad: np.ndarray  # alpha_i, body frame
