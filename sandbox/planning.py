@@ -176,6 +176,7 @@ class OccupancyGrid:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """The grid's (ny, nx) cell counts."""
         return self.free.shape
 
     def centres(self) -> np.ndarray:

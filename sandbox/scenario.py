@@ -131,6 +131,7 @@ class Scenario:
         return np.array([[p.xy_m[0], p.xy_m[1], z] for p in self.pois], dtype=float).reshape(-1, 3)
 
     def xi0(self) -> np.ndarray:
+        """The POIs' initial heats (N,), in file order."""
         return np.array([p.xi0 for p in self.pois], dtype=float)
 
 

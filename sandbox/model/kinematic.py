@@ -52,14 +52,17 @@ class KinematicLayout:
 
     @property
     def d(self) -> slice:
+        """The ray distances d inside the state (after the 3 positions)."""
         return slice(self.N_POS, self.N_POS + self.n_d)
 
     @property
     def xi(self) -> slice:
+        """The POIs' heats xi inside the state (after the ray distances)."""
         return slice(self.N_POS + self.n_d, self.N_POS + self.n_d + self.n_xi)
 
     @property
     def size(self) -> int:
+        """Length of the kinematic state: 3 positions, n_d distances, n_xi heats."""
         return self.N_POS + self.n_d + self.n_xi
 
 

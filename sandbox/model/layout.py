@@ -108,18 +108,22 @@ class ZetaLayout:
 
     @property
     def iota(self) -> slice:
+        """The 12 entries of the drone's state iota (layout S), first in zeta."""
         return slice(0, N_STATE)
 
     @property
     def d(self) -> slice:
+        """The n_d ray distances d, in m, after iota."""
         return slice(N_STATE, N_STATE + self.n_d)
 
     @property
     def xi(self) -> slice:
+        """The n_xi heats xi, last in zeta."""
         return slice(N_STATE + self.n_d, N_STATE + self.n_d + self.n_xi)
 
     @property
     def size(self) -> int:
+        """Length of zeta: 12 + n_d + n_xi."""
         return N_STATE + self.n_d + self.n_xi
 
     def pack(self, iota, d, xi) -> np.ndarray:
@@ -167,10 +171,12 @@ class StageParamLayout:
 
     @property
     def psi_ray(self) -> int:
+        """Index of psi_ray, the rays' heading over the horizon in rad (the last entry)."""
         return len(self.FIELDS) * self.n_poi
 
     @property
     def size(self) -> int:
+        """Length of q: the six per-POI fields and psi_ray."""
         return len(self.FIELDS) * self.n_poi + 1
 
     def pack_poi(self, gains) -> np.ndarray:

@@ -186,6 +186,7 @@ class OCPConstraints:
 
     @property
     def n_halfspaces(self) -> int:
+        """Obstacle half-space rows per node (0 without obstacle rows)."""
         return 0 if self.halfspaces is None else self.halfspaces.n_rows
 
     @property
@@ -252,14 +253,17 @@ class OCP:
 
     @property
     def nz(self) -> int:
+        """Length of the optimisation state zeta."""
         return self.model.nz
 
     @property
     def nu(self) -> int:
+        """Length of the input u."""
         return self.model.nu
 
     @property
     def N(self) -> int:
+        """Number of shooting intervals of the horizon."""
         return self.model.N
 
     def plan_cost(self, Z: np.ndarray, U: np.ndarray, S: np.ndarray) -> float:
@@ -279,6 +283,7 @@ class DecisionLayout:
 
     @property
     def size(self) -> int:
+        """Length of the decision vector w."""
         return self.nz * (self.N + 1) + (self.nu + self.n_soft) * self.N
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
