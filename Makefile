@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint format lessons notebooks docs bench clean
+.PHONY: demo test test-fast lint format lessons notebooks docs docs-figures bench clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -45,18 +45,22 @@ lessons: $(STAMP)
 notebooks: $(STAMP)
 	$(VENV)/bin/jupytext --to ipynb --update lessons/[0-9]*.py
 
-# The lesson pages' figures: each lesson run short and headless once, again when a lesson changes
-DOC_FIGURES := runs/docs/figures
-$(DOC_FIGURES)/.stamp: $(STAMP) $(wildcard lessons/[0-9]*.py)
+# The lesson pages' figures: each lesson run short and headless (as `make lessons` does, into the
+# same folder), again only when a lesson's text changed (a checksum, not the files' times: `make
+# notebooks` touches them); `rm runs/lessons/.sources` redraws them after a library change
+DOC_FIGURES := runs/lessons
+docs-figures: $(STAMP)
 	@mkdir -p $(DOC_FIGURES)
-	@for f in lessons/[0-9]*.py; do echo "== $$f"; \
-		RECON_LESSON_TEST=1 MPLBACKEND=Agg RECON_LESSON_FIGURES=$(DOC_FIGURES) $(PY) $$f > $(DOC_FIGURES)/$$(basename $$f .py).log \
-		|| { tail -20 $(DOC_FIGURES)/$$(basename $$f .py).log; exit 1; }; done
-	@touch $@
+	@sum=$$(cat lessons/[0-9]*.py | sha1sum); \
+	if [ "$$(cat $(DOC_FIGURES)/.sources 2>/dev/null)" != "$$sum" ]; then \
+		for f in lessons/[0-9]*.py; do echo "== $$f (figures)"; \
+			RECON_LESSON_TEST=1 MPLBACKEND=Agg RECON_LESSON_FIGURES=$(DOC_FIGURES) $(PY) $$f > $(DOC_FIGURES)/$$(basename $$f .py).log \
+			|| { tail -20 $(DOC_FIGURES)/$$(basename $$f .py).log; exit 1; }; done; \
+		echo "$$sum" > $(DOC_FIGURES)/.sources; fi
 
 ## docs: the documentation site into runs/site/ (mkdocs.yml), strict: any warning fails the build.
 ## Offline; the lesson pages' figures come from a short headless run of each lesson (cached).
-docs: $(DOC_FIGURES)/.stamp
+docs: docs-figures
 	NO_MKDOCS_2_WARNING=1 RECON_LESSON_FIGURES=$(DOC_FIGURES) $(VENV)/bin/mkdocs build --strict --quiet
 	@echo "site: runs/site/index.html"
 

@@ -80,6 +80,7 @@ nav:
       - Gymnasium environments: gym.md
   - Lessons:
       - lessons.md
+      - The lessons as notebooks: notebooks.md
       - 1 The plant: lessons/01_plant.md
       - 2 The model: lessons/02_model.md
       - 3 Linear MPC: lessons/03_linear_mpc.md

@@ -106,8 +106,42 @@ def test_relative_markdown_links_resolve():
             resolved = (page.parent / file_part).resolve()
             if not resolved.is_relative_to(ROOT):
                 broken.append(f"{page.relative_to(ROOT)}: {target} (leaves the repository)")
+            elif resolved.parent == ROOT / "docs" / "lessons" / "code":  # generated at build time
+                if not (ROOT / "lessons" / resolved.with_suffix(".py").name).is_file():
+                    broken.append(f"{page.relative_to(ROOT)}: {target} (no such lesson)")
             elif not resolved.exists():
                 broken.append(f"{page.relative_to(ROOT)}: {target} (no such file)")
             elif anchor and resolved.suffix == ".md" and anchor not in anchors(resolved.read_text(encoding="utf-8")):
                 broken.append(f"{page.relative_to(ROOT)}: {target} (no such section)")
     assert not broken, "broken links:\n" + "\n".join(broken)
+
+
+# -- the documentation site's table of contents (the strict build itself is `make docs`, in CI) -----
+NAV_ENTRY = re.compile(r"^\s*-\s+(?:[^:\n]+:\s+)?(\S+\.md)\s*$", flags=re.MULTILINE)
+GENERATED = "lessons/code/"  # pages docs/hooks/lessons.py writes from lessons/*.py at build time
+OFF_NAV = {"data/candidate-claims.md"}  # a data file's notes, linked from the page that uses them
+
+
+def test_every_page_is_in_the_site_navigation_and_every_entry_exists():
+    nav = NAV_ENTRY.findall((ROOT / "mkdocs.yml").read_text(encoding="utf-8"))
+    docs = ROOT / "docs"
+    pages = {str(p.relative_to(docs)) for p in docs.rglob("*.md") if "hooks" not in p.parts}
+    assert len(nav) >= 30
+    missing = sorted(pages - set(nav) - OFF_NAV)
+    assert not missing, f"pages not in mkdocs.yml's nav (add them): {missing}"
+    lessons = {f"{GENERATED}{p.stem}.md" for p in (ROOT / "lessons").glob("[0-9][0-9]_*.py")}
+    absent = sorted(e for e in nav if e not in pages and e not in lessons)
+    assert not absent, f"nav entries with no page: {absent}"
+    assert lessons <= set(nav), f"lesson pages not in the nav: {sorted(lessons - set(nav))}"
+
+
+def test_the_api_reference_names_modules_that_exist():
+    targets = [
+        m.group(1)
+        for page in (ROOT / "docs" / "api").glob("*.md")
+        for m in re.finditer(r"^::: ([\w.]+)\s*$", page.read_text(encoding="utf-8"), flags=re.MULTILINE)
+    ]
+    assert {"sandbox.model.heat", "sandbox.control.nmpc", "sandbox.sim.plant", "sandbox.scenario"} <= set(targets)
+    for target in targets:
+        rel = Path(*target.split("."))
+        assert (ROOT / rel.with_suffix(".py")).is_file() or (ROOT / rel / "__init__.py").is_file(), target
