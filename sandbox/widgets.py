@@ -258,8 +258,8 @@ def _panel(draw, specs: tuple[SliderRange, ...]) -> Any:
         s.observe(redraw, names="value")
     redraw()
     box = ipywidgets.VBox([ipywidgets.HBox(list(sliders.values())), out])
-    box.sliders = sliders  # type: ignore[attr-defined]  # for tests and for students: panel.sliders["k_dec"]
-    box.output = out  # type: ignore[attr-defined]
+    box.sliders = sliders  # for tests and for students: panel.sliders["k_dec"]
+    box.output = out
     return box
 
 
