@@ -298,6 +298,20 @@ def distance_field(grid: OccupancyGrid, goal_xy, snap_m: float | None = None) ->
     The goal is joined to the free cells within snap_m of it (default: one cell diagonal,
     cell_m sqrt(2)), each starting at its straight distance to the goal; a goal with no free
     cell that near gives a field of inf everywhere.
+
+    Parameters
+    ----------
+    grid : OccupancyGrid
+        The free cells (obstacles grown by the grid's clearance).
+    goal_xy : array_like, shape (2,)
+        The goal's planar position, m.
+    snap_m : float, optional
+        How far from the goal a free cell may be to start the field, m.
+
+    Returns
+    -------
+    DistanceField
+        The geodesic distance to the goal of every cell centre, m (inf where unreachable).
     """
     goal = np.asarray(goal_xy, dtype=float).reshape(2)
     snap = grid.cell_m * math.sqrt(2) if snap_m is None else snap_m

@@ -180,8 +180,25 @@ class _Invalid(Exception):
 def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
     """Load a scenario by bare name ("wall" -> WORLDS_DIR/wall.toml) or by path to a TOML file.
 
-    `overrides` are 'section.field' parameter changes (the CLI's --set) applied after the
-    file's [params]. Raises ScenarioError naming the file, the key and the fix.
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A scenario's bare name (one of `list_scenarios()`) or a path to a TOML file
+        (worlds/README.md has the format).
+    overrides : dict, optional
+        'section.field' parameter changes (the CLI's --set), e.g. ``{"heat.rate_factor": 0.05}``,
+        applied after the file's [params].
+
+    Returns
+    -------
+    Scenario
+        The frozen scenario, with the world check's warnings in ``scenario.warnings``.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the file, the key and the fix: an unknown name, a malformed file, a bad
+        override, a start or POI the drone cannot occupy.
     """
     source = _resolve(name_or_path)
     raw = _read_toml(source)
@@ -212,7 +229,20 @@ def list_scenarios() -> list[tuple[str, str]]:
 
 
 def farthest_corner_m(xy_m: tuple[float, float], map_size_m: tuple[float, float]) -> float:
-    """Distance from xy_m to the farthest map corner: l_max_m = "auto" (docs/paper.md#d13-l_max)."""
+    """Distance from xy_m to the farthest map corner: l_max_m = "auto" (docs/paper.md#d13-l_max).
+
+    Parameters
+    ----------
+    xy_m : (float, float)
+        The POI's planar position, m.
+    map_size_m : (float, float)
+        The map's size (Nx, Ny), m; its corners are (0, 0), (Nx, 0), (0, Ny), (Nx, Ny).
+
+    Returns
+    -------
+    float
+        The largest of the four corner distances, m.
+    """
     corners = [(cx, cy) for cx in (0.0, map_size_m[0]) for cy in (0.0, map_size_m[1])]
     return max(math.hypot(cx - xy_m[0], cy - xy_m[1]) for cx, cy in corners)
 

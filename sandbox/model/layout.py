@@ -78,7 +78,24 @@ def make_state(
     vel_m_s=(0.0, 0.0, 0.0),
     euler_rate_rad_s=(0.0, 0.0, 0.0),
 ) -> np.ndarray:
-    """Build a 12-vector iota from its four named parts."""
+    """Build a 12-vector iota from its four named parts.
+
+    Parameters
+    ----------
+    pos_m : sequence of 3 floats
+        Position (x, y, z), m, world frame (ENU).
+    euler_rad : sequence of 3 floats
+        ZYX Euler angles (phi, theta, psi), rad.
+    vel_m_s : sequence of 3 floats
+        World-frame velocity (vx, vy, vz), m/s.
+    euler_rate_rad_s : sequence of 3 floats
+        Euler-angle rates, rad/s.
+
+    Returns
+    -------
+    numpy.ndarray, shape (12,)
+        iota in the layout S.
+    """
     x = np.zeros(N_STATE)
     x[POS] = pos_m
     x[EULER] = euler_rad
@@ -88,7 +105,20 @@ def make_state(
 
 
 def make_input(fz_n: float = 0.0, tau_n_m=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Build a 4-vector u = [f_z, tau_phi, tau_theta, tau_psi]."""
+    """Build a 4-vector u = [f_z, tau_phi, tau_theta, tau_psi].
+
+    Parameters
+    ----------
+    fz_n : float
+        Collective thrust along the body z axis, N.
+    tau_n_m : sequence of 3 floats
+        Body torques (tau_phi, tau_theta, tau_psi), N m.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        u in the layout U.
+    """
     u = np.zeros(N_INPUT)
     u[U.FZ] = fz_n
     u[TAU] = tau_n_m
