@@ -87,8 +87,9 @@ for fig, stem in ((fig2, "fig2_h_inc"), (fig3, "fig3_sigma"), (fig4, "fig4_h_dec
 # %% [markdown]
 # **Move the gains.** In a notebook (the `notebook` extra), the sliders below redraw Figs. 2-4 for
 # your $K_{inc}$, $K_\sigma$, $K_{dec}$ and $\sigma$, the paper's curve dashed beside each
-# (`sandbox/widgets.py`). How large must $K_{dec}$ be for the cooling at 1 m to outweigh the
-# heating of a POI 8 m away? Run as a script, the cell only says why it shows no sliders.
+# (`sandbox/widgets.py`). Within what distance does a POI at $\xi$ = 0.8 cool down (the well of
+# (7) deeper than the heating of (6) there), and how do $K_{dec}$ and $\sigma$ move that radius?
+# Run as a script, the cell only says why it shows no sliders.
 
 # %%
 from sandbox import widgets
