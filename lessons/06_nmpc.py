@@ -165,7 +165,7 @@ print("figure:", runtime.show(path_figure(default_run, title="NMPC (default pres
 # %%
 from sandbox import widgets
 
-gif = widgets.animation(default_run, runtime.figure_dir(LESSON_ID) / "default_run.gif", speedup=6.0)
+gif = widgets.animation(default_run, runtime.figure_dir(LESSON_ID) / "default_run.gif", speedup=6.0, fps=5, dpi=60)
 print("animation:", gif)
 if widgets.available() and runtime.in_notebook():
     from IPython.display import Image, display
