@@ -1,7 +1,7 @@
 # ---
 # jupyter:
 #   jupytext:
-#     formats: py:percent
+#     formats: ipynb,py:percent
 #     text_representation:
 #       extension: .py
 #       format_name: percent
@@ -83,6 +83,23 @@ print(f"Figs. 2-4: {sum(len(curves(f)) for f in (fig2, fig3, fig4))} curves, lar
 print(f"h_inc peaks at l = {10 * np.sqrt(0.7717):.2f} m for l_max = 10 m, with value 0.8955 K_inc")
 for fig, stem in ((fig2, "fig2_h_inc"), (fig3, "fig3_sigma"), (fig4, "fig4_h_dec")):
     print("figure:", runtime.show(fig, LESSON_ID, stem))
+
+# %% [markdown]
+# **Move the gains.** In a notebook (the `notebook` extra), the sliders below redraw Figs. 2-4 for
+# your $K_{inc}$, $K_\sigma$, $K_{dec}$ and $\sigma$, the paper's curve dashed beside each
+# (`sandbox/widgets.py`). Within what distance does a POI at $\xi$ = 0.8 cool down (the well of
+# (7) deeper than the heating of (6) there), and how do $K_{dec}$ and $\sigma$ move that radius?
+# Run as a script, the cell only says why it shows no sliders.
+
+# %%
+from sandbox import widgets
+
+if widgets.available() and runtime.in_notebook():
+    from IPython.display import display
+
+    display(widgets.heat_law_sliders())
+else:
+    print(widgets.unavailable_reason())
 
 # %% [markdown]
 # ## Exercise: the linearised heat dynamics
@@ -195,14 +212,14 @@ print(f"printed (7), {literal_s:g} s: J = {J_literal:.3f} vs hover {J_literal_ho
 
 # %% [markdown]
 # The drone cools P1 and P5, then parks near the POIs' centroid while the far ones saturate:
-# the stall of PAPER-NOTES' last section, here with an SCP instead of IPOPT. It is the
+# the stall of docs/paper.md (the printed formulation stalls), here with an SCP instead of IPOPT. It is the
 # objective, not the solver: $h_{inc}$ grows with $l^2$, so "heat up as little as possible" is
 # a bowl centred on the POIs' centroid, and the cooling wells of (7) are divided by
 # $2\pi\sigma^2$, so the wide well of a hot POI is also a shallow one. With $K_{dec}$ = 3 the
 # wells never beat the bowl, and a 1.5 s horizon cannot see the pay-off of a 6 m trip.
 #
 # **This lesson's formulation.** Drop the normalisation, `heat.gaussian_normalised = False`
-# (a scenario override, the hypothesis of PAPER-NOTES that the authors' code used an
+# (a scenario override, the hypothesis of docs/paper.md that the authors' code used an
 # unnormalised Gaussian): a hot POI's well is then both wide and deep enough to pull the drone
 # across the map. The lesson also pins the heat rate factor to 0.05, the value it was measured
 # with, so that its numbers do not move if the project's default is recalibrated.

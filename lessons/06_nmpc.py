@@ -1,7 +1,7 @@
 # ---
 # jupyter:
 #   jupytext:
-#     formats: py:percent
+#     formats: ipynb,py:percent
 #     text_representation:
 #       extension: .py
 #       format_name: percent
@@ -120,7 +120,8 @@ def zeta_dot(z, u, f_iota, angles_rad, pois, heat):
 # %% [markdown]
 # ## The formulation: presets
 #
-# PAPER-NOTES (last section) and lesson 5 found that the printed formulation stalls. The
+# The notes in docs/paper.md#the-printed-formulation-stalls and lesson 5 found that the printed
+# formulation stalls. The
 # controller names its formulations as presets: NMPC settings plus the `Params` overrides the
 # shared model (plant *and* controller) needs, applied through `load_scenario(name, overrides)`.
 # The lesson reads them at run time (the project's calibration may move them):
@@ -153,6 +154,26 @@ for row in bounds:
           f"  {'ok' if row.holds else 'BROKEN'}")
 print("figure:", runtime.show(path_figure(default_run, title="NMPC (default preset) on `distributed`"),
                               LESSON_ID, "default_path"))
+
+# %% [markdown]
+# **The run, animated, and one weight to move.** The top view below is drawn from the run's log
+# (`sandbox/plots/animate.py`, a GIF): each POI coloured by its heat, the drone's trail behind it.
+# In a notebook, the slider under it flies the default NMPC for 8 s again with another heat
+# weight $q_\xi$ (the diagonal of $Q$ on every heat, the paper's 5000, on a log scale): when does
+# the drone stop caring about the heats, and what does a larger weight change?
+
+# %%
+from sandbox import widgets
+
+gif = widgets.animation(default_run, runtime.figure_dir(LESSON_ID) / "default_run.gif", speedup=6.0, fps=5, dpi=60)
+print("animation:", gif)
+if widgets.available() and runtime.in_notebook():
+    from IPython.display import Image, display
+
+    display(Image(filename=str(gif)))
+    display(widgets.weight_sliders(duration_s=8.0))
+else:
+    print(widgets.unavailable_reason())
 
 # %% [markdown]
 # ## Your model against the controller's plan
@@ -217,7 +238,7 @@ print("figure:", runtime.show(path_figure(literal_run, title="NMPC (paper-litera
 # The drone creeps over P1, the POI next to the start, and then barely moves: the normalised
 # wells of hot POIs are shallow, $h_{inc}$ is a bowl around the POIs' centroid, and $Q$'s x, y
 # weights with $\zeta_{ref} = 0$ pull towards the corner (0, 0). It never reaches a second POI
-# while their heats grow (PAPER-NOTES, last section). Measured: 15 s, 0.8 m of path against the
+# while their heats grow (docs/paper.md#the-printed-formulation-stalls). Measured: 15 s, 0.8 m of path against the
 # default preset's 6.2 m; 60 s, a slow drift towards the centroid that stops short of P5, 5.8 m
 # against 29.8 m. (With colder initial heats it settled in the corner instead.)
 

@@ -78,7 +78,24 @@ def make_state(
     vel_m_s=(0.0, 0.0, 0.0),
     euler_rate_rad_s=(0.0, 0.0, 0.0),
 ) -> np.ndarray:
-    """Build a 12-vector iota from its four named parts."""
+    """Build a 12-vector iota from its four named parts.
+
+    Parameters
+    ----------
+    pos_m : sequence of 3 floats
+        Position (x, y, z), m, world frame (ENU).
+    euler_rad : sequence of 3 floats
+        ZYX Euler angles (phi, theta, psi), rad.
+    vel_m_s : sequence of 3 floats
+        World-frame velocity (vx, vy, vz), m/s.
+    euler_rate_rad_s : sequence of 3 floats
+        Euler-angle rates, rad/s.
+
+    Returns
+    -------
+    numpy.ndarray, shape (12,)
+        iota in the layout S.
+    """
     x = np.zeros(N_STATE)
     x[POS] = pos_m
     x[EULER] = euler_rad
@@ -88,7 +105,20 @@ def make_state(
 
 
 def make_input(fz_n: float = 0.0, tau_n_m=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Build a 4-vector u = [f_z, tau_phi, tau_theta, tau_psi]."""
+    """Build a 4-vector u = [f_z, tau_phi, tau_theta, tau_psi].
+
+    Parameters
+    ----------
+    fz_n : float
+        Collective thrust along the body z axis, N.
+    tau_n_m : sequence of 3 floats
+        Body torques (tau_phi, tau_theta, tau_psi), N m.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        u in the layout U.
+    """
     u = np.zeros(N_INPUT)
     u[U.FZ] = fz_n
     u[TAU] = tau_n_m
@@ -108,18 +138,22 @@ class ZetaLayout:
 
     @property
     def iota(self) -> slice:
+        """The 12 entries of the drone's state iota (layout S), first in zeta."""
         return slice(0, N_STATE)
 
     @property
     def d(self) -> slice:
+        """The n_d ray distances d, in m, after iota."""
         return slice(N_STATE, N_STATE + self.n_d)
 
     @property
     def xi(self) -> slice:
+        """The n_xi heats xi, last in zeta."""
         return slice(N_STATE + self.n_d, N_STATE + self.n_d + self.n_xi)
 
     @property
     def size(self) -> int:
+        """Length of zeta: 12 + n_d + n_xi."""
         return N_STATE + self.n_d + self.n_xi
 
     def pack(self, iota, d, xi) -> np.ndarray:
@@ -167,10 +201,12 @@ class StageParamLayout:
 
     @property
     def psi_ray(self) -> int:
+        """Index of psi_ray, the rays' heading over the horizon in rad (the last entry)."""
         return len(self.FIELDS) * self.n_poi
 
     @property
     def size(self) -> int:
+        """Length of q: the six per-POI fields and psi_ray."""
         return len(self.FIELDS) * self.n_poi + 1
 
     def pack_poi(self, gains) -> np.ndarray:

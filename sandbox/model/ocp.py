@@ -30,7 +30,7 @@ import numpy as np
 
 from sandbox.model.layout import StageParamLayout
 
-#: The paper's sampling step Ts, s: the stage weights are scaled by dt / Ts (PAPER-NOTES item 9)
+#: The paper's sampling step Ts, s: the stage weights are scaled by dt / Ts (docs/paper.md#d9-discretisation)
 PAPER_STEP_S = 1e-3
 #: Default margin kept above the ray distance bound d_min, m (NMPCSettings.d_backoff_m)
 D_BACKOFF_M = 0.02
@@ -48,7 +48,7 @@ def objective_scale(horizon_s: float, dt_s: float, paper_step_s: float, kind: st
 @dataclass(frozen=True)
 class FrozenRays:
     """Ray distances whose heading is frozen over the horizon: d is an exact function of the
-    planar position, d_i = d_i0 - [cos, sin](alpha_i + psi_ray) . (p - p_0) (equation (4))."""
+    planar position, `d_i = d_i0 - [cos, sin](alpha_i + psi_ray) . (p - p_0)` (equation (4))."""
 
     index: np.ndarray  # state indices of d
     angles_rad: np.ndarray  # alpha_i, body frame
@@ -186,6 +186,7 @@ class OCPConstraints:
 
     @property
     def n_halfspaces(self) -> int:
+        """Obstacle half-space rows per node (0 without obstacle rows)."""
         return 0 if self.halfspaces is None else self.halfspaces.n_rows
 
     @property
@@ -252,14 +253,17 @@ class OCP:
 
     @property
     def nz(self) -> int:
+        """Length of the optimisation state zeta."""
         return self.model.nz
 
     @property
     def nu(self) -> int:
+        """Length of the input u."""
         return self.model.nu
 
     @property
     def N(self) -> int:
+        """Number of shooting intervals of the horizon."""
         return self.model.N
 
     def plan_cost(self, Z: np.ndarray, U: np.ndarray, S: np.ndarray) -> float:
@@ -279,6 +283,7 @@ class DecisionLayout:
 
     @property
     def size(self) -> int:
+        """Length of the decision vector w."""
         return self.nz * (self.N + 1) + (self.nu + self.n_soft) * self.N
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
