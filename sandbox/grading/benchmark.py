@@ -4,14 +4,17 @@
 
 Builds N submissions in a temporary folder from the lesson's solution (the solution, the
 exported stub, and plausible wrong edits, in turn), grades them with one worker, then with J,
-and prints both wall times, their ratio, the machine's load average, and whether the two
-gradebooks agree score for score. Figures belong in docs/instructors.md, not in tests.
+R times interleaved (`--repeat`, default 3: on a shared machine the load changes between runs),
+and prints each run's wall time, CPU seconds (children and grader) and load average, then the
+median and spread of each, the ratio of the medians, and whether every gradebook agrees score
+for score. Figures belong in docs/instructors.md, not in tests.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -42,42 +45,87 @@ def make_submissions(root: Path, n: int) -> list[Path]:
     return paths
 
 
-def _children_cpu_s() -> float:
+def _cpu_s(who: int) -> float:
     import resource
 
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    ru = resource.getrusage(who)
     return ru.ru_utime + ru.ru_stime
 
 
+def _say(text: str) -> None:
+    """One line of the benchmark's report on stdout (a command-line tool: printing is its job)."""
+    sys.stdout.write(text + "\n")
+    sys.stdout.flush()
+
+
+def _median(xs: list[float]) -> float:
+    s = sorted(xs)
+    return s[len(s) // 2] if len(s) % 2 else 0.5 * (s[len(s) // 2 - 1] + s[len(s) // 2])
+
+
+def _grade_once(subs, jobs: int) -> dict:
+    """One batch with `jobs` workers: wall seconds, the load at the start, CPU seconds of the
+    grader (the judging) and of its children (reaped: the grading servers are shut down)."""
+    import resource
+
+    from sandbox.grading import isolation
+    from sandbox.grading.batch import grade_batch, gradebook_rows
+
+    load = os.getloadavg()[0]
+    cpu_self, cpu_children = _cpu_s(resource.RUSAGE_SELF), _cpu_s(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    reports = grade_batch(subs, jobs=jobs, limits=isolation.Limits())
+    wall = time.perf_counter() - t0
+    shutdown = getattr(isolation, "shutdown_servers", None)
+    if shutdown is not None:  # each run starts its own servers; their CPU is counted once reaped
+        shutdown()
+    return {
+        "wall": wall,
+        "load": load,
+        "parent_cpu": _cpu_s(resource.RUSAGE_SELF) - cpu_self,
+        "children_cpu": _cpu_s(resource.RUSAGE_CHILDREN) - cpu_children,
+        "scores": [(r["student"], r["points"]) for r in gradebook_rows(reports)[1]],
+    }
+
+
 def main(argv=None) -> int:
-    from sandbox.grading.batch import find_submissions, grade_batch, gradebook_rows
-    from sandbox.grading.isolation import Limits
+    from sandbox.grading.batch import find_submissions
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=20, help="submissions (default 20)")
     ap.add_argument("--jobs", type=int, default=2, help="parallel workers of the second run (default 2)")
+    ap.add_argument(
+        "--repeat", type=int, default=3, help="repetitions of each, interleaved serial / parallel (default 3)"
+    )
     args = ap.parse_args(argv)
+    if args.n < 1 or args.jobs < 2 or args.repeat < 1:
+        ap.error("--n and --repeat must be at least 1, --jobs at least 2")
+    runs: dict[int, list[dict]] = {1: [], args.jobs: []}
     with tempfile.TemporaryDirectory(prefix="recon-grade-bench-") as tmp:
         subs = find_submissions(make_submissions(Path(tmp), args.n))
-        results = {}
-        for jobs in (1, args.jobs):
-            load = os.getloadavg()[0]
-            cpu0 = _children_cpu_s()
-            t0 = time.perf_counter()
-            reports = grade_batch(subs, jobs=jobs, limits=Limits())
-            results[jobs] = (time.perf_counter() - t0, load, gradebook_rows(reports)[1])
-            print(
-                f"jobs {jobs}: {results[jobs][0]:.1f} s for {args.n} submissions, children's CPU "
-                f"{_children_cpu_s() - cpu0:.1f} s (load average {load:.1f} at the start)",
-                flush=True,
-            )
-    serial, parallel = results[1][0], results[args.jobs][0]
-    same = [(r["student"], r["points"]) for r in results[1][2]] == [
-        (r["student"], r["points"]) for r in results[args.jobs][2]
-    ]
-    print(
-        f"ratio jobs {args.jobs} / serial: {parallel / serial:.2f}; gradebooks {'agree' if same else 'DIFFER'} "
-        f"score for score; {os.cpu_count()} cores"
+        for rep in range(args.repeat):
+            for jobs in (1, args.jobs):  # interleaved: a change of the machine's load hits both
+                r = _grade_once(subs, jobs)
+                runs[jobs].append(r)
+                _say(
+                    f"run {rep + 1}, jobs {jobs}: {r['wall']:.1f} s for {args.n} submissions; CPU: children "
+                    f"{r['children_cpu']:.1f} s, grader {r['parent_cpu']:.1f} s (load average {r['load']:.1f} "
+                    "at the start)"
+                )
+    serial, parallel = runs[1], runs[args.jobs]
+    same = all(r["scores"] == serial[0]["scores"] for r in serial + parallel)
+    for jobs, rs in runs.items():
+        walls = [r["wall"] for r in rs]
+        _say(
+            f"jobs {jobs}: median {_median(walls):.1f} s (min {min(walls):.1f}, max {max(walls):.1f}) over "
+            f"{len(rs)} runs; load {min(r['load'] for r in rs):.1f}-{max(r['load'] for r in rs):.1f}"
+        )
+    pairs = [p["wall"] / s["wall"] for s, p in zip(serial, parallel, strict=True)]
+    ratio = _median([r["wall"] for r in parallel]) / _median([r["wall"] for r in serial])
+    _say(
+        f"ratio jobs {args.jobs} / serial: {ratio:.2f} (medians; run by run "
+        f"{', '.join(f'{x:.2f}' for x in pairs)}); gradebooks "
+        f"{'agree' if same else 'DIFFER'} score for score over all runs; {os.cpu_count()} cores"
     )
     return 0 if same else 1
 
