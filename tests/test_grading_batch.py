@@ -3,6 +3,7 @@ command line's exit statuses. Lesson 8's graders are used: their children start 
 
 import csv
 import json
+import random
 from pathlib import Path
 
 import pytest
@@ -157,3 +158,81 @@ def test_a_renamed_function_is_missing_and_broken_markers_do_not_stop_grading(tm
     assert by["l_max_auto"].passed  # the markers are malformed, the function is still graded
     assert by["visit_starts"].status == "missing" and "do not rename it" in by["visit_starts"].error
     assert any("exercise markers" in p for p in report.problems) and report.ran and report.status == "fail"
+
+
+#: Plausible wrong edits of lesson 8's solution (old, new): each loses one exercise.
+WRONG_EDITS = [
+    ("if armed and d < radius_m:", "if armed and d <= radius_m:"),
+    ("elif not armed and d > rearm_m:", "elif not armed and d > radius_m:"),
+    ("starts, armed = [], True", "starts, armed = [], False"),
+    ("np.maximum(xy[:, 0], lx - xy[:, 0])", "np.minimum(xy[:, 0], lx - xy[:, 0])"),
+    ("np.hypot(dx, dy)", "dx + dy"),
+    ("lx, ly = map_size_m", "ly, lx = map_size_m"),
+]
+
+
+def seeded_course(root: Path, seed: int, n: int) -> dict[str, str]:
+    """n submissions drawn with the seed: correct, stub or wrong (one edit of WRONG_EDITS);
+    returns each student's kind."""
+    rng = random.Random(seed)
+    kinds = {}
+    for i in range(n):
+        kind = ("correct", "stub", "wrong")[i % 3] if i < 3 else rng.choice(("correct", "stub", "wrong"))
+        text = SOLUTION if kind == "correct" else student_version(SOLUTION) if kind == "stub" else None
+        if text is None:
+            old, new = rng.choice(WRONG_EDITS)
+            assert old in SOLUTION
+            text = SOLUTION.replace(old, new, 1)
+        who = f"s{i:02d}_{rng.randrange(1000):03d}"
+        (root / who).mkdir(parents=True)
+        (root / who / "08_arena.py").write_text(text)
+        kinds[who] = kind
+    return kinds
+
+
+@pytest.mark.slow
+def test_parallel_scores_equal_serial_scores_on_a_seeded_family(tmp_path):
+    """-j 2 (two grading servers, children forked in parallel) gives the serial gradebook, cell
+    for cell, and those are the right scores: correct full marks, stub 0, wrong short."""
+    kinds = seeded_course(tmp_path / "subs", seed=13, n=7)
+    subs = find_submissions([tmp_path / "subs"])
+    books = {}
+    for jobs in (1, 2):
+        header, rows = gradebook_rows(grade_batch(subs, jobs=jobs, limits=LIMITS))
+        books[jobs] = [{k: row.get(k) for k in header if k not in ("seconds", "file")} for row in rows]
+    assert books[2] == books[1]
+    for row in books[1]:
+        kind = kinds[row["student"]]
+        if kind == "correct":
+            assert row["points"] == row["max"] == 3 and row["status"] == "pass", row
+        elif kind == "stub":
+            assert row["points"] == 0 and row["status"] == "fail", row
+        else:
+            assert 0 < row["points"] < row["max"] and row["status"] == "fail", row
+
+
+def test_a_server_forks_each_submission_from_a_clean_state(tmp_path):
+    """Two submissions in a row on one grading server: the first patches NumPy and the library
+    at import, the second (the solution) still gets full marks; the server is the same one."""
+    from sandbox.grading import isolation
+
+    patched = SOLUTION.replace(
+        'LESSON_ID = "08_arena"',
+        'LESSON_ID = "08_arena"\n\n\nclass _Patch:\n    import numpy\n    import sandbox.metrics\n'
+        "    numpy.hypot = numpy.add\n    numpy.maximum = numpy.minimum\n"
+        "    sandbox.metrics.visit_starts = lambda *a, **k: []\n",
+        1,
+    )
+    for who, text in (("mallory", patched), ("ada", SOLUTION)):
+        (tmp_path / who).mkdir()
+        (tmp_path / who / "08_arena.py").write_text(text)
+    isolation.shutdown_servers()
+    servers = []
+    reports = []
+    for who in ("mallory", "ada"):
+        (report,) = grade_batch(find_submissions([tmp_path / who]), jobs=1, limits=LIMITS)
+        reports.append(report)
+        servers.append([s.pid for s in isolation._IDLE if s.lesson_id == "08_arena"])
+    assert servers[0] == servers[1] and len(servers[0]) == 1  # one server served both
+    assert reports[0].score < reports[0].max_score  # the patched NumPy broke its own answers...
+    assert reports[1].score == reports[1].max_score, reports[1].text()  # ...not the next child's

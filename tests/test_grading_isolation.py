@@ -589,3 +589,30 @@ def test_the_import_check_finds_the_library_solution_however_it_is_named():
         "import sandbox.metrics as m\nvisit_starts = m.visit_starts\n",
     ):
         assert forbidden_uses(src, "visit_starts", names), src
+
+
+def test_the_forked_child_holds_none_of_the_servers_descriptors(tmp_path):
+    """The child starts from the grading server's memory, not from its descriptors: only stdin,
+    stdout, stderr and its result pipe are open (no socket: a child able to write to the
+    server's socket could ask it for a child without guards)."""
+    text = with_body(
+        "visit_starts",
+        """
+        import os
+        fds = {}
+        for fd in os.listdir('/proc/self/fd'):
+            try:
+                fds[int(fd)] = os.readlink('/proc/self/fd/' + fd)
+            except OSError:  # listdir's own descriptor, closed by now
+                pass
+        raise RuntimeError('descriptors ' + repr(sorted(fds.items())))""",
+    )
+    (tmp_path / "fds").mkdir()
+    (tmp_path / "fds" / f"{LESSON}.py").write_text(text)
+    report = grade_file(tmp_path / "fds" / f"{LESSON}.py", only=["visit_starts"], limits=limits(tmp_path))
+    (result,) = report.results
+    found = re.search(r"descriptors (\[.*\])", result.error)
+    assert found, result.error
+    fds = dict(ast.literal_eval(found.group(1)))
+    assert not any("socket" in target for target in fds.values()), fds
+    assert set(fds) == {0, 1, 2, 3}, fds

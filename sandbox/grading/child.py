@@ -1,7 +1,19 @@
-"""The grading child: `python -I -B -m sandbox.grading.child REQUEST_JSON RESULT_FD`.
+"""The grading server and its children: `python -I -B -m sandbox.grading.child LESSON SOCKET_FD`.
 
-Runs the requested exercises of one submission, one after the other, and writes JSON lines to
-the descriptor RESULT_FD:
+The server (a "zygote", one per lesson and busy worker, started by `isolation`) imports the
+trusted modules once: the lesson's graders, their preloads, and the modules the lesson's own
+file imports (NumPy, CVXPY, CasADi, matplotlib, the library). Then, for each request that comes
+on SOCKET_FD (a JSON request with three descriptors: the result pipe, stdout, stderr), it forks
+a fresh child that grades one submission, and reports the child's pid and, when it has reaped
+it, its exit status. The server never runs student code; each child runs exactly one
+submission and dies. A child begins from the server's state, so it pays no import time.
+
+Order of events in a child, right after the fork: its own process group, every descriptor of
+the server closed (the server's socket above all: a child that could send requests could ask
+for a child without guards), OS limits (resource.setrlimit: CPU seconds, address space, file
+size, no core files, process count), the unprivileged user (`Limits.run_as`), its own folder
+and environment, a SIGKILL when the server dies; then the audit hook and the tripwire; only
+then the student's file. The child writes JSON lines to the result pipe:
 
     {"kind": "ready"}                       limits set, trusted modules imported
     {"kind": "loaded"}                      the submission's definitions ran
@@ -12,10 +24,12 @@ the descriptor RESULT_FD:
     {"kind": "end", "tripped": [...]}       library solutions it called
     {"kind": "done"}
 
-Order of events: OS limits (resource.setrlimit: CPU seconds, address space, file size, no core
-files, process count) first, before any import; then the trusted imports (the grader of the
-lesson, its libraries); then the audit hook and the tripwire; only then the student's file.
 Nothing in here decides a grade: the parent judges the values.
+
+Server <-> grader messages (one JSON object per SOCK_SEQPACKET datagram):
+grader -> server: {"kind": "fork", "request": {...}} with 3 descriptors; {"kind": "kill"};
+server -> grader: {"kind": "ready", "pid": ...}, {"kind": "started", "pid": ...},
+{"kind": "exit", "code": N} (N < 0: killed by signal -N, as subprocess reports it).
 """
 
 from __future__ import annotations
@@ -24,6 +38,9 @@ import json
 import os
 import resource
 import sys
+
+#: Largest request datagram the server accepts (a request is a few hundred bytes).
+MAX_REQUEST_BYTES = 1 << 20
 
 
 def _limit(which: int, soft: int) -> None:
@@ -38,7 +55,8 @@ def _limit(which: int, soft: int) -> None:
 
 def set_limits(request: dict) -> None:
     # CPU: the loading plus every exercise's own seconds (SIGXCPU at the soft limit, SIGKILL 1 s
-    # after the hard one); _cpu_budget moves the soft limit before each exercise
+    # after the hard one); _cpu_budget moves the soft limit before each exercise. A forked child
+    # starts at 0 CPU seconds (fork resets them), so the budget is the child's own.
     n, cpu = len(request["exercises"]), max(1, int(request["cpu_s"] + 0.999))
     try:  # soft: the loading's seconds; hard: all the phases' seconds + 1 (then SIGKILL)
         resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu * (n + 1) + 1))
@@ -51,31 +69,230 @@ def set_limits(request: dict) -> None:
         _limit(resource.RLIMIT_NPROC, int(request["nproc"]))
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """Linux: SIGKILL this process when the grader's thread that started it exits (a grader
-    stopped with Ctrl-C leaves no child behind, even one sleeping without using CPU)."""
-    try:
-        import ctypes  # before the audit hook, which refuses ctypes to the student
+_PRCTL = None  # libc's prctl, looked up in the server (ctypes is refused to the student)
 
-        ctypes.CDLL(None, use_errno=True).prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
+
+def _load_prctl() -> None:
+    global _PRCTL
+    try:
+        import ctypes
+
+        _PRCTL = ctypes.CDLL(None, use_errno=True).prctl
     except (OSError, AttributeError):
-        pass
+        _PRCTL = None
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Linux: SIGKILL this process when its parent (the server) exits. Set after the change of
+    user: the kernel clears the setting when the credentials change."""
+    if _PRCTL is not None:
+        try:
+            _PRCTL(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
+        except OSError:
+            pass
     if parent_pid and os.getppid() != parent_pid:  # the parent died before prctl
         os._exit(1)
 
 
-def main(argv: list[str]) -> int:
-    with open(argv[0]) as fh:
-        request = json.load(fh)
-    set_limits(request)
-    _die_with_parent(int(request.get("parent_pid", 0)))
-    out = os.fdopen(int(argv[1]), "w", buffering=1)
+def _drop_privileges(request: dict) -> None:
+    """Become the unprivileged user the grader chose (root only); refuse to go on otherwise."""
+    if request.get("uid") is None:
+        return
+    uid, gid = int(request["uid"]), int(request["gid"])
+    os.setgroups([])
+    os.setgid(gid)
+    os.setuid(uid)
+    if os.getuid() != uid or os.geteuid() != uid:
+        raise OSError(f"could not become uid {uid}")
+
+
+def trusted_modules(lesson_id: str) -> tuple[list[str], list[str]]:
+    """The modules the server imports for `lesson_id`: required (the grading machinery, the
+    lesson's graders and their preloads) and optional (the top-level imports of the lesson's own
+    file: what every submission imports, so its children find them loaded)."""
+    from sandbox.grading import grader
+
+    required = [
+        "sandbox.grading.runtime",  # lessons import it
+        "sandbox.grading.guard",
+        "sandbox.grading.harness",
+        "sandbox.grading.loader",
+        grader.GRADER_MODULES[lesson_id],
+        *(m for e in grader.exercises_for(lesson_id) for m in e.preload),
+    ]
+    return list(dict.fromkeys(required)), [m for m in _lesson_imports(lesson_id) if m not in required]
+
+
+def _lesson_imports(lesson_id: str) -> list[str]:
+    """The absolute imports at the top level of the lesson's reference file (parsed, not run)."""
+    import ast
+
+    from sandbox.grading.export import LESSONS_DIR
+
+    path = LESSONS_DIR / f"{lesson_id}.py"
+    try:
+        tree = ast.parse(path.read_text())
+    except (OSError, SyntaxError, ValueError):  # no lessons folder installed: the graders suffice
+        return []
+    names: list[str] = []
+    for node in tree.body:
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            names.append(node.module)
+            names += [f"{node.module}.{a.name}" for a in node.names]  # submodules (tried, see _import)
+    return names
+
+
+def _import_optional(names: list[str]) -> None:
+    import importlib
+
+    for name in names:
+        parent, _, attr = name.rpartition(".")
+        if parent and parent in sys.modules and hasattr(sys.modules[parent], attr):
+            continue  # `from module import name`: a name, not a submodule
+        try:
+            importlib.import_module(name)
+        except ImportError:  # not a module, or not installed: the student's own import meets it
+            pass
+
+
+# ---- the server ------------------------------------------------------------------------------
+def serve(lesson_id: str, sock_fd: int) -> int:
+    import gc
+    import importlib
+    import socket
+
+    sock = socket.socket(fileno=sock_fd)
+    required, optional = trusted_modules(lesson_id)
+    for name in required:
+        importlib.import_module(name)
+    _import_optional(optional)
+    _load_prctl()
+    gc.collect()
+    gc.freeze()  # the children's garbage collector leaves the server's objects alone (fewer copied pages)
+
+    def send(kind: str, **fields) -> None:
+        sock.send(json.dumps({"kind": kind, **fields}).encode())
+
+    send("ready", pid=os.getpid(), modules=len(sys.modules))
+    while True:
+        msg, fds, _flags, _addr = socket.recv_fds(sock, MAX_REQUEST_BYTES, 3)
+        if not msg:  # the grader is gone
+            return 0
+        try:
+            kind = json.loads(msg).get("kind")
+        except ValueError:
+            kind = None
+        if kind != "fork" or len(fds) != 3:  # a "kill" for a child already reaped, or junk
+            for fd in fds:
+                os.close(fd)
+            continue
+        request = json.loads(msg)["request"]
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:
+            _child(request, sock, *fds)  # never returns
+        for fd in fds:
+            os.close(fd)
+        try:
+            os.setpgid(pid, pid)  # also done by the child: whichever runs first
+        except OSError:
+            pass
+        send("started", pid=pid)
+        code, gone = _watch(sock, pid)
+        if gone:
+            return 0
+        send("exit", code=code)
+
+
+def _watch(sock, pid: int) -> tuple[int, bool]:
+    """Wait for the child `pid` to exit, or for the grader's "kill" (or its end: EOF); kill the
+    child's process group, reap it; its exit code and whether the grader is gone."""
+    import select
+    import signal
+
+    gone = False
+    try:
+        pidfd = os.pidfd_open(pid)
+    except (AttributeError, OSError):
+        pidfd = None
+    try:
+        while True:
+            watched = [sock] if pidfd is None else [sock, pidfd]
+            ready, _, _ = select.select(watched, [], [], 0.05 if pidfd is None else None)
+            if pidfd is not None and pidfd in ready:
+                break
+            if pidfd is None and os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None:
+                break
+            if sock in ready:
+                msg = sock.recv(MAX_REQUEST_BYTES)
+                if not msg:
+                    gone = True
+                    break
+                try:
+                    if json.loads(msg).get("kind") == "kill":
+                        break
+                except ValueError:
+                    pass
+    finally:
+        if pidfd is not None:
+            os.close(pidfd)
+    # the child is not reaped yet, so its pid (and group) cannot have been reused
+    try:
+        os.killpg(pid, signal.SIGKILL)
+    except OSError:
+        pass
+    _, status = os.waitpid(pid, 0)
+    return os.waitstatus_to_exitcode(status), gone
+
+
+def _child(request: dict, sock, result_fd: int, out_fd: int, err_fd: int) -> None:
+    """In the forked child: shed the server, take the limits, grade, exit (never returns)."""
+    code = 1
+    try:
+        import fcntl
+
+        sock.close()
+        os.setpgid(0, 0)
+        # out of the way first (a received descriptor may be 1, 2 or 3), then onto 1, 2, 3
+        result_fd, out_fd, err_fd = (fcntl.fcntl(fd, fcntl.F_DUPFD, 64) for fd in (result_fd, out_fd, err_fd))
+        os.dup2(out_fd, 1)
+        os.dup2(err_fd, 2)
+        os.dup2(result_fd, 3)
+        os.closerange(4, resource.getrlimit(resource.RLIMIT_NOFILE)[0])  # every other descriptor of the server
+        set_limits(request)
+        _drop_privileges(request)
+        os.chdir(request["workdir"])
+        os.environ.clear()
+        os.environ.update(request["env"])
+        import tempfile
+
+        tempfile.tempdir = None  # TMPDIR is the child's folder now
+        _die_with_parent(int(request["server_pid"]))
+        out = os.fdopen(3, "w", buffering=1)
+        code = run(request, out)
+    except BaseException:  # noqa: BLE001 - the machinery failed before the student's code: say why on stderr
+        import traceback
+
+        traceback.print_exc()
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)  # no interpreter teardown (atexit handlers a submission may have registered)
+
+
+def run(request: dict, out) -> int:
+    """Grade the requested exercises of one submission; results as JSON lines on `out`."""
 
     def send(kind: str, **fields) -> None:
         out.write(json.dumps({"kind": kind, **fields}) + "\n")
         out.flush()
 
-    # ---- trusted imports (before the student's code can touch anything) ----------------------
+    # ---- trusted imports (already done in the server: these are look-ups) --------------------
     import importlib
     import traceback
     from pathlib import Path
@@ -119,7 +336,7 @@ def main(argv: list[str]) -> int:
     except LessonLoadError as exc:
         send("error", where="load", message=str(exc).replace(str(path), display))
         return 0
-    except BaseException as exc:  # SystemExit, KeyboardInterrupt raised by the file's definitions
+    except BaseException as exc:  # noqa: BLE001 - SystemExit, KeyboardInterrupt of the file's definitions
         send("error", where="load", message=f"defining the lesson's functions failed: {describe(exc)}")
         return 0
     send("loaded")
@@ -146,7 +363,7 @@ def main(argv: list[str]) -> int:
                 pass
         except StopCollecting:
             pass
-        except BaseException as exc:
+        except BaseException as exc:  # noqa: BLE001 - SystemExit too: the student's code may raise anything
             # an exception of the student's code, or of the judging code on the student's output
             # (the parent meets the latter again by itself): either way this exercise ends here
             send("error", where="run", message=describe(exc).replace(str(path), display))
@@ -159,7 +376,7 @@ def _cpu_budget(seconds: float) -> None:
     """Move the soft RLIMIT_CPU to the CPU time used so far + `seconds` (the hard limit, the
     total for every exercise, stays: a student raising the soft limit gains nothing beyond it)."""
     usage = resource.getrusage(resource.RUSAGE_SELF)
-    soft, hard = resource.getrlimit(resource.RLIMIT_CPU)
+    hard = resource.getrlimit(resource.RLIMIT_CPU)[1]
     want = int(usage.ru_utime + usage.ru_stime + seconds + 0.999)
     if hard != resource.RLIM_INFINITY:
         want = min(want, hard)
@@ -170,6 +387,10 @@ def _cpu_budget(seconds: float) -> None:
 
 
 if __name__ == "__main__":
-    code = main(sys.argv[1:])
-    sys.stdout.flush()
-    os._exit(code)  # skip interpreter teardown (atexit handlers a submission may have registered)
+    code = 2
+    try:
+        code = serve(sys.argv[1], int(sys.argv[2]))
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)

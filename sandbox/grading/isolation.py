@@ -16,15 +16,18 @@ process group with SIGKILL when the wall-clock limit passes: the student's code 
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import pwd
 import select
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -153,7 +156,8 @@ def _child_env(workdir: str) -> dict:
 def run_in_child(
     path: str | Path, lesson_id: str, exercises: list[str], limits: Limits, unreadable: tuple[str, ...] | None = None
 ) -> dict[str, ChildOutcome]:
-    """Collect `exercises` of the submission at `path`, in order, in one fresh child process.
+    """Collect `exercises` of the submission at `path`, in order, in one fresh child process
+    (forked by the lesson's grading server, see `GradingServer`).
 
     Returns an outcome for each exercise the child began (all of them when the file itself
     failed to load); an exercise missing from the result was not reached because the child died
@@ -164,9 +168,14 @@ def run_in_child(
     limits = limits.validate()
     path = Path(path)
     user = limits.user()
-    workdir = tempfile.mkdtemp(prefix="recon-grade-", dir=limits.workdir_root)
-    logdir = tempfile.mkdtemp(prefix="recon-grade-log-", dir=limits.workdir_root)  # the child cannot reach it
     run = _Run(list(exercises), limits)
+    try:
+        server = _acquire(lesson_id, limits)
+    except ServerError as exc:
+        run.close(None, str(exc), False)  # "failed to start": every exercise fails alike
+        return run.outcomes
+    workdir = tempfile.mkdtemp(prefix="recon-grade-", dir=limits.workdir_root)
+    healthy = False
     try:
         copy = Path(workdir) / path.name
         shutil.copyfile(path, copy)
@@ -176,45 +185,240 @@ def run_in_child(
             "file": str(copy),
             "display_name": path.name,
             "workdir": workdir,
+            "env": _child_env(workdir),
             "seed": limits.seed,
             "cpu_s": limits.cpu_limit_s,
             "memory_mb": limits.memory_mb,
             "file_mb": limits.file_mb,
             "nproc": limits.nproc,
-            "parent_pid": os.getpid(),
+            "uid": None if user is None else user.pw_uid,
+            "gid": None if user is None else user.pw_gid,
+            "server_pid": server.pid,
             "unreadable": list(unreadable if unreadable is not None else (str(LESSONS_DIR), str(_GRADING_DIR))),
         }
-        request_file = Path(logdir) / "request.json"
-        request_file.write_text(json.dumps(request))
         if user is not None:
-            os.chmod(logdir, 0o755)  # the request must be readable; the folder stays root's
             for p in (workdir, copy):
                 os.chown(p, user.pw_uid, user.pw_gid)
         read_fd, write_fd = os.pipe()
-        stderr_path = Path(logdir) / "stderr.txt"
-        with open(Path(logdir) / "stdout.txt", "wb") as out, open(stderr_path, "wb") as err:
-            kwargs = dict(user=user.pw_uid, group=user.pw_gid, extra_groups=[]) if user is not None else {}
+        # stdout and stderr: unnamed files of the grader's (the child gets their descriptors only)
+        with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+            run.restart_clock()  # the wall clock starts with the child, not with the wait for a server
             try:
-                proc = subprocess.Popen(
-                    [sys.executable, "-I", "-B", "-m", "sandbox.grading.child", str(request_file), str(write_fd)],
-                    cwd=workdir,
-                    env=_child_env(workdir),
-                    stdin=subprocess.DEVNULL,
-                    stdout=out,
-                    stderr=err,
-                    pass_fds=(write_fd,),
-                    process_group=0,
-                    close_fds=True,
-                    **kwargs,
-                )
+                proc = server.fork(request, (write_fd, out.fileno(), err.fileno()))
+            except ServerError as exc:
+                os.close(read_fd)
+                run.close(None, str(exc), False)
+                return run.outcomes
             finally:
                 os.close(write_fd)
             killed = run.collect(proc, read_fd)
-        run.close(proc.returncode, _tail(stderr_path), killed)
+            healthy = proc.returncode is not None and not server.broken
+            run.close(proc.returncode, _tail(err), killed)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
-        shutil.rmtree(logdir, ignore_errors=True)
+        _release(server, healthy)
     return run.outcomes
+
+
+class ServerError(RuntimeError):
+    """The grading server did not start, or stopped answering (the message says what it printed)."""
+
+
+_EOF = object()  # the other end of the socket is closed
+
+
+class GradingServer:
+    """One `python -m sandbox.grading.child LESSON FD` process: the trusted imports of a lesson
+    done once, then a fork per submission (`fork`), each child reaped by the server, which
+    reports its exit status. The grader talks to it over a Unix socket pair (SOCK_SEQPACKET: one
+    JSON message per datagram, descriptors passed with SCM_RIGHTS). It serves one child at a
+    time; `_acquire` keeps a pool of them (one per busy worker)."""
+
+    def __init__(self, lesson_id: str, start_timeout_s: float):
+        self.lesson_id = lesson_id
+        self.broken = False
+        self.folder = tempfile.mkdtemp(prefix="recon-grade-server-")  # its HOME, MPLCONFIGDIR (font cache)
+        self.log = tempfile.TemporaryFile()
+        self.sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        try:
+            self.proc = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-I",
+                    "-B",
+                    "-m",
+                    "sandbox.grading.child",
+                    lesson_id,
+                    str(theirs.fileno()),
+                ],
+                cwd=self.folder,
+                env=_child_env(self.folder),
+                stdin=subprocess.DEVNULL,
+                stdout=self.log,
+                stderr=self.log,
+                pass_fds=(theirs.fileno(),),
+                process_group=0,  # a Ctrl-C of the grader reaches it as the socket's end, not as SIGINT
+                close_fds=True,
+            )
+        except OSError as exc:
+            self.close()
+            raise ServerError(f"the grading server for lesson {lesson_id} could not be started: {exc}") from None
+        finally:
+            theirs.close()
+        msg = self._receive(start_timeout_s)
+        if not isinstance(msg, dict) or msg.get("kind") != "ready":
+            why = "did not answer" if msg is None else "stopped"
+            tail = self.stderr_tail()
+            self.close()
+            raise ServerError(
+                f"the grading server for lesson {lesson_id} {why} within {start_timeout_s:g} s of its start: {tail}"
+            )
+        self.pid = int(msg["pid"])
+
+    def alive(self) -> bool:
+        return not self.broken and self.proc.poll() is None
+
+    def _receive(self, timeout_s: float):
+        """The next message (a dict), None after `timeout_s`, `_EOF` when the server is gone."""
+        try:
+            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+            if not ready:
+                return None
+            data = self.sock.recv(1 << 16)
+        except OSError:
+            data = b""
+        if not data:
+            self.broken = True
+            return _EOF
+        try:
+            msg = json.loads(data)
+        except ValueError:
+            msg = None
+        if not isinstance(msg, dict):
+            self.broken = True
+            return _EOF
+        return msg
+
+    def _send(self, msg: dict, fds: tuple[int, ...] = ()) -> None:
+        try:
+            socket.send_fds(self.sock, [json.dumps(msg).encode()], list(fds))
+        except OSError as exc:
+            self.broken = True
+            raise ServerError(f"the grading server for lesson {self.lesson_id} stopped: {exc}") from None
+
+    def fork(self, request: dict, fds: tuple[int, int, int]) -> ForkedChild:
+        """A child for `request`, given (result pipe, stdout, stderr); it starts at once."""
+        self._send({"kind": "fork", "request": request}, fds)
+        msg = self._receive(60.0)
+        if not isinstance(msg, dict) or msg.get("kind") != "started":
+            self.broken = True
+            raise ServerError(
+                f"the grading server for lesson {self.lesson_id} did not fork a child: {self.stderr_tail()}"
+            )
+        return ForkedChild(self, int(msg["pid"]))
+
+    def stderr_tail(self, n: int = 1000) -> str:
+        return _tail(self.log, n)
+
+    def close(self) -> None:
+        """End the server (its children die with it: SIGKILL at its exit) and remove its folder."""
+        self.broken = True
+        try:
+            self.sock.close()  # the server reads the end of the socket and exits
+        except OSError:
+            pass
+        proc = getattr(self, "proc", None)
+        if proc is not None:
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        shutil.rmtree(self.folder, ignore_errors=True)
+        self.log.close()
+
+
+class ForkedChild:
+    """The grader's handle on a child forked by a `GradingServer` (like a Popen: `pid`,
+    `poll()`, `returncode`; negative: killed by that signal)."""
+
+    def __init__(self, server: GradingServer, pid: int):
+        self.server, self.pid = server, pid
+        self.returncode: int | None = None
+
+    def _take(self, msg) -> None:
+        if msg is _EOF:  # the server died; the child got SIGKILL with it
+            self.returncode = -signal.SIGKILL
+        elif isinstance(msg, dict) and msg.get("kind") == "exit":
+            self.returncode = int(msg.get("code", -signal.SIGKILL))
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            self._take(self.server._receive(0.0))
+        return self.returncode
+
+    def kill(self, timeout_s: float = 10.0) -> None:
+        """SIGKILL the child's process group (done by the server, which has not reaped it yet, so
+        the pid cannot be another process's) and wait for its exit status."""
+        if self.returncode is not None:
+            return
+        try:
+            self.server._send({"kind": "kill"})
+        except ServerError:
+            self.returncode = -signal.SIGKILL
+            return
+        deadline = time.monotonic() + timeout_s
+        while self.returncode is None:
+            msg = self.server._receive(deadline - time.monotonic())
+            if msg is None:  # no answer: end the server, and the child with it
+                self.server.close()
+                self.returncode = -signal.SIGKILL
+                return
+            self._take(msg)
+
+
+#: Idle grading servers kept for the next submissions (each holds its lesson's imports, a few
+#: hundred MB); the least recently used beyond this are ended.
+MAX_IDLE_SERVERS = 4
+_POOL_LOCK = threading.Lock()
+_IDLE: list[GradingServer] = []
+
+
+def _acquire(lesson_id: str, limits: Limits) -> GradingServer:
+    with _POOL_LOCK:
+        for server in reversed(_IDLE):
+            if server.lesson_id == lesson_id:
+                _IDLE.remove(server)
+                if server.alive():
+                    return server
+                server.close()
+                break
+    # a loaded machine takes its time over the imports; a broken install fails within this
+    return GradingServer(lesson_id, start_timeout_s=max(120.0, limits.wall_s))
+
+
+def _release(server: GradingServer, healthy: bool) -> None:
+    if not (healthy and server.alive()):
+        server.close()
+        return
+    with _POOL_LOCK:
+        _IDLE.append(server)
+        excess = _IDLE[:-MAX_IDLE_SERVERS]
+        del _IDLE[:-MAX_IDLE_SERVERS]
+    for old in excess:
+        old.close()
+
+
+def shutdown_servers() -> None:
+    """End every idle grading server (at exit; a benchmark between runs)."""
+    with _POOL_LOCK:
+        servers = list(_IDLE)
+        _IDLE.clear()
+    for server in servers:
+        server.close()
+
+
+atexit.register(shutdown_servers)
 
 
 class _Run:
@@ -227,7 +431,10 @@ class _Run:
         self.phase = "start"  # start -> ready -> loaded -> done
         self.load_failure: str | None = None
         self.started = self.phase_start = time.monotonic()
-        self.malformed = None
+        self.malformed: str | None = None
+
+    def restart_clock(self) -> None:
+        self.started = self.phase_start = time.monotonic()
 
     # -- messages ------------------------------------------------------------------------------
     def handle(self, line: bytes) -> bool:
@@ -270,10 +477,11 @@ class _Run:
             return True
         return False
 
-    def collect(self, proc: subprocess.Popen, fd: int):
+    def collect(self, proc: ForkedChild, fd: int):
         """Read until the child closes the pipe or says done; the wall clock restarts at each
         exercise. Returns True when killed at the wall-clock limit, None for a flood."""
-        buffer, total, killed = b"", 0, False
+        buffer, total = b"", 0
+        killed: bool | None = False
         try:
             while True:
                 remaining = self.phase_start + self.limits.wall_s - time.monotonic()
@@ -301,7 +509,7 @@ class _Run:
                     break
         finally:
             os.close(fd)
-        _kill(proc)
+        proc.kill()  # the whole process group, whatever it left behind
         return killed
 
     def close(self, code: int | None, stderr_tail: str, killed) -> None:
@@ -319,7 +527,10 @@ class _Run:
                 if self.current is None
                 else "while running the exercise"
             )
-            why = f"killed after the wall-clock limit of {self.limits.wall_s:g} s {where}: an endless loop, or far too slow"
+            why = (
+                f"killed after the wall-clock limit of {self.limits.wall_s:g} s {where}: an endless loop, "
+                "or far too slow"
+            )
         else:
             why = _describe_exit(
                 code,
@@ -346,18 +557,6 @@ class _Run:
         # (between exercises: the ones not begun are simply absent; grade_file re-runs them)
 
 
-def _kill(proc: subprocess.Popen) -> None:
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-
-
 def _describe_exit(
     code: int | None, limits: Limits, loading: bool, stderr_tail: str, seconds: float, started: bool
 ) -> str:
@@ -380,14 +579,15 @@ def _describe_exit(
     )
 
 
-def _tail(path: Path, n: int = 2000) -> str:
+def _tail(fh, n: int = 2000) -> str:
+    """The last `n` bytes of an open binary file, as text."""
     try:
-        with open(path, "rb") as fh:
-            fh.seek(0, os.SEEK_END)
-            fh.seek(max(0, fh.tell() - n))
-            return fh.read().decode("utf-8", "replace")
-    except OSError:
+        fh.flush()
+        fh.seek(0, os.SEEK_END)
+        fh.seek(max(0, fh.tell() - n))
+        return fh.read().decode("utf-8", "replace")
+    except (OSError, ValueError):
         return ""
 
 
-__all__ = ["Limits", "ChildOutcome", "run_in_child"]
+__all__ = ["Limits", "ChildOutcome", "run_in_child", "GradingServer", "ForkedChild", "ServerError", "shutdown_servers"]
