@@ -7,7 +7,8 @@
 Every submission gets a record, including a file that does not parse, does not say its lesson,
 or whose child is killed: `LessonReport.status` says which ("pass", "fail", or a did-not-run
 status of `grader.STATUSES`). Each worker is a thread that waits on its submission's child
-processes, so `jobs` children run at once.
+processes, so `jobs` children run at once; each busy worker has a grading server of its own
+(`isolation`), which forks those children.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import csv
 import json
 import os
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -113,16 +114,21 @@ def grade_batch(
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     reports: list[LessonReport | None] = [None] * len(subs)
     done = 0
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
+    pool = ThreadPoolExecutor(max_workers=jobs)
+    try:
+        # one queue, in the given order: each worker takes the next submission when it is free
         futures = {pool.submit(grade_one, s, limits, lesson_id, only): i for i, s in enumerate(subs)}
-        from concurrent.futures import as_completed
-
         for fut in as_completed(futures):
-            i = futures[fut]
-            reports[i] = fut.result()
+            report = reports[futures[fut]] = fut.result()
             done += 1
             if progress is not None:
-                progress(done, len(subs), reports[i])
+                progress(done, len(subs), report)
+    except BaseException:
+        # Ctrl-C (or a failure of the grader itself): the queued submissions are not started;
+        # the running ones end within their limits
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     return [r for r in reports if r is not None]
 
 

@@ -8,8 +8,8 @@ a fresh child that grades one submission, and reports the child's pid and, when 
 it, its exit status. The server never runs student code; each child runs exactly one
 submission and dies. A child begins from the server's state, so it pays no import time.
 
-Order of events in a child, right after the fork: its own process group, every descriptor of
-the server closed (the server's socket above all: a child that could send requests could ask
+Order of events in a child, right after the fork: its own session (and process group), every
+descriptor of the server closed (the server's socket above all: a child that could send requests could ask
 for a child without guards), OS limits (resource.setrlimit: CPU seconds, address space, file
 size, no core files, process count), the unprivileged user (`Limits.run_as`), its own folder
 and environment, a SIGKILL when the server dies; then the audit hook and the tripwire; only
@@ -196,10 +196,6 @@ def serve(lesson_id: str, sock_fd: int) -> int:
             _child(request, sock, *fds)  # never returns
         for fd in fds:
             os.close(fd)
-        try:
-            os.setpgid(pid, pid)  # also done by the child: whichever runs first
-        except OSError:
-            pass
         send("started", pid=pid)
         code, gone = _watch(sock, pid)
         if gone:
@@ -239,11 +235,13 @@ def _watch(sock, pid: int) -> tuple[int, bool]:
     finally:
         if pidfd is not None:
             os.close(pidfd)
-    # the child is not reaped yet, so its pid (and group) cannot have been reused
-    try:
-        os.killpg(pid, signal.SIGKILL)
-    except OSError:
-        pass
+    # the child is not reaped yet, so its pid (and group) cannot have been reused; the group
+    # does not exist yet when the kill comes before the child's setsid: then the child alone
+    for kill in (os.killpg, os.kill):
+        try:
+            kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
     _, status = os.waitpid(pid, 0)
     return os.waitstatus_to_exitcode(status), gone
 
@@ -255,7 +253,10 @@ def _child(request: dict, sock, result_fd: int, out_fd: int, err_fd: int) -> Non
         import fcntl
 
         sock.close()
-        os.setpgid(0, 0)
+        # a session of its own: its own process group (killed as one), no controlling terminal
+        # (nothing to inject keystrokes into), and, where the kernel schedules by session
+        # (autogroup), a CPU share of its own like any other session's
+        os.setsid()
         # out of the way first (a received descriptor may be 1, 2 or 3), then onto 1, 2, 3
         result_fd, out_fd, err_fd = (fcntl.fcntl(fd, fcntl.F_DUPFD, 64) for fd in (result_fd, out_fd, err_fd))
         os.dup2(out_fd, 1)

@@ -257,7 +257,7 @@ class GradingServer:
                 stdout=self.log,
                 stderr=self.log,
                 pass_fds=(theirs.fileno(),),
-                process_group=0,  # a Ctrl-C of the grader reaches it as the socket's end, not as SIGINT
+                start_new_session=True,  # a Ctrl-C of the grader reaches it as the socket's end, not as SIGINT
                 close_fds=True,
             )
         except OSError as exc:
