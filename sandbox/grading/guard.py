@@ -110,7 +110,7 @@ def install_audit_hook(workdir: str | Path, unreadable: Iterable[str | Path] = (
         if event in REFUSED_EVENTS:
             raise PermissionError(f"not allowed while grading: {event} (the grader runs your functions only)")
         if event == "open":
-            path, mode, flags = (tuple(args) + (None, None, None))[:3]
+            path, mode, flags = (*tuple(args), None, None, None)[:3]
             if isinstance(path, int):  # an existing descriptor (os.fdopen): only reading
                 if isinstance(mode, str) and any(c in mode for c in "wax+"):
                     raise PermissionError("not allowed while grading: writing to a file descriptor")
@@ -144,7 +144,7 @@ def install_audit_hook(workdir: str | Path, unreadable: Iterable[str | Path] = (
     try:
         import _posixsubprocess as helper
     except ImportError:  # not POSIX
-        helper = None
+        helper = None  # type: ignore[assignment]
     if helper is not None:
 
         def refused(*a, **k):
@@ -172,7 +172,7 @@ class Tripwire:
             finally:
                 self.depth -= 1
 
-        wrapped.__wrapped__ = fn
+        wrapped.__wrapped__ = fn  # type: ignore[attr-defined]
         return wrapped
 
     def _wrap(self, name: str, target):
@@ -206,8 +206,8 @@ def install_tripwire(dotted_names: Iterable[str]) -> Tripwire:
     for dotted in dotted_names:
         owner, attr, obj = _resolve(dotted)
         if isinstance(obj, type):
-            init = obj.__init__
-            obj.__init__ = wire._wrap(dotted, init)
+            init = obj.__init__  # type: ignore[misc]
+            obj.__init__ = wire._wrap(dotted, init)  # type: ignore[misc]
         elif isinstance(owner, type):
             raw = owner.__dict__.get(attr)
             wrapped = wire._wrap(dotted, obj)
