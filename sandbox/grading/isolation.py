@@ -7,11 +7,18 @@
 One child collects a submission's exercises one after the other (each with its own wall-clock
 and CPU seconds); when it dies inside one, that exercise fails with the reason and the
 exercises after it are collected again, each in a child of its own, so a crash costs only the
-exercise that caused it. The child (`sandbox/grading/child.py`) gets its own temporary folder holding a copy of the
-submission, a minimal environment, and, when the grader runs as root, an unprivileged user
-(`Limits.run_as`, default "nobody"), so the OS itself refuses writes outside that folder and
-enforces the process-count limit (root ignores RLIMIT_NPROC). The parent kills the child's whole
-process group with SIGKILL when the wall-clock limit passes: the student's code cannot catch it.
+exercise that caused it.
+
+The children are forked by a grading server (`GradingServer`: `sandbox/grading/child.py`), one
+per lesson and busy worker, kept in a small pool: it imports the trusted modules once, so a
+child pays no start-up (about 3 CPU seconds a lesson-3 submission used to spend on imports and
+a fresh matplotlib cache). Each child gets its own session, its own temporary folder holding a
+copy of the submission, a minimal environment, none of the server's descriptors, and, when the
+grader runs as root, an unprivileged user (`Limits.run_as`, default "nobody"), so the OS itself
+refuses writes outside that folder and enforces the process-count limit (root ignores
+RLIMIT_NPROC). When the wall-clock limit passes, the grader has the server SIGKILL the child's
+whole process group (the server reaps it afterwards, so the pid is never another process's):
+the student's code cannot catch it.
 """
 
 from __future__ import annotations
