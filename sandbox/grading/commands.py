@@ -206,7 +206,7 @@ def cmd_grade(args) -> int:
     elif single:
         print(reports[0].text(verbose=args.verbose))
     else:
-        header, rows = batch.gradebook_rows(reports)
+        _header, rows = batch.gradebook_rows(reports)
         width = max(len(r["student"]) for r in rows)
         for row in rows:
             print(
