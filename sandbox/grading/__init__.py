@@ -5,8 +5,8 @@
 - loader.py: load a lesson's functions (.py or .ipynb) without running the lesson;
 - probes.py: one behavioural check each (`check`, `close` with layout names), with a hint;
 - harness.py: the two halves of a grader, collect (child) and judge (parent), and plain data;
-- isolation.py, child.py, guard.py: one child process per exercise under OS limits, the audit
-  hook, the library-solution checks;
+- isolation.py, child.py, guard.py: a pre-forked grading server per lesson that forks one
+  guarded child per submission (OS limits, the audit hook, the library-solution checks);
 - grader.py: per-exercise results, statuses, the report and the score;
 - batch.py: many submissions, student ids, parallel workers, records, the gradebook;
 - lesson01.py ... lesson08.py: the graders of each lesson (EXERCISES);

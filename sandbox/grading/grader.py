@@ -3,8 +3,10 @@
     report = grade_file("submissions/alice/03_linear_mpc.py")           # isolated (default)
     report.text()        # per exercise: PASS/FAIL, the most telling failed probe, a hint; the score
 
-Each exercise runs in its own child process (`isolation.run_in_child`: a temporary folder, OS
-limits on CPU time, memory and wall clock, an audit hook, an unprivileged user when root). The
+A submission's exercises run in a child process forked for it by the lesson's grading server
+(`isolation.run_in_child`: a temporary folder, OS limits on CPU time, memory and wall clock, an
+audit hook, an unprivileged user when root; an exercise the child did not reach because it died
+in an earlier one gets a child of its own). The
 child only sends back the student's outputs as plain data (`harness`); the probes are computed
 here, in the parent, against references the parent computes. So nothing the submission does
 (patching the grader, exiting, looping, crashing) can turn into a pass: an exercise passes only
