@@ -63,6 +63,9 @@ class RunData:
     fallback: np.ndarray  # (N,) bool
     cost: np.ndarray  # (N,) the controller's cost J at t_k (NaN if it has none)
     meta: dict[str, Any] = field(default_factory=dict)
+    # Optional per-row arrays (N, ...) by name, e.g. the disturbances of sandbox/sim/disturbances.py
+    # ("dist_wind_force_n"); saved in trajectory.npz as "extra_<name>", not in the CSV.
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
 
     ARRAYS = (
         "t_s",
@@ -88,7 +91,11 @@ class RunData:
         """The log of the first n_rows rows (the same meta), as if the run had been cut there."""
         if not 1 <= n_rows <= len(self.t_s):
             raise ValueError(f"n_rows must lie in [1, {len(self.t_s)}], got {n_rows}")
-        return RunData(**{name: getattr(self, name)[:n_rows] for name in self.ARRAYS}, meta=self.meta)
+        return RunData(
+            **{name: getattr(self, name)[:n_rows] for name in self.ARRAYS},
+            meta=self.meta,
+            extras={name: a[:n_rows] for name, a in self.extras.items()},
+        )
 
     @property
     def ray_names(self) -> list[str]:
@@ -103,6 +110,7 @@ class RunRecorder:
 
     def __init__(self, n_poi: int, n_rays: int, meta: dict[str, Any] | None = None):
         self.rows: dict[str, list] = {name: [] for name in RunData.ARRAYS}
+        self.extra_rows: dict[str, list] = {}
         self.n_poi, self.n_rays = n_poi, n_rays
         self.meta = meta or {}
 
@@ -126,9 +134,14 @@ class RunRecorder:
         ):
             self.rows[name].append(np.array(value, dtype=float, copy=True))
 
+    def record_extras(self, values: dict[str, Any]) -> None:
+        """This row's optional arrays (RunData.extras), after `record`; the same names every row."""
+        for name, value in values.items():
+            self.extra_rows.setdefault(name, []).append(np.array(value, dtype=float, copy=True))
+
     def finish(self) -> RunData:
         # an interrupt between two appends of `record` leaves one row half written: drop it
-        n = min(len(vals) for vals in self.rows.values())
+        n = min(len(vals) for vals in (*self.rows.values(), *self.extra_rows.values()))
         arr = {name: np.array(vals[:n]) for name, vals in self.rows.items()}
         shapes = {
             "state": N_STATE,
@@ -141,8 +154,12 @@ class RunRecorder:
             arr[name] = arr[name].reshape(n, width)
         for name in ("saturated", "contact", "fallback"):
             arr[name] = arr[name].astype(bool)
-        return RunData(**arr, meta=self.meta)
+        extras = {name: np.array(vals[:n]) for name, vals in self.extra_rows.items()}
+        return RunData(**arr, meta=self.meta, extras=extras)
 
+
+#: Key prefix of RunData.extras in trajectory.npz.
+EXTRA_PREFIX = "extra_"
 
 PACKAGE = "recon-sandbox"
 
@@ -228,7 +245,11 @@ def ensure_writable_dir(path: str | Path) -> Path:
 def save_run(run: RunData, out_dir: str | Path) -> Path:
     """Write trajectory.npz, trajectory.csv and meta.json into out_dir (created if needed)."""
     out = ensure_writable_dir(out_dir)
-    np.savez_compressed(out / "trajectory.npz", **{name: getattr(run, name) for name in RunData.ARRAYS})
+    np.savez_compressed(
+        out / "trajectory.npz",
+        **{name: getattr(run, name) for name in RunData.ARRAYS},
+        **{f"{EXTRA_PREFIX}{name}": a for name, a in run.extras.items()},
+    )
     table = np.column_stack(
         [
             run.t_s,
@@ -294,6 +315,7 @@ def load_run(run_dir: str | Path) -> RunData:
                     f"({meta.get('versions', {}).get(PACKAGE, 'unknown version')}); fly it again"
                 )
             arrays = {name: data[name] for name in RunData.ARRAYS}
+            extras = {f[len(EXTRA_PREFIX) :]: data[f] for f in data.files if f.startswith(EXTRA_PREFIX)}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
         if isinstance(exc, LogError):
             raise
@@ -301,8 +323,8 @@ def load_run(run_dir: str | Path) -> RunData:
             f"{npz}: not a readable .npz log ({type(exc).__name__}: {exc}); the file is truncated or "
             "not written by `recon run`"
         ) from None
-    _check_arrays(arrays, meta, npz)
-    return RunData(**arrays, meta=meta)
+    _check_arrays({**arrays, **extras}, meta, npz)
+    return RunData(**arrays, meta=meta, extras=extras)
 
 
 def _check_arrays(arrays: dict[str, np.ndarray], meta: dict[str, Any], npz: Path) -> None:

@@ -139,6 +139,8 @@ def run(
         "duration_s": n_steps * dt,
         "versions": package_versions(),
     }
+    if scenario.disturbances.active:  # sandbox/sim/disturbances.py; absent: the meta is unchanged
+        meta["disturbances"] = scenario.disturbances.to_dict()
     recorder = RunRecorder(len(scenario.pois), len(params.sensors.angles_rad), meta)
     fallbacks = 0
 
@@ -155,13 +157,13 @@ def run(
                         f"controller '{meta['controller']}' returned {u!r} at t = {k * dt:.2f} s; "
                         f"it must return {N_INPUT} finite numbers [f_z, tau_phi, tau_theta, tau_psi]"
                     )
-                step = sim.step(u)
+                step = sim.step(u, solve_time_s=solve_time)
                 report = step.report
                 info = controller.info
                 fallbacks += bool(info.fallback)
                 recorder.record(
                     obs.t_s,
-                    obs.state,
+                    step.true_before,
                     u,
                     report.u_applied,
                     report.saturated,
@@ -172,6 +174,7 @@ def run(
                     info.fallback,
                     info.extra.get("cost", np.nan),
                 )
+                recorder.record_extras(step.disturbance)
                 obs = step.after
                 if on_frame is not None:
                     on_frame(sim.plant, k)
@@ -195,6 +198,7 @@ def run(
             raise RunInterrupted(data, reason) from None
         nan_u = np.full(N_INPUT, np.nan)
         recorder.record(
-            n_steps * dt, obs.state, nan_u, nan_u, False, obs.heat, obs.distances_m, False, np.nan, False, np.nan
+            n_steps * dt, sim.true_state, nan_u, nan_u, False, obs.heat, obs.distances_m, False, np.nan, False, np.nan
         )
+        recorder.record_extras(sim.final_disturbance_row())
     return recorder.finish()

@@ -42,6 +42,10 @@ class DroneParams:
     rotor_radius_m: float = 0.10  # 8-inch propellers: sizes the collision shape (default 11)
     yaw_moment_per_thrust_m: float = 0.016  # rotor drag torque per newton of thrust
     rotor_thrust_max_n: float | None = None  # None: a quarter of the collective bound, 2 m g / 4
+    # Linear drag F = c (w - v) on the body, N s/m, applied only while [disturbances.wind] is on
+    # (the undisturbed plant is drag-free, like every controller's model). 0.3 N s/m is the order
+    # of the rotor-drag coefficients reported for 1-2 kg quadrotors (docs/robustness.md).
+    drag_coefficient_n_s_m: float = 0.3
 
     @property
     def hover_thrust_n(self) -> float:
@@ -72,6 +76,8 @@ class DroneParams:
                 raise ValueError(f"drone.{name} must be positive, got {getattr(self, name)}")
         if min(self.inertia_kg_m2) <= 0:
             raise ValueError(f"drone.inertia_kg_m2 must be positive, got {self.inertia_kg_m2}")
+        if not self.drag_coefficient_n_s_m >= 0:
+            raise ValueError(f"drone.drag_coefficient_n_s_m must be >= 0, got {self.drag_coefficient_n_s_m}")
 
 
 @dataclass(frozen=True)

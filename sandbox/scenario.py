@@ -25,6 +25,8 @@ from sandbox.params import InvalidParameter, Params, paper
 from sandbox.params import keys as param_keys
 from sandbox.params import override as params_override
 from sandbox.resources import worlds_dir
+from sandbox.sim import disturbances as dist
+from sandbox.sim.disturbances import DisturbanceSettings
 
 #: Folder holding the URDFs and the scenario TOML files: the clone's worlds/ or the installed
 #: package's sandbox/worlds/ (sandbox/resources.py).
@@ -107,6 +109,9 @@ class Scenario:
     # no path reaches, a passage narrower than the comfortable clearance, a start or POI closer
     # to an obstacle than bounds.d_min_m. One line each, key path first; the CLI prints them.
     warnings: tuple[str, ...] = ()
+    # The [disturbances] table (sandbox/sim/disturbances.py): wind, model mismatch, actuators,
+    # estimation noise, latency; all off by default. Only the plant sees them.
+    disturbances: DisturbanceSettings = field(default_factory=DisturbanceSettings)
 
     def footprints(self, altitude_m: float | None = None, band_m: float | None = None) -> list[Footprint]:
         """Footprints of the obstacle boxes that span altitude_m +- band_m (defaults: the start
@@ -153,6 +158,7 @@ TOP_KEYS = (
     "obstacles",
     "params",
     "controller",
+    "disturbances",
 )
 MAP_KEYS = ("size_m", "floor")
 START_KEYS = ("xyz_m", "yaw_rad")
@@ -406,7 +412,11 @@ def _build(raw: dict[str, Any], source: Path, overrides: dict[str, Any]) -> Scen
     top.only(TOP_KEYS)
     folder = source.parent
     size, floor = _map(top, folder)
+    prefix = f"{DISTURBANCES}."
+    disturbance_overrides = {k[len(prefix) :]: v for k, v in overrides.items() if k.startswith(prefix)}
+    overrides = {k: v for k, v in overrides.items() if not k.startswith(prefix)}
     params = _params(top, size, overrides)
+    disturbances = _disturbances(top, disturbance_overrides)
     pois = _pois(top, size, params)
     obstacles = _obstacles(top, folder)
     start_xyz, start_yaw = _start(top, size, params)
@@ -424,7 +434,44 @@ def _build(raw: dict[str, Any], source: Path, overrides: dict[str, Any]) -> Scen
         params=params,
         duration_s=top.get("duration_s", _positive, 120.0),
         controller=controller,
+        disturbances=disturbances,
     )
+
+
+DISTURBANCES = "disturbances"
+
+
+def _disturbances(top: _Table, overrides: dict[str, Any]) -> DisturbanceSettings:
+    """[disturbances.<kind>] tables (kinds of sandbox.sim.disturbances), then the caller's
+    'disturbances.<kind>.<field>' overrides; every key and value checked, unknown ones refused
+    with the closest known one."""
+    section = top.table(DISTURBANCES)
+    section.only(dist.KINDS)
+    entries: dict[str, tuple[Any, str]] = {}
+    for kind in dist.KINDS:
+        table = section.table(kind)
+        table.only(tuple(k.partition(".")[2] for k in dist.keys() if k.startswith(f"{kind}.")))
+        entries.update({f"{kind}.{name}": (value, table.key_path(name)) for name, value in table.data.items()})
+    valid = dist.keys()
+    for key, value in overrides.items():
+        where = f"override '{DISTURBANCES}.{key}'"
+        if key not in valid:
+            kind = key.partition(".")[0]
+            same = [k for k in valid if k.startswith(f"{kind}.")]
+            listing = f"keys of '{kind}': {', '.join(same)}" if same else f"kinds: {', '.join(dist.KINDS)}"
+            full = [f"{DISTURBANCES}.{k}" for k in valid]
+            raise _Invalid(
+                where,
+                f"unknown disturbance '{DISTURBANCES}.{key}'{_did_you_mean(f'{DISTURBANCES}.{key}', full)}; {listing}",
+            )
+        entries[key] = (value, where)
+    settings = DisturbanceSettings()
+    for key, (value, where) in entries.items():  # one at a time, so a message names its key path
+        try:
+            settings = dist.override(settings, {key: value})
+        except (TypeError, ValueError) as err:
+            raise _Invalid(where, str(err)) from None
+    return settings
 
 
 def _map(top: _Table, folder: Path) -> tuple[tuple[float, float], Path | None]:
@@ -575,7 +622,7 @@ def _start(top: _Table, size: tuple[float, float], params: Params) -> tuple[tupl
     path = section.key_path("xyz_m")
     _check_on_map(xyz, size, path, "the start")
     b = params.bounds
-    for axis, value, (lo, hi) in zip("xyz", xyz, (b.x_m, b.y_m, b.z_m)):
+    for axis, value, (lo, hi) in zip("xyz", xyz, (b.x_m, b.y_m, b.z_m), strict=True):
         if not lo <= value <= hi:
             raise _Invalid(path, f"start {axis} = {value:g} m is outside bounds.{axis}_m [{lo:g}, {hi:g}]")
     if abs(yaw) > b.psi_rad:

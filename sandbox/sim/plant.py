@@ -19,11 +19,18 @@ State conversions (layout S of sandbox.model.layout):
     read:   eta from the quaternion (ZYX, psi in (-pi, pi]),
             omega_b = R^T omega_w,      eta_dot = T(eta)^-1 omega_b
 
+Disturbances (sandbox/sim/disturbances.py; all off unless asked for, and then this path is not
+taken): `step` can add a linear drag F = c (w - v) for a wind velocity w, noise on each rotor's
+command, and a first-order rotor lag (`rotor_lag_s`); `command_drone` is the drone the flight
+computer's mixer assumes (the rotor thrusts are A_cmd^-1 u, clipped to this plant's rotor limit,
+and act through this plant's arm: a model mismatch of the arm length).
+
 Every PyBullet call names this plant's own physicsClientId, so plants can coexist.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,9 +47,9 @@ from sandbox.model.rotations import (
     rotation_from_quaternion,
     rotation_zyx,
 )
-from sandbox.params import Params
+from sandbox.params import DroneParams, Params
 from sandbox.scenario import WORLDS_DIR, Obstacle
-from sandbox.sim.mixer import Mixer
+from sandbox.sim.mixer import _SATURATION_TOL_N, Mixer
 
 DRONE_URDF = WORLDS_DIR / "quadrotor.urdf"
 #: Collision group bit of the drone; the ray sensors mask it out (sandbox.sim.sensors).
@@ -70,6 +77,8 @@ class StepReport:
     saturated: bool  # a rotor hit 0 or its limit (the input is held, so every step or none)
     contacts: list[Contact] = field(default_factory=list)  # gathered after every physics step
     t_s: float = 0.0  # plant time at the end of the step
+    # mean wind drag force over the step, world frame, N (zero when no wind is applied)
+    wind_force_n: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
     def collided(self) -> bool:
@@ -93,6 +102,11 @@ class Plant:
         A floor body; a relative path is looked up in `WORLDS_DIR` too. None: no floor.
     gui : bool
         Open the PyBullet window (one per process; needs a display).
+    command_drone : DroneParams, optional
+        The drone the flight computer's mixer assumes (default `params.drone`): the rotor
+        thrusts are A_cmd^-1 u, applied through this plant's arm.
+    rotor_lag_s : float
+        First-order time constant of each rotor's thrust, s (0: the rotors respond at once).
 
     Raises
     ------
@@ -105,11 +119,23 @@ class Plant:
     """
 
     def __init__(
-        self, params: Params, obstacles: Sequence[Obstacle] = (), floor_urdf: Path | None = None, gui: bool = False
+        self,
+        params: Params,
+        obstacles: Sequence[Obstacle] = (),
+        floor_urdf: Path | None = None,
+        gui: bool = False,
+        command_drone: DroneParams | None = None,
+        rotor_lag_s: float = 0.0,
     ):
         params.validate()
         self.params = params
         self.mixer = Mixer(params.drone)
+        self.command_mixer = self.mixer if command_drone is None else Mixer(command_drone)
+        if not (math.isfinite(rotor_lag_s) and rotor_lag_s >= 0):
+            raise ValueError(f"Plant: rotor_lag_s must be a finite number >= 0 (s), got {rotor_lag_s}")
+        self.rotor_lag_s = float(rotor_lag_s)
+        #: Each rotor's thrust, N: the lag's state (hover thrust after every reset).
+        self.rotor_thrusts_n = np.full(4, params.drone.hover_thrust_n / 4.0)
         self.dt_s = params.sim.physics_dt_s
         self.time_s = 0.0
         self.client = -1
@@ -176,6 +202,7 @@ class Plant:
         )
         p.resetBaseVelocity(self.drone_id, x[VEL].tolist(), omega_w.tolist(), physicsClientId=cid)
         self.time_s = float(time_s)
+        self.rotor_thrusts_n = np.full(4, self.params.drone.hover_thrust_n / 4.0)
 
     def state(self) -> np.ndarray:
         """The drone's 12-state (layout S): position, ZYX Euler, world velocity, Euler rates."""
@@ -190,7 +217,7 @@ class Plant:
         return x
 
     # -- stepping ----------------------------------------------------------------------------
-    def step(self, u, n_steps: int = 1) -> StepReport:
+    def step(self, u, n_steps: int = 1, wind_m_s=None, thrust_noise_n=None) -> StepReport:
         """Hold an input for n_steps physics steps, through the rotor limits.
 
         Parameters
@@ -199,6 +226,11 @@ class Plant:
             [f_z, tau_phi, tau_theta, tau_psi] in N and N m, body frame.
         n_steps : int
             Physics steps of 1 / physics_hz s each.
+        wind_m_s : array_like, optional
+            World-frame wind velocity (3,) in m/s held over the steps: adds the drag
+            drone.drag_coefficient_n_s_m (w - v) at every physics step. None: no drag.
+        thrust_noise_n : array_like, optional
+            Noise (4,) in N added to each rotor's command before the clip, held over the steps.
 
         Returns
         -------
@@ -217,6 +249,13 @@ class Plant:
         if int(n_steps) != n_steps or n_steps < 1:
             raise ValueError(f"Plant.step: n_steps must be a positive integer, got {n_steps}")
         cid = self._cid()
+        if (
+            wind_m_s is not None
+            or thrust_noise_n is not None
+            or self.rotor_lag_s > 0
+            or self.command_mixer is not self.mixer
+        ):
+            return self._step_disturbed(u, int(n_steps), wind_m_s, thrust_noise_n)
         u_applied, saturated = self.mixer.apply_limits(u)
         contacts: list[Contact] = []
         for _ in range(int(n_steps)):
@@ -230,6 +269,47 @@ class Plant:
             self.time_s += self.dt_s
             contacts += self.contacts()
         return StepReport(u_applied=u_applied, saturated=saturated, contacts=contacts, t_s=self.time_s)
+
+    def _step_disturbed(self, u: np.ndarray, n_steps: int, wind_m_s, thrust_noise_n) -> StepReport:
+        """`step` with wind drag, rotor noise, rotor lag or a mismatched mixer (see the module
+        docstring); the wrench and the drag are averaged over the steps in the report."""
+        cid = self._cid()
+        f_cmd = self.command_mixer.allocation_inv @ u
+        if thrust_noise_n is not None:
+            f_cmd = f_cmd + _as_vector(thrust_noise_n, 4, "Plant.step: thrust_noise_n", "one value per rotor, N")
+        f_max = self.mixer.f_max_n
+        saturated = bool(np.any(f_cmd < -_SATURATION_TOL_N) or np.any(f_cmd > f_max + _SATURATION_TOL_N))
+        f_target = np.clip(f_cmd, 0.0, f_max)
+        alpha = 1.0 - math.exp(-self.dt_s / self.rotor_lag_s) if self.rotor_lag_s > 0 else 1.0
+        wind = None if wind_m_s is None else _as_vector(wind_m_s, 3, "Plant.step: wind_m_s", "world (x, y, z), m/s")
+        drag_c = self.params.drone.drag_coefficient_n_s_m
+        wrench_sum, drag_sum = np.zeros(N_INPUT), np.zeros(3)
+        contacts: list[Contact] = []
+        for _ in range(n_steps):
+            self.rotor_thrusts_n = self.rotor_thrusts_n + alpha * (f_target - self.rotor_thrusts_n)
+            wrench = self.mixer.wrench(self.rotor_thrusts_n)
+            pos, quat = p.getBasePositionAndOrientation(self.drone_id, physicsClientId=cid)
+            R = rotation_from_quaternion(quat)
+            force_w = wrench[U.FZ] * (R @ _E3)
+            if wind is not None:
+                vel = np.asarray(p.getBaseVelocity(self.drone_id, physicsClientId=cid)[0])
+                drag = drag_c * (wind - vel)
+                force_w = force_w + drag
+                drag_sum += drag
+            torque_w = R @ wrench[TAU]
+            p.applyExternalForce(self.drone_id, -1, force_w.tolist(), pos, p.WORLD_FRAME, physicsClientId=cid)
+            p.applyExternalTorque(self.drone_id, -1, torque_w.tolist(), p.WORLD_FRAME, physicsClientId=cid)
+            p.stepSimulation(physicsClientId=cid)
+            self.time_s += self.dt_s
+            contacts += self.contacts()
+            wrench_sum += wrench
+        return StepReport(
+            u_applied=wrench_sum / n_steps,
+            saturated=saturated,
+            contacts=contacts,
+            t_s=self.time_s,
+            wind_force_n=drag_sum / n_steps,
+        )
 
     def contacts(self) -> list[Contact]:
         """Contact points of the drone after the last physics step (touching or pushing only).

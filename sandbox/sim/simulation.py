@@ -13,17 +13,26 @@ One control period k (dt = params.sim.control_period_s):
 
 The sensors' generator is drawn once per observation (after the step, before the controller
 sees it), so a run consumes the same noise and dropout draws whoever reads the observations.
+
+Disturbances (the scenario's `[disturbances]`, sandbox/sim/disturbances.py) enter at named
+points, and only when one is on (`scenario.disturbances.active`; otherwise the step above runs
+unchanged): the plant is built with the mismatched parameters and the rotor lag; each period
+`Disturbances.delay` picks the input the plant receives, `wind_m_s` and `thrust_noise_n` go to
+`Plant.step`, and `observe` turns the true state into the controller's. `Step.true_before` is the
+true x_k (what the log records) and `Step.disturbance` the period's row of `LOG_ARRAYS`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from sandbox.control.base import Observation
-from sandbox.model.layout import N_INPUT, POS, make_state
+from sandbox.model.layout import N_INPUT, POS, S, make_state
 from sandbox.scenario import Scenario
+from sandbox.sim.disturbances import LOG_ARRAYS, Disturbances, plant_params
 from sandbox.sim.heatfield import HeatField
 from sandbox.sim.plant import Plant, StepReport
 from sandbox.sim.sensors import RaySensors
@@ -48,12 +57,18 @@ class Step:
         The plant's account: the wrench delivered after rotor saturation, contacts.
     after : Observation
         What is observed at t_{k+1}.
+    true_before : numpy.ndarray
+        The true state x_k (the same array as `before.state` unless estimation noise is on).
+    disturbance : dict of str to numpy.ndarray
+        The period's row of `sandbox.sim.disturbances.LOG_ARRAYS`; empty with no disturbance.
     """
 
     before: Observation
     u_cmd: np.ndarray
     report: StepReport
     after: Observation
+    true_before: np.ndarray
+    disturbance: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class Simulation:
@@ -87,10 +102,23 @@ class Simulation:
         self.params = scenario.params
         self.dt_s = self.params.sim.control_period_s
         self.substeps = self.params.sim.substeps
-        self.plant = Plant(self.params, scenario.obstacles, scenario.floor_urdf, gui=gui)
+        self.settings = scenario.disturbances
+        if self.settings.active:
+            self.plant = Plant(
+                plant_params(self.params, self.settings),
+                scenario.obstacles,
+                scenario.floor_urdf,
+                gui=gui,
+                command_drone=self.params.drone if self.settings.mismatch.active else None,
+                rotor_lag_s=self.settings.actuators.rotor_lag_s,
+            )
+        else:
+            self.plant = Plant(self.params, scenario.obstacles, scenario.floor_urdf, gui=gui)
         self.sensors: RaySensors | None = None
         self.heat: HeatField | None = None
+        self.disturbances: Disturbances | None = None
         self._observation: Observation | None = None
+        self._true_state: np.ndarray | None = None
         self.k = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -111,7 +139,7 @@ class Simulation:
         Parameters
         ----------
         seed : int
-            Seed of the sensors' noise and dropout generator.
+            Seed of the sensors' noise and dropout generator, and of the disturbances' streams.
         initial_state : numpy.ndarray, optional
             12-vector in layout S; default hovering at the scenario's start pose.
 
@@ -125,8 +153,37 @@ class Simulation:
         self.sensors = RaySensors(self.plant, self.params.sensors, seed=seed)
         self.heat = HeatField(scenario.poi_gains(), self.params.heat, scenario.xi0())
         self.k = 0
-        self._observation = Observation(0.0, self.plant.state(), self.sensors.read(), self.heat.xi.copy())
+        self.disturbances = Disturbances(self.settings, self.params, seed) if self.settings.active else None
+        self._true_state = self.plant.state()
+        self._observation = Observation(0.0, self._observe(self._true_state), self.sensors.read(), self.heat.xi.copy())
         return self._observation
+
+    @property
+    def true_state(self) -> np.ndarray:
+        """The true state x_k (layout S) behind the latest observation; what the log records."""
+        if self._true_state is None:
+            raise RuntimeError("Simulation: call reset() before reading the state")
+        return self._true_state
+
+    def _observe(self, x_true: np.ndarray) -> np.ndarray:
+        """The state the controller is given (the true one unless estimation noise is on)."""
+        return x_true if self.disturbances is None else self.disturbances.observe(x_true)
+
+    def observation_error(self) -> np.ndarray:
+        """Observed minus true state of the latest observation (layout S; yaw wrapped), zeros
+        without estimation noise."""
+        err = self.observation.state - self.true_state
+        err[S.PSI] = math.remainder(err[S.PSI], 2 * math.pi)
+        return err
+
+    def final_disturbance_row(self) -> dict[str, np.ndarray]:
+        """The log row of `LOG_ARRAYS` for the last observation (no period follows: NaN inputs,
+        wind and force); empty with no disturbance."""
+        if self.disturbances is None:
+            return {}
+        row = {name: np.full(width, np.nan) for name, width in LOG_ARRAYS.items()}
+        row["dist_observed_minus_true"] = self.observation_error()
+        return row
 
     @property
     def observation(self) -> Observation:
@@ -135,7 +192,7 @@ class Simulation:
             raise RuntimeError("Simulation: call reset() before reading an observation or stepping")
         return self._observation
 
-    def step(self, u) -> Step:
+    def step(self, u, solve_time_s: float | None = None) -> Step:
         """Hold `u` for one control period; advance the heat; read the sensors.
 
         Parameters
@@ -143,6 +200,8 @@ class Simulation:
         u : array_like
             [f_z, tau_phi, tau_theta, tau_psi] in N and N m, body frame; not clipped here (the
             plant's mixer saturates each rotor to [0, DroneParams.rotor_max_n()]).
+        solve_time_s : float, optional
+            The controller's measured solve time, s: used only by `latency.solve_time`.
 
         Returns
         -------
@@ -164,9 +223,41 @@ class Simulation:
                 f"Simulation.step: u must be {N_INPUT} finite numbers "
                 f"[f_z, tau_phi, tau_theta, tau_psi] in N and N m, got {u!r}"
             )
-        report = self.plant.step(u, self.substeps)
+        true_before = self.true_state
+        row: dict[str, np.ndarray] = {}
+        if self.disturbances is None:
+            report = self.plant.step(u, self.substeps)
+        else:
+            report, row = self._disturbed_step(u, solve_time_s)
         x_next = self.plant.state()
-        xi_next = self.heat.step(before.state[POS], x_next[POS], self.dt_s)
+        xi_next = self.heat.step(true_before[POS], x_next[POS], self.dt_s)
         self.k += 1
-        self._observation = Observation(self.k * self.dt_s, x_next, self.sensors.read(), xi_next)
-        return Step(before, u, report, self._observation)
+        self._true_state = x_next
+        self._observation = Observation(self.k * self.dt_s, self._observe(x_next), self.sensors.read(), xi_next)
+        return Step(before, u, report, self._observation, true_before, row)
+
+    def _disturbed_step(self, u: np.ndarray, solve_time_s: float | None) -> tuple[StepReport, dict[str, np.ndarray]]:
+        """The plant's period with the disturbances' inputs: delayed command, wind, rotor noise."""
+        d = self.disturbances
+        assert d is not None
+        row = {"dist_observed_minus_true": self.observation_error()}
+        previous, u_plant, held = d.delay(u, solve_time_s)
+        held = min(held, self.substeps)
+        wind, noise = d.wind_m_s(), d.thrust_noise_n(4)
+        parts = [(previous, held), (u_plant, self.substeps - held)]
+        reports = [(self.plant.step(v, n, wind, noise), n) for v, n in parts if n > 0]
+        report = (
+            reports[0][0]
+            if len(reports) == 1
+            else StepReport(
+                u_applied=sum(r.u_applied * n for r, n in reports) / self.substeps,
+                saturated=any(r.saturated for r, _ in reports),
+                contacts=[c for r, _ in reports for c in r.contacts],
+                t_s=reports[-1][0].t_s,
+                wind_force_n=sum(r.wind_force_n * n for r, n in reports) / self.substeps,
+            )
+        )
+        row["dist_wind_m_s"] = np.zeros(3) if wind is None else wind
+        row["dist_wind_force_n"] = report.wind_force_n
+        row["dist_u_plant"] = u_plant
+        return report, row
