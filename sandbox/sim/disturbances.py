@@ -251,7 +251,11 @@ def plant_params(nominal: Params, settings: DisturbanceSettings) -> Params:
     plant_drone = dataclasses.replace(
         drone,
         mass_kg=drone.mass_kg * m.mass_scale,
-        inertia_kg_m2=tuple(j * m.inertia_scale for j in drone.inertia_kg_m2),
+        inertia_kg_m2=(
+            drone.inertia_kg_m2[0] * m.inertia_scale,
+            drone.inertia_kg_m2[1] * m.inertia_scale,
+            drone.inertia_kg_m2[2] * m.inertia_scale,
+        ),
         arm_m=drone.arm_m * m.arm_scale,
         rotor_thrust_max_n=drone.rotor_max_n() * m.rotor_max_scale,
     )

@@ -250,11 +250,11 @@ class Simulation:
             reports[0][0]
             if len(reports) == 1
             else StepReport(
-                u_applied=sum(r.u_applied * n for r, n in reports) / self.substeps,
+                u_applied=np.sum([r.u_applied * n for r, n in reports], axis=0) / self.substeps,
                 saturated=any(r.saturated for r, _ in reports),
                 contacts=[c for r, _ in reports for c in r.contacts],
                 t_s=reports[-1][0].t_s,
-                wind_force_n=sum(r.wind_force_n * n for r, n in reports) / self.substeps,
+                wind_force_n=np.sum([r.wind_force_n * n for r, n in reports], axis=0) / self.substeps,
             )
         )
         row["dist_wind_m_s"] = np.zeros(3) if wind is None else wind
