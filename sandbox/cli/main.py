@@ -36,6 +36,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sandbox.grading.commands",
     "sandbox.bench",
     "sandbox.worldgen",
+    "sandbox.robustness",
 )
 
 

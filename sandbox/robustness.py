@@ -1,0 +1,452 @@
+"""The robustness matrix: every controller on every scenario under each disturbance (issue 17).
+
+>>> from sandbox.robustness import robustness, table_lines
+>>> result = robustness(["conglomerate"], ["nmpc"], levels=(1.0,))  # doctest: +SKIP
+>>> print("\\n".join(table_lines(result)))  # doctest: +SKIP
+
+A case is a disturbance kind at a level (`case_overrides`): the issue's levels at 1.0,
+
+    wind       mean 2 m/s along +x with 1 m/s gusts (Gauss-Markov, 2 s correlation time)
+    mass+20    plant mass x 1.2              mass-20    plant mass x 0.8
+    delay      the command applied one control period late
+    noise      observed position noise 2 cm, attitude noise 1 deg (std, white)
+    all        wind + mass+20 + delay + noise together
+
+scaled by the level (wind and noise in proportion, the mass change in proportion, the delay
+rounded to whole periods). Every (scenario, controller) is also flown undisturbed ("none"),
+which is the reference of J (the time-averaged summed heat). Each run uses the same seed, so a
+cell is reproducible.
+
+A cell passes the issue's targets when the run has no contact step, no fall (verdict codes
+below-floor, non-finite, left-map), every bound held within 1% (the verdict's bounds check),
+no fallback cascade, and J <= 1.25 x the undisturbed J. `recon robustness` exits with status 3
+when a cell fails (an undisturbed run that fails is reported too, and fails the matrix).
+
+Runs go through `map_runs` (a plain loop, or a multiprocessing pool with jobs > 1): one small
+function, so a distributed sweep runner can take its place.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: The issue's disturbance at level 1.0, by kind: 'disturbances.*' overrides of a scenario.
+WIND_MEAN_M_S = 2.0
+WIND_GUST_M_S = 1.0
+WIND_GUST_TIME_S = 2.0
+MASS_CHANGE = 0.2
+DELAY_PERIODS = 1
+NOISE_POSITION_M = 0.02
+NOISE_ATTITUDE_RAD = math.radians(1.0)
+
+KINDS = ("wind", "mass+20", "mass-20", "delay", "noise", "all")
+REFERENCE = "none"
+#: Targets of issue 17.
+J_RATIO_MAX = 1.25
+BOUND_REL_TOL = 0.01
+FALL_CODES = ("below-floor", "non-finite", "left-map")
+
+
+def _wind(level: float) -> dict[str, Any]:
+    return {
+        "disturbances.wind.mean_m_s": [WIND_MEAN_M_S * level, 0.0, 0.0],
+        "disturbances.wind.gust_std_m_s": WIND_GUST_M_S * level,
+        "disturbances.wind.gust_time_constant_s": WIND_GUST_TIME_S,
+    }
+
+
+def _mass(sign: float) -> Callable[[float], dict[str, Any]]:
+    return lambda level: {"disturbances.mismatch.mass_scale": 1.0 + sign * MASS_CHANGE * level}
+
+
+def _delay(level: float) -> dict[str, Any]:
+    return {"disturbances.latency.periods": max(0, round(DELAY_PERIODS * level))}
+
+
+def _noise(level: float) -> dict[str, Any]:
+    return {
+        "disturbances.estimation.position_std_m": NOISE_POSITION_M * level,
+        "disturbances.estimation.attitude_std_rad": NOISE_ATTITUDE_RAD * level,
+    }
+
+
+_BUILDERS: dict[str, Callable[[float], dict[str, Any]]] = {
+    "wind": _wind,
+    "mass+20": _mass(+1.0),
+    "mass-20": _mass(-1.0),
+    "delay": _delay,
+    "noise": _noise,
+    "all": lambda level: {**_wind(level), **_mass(+1.0)(level), **_delay(level), **_noise(level)},
+}
+
+
+def case_overrides(kind: str, level: float = 1.0) -> dict[str, Any]:
+    """The scenario overrides of one case ('disturbances.*' keys); {} for "none".
+
+    Raises
+    ------
+    ValueError
+        For an unknown kind (listing them) or a level that is not a finite number >= 0.
+    """
+    from sandbox.options import check_choice
+
+    if kind == REFERENCE:
+        return {}
+    check_choice(kind, KINDS, "robustness kind")
+    if isinstance(level, bool) or not isinstance(level, (int, float)) or not math.isfinite(level) or level < 0:
+        raise ValueError(f"robustness level must be a finite number >= 0, got {level!r}")
+    return _BUILDERS[kind](float(level))
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of the matrix: a scenario (name or TOML path), a controller, a case."""
+
+    scenario: str
+    controller: str
+    kind: str
+    level: float
+    duration_s: float | None  # None: the scenario's own duration
+    seed: int = 0
+
+
+@dataclass
+class Cell:
+    """What one run gave, and whether it meets the targets (`ok`), with the reasons when not."""
+
+    scenario: str
+    controller: str
+    kind: str
+    level: float
+    contact_steps: int
+    falls: list[str]
+    bounds_broken: list[str]
+    fallbacks: int
+    fallback_cascade: bool
+    J: float
+    verdict: str
+    wall_s: float
+    J_ratio: float = math.nan  # J / J of the undisturbed run (filled by `robustness`)
+    ok: bool = False
+    reasons: list[str] = field(default_factory=list)
+    error: str | None = None
+
+    @property
+    def case(self) -> str:
+        return REFERENCE if self.kind == REFERENCE else f"{self.kind}@{self.level:g}"
+
+
+def fly_case(job: Job) -> Cell:
+    """Fly one job; a run that raises is a failed cell (its error kept), never a crash."""
+    from sandbox.control.registry import make_controller, scenario_settings
+    from sandbox.loop import run
+    from sandbox.metrics import mean_summed_heat
+    from sandbox.scenario import load_scenario
+    from sandbox.verdict import verdict
+
+    t0 = time.perf_counter()
+    try:
+        scenario = load_scenario(job.scenario, case_overrides(job.kind, job.level))
+        controller = make_controller(job.controller, scenario_settings(scenario.controller, job.controller))
+        data = run(scenario, controller, duration_s=job.duration_s, seed=job.seed)
+    except Exception as exc:  # noqa: BLE001 (one failed run is a failed cell; the matrix goes on)
+        return Cell(
+            Path(job.scenario).stem, job.controller, job.kind, job.level, -1, [], [], -1, False, math.nan,
+            "FAILED (error)", time.perf_counter() - t0, error=f"{type(exc).__name__}: {exc}",
+        )  # fmt: skip
+    v = verdict(data, BOUND_REL_TOL)
+    by_code = list(zip(v.codes, v.reasons, strict=True))
+    return Cell(
+        scenario=scenario.name,
+        controller=job.controller,
+        kind=job.kind,
+        level=job.level,
+        contact_steps=int(data.contact.sum()),
+        falls=[r for c, r in by_code if c in FALL_CODES],
+        bounds_broken=[r for c, r in by_code if c == "bounds"],
+        fallbacks=int(data.fallback.sum()),
+        fallback_cascade="fallback-cascade" in v.codes,
+        J=mean_summed_heat(data),
+        verdict=v.label,
+        wall_s=time.perf_counter() - t0,
+    )
+
+
+def map_runs(fn: Callable[[Job], Cell], jobs: Sequence[Job], n_jobs: int = 1, progress=None) -> list[Cell]:
+    """fn over jobs, in order: a plain loop, or a spawn pool of n_jobs processes (each run is
+    seeded and single-threaded, so the cells do not depend on n_jobs). The one place a
+    distributed runner would plug in."""
+    if not (isinstance(n_jobs, int) and n_jobs >= 1):
+        raise ValueError(f"jobs must be a positive integer, got {n_jobs!r}")
+    cells: list[Cell] = []
+    if n_jobs == 1:
+        for job in jobs:
+            cells.append(fn(job))
+            if progress:
+                progress(cells[-1])
+        return cells
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(n_jobs) as pool:
+        for cell in pool.imap(fn, jobs):
+            cells.append(cell)
+            if progress:
+                progress(cell)
+    return cells
+
+
+@dataclass
+class Result:
+    """The matrix: every cell (the undisturbed ones included) and the settings it was flown with."""
+
+    cells: list[Cell]
+    kinds: list[str]
+    levels: list[float]
+    duration_s: float | None
+    seed: int
+
+    @property
+    def targets_met(self) -> bool:
+        return all(c.ok for c in self.cells)
+
+    def failed(self) -> list[Cell]:
+        return [c for c in self.cells if not c.ok]
+
+
+def judge(cell: Cell, reference: Cell | None) -> None:
+    """Fill cell.J_ratio, cell.ok and cell.reasons against the issue's targets."""
+    reasons = []
+    if cell.error:
+        reasons.append(f"error: {cell.error}")
+    if cell.contact_steps:
+        reasons.append(f"{cell.contact_steps} contact steps")
+    reasons += [f"fall: {r}" for r in cell.falls]
+    reasons += [f"bound: {r}" for r in cell.bounds_broken]
+    if cell.fallback_cascade:
+        reasons.append(f"fallback cascade ({cell.fallbacks} fallbacks)")
+    if reference is not None and reference.J > 0 and math.isfinite(reference.J):
+        cell.J_ratio = cell.J / reference.J
+        if not cell.J_ratio <= J_RATIO_MAX:
+            reasons.append(f"J {cell.J:.3f} = {cell.J_ratio:.2f} x undisturbed (> {J_RATIO_MAX:g})")
+    elif cell.kind != REFERENCE:
+        reasons.append("no undisturbed J to compare with")
+    cell.ok, cell.reasons = not reasons, reasons
+
+
+def robustness(
+    scenarios: Iterable[str],
+    controllers: Iterable[str],
+    kinds: Iterable[str] = KINDS,
+    levels: Iterable[float] = (1.0,),
+    duration_s: float | None = None,
+    seed: int = 0,
+    jobs: int = 1,
+    progress: Callable[[Cell], None] | None = None,
+) -> Result:
+    """Fly the matrix: for each scenario and controller, the undisturbed run and every kind at
+    every level; judge each cell against the undisturbed one.
+
+    Parameters
+    ----------
+    scenarios : iterable of str
+        Scenario names or TOML paths.
+    controllers : iterable of str
+        Registry names (`recon run --controller`).
+    kinds : iterable of str
+        Disturbance kinds (KINDS).
+    levels : iterable of float
+        Multiples of the issue's levels (1.0: the issue's).
+    duration_s : float, optional
+        Simulated time per run, s; default each scenario's own duration.
+    seed : int
+        The seed of every run (sensors and disturbances).
+    jobs : int
+        Runs in parallel processes.
+    progress : callable, optional
+        Called with each cell as it is flown.
+
+    Raises
+    ------
+    ValueError
+        For an unknown kind, a bad level, no scenario or no controller.
+    """
+    scenarios, controllers, kinds, levels = list(scenarios), list(controllers), list(kinds), list(levels)
+    if not scenarios or not controllers:
+        raise ValueError("robustness needs at least one scenario and one controller")
+    for kind in kinds:
+        for level in levels:
+            case_overrides(kind, level)  # refuse a bad kind or level before flying anything
+    if duration_s is not None and not duration_s > 0:
+        raise ValueError(f"the duration must be positive, got {duration_s!r} s")
+    todo = [
+        Job(s, c, kind, level, duration_s, seed)
+        for s in scenarios
+        for c in controllers
+        for kind, level in [(REFERENCE, 0.0)] + [(k, lv) for k in kinds for lv in levels]
+    ]
+    cells = map_runs(fly_case, todo, jobs, progress)
+    refs = {(c.scenario, c.controller): c for c in cells if c.kind == REFERENCE}
+    for cell in cells:
+        judge(cell, refs.get((cell.scenario, cell.controller)))
+    return Result(cells, kinds, levels, duration_s, seed)
+
+
+# --- output ----------------------------------------------------------------------------------
+
+
+def table_lines(result: Result) -> list[str]:
+    """A markdown table, one row per cell: contacts, falls, bounds, fallbacks, J and its ratio."""
+    lines = [
+        (
+            "| scenario | controller | case | contact steps | falls | bounds broken | fallbacks | J | J / J_none "
+            "| targets |"
+        ),
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for c in result.cells:
+        ratio = "" if c.kind == REFERENCE else f"{c.J_ratio:.2f}"
+        if c.ok:
+            verdict = "met"
+        else:
+            verdict = "FAILED: " + "; ".join(r.replace("|", "/") for r in c.reasons)
+        lines.append(
+            f"| {c.scenario} | {c.controller} | {c.case} | {c.contact_steps} | {len(c.falls)} | "
+            f"{len(c.bounds_broken)} | {c.fallbacks} | {c.J:.3f} | {ratio} | {verdict} |"
+        )
+    n_fail = len(result.failed())
+    lines.append("")
+    lines.append(
+        f"{len(result.cells) - n_fail} of {len(result.cells)} cells meet the targets (0 contacts, 0 falls, "
+        f"bounds within {BOUND_REL_TOL:.0%}, no fallback cascade, J <= {J_RATIO_MAX:g} x undisturbed)"
+    )
+    return lines
+
+
+def to_json(result: Result) -> dict[str, Any]:
+    from sandbox.metrics import jsonable
+
+    return jsonable(
+        {
+            "targets": {
+                "contact_steps": 0,
+                "falls": 0,
+                "bound_rel_tol": BOUND_REL_TOL,
+                "J_ratio_max": J_RATIO_MAX,
+            },
+            "cases": {k: case_overrides(k, lv) for k in result.kinds for lv in result.levels} | {REFERENCE: {}},
+            "levels": result.levels,
+            "duration_s": result.duration_s,
+            "seed": result.seed,
+            "targets_met": result.targets_met,
+            "cells": [asdict(c) | {"case": c.case} for c in result.cells],
+        }
+    )
+
+
+def write_outputs(result: Result, out_dir: str | Path) -> list[Path]:
+    """robustness.json, robustness.md (the table) and robustness.png (the heat-map) in out_dir."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from sandbox.log import ensure_writable_dir
+    from sandbox.plots.robustness import robustness_figure
+
+    out = ensure_writable_dir(out_dir)
+    paths = [out / "robustness.json", out / "robustness.md", out / "robustness.png"]
+    paths[0].write_text(json.dumps(to_json(result), indent=2))
+    paths[1].write_text("\n".join(table_lines(result)) + "\n")
+    fig = robustness_figure(result)
+    fig.savefig(paths[2], dpi=120, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return paths
+
+
+# --- the command -------------------------------------------------------------------------------
+
+
+def _floats(text: str) -> list[float]:
+    from sandbox.cli.common import CLIError
+
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CLIError(f"--levels needs comma-separated numbers like 0.5,1,1.5, got '{text}'") from None
+    if not values:
+        raise CLIError("--levels needs at least one number")
+    return values
+
+
+def cmd_robustness(args) -> int:
+    from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError
+    from sandbox.control.registry import CONTROLLERS, SAFE_PREFIX, is_registered
+    from sandbox.options import did_you_mean
+    from sandbox.scenario import ScenarioError, load_scenario
+
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
+    if not controllers or not kinds:
+        raise CLIError("--controllers and --kinds need at least one name each")
+    for name in controllers:
+        if not is_registered(name):
+            raise CLIError(
+                f"unknown controller '{name}'{did_you_mean(name, CONTROLLERS)}; choose among: "
+                f"{', '.join(CONTROLLERS)} (or any behind the safety layer with the prefix '{SAFE_PREFIX}')"
+            )
+    try:
+        scenarios = [str(load_scenario(s).source) for s in args.scenario]
+        levels = _floats(args.levels)
+        for kind in kinds:
+            for level in levels:
+                case_overrides(kind, level)
+    except (ScenarioError, ValueError, KeyError) as exc:
+        raise CLIError(str(exc).strip("'\"")) from exc
+
+    def show(cell: Cell) -> None:
+        print(  # noqa: T201
+            f"{cell.scenario:<14} {cell.controller:<10} {cell.case:<12} {cell.verdict:<26} "
+            f"contact {cell.contact_steps:>4}  fallbacks {cell.fallbacks:>4}  J {cell.J:.3f}  ({cell.wall_s:.0f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    t0 = time.perf_counter()
+    result = robustness(
+        scenarios, controllers, kinds, levels, args.duration, args.seed, args.jobs, None if args.quiet else show
+    )
+    text = "\n".join(table_lines(result))
+    print(text)  # noqa: T201
+    print(f"\n{len(result.cells)} runs in {time.perf_counter() - t0:.0f} s wall")  # noqa: T201
+    if args.out:
+        for path in write_outputs(result, args.out):
+            print(f"wrote {path}")  # noqa: T201
+    return EXIT_OK if result.targets_met else EXIT_RUN_FAILED
+
+
+def register(subparsers) -> None:
+    """Add `recon robustness SCENARIO... [--controllers ...] [--kinds ...] [--levels ...]`."""
+    p = subparsers.add_parser(
+        "robustness",
+        help="fly every controller on every scenario under each disturbance (issue 17's matrix); "
+        "exit 3 when a target is not met",
+    )
+    p.add_argument("scenario", nargs="+", help="scenario names or TOML paths")
+    p.add_argument("--controllers", default="nmpc", help="comma-separated controller names (default nmpc)")
+    p.add_argument(
+        "--kinds", default=",".join(KINDS), help=f"comma-separated disturbance kinds (default all: {','.join(KINDS)})"
+    )
+    p.add_argument("--levels", default="1", help="comma-separated multiples of the issue's levels (default 1)")
+    p.add_argument("--duration", type=float, default=None, help="seconds per run (default each scenario's own)")
+    p.add_argument("--seed", type=int, default=0, help="the seed of every run (default 0)")
+    p.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (default 1)")
+    p.add_argument("--out", default=None, help="folder for robustness.json, robustness.md and robustness.png")
+    p.add_argument("--quiet", action="store_true", help="no line per run on stderr")
+    p.set_defaults(func=cmd_robustness)
