@@ -1,0 +1,153 @@
+"""The robustness matrix (sandbox/robustness.py): its cases, its judgement, the command."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import matplotlib
+import pytest
+
+matplotlib.use("Agg")
+
+from sandbox import robustness as rb
+from sandbox.cli.main import main
+from sandbox.plots.robustness import robustness_figure
+from sandbox.scenario import load_scenario
+
+
+def test_level_one_is_the_issues_disturbances():
+    assert rb.case_overrides("wind") == {
+        "disturbances.wind.mean_m_s": [2.0, 0.0, 0.0],
+        "disturbances.wind.gust_std_m_s": 1.0,
+        "disturbances.wind.gust_time_constant_s": 2.0,
+    }
+    assert rb.case_overrides("mass+20") == {"disturbances.mismatch.mass_scale": 1.2}
+    assert rb.case_overrides("mass-20") == {"disturbances.mismatch.mass_scale": 0.8}
+    assert rb.case_overrides("delay") == {"disturbances.latency.periods": 1}
+    assert rb.case_overrides("noise") == {
+        "disturbances.estimation.position_std_m": 0.02,
+        "disturbances.estimation.attitude_std_rad": math.radians(1.0),
+    }
+    together = rb.case_overrides("all")
+    for kind in ("wind", "mass+20", "delay", "noise"):
+        assert rb.case_overrides(kind).items() <= together.items()
+    assert rb.case_overrides(rb.REFERENCE) == {}
+
+
+def test_levels_scale_each_kind():
+    assert rb.case_overrides("wind", 0.5)["disturbances.wind.mean_m_s"] == [1.0, 0.0, 0.0]
+    assert rb.case_overrides("mass-20", 0.5)["disturbances.mismatch.mass_scale"] == pytest.approx(0.9)
+    assert rb.case_overrides("delay", 2.0)["disturbances.latency.periods"] == 2
+    assert rb.case_overrides("noise", 2.0)["disturbances.estimation.position_std_m"] == pytest.approx(0.04)
+
+
+@pytest.mark.parametrize("kind", rb.KINDS)
+def test_every_case_loads_as_a_disturbed_scenario(kind):
+    assert load_scenario("conglomerate", rb.case_overrides(kind)).disturbances.active
+
+
+def test_unknown_kind_and_bad_level_are_refused():
+    with pytest.raises(ValueError, match=r"robustness kind must be one of .*did you mean 'wind'"):
+        rb.case_overrides("wnd")
+    for level in (-1.0, math.nan, True):
+        with pytest.raises(ValueError, match="level must be a finite number >= 0"):
+            rb.case_overrides("wind", level)
+
+
+def _cell(kind="wind", **changes) -> rb.Cell:
+    base = {
+        "scenario": "s", "controller": "c", "kind": kind, "level": 1.0, "contact_steps": 0, "falls": [],
+        "bounds_broken": [], "fallbacks": 0, "fallback_cascade": False, "J": 1.0, "verdict": "OK", "wall_s": 0.0,
+    }  # fmt: skip
+    return rb.Cell(**{**base, **changes})
+
+
+@pytest.mark.parametrize(
+    ("changes", "reason"),
+    [
+        ({"contact_steps": 3}, "3 contact steps"),
+        ({"falls": ["below the floor at 2 s"]}, "fall: below the floor"),
+        ({"bounds_broken": ["vz 0.6 m/s > 0.5 m/s"]}, "bound: vz"),
+        ({"fallback_cascade": True, "fallbacks": 40}, "fallback cascade (40 fallbacks)"),
+        ({"J": 1.26}, "J 1.260 = 1.26 x undisturbed (> 1.25)"),
+        ({"error": "RuntimeError: boom", "J": math.nan}, "error: RuntimeError: boom"),
+    ],
+)
+def test_each_missed_target_fails_the_cell_with_its_reason(changes, reason):
+    cell = _cell(**changes)
+    rb.judge(cell, _cell(kind=rb.REFERENCE, J=1.0))
+    assert not cell.ok and any(r.startswith(reason) for r in cell.reasons)
+
+
+def test_a_cell_within_every_target_passes_and_its_ratio_is_kept():
+    cell = _cell(J=1.25)
+    rb.judge(cell, _cell(kind=rb.REFERENCE, J=1.0))
+    assert cell.ok and cell.reasons == [] and cell.J_ratio == pytest.approx(1.25)
+    orphan = _cell(J=1.0)
+    rb.judge(orphan, None)
+    assert not orphan.ok and orphan.reasons == ["no undisturbed J to compare with"]
+
+
+def test_failed_cells_read_as_failures_in_table_json_and_figure():
+    ok, bad = _cell(kind="noise"), _cell(kind="wind", contact_steps=2)
+    ref = _cell(kind=rb.REFERENCE)
+    for cell in (ok, bad, ref):
+        rb.judge(cell, ref)
+    result = rb.Result([ref, ok, bad], ["wind", "noise"], [1.0], 5.0, 0)
+    assert not result.targets_met and result.failed() == [bad]
+    table = rb.table_lines(result)
+    assert "| wind@1 |" in table[4] and "FAILED: 2 contact steps" in table[4] and table[3].endswith("| met |")
+    assert table[-1].startswith("2 of 3 cells meet the targets")
+    data = json.loads(json.dumps(rb.to_json(result)))
+    assert data["targets_met"] is False and [c["ok"] for c in data["cells"]] == [True, True, False]
+    fig = robustness_figure(result)
+    labels = [t.get_text() for t in fig.axes[0].texts]
+    assert "1.00\ncontact" in labels and labels.count("1.00") == 1 and "ref" in labels
+
+
+@pytest.mark.slow
+def test_the_matrix_is_flown_and_judged_against_the_undisturbed_run():
+    result = rb.robustness(["conglomerate"], ["hover"], kinds=["mass+20", "noise"], duration_s=5.0)
+    assert [c.case for c in result.cells] == ["none", "mass+20@1", "noise@1"]
+    none, mass, noise = result.cells
+    assert none.ok and noise.ok
+    # the hover LQR without integral action sags under 20 % more mass: below the z bound
+    assert not mass.ok and any("z " in r and "< 1.5 m" in r for r in mass.bounds_broken)
+    assert mass.J_ratio == pytest.approx(mass.J / none.J)
+
+
+@pytest.mark.slow
+def test_parallel_runs_give_the_same_cells():
+    kw = {"kinds": ["delay"], "duration_s": 2.0}
+    one = rb.robustness(["conglomerate"], ["hover"], jobs=1, **kw)
+    two = rb.robustness(["conglomerate"], ["hover"], jobs=2, **kw)
+    strip = [{k: v for k, v in vars(c).items() if k != "wall_s"} for c in one.cells]
+    assert strip == [{k: v for k, v in vars(c).items() if k != "wall_s"} for c in two.cells]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["conglomerate", "--controllers", "hovr"], "unknown controller 'hovr' (did you mean 'hover'?)"),
+        (["conglomerate", "--kinds", "wnd"], "did you mean 'wind'"),
+        (["conglomerate", "--levels", "one"], "--levels needs comma-separated numbers"),
+        (["nowhere"], "unknown scenario 'nowhere'"),
+    ],
+)
+def test_command_turns_user_errors_into_one_line_and_status_2(argv, message, capsys):
+    assert main(["robustness", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err
+
+
+@pytest.mark.slow
+def test_command_exits_3_when_a_target_is_missed_and_0_when_met(tmp_path, capsys):
+    missed = main(["robustness", "conglomerate", "--controllers", "hover", "--kinds", "mass+20", "--duration", "5",
+                   "--quiet", "--out", str(tmp_path / "a")])  # fmt: skip
+    met = main(["robustness", "conglomerate", "--controllers", "hover", "--kinds", "noise", "--duration", "2",
+                "--quiet", "--out", str(tmp_path / "b")])  # fmt: skip
+    assert (missed, met) == (3, 0)
+    for name in ("robustness.json", "robustness.md", "robustness.png"):
+        assert (tmp_path / "a" / name).stat().st_size > 0
+    assert json.loads((tmp_path / "a" / "robustness.json").read_text())["targets_met"] is False
