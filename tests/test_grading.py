@@ -160,6 +160,7 @@ def test_close_probe_explains_the_worst_entry():
 
 # -- every grader: solution passes, stub fails, wrong answers fail ------------------------------
 FAST = ["01_plant", "02_model", "03_linear_mpc", "06_nmpc", "07_obstacles_nmpc", "08_arena"]
+FAST.append("10_wind")  # lesson 10 (its own line: lesson 9 is added on another branch)
 
 
 @pytest.mark.parametrize("lesson", FAST)
@@ -315,6 +316,50 @@ WRONG = [
         "zeta_dot",
         "xi sliced from the distance states",
         [("xi = z[N_STATE + n_d:]", "xi = z[N_STATE:N_STATE + pois.n]")],
+    ),
+]
+
+WRONG += [  # lesson 10 (its own block: lesson 9 is added on another branch)
+    (
+        "10_wind",
+        "steady_tilt_rad",
+        "vertical wind ignored",
+        [("mass_kg * gravity_m_s2 - force[2]", "mass_kg * gravity_m_s2")],
+    ),
+    (
+        "10_wind",
+        "steady_tilt_rad",
+        "small-angle tilt |F| / (m g)",
+        [
+            (
+                "float(np.arctan2(np.hypot(force[0], force[1]), mass_kg * gravity_m_s2 - force[2]))",
+                "float(np.hypot(force[0], force[1]) / (mass_kg * gravity_m_s2 - force[2]))",
+            )
+        ],
+    ),
+    (
+        "10_wind",
+        "steady_tilt_rad",
+        "the x component only",
+        [("np.hypot(force[0], force[1])", "abs(force[0])")],
+    ),
+    (
+        "10_wind",
+        "integral_update",
+        "no anti-windup clamp",
+        [(" * dt_s, -limit, limit)", " * dt_s, -np.inf, np.inf)")],
+    ),
+    (
+        "10_wind",
+        "integral_update",
+        "dt forgotten",
+        [("np.asarray(error_m, dtype=float) * dt_s", "np.asarray(error_m, dtype=float)")],
+    ),
+    (
+        "10_wind",
+        "integral_update",
+        "clamped to [0, limit] (one-sided)",
+        [(" * dt_s, -limit, limit)", " * dt_s, 0.0, limit)")],
     ),
 ]
 
