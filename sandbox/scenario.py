@@ -457,7 +457,7 @@ def _disturbances(top: _Table, overrides: dict[str, Any]) -> DisturbanceSettings
         where = f"override '{DISTURBANCES}.{key}'"
         if key not in valid:
             kind = key.partition(".")[0]
-            same = [k for k in valid if k.startswith(f"{kind}.")]
+            same = [f"{DISTURBANCES}.{k}" for k in valid if k.startswith(f"{kind}.")]
             listing = f"keys of '{kind}': {', '.join(same)}" if same else f"kinds: {', '.join(dist.KINDS)}"
             full = [f"{DISTURBANCES}.{k}" for k in valid]
             raise _Invalid(

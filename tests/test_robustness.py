@@ -6,13 +6,16 @@ import json
 import math
 
 import matplotlib
+import numpy as np
 import pytest
 
 matplotlib.use("Agg")
 
 from sandbox import robustness as rb
 from sandbox.cli.main import main
-from sandbox.plots.robustness import robustness_figure
+from sandbox.control.registry import make_controller
+from sandbox.loop import run
+from sandbox.plots.robustness import robustness_figure, wind_figure
 from sandbox.scenario import load_scenario
 
 
@@ -151,3 +154,17 @@ def test_command_exits_3_when_a_target_is_missed_and_0_when_met(tmp_path, capsys
     for name in ("robustness.json", "robustness.md", "robustness.png"):
         assert (tmp_path / "a" / name).stat().st_size > 0
     assert json.loads((tmp_path / "a" / "robustness.json").read_text())["targets_met"] is False
+
+
+def test_wind_figure_draws_the_logged_wind_and_drag():
+    windy = load_scenario("conglomerate", rb.case_overrides("wind"))
+    data = run(windy, make_controller("hover"), duration_s=1.0)
+    fig = wind_figure(data)
+    top, bottom = fig.axes
+    for ax, name in ((top, "dist_wind_m_s"), (bottom, "dist_wind_force_n")):
+        assert len(ax.lines) == 3
+        for line, logged in zip(ax.lines, data.extras[name].T, strict=True):
+            np.testing.assert_array_equal(line.get_ydata(), logged)  # the final row is NaN in both
+    calm = run(load_scenario("conglomerate"), make_controller("hover"), duration_s=0.5)
+    with pytest.raises(ValueError, match="no logged wind"):
+        wind_figure(calm)
