@@ -107,6 +107,10 @@ def test_failed_cells_read_as_failures_in_table_json_and_figure():
     fig = robustness_figure(result)
     labels = [t.get_text() for t in fig.axes[0].texts]
     assert "1.00\ncontact" in labels and labels.count("1.00") == 1 and "ref" in labels
+    cascade = _cell(fallback_cascade=True, fallbacks=9, contact_steps=1, falls=["below the floor"], J=2.0)
+    rb.judge(cascade, ref)
+    fig = robustness_figure(rb.Result([ref, cascade], ["wind"], [1.0], 5.0, 0))
+    assert "2.00\ncontact, fall\ncascade, J" in [t.get_text() for t in fig.axes[0].texts]
 
 
 @pytest.mark.slow

@@ -13,15 +13,22 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import TwoSlopeNorm
 
-#: Short labels of the failed targets, drawn in a hatched cell.
-_SHORT = (("contact", "contact"), ("fall", "fall"), ("bound", "bounds"), ("fallback", "fallback"), ("J ", "J"))
+#: Reason prefix (sandbox.robustness.judge) -> short label drawn in a failed cell.
+_SHORT = {
+    "error": "error",
+    "fall:": "fall",
+    "fallback cascade": "cascade",
+    "bound:": "bounds",
+    "J ": "J",
+}
 
 
 def _failed_label(reasons: list[str]) -> str:
-    found = [short for key, short in _SHORT if any(r.startswith(key) or f" {key}" in r[:12] for r in reasons)]
-    if any(r.startswith("error") for r in reasons):
-        found.insert(0, "error")
-    return "\n".join(dict.fromkeys(found)) or "failed"
+    """'contact, fall / bounds, cascade': the failed targets, two per line."""
+    found = ["contact" if r.endswith("contact steps") else next((v for k, v in _SHORT.items() if r.startswith(k)), "")
+             for r in reasons]  # fmt: skip
+    names = [n for n in dict.fromkeys(found) if n] or ["failed"]
+    return "\n".join(", ".join(names[i : i + 2]) for i in range(0, len(names), 2))
 
 
 def robustness_figure(result, title: str | None = None):
@@ -38,9 +45,10 @@ def robustness_figure(result, title: str | None = None):
             cell = cells.get((case, col))
             if cell is not None:
                 grid[i, j] = 1.0 if case == REFERENCE else cell.J_ratio
-    fig, ax = plt.subplots(figsize=(1.3 + 1.25 * len(columns), 1.0 + 0.55 * len(rows)), layout="constrained")
+    fig, ax = plt.subplots(figsize=(1.6 + 1.45 * len(columns), 1.0 + 0.8 * len(rows)), layout="constrained")
     norm = TwoSlopeNorm(vmin=0.75, vcenter=1.0, vmax=max(J_RATIO_MAX + 0.25, 1.01))
-    image = ax.imshow(np.ma.masked_invalid(grid), cmap="RdBu_r", norm=norm, aspect="auto")
+    cmap = plt.get_cmap("RdBu_r")
+    image = ax.imshow(np.ma.masked_invalid(grid), cmap=cmap, norm=norm, aspect="auto")
     for i, case in enumerate(rows):
         for j, col in enumerate(columns):
             cell = cells.get((case, col))
@@ -48,9 +56,17 @@ def robustness_figure(result, title: str | None = None):
                 continue
             ratio = "ref" if case == REFERENCE else ("n/a" if not np.isfinite(cell.J_ratio) else f"{cell.J_ratio:.2f}")
             text = ratio if cell.ok else f"{ratio}\n{_failed_label(cell.reasons)}"
+            value = grid[i, j] if np.isfinite(grid[i, j]) else 1.0
+            r, g, b, _ = cmap(norm(value))
+            dark = 0.299 * r + 0.587 * g + 0.114 * b < 0.5
             if not cell.ok:
-                ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///", edgecolor="0.3", lw=0))
-            ax.text(j, i, text, ha="center", va="center", fontsize=7, color="black" if cell.ok else "darkred")
+                edge = "0.85" if dark else "0.45"
+                ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="//", edgecolor=edge, lw=0))
+            ax.text(
+                j, i, text, ha="center", va="center", fontsize=7, color="white" if dark else "black",
+                fontweight="normal" if cell.ok else "bold",
+                bbox=None if cell.ok else {"facecolor": cmap(norm(value)), "edgecolor": "none", "pad": 1.0},
+            )  # fmt: skip
     ax.set_xticks(range(len(columns)), [f"{s}\n{c}" for s, c in columns], fontsize=8)
     ax.set_yticks(range(len(rows)), rows, fontsize=8)
     fig.colorbar(image, ax=ax, label="J / J undisturbed", shrink=0.9)
