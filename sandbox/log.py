@@ -245,11 +245,9 @@ def ensure_writable_dir(path: str | Path) -> Path:
 def save_run(run: RunData, out_dir: str | Path) -> Path:
     """Write trajectory.npz, trajectory.csv and meta.json into out_dir (created if needed)."""
     out = ensure_writable_dir(out_dir)
-    np.savez_compressed(
-        out / "trajectory.npz",
-        **{name: getattr(run, name) for name in RunData.ARRAYS},
-        **{f"{EXTRA_PREFIX}{name}": a for name, a in run.extras.items()},
-    )
+    arrays: dict[str, Any] = {name: getattr(run, name) for name in RunData.ARRAYS}
+    arrays.update({f"{EXTRA_PREFIX}{name}": a for name, a in run.extras.items()})
+    np.savez_compressed(out / "trajectory.npz", **arrays)
     table = np.column_stack(
         [
             run.t_s,
