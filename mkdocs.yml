@@ -74,6 +74,7 @@ nav:
   - Control:
       - The NMPC: nmpc.md
       - Safety: safety.md
+      - Disturbances and robustness: robustness.md
       - Speed: speed.md
       - Baselines: baselines.md
       - Your own controller: own_controller.md
@@ -89,6 +90,7 @@ nav:
       - 6 The NMPC: lessons/06_nmpc.md
       - 7 Obstacles in the NMPC: lessons/07_obstacles_nmpc.md
       - 8 The flying arena: lessons/08_arena.md
+      - 10 Wind and integral action: lessons/10_wind.md
       - The lessons in full:
           - 01_plant.py: lessons/code/01_plant.md
           - 02_model.py: lessons/code/02_model.md
@@ -98,6 +100,7 @@ nav:
           - 06_nmpc.py: lessons/code/06_nmpc.md
           - 07_obstacles_nmpc.py: lessons/code/07_obstacles_nmpc.md
           - 08_arena.py: lessons/code/08_arena.md
+          - 10_wind.py: lessons/code/10_wind.md
       - For instructors: instructors.md
   - API reference:
       - api/index.md
