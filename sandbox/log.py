@@ -4,13 +4,20 @@ A run folder holds
 - `trajectory.npz`: the arrays of `RunData` under the same names;
 - `trajectory.csv`: the same, one row per control instant, columns named with units
   (`t_s`, `x_m` ... `psi_dot_rad_s`, `cmd_fz_n` ..., `app_fz_n` ..., `saturated`,
-  `xi_<POI>`, `d_<ray>_m`, `contact`, `solve_time_s`, `fallback`, `cost`);
+  `xi_<POI>`, `d_<ray>_m`, `contact`, `solve_time_s`, `fallback`, `cost`, `shield_mode`,
+  `shield_time_s`);
 - `meta.json`: the scenario, every parameter, the controller, the seed and package versions
   ("versions": recon-sandbox's own version and, from a git checkout, "git_commit"); a run cut
   short (Ctrl-C, SIGTERM) holds "partial": {"reason", "flown_s", "planned_s"} and keeps the rows
   it flew; runs written by `recon run`, `reproduce` and `compare --save-runs` also hold "verdict" (OK or
   FAILED with its reasons, sandbox/verdict.py) and, from `run` and `compare`, "no_patrol" (why a
   patrolling controller did not patrol, or null).
+
+The two shield columns say what the safety layer (sandbox/control/safety.py) did at each step:
+`shield_mode` is a code of `SHIELD_MODES` (-1: the controller flew without the layer; 0: the
+inner controller's input passed unchanged; 1: the CBF filter changed it; 2: the recovery flew),
+`shield_time_s` the layer's own wall time that step (the inner controller excluded; NaN without
+the layer). Logs written before these columns existed load with -1 and NaN.
 
 Row k is the state observed at t_k and the command held from t_k to t_k+1; the last row is the
 final state, with NaN commands (a partial log ends with its last full row instead).
@@ -39,6 +46,20 @@ import numpy as np
 
 from sandbox.model.layout import INPUT_NAMES, N_INPUT, N_STATE, STATE_NAMES
 
+#: shield_mode codes of a run log, by the safety layer's mode (info.extra["shield_mode"]); -1 means
+#: no layer. "inner" is the layer passing the inner controller's input through unchanged.
+SHIELD_MODES = {"none": -1, "inner": 0, "filter": 1, "recovery": 2}
+
+
+def shield_code(mode: str | None) -> int:
+    """The log code of a layer mode ("inner", "filter", "recovery"; None or "" for no layer)."""
+    if not mode:
+        return SHIELD_MODES["none"]
+    if mode not in SHIELD_MODES:
+        raise ValueError(f"unknown shield mode {mode!r}; known: {', '.join(SHIELD_MODES)}")
+    return SHIELD_MODES[mode]
+
+
 RAY_NAMES = {0.0: "front", 90.0: "left", 180.0: "back", 270.0: "right"}
 
 
@@ -63,6 +84,8 @@ class RunData:
     fallback: np.ndarray  # (N,) bool
     cost: np.ndarray  # (N,) the controller's cost J at t_k (NaN if it has none)
     meta: dict[str, Any] = field(default_factory=dict)
+    shield_mode: np.ndarray | None = None  # (N,) int, a code of SHIELD_MODES (-1: no layer)
+    shield_time_s: np.ndarray | None = None  # (N,) the layer's own wall time (NaN: no layer)
 
     ARRAYS = (
         "t_s",
@@ -77,6 +100,23 @@ class RunData:
         "fallback",
         "cost",
     )
+    #: Arrays a log may lack (written before they existed): filled with "no layer" when absent.
+    SHIELD_ARRAYS = ("shield_mode", "shield_time_s")
+    ALL_ARRAYS = ARRAYS + SHIELD_ARRAYS
+
+    def __post_init__(self):
+        n = len(self.t_s)
+        if self.shield_mode is None:
+            self.shield_mode = np.full(n, SHIELD_MODES["none"], dtype=np.int8)
+        else:
+            self.shield_mode = np.asarray(self.shield_mode).astype(np.int8)
+        if self.shield_time_s is None:
+            self.shield_time_s = np.full(n, np.nan)
+
+    def shield_steps(self, mode: str) -> int:
+        """How many rows the safety layer spent in `mode` ("inner", "filter", "recovery", "none")."""
+        assert self.shield_mode is not None  # set by __post_init__
+        return int(np.count_nonzero(self.shield_mode == shield_code(mode) if mode != "none" else self.shield_mode < 0))
 
     @property
     def poi_names(self) -> list[str]:
@@ -88,7 +128,7 @@ class RunData:
         """The log of the first n_rows rows (the same meta), as if the run had been cut there."""
         if not 1 <= n_rows <= len(self.t_s):
             raise ValueError(f"n_rows must lie in [1, {len(self.t_s)}], got {n_rows}")
-        return RunData(**{name: getattr(self, name)[:n_rows] for name in self.ARRAYS}, meta=self.meta)
+        return RunData(**{name: getattr(self, name)[:n_rows] for name in self.ALL_ARRAYS}, meta=self.meta)
 
     @property
     def ray_names(self) -> list[str]:
@@ -102,7 +142,7 @@ class RunRecorder:
     """Collects one row per control instant; `finish()` returns the RunData."""
 
     def __init__(self, n_poi: int, n_rays: int, meta: dict[str, Any] | None = None):
-        self.rows: dict[str, list] = {name: [] for name in RunData.ARRAYS}
+        self.rows: dict[str, list] = {name: [] for name in RunData.ALL_ARRAYS}
         self.n_poi, self.n_rays = n_poi, n_rays
         self.meta = meta or {}
 
@@ -119,11 +159,11 @@ class RunRecorder:
         solve_time_s=0.0,
         fallback=False,
         cost=np.nan,
+        shield_mode=SHIELD_MODES["none"],
+        shield_time_s=np.nan,
     ) -> None:
-        for name, value in zip(
-            RunData.ARRAYS,
-            (t_s, state, u_cmd, u_applied, saturated, heat, distances_m, contact, solve_time_s, fallback, cost),
-        ):
+        values = (t_s, state, u_cmd, u_applied, saturated, heat, distances_m, contact, solve_time_s, fallback, cost)
+        for name, value in zip(RunData.ALL_ARRAYS, (*values, shield_mode, shield_time_s), strict=True):
             self.rows[name].append(np.array(value, dtype=float, copy=True))
 
     def finish(self) -> RunData:
@@ -141,6 +181,7 @@ class RunRecorder:
             arr[name] = arr[name].reshape(n, width)
         for name in ("saturated", "contact", "fallback"):
             arr[name] = arr[name].astype(bool)
+        arr["shield_mode"] = arr["shield_mode"].astype(np.int8)
         return RunData(**arr, meta=self.meta)
 
 
@@ -207,6 +248,8 @@ def csv_columns(run: RunData) -> list[str]:
         "solve_time_s",
         "fallback",
         "cost",
+        "shield_mode",
+        "shield_time_s",
     ]
 
 
@@ -228,7 +271,8 @@ def ensure_writable_dir(path: str | Path) -> Path:
 def save_run(run: RunData, out_dir: str | Path) -> Path:
     """Write trajectory.npz, trajectory.csv and meta.json into out_dir (created if needed)."""
     out = ensure_writable_dir(out_dir)
-    np.savez_compressed(out / "trajectory.npz", **{name: getattr(run, name) for name in RunData.ARRAYS})
+    assert run.shield_mode is not None and run.shield_time_s is not None  # RunData fills them
+    np.savez_compressed(out / "trajectory.npz", **{name: getattr(run, name) for name in RunData.ALL_ARRAYS})
     table = np.column_stack(
         [
             run.t_s,
@@ -242,6 +286,8 @@ def save_run(run: RunData, out_dir: str | Path) -> Path:
             run.solve_time_s,
             run.fallback,
             run.cost,
+            run.shield_mode,
+            run.shield_time_s,
         ]
     )
     with open(out / "trajectory.csv", "w", newline="") as fh:
@@ -293,7 +339,7 @@ def load_run(run_dir: str | Path) -> RunData:
                     f"{', '.join(data.files) or 'nothing'}): not a log of this recon-sandbox "
                     f"({meta.get('versions', {}).get(PACKAGE, 'unknown version')}); fly it again"
                 )
-            arrays = {name: data[name] for name in RunData.ARRAYS}
+            arrays = {name: data[name] for name in RunData.ALL_ARRAYS if name in data.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
         if isinstance(exc, LogError):
             raise
@@ -306,7 +352,7 @@ def load_run(run_dir: str | Path) -> RunData:
 
 
 def _check_arrays(arrays: dict[str, np.ndarray], meta: dict[str, Any], npz: Path) -> None:
-    lengths = {name: len(a) if a.ndim else 0 for name, a in arrays.items()}
+    lengths = {name: len(a) if a.ndim else 0 for name, a in arrays.items()}  # the shield's too, when held
     if len(set(lengths.values())) != 1:
         raise LogError(f"{npz}: arrays of unequal length ({', '.join(f'{k} {v}' for k, v in lengths.items())})")
     if lengths["t_s"] == 0:
@@ -432,4 +478,6 @@ __all__ = [
     "git_commit",
     "version_mismatch",
     "RUN_FILES",
+    "SHIELD_MODES",
+    "shield_code",
 ]

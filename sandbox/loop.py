@@ -4,7 +4,10 @@ Every control period dt (params.sim.control_period_s):
     1. read the plant state x_k and the ray distances d_k, with the true heat xi_k;
     2. u_k = controller.act(Observation(t_k, x_k, d_k, xi_k))   (timed: solve_time_s);
     3. hold u_k for dt on the PyBullet plant (dt * physics_hz physics steps);
-    4. integrate the true heat along the flown segment; record the row.
+    4. integrate the true heat along the flown segment; record the row, with what the safety
+       layer did if the controller runs behind one (its `info.extra["shield_mode"]` and
+       `["shield_time_s"]`, sandbox/control/safety.py; logged as `shield_mode` codes of
+       `sandbox.log.SHIELD_MODES` and `shield_time_s`).
 
 Steps 1, 3 and 4 are `sandbox.sim.simulation.Simulation`, which the Gymnasium environments
 (`sandbox.envs`) step too: the loop and the environments share one step function.
@@ -23,7 +26,7 @@ from dataclasses import asdict
 import numpy as np
 
 from sandbox.control.base import Controller
-from sandbox.log import RunData, RunRecorder, package_versions
+from sandbox.log import RunData, RunRecorder, package_versions, shield_code
 from sandbox.model.layout import N_INPUT
 from sandbox.scenario import Scenario
 from sandbox.sim.plant import Plant
@@ -171,6 +174,8 @@ def run(
                     solve_time,
                     info.fallback,
                     info.extra.get("cost", np.nan),
+                    shield_code(info.extra.get("shield_mode")),
+                    info.extra.get("shield_time_s", np.nan),
                 )
                 obs = step.after
                 if on_frame is not None:

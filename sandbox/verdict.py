@@ -21,14 +21,26 @@ contact            any control period with a contact (obstacle,    a touch is a 
 (contact)          wall or floor)                                  contact the drone survives by design
 fallback cascade   at least ceil(mpc.horizon_s / control_period)   a controller that fails to solve replays its
 (fallback-         consecutive steps flagged fallback (30 steps,   last plan while it lasts (the NMPC's
-cascade)           1.5 s, with the default parameters)             `_fallback_input`); a shorter run of
-                                                                   fallbacks is still flown on a plan (a blip,
+cascade)           1.5 s, with the default parameters), steps      `_fallback_input`); a shorter run of
+                   of the safety layer's recovery excepted         fallbacks is still flown on a plan (a blip,
                                                                    not a failure); at the horizon the plan is
                                                                    spent and what follows is open-loop hover
-                                                                   thrust that nothing steers
+                                                                   thrust that nothing steers. The layer's
+                                                                   recovery is a state feedback (an LQR hover),
+                                                                   not that open-loop thrust
+recovery held      one recovery of the safety layer lasting at     the recovery hands back within 0.5-2 s
+(recovery-held)    least RECOVERY_HELD_S (10 s) without handing    (docs/safety.md); one that holds 10 s means
+                   back                                            the planner has stopped flying the drone
+                                                                   (e.g. a corridor too narrow to hand back in)
 bound broken       a row of `metrics.constraint_table` does not    the bounds of Section IV with the tolerance
 (bounds)           hold (tolerance 1 % of the bound's range)       the claims and the run summary use
 =================  ==============================================  ============================================
+
+A recovery that hands back is no failure (the drone was kept safe and the patrol resumed), but it
+is never silent: for a run behind the safety layer (a log whose `shield_mode` column holds codes
+>= 0) the verdict carries a note, printed on its line, e.g. "VERDICT: OK (safety layer: 4 filter
+steps, 31 recovery steps in 1 recovery)", and recorded with it in meta.json ("shield": the
+counts).
 
 A bound's time is that of the first breach: the end of the shortest head of the log on which
 `metrics.broken_bounds` names it (so the bound check is written once, in sandbox/metrics.py).
@@ -50,7 +62,7 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.log import RunData
+from sandbox.log import SHIELD_MODES, RunData
 from sandbox.metrics import DEFAULT_RADIUS_M, broken_bounds, constraint_table
 from sandbox.model.layout import S
 
@@ -64,20 +76,28 @@ FLOOR_Z_M = 0.0
 STILL_RADIUS_M = 0.25
 #: ... provided the run lasts at least this long (s): by then any patrol is metres away
 STILL_MIN_DURATION_S = 5.0
+#: one recovery of the safety layer this long (s) without a hand-back fails the run: the layer
+#: hands back within 0.5-2 s of a hover (docs/safety.md); 10 s of hovering under the recovery
+#: means the planner no longer flies the drone
+RECOVERY_HELD_S = 10.0
 
 
 @dataclass(frozen=True)
 class Verdict:
     """OK, or FAILED with a short reason per failure (numbers included) and its code.
 
-    `codes` are from: non-finite, below-floor, left-map, contact, fallback-cascade, bounds.
-    `first_failure_s` is the earliest time any failure was seen (None when OK).
+    `codes` are from: non-finite, below-floor, left-map, contact, fallback-cascade,
+    recovery-held, bounds. `first_failure_s` is the earliest time any failure was seen (None
+    when OK). `shield` holds what the safety layer did (None for a run without it): the steps
+    per mode ("inner", "filter", "recovery"), "recoveries" (how many began) and "layer_time_s"
+    (median and p95 of its own time per step).
     """
 
     ok: bool
     reasons: list[str] = field(default_factory=list)
     codes: list[str] = field(default_factory=list)
     first_failure_s: float | None = None
+    shield: dict[str, Any] | None = None
 
     def __post_init__(self):
         if len(self.reasons) != len(self.codes):
@@ -90,25 +110,45 @@ class Verdict:
         """ "OK" or e.g. "FAILED (contact, bounds)": a table cell."""
         return "OK" if self.ok else f"FAILED ({', '.join(dict.fromkeys(self.codes))})"
 
+    def shield_note(self) -> str:
+        """ "safety layer: 4 filter steps, 31 recovery steps in 1 recovery" ("" without the layer)."""
+        if not self.shield:
+            return ""
+        n_rec = int(self.shield.get("recoveries", 0))
+        return (
+            f"safety layer: {int(self.shield.get('filter', 0))} filter steps, "
+            f"{int(self.shield.get('recovery', 0))} recovery steps in {n_rec} "
+            f"{'recovery' if n_rec == 1 else 'recoveries'}"
+        )
+
     def line(self, max_bounds: int = 3) -> str:
         """The verdict line: "VERDICT: OK" or "VERDICT: FAILED: reason; reason; ...", with the
-        first `max_bounds` broken bounds (earliest first) and a count of the others."""
+        first `max_bounds` broken bounds (earliest first) and a count of the others; a run behind
+        the safety layer adds what the layer did, e.g. "VERDICT: OK (safety layer: ...)"."""
+        note = self.shield_note()
         if self.ok:
-            return "VERDICT: OK"
+            return f"VERDICT: OK ({note})" if note else "VERDICT: OK"
         shown = [r for r, c in zip(self.reasons, self.codes, strict=True) if c != "bounds"]
         bounds = [r for r, c in zip(self.reasons, self.codes, strict=True) if c == "bounds"]
         shown += bounds[:max_bounds]
         if len(bounds) > max_bounds:
             shown.append(f"{len(bounds) - max_bounds} more bound(s) broken")
-        return "VERDICT: FAILED: " + "; ".join(shown)
+        return "VERDICT: FAILED: " + "; ".join(shown) + (f" ({note})" if note else "")
 
     def as_dict(self) -> dict[str, Any]:
-        return {**asdict(self), "label": self.label}
+        out = {**asdict(self), "label": self.label}
+        if out["shield"] is None:  # a run without the layer records what it always did
+            del out["shield"]
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Verdict:
         return cls(
-            bool(data["ok"]), list(data.get("reasons", [])), list(data.get("codes", [])), data.get("first_failure_s")
+            bool(data["ok"]),
+            list(data.get("reasons", [])),
+            list(data.get("codes", [])),
+            data.get("first_failure_s"),
+            data.get("shield"),
         )
 
 
@@ -124,11 +164,15 @@ def verdict(run: RunData, rel_tol: float = BOUND_REL_TOL) -> Verdict:
         found += _floor_and_map(run, n_ok)
     found += _contact(run, n_ok)
     found += _fallback_cascade(run)
+    found += _recovery_held(run)
     if head is not None:
         found += _bounds(head, rel_tol)
+    shield = shield_counts(run)
     if not found:
-        return Verdict(True)
-    return Verdict(False, [r for _, r, _ in found], [c for c, _, _ in found], min(t for _, _, t in found))
+        return Verdict(True, shield=shield)
+    return Verdict(
+        False, [r for _, r, _ in found], [c for c, _, _ in found], min(t for _, _, t in found), shield=shield
+    )
 
 
 def attach_verdict(run: RunData, rel_tol: float = BOUND_REL_TOL) -> Verdict:
@@ -214,9 +258,47 @@ def fallback_runs(fallback: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b - a)) for a, b in zip(starts, ends, strict=True)]
 
 
+def _recovering(run: RunData) -> np.ndarray:
+    """(N,) bool: the safety layer's recovery flew that step."""
+    assert run.shield_mode is not None  # RunData fills it
+    return run.shield_mode == SHIELD_MODES["recovery"]
+
+
+def shield_counts(run: RunData) -> dict[str, Any] | None:
+    """What the safety layer did in the run (None when the log has no step behind it): steps per
+    mode, recoveries begun, the layer's own time per step (median, p95, in s)."""
+    assert run.shield_mode is not None and run.shield_time_s is not None  # RunData fills them
+    behind = run.shield_mode >= 0
+    if not behind.any():
+        return None
+    counts: dict[str, Any] = {m: int(np.count_nonzero(run.shield_mode == c)) for m, c in SHIELD_MODES.items() if c >= 0}
+    counts["recoveries"] = len(fallback_runs(_recovering(run)))
+    t = run.shield_time_s[behind & np.isfinite(run.shield_time_s)]
+    counts["layer_time_s"] = {"median": float(np.median(t)), "p95": float(np.percentile(t, 95))} if t.size else None
+    return counts
+
+
+def _recovery_held(run: RunData) -> list[tuple[str, str, float]]:
+    dt = run.meta.get("params", {}).get("sim", {}).get("control_period_s", 0.05)
+    limit = max(1, math.ceil(RECOVERY_HELD_S / dt - 1e-9))
+    held = [(k, n) for k, n in fallback_runs(_recovering(run)) if n >= limit]
+    if not held:
+        return []
+    k, n = max(held, key=lambda r: r[1])
+    return [
+        (
+            "recovery-held",
+            f"the safety layer's recovery held the drone {_t(n * dt)} s from {_t(run.t_s[k])} s without handing back",
+            float(run.t_s[held[0][0]]),
+        )
+    ]
+
+
 def _fallback_cascade(run: RunData) -> list[tuple[str, str, float]]:
     limit = cascade_steps(run)
-    cascades = [(k, n) for k, n in fallback_runs(run.fallback) if n >= limit]
+    # the safety layer's recovery steps report a fallback (the planner is not flying) but are its
+    # state feedback, not a replayed plan: not part of a cascade (a held recovery is its own check)
+    cascades = [(k, n) for k, n in fallback_runs(run.fallback & ~_recovering(run)) if n >= limit]
     if not cascades:
         return []
     k_long, n_long = max(cascades, key=lambda c: c[1])
@@ -265,7 +347,7 @@ def _broken_on_head(run: RunData, n_rows: int, rel_tol: float) -> list[str]:
     row's command out (a final row has none), so row n_rows-1 is repeated as that final row."""
     head = run.head(n_rows)
     log = RunData(
-        **{k: np.concatenate([getattr(head, k), getattr(head, k)[-1:]]) for k in RunData.ARRAYS}, meta=run.meta
+        **{k: np.concatenate([getattr(head, k), getattr(head, k)[-1:]]) for k in RunData.ALL_ARRAYS}, meta=run.meta
     )
     return broken_bounds(log, rel_tol)
 
@@ -320,6 +402,8 @@ __all__ = [
     "first_breach_s",
     "cascade_steps",
     "fallback_runs",
+    "shield_counts",
+    "RECOVERY_HELD_S",
     "BOUND_REL_TOL",
     "FLOOR_Z_M",
     "STILL_RADIUS_M",

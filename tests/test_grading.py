@@ -459,3 +459,68 @@ def test_another_seed_draws_other_probes_that_judge_alike(seed, tmp_path):
         path = mutate(lesson, exercise, edits, tmp_path)
         (result,) = grade_file(path, only=[exercise], isolate=False, limits=Limits(seed=seed)).results
         assert not result.passed, f"{exercise} with '{why}' passed at seed {seed}"
+
+
+# -- lesson 9 (safety filter) ------------------------------------------------------------------
+LESSON9_WRONG = [
+    (
+        "cbf_rows",
+        "curvature term missing",
+        [("b = -2.0 * k_1_s * h_dot - k_1_s**2 * h - curvature", "b = -2.0 * k_1_s * h_dot - k_1_s**2 * h")],
+    ),
+    ("cbf_rows", "k instead of k^2 on h (first-order decay)", [("- k_1_s**2 * h", "- k_1_s * h")]),
+    ("cbf_rows", "normal towards the obstacle", [("r = p - np.asarray(points", "r = -p + -np.asarray(points")]),
+    ("cbf_rows", "factor 2 missing on h_dot", [("-2.0 * k_1_s * h_dot", "-k_1_s * h_dot")]),
+    ("cbf_rows", "curvature with the wrong sign", [("- curvature", "+ curvature")]),
+    ("cbf_rows", "|v|^2 only, the normal part not removed", [("(v @ v - h_dot**2) / dist", "(v @ v) / dist")]),
+    ("cbf_rows", "h without d_safe (the clearance to the point itself)", [("h = dist - d_safe_m", "h = dist")]),
+    ("safe_acceleration", "rows reversed (N a <= b)", [("N @ a >= b - s", "N @ a <= b + s")]),
+    (
+        "safe_acceleration",
+        "the box missing",
+        [("constraints = [N @ a >= b - s, cp.abs(a) <= a_max]", "constraints = [N @ a >= b - s]")],
+    ),
+    (
+        "safe_acceleration",
+        "closest to zero instead of a_des",
+        [("cp.sum_squares(a - np.asarray(a_des, dtype=float))", "cp.sum_squares(a)")],
+    ),
+    ("safe_acceleration", "slack so cheap that the rows never bite", [("+ slack_weight * s", "+ 1e-3 * s")]),
+    (
+        "safe_acceleration",
+        "returns a_des unfiltered",
+        [("return np.asarray(a.value, dtype=float)", "return np.asarray(a_des, dtype=float)")],
+    ),
+]
+#: the QP's grader builds and solves ~50 CVXPY problems (several seconds): its wrong answers are slow
+LESSON9_SLOW = {"safe_acceleration"}
+
+
+@pytest.mark.parametrize(
+    "exercise, why, edits",
+    [pytest.param(*w, marks=[pytest.mark.slow] if w[0] in LESSON9_SLOW else []) for w in LESSON9_WRONG],
+    ids=[f"{w[0]}: {w[1]}" for w in LESSON9_WRONG],
+)
+def test_lesson_9_grader_fails_a_wrong_answer(exercise, why, edits, tmp_path):
+    test_grader_fails_a_wrong_answer("09_safety", exercise, why, edits, tmp_path)
+
+
+@pytest.mark.slow
+def test_lesson_9_grader_passes_the_solution_and_fails_the_stub(tmp_path):
+    test_grader_passes_the_solution_and_fails_the_stub("09_safety", tmp_path)
+
+
+def test_lesson_9_rows_graded_without_the_library_solution(tmp_path):
+    """The library's own rows solve cbf_rows: calling them is refused, not graded."""
+    path = replace_body(
+        "09_safety",
+        "cbf_rows",
+        """
+        from sandbox.control.safety import SafetyLayer
+        layer = SafetyLayer(None)
+        return SafetyLayer.cbf_rows(layer, p_xy, v_xy)
+    """,
+        tmp_path,
+    )
+    result = result_of(path, "cbf_rows")
+    assert not result.passed and "SafetyLayer.cbf_rows" in result.error

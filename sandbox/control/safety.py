@@ -362,11 +362,23 @@ class SafetyLayer:
         Any controller (sandbox/control/base.py's protocol).
     settings
         A SafetySettings; None for the defaults.
+    barrier
+        Optional ``barrier(p_xy, v_xy, points, d_safe_m, k_1_s) -> (N, b)``: the CBF rows
+        n_j . a >= b_j for the drone at planar position p_xy (m) and velocity v_xy (m/s) against
+        obstacle points (m, 2); replaces the layer's own (lesson 9 flies the student's).
+    project
+        Optional ``project(a_des, N, b, a_max) -> a``: the filter's QP (the closest planar
+        acceleration to a_des meeting N a >= b within |a_x|, |a_y| <= a_max); replaces the
+        layer's CVXPY problem (lesson 9).
     """
 
-    def __init__(self, inner, settings: SafetySettings | None = None):
+    def __init__(self, inner, settings: SafetySettings | None = None, barrier=None, project=None):
         if settings is not None and not isinstance(settings, SafetySettings):
             raise ValueError(f"SafetyLayer: settings must be a SafetySettings, got {type(settings).__name__}")
+        for label, fn in (("barrier", barrier), ("project", project)):
+            if fn is not None and not callable(fn):
+                raise ValueError(f"SafetyLayer: {label} must be a function or None, got {type(fn).__name__}")
+        self.barrier, self.project = barrier, project
         self.inner = inner
         self.settings = settings or SafetySettings()
         self.name = f"safe-{getattr(inner, 'name', type(inner).__name__)}"
@@ -630,6 +642,9 @@ class SafetyLayer:
         pts = self.memory.nearest(x[[S.X, S.Y]], s.max_constraints, s.influence_m)
         if not len(pts):
             return np.zeros((0, 2)), np.zeros(0)
+        if self.barrier is not None:
+            N, b = self.barrier(p, v, pts, self.d_safe, s.cbf_rate_1_s)
+            return np.asarray(N, dtype=float).reshape(len(pts), 2), np.asarray(b, dtype=float).reshape(len(pts))
         r = p - pts
         dist = np.maximum(np.linalg.norm(r, axis=1), 1e-6)
         n = r / dist[:, None]
@@ -652,9 +667,15 @@ class SafetyLayer:
         a_des = self.planar_accel(x, u_nom, s.latency_s)
         if np.all(N @ a_des >= b - 1e-9):
             return u_nom, False, 0.0, 0.0
-        assert self._qp is not None  # reset builds it whenever filter == "cbf-qp"
         t0 = time.perf_counter()
-        a_safe, slack = self._qp.solve(N, b, np.clip(a_des, -self.a_max, self.a_max), self.a_max)
+        a_clip = np.clip(a_des, -self.a_max, self.a_max)
+        if self.project is not None:
+            a_out = np.asarray(self.project(a_clip, N, b, self.a_max), dtype=float).ravel()
+            a_safe = a_out if a_out.shape == (2,) and np.all(np.isfinite(a_out)) else None
+            slack = float(np.max(np.maximum(b - N @ a_safe, 0.0))) if a_safe is not None else math.nan
+        else:
+            assert self._qp is not None  # reset builds it whenever filter == "cbf-qp"
+            a_safe, slack = self._qp.solve(N, b, a_clip, self.a_max)
         qp_s = time.perf_counter() - t0
         if a_safe is None:  # the solver failed: brake along the violated normals at a_max
             self.counts["qp_failures"] += 1

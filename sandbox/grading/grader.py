@@ -37,6 +37,7 @@ GRADER_MODULES = {
     "06_nmpc": "sandbox.grading.lesson06",
     "07_obstacles_nmpc": "sandbox.grading.lesson07",
     "08_arena": "sandbox.grading.lesson08",
+    "09_safety": "sandbox.grading.lesson09",
 }
 
 #: Exercise statuses, each with what it means (a JSON record's "status").

@@ -151,14 +151,18 @@ def distances_figure(run: RunData, **kw):
 
 
 def run_figures(run: RunData) -> dict[str, plt.Figure]:
-    """Every figure of a run, by file stem: path, heat, cost (and distances with obstacles),
-    plus the paper's figures for its scenario (sandbox.plots.paper)."""
+    """Every figure of a run, by file stem: path, heat, cost (and distances with obstacles; shield
+    behind the safety layer), plus the paper's figures for its scenario (sandbox.plots.paper)."""
     from sandbox.plots.paper import scenario_figures
 
     figs = {"path": path_figure(run), "heat": heat_figure(run), "cost": cost_figure(run)}
     if run.meta.get("scenario", {}).get("obstacles"):
         figs["distances"] = distances_figure(run)
     figs.update(scenario_figures(run))
+    if run.shield_mode is not None and (run.shield_mode >= 0).any():  # flown behind the safety layer
+        from sandbox.plots.safety import shield_figure
+
+        figs["shield"] = shield_figure(run)
     partial = run.meta.get("partial")
     if partial:  # an interrupted run: every figure says it shows only part of the planned flight
         flown, planned = partial.get("flown_s", float("nan")), partial.get("planned_s", float("nan"))
