@@ -457,3 +457,70 @@ def test_safe_prefix_keeps_the_scenarios_own_settings_of_the_inner_controller():
     assert merged["d_backoff_m"] == 0.2 and merged["safety"] == {"latency_s": 0.2}
     layer = make_controller("safe-nmpc", scenario_settings(tables, "safe-nmpc"))
     assert layer.inner.settings.d_backoff_m == 0.2
+
+
+# ------------------------------------------------------------------------------------------------
+# The run log records the layer's mode and time per step (sandbox/log.py, sandbox/loop.py)
+# ------------------------------------------------------------------------------------------------
+def test_the_log_records_the_layer_mode_and_time_of_every_step(wall, tmp_path):
+    import csv
+
+    from sandbox.log import SHIELD_MODES, load_run, save_run
+    from sandbox.verdict import verdict
+
+    # an inner controller that returns NaN for 0.5 s, then hover thrust: recovery from the first
+    # step, then (calm, after min_recovery_s and handback_hold_s) the hand-back and pass-through
+    class NanThenHover(Fixed):
+        def act(self, obs):
+            u = super().act(obs)
+            return u if obs.t_s >= 0.5 - 1e-9 else np.full(4, np.nan)
+
+    layer = SafetyLayer(NanThenHover())
+    data, modes = fly(wall, layer, 2.0)
+    codes = [SHIELD_MODES[m] for m in modes]
+    np.testing.assert_array_equal(data.shield_mode[:-1], codes)  # the log's codes are the layer's modes
+    assert data.shield_mode[-1] == SHIELD_MODES["none"]  # the final row has no step
+    assert data.shield_mode[0] == SHIELD_MODES["recovery"] and data.shield_mode[-2] == SHIELD_MODES["inner"]
+    n_rec = int(np.count_nonzero(data.shield_mode == SHIELD_MODES["recovery"]))
+    assert n_rec == layer.counts["recovery_steps"] and 10 <= n_rec < 40  # >= 0.5 s, handed back before 2 s
+    assert layer.counts["handbacks"] == 1
+    np.testing.assert_array_equal(data.fallback[:-1], data.shield_mode[:-1] == SHIELD_MODES["recovery"])
+    t_layer = data.shield_time_s[:-1]
+    assert np.all(np.isfinite(t_layer)) and np.all(t_layer > 0) and np.all(t_layer <= data.solve_time_s[:-1])
+    assert verdict(data).shield["recovery"] == n_rec and verdict(data).shield["recoveries"] == 1
+    # the round trip: npz and csv
+    back = load_run(save_run(data, tmp_path / "run"))
+    np.testing.assert_array_equal(back.shield_mode, data.shield_mode)
+    np.testing.assert_array_equal(back.shield_time_s, data.shield_time_s)
+    with open(tmp_path / "run" / "trajectory.csv") as fh:
+        rows = list(csv.reader(fh))
+    col = rows[0].index("shield_mode")
+    assert [int(float(r[col])) for r in rows[1:]] == data.shield_mode.tolist()
+
+
+def test_a_bare_run_logs_no_layer_and_old_logs_load_as_bare(wall, tmp_path):
+    from sandbox.log import RunData, load_run, save_run
+
+    data = run(wall, Fixed(), 0.5)
+    assert np.all(data.shield_mode == -1) and np.all(np.isnan(data.shield_time_s))
+    out = save_run(data, tmp_path / "run")
+    with np.load(out / "trajectory.npz") as npz:  # a log written before the shield columns existed
+        old = {k: npz[k] for k in RunData.ARRAYS}
+    np.savez_compressed(out / "trajectory.npz", **old)
+    back = load_run(out)
+    assert np.all(back.shield_mode == -1) and back.shield_mode.shape == data.t_s.shape
+
+
+def test_the_shield_figure_draws_when_the_layer_acted(wall):
+    from sandbox.plots.run import run_figures
+    from sandbox.plots.safety import shield_figure
+
+    data, modes = fly(wall, SafetyLayer(Fixed(u=[np.nan] * 4)), 1.0)
+    fig = shield_figure(data)
+    (band,) = [c for c in fig.axes[0].collections if "recovery" in c.get_label()]
+    assert band.get_label() == f"recovery ({len(modes)} steps, {len(modes) * DT:.2f} s)"
+    assert "shield" in run_figures(data)
+    bare = run(wall, Fixed(), 0.2)
+    assert "shield" not in run_figures(bare)
+    with pytest.raises(ValueError, match="without the safety layer"):
+        shield_figure(bare)

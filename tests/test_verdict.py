@@ -50,6 +50,8 @@ def synthetic(scenario="arena", n=N_STEPS, edit=None, params_changes=None, contr
             row["contact"],
             0.0 if not last else np.nan,
             row["fallback"],
+            shield_mode=row.get("shield", -1),
+            shield_time_s=row.get("shield_time_s", np.nan),
         )
     return rec.finish()
 
@@ -281,3 +283,61 @@ def test_the_path_figure_of_a_failed_run_says_so():
 def test_a_verdict_needs_one_code_per_reason():
     with pytest.raises(ValueError, match=r"^Verdict: one code per reason, got 2 reason\(s\) and 1 code\(s\)$"):
         Verdict(False, ["contact in 3 of 10 steps", "left the map"], ["contact"])
+
+
+# --- the safety layer's steps: visible, and a recovery is not a cascade ---------------------------
+def shielded(recovery=range(0), filtered=range(0), fallback=range(0), n=N_STEPS):
+    """A hover log behind the layer: rows in `recovery` under the recovery (reported as fallback,
+    as the layer does), rows in `filtered` filtered, the rest passed; `fallback` adds inner
+    fallbacks; the layer's own time 0.1 ms per step, 2 ms on filtered and recovery steps."""
+
+    def edit(k, row):
+        if k == n:
+            return
+        row["shield"] = 2 if k in recovery else 1 if k in filtered else 0
+        row["shield_time_s"] = 2e-3 if row["shield"] else 1e-4
+        row["fallback"] = k in recovery or k in fallback
+
+    return synthetic(n=n, edit=edit)
+
+
+def test_recovery_steps_are_counted_and_shown_but_are_not_a_failure():
+    log = shielded(recovery=range(20, 52), filtered=range(100, 104))  # 32 steps: over the cascade's 30
+    assert cascade_steps(log) == 30
+    v = verdict(log)
+    assert v.ok and v.codes == []
+    assert v.shield == {
+        "inner": 200 - 32 - 4,
+        "filter": 4,
+        "recovery": 32,
+        "recoveries": 1,
+        "layer_time_s": {"median": pytest.approx(1e-4), "p95": pytest.approx(2e-3)},
+    }
+    assert v.line() == "VERDICT: OK (safety layer: 4 filter steps, 32 recovery steps in 1 recovery)"
+    back = Verdict.from_dict(json.loads(json.dumps(v.as_dict())))
+    assert back == v and back.line() == v.line()
+
+
+def test_inner_fallbacks_beside_a_recovery_still_make_a_cascade():
+    # 3 inner fallbacks, 10 recovery steps, then 30 inner fallbacks (the recovery excepted, not erased)
+    v = verdict(shielded(recovery=range(53, 63), fallback=[*range(50, 53), *range(63, 93)]))
+    assert not v.ok and v.codes == ["fallback-cascade"]
+    assert v.reasons[0].startswith("fallback cascade: 30 consecutive fallbacks from 3.15 s")
+    assert v.line().endswith("(safety layer: 0 filter steps, 10 recovery steps in 1 recovery)")
+    assert verdict(shielded(recovery=range(53, 63), fallback=[*range(50, 53), *range(63, 92)])).ok  # 29: a blip
+
+
+@pytest.mark.parametrize("steps, fails", [(199, False), (200, True)])
+def test_a_recovery_held_for_10_s_fails(steps, fails):
+    """RECOVERY_HELD_S = 10 s is 200 steps at 50 ms: 199 steps under the recovery pass, 200 fail."""
+    v = verdict(shielded(recovery=range(10, 10 + steps), n=220))
+    assert v.ok is not fails and v.shield["recovery"] == steps and v.shield["recoveries"] == 1
+    if fails:
+        assert v.codes == ["recovery-held"]
+        assert v.reasons == ["the safety layer's recovery held the drone 10 s from 0.5 s without handing back"]
+        assert v.first_failure_s == pytest.approx(0.5)
+
+
+def test_a_log_without_the_layer_has_no_shield_note():
+    v = verdict(synthetic())
+    assert v.shield is None and "shield" not in v.as_dict() and v.line() == "VERDICT: OK"
