@@ -38,7 +38,7 @@ def reproduce(
     seed: int = 0,
 ):
     """Run every scenario, write run folders, figures and the claims; returns (claims, run dirs)."""
-    from sandbox.control.registry import make_controller, scenario_settings
+    from sandbox.control.registry import default_controller_name, make_controller, scenario_settings
     from sandbox.log import save_run
     from sandbox.loop import run
     from sandbox.plots import save_figure
@@ -55,7 +55,7 @@ def reproduce(
     run_dirs = {}
 
     def fly(scenario, label):
-        ctrl_name = controller or scenario.controller.get("name", "baseline")
+        ctrl_name = controller or default_controller_name(scenario.controller)  # behind the safety layer
         ctrl = make_controller(ctrl_name, scenario_settings(scenario.controller, ctrl_name))
         progress = progress_factory(label) if progress_factory else None
         data = run(scenario, ctrl, duration_s, seed=seed, progress=progress)
@@ -184,7 +184,11 @@ def register(sub) -> None:
         f"the table); {EXIT_RUN_FAILED}: some run FAILED; 2: a user error.",
     )
     p.add_argument("--out", default="runs/reproduce", help="output folder (default runs/reproduce)")
-    p.add_argument("--controller", help="controller for every scenario (default: each scenario's own)")
+    p.add_argument(
+        "--controller",
+        help="controller for every scenario (default: each scenario's own behind the safety layer, "
+        "e.g. safe-nmpc; --controller nmpc flies it bare)",
+    )
     p.add_argument("--duration", type=float, help="simulated seconds per scenario (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="parameter override (repeatable)")

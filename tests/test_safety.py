@@ -524,3 +524,37 @@ def test_the_shield_figure_draws_when_the_layer_acted(wall):
     assert "shield" not in run_figures(bare)
     with pytest.raises(ValueError, match="without the safety layer"):
         shield_figure(bare)
+
+
+# ------------------------------------------------------------------------------------------------
+# The default: a scenario's own controller flies behind the layer; a named one flies bare
+# ------------------------------------------------------------------------------------------------
+def test_the_scenarios_default_controller_is_behind_the_layer():
+    from sandbox.control.registry import default_controller_name
+
+    assert default_controller_name({"name": "nmpc"}) == "safe-nmpc"
+    assert default_controller_name({"name": "safe-tsp"}) == "safe-tsp"  # not twice
+    assert default_controller_name({"name": "my_pkg.ctrl:Mine"}) == "my_pkg.ctrl:Mine"  # a spec: as given
+    assert default_controller_name({}) == "safe-baseline"
+    for name in load_scenario("wall").controller["name"], load_scenario("obstacle").controller["name"]:
+        assert isinstance(make_controller(default_controller_name({"name": name})), SafetyLayer)
+
+
+def test_recon_run_flies_the_default_behind_the_layer_and_a_named_controller_bare(tmp_path, capsys):
+    import json
+
+    from sandbox.cli import main
+
+    path = box_world(tmp_path)
+    path.write_text(path.read_text() + '\n[controller]\nname = "hover"\n')
+    assert main(["run", str(path), "--duration", "0.5", "--out", str(tmp_path / "a"), "--quiet", "--no-figures"]) == 0
+    printed = capsys.readouterr().out
+    meta = json.loads((tmp_path / "a" / "meta.json").read_text())
+    assert meta["controller"].startswith("safe-")
+    assert meta["verdict"]["shield"]["inner"] == 10 and meta["verdict"]["shield"]["recovery"] == 0
+    assert "VERDICT: OK (safety layer: 0 filter steps, 0 recovery steps in 0 recoveries)" in printed
+    cmd = ["run", str(path), "--controller", "hover", "--duration", "0.5", "--out", str(tmp_path / "b"), "--quiet"]
+    assert main([*cmd, "--no-figures"]) == 0
+    meta = json.loads((tmp_path / "b" / "meta.json").read_text())
+    assert not meta["controller"].startswith("safe-") and "shield" not in meta["verdict"]
+    assert "\nVERDICT: OK\n" in capsys.readouterr().out  # no note without the layer

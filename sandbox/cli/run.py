@@ -143,7 +143,9 @@ def cmd_run(args) -> int:
     from sandbox.log import claim_run_dir
 
     scenario = _load(args.scenario, args.set)
-    name = args.controller or scenario.controller.get("name", "baseline")
+    from sandbox.control.registry import default_controller_name
+
+    name = args.controller or default_controller_name(scenario.controller)  # the default: behind the layer
     controller, label = _controller(name, scenario, args.solver)
     duration = args.duration if args.duration is not None else scenario.duration_s
     check_duration(duration, scenario.params.sim.control_period_s)
@@ -297,8 +299,9 @@ def register(sub) -> None:
     p.add_argument(
         "--controller",
         metavar="NAME|module:Class|file.py:Class",
-        help=f"controller: {', '.join(_controller_names())} (default: the scenario's [controller] "
-        "name), or your own class as module:Class or path/to/file.py:Class",
+        help=f"controller: {', '.join(_controller_names())}, any of them behind the safety layer as "
+        "safe-NAME (default: the scenario's [controller] name behind the layer, e.g. safe-nmpc; "
+        "--controller nmpc flies it bare), or your own class as module:Class or path/to/file.py:Class",
     )
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's duration_s)")
     p.add_argument("--solver", help=f"the NMPC's solver: {_solver_names()} (docs/speed.md)")

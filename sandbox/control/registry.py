@@ -11,7 +11,11 @@ docs/safety.md), in either of two ways:
   the optional "safety" entry of the settings holds SafetySettings fields, the rest go to the
   inner controller;
 - the keyword: `make_controller("nmpc", settings, safety=True | dict | SafetySettings)`.
-Not the default yet: without either, controllers run bare.
+A controller named explicitly (`--controller nmpc`, `make_controller("nmpc")`) runs bare. A
+scenario's default controller (its `[controller] name`, flown when no controller is named, by
+`recon run SCENARIO` and `recon reproduce`) runs behind the layer: `default_controller_name`
+(measured: the layer changes none of the five paper scenarios' claims and keeps the extreme
+starts off the walls; docs/safety.md).
 """
 
 from __future__ import annotations
@@ -101,6 +105,21 @@ CONTROLLERS: dict[str, tuple[Callable[[dict[str, Any]], Any], str]] = {
 
 #: The name prefix that puts a controller behind the safety layer ("safe-nmpc").
 SAFE_PREFIX = "safe-"
+
+
+#: A scenario's default controller flies behind the safety layer (docs/safety.md, "Would it change
+#: the paper scenarios?": measured with the layer and without, the claims are the same).
+DEFAULT_BEHIND_LAYER = True
+
+
+def default_controller_name(controller_table: dict[str, Any], fallback: str = "baseline") -> str:
+    """The controller a run flies when none is named: the scenario's `[controller] name`
+    (`fallback` when it has none) behind the safety layer ("nmpc" -> "safe-nmpc"). A name that
+    already has the prefix, and a module:Class spec, are returned as they are."""
+    name = str(controller_table.get("name", fallback))
+    if DEFAULT_BEHIND_LAYER and name in CONTROLLERS:
+        return SAFE_PREFIX + name
+    return name
 
 
 def is_available(name: str) -> bool:
