@@ -74,6 +74,14 @@ def test_student_version_stops_at_the_first_exercise(tmp_path):
     assert "NotImplementedError: exercise 'allocation_matrix'" in proc.stderr
 
 
+def test_lesson_9_student_version_stops_at_its_first_exercise(tmp_path):
+    student = tmp_path / "09_safety.py"
+    student.write_text(student_version(LESSONS["09_safety"].read_text()))
+    proc, _ = run_lesson(student, tmp_path)
+    assert proc.returncode != 0
+    assert "NotImplementedError: exercise 'cbf_rows'" in proc.stderr
+
+
 def test_lesson_5_figures_are_the_heat_law():
     """Figs. 2-4 are drawn from model.heat: check the plotted arrays at sample points against (6)-(7)."""
     from sandbox.params import HeatParams

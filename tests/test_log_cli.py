@@ -87,14 +87,12 @@ def test_cli_run_writes_log_figures_and_summary(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "solve time: median" in text and "constraints on the plant trajectory" in text
     summary = text.splitlines()
-    assert summary[summary.index("VERDICT: OK") - 1].startswith("  f_z [N]")  # the summary's last line
-    assert json.loads((out / "meta.json").read_text())["verdict"] == {
-        "ok": True,
-        "reasons": [],
-        "codes": [],
-        "first_failure_s": None,
-        "label": "OK",
-    }
+    # the scenario's default (safe-nmpc) flies behind the safety layer: the verdict line says what it did
+    line = "VERDICT: OK (safety layer: 0 filter steps, 0 recovery steps in 0 recoveries)"
+    assert summary[summary.index(line) - 1].startswith("  f_z [N]")  # the summary's last line
+    recorded = json.loads((out / "meta.json").read_text())["verdict"]
+    assert recorded.pop("shield")["inner"] == 80  # 4 s: every step passed through
+    assert recorded == {"ok": True, "reasons": [], "codes": [], "first_failure_s": None, "label": "OK"}
     for name in ("trajectory.npz", "trajectory.csv", "meta.json", "path.png", "path.svg", "heat.png", "cost.png"):
         assert (out / name).stat().st_size > 0, name
     (out / "path.png").unlink()

@@ -524,6 +524,9 @@ def test_the_shield_figure_draws_when_the_layer_acted(wall):
     assert "shield" not in run_figures(bare)
     with pytest.raises(ValueError, match="without the safety layer"):
         shield_figure(bare)
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
 
 
 # ------------------------------------------------------------------------------------------------
