@@ -73,6 +73,7 @@ def _controller(name: str, scenario, solver: str | None):
 
 def solver_warning(controller) -> str | None:
     """A warning when the NMPC's default solver cannot run on this CasADi and a slower one will."""
+    controller = getattr(controller, "inner", controller)  # behind the safety layer: the NMPC's
     solver = getattr(getattr(controller, "settings", None), "solver", None)
     if solver != "rti-hpipm-direct":
         return None
