@@ -28,9 +28,10 @@ cascade)           1.5 s, with the default parameters), steps      `_fallback_in
                                                                    thrust that nothing steers. The layer's
                                                                    recovery is a state feedback (an LQR hover),
                                                                    not that open-loop thrust
-recovery held      one recovery of the safety layer lasting at     the recovery hands back within 0.5-2 s
-(recovery-held)    least RECOVERY_HELD_S (10 s) without handing    (docs/safety.md); one that holds 10 s means
-                   back                                            the planner has stopped flying the drone
+recovery held      one recovery of the safety layer lasting at     the recovery hands back once the drone has
+(recovery-held)    least RECOVERY_HELD_S (10 s) without handing    hovered for 0.5 s (times measured in
+                   back                                            docs/safety.md); one that holds 10 s means
+                                                                   the planner has stopped flying the drone
                                                                    (e.g. a corridor too narrow to hand back in)
 bound broken       a row of `metrics.constraint_table` does not    the bounds of Section IV with the tolerance
 (bounds)           hold (tolerance 1 % of the bound's range)       the claims and the run summary use
@@ -77,8 +78,8 @@ STILL_RADIUS_M = 0.25
 #: ... provided the run lasts at least this long (s): by then any patrol is metres away
 STILL_MIN_DURATION_S = 5.0
 #: one recovery of the safety layer this long (s) without a hand-back fails the run: the layer
-#: hands back within 0.5-2 s of a hover (docs/safety.md); 10 s of hovering under the recovery
-#: means the planner no longer flies the drone
+#: hands back after 0.5 s of hover (its hand-back times are in docs/safety.md); 10 s under the
+#: recovery means the planner no longer flies the drone
 RECOVERY_HELD_S = 10.0
 
 
