@@ -519,14 +519,18 @@ def test_the_shield_figure_draws_when_the_layer_acted(wall):
     fig = shield_figure(data)
     (band,) = [c for c in fig.axes[0].collections if "recovery" in c.get_label()]
     assert band.get_label() == f"recovery ({len(modes)} steps, {len(modes) * DT:.2f} s)"
-    assert "shield" in run_figures(data)
-    bare = run(wall, Fixed(), 0.2)
-    assert "shield" not in run_figures(bare)
-    with pytest.raises(ValueError, match="without the safety layer"):
-        shield_figure(bare)
     import matplotlib.pyplot as plt
 
+    plt.close(fig)
+    figs = run_figures(data)
+    assert "shield" in figs
     plt.close("all")
+    bare = run(wall, Fixed(), 0.2)
+    figs = run_figures(bare)
+    assert "shield" not in figs
+    plt.close("all")
+    with pytest.raises(ValueError, match="without the safety layer"):
+        shield_figure(bare)
 
 
 # ------------------------------------------------------------------------------------------------
