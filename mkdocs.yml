@@ -90,6 +90,7 @@ nav:
       - 6 The NMPC: lessons/06_nmpc.md
       - 7 Obstacles in the NMPC: lessons/07_obstacles_nmpc.md
       - 8 The flying arena: lessons/08_arena.md
+      - 9 A safety filter: lessons/09_safety.md
       - 10 Wind and integral action: lessons/10_wind.md
       - The lessons in full:
           - 01_plant.py: lessons/code/01_plant.md
@@ -100,6 +101,7 @@ nav:
           - 06_nmpc.py: lessons/code/06_nmpc.md
           - 07_obstacles_nmpc.py: lessons/code/07_obstacles_nmpc.md
           - 08_arena.py: lessons/code/08_arena.md
+          - 09_safety.py: lessons/code/09_safety.md
           - 10_wind.py: lessons/code/10_wind.md
       - For instructors: instructors.md
   - API reference:

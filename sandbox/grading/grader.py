@@ -39,6 +39,7 @@ GRADER_MODULES = {
     "06_nmpc": "sandbox.grading.lesson06",
     "07_obstacles_nmpc": "sandbox.grading.lesson07",
     "08_arena": "sandbox.grading.lesson08",
+    "09_safety": "sandbox.grading.lesson09",
     "10_wind": "sandbox.grading.lesson10",
 }
 
