@@ -60,19 +60,20 @@ because flying there works. Tried first, it sat on one POI of the arena for the 
 
 from __future__ import annotations
 
-import heapq
 import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.sparse import coo_matrix, csr_matrix
 
 from sandbox.control.base import Observation
 from sandbox.control.lqr import WaypointTracker
 from sandbox.geometry import Footprint
 from sandbox.model import heat as heat_law
 from sandbox.model.layout import POS
+from sandbox.planning import shortest_paths
 from sandbox.scenario import Scenario
 
 INFLATION_M = 0.5  # collision radius 0.375 m, ray bound 0.40 m, plus margin for tracking error
@@ -98,6 +99,18 @@ def cruise_speed_m_s(scenario: Scenario, accel_m_s2: float, speed_m_s: float | N
 def footprints(scenario: Scenario, altitude_m: float | None = None, band_m: float = 0.5) -> list[Footprint]:
     """Footprints of the boxes that span the flight altitude (+- band_m; default: the start's)."""
     return scenario.footprints(altitude_m, band_m)
+
+
+def flight_points(scenario: Scenario, margin_m: float = INFLATION_M) -> np.ndarray:
+    """Where the baselines fly to visit each POI (n, 2), m: the POI, moved inside the map by
+    margin_m from its edges where it lies closer (a POI on the border: flown to exactly, the
+    tracker's overshoot took the drone off the map, FAILED left-map). The map edge keeps the
+    margin the boxes' inflation keeps; a POI moved by at most margin_m sqrt(2) (0.71 m at 0.5 m)
+    is still visited (visit radius 1 m)."""
+    xy = np.array([p.xy_m for p in scenario.pois], dtype=float).reshape(-1, 2)
+    size = np.asarray(scenario.map_size_m, dtype=float)
+    margin = np.minimum(margin_m, size / 2)
+    return np.clip(xy, margin, size - margin)
 
 
 class RoadMap:
@@ -140,7 +153,7 @@ class RoadMap:
         self.time = np.full((n, n), np.inf)
         self._paths: dict[tuple[int, int], np.ndarray] = {}
         for i in range(n):
-            prev = self._dijkstra(i)
+            prev = shortest_paths(self._graph, i)[1]
             for j in range(n):
                 path = self._walk(prev, i, j)
                 if path is not None:
@@ -154,43 +167,32 @@ class RoadMap:
         grow = self.test_grow_m if grow_m is None else grow_m
         return not any(fp.crosses(a, b, grow) for fp in self.obstacles)
 
-    def _visibility_graph(self) -> list[list[tuple[int, float]]]:
+    def _visibility_graph(self) -> csr_matrix:
+        """The visible pairs of nodes as a sparse matrix of lengths (m), each edge once."""
         m = len(self.nodes)
-        graph: list[list[tuple[int, float]]] = [[] for _ in range(m)]
+        rows, cols, lengths = [], [], []
         blocked = self.node_grow_m < 0.0
         for i in range(m):
             for j in range(i + 1, m):
                 grow = min(self.node_grow_m[i], self.node_grow_m[j])
                 if blocked[i] or blocked[j] or not self.visible(self.nodes[i], self.nodes[j], grow):
                     continue
-                d = float(np.linalg.norm(self.nodes[i] - self.nodes[j]))
-                graph[i].append((j, d))
-                graph[j].append((i, d))
-        return graph
-
-    def _dijkstra(self, source: int) -> list[int]:
-        m = len(self.nodes)
-        dist, prev = [math.inf] * m, [-1] * m
-        dist[source] = 0.0
-        heap = [(0.0, source)]
-        while heap:
-            d, u = heapq.heappop(heap)
-            if d > dist[u]:
-                continue
-            for v, w in self._graph[u]:
-                if d + w < dist[v] - 1e-12:
-                    dist[v], prev[v] = d + w, u
-                    heapq.heappush(heap, (d + w, v))
-        prev[source] = source
-        return prev
+                rows.append(i)
+                cols.append(j)
+                # a zero length would read as "no edge" (a POI on a grown corner)
+                lengths.append(max(float(np.linalg.norm(self.nodes[i] - self.nodes[j])), 1e-12))
+        return coo_matrix((lengths, (rows, cols)), shape=(m, m)).tocsr()
 
     @staticmethod
-    def _walk(prev: list[int], i: int, j: int) -> list[int] | None:
-        if prev[j] == -1:
+    def _walk(prev: np.ndarray, i: int, j: int) -> list[int] | None:
+        """The nodes from i to j along the predecessors of a search from i (None: unreachable)."""
+        if j == i:
+            return [i]
+        if prev[j] < 0:
             return None
         path = [j]
         while path[-1] != i:
-            path.append(prev[path[-1]])
+            path.append(int(prev[path[-1]]))
         return path[::-1]
 
     def path(self, i: int, j: int) -> np.ndarray:
@@ -372,7 +374,7 @@ def plan_tour(
     """Plan the cyclic tour over the POIs reachable from the start (see the module docstring)."""
     if entry not in ("simulate", "nearest"):
         raise ValueError(f"tsp: entry must be 'simulate' or 'nearest', got {entry!r}")
-    pois_xy = np.array([p.xy_m for p in scenario.pois], dtype=float).reshape(-1, 2)
+    pois_xy = flight_points(scenario, inflation_m)
     n = len(pois_xy)
     start = np.asarray(scenario.start_xyz_m[:2], dtype=float)
     road = RoadMap(
@@ -530,7 +532,7 @@ class Greedy(WaypointTracker):
         self._speed_arg = speed
         self._waypoints_arg = np.asarray(scenario.start_xyz_m, dtype=float).reshape(1, 3)
         super().reset(scenario)
-        pois_xy = np.array([p.xy_m for p in scenario.pois], dtype=float).reshape(-1, 2)
+        pois_xy = flight_points(scenario, self.inflation_m)
         self.n_poi = len(pois_xy)
         self.start_index = self.n_poi  # the start is the road map's last point
         self.roadmap = RoadMap(
