@@ -291,6 +291,28 @@ class DistanceField:
         return bool(np.isfinite(v)) if v.ndim == 0 else np.isfinite(v)
 
 
+def shortest_paths(graph, source: int) -> tuple[np.ndarray, np.ndarray]:
+    """Dijkstra from one node of an undirected weighted graph: the one graph search of sandbox/
+    (the grid's distance fields here, the `tsp` and greedy baselines' visibility road map).
+
+    Parameters
+    ----------
+    graph : scipy sparse matrix (n, n)
+        Edge lengths (m); each edge stored once or both ways, read as undirected. A length of 0
+        reads as "no edge": give a coincident pair a tiny length (1e-12).
+    source : int
+
+    Returns
+    -------
+    dist : ndarray (n,)
+        Path lengths from the source, m (inf: unreachable).
+    prev : ndarray (n,) of int
+        The node before each one on its shortest path; -1 at the source and where unreachable.
+    """
+    dist, prev = dijkstra(graph, directed=False, indices=int(source), return_predecessors=True)
+    return dist, np.where(prev < 0, -1, prev)
+
+
 def distance_field(grid: OccupancyGrid, goal_xy, snap_m: float | None = None) -> DistanceField:
     """The geodesic distance field from goal_xy over the grid's free cells.
 
@@ -317,7 +339,7 @@ def distance_field(grid: OccupancyGrid, goal_xy, snap_m: float | None = None) ->
         ),
         shape=base.shape,
     )
-    dist = dijkstra(graph, directed=False, indices=n)[:n]
+    dist = shortest_paths(graph, n)[0][:n]
     return DistanceField(grid, (float(goal[0]), float(goal[1])), dist.reshape(grid.shape), snap)
 
 
@@ -382,6 +404,39 @@ class GeodesicGuide:
     N_DIRECTIONS = 32
     PROBE_CELLS = 3
 
+    def _probe(self, p0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """At p0 (2,), m: the probe directions (N_DIRECTIONS, 2), every goal's field at p0
+        (n_goals,) and at the probes (n_goals, N_DIRECTIONS)."""
+        r = self.PROBE_CELLS * self.cell_m
+        ang = 2 * np.pi * np.arange(self.N_DIRECTIONS) / self.N_DIRECTIONS
+        dirs = np.column_stack([np.cos(ang), np.sin(ang)])
+        values = self.field_at(np.vstack([p0, p0 + r * dirs]))
+        return dirs, values[:, 0], values[:, 1:]
+
+    def _path(self, p0) -> tuple[np.ndarray, np.ndarray]:
+        """Every goal's geodesic distance D (n,), m (inf: cut off), and the index of the best probe
+        direction (n,) (-1 where no probe is finite), from p0 (2,)."""
+        _, at, around = self._probe(p0)
+        r = self.PROBE_CELLS * self.cell_m
+        finite = np.isfinite(around)
+        best = np.where(finite.any(axis=1), np.argmin(np.where(finite, around, np.inf), axis=1), -1)
+        # p0 on the edge of the grid's free cells (a blocked cell among its four): the path
+        # through the best probe
+        through = np.where(best >= 0, around[np.arange(len(best)), np.maximum(best, 0)] + r, np.inf)
+        D = np.where(np.isfinite(at), at, through)
+        return D, best
+
+    def distances(self, p0) -> np.ndarray:
+        """Every goal's geodesic distance (n,) from p0 (2,), m: the field there, or through the
+        best probe where p0 is on the edge of the free cells; inf where the goal is cut off. Within
+        the straight-line tolerance of `virtual_goals` the straight distance (the goal in sight)."""
+        p0 = np.asarray(p0, dtype=float).reshape(2)
+        D, _ = self._path(p0)
+        straight = np.linalg.norm(self.goals - p0, axis=1)
+        return np.where(
+            np.isfinite(D) & (D <= straight * (1 + self.STRAIGHT_REL) + self.cell_m * math.sqrt(2)), straight, D
+        )
+
     def virtual_goals(self, p0) -> np.ndarray:
         """The virtual goals (n, 2) seen from p0 (2,), m (see the class docstring).
 
@@ -392,20 +447,13 @@ class GeodesicGuide:
         """
         p0 = np.asarray(p0, dtype=float).reshape(2)
         out = self.goals.copy()
-        r = self.PROBE_CELLS * self.cell_m
-        ang = 2 * np.pi * np.arange(self.N_DIRECTIONS) / self.N_DIRECTIONS
-        dirs = np.column_stack([np.cos(ang), np.sin(ang)])
-        values = self.field_at(np.vstack([p0, p0 + r * dirs]))
+        dirs, _, around = self._probe(p0)
+        D, best = self._path(p0)
         for i, goal in enumerate(self.goals):
-            straight = float(np.linalg.norm(goal - p0))
-            around = values[i, 1:]
-            if not np.any(np.isfinite(around)):
+            if best[i] < 0:
                 continue  # cut off, or deep in the grown obstacles: the goal itself
-            best = int(np.nanargmin(np.where(np.isfinite(around), around, np.nan)))
-            # p0 on the edge of the grid's free cells (a blocked cell among its four): the path
-            # through the best probe
-            D = values[i, 0] if np.isfinite(values[i, 0]) else around[best] + r
-            if D <= straight * (1 + self.STRAIGHT_REL) + self.cell_m * math.sqrt(2) or not around[best] < D:
+            straight = float(np.linalg.norm(goal - p0))
+            if D[i] <= straight * (1 + self.STRAIGHT_REL) + self.cell_m * math.sqrt(2) or not around[i, best[i]] < D[i]:
                 continue
-            out[i] = p0 + D * dirs[best]
+            out[i] = p0 + D[i] * dirs[best[i]]
         return out
