@@ -7,9 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sandbox import worldgen
 from sandbox.control import registry
 from sandbox.control.base import Observation
 from sandbox.control.baselines import (
+    INFLATION_M,
     Footprint,
     Greedy,
     GreedyArrival,
@@ -17,8 +19,10 @@ from sandbox.control.baselines import (
     TSPTour,
     best_cycle,
     cycle_cost,
+    flight_points,
     footprints,
     plan_tour,
+    polyline_length_m,
     polyline_time_s,
     sample_route,
     segment_time_s,
@@ -28,6 +32,7 @@ from sandbox.metrics import broken_bounds, patrol_metrics, visit_times
 from sandbox.model.layout import make_state
 from sandbox.params import paper
 from sandbox.scenario import POI, Scenario, load_scenario
+from sandbox.verdict import verdict
 
 CALIBRATED = {"heat.gaussian_normalised": False}
 
@@ -282,3 +287,61 @@ def test_a_controller_whose_module_is_missing_says_it_is_not_available(monkeypat
     monkeypatch.setitem(registry.CONTROLLERS, "nmpc", (no_class, "test"))
     with pytest.raises(registry.ControllerNotAvailable, match="has no class NoSuchClass"):
         registry.make_controller("nmpc")
+
+
+# --- the road map's search, and tours inside the map ----------------------------------------
+
+
+@pytest.mark.parametrize("name", ["conglomerate", "distributed", "wall", "obstacle", "arena"])
+def test_road_map_paths_are_the_shortest_on_its_visibility_graph(name):
+    """RoadMap's search (planning.shortest_paths) against Floyd-Warshall on the same graph, on the
+    five paper scenarios: the same lengths, and each path's polyline has its length."""
+    sc = load_scenario(name, CALIBRATED)
+    pois = np.array([p.xy_m for p in sc.pois]).reshape(-1, 2)
+    road = RoadMap(np.vstack([pois, sc.start_xyz_m[:2]]), sc.map_size_m, footprints(sc), 0.9, 0.5)
+    W = road._graph.toarray()
+    m = len(road.nodes)
+    D = np.where((W > 0) | (W.T > 0), np.maximum(W, W.T), np.inf)
+    np.fill_diagonal(D, 0.0)
+    for k in range(m):
+        D = np.minimum(D, D[:, k : k + 1] + D[k : k + 1, :])
+    n = len(road.points)
+    assert np.array_equal(np.isinf(road.dist), np.isinf(D[:n, :n]))
+    finite = np.isfinite(D[:n, :n])
+    assert np.allclose(road.dist[finite], D[:n, :n][finite])
+    for i, j in zip(*np.nonzero(finite), strict=True):
+        assert polyline_length_m(road.path(i, j)) == pytest.approx(road.dist[i, j])
+
+
+@pytest.mark.parametrize("kind", ["border-pois", "mix"])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_tsp_tour_stays_inside_the_map(kind, seed, tmp_path):
+    """On generated worlds with POIs on the map's border, the tour flies to points that keep the
+    inflation margin from the map's edges (its corner waypoints are inside the map, as before),
+    each within the visit radius of the POI it stands in for."""
+    sc = worldgen.generate(kind, seed, tmp_path)
+    plan, _ = plan_tour(sc, 0.9, 0.5)
+    size = np.asarray(sc.map_size_m)
+    wps = plan.waypoints_xy
+    assert np.all(wps >= 0.0) and np.all(wps <= size)
+    fly = flight_points(sc)
+    assert np.all(fly >= INFLATION_M - 1e-9) and np.all(fly <= size - INFLATION_M + 1e-9)
+    for i in plan.order:  # every POI of the tour is flown to at its flight point
+        assert np.min(np.linalg.norm(wps - fly[i], axis=1)) < 1e-9
+    pois = np.array([p.xy_m for p in sc.pois])
+    on_edge = np.any((pois < INFLATION_M) | (pois > size - INFLATION_M), axis=1)
+    assert on_edge.any()  # the kind puts POIs on the border
+    assert np.all(np.linalg.norm(fly - pois, axis=1) < 1.0)  # visited from there (1 m radius)
+    assert np.allclose(fly[~on_edge], pois[~on_edge])  # the others are flown to exactly
+
+
+@pytest.mark.slow
+def test_tsp_flies_a_border_world_without_leaving_the_map(tmp_path):
+    """border-pois-000 (30 s): the tour that left the map there (FAILED left-map) now stays on it,
+    without contact, and visits every POI it reaches in that time."""
+    sc = worldgen.generate("border-pois", 0, tmp_path)
+    data = run(sc, TSPTour(), duration_s=30.0, seed=0)
+    v = verdict(data)
+    assert "left-map" not in v.codes and v.ok
+    pos = data.state[:, :2]
+    assert pos.min() >= 0.0 and np.all(pos <= np.asarray(sc.map_size_m))

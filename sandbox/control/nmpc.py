@@ -54,7 +54,7 @@ from sandbox.control.base import ControllerInfo, Observation
 from sandbox.control.ipopt_backend import IpoptBackend, IpoptOptions
 from sandbox.control.nmpc_solvers import RTIBase, RTISolver, compiler_available
 from sandbox.control.obstacles import MapHalfSpaces
-from sandbox.control.ocp import nmpc_ocp, weights
+from sandbox.control.ocp import NMPCParamLayout, nmpc_ocp, travel_gains, weights
 from sandbox.control.solve import Backend, Guess, SolveResult, SolveStatus
 from sandbox.model.layout import S, ZetaLayout, poi_vector
 from sandbox.model.ocp import D_BACKOFF_M, OCP, PAPER_STEP_S, SLACK_WEIGHT_IOTA
@@ -88,6 +88,7 @@ RTISlacks = Literal["grouped", "per-bound"]
 ObstacleModel = Literal["map", "paper-rays", "map+rays"]
 HeatDistance = Literal["geodesic", "euclidean"]
 HeatFar = Literal["capped", "paper"]
+CostToGo = Literal["geodesic", "none"]
 #: an entry of the drone state iota, by its name in `sandbox.model.layout.S`
 IotaName = Literal["X", "Y", "Z", "PHI", "THETA", "PSI", "VX", "VY", "VZ", "PHI_DOT", "THETA_DOT", "PSI_DOT"]
 
@@ -144,6 +145,14 @@ class NMPCSettings:
     # drone parked while the heats rose, docs/safety.md); "paper": the law as printed. The
     # plant's heat is always the printed law.
     heat_far: HeatFar = "capped"
+    # a cost-to-go beyond the horizon (docs/nmpc.md "Cost-to-go"), where the heat law's pull
+    # (cooling wells of sigma <= 2 m) does not reach: "geodesic" (default) prices each metre of
+    # geodesic path to the POI with the largest heat per metre at 1/v s of the current heat cost,
+    # taken by the OCP as a travel term a dl/dt on that POI's predicted heat (l along the path;
+    # sandbox.control.ocp.travel_gains), given per solve as stage parameters; "none": the paper's
+    # cost alone (the drone parked in pockets and between cool POIs, docs/safety.md)
+    cost_to_go: CostToGo = "geodesic"
+    cost_to_go_gain: float = 1.0  # multiplies the travel gains (1: the travel heat as derived)
     # -- soft constraints (exact penalty rho * s, s >= 0, per unit of violation) ---------------
     slack_weight_xi: float | None = None  # None: params.mpc.slack_weight
     slack_weight_d: float | None = None  # None: params.mpc.slack_weight
@@ -244,7 +253,13 @@ class NMPCSettings:
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # The printed formulation: cooling well normalised by 1 / (2 pi sigma^2), x-y pull kept.
     "paper-literal": {
-        "settings": {"xy_pull": True, "obstacles": "paper-rays", "heat_distance": "euclidean", "heat_far": "paper"},
+        "settings": {
+            "xy_pull": True,
+            "obstacles": "paper-rays",
+            "heat_distance": "euclidean",
+            "heat_far": "paper",
+            "cost_to_go": "none",
+        },
         "params": {"heat.gaussian_normalised": True},
     },
     # The calibrated default (docs/calibration.md): cooling without the 1 / (2 pi sigma^2)
@@ -260,6 +275,7 @@ _NUMBER_RANGES = (
     ("obstacle_clearance_m", 0.0, False),
     ("obstacle_margin_m", 0.0, False),
     ("obstacle_range_m", 0.0, True),
+    ("cost_to_go_gain", 0.0, False),
     ("paper_step_s", 0.0, True),
     ("slack_weight_xi", 0.0, False),
     ("slack_weight_d", 0.0, False),
@@ -404,12 +420,14 @@ class NMPC:
         return MapHalfSpaces(scenario.footprints(), hs.n_rows, clearance, st.obstacle_range_m)
 
     def _guide(self, scenario: Scenario) -> GeodesicGuide | None:
-        """The POIs' geodesic guide (heat_distance "geodesic" in a world with obstacles), else None.
+        """The POIs' geodesic guide (heat_distance or cost_to_go "geodesic" in a world with
+        obstacles), else None.
 
         Its grid keeps the drone's collision radius, below the clearance the plan keeps (the
         half-spaces', or d_min's): a drone the plan holds at its clearance stays on free cells."""
         fps = scenario.footprints()
-        if self.settings.heat_distance != "geodesic" or not fps or not scenario.pois:
+        st = self.settings
+        if not fps or not scenario.pois or (st.heat_distance != "geodesic" and st.cost_to_go != "geodesic"):
             return None
         b = scenario.params.bounds
         return GeodesicGuide(fps, b.x_m, b.y_m, scenario.poi_gains().xy_m, collision_radius_m(scenario.params))
@@ -506,13 +524,42 @@ class NMPC:
         return self.ocp.plan_cost(Z, Uk, Sl)
 
     def stage_params(self, zeta0: np.ndarray) -> np.ndarray:
-        """The stage parameters q of F for a solve from zeta0: [POI data, psi_ray = psi_0]; with
-        the geodesic guide, the POIs' positions are their virtual positions seen from zeta0."""
-        q = np.concatenate([self._p_poi, [zeta0[S.PSI]]])
-        if self.guide is not None:
-            lay = self.ocp.model.params
-            q[lay.xy] = self.guide.virtual_goals(zeta0[[S.X, S.Y]]).ravel("F")
+        """The stage parameters q of F for a solve from zeta0 (NMPCParamLayout): [POI data, travel
+        gains (cost_to_go "geodesic"), psi_ray = psi_0]; with heat_distance "geodesic", the POIs'
+        positions are their virtual positions seen from zeta0."""
+        lay = self.ocp.model.params
+        q = np.zeros(lay.size)
+        q[: len(self._p_poi)] = self._p_poi
+        q[lay.psi_ray] = zeta0[S.PSI]
+        xy = zeta0[[S.X, S.Y]]
+        if self.guide is not None and self.settings.heat_distance == "geodesic":
+            q[lay.xy] = self.guide.virtual_goals(xy).ravel("F")
+        if isinstance(lay, NMPCParamLayout) and lay.cost_to_go:
+            q[lay.travel] = self.travel_gains(zeta0)
         return q
+
+    def travel_gains(self, zeta0: np.ndarray) -> np.ndarray:
+        """The cost-to-go's travel gains a (n_poi,), heat per metre, of a solve from zeta0
+        (sandbox.control.ocp.travel_gains): the path lengths are the guide's geodesic distances
+        (straight ones in a world without obstacles), the speed the planar speed bound."""
+        xy = zeta0[[S.X, S.Y]]
+        gains = self.scenario.poi_gains()
+        if self.guide is not None:
+            path = self.guide.distances(xy)
+        else:
+            path = np.linalg.norm(gains.xy_m - xy, axis=1)
+        cost, lay = self.ocp.cost, self.layout
+        return travel_gains(
+            zeta0[lay.xi],
+            path,
+            self.params.bounds.vxy_m_s,
+            self.dt,
+            self.N,
+            cost.stage_factor * cost.q[lay.xi],
+            cost.qf[lay.xi],
+            self.params.heat.sigma_max_m,
+            self.settings.cost_to_go_gain,
+        )
 
     # -------------------------------------------------------------------------------------------
     def stage_cost(self, zeta: np.ndarray, u: np.ndarray | None = None) -> dict[str, float]:

@@ -1,8 +1,12 @@
 """The NMPC's optimal control problem (2)-(7), built once as an `OCP` description from a
 scenario's parameters and validated `NMPCSettings` (sandbox/model/ocp.py has the types).
 
-    zeta = [iota (12), d (N_d), xi (N_xi)],   q = [POI data, psi_ray] (StageParamLayout)
-    zeta_dot = [f(iota, u) of (1), d_dot of (4), xi_dot of (5)-(7)]   (the plant's own functions)
+    zeta = [iota (12), d (N_d), xi (N_xi)],   q = [POI data, psi_ray (, travel)] (NMPCParamLayout)
+    zeta_dot = [f(iota, u) of (1), d_dot of (4), xi_dot of (5)-(7) (+ travel term)]
+
+The plant's own functions, plus, with `cost_to_go = "geodesic"`, the predictor's travel term
+a_i dl_i/dt (`travel_gains`, docs/nmpc.md "Cost-to-go"): a cost-to-go along the geodesic path to
+the POI with the largest heat per metre, which the 1.5 s horizon cannot see otherwise.
 
 Each backend (IPOPT, RTI via CasADi's conic interface, RTI with HPIPM called directly) is built
 from the same description; see docs/nmpc.md.
@@ -10,6 +14,7 @@ from the same description; see docs/nmpc.md.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -49,6 +54,112 @@ RAY_BOUNDS = ("paper-rays", "map+rays")
 MAP_ROWS = ("map", "map+rays")
 
 
+@dataclass(frozen=True)
+class NMPCParamLayout(StageParamLayout):
+    """The NMPC's stage parameters: StageParamLayout's POI data, then, with `cost_to_go`, one
+    travel gain a_i (heat per metre) per POI (`travel_gains`; 0: no travel term for that POI),
+    then psi_ray, last as in StageParamLayout (the RTI backends read the rays' heading as q[-1]).
+
+        q = [x | y | K_inc | K_dec | K_sigma | l_max | travel (n, with cost_to_go) | psi_ray]
+    """
+
+    cost_to_go: bool = False
+
+    @property
+    def travel(self) -> slice:
+        """The travel gains a (empty without cost_to_go)."""
+        start = len(self.FIELDS) * self.n_poi
+        return slice(start, start + (self.n_poi if self.cost_to_go else 0))
+
+    @property
+    def psi_ray(self) -> int:
+        return self.travel.stop
+
+    @property
+    def size(self) -> int:
+        return self.travel.stop + 1
+
+    def pack(self, gains, psi_ray_rad: float, travel=None) -> np.ndarray:
+        """The whole q: the POI data of `gains`, the travel gains (None: 0) and psi_ray_rad."""
+        n_travel = self.travel.stop - self.travel.start
+        a = np.zeros(n_travel) if travel is None else np.asarray(travel, float).ravel()
+        if a.shape != (n_travel,):
+            raise ValueError(f"NMPCParamLayout.pack: {a.size} travel gains, the layout expects {n_travel}")
+        return np.concatenate([self.pack_poi(gains), a, [float(psi_ray_rad)]])
+
+
+#: travel_gains: the smallest heat of the target a_j is divided by (bounds a_j near xi = 0)
+XI_FLOOR = 0.05
+#: travel_gains: a_j v T at most this times xi_j (the travel term moves the target's predicted
+#: heat by at most half of it over a horizon flown at the speed bound: a first-order correction
+#: that cannot by itself drive a heat below 0, where its soft bound would hold the plan back)
+TRAVEL_SHARE_MAX = 0.5
+
+
+def travel_gains(
+    xi,
+    path_m,
+    speed_m_s: float,
+    dt_s: float,
+    n_nodes: int,
+    q_stage,
+    q_final,
+    floor_m: float,
+    gain: float = 1.0,
+) -> np.ndarray:
+    """The cost-to-go's travel gains a (n,), heat per metre, of one solve (docs/nmpc.md
+    "Cost-to-go").
+
+    Target: the POI with the largest heat per metre of path, j = argmax xi_j / max(D_j, floor_m)
+    over the POIs with a heat above 0 and a finite path D_j (m, geodesic). Cost-to-go: every
+    metre of path to it delays the patrol by 1/v s (v the speed bound), during which the heats
+    cost what they cost now, so V(p) = g D_j(p) with g = sum_i w q_i xi_i^2 / (dt v) (the stage
+    cost per second times the seconds per metre). The OCP takes V through the predictor's travel
+    term a_j dl_j/dt on the target's heat (l_j: the distance to its virtual POI, whose gradient
+    at the drone is the path's): moving the plan's nodes 1..N by delta along the path raises each
+    predicted xi_j by a_j delta and the cost by 2 a_j xi_j C delta, C = (N - 1) w q_j + q_f,j, so
+    a_j = gain g / (2 max(xi_j, XI_FLOOR) C) makes that g delta; capped at TRAVEL_SHARE_MAX xi_j /
+    (v N dt). Every other a_i is 0; all are 0 when no heat is above 0.
+
+    Parameters
+    ----------
+    xi : array (n,)
+        The measured heats.
+    path_m : array (n,)
+        The path length from the drone to each POI, m (inf: unreachable).
+    speed_m_s : float
+        The travel speed v, m/s (> 0).
+    dt_s : float
+        The shooting interval, s.
+    n_nodes : int
+        N, the horizon's intervals.
+    q_stage, q_final : array (n,)
+        Each heat's stage weight w q_i (stage factor included) and terminal weight q_f,i.
+    floor_m : float
+        The smallest path a heat is divided by when choosing the target, m.
+    gain : float
+        Multiplies a_j before the cap (1: the cost-to-go as derived).
+    """
+    if not (speed_m_s > 0 and dt_s > 0 and n_nodes >= 1):
+        raise ValueError(
+            f"travel_gains: speed_m_s, dt_s > 0 and n_nodes >= 1 needed, got {speed_m_s}, {dt_s}, {n_nodes}"
+        )
+    xi = np.asarray(xi, float).ravel()
+    D = np.asarray(path_m, float).ravel()
+    q_stage, q_final = np.broadcast_to(q_stage, xi.shape), np.broadcast_to(q_final, xi.shape)
+    a = np.zeros(len(xi))
+    score = np.where(np.isfinite(D) & (xi > 0), xi / np.maximum(D, floor_m), -1.0)
+    if not len(xi) or score.max() <= 0:
+        return a
+    # the first of the (near-)best: a tie (two POIs at the same path length) must not flip on a
+    # rounding of the measured position
+    j = int(np.flatnonzero(score >= score.max() * (1 - 1e-9))[0])
+    g = float(np.sum(q_stage * xi**2)) / (dt_s * speed_m_s)
+    C = (n_nodes - 1) * float(q_stage[j]) + float(q_final[j])
+    a[j] = min(gain * g / (2 * max(xi[j], XI_FLOOR) * C), TRAVEL_SHARE_MAX * xi[j] / (speed_m_s * n_nodes * dt_s))
+    return a
+
+
 def weights(params: Params, layout: ZetaLayout, xy_pull: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """diag(Q), diag(Q_f), diag(R) in the paper's units; without `xy_pull` Q's x, y weights are 0."""
     q, qf, r = params.mpc.q(layout), params.mpc.qf(layout), params.mpc.r()
@@ -63,7 +174,7 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
     mpc, heat, angles = params.mpc, params.heat, params.sensors.angles_rad
     nz, N, dt = layout.size, mpc.steps, mpc.dt_s
     f_iota = QuadrotorModel(params.drone).f_sym
-    plo = StageParamLayout(layout.n_xi)
+    plo = NMPCParamLayout(layout.n_xi, settings.cost_to_go != "none")
     q = ca.SX.sym("q", plo.size)
     poi_xy, k_inc, k_dec, k_sigma, l_max, psi_ray_q = plo.unpack(q)
 
@@ -81,6 +192,13 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
         iota = z[layout.iota]
         l = distance(ca.vertcat(iota[S.X], iota[S.Y]))
         xi_dot = heat_law.xi_dot(l, z[layout.xi], k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
+        if plo.cost_to_go:
+            # the travel term a_i dl_i/dt (travel_gains): l_i the uncapped distance to the (virtual)
+            # POI, so that each metre along the geodesic path adds a_i of heat (exactly: the term
+            # integrates to a_i (l_i(p_k) - l_i(p_0)), whatever the path)
+            dx, dy = iota[S.X] - poi_xy[:, 0], iota[S.Y] - poi_xy[:, 1]
+            dl_dt = (dx * iota[S.VX] + dy * iota[S.VY]) / ca.sqrt(dx**2 + dy**2 + 1e-12)
+            xi_dot = xi_dot + q[plo.travel] * dl_dt
         # ray_yaw "frozen": the rays keep the measured heading psi_0 (q's psi_ray) over the horizon
         psi_ray = psi_ray_q if settings.ray_yaw == "frozen" else iota[S.PSI]
         d_dot = distance_rates(iota[S.VX], iota[S.VY], psi_ray, angles, xp=ca)
@@ -190,4 +308,13 @@ def nmpc_ocp(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> OCP:
     )
 
 
-__all__ = ["nmpc_ocp", "nmpc_dynamics", "nmpc_cost", "nmpc_constraints", "nmpc_soft_bounds", "weights"]
+__all__ = [
+    "NMPCParamLayout",
+    "travel_gains",
+    "nmpc_ocp",
+    "nmpc_dynamics",
+    "nmpc_cost",
+    "nmpc_constraints",
+    "nmpc_soft_bounds",
+    "weights",
+]
