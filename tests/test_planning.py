@@ -73,8 +73,9 @@ def test_travel_gains_target_the_largest_heat_per_metre_with_the_derived_weight(
 def test_the_cost_to_go_pulls_along_the_geodesic_path(tmp_path):
     """At the start of a `behind` world, with only the hidden POI warm, the travel term of the
     predictor's heat law lowers that POI's predicted heat fastest along the path's first
-    direction round the box (a_j v dt per step at speed v), not along the straight line into the
-    box, and not at all across the path."""
+    direction round the box (a_j v dt l / sqrt(l^2 + sigma_max^2) per step at speed v, l the
+    distance to the virtual POI), not along the straight line into the box, and not at all
+    across the path."""
     sc, j = behind_world(tmp_path)
     xi0 = np.zeros(len(sc.pois))
     xi0[j] = 0.5
@@ -114,7 +115,10 @@ def test_the_cost_to_go_pulls_along_the_geodesic_path(tmp_path):
         return without - with_term
 
     along = travel_drop(path_dir)
-    assert along == pytest.approx(a[j] * v * dt, rel=0.02)
+    # the distance to the virtual POI, smoothed within the widest cooling well
+    l_virtual = float(np.linalg.norm(virtual - p0))
+    smooth = l_virtual / math.hypot(l_virtual, sc.params.heat.sigma_max_m)
+    assert along == pytest.approx(a[j] * v * dt * smooth, rel=0.02)
     assert travel_drop(straight_dir) == pytest.approx(along * (path_dir @ straight_dir), rel=0.05)
     across = np.array([-path_dir[1], path_dir[0]])
     assert abs(travel_drop(across)) < 0.02 * along

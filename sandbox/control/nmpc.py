@@ -542,6 +542,7 @@ class NMPC:
         """The cost-to-go's travel gains a (n_poi,), heat per metre, of a solve from zeta0
         (sandbox.control.ocp.travel_gains): the path lengths are the guide's geodesic distances
         (straight ones in a world without obstacles), the speed the planar speed bound."""
+        assert self.ocp is not None and self.scenario is not None, "NMPC.travel_gains before reset(scenario)"
         xy = zeta0[[S.X, S.Y]]
         gains = self.scenario.poi_gains()
         if self.guide is not None:

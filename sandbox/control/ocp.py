@@ -195,9 +195,12 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
         if plo.cost_to_go:
             # the travel term a_i dl_i/dt (travel_gains): l_i the uncapped distance to the (virtual)
             # POI, so that each metre along the geodesic path adds a_i of heat (exactly: the term
-            # integrates to a_i (l_i(p_k) - l_i(p_0)), whatever the path)
+            # integrates to a_i (l_i(p_k) - l_i(p_0)), whatever the path), l_i measured to the
+            # POI, smoothed within the widest cooling well (sqrt(l^2 + sigma_max^2): the pull
+            # fades where the heat law's own well pulls, and has no cone at the POI, where the
+            # direction of |p - v| flips and the plan chattered across it)
             dx, dy = iota[S.X] - poi_xy[:, 0], iota[S.Y] - poi_xy[:, 1]
-            dl_dt = (dx * iota[S.VX] + dy * iota[S.VY]) / ca.sqrt(dx**2 + dy**2 + 1e-12)
+            dl_dt = (dx * iota[S.VX] + dy * iota[S.VY]) / ca.sqrt(dx**2 + dy**2 + heat.sigma_max_m**2)
             xi_dot = xi_dot + q[plo.travel] * dl_dt
         # ray_yaw "frozen": the rays keep the measured heading psi_0 (q's psi_ray) over the horizon
         psi_ray = psi_ray_q if settings.ray_yaw == "frozen" else iota[S.PSI]
