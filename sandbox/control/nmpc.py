@@ -407,6 +407,7 @@ class NMPC:
         """
         self._warm: SolveResult | None = None  # last successful solve (unshifted)
         self._plan_age = 0  # control periods since that solution
+        self._travel: np.ndarray | None = None  # the filtered travel gains (_update_travel)
 
     def _obstacle_rows(self, scenario: Scenario) -> MapHalfSpaces | None:
         """The map's half-space generator (settings.obstacles "map" or "map+rays"), else None."""
@@ -535,8 +536,25 @@ class NMPC:
         if self.guide is not None and self.settings.heat_distance == "geodesic":
             q[lay.xy] = self.guide.virtual_goals(xy).ravel("F")
         if isinstance(lay, NMPCParamLayout) and lay.cost_to_go:
-            q[lay.travel] = self.travel_gains(zeta0)
+            q[lay.travel] = self.travel_gains(zeta0) if self._travel is None else self._travel
         return q
+
+    def _update_travel(self, zeta0: np.ndarray) -> None:
+        """The travel gains of this solve: the new ones (`travel_gains`) approached at the rate
+        control period / horizon, a first-order filter. The RTI takes one SQP step from the shifted
+        plan and assumes q changes little between solves; a switch of target is a step in q (a
+        new direction and size), and one step on it swung the attitude past its rate bounds
+        (mix-002 of the generated family, docs/safety.md). Over a horizon the old target's pull
+        fades and the new one's grows. A cold start takes the new gains at once."""
+        lay = self.ocp.model.params if self.ocp is not None else None
+        if not (isinstance(lay, NMPCParamLayout) and lay.cost_to_go):
+            return
+        target = self.travel_gains(zeta0)
+        if self._travel is None or self._warm is None:
+            self._travel = target
+            return
+        alpha = min(1.0, self.params.sim.control_period_s / self.params.mpc.horizon_s)
+        self._travel = self._travel + alpha * (target - self._travel)
 
     def travel_gains(self, zeta0: np.ndarray) -> np.ndarray:
         """The cost-to-go's travel gains a (n_poi,), heat per metre, of a solve from zeta0
@@ -610,6 +628,7 @@ class NMPC:
             return SolveResult(SolveStatus.INVALID_INPUT, message="the measured zeta has non-finite entries")
         try:
             guess = self._initial_guess(zeta0)
+            self._update_travel(zeta0)
             rows = self.halfspace_rows(guess)
             self.last_rows = rows
             res = self.backend.solve(zeta0, self.stage_params(zeta0), guess, rows)
