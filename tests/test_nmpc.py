@@ -114,17 +114,9 @@ def test_predictor_uses_the_shared_heat_law(solved):
     Z, Up = ctrl.info.extra["plan_zeta"], ctrl.info.extra["plan_u"]
     model = QuadrotorModel(sc.params.drone)
     g = sc.poi_gains()
-    # plus the cost-to-go's travel term a_j dl_j/dt (docs/nmpc.md "Cost-to-go"), the one
-    # documented addition in a world without obstacles: l_j = sqrt(|p - POI_j|^2 + sigma_max^2)
-    q = ctrl.stage_params(Z[0])
-    a = q[ctrl.ocp.model.params.travel]
-    assert np.count_nonzero(a) == 1
-    sigma_max = sc.params.heat.sigma_max_m
 
     def f(z, u):
         xi_dot = heat_law.heat_rates(z[:2], z[N_STATE:], g, sc.params.heat)
-        rel = z[:2] - g.xy_m
-        xi_dot = xi_dot + a * (rel @ z[[S.VX, S.VY]]) / np.sqrt(np.sum(rel**2, axis=1) + sigma_max**2)
         return np.concatenate([model.f(z[:N_STATE], u), xi_dot])
 
     z0 = np.concatenate([Z[0, :N_STATE], Z[0, ctrl.layout.xi]])

@@ -79,7 +79,7 @@ def test_the_cost_to_go_pulls_along_the_geodesic_path(tmp_path):
     sc, j = behind_world(tmp_path)
     xi0 = np.zeros(len(sc.pois))
     xi0[j] = 0.5
-    ctrl = NMPC()
+    ctrl = NMPC(cost_to_go="geodesic")
     ctrl.reset(sc)
     zeta = np.zeros(ctrl.ocp.nz)
     zeta[[S.X, S.Y, S.Z]] = sc.start_xyz_m
@@ -129,9 +129,10 @@ def test_cost_to_go_setting_refuses_unknown_values():
     with pytest.raises(ValueError, match="geodesic") as err:
         NMPCSettings(cost_to_go="geodesc")
     assert "none" in str(err.value)
+    assert NMPCParamLayout(3).size == 19  # "none": the paper's q, 6 per POI and psi_ray
     with pytest.raises(ValueError, match="cost_to_go_gain"):
         NMPCSettings(cost_to_go_gain=-1.0)
-    assert NMPCSettings().cost_to_go == "geodesic"
+    assert NMPCSettings().cost_to_go == "none"  # the default, by measurement (docs/safety.md)
     assert NMPCSettings.from_preset("paper-literal").cost_to_go == "none"
     # without it the stage parameters are the paper's: no travel block
     assert NMPCParamLayout(3).size == NMPCParamLayout(3, cost_to_go=True).size - 3
@@ -139,15 +140,15 @@ def test_cost_to_go_setting_refuses_unknown_values():
 
 @pytest.mark.slow
 def test_no_parking_in_an_l_pocket_world(tmp_path):
-    """l-shape-003 of the generated family (90 s, seeded): with cost_to_go "none" the drone sat in
-    the pocket of the L for 55 s (docs/safety.md); with the default it parks nowhere, without
-    contact, visiting every POI."""
+    """l-shape-003 of the generated family (90 s, seeded): with cost_to_go "none" (the default)
+    the drone sat in the pocket of the L for 55 s (docs/safety.md); with "geodesic" it parks
+    nowhere, without contact, visiting every POI."""
     from sandbox.loop import run
     from sandbox.metrics import parks, patrol_metrics
     from sandbox.verdict import verdict
 
     sc = worldgen.generate("l-shape", 3, tmp_path)
-    data = run(sc, NMPC(), duration_s=90.0, seed=0)
+    data = run(sc, NMPC(cost_to_go="geodesic"), duration_s=90.0, seed=0)
     m = patrol_metrics(data)
     assert verdict(data).ok and m["contact_steps"] == 0
     assert parks(data) == []

@@ -88,7 +88,7 @@ RTISlacks = Literal["grouped", "per-bound"]
 ObstacleModel = Literal["map", "paper-rays", "map+rays"]
 HeatDistance = Literal["geodesic", "euclidean"]
 HeatFar = Literal["capped", "paper"]
-CostToGo = Literal["geodesic", "none"]
+CostToGo = Literal["none", "geodesic"]
 #: an entry of the drone state iota, by its name in `sandbox.model.layout.S`
 IotaName = Literal["X", "Y", "Z", "PHI", "THETA", "PSI", "VX", "VY", "VZ", "PHI_DOT", "THETA_DOT", "PSI_DOT"]
 
@@ -146,12 +146,14 @@ class NMPCSettings:
     # plant's heat is always the printed law.
     heat_far: HeatFar = "capped"
     # a cost-to-go beyond the horizon (docs/nmpc.md "Cost-to-go"), where the heat law's pull
-    # (cooling wells of sigma <= 2 m) does not reach: "geodesic" (default) prices each metre of
-    # geodesic path to the POI with the largest heat per metre at 1/v s of the current heat cost,
-    # taken by the OCP as a travel term a dl/dt on that POI's predicted heat (l along the path;
-    # sandbox.control.ocp.travel_gains), given per solve as stage parameters; "none": the paper's
-    # cost alone (the drone parked in pockets and between cool POIs, docs/safety.md)
-    cost_to_go: CostToGo = "geodesic"
+    # (cooling wells of sigma <= 2 m) does not reach: "geodesic" prices each metre of geodesic
+    # path to the POI with the largest heat per metre at 1/v s of the current heat cost, taken by
+    # the OCP as a travel term a dl/dt on that POI's predicted heat (l along the path;
+    # sandbox.control.ocp.travel_gains), given per solve as stage parameters; it removed the
+    # parks it was measured on, but the drone lost its attitude in `obstacle` at 52 s and the
+    # median heat was worse (docs/safety.md, "No parking"), so the default is "none": the
+    # paper's cost alone
+    cost_to_go: CostToGo = "none"
     cost_to_go_gain: float = 1.0  # multiplies the travel gains (1: the travel heat as derived)
     # -- soft constraints (exact penalty rho * s, s >= 0, per unit of violation) ---------------
     slack_weight_xi: float | None = None  # None: params.mpc.slack_weight
