@@ -129,7 +129,7 @@ def test_cost_to_go_setting_refuses_unknown_values():
     with pytest.raises(ValueError, match="geodesic") as err:
         NMPCSettings(cost_to_go="geodesc")
     assert "none" in str(err.value)
-    assert NMPCParamLayout(3).size == 19  # "none": the paper's q, 6 per POI and psi_ray
+    assert NMPCParamLayout(3).size == 19  # no travel block: the paper's q, 6 per POI and psi_ray
     with pytest.raises(ValueError, match="cost_to_go_gain"):
         NMPCSettings(cost_to_go_gain=-1.0)
     assert NMPCSettings().cost_to_go == "none"  # the default, by measurement (docs/safety.md)

@@ -174,7 +174,9 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
     mpc, heat, angles = params.mpc, params.heat, params.sensors.angles_rad
     nz, N, dt = layout.size, mpc.steps, mpc.dt_s
     f_iota = QuadrotorModel(params.drone).f_sym
-    plo = NMPCParamLayout(layout.n_xi, settings.cost_to_go != "none")
+    # without the cost-to-go, the paper's q (the layout the kinematic planner shares)
+    travel = settings.cost_to_go != "none"
+    plo = NMPCParamLayout(layout.n_xi, True) if travel else StageParamLayout(layout.n_xi)
     q = ca.SX.sym("q", plo.size)
     poi_xy, k_inc, k_dec, k_sigma, l_max, psi_ray_q = plo.unpack(q)
 
@@ -192,7 +194,7 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
         iota = z[layout.iota]
         l = distance(ca.vertcat(iota[S.X], iota[S.Y]))
         xi_dot = heat_law.xi_dot(l, z[layout.xi], k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
-        if plo.cost_to_go:
+        if isinstance(plo, NMPCParamLayout):
             # the travel term a_i dl_i/dt (travel_gains): l_i the uncapped distance to the (virtual)
             # POI, so that each metre along the geodesic path adds a_i of heat (exactly: the term
             # integrates to a_i (l_i(p_k) - l_i(p_0)), whatever the path), l_i measured to the
