@@ -54,7 +54,7 @@ from sandbox.control.base import ControllerInfo, Observation
 from sandbox.control.ipopt_backend import IpoptBackend, IpoptOptions
 from sandbox.control.nmpc_solvers import RTIBase, RTISolver, compiler_available
 from sandbox.control.obstacles import MapHalfSpaces
-from sandbox.control.ocp import nmpc_ocp, weights
+from sandbox.control.ocp import NMPCParamLayout, nmpc_ocp, travel_gains, weights
 from sandbox.control.solve import Backend, Guess, SolveResult, SolveStatus
 from sandbox.model.layout import S, ZetaLayout, poi_vector
 from sandbox.model.ocp import D_BACKOFF_M, OCP, PAPER_STEP_S, SLACK_WEIGHT_IOTA
@@ -88,6 +88,7 @@ RTISlacks = Literal["grouped", "per-bound"]
 ObstacleModel = Literal["map", "paper-rays", "map+rays"]
 HeatDistance = Literal["geodesic", "euclidean"]
 HeatFar = Literal["capped", "paper"]
+CostToGo = Literal["none", "geodesic"]
 #: an entry of the drone state iota, by its name in `sandbox.model.layout.S`
 IotaName = Literal["X", "Y", "Z", "PHI", "THETA", "PSI", "VX", "VY", "VZ", "PHI_DOT", "THETA_DOT", "PSI_DOT"]
 
@@ -144,6 +145,16 @@ class NMPCSettings:
     # drone parked while the heats rose, docs/safety.md); "paper": the law as printed. The
     # plant's heat is always the printed law.
     heat_far: HeatFar = "capped"
+    # a cost-to-go beyond the horizon (docs/nmpc.md "Cost-to-go"), where the heat law's pull
+    # (cooling wells of sigma <= 2 m) does not reach: "geodesic" prices each metre of geodesic
+    # path to the POI with the largest heat per metre at 1/v s of the current heat cost, taken by
+    # the OCP as a travel term a dl/dt on that POI's predicted heat (l along the path;
+    # sandbox.control.ocp.travel_gains), given per solve as stage parameters; it removed the
+    # parks it was measured on, but the drone lost its attitude in `obstacle` at 52 s and the
+    # median heat was worse (docs/safety.md, "No parking"), so the default is "none": the
+    # paper's cost alone
+    cost_to_go: CostToGo = "none"
+    cost_to_go_gain: float = 1.0  # multiplies the travel gains (1: the travel heat as derived)
     # -- soft constraints (exact penalty rho * s, s >= 0, per unit of violation) ---------------
     slack_weight_xi: float | None = None  # None: params.mpc.slack_weight
     slack_weight_d: float | None = None  # None: params.mpc.slack_weight
@@ -244,7 +255,13 @@ class NMPCSettings:
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # The printed formulation: cooling well normalised by 1 / (2 pi sigma^2), x-y pull kept.
     "paper-literal": {
-        "settings": {"xy_pull": True, "obstacles": "paper-rays", "heat_distance": "euclidean", "heat_far": "paper"},
+        "settings": {
+            "xy_pull": True,
+            "obstacles": "paper-rays",
+            "heat_distance": "euclidean",
+            "heat_far": "paper",
+            "cost_to_go": "none",
+        },
         "params": {"heat.gaussian_normalised": True},
     },
     # The calibrated default (docs/calibration.md): cooling without the 1 / (2 pi sigma^2)
@@ -260,6 +277,7 @@ _NUMBER_RANGES = (
     ("obstacle_clearance_m", 0.0, False),
     ("obstacle_margin_m", 0.0, False),
     ("obstacle_range_m", 0.0, True),
+    ("cost_to_go_gain", 0.0, False),
     ("paper_step_s", 0.0, True),
     ("slack_weight_xi", 0.0, False),
     ("slack_weight_d", 0.0, False),
@@ -391,6 +409,7 @@ class NMPC:
         """
         self._warm: SolveResult | None = None  # last successful solve (unshifted)
         self._plan_age = 0  # control periods since that solution
+        self._travel: np.ndarray | None = None  # the filtered travel gains (_update_travel)
 
     def _obstacle_rows(self, scenario: Scenario) -> MapHalfSpaces | None:
         """The map's half-space generator (settings.obstacles "map" or "map+rays"), else None."""
@@ -404,12 +423,14 @@ class NMPC:
         return MapHalfSpaces(scenario.footprints(), hs.n_rows, clearance, st.obstacle_range_m)
 
     def _guide(self, scenario: Scenario) -> GeodesicGuide | None:
-        """The POIs' geodesic guide (heat_distance "geodesic" in a world with obstacles), else None.
+        """The POIs' geodesic guide (heat_distance or cost_to_go "geodesic" in a world with
+        obstacles), else None.
 
         Its grid keeps the drone's collision radius, below the clearance the plan keeps (the
         half-spaces', or d_min's): a drone the plan holds at its clearance stays on free cells."""
         fps = scenario.footprints()
-        if self.settings.heat_distance != "geodesic" or not fps or not scenario.pois:
+        st = self.settings
+        if not fps or not scenario.pois or (st.heat_distance != "geodesic" and st.cost_to_go != "geodesic"):
             return None
         b = scenario.params.bounds
         return GeodesicGuide(fps, b.x_m, b.y_m, scenario.poi_gains().xy_m, collision_radius_m(scenario.params))
@@ -506,13 +527,60 @@ class NMPC:
         return self.ocp.plan_cost(Z, Uk, Sl)
 
     def stage_params(self, zeta0: np.ndarray) -> np.ndarray:
-        """The stage parameters q of F for a solve from zeta0: [POI data, psi_ray = psi_0]; with
-        the geodesic guide, the POIs' positions are their virtual positions seen from zeta0."""
-        q = np.concatenate([self._p_poi, [zeta0[S.PSI]]])
-        if self.guide is not None:
-            lay = self.ocp.model.params
-            q[lay.xy] = self.guide.virtual_goals(zeta0[[S.X, S.Y]]).ravel("F")
+        """The stage parameters q of F for a solve from zeta0 (NMPCParamLayout): [POI data, travel
+        gains (cost_to_go "geodesic"), psi_ray = psi_0]; with heat_distance "geodesic", the POIs'
+        positions are their virtual positions seen from zeta0."""
+        lay = self.ocp.model.params
+        q = np.zeros(lay.size)
+        q[: len(self._p_poi)] = self._p_poi
+        q[lay.psi_ray] = zeta0[S.PSI]
+        xy = zeta0[[S.X, S.Y]]
+        if self.guide is not None and self.settings.heat_distance == "geodesic":
+            q[lay.xy] = self.guide.virtual_goals(xy).ravel("F")
+        if isinstance(lay, NMPCParamLayout) and lay.cost_to_go:
+            q[lay.travel] = self.travel_gains(zeta0) if self._travel is None else self._travel
         return q
+
+    def _update_travel(self, zeta0: np.ndarray) -> None:
+        """The travel gains of this solve: the new ones (`travel_gains`) approached at the rate
+        control period / horizon, a first-order filter. The RTI takes one SQP step from the shifted
+        plan and assumes q changes little between solves; a switch of target is a step in q (a
+        new direction and size), and one step on it swung the attitude past its rate bounds
+        (mix-002 of the generated family, docs/safety.md). Over a horizon the old target's pull
+        fades and the new one's grows. A cold start takes the new gains at once."""
+        lay = self.ocp.model.params if self.ocp is not None else None
+        if not (isinstance(lay, NMPCParamLayout) and lay.cost_to_go):
+            return
+        target = self.travel_gains(zeta0)
+        if self._travel is None or self._warm is None:
+            self._travel = target
+            return
+        alpha = min(1.0, self.params.sim.control_period_s / self.params.mpc.horizon_s)
+        self._travel = self._travel + alpha * (target - self._travel)
+
+    def travel_gains(self, zeta0: np.ndarray) -> np.ndarray:
+        """The cost-to-go's travel gains a (n_poi,), heat per metre, of a solve from zeta0
+        (sandbox.control.ocp.travel_gains): the path lengths are the guide's geodesic distances
+        (straight ones in a world without obstacles), the speed the planar speed bound."""
+        assert self.ocp is not None and self.scenario is not None, "NMPC.travel_gains before reset(scenario)"
+        xy = zeta0[[S.X, S.Y]]
+        gains = self.scenario.poi_gains()
+        if self.guide is not None:
+            path = self.guide.distances(xy)
+        else:
+            path = np.linalg.norm(gains.xy_m - xy, axis=1)
+        cost, lay = self.ocp.cost, self.layout
+        return travel_gains(
+            zeta0[lay.xi],
+            path,
+            self.params.bounds.vxy_m_s,
+            self.dt,
+            self.N,
+            cost.stage_factor * cost.q[lay.xi],
+            cost.qf[lay.xi],
+            self.params.heat.sigma_max_m,
+            self.settings.cost_to_go_gain,
+        )
 
     # -------------------------------------------------------------------------------------------
     def stage_cost(self, zeta: np.ndarray, u: np.ndarray | None = None) -> dict[str, float]:
@@ -562,6 +630,7 @@ class NMPC:
             return SolveResult(SolveStatus.INVALID_INPUT, message="the measured zeta has non-finite entries")
         try:
             guess = self._initial_guess(zeta0)
+            self._update_travel(zeta0)
             rows = self.halfspace_rows(guess)
             self.last_rows = rows
             res = self.backend.solve(zeta0, self.stage_params(zeta0), guess, rows)
