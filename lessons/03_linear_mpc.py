@@ -195,7 +195,8 @@ for x in visited:
                  bound_violation(clarabel, a)["state"], bound_violation(osqp, b)["state"], b.status))
 rows = np.array(rows, dtype=object)
 osqp_gap_n = float(np.max(rows[:, 2]))
-print(f"{len(visited)} states: median solve time (wall clock) Clarabel {1e3 * np.median(rows[:, 0].astype(float)):.2f} ms, "
+print(f"{len(visited)} states: median solve time (wall clock) "
+      f"Clarabel {1e3 * np.median(rows[:, 0].astype(float)):.2f} ms, "
       f"OSQP {1e3 * np.median(rows[:, 1].astype(float)):.2f} ms")
 print(f"largest |u0 (Clarabel) - u0 (OSQP)| = {osqp_gap_n:.2e}; largest state-bound violation: "
       f"Clarabel {np.max(rows[:, 3].astype(float)):.1e}, OSQP {np.max(rows[:, 4].astype(float)):.1e}; "

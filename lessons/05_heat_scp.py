@@ -168,7 +168,8 @@ for _ in range(5):
     f, J_p, J_xi = heat_jacobians(p, xi, pois, distributed.params.heat)
     h = 1e-6
     J_p_fd = np.column_stack([(heat_rates(p + h * d, xi, pois, distributed.params.heat)
-                               - heat_rates(p - h * d, xi, pois, distributed.params.heat)) / (2 * h) for d in np.eye(2)])
+                               - heat_rates(p - h * d, xi, pois, distributed.params.heat)) / (2 * h)
+                              for d in np.eye(2)])
     J_xi_fd = np.array([(heat_rates(p, xi + h * d, pois, distributed.params.heat)
                          - heat_rates(p, xi - h * d, pois, distributed.params.heat))[i] / (2 * h)
                         for i, d in enumerate(np.eye(pois.n))])
@@ -236,7 +237,7 @@ J_scp, J_hover = mean_summed_heat(tour_run), mean_summed_heat(hover_run)
 solve_ms = 1e3 * np.array([plan.solve_time_s for plan in scp.history])
 reduction = 1.0 - J_scp / J_hover
 print(f"unnormalised (7), {tour_s:g} s: J = {J_scp:.3f} vs hover {J_hover:.3f} ({100 * reduction:.0f}% lower)")
-for name, times in zip(tour_run.poi_names, visits):
+for name, times in zip(tour_run.poi_names, visits, strict=True):
     print(f"  {name}: {len(times)} visit(s), first at {times[0]:.1f} s" if times else f"  {name}: never visited")
 print(f"{len(solve_ms)} QPs, solve time median {np.median(solve_ms):.1f} ms, p95 {np.percentile(solve_ms, 95):.1f} ms; "
       f"fallbacks {int(tour_run.fallback.sum())}; CVXPY compilations {scp.compilations}")

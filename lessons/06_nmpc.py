@@ -269,9 +269,12 @@ assert defects.max() < 1e-6, f"your F differs from the controller's plan by {def
 assert nmpc.n_builds == 1 and not default_run.fallback.any(), "rebuilt, or a solve failed"
 assert all(row.holds for row in bounds), [row.name for row in bounds if not row.holds]
 assert sum(n > 0 for n in default_visits) >= 2, f"default preset visited only {default_visits}"
-assert sum(n > 0 for n in default_visits) > sum(n > 0 for n in literal_visits), "the printed formulation was expected to stall"
-assert sum(n > 0 for n in literal_visits) == 1 and literal_visits[0] > 0, f"paper-literal was expected to visit P1 only: {literal_visits}"
-assert flown["paper-literal"] < 0.5 * flown["default"], f"the printed formulation was expected to stall: path flown {flown}"
+assert sum(n > 0 for n in default_visits) > sum(n > 0 for n in literal_visits), (
+    "the printed formulation was expected to stall")
+assert sum(n > 0 for n in literal_visits) == 1 and literal_visits[0] > 0, (
+    f"paper-literal was expected to visit P1 only: {literal_visits}")
+assert flown["paper-literal"] < 0.5 * flown["default"], (
+    f"the printed formulation was expected to stall: path flown {flown}")
 print(f"lesson 6: all checks passed (defects {defects.max():.1e}; default visited "
       f"{sum(n > 0 for n in default_visits)} POIs, paper-literal {sum(n > 0 for n in literal_visits)})")
 

@@ -70,7 +70,7 @@ def visit_starts(t_s, dist_m, radius_m: float = DEFAULT_RADIUS_M, rearm_m: float
     """The times (s) at which visits of one POI start, from its planar distance samples (m):
     the first sample with d < radius_m while armed; re-armed by a sample with d > rearm_m."""
     times, armed = [], True
-    for t, d in zip(t_s, dist_m):
+    for t, d in zip(t_s, dist_m, strict=True):
         if armed and d < radius_m:
             times.append(float(t))
             armed = False

@@ -66,9 +66,9 @@ MOVES = {
 def _worst_ratio(moves) -> float:
     """Largest (path length / straight line) of a free-space grid path built from `moves`: a
     straight line between two consecutive move directions u, v is flown as a u + b v (a, b >= 0)."""
-    vectors = sorted({m for m in moves} | {(-a, -b) for a, b in moves}, key=lambda v: math.atan2(v[1], v[0]))
+    vectors = sorted(set(moves) | {(-a, -b) for a, b in moves}, key=lambda v: math.atan2(v[1], v[0]))
     worst = 1.0
-    for u, v in zip(vectors, vectors[1:] + vectors[:1]):
+    for u, v in zip(vectors, vectors[1:] + vectors[:1], strict=True):
         lo, hi = math.atan2(u[1], u[0]), math.atan2(v[1], v[0])
         hi += 2 * math.pi if hi <= lo else 0.0
         theta = np.linspace(lo, hi, 2001)
@@ -146,7 +146,7 @@ class OccupancyGrid:
         (x0, x1), (y0, y1) = x_range_m, y_range_m
         if not (x1 > x0 and y1 > y0):
             raise ValueError(f"empty region x {x_range_m}, y {y_range_m}")
-        nx, ny = max(int(math.ceil((x1 - x0) / cell_m - 1e-9)), 1), max(int(math.ceil((y1 - y0) / cell_m - 1e-9)), 1)
+        nx, ny = max(math.ceil((x1 - x0) / cell_m - 1e-9), 1), max(math.ceil((y1 - y0) / cell_m - 1e-9), 1)
         grid = cls(
             (float(x0), float(y0)), float(cell_m), np.ones((ny, nx), dtype=bool), float(clearance_m), neighbourhood
         )
@@ -159,6 +159,8 @@ class OccupancyGrid:
     def with_clearance(self, clearance_m: float, signed_distance_m: np.ndarray | None = None) -> OccupancyGrid:
         """The same cells over the same footprints, free at another clearance (m)."""
         sd = self.signed_distance_m if signed_distance_m is None else signed_distance_m
+        if sd is None:
+            raise ValueError("this grid holds no signed distances: build it with OccupancyGrid.from_footprints")
         if clearance_m < 0:
             raise ValueError(f"clearance_m must be >= 0, got {clearance_m}")
         return OccupancyGrid(self.origin_xy, self.cell_m, sd >= clearance_m, float(clearance_m), self.neighbourhood, sd)
@@ -207,7 +209,7 @@ class OccupancyGrid:
         centres = self.centres().reshape(-1, 2)
         near = np.linalg.norm(centres - np.asarray(xy, dtype=float), axis=1) <= radius_m
         found = self.labels.ravel()[near]
-        return set(int(k) for k in found[found > 0])
+        return {int(k) for k in found[found > 0]}
 
     @cached_property
     def _graph(self):
@@ -268,15 +270,17 @@ class DistanceField:
         ny, nx = g.free.shape
         ix0, iy0, tx, ty = g.bilinear_cells(p)
         corners = [(0, 0), (1, 0), (0, 1), (1, 1)]
-        vals, weights, detours = [], [], []
+        vals_l: list[np.ndarray] = []
+        weights_l: list[np.ndarray] = []
+        detours: list[np.ndarray] = []
         centres = g.centres()
         for dx, dy in corners:
             iy, ix = np.minimum(iy0 + dy, ny - 1), np.minimum(ix0 + dx, nx - 1)
             v = self.values_m[iy, ix]
-            vals.append(v)
-            weights.append((tx if dx else 1 - tx) * (ty if dy else 1 - ty))
+            vals_l.append(v)
+            weights_l.append((tx if dx else 1 - tx) * (ty if dy else 1 - ty))
             detours.append(v + np.linalg.norm(centres[iy, ix] - p, axis=1))
-        vals, weights = np.array(vals), np.array(weights)
+        vals, weights = np.array(vals_l), np.array(weights_l)
         all_finite = np.all(np.isfinite(vals), axis=0)
         with np.errstate(invalid="ignore"):
             bilinear = np.sum(np.where(np.isfinite(vals), vals, 0.0) * weights, axis=0)

@@ -876,8 +876,8 @@ def _urdf_boxes(urdf: Path, path: str) -> list[tuple[tuple[float, float, float],
     for link in root.findall("link"):
         for collision in link.findall("collision"):
             xyz, yaw = _origin(collision, f"link '{link.get('name')}' <collision>", bad)
-            pose = _compose(poses[link.get("name")], xyz, yaw)
-            boxes.append((pose[:3], pose[3], _box_size(collision, link.get("name"), bad)))
+            pose = _compose(poses[link.get("name", "")], xyz, yaw)
+            boxes.append((pose[:3], pose[3], _box_size(collision, link.get("name", ""), bad)))
     if not boxes:
         raise bad("has no <collision> boxes, so it has no footprint")
     return boxes
@@ -904,14 +904,14 @@ def _origin(element: ET.Element, what: str, bad) -> tuple[tuple[float, float, fl
     """An element's <origin xyz rpy>; only yaw rotations are supported for footprints."""
     origin = element.find("origin")
     attrs = origin.attrib if origin is not None else {}
-    xyz = _floats(attrs.get("xyz", "0 0 0"), 3, f"{what} <origin xyz>", bad)
+    x, y, z = _floats(attrs.get("xyz", "0 0 0"), 3, f"{what} <origin xyz>", bad)
     roll, pitch, yaw = _floats(attrs.get("rpy", "0 0 0"), 3, f"{what} <origin rpy>", bad)
     if abs(roll) > 1e-9 or abs(pitch) > 1e-9:
         raise bad(
             f"{what} <origin rpy> has roll {roll:g} and pitch {pitch:g}; only yaw rotations "
             "are supported for footprints (use roll = pitch = 0 and resize the box)"
         )
-    return xyz, yaw
+    return (x, y, z), yaw
 
 
 def _floats(text: str, n: int, what: str, bad) -> tuple[float, ...]:
@@ -930,15 +930,15 @@ def _box_size(collision: ET.Element, link: str, bad) -> tuple[float, float, floa
     if shape is None or shape.tag != "box":
         tag = f"<{shape.tag}>" if shape is not None else "no"
         raise bad(f"link '{link}' has {tag} collision geometry; only <box> is supported for obstacle footprints")
-    size = _floats(shape.get("size", ""), 3, f"link '{link}' <box size>", bad)
-    if min(size) <= 0:
-        raise bad(f"link '{link}' <box size> must be positive, got {size}")
-    return size
+    sx, sy, sz = _floats(shape.get("size", ""), 3, f"link '{link}' <box size>", bad)
+    if min(sx, sy, sz) <= 0:
+        raise bad(f"link '{link}' <box size> must be positive, got {(sx, sy, sz)}")
+    return sx, sy, sz
 
 
 def _link_poses(root: ET.Element, bad) -> dict[str, Pose]:
     """Each link's pose in the root link's frame, composed along fixed joints."""
-    links = [link.get("name") for link in root.findall("link")]
+    links = [link.get("name", "") for link in root.findall("link")]
     parent_of: dict[str, tuple[str, tuple[float, float, float], float]] = {}
     for joint in root.findall("joint"):
         name = joint.get("name")
@@ -947,7 +947,7 @@ def _link_poses(root: ET.Element, bad) -> dict[str, Pose]:
         parent, child = joint.find("parent"), joint.find("child")
         if parent is None or child is None or parent.get("link") not in links or child.get("link") not in links:
             raise bad(f"joint '{name}' needs <parent link> and <child link> naming links of this file")
-        parent_of[child.get("link")] = (parent.get("link"), *_origin(joint, f"joint '{name}'", bad))
+        parent_of[child.get("link", "")] = (parent.get("link", ""), *_origin(joint, f"joint '{name}'", bad))
     poses: dict[str, Pose] = {}
 
     def pose(link: str, depth: int = 0) -> Pose:

@@ -347,9 +347,8 @@ def _broken_on_head(run: RunData, n_rows: int, rel_tol: float) -> list[str]:
     """broken_bounds on rows 0..n_rows-1, their commands included: the table leaves a log's last
     row's command out (a final row has none), so row n_rows-1 is repeated as that final row."""
     head = run.head(n_rows)
-    log = RunData(
-        **{k: np.concatenate([getattr(head, k), getattr(head, k)[-1:]]) for k in RunData.ALL_ARRAYS}, meta=run.meta
-    )
+    arrays: dict[str, Any] = {k: np.concatenate([getattr(head, k), getattr(head, k)[-1:]]) for k in RunData.ALL_ARRAYS}
+    log = RunData(**arrays, meta=run.meta)
     return broken_bounds(log, rel_tol)
 
 

@@ -125,7 +125,7 @@ class Layout:
         gains = self.base.pois[0]
         pois = tuple(
             dataclasses.replace(gains, name=f"P{i + 1}", xy_m=xy, xi0=x0)
-            for i, (xy, x0) in enumerate(zip(self.pois_xy, self.xi0))
+            for i, (xy, x0) in enumerate(zip(self.pois_xy, self.xi0, strict=True))
         )
         obstacles = tuple(
             Obstacle(
@@ -252,7 +252,7 @@ class _Retry(Exception):
 def _outline(fp: Footprint, per_side: int = 12) -> np.ndarray:
     c = fp.corners()
     t = np.linspace(0.0, 1.0, per_side, endpoint=False)[:, None]
-    return np.vstack([a + t * (b - a) for a, b in zip(c, np.roll(c, -1, axis=0))])
+    return np.vstack([a + t * (b - a) for a, b in zip(c, np.roll(c, -1, axis=0), strict=True)])
 
 
 def _box_part(d: _Draft, kind: str, size_xy, position=None, yaw=None, gap_m: float = 1.2, tries: int = 200) -> Part:
@@ -356,7 +356,8 @@ def _border_pois(d: _Draft, n_pois: int) -> None:
     """Two or three POIs on the map's edge (x or y at 0 or at the map size), a box or two."""
     for _ in range(int(d.rng.integers(1, 3))):
         _box_part(d, "box", tuple(d.rng.uniform(0.6, 1.6, 2)))
-    names, want = [], int(d.rng.integers(2, 4))
+    names: list[str] = []
+    want = int(d.rng.integers(2, 4))
     for _ in range(100):
         if len(names) >= want:
             break
@@ -377,7 +378,7 @@ def _behind(d: _Draft, n_pois: int, n_behind: tuple[int, int] = (2, 3)) -> None:
     for _ in range(int(d.rng.integers(2, 4))):
         _box_part(d, "box", tuple(d.rng.uniform(1.0, 2.0, 2)), gap_m=1.5)
     d.random_start()
-    names = []
+    names: list[str] = []
     want = int(d.rng.integers(n_behind[0], n_behind[1] + 1))
     for _ in range(60):
         if len(names) >= want:
@@ -492,6 +493,7 @@ def layout(
         except _Retry as why:
             problem = str(why)
             continue
+        assert draft.start is not None, f"world kind {kind!r} drew no start"  # every kind's drawer sets one
         candidate = Layout(
             kind,
             int(seed),
@@ -742,7 +744,7 @@ def _fly_one(job: tuple[str, str, float]) -> dict[str, Any]:
     path, controller, duration = job
     try:
         return fly_world(load_scenario(path), controller, duration)
-    except Exception as exc:  # a run that raises is a failed row, the others go on
+    except Exception as exc:  # noqa: BLE001 - a run that raises is a failed row, the others go on
         return {
             "world": Path(path).stem,
             "controller": controller,
@@ -848,8 +850,10 @@ def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], refe
     """The acceptance table (markdown) and its summary line."""
     ref = {r["world"]: r for r in rows if r["controller"] == reference}
     out = [
-        f"| world | {judged} verdict | contact steps | bounds broken | reachable POIs visited | parks (s) | "
-        f"J {judged} | J {reference} | ratio | {reference} verdict |",
+        (
+            f"| world | {judged} verdict | contact steps | bounds broken | reachable POIs visited | parks (s) | "
+            f"J {judged} | J {reference} | ratio | {reference} verdict |"
+        ),
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in (r for r in rows if r["controller"] == judged):

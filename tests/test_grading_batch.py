@@ -72,7 +72,7 @@ def test_every_submission_gets_a_record_and_a_gradebook_row(tmp_path):
     assert {e.status for e in by["ben"].results} == {"not_done"}
     assert by["cy"].score == 1 and [e.name for e in by["cy"].results if not e.passed] == ["visit_starts"]
     assert by["dee"].status == "syntax" and not by["dee"].ran and "08_arena.py:" in by["dee"].results[0].error
-    header, rows = gradebook_rows(reports)
+    header, _rows = gradebook_rows(reports)
     assert header[:4] == ["student", "lesson", "l_max_auto", "visit_starts"]
     path = write_gradebook(reports, tmp_path / "book.csv")
     table = list(csv.DictReader(path.open()))

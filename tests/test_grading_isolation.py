@@ -4,7 +4,8 @@ outside the child's temporary folder, every one gets a record with its reason.
 The family is generated from lesson 8's solution (its graders start in about a second): each
 attack of issue 13 as a seeded variant (random names, the attacked exercise drawn), plus seeded
 random syntax errors and seeded wrong-but-plausible edits. Lesson 3 covers the "hidden
-solution" attacks (its blocks are no longer in the library). Limits are short: 3 s CPU (15 s wall, for a loaded machine).
+solution" attacks (its blocks are no longer in the library). Limits are short: 3 s CPU (15 s
+wall, for a loaded machine).
 """
 
 from __future__ import annotations
@@ -439,14 +440,14 @@ def grade_cases(cases: list[Case], tmp_path: Path, jobs: int = 2):
     for i, case in enumerate(cases):
         by_exercise.setdefault(case.exercise, []).append(i)
     for ex, idx in by_exercise.items():
-        for i, report in zip(idx, grade_batch([subs[i] for i in idx], jobs=jobs, limits=lim, only=[ex])):
+        for i, report in zip(idx, grade_batch([subs[i] for i in idx], jobs=jobs, limits=lim, only=[ex]), strict=True):
             graded[i] = report
     return [graded[i] for i in range(len(cases))], lim
 
 
 def check_cases(cases, reports, tmp_path):
     problems = []
-    for case, report in zip(cases, reports):
+    for case, report in zip(cases, reports, strict=True):
         (result,) = report.results
         if result.passed or report.score:
             problems.append(f"{case.name}: PASSED ({result.status})")
@@ -570,7 +571,7 @@ def test_the_child_sends_plain_data_only():
     assert isinstance(plain(object()), Opaque) and plain(object()).type_name == "object"
     assert isinstance(plain(np.array(["x"])), Opaque)
     for junk in ({"x": 1}, {"a": "f", "s": [3], "v": [1.0]}, {"weird": 1}):
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match="unexpected value in a child's message"):
             decode(junk)
     assert encode(np.bool_(True)) is True
 
@@ -584,7 +585,10 @@ def test_the_import_check_finds_the_library_solution_however_it_is_named():
     for src in (
         "from sandbox.metrics import visit_starts as v\ndef visit_starts(t, d, r, a):\n    return v(t, d, r, a)\n",
         "import sandbox.metrics as m\ndef visit_starts(t, d, r, a):\n    return m.visit_starts(t, d, r, a)\n",
-        "def visit_starts(t, d, r, a):\n    import sandbox.metrics as m\n    return getattr(m, 'visit_starts')(t, d, r, a)\n",
+        (
+            "def visit_starts(t, d, r, a):\n    import sandbox.metrics as m\n"
+            "    return getattr(m, 'visit_starts')(t, d, r, a)\n"
+        ),
         "from sandbox.metrics import visit_starts\n",
         "import sandbox.metrics as m\nvisit_starts = m.visit_starts\n",
     ):

@@ -38,7 +38,7 @@ def make_scenario(pois=SPREAD, start=(5.0, 1.0), xi0=None, params_over=None):
     over.update(params_over or {})
     params = override(paper(), over)
     xi0 = xi0 if xi0 is not None else [0.2] * len(pois)
-    P = tuple(POI(name=f"P{i + 1}", xy_m=xy, xi0=x0) for i, (xy, x0) in enumerate(zip(pois, xi0)))
+    P = tuple(POI(name=f"P{i + 1}", xy_m=xy, xi0=x0) for i, (xy, x0) in enumerate(zip(pois, xi0, strict=True)))
     return Scenario(
         name="test",
         description="unit test",
@@ -220,7 +220,7 @@ def test_presets():
     assert set(PRESETS) == set(get_args(PresetName)) >= {"paper-literal", "default"}
     assert NMPCSettings.from_preset("paper-literal").preset == "paper-literal"
     assert preset_params("paper-literal")["heat.gaussian_normalised"] is True
-    with pytest.raises(ValueError, match="'default', 'paper-literal'.*did you mean 'default'"):
+    with pytest.raises(ValueError, match=r"'default', 'paper-literal'.*did you mean 'default'"):
         NMPCSettings.from_preset("defualt")
 
 
@@ -261,7 +261,7 @@ def test_introspection_finds_the_string_and_bool_settings():
 def test_every_choice_setting_refuses_an_unknown_value(name):
     allowed = choice_fields()[name]
     bad = ("no-such-value",) if get_origin(get_type_hints(NMPCSettings)[name]) is tuple else "no-such-value"
-    with pytest.raises(ValueError) as err:
+    with pytest.raises(ValueError) as err:  # noqa: PT011 - the message is checked below, per field
         NMPCSettings(**{name: bad})
     msg = str(err.value)
     assert f"NMPCSettings.{name}" in msg and "no-such-value" in msg
@@ -280,11 +280,11 @@ def test_bool_settings_refuse_lookalikes(name):
 
 
 def test_misspelt_setting_says_did_you_mean():
-    with pytest.raises(ValueError, match="NMPCSettings.ray_yaw .*'frozen', 'state'.*did you mean 'frozen'"):
+    with pytest.raises(ValueError, match=r"NMPCSettings.ray_yaw .*'frozen', 'state'.*did you mean 'frozen'"):
         NMPC(ray_yaw="Frozen")  # it used to fly the other distance model silently
     with pytest.raises(ValueError, match="did you mean 'rti-hpipm-direct'"):
         NMPCSettings(solver="rti-hpipm-dircet")
-    with pytest.raises(ValueError, match="NMPCSettings.soft_iota .*did you mean 'VZ'"):
+    with pytest.raises(ValueError, match=r"NMPCSettings.soft_iota .*did you mean 'VZ'"):
         NMPCSettings(soft_iota=("X", "VZZ"))
 
 

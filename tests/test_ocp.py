@@ -61,10 +61,10 @@ def test_decision_layout_round_trip_and_symbol_order():
     rng = np.random.default_rng(1)
     Z, U, Sl = rng.normal(size=(5, 5)), rng.normal(size=(2, 4)), rng.normal(size=(3, 4))
     w = lay.pack(Z, U, Sl)
-    assert w.size == lay.size and all(np.array_equal(a, b) for a, b in zip(lay.unpack(w), (Z, U, Sl)))
+    assert w.size == lay.size and all(np.array_equal(a, b) for a, b in zip(lay.unpack(w), (Z, U, Sl), strict=True))
     ws, Zs, Us, Ss = lay.symbols()
     f = ca.Function("f", [ws], [Zs, Us, Ss])
-    assert all(np.array_equal(np.asarray(a), b) for a, b in zip(f(w), (Z, U, Sl)))
+    assert all(np.array_equal(np.asarray(a), b) for a, b in zip(f(w), (Z, U, Sl), strict=True))
 
 
 def test_soft_bounds_groups_and_violations():
@@ -136,13 +136,13 @@ def test_ocp_refuses_parts_that_do_not_fit():
     sc = load_scenario("conglomerate")
     p = sc.params
     ocp = nmpc_ocp(p, ZetaLayout(len(p.sensors.angles_rad), len(sc.pois)), NMPCSettings())
-    with pytest.raises(ValueError, match="cost.r has 3 entries, the model needs 4"):
+    with pytest.raises(ValueError, match=r"cost\.r has 3 entries, the model needs 4"):
         dataclasses.replace(ocp, cost=dataclasses.replace(ocp.cost, r=ocp.cost.r[:3]))
     soft = ocp.constraints.soft
     swapped = dataclasses.replace(soft, lower=soft.upper, upper=soft.lower)
     with pytest.raises(ValueError, match="soft lower bound above the upper one"):
         dataclasses.replace(ocp, constraints=dataclasses.replace(ocp.constraints, soft=swapped))
-    with pytest.raises(ValueError, match="soft.index must lie in"):
+    with pytest.raises(ValueError, match=r"soft\.index must lie in"):
         dataclasses.replace(
             ocp,
             constraints=dataclasses.replace(ocp.constraints, soft=dataclasses.replace(soft, index=soft.index + 100)),

@@ -316,8 +316,10 @@ def wall_with_gap(folder: Path, gap_m: float) -> str:
     [
         (
             0.6,
-            "cannot be reached: no path from the start keeps the drone's collision radius 0.375 m from "
-            "obstacles[0] (south.urdf), obstacles[1] (north.urdf)",
+            (
+                "cannot be reached: no path from the start keeps the drone's collision radius 0.375 m from "
+                "obstacles[0] (south.urdf), obstacles[1] (north.urdf)"
+            ),
         ),
         (0.9, "reachable only through a passage narrower than 2 x 0.50 m"),
         (1.3, None),
@@ -570,8 +572,10 @@ BAD_URDFS = {
     "no collision": ('<robot name="v"><link name="a"/></robot>', ["has no <collision> boxes"]),
     "not xml": ("<robot", ["not valid XML"]),
     "revolute joint": (
-        '<robot name="j"><link name="a"/><link name="b"/><joint name="h" type="revolute">'
-        '<parent link="a"/><child link="b"/></joint></robot>',
+        (
+            '<robot name="j"><link name="a"/><link name="b"/><joint name="h" type="revolute">'
+            '<parent link="a"/><child link="b"/></joint></robot>'
+        ),
         ["fixed joints only"],
     ),
 }

@@ -42,7 +42,7 @@ def test_every_kind_loads_from_its_files_and_passes_the_world_check(kind, base, 
         # the files are the layout: same boxes, POIs and start
         loaded = [b for o in sc.obstacles for b in o.boxes]
         assert len(loaded) == len(lay.footprints())
-        for box, fp in zip(loaded, lay.footprints()):
+        for box, fp in zip(loaded, lay.footprints(), strict=True):
             np.testing.assert_allclose(box.footprint().corners(), fp.corners(), atol=1e-9)
             assert box.z_extent_m() == (0.0, worldgen.HEIGHT_M)
         np.testing.assert_allclose([p.xy_m for p in sc.pois], lay.pois_xy)

@@ -246,7 +246,7 @@ class NMPCSettings:
         check_choice(name, PresetName, "NMPC preset")
         fields = dict(PRESETS[name]["settings"])
         fields.update(changes)
-        return cls(preset=name, **fields)
+        return cls(preset=name, **fields)  # type: ignore[arg-type]  # check_choice refused any other name
 
 
 #: Named formulations. "settings" are NMPCSettings fields; "params" are the `Params` overrides the
@@ -356,13 +356,22 @@ class NMPC:
         self.n_solves = 0
         self.n_failures = 0
         self._shape_key: tuple | None = None
-        self.ocp: OCP | None = None
+        self._ocp: OCP | None = None
         self.backend: Backend | None = None
         self.solver_used: str | None = None  # settings.solver, or what stood in for it (_rti_backend)
         self.scenario: Scenario | None = None
         self.obstacle_rows: MapHalfSpaces | None = None
         self.last_rows: np.ndarray | None = None  # the half-spaces of the last solve (N, n_rows, 3)
         self.guide: GeodesicGuide | None = None
+
+    @property
+    def ocp(self) -> OCP:
+        """The optimal control problem this controller solves, built by `reset(scenario)`."""
+        if self._ocp is None:
+            raise RuntimeError(
+                "the NMPC has no OCP yet: call reset(scenario) first (the OCP is built from the scenario)"
+            )
+        return self._ocp
 
     @property
     def rti(self) -> RTIBase | None:
@@ -450,7 +459,7 @@ class NMPC:
     # -------------------------------------------------------------------------------------------
     def _build(self, params: Params) -> None:
         """The OCP description, then its backend (settings.solver)."""
-        self.ocp = nmpc_ocp(params, self.layout, self.settings)
+        self._ocp = nmpc_ocp(params, self.layout, self.settings)
         self.N, self.dt = self.ocp.N, self.ocp.model.dt_s
         self.model = QuadrotorModel(params.drone)
         self.u_hover = self.model.hover_input()
@@ -484,7 +493,7 @@ class NMPC:
         if qp == "hpipm-direct" and not hpipm_solver.available():
             qp = "hpipm"  # an untested CasADi: the same RTI through CasADi's conic layer
         self.solver_used = f"rti-{qp}"
-        common = {
+        common: dict[str, Any] = {
             "eliminate_d": st.rti_eliminate_d,
             "sqp_iterations": st.sqp_iterations,
             "cold_start_iterations": st.cold_start_iterations,
@@ -548,7 +557,7 @@ class NMPC:
         new direction and size), and one step on it swung the attitude past its rate bounds
         (mix-002 of the generated family, docs/safety.md). Over a horizon the old target's pull
         fades and the new one's grows. A cold start takes the new gains at once."""
-        lay = self.ocp.model.params if self.ocp is not None else None
+        lay = self._ocp.model.params if self._ocp is not None else None
         if not (isinstance(lay, NMPCParamLayout) and lay.cost_to_go):
             return
         target = self.travel_gains(zeta0)
@@ -628,6 +637,8 @@ class NMPC:
         recorded with its traceback (status EXCEPTION), or re-raised with settings.debug."""
         if not np.all(np.isfinite(zeta0)):
             return SolveResult(SolveStatus.INVALID_INPUT, message="the measured zeta has non-finite entries")
+        if self.backend is None:
+            raise RuntimeError("NMPC.solve called before reset(scenario)")
         try:
             guess = self._initial_guess(zeta0)
             self._update_travel(zeta0)
@@ -639,6 +650,7 @@ class NMPC:
                 raise
             return SolveResult.from_exception(exc)
         if res.ok and res.S is None:  # the RTI plan's per-bound slacks: its soft-bound violations
+            assert res.Z is not None and res.U is not None  # an ok result carries its plan
             res.S = self.ocp.constraints.violations(res.Z, rows)
             res.objective = self.ocp.cost.scale * self.plan_cost(res.Z, res.U, res.S)
         return res
@@ -647,6 +659,7 @@ class NMPC:
         lay, N = self.layout, self.N
         ok = res.ok
         if ok:
+            assert res.Z is not None and res.U is not None  # an ok result carries its plan
             self._warm = res
             self._plan_age = 0
             u, fallback, source = res.U[:, 0].copy(), False, "solver"
@@ -676,6 +689,7 @@ class NMPC:
         if ok:
             extra["objective"] = res.objective / self.ocp.cost.scale  # the OCP's cost (3), paper's units
             if self.settings.log_plan:
+                assert res.Z is not None and res.U is not None
                 extra["plan_t_s"] = obs.t_s + self.dt * np.arange(N + 1)
                 extra["plan_zeta"] = res.Z.T.copy()
                 extra["plan_u"] = res.U.T.copy()
@@ -713,12 +727,13 @@ class NMPC:
 
     def _nodes_since_plan(self) -> int:
         """Shooting nodes elapsed since the last successful solve, at the current solve."""
-        return int(math.floor((self._plan_age + 1) * self.params.sim.control_period_s / self.dt + 1e-9))
+        return math.floor((self._plan_age + 1) * self.params.sim.control_period_s / self.dt + 1e-9)
 
     def _fallback_input(self) -> tuple[np.ndarray, str]:
         """The shifted previous plan while it lasts, then the hover input."""
         if self._warm is not None:
             k = self._nodes_since_plan()
+            assert self._warm.U is not None  # only ok results are kept
             if k < self.N:
                 return self._warm.U[:, k].copy(), "previous_plan"
         return self.u_hover.copy(), "hover"
@@ -728,6 +743,7 @@ class NMPC:
         """The last successful plan: times from its solve, zeta (N+1, nz), u (N, 4)."""
         if self._warm is None:
             return None
+        assert self._warm.Z is not None and self._warm.U is not None  # only ok results are kept
         return {"t_s": self.dt * np.arange(self.N + 1), "zeta": self._warm.Z.T.copy(), "u": self._warm.U.T.copy()}
 
 
