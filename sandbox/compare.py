@@ -2,7 +2,8 @@
 
     recon compare SCENARIO... [--controllers nmpc,tsp,greedy,greedy-arrival,hover]
                   [--random-layouts N --seed S] [--duration S] [--out DIR]
-                  [--heat-law calibrated|paper] [--set section.key=value ...] [--save-runs]
+                  [--heat-law calibrated|paper] [--set section.key=value ...] [--save-runs [--force]]
+                  [--jobs N | --scheduler tcp://host:port]
 
 writes, in DIR (default runs/compare):
     compare.md     the tables: J per scenario and controller, the paired counts on the random
@@ -34,11 +35,11 @@ S uses numpy's default_rng([S, k]), so every controller (and every later run) se
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import sys
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +50,7 @@ import numpy as np
 from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, check_writable, parse_set
 from sandbox.metrics import METRICS, format_value, jsonable, patrol_metrics
 from sandbox.scenario import Scenario
+from sandbox.sweep import Case, CaseProgress, CaseResult, Runner, SerialRunner, make_runner
 
 DEFAULT_CONTROLLERS = ("nmpc", "tsp", "greedy", "greedy-arrival", "hover")
 DEFAULT_DURATION_S = 120.0
@@ -114,7 +116,7 @@ def random_layouts(
             placed.append(p)
         pois = tuple(
             dataclasses.replace(poi, xy_m=(round(float(p[0]), 3), round(float(p[1]), 3)))
-            for poi, p in zip(base.pois, placed)
+            for poi, p in zip(base.pois, placed, strict=False)
         )
         layout = dataclasses.replace(
             base,
@@ -311,19 +313,25 @@ def compare(
     visit_radius_m: float = 1.0,
     progress: ProgressFn | None = None,
     save_runs_dir: str | Path | None = None,
+    runner: Runner | None = None,
+    force: bool = False,
 ) -> Comparison:
     """Fly every controller on every scenario (and on its random layouts); returns the Comparison.
 
     Scenario names are loaded with the heat law's overrides, then `overrides` (a Scenario given
     as an object is taken as it is). Each run's controller settings are the scenario's
     [controller.NAME] table. A run that raises is recorded with its error and the others go on.
+
+    The runs are cases of `runner` (sandbox/sweep.py; default: serial in this process): a local
+    or remote Dask cluster gives the same records (the flights are seeded), in the same order.
+    With `save_runs_dir`, every run folder SAVE/<scenario>/<controller> is claimed before any
+    flight as `recon run` claims its folder (refused when it holds a run unless `force`, locked
+    against a second writer: sandbox.log.claim_run_dir, RunDirError); the logs are written here
+    in the calling process, so a remote cluster needs no shared file system.
     """
-    from sandbox.cli.plugins import is_spec, make_from_spec, spec_label
-    from sandbox.control.registry import make_controller, scenario_settings
-    from sandbox.log import save_run
-    from sandbox.loop import run
+    from sandbox.cli.plugins import spec_label
+    from sandbox.log import claim_run_dir, save_run
     from sandbox.scenario import load_scenario
-    from sandbox.verdict import attach_verdict, no_patrol_reason
 
     duration = DEFAULT_DURATION_S if duration_s is None else float(duration_s)
     if duration <= 0:
@@ -350,28 +358,59 @@ def compare(
             groups.append(rg)
             plan += [(rg, sc, k) for k, sc in enumerate(random_layouts(base, random_layouts_n, seed))]
 
-    records: list[RunRecord] = []
-    total = len(plan) * len(usable)
+    cases, records = [], []
     for group, scenario, layout in plan:
         for name in usable:
-            rec = RunRecord(group.name, scenario.name, layout, name, [list(p.xy_m) for p in scenario.pois])
-            t0 = time.perf_counter()
-            try:
-                settings = scenario_settings(scenario.controller, spec_label(name))
-                controller = make_from_spec(name, settings) if is_spec(name) else make_controller(name, settings)
-                data = run(scenario, controller, duration, seed=seed)
-                rec.metrics = jsonable(patrol_metrics(data, radius_m=visit_radius_m, rearm_m=max(1.5, visit_radius_m)))
-                rec.plan = _plan_info(controller)
-                rec.verdict = attach_verdict(data).as_dict()
-                rec.no_patrol = data.meta["no_patrol"] = no_patrol_reason(data, controller, visit_radius_m)
-                if save_runs_dir is not None:
-                    save_run(data, Path(save_runs_dir) / scenario.name / spec_label(name))
-            except Exception as exc:  # one failed run must not lose the others
-                rec.error = f"{type(exc).__name__}: {exc}"
-            rec.wall_s = time.perf_counter() - t0
-            records.append(rec)
-            if progress is not None:
-                progress(len(records), total, rec)
+            records.append(RunRecord(group.name, scenario.name, layout, name, [list(p.xy_m) for p in scenario.pois]))
+            cases.append(
+                Case(
+                    f"{scenario.name}/{name}",
+                    fly_case,
+                    (scenario, name, duration, seed, visit_radius_m, save_runs_dir is not None),
+                )
+            )
+
+    def fill(i: int, result: CaseResult) -> RunRecord:
+        rec = records[i]
+        rec.wall_s = result.wall_s
+        if result.error is not None:
+            rec.error = result.error
+        else:
+            rec.metrics, rec.plan, rec.verdict, rec.no_patrol = (
+                result.value[k] for k in ("metrics", "plan", "verdict", "no_patrol")
+            )
+        return rec
+
+    order = {case.label: i for i, case in enumerate(cases)}
+
+    def on_case(n_done: int, n_total: int, result: CaseResult) -> None:
+        rec = fill(order[result.label], result)
+        if progress is not None:
+            progress(n_done, n_total, rec)
+
+    with contextlib.ExitStack() as stack:
+        # the run folders are claimed (refused if they hold a run, unless force; locked) before
+        # anything flies, as `recon run` does (sandbox.log.claim_run_dir)
+        save_dirs = []
+        if save_runs_dir is not None:
+            save_dirs = [
+                stack.enter_context(claim_run_dir(Path(save_runs_dir) / c.args[0].name / spec_label(c.args[1]), force))
+                for c in cases
+            ]
+        own = runner is None
+        active = SerialRunner() if runner is None else runner
+        try:
+            results = active.map(cases, on_case)
+        finally:
+            if own:
+                active.close()
+        for i, result in enumerate(results):
+            fill(i, result)
+            if save_dirs and result.ok and result.value.get("data") is not None:
+                try:
+                    save_run(result.value["data"], save_dirs[i])
+                except OSError as exc:  # a run that could not be saved is reported as that run's error
+                    records[i].error = f"{type(exc).__name__}: {exc}"
 
     settings = {
         "scenarios": [b.name for b in bases],
@@ -385,6 +424,61 @@ def compare(
         "rearm_m": max(1.5, visit_radius_m),
     }
     return Comparison(usable, unavailable, groups, records, settings)
+
+
+def fly_case(
+    scenario: Scenario,
+    controller: str,
+    duration_s: float,
+    seed: int = 0,
+    visit_radius_m: float = 1.0,
+    keep_data: bool = False,
+) -> dict[str, Any]:
+    """Fly one controller on one scenario: the unit of work of `compare` and `recon sweep`.
+
+    A module-level function of picklable arguments, so that a Dask worker can run it
+    (sandbox/sweep.py).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (or layout) as loaded, overrides applied.
+    controller : str
+        A registry name or a user's ``module:Class`` / ``file.py:Class``.
+    duration_s : float
+        Simulated time, s.
+    seed : int
+        The run's seed (sensor noise).
+    visit_radius_m : float
+        Visit radius of the patrol metrics, m (re-armed beyond max(1.5, radius)).
+    keep_data : bool
+        Also return the run's RunData under "data" (to save its log).
+
+    Returns
+    -------
+    dict
+        "metrics" (sandbox.metrics.patrol_metrics, JSON-ready), "plan" (tsp's tour, unreachable
+        POIs), "verdict" (Verdict.as_dict()), "no_patrol" (the reason or None), "data".
+    """
+    from sandbox.cli.common import import_pybullet_quietly
+
+    import_pybullet_quietly()  # in a fresh Dask worker too: its build banner is noise in every log
+    from sandbox.cli.plugins import is_spec, make_from_spec, spec_label
+    from sandbox.control.registry import make_controller, scenario_settings
+    from sandbox.loop import run
+    from sandbox.verdict import attach_verdict, no_patrol_reason
+
+    settings = scenario_settings(scenario.controller, spec_label(controller))
+    ctrl = make_from_spec(controller, settings) if is_spec(controller) else make_controller(controller, settings)
+    data = run(scenario, ctrl, duration_s, seed=seed)
+    out: dict[str, Any] = {
+        "metrics": jsonable(patrol_metrics(data, radius_m=visit_radius_m, rearm_m=max(1.5, visit_radius_m))),
+        "plan": _plan_info(ctrl),
+        "verdict": attach_verdict(data).as_dict(),
+    }
+    out["no_patrol"] = data.meta["no_patrol"] = no_patrol_reason(data, ctrl, visit_radius_m)
+    out["data"] = data if keep_data else None
+    return out
 
 
 def _plan_info(controller) -> dict[str, Any]:
@@ -448,12 +542,12 @@ def paired_counts(cmp: Comparison, group: str, key: str = "J") -> dict[str, dict
         if ranked.size < 2:
             continue
         vals = col[ranked]
-        for i in ranked:
-            counts[cmp.controllers[i]]["paired"] += 1
-        for i in ranked[vals == vals.min()]:
-            counts[cmp.controllers[i]]["best"] += 1
-        for i in ranked[vals == vals.max()]:
-            counts[cmp.controllers[i]]["worst"] += 1
+        for k in ranked:
+            counts[cmp.controllers[k]]["paired"] += 1
+        for k in ranked[vals == vals.min()]:
+            counts[cmp.controllers[k]]["best"] += 1
+        for k in ranked[vals == vals.max()]:
+            counts[cmp.controllers[k]]["worst"] += 1
     return counts
 
 
@@ -474,13 +568,19 @@ def markdown(cmp: Comparison) -> str:
         "",
         f"- {s['duration_s']:g} s simulated per run, seed {s['seed']}; parameter overrides: {law}.",
         f"- Visits: planar distance below {s['visit_radius_m']:g} m, re-armed beyond {s['rearm_m']:g} m.",
-        "- Random layouts: median [q1, q3] over the layouts; every controller flies the same layouts "
-        "(paired). A value marked (k/N) exists in k of the N runs only (e.g. J after full coverage).",
-        "- ↓: lower is better, ↑: higher is better. Definitions of every metric: sandbox/metrics.py "
-        "and docs/baselines.md.",
-        "- A run that FAILED its verdict (sandbox/verdict.py: contact, a bound broken, off the map, below "
-        'the floor, a fallback cascade) or did not patrol is never ranked: its cell reads "FAILED (...)" '
-        'or "no patrol", and medians, best and worst count only the runs that passed.',
+        (
+            "- Random layouts: median [q1, q3] over the layouts; every controller flies the same layouts "
+            "(paired). A value marked (k/N) exists in k of the N runs only (e.g. J after full coverage)."
+        ),
+        (
+            "- ↓: lower is better, ↑: higher is better. Definitions of every metric: sandbox/metrics.py "
+            "and docs/baselines.md."
+        ),
+        (
+            "- A run that FAILED its verdict (sandbox/verdict.py: contact, a bound broken, off the map, below "
+            'the floor, a fallback cascade) or did not patrol is never ranked: its cell reads "FAILED (...)" '
+            'or "no patrol", and medians, best and worst count only the runs that passed.'
+        ),
     ]
     for name, reason in cmp.unavailable.items():
         lines.append(f"- **{name}: column pending.** {reason[0].upper() + reason[1:]}.")
@@ -496,7 +596,7 @@ def markdown(cmp: Comparison) -> str:
     for r in cmp.records:
         where = r.scenario if r.layout is None else f"{r.group}, layout {r.layout:02d}"
         if r.status == "failed":
-            why = Verdict.from_dict(r.verdict).line().removeprefix("VERDICT: FAILED: ")
+            why = Verdict.from_dict(r.verdict or {}).line().removeprefix("VERDICT: FAILED: ")
             lines.append(f"- **FAILED: {r.controller} on {where}:** {why}.")
         elif r.status == "no patrol":
             lines.append(f"- **{r.controller} on {where}: {r.no_patrol}** (no J reported).")
@@ -513,16 +613,18 @@ def markdown(cmp: Comparison) -> str:
     for g in cmp.groups:
         cells = [cmp.cell(g, c, "J") for c in ctrl]
         best = cmp.best(g.name, "J")
-        rows.append([g.name] + [f"**{t}**" if c in best else t for c, t in zip(ctrl, cells)])
-    lines += _table(["scenario"] + ctrl, rows)
+        rows.append([g.name] + [f"**{t}**" if c in best else t for c, t in zip(ctrl, cells, strict=False)])
+    lines += _table(["scenario", *ctrl], rows)
     random_groups = [g for g in cmp.groups if g.kind == "random"]
     if random_groups:
         lines += [
             "",
             "## Paired counts on the random layouts (J)",
             "",
-            "In how many layouts each controller has the lowest (best) and the highest (worst) J, among the "
-            "runs that passed (FAILED and no-patrol runs counted apart, never ranked).",
+            (
+                "In how many layouts each controller has the lowest (best) and the highest (worst) J, among the "
+                "runs that passed (FAILED and no-patrol runs counted apart, never ranked)."
+            ),
             "",
         ]
         rows = []
@@ -537,21 +639,23 @@ def markdown(cmp: Comparison) -> str:
                     for c in ctrl
                 ]
             )
-        lines += _table(["layouts"] + ctrl, rows)
+        lines += _table(["layouts", *ctrl], rows)
     for g in cmp.groups:
         lines += ["", f"## {g.name}: every metric", ""]
         rows = [
             [m.label + {"lower": " ↓", "higher": " ↑"}.get(m.better, "")] + [cmp.cell(g, c, m.key) for c in ctrl]
             for m in METRICS
         ]
-        lines += _table(["metric"] + ctrl, rows)
+        lines += _table(["metric", *ctrl], rows)
         if g.kind == "scenario":
             for r in cmp.records:
                 if r.group == g.name and r.plan.get("tour"):
                     lines += [
                         "",
-                        f"tsp tour: {' -> '.join(r.plan['tour'])}, {r.plan['tour_length_m']:.2f} m, "
-                        f"modelled period {r.plan['period_model_s']:.1f} s.",
+                        (
+                            f"tsp tour: {' -> '.join(r.plan['tour'])}, {r.plan['tour_length_m']:.2f} m, "
+                            f"modelled period {r.plan['period_model_s']:.1f} s."
+                        ),
                     ]
     return "\n".join(lines) + "\n"
 
@@ -594,7 +698,33 @@ def write_outputs(cmp: Comparison, out_dir: str | Path) -> list[Path]:
 # ================================================================================================
 # Command line
 # ================================================================================================
+def record_text(rec: RunRecord) -> str:
+    """A finished run as the progress shows it: its J, its error, or its FAILED label."""
+    if rec.status == "ok":
+        return f"J = {rec.metrics.get('J', float('nan')):.3f}"
+    if rec.status == "error":
+        return f"FAILED (error: {rec.error})"
+    return f"{rec.label} (J {rec.metrics.get('J', float('nan')):.3f} not ranked)"  # FAILED or no patrol
+
+
+def add_runner_flags(p) -> None:
+    """--jobs and --scheduler (sandbox/sweep.py), shared by `recon compare` and `recon sweep`."""
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        metavar="N",
+        help="fly N runs at once on a local Dask cluster of N processes (default 1: serial, no Dask)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDR",
+        help="run on an existing Dask scheduler, e.g. tcp://host:8786 (its workers need this package)",
+    )
+
+
 def cmd_compare(args) -> int:
+    from sandbox.log import RunDirError
     from sandbox.scenario import ScenarioError
 
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
@@ -606,36 +736,35 @@ def cmd_compare(args) -> int:
         usable, unavailable = check_controllers(names)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
-    for name, reason in unavailable.items():
+    for _name, reason in unavailable.items():
         print(f"recon compare: {reason}; its column is left out of the table", file=sys.stderr)
     if not usable:
         raise CLIError("none of the requested controllers is available")
 
+    bar = CaseProgress()
+
     def progress(i: int, n: int, rec: RunRecord) -> None:
         where = rec.scenario if rec.layout is None else f"{rec.group.split(',')[0]} layout {rec.layout:02d}"
-        if rec.status == "ok":
-            result = f"J = {rec.metrics.get('J', float('nan')):.3f}"
-        elif rec.status == "error":
-            result = f"error: {rec.error}"
-        else:  # FAILED or no patrol: its J is not a result
-            result = f"{rec.label} (J {rec.metrics.get('J', float('nan')):.3f} not ranked)"
-        print(
-            f"[{i:>3}/{n}] {where:<24} {rec.controller:<15} {result}  ({rec.wall_s:.1f} s)", file=sys.stderr, flush=True
-        )
+        bar.show(i, n, f"{where:<24} {rec.controller:<15}", record_text(rec), rec.wall_s)
 
     try:
-        cmp = compare(
-            args.scenarios,
-            usable,
-            args.duration,
-            args.random_layouts,
-            args.seed,
-            args.heat_law,
-            parse_set(args.set),
-            args.visit_radius,
-            None if args.quiet else progress,
-            out / "runs" if args.save_runs else None,
-        )
+        with make_runner(args.jobs, args.scheduler) as runner:
+            cmp = compare(
+                args.scenarios,
+                usable,
+                args.duration,
+                args.random_layouts,
+                args.seed,
+                args.heat_law,
+                parse_set(args.set),
+                args.visit_radius,
+                None if args.quiet else progress,
+                out / "runs" if args.save_runs else None,
+                runner=runner,
+                force=args.force,
+            )
+    except RunDirError as exc:  # a run folder holds a run (no --force) or another writer holds it
+        raise CLIError(str(exc)) from exc
     except (ScenarioError, KeyError, TypeError, ValueError) as exc:  # a KeyError's message without its quotes
         raise CLIError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from exc
     cmp.unavailable.update(unavailable)
@@ -697,5 +826,11 @@ def register(subparsers) -> None:
     )
     p.add_argument("--visit-radius", type=float, default=1.0, help="visit radius in m (default 1)")
     p.add_argument("--save-runs", action="store_true", help="also write every run's log under OUT/runs/")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="with --save-runs: replace runs already in OUT/runs/ (otherwise refused, as `recon run` does)",
+    )
+    add_runner_flags(p)
+    p.add_argument("--quiet", action="store_true", help="no progress")
     p.set_defaults(func=cmd_compare)

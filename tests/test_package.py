@@ -33,7 +33,7 @@ PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 # Modules the code imports only inside a try (optional extras), with the feature they serve
 OPTIONAL_IMPORTS = {"imageio_ffmpeg": ".mp4 recording", "IPython": "figures inline in a notebook"}
 # Sub-packages that need an extra: what only they import must be declared in that extra
-EXTRA_OF_FOLDER = {"sandbox/envs/": "gym"}
+EXTRA_OF_FOLDER = {"sandbox/envs/": "gym", "sandbox/sweep.py": "sweep"}
 
 
 def _declared(extra: str | None = None) -> set[str]:

@@ -100,6 +100,8 @@ NUMERIC_FLAGS: dict[str, Number] = {
     "pois": Number(1, 1_000, integer=True),
     "max_tries": Number(1, 1_000_000, integer=True),
     "steps": Number(1, None, integer=True),
+    "jobs": Number(1, 1024, integer=True),  # worker processes of a sweep (sandbox/sweep.py)
+    "samples": Number(1, 1_000_000, integer=True),  # random cases of `recon sweep`
 }
 
 

@@ -33,6 +33,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sandbox.cli.run",
     "sandbox.reproduce",
     "sandbox.compare",
+    "sandbox.cli.sweep",
     "sandbox.grading.commands",
     "sandbox.bench",
     "sandbox.worldgen",

@@ -1,0 +1,865 @@
+"""Sweeps: many independent cases (flights) run serially, on a local Dask cluster or on an existing
+Dask scheduler, with the same results whichever runs them.
+
+A sweep is a list of :class:`Case` (data: a label, a module-level function and its arguments, so
+that it pickles to another process or machine) handed to a :class:`Runner`. Every runner returns
+one :class:`CaseResult` per case, in the order of the cases, whatever order they finished in:
+
+- :class:`SerialRunner` calls the functions one after another in this process (no Dask at all);
+- :class:`DaskRunner` submits them to a Dask cluster: a :class:`distributed.LocalCluster` of
+  `n_workers` processes with one thread each, started and closed by the runner, or an existing
+  scheduler given by address (``tcp://host:8786``), which the runner connects to and leaves
+  running.
+
+:func:`make_runner` picks one from the command line's ``--jobs N`` and ``--scheduler ADDR``.
+
+A case whose function raises (or whose worker dies) is a :class:`CaseResult` with `error` set and
+`value` None: the other cases go on, and the caller reports it as that case's FAILED row. The
+flights of this package are deterministic (fixed seeds, one thread per worker), so a case's value
+does not depend on the runner; wall-clock measures inside a value (solve times) do.
+
+:class:`CaseProgress` draws the progress over cases: a bar redrawn in place with ``\\r`` on a
+terminal, plain lines elsewhere (one per case, or one per tenth of the sweep for long sweeps).
+
+Dask (``pip install 'recon-sandbox[sweep]'``) is imported only by :class:`DaskRunner`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import re
+import sys
+import time
+import tomllib
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+#: What the progress callback receives: (cases done, cases in all, the result just finished).
+ProgressFn = Callable[[int, int, "CaseResult"], None]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One independent unit of a sweep.
+
+    Attributes
+    ----------
+    label : str
+        A name unique within the sweep, shown by the progress and in the results.
+    fn : callable
+        A module-level function (it is pickled by reference to reach a worker process).
+    args : tuple
+        Positional arguments of `fn` (picklable).
+    kwargs : dict
+        Keyword arguments of `fn` (picklable).
+    """
+
+    label: str
+    fn: Callable[..., Any]
+    args: tuple = ()
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class CaseResult:
+    """What running a :class:`Case` gave.
+
+    Attributes
+    ----------
+    label : str
+        The case's label.
+    value : object or None
+        What the case's function returned (None when it raised).
+    error : str or None
+        ``"ExceptionType: message"`` when the function raised or its worker died, else None.
+    wall_s : float
+        Wall-clock time of the function call, s (measured where it ran).
+    """
+
+    label: str
+    value: Any = None
+    error: str | None = None
+    wall_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        """True when the case's function returned."""
+        return self.error is None
+
+
+def run_case(case: Case) -> CaseResult:
+    """Call one case's function and catch what it raises (runs inside a worker, or in this process).
+
+    Parameters
+    ----------
+    case : Case
+        The case.
+
+    Returns
+    -------
+    CaseResult
+        Its value, or its error as ``"Type: message"``; the wall time either way.
+    """
+    t0 = time.perf_counter()
+    try:
+        value = case.fn(*case.args, **case.kwargs)
+    except Exception as exc:  # noqa: BLE001 - a failing case is that case's row, never the end of the sweep
+        return CaseResult(case.label, None, f"{type(exc).__name__}: {exc}", time.perf_counter() - t0)
+    return CaseResult(case.label, value, None, time.perf_counter() - t0)
+
+
+class Runner(Protocol):
+    """What runs a sweep: `map` the cases to results, in the cases' order."""
+
+    #: A short description for logs and reports, e.g. "serial" or "dask LocalCluster, 2 workers".
+    description: str
+
+    def map(self, cases: Sequence[Case], progress: ProgressFn | None = None) -> list[CaseResult]:
+        """Run every case; `progress(done, total, result)` after each one finishes."""
+        ...
+
+    def close(self) -> None:
+        """Release what the runner holds (a local cluster is shut down; a remote one is left)."""
+        ...
+
+
+def _check_labels(cases: Sequence[Case]) -> None:
+    seen: set[str] = set()
+    for case in cases:
+        if case.label in seen:
+            raise ValueError(f"two cases of the sweep are labelled '{case.label}'; labels must be unique")
+        seen.add(case.label)
+
+
+class SerialRunner:
+    """Run the cases one after another in this process (``--jobs 1``, no Dask)."""
+
+    description = "serial"
+
+    def map(self, cases: Sequence[Case], progress: ProgressFn | None = None) -> list[CaseResult]:
+        """Run every case in order; see :class:`Runner`."""
+        _check_labels(cases)
+        results = []
+        for case in cases:
+            results.append(run_case(case))
+            if progress is not None:
+                progress(len(results), len(cases), results[-1])
+        return results
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+    def __enter__(self) -> SerialRunner:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class DaskRunner:
+    """Run the cases on Dask: a local cluster of processes, or an existing scheduler.
+
+    Parameters
+    ----------
+    n_workers : int, optional
+        Worker processes of the local cluster (one thread each); default: the machine's cores.
+        Ignored with `scheduler`.
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``); its workers must have this
+        package installed. The runner connects to it and leaves it running when closed.
+    timeout_s : float
+        How long to wait for the scheduler (or the local cluster) to answer, s.
+
+    Raises
+    ------
+    RuntimeError
+        When Dask is not installed (install the ``sweep`` extra) or the scheduler cannot be
+        reached.
+    """
+
+    def __init__(self, n_workers: int | None = None, scheduler: str | None = None, timeout_s: float = 30.0):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as exc:
+            raise RuntimeError(
+                "parallel sweeps need Dask: pip install 'recon-sandbox[sweep]' (or dask[distributed]); "
+                "--jobs 1 runs serially without it"
+            ) from exc
+        if n_workers is not None and not (isinstance(n_workers, int) and n_workers >= 1):
+            raise ValueError(f"n_workers must be a positive integer, got {n_workers!r}")
+        self._cluster = None
+        if scheduler is not None:
+            try:
+                self.client = Client(scheduler, timeout=timeout_s)
+            except (OSError, TimeoutError) as exc:
+                raise RuntimeError(f"cannot reach the Dask scheduler at '{scheduler}': {exc}") from exc
+            workers = len(self.client.scheduler_info().get("workers", {}))
+            self.description = f"dask scheduler {scheduler}, {workers} workers"
+        else:
+            n = n_workers or os.cpu_count() or 1
+            # processes, one thread each: PyBullet and the compiled solvers are not thread-safe, and
+            # one thread per flight is what a serial run uses (no oversubscription of the cores)
+            self._cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=40,  # logging.ERROR: the cluster's chatter stays out of the command's output
+            )
+            self.client = Client(self._cluster, timeout=timeout_s)
+            self.description = f"dask LocalCluster, {n} worker processes"
+
+    def map(self, cases: Sequence[Case], progress: ProgressFn | None = None) -> list[CaseResult]:
+        """Submit every case, collect the results in the cases' order; see :class:`Runner`.
+
+        A case whose worker died (Dask retries it elsewhere first) gets the error Dask gives.
+        """
+        from distributed import as_completed
+
+        _check_labels(cases)
+        # pure=False: two equal cases are still two flights (Dask would otherwise share the key)
+        batch = uuid.uuid4().hex[:12]
+        futures = [
+            self.client.submit(run_case, case, pure=False, key=f"recon-{batch}-{i}") for i, case in enumerate(cases)
+        ]
+        index = {f.key: i for i, f in enumerate(futures)}
+        results: list[CaseResult | None] = [None] * len(cases)
+        done = 0
+        for future in as_completed(futures):
+            i = index[future.key]
+            try:
+                results[i] = future.result()
+            except Exception as exc:  # noqa: BLE001 - the worker died or the result could not travel: its row
+                results[i] = CaseResult(cases[i].label, None, f"{type(exc).__name__}: {exc}", 0.0)
+            done += 1
+            if progress is not None:
+                progress(done, len(cases), results[i])  # type: ignore[arg-type]
+            future.release()
+        return [r for r in results if r is not None]
+
+    def close(self) -> None:
+        """Close the client; shut the local cluster down (a remote scheduler is left running)."""
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
+
+    def __enter__(self) -> DaskRunner:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def make_runner(jobs: int = 1, scheduler: str | None = None) -> SerialRunner | DaskRunner:
+    """The runner the command line asks for.
+
+    Parameters
+    ----------
+    jobs : int
+        1 (default): serial, no Dask; N > 1: a local Dask cluster of N worker processes.
+    scheduler : str, optional
+        An existing Dask scheduler's address (``tcp://host:port``); then `jobs` is ignored.
+
+    Returns
+    -------
+    SerialRunner or DaskRunner
+        Use it as a context manager, or call `close()`.
+
+    Raises
+    ------
+    ValueError
+        For `jobs` < 1 or a scheduler address without a scheme (``tcp://``, ``tls://``, ...).
+    """
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise ValueError(f"--jobs must be a positive whole number, got {jobs!r}")
+    if scheduler is not None:
+        if "://" not in scheduler or not scheduler.split("://", 1)[1]:
+            raise ValueError(f"--scheduler needs an address like tcp://host:8786, got '{scheduler}'")
+        return DaskRunner(scheduler=scheduler)
+    return SerialRunner() if jobs == 1 else DaskRunner(n_workers=jobs)
+
+
+class CaseProgress:
+    """Progress over the cases of a sweep, on a stream (stderr by default).
+
+    On a terminal: one bar redrawn in place with ``\\r`` (done/total, the last case, its result,
+    the wall time). Elsewhere (a file, a pipe, a CI log): plain lines, no ``\\r``: one per case
+    when the sweep has at most `per_case_max` cases, else one per tenth of the sweep.
+
+    Parameters
+    ----------
+    stream : text stream, optional
+        Where to write (default sys.stderr).
+    describe : callable, optional
+        ``describe(result) -> str``: the text for a finished case (default: "ok" or its error).
+    live : bool, optional
+        Force the in-place bar (True) or the plain lines (False); default: whether the stream is a
+        terminal (and TERM is not "dumb").
+    per_case_max : int
+        Up to this many cases, one plain line per case.
+    width : int
+        Characters of the bar.
+    """
+
+    def __init__(
+        self,
+        stream=None,
+        describe: Callable[[CaseResult], str] | None = None,
+        live: bool | None = None,
+        per_case_max: int = 50,
+        width: int = 24,
+    ):
+        self.stream = sys.stderr if stream is None else stream
+        self.describe = describe or (lambda r: "ok" if r.ok else f"FAILED ({r.error})")
+        if live is None:
+            isatty = getattr(self.stream, "isatty", None)
+            live = bool(isatty and isatty()) and os.environ.get("TERM", "") != "dumb"
+        self.live = live
+        self.per_case_max, self.width = per_case_max, width
+        self.t0 = time.perf_counter()
+        self._next_tenth = 1
+
+    def __call__(self, done: int, total: int, result: CaseResult) -> None:
+        """A :class:`ProgressFn`: show the case just finished."""
+        self.show(done, total, result.label, self.describe(result), result.wall_s)
+
+    def show(self, done: int, total: int, label: str, text: str, wall_s: float) -> None:
+        """Show that case `label` finished with `text` in `wall_s` s, `done` of `total`."""
+        wall = time.perf_counter() - self.t0
+        what = f"{label} {text} ({wall_s:.1f} s)"
+        if self.live:
+            filled = int(self.width * done / max(total, 1))
+            bar = "#" * filled + "-" * (self.width - filled)
+            # \x1b[K clears what a longer previous line left on the right
+            self.stream.write(f"\r[{bar}] {done}/{total}  wall {wall:6.1f} s  {what}\x1b[K")
+            if done == total:
+                self.stream.write("\n")
+        elif total <= self.per_case_max:
+            self.stream.write(f"[{done:>{len(str(total))}}/{total}] {what}  wall {wall:.1f} s\n")
+        else:
+            if done < total and done * 10 < self._next_tenth * total:
+                return
+            self._next_tenth = done * 10 // total + 1
+            self.stream.write(f"{100 * done / total:3.0f}% [{done}/{total}] last: {what}  wall {wall:.1f} s\n")
+        self.stream.flush()
+
+
+# ================================================================================================
+# Grid and random specifications (`recon sweep --grid KEY=v1,v2 --random KEY=lo:hi`)
+# ================================================================================================
+#: Keys that are not parameters: `layout` (own, or random layout k of the --seed, as in
+#: `recon compare --random-layouts`) and `controller` (a registry name or module:Class).
+SPECIAL_KEYS = ("layout", "controller")
+#: A parameter key as `--set` takes it: section.field (letters, digits, _ and dots)
+_KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)+$")
+#: The most cases a grid may make (a typo like 1:1e6 should not start a week of flights)
+MAX_CASES = 100_000
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One key of a sweep with its values.
+
+    Attributes
+    ----------
+    key : str
+        A `--set` key (section.field), or "layout" / "controller".
+    values : tuple
+        The values of a grid axis, in the given order (read as TOML values, a bare word as a
+        string); empty for a random axis.
+    low, high : float or None
+        The interval [low, high) of a random axis (uniform); None for a grid axis.
+    """
+
+    key: str
+    values: tuple = ()
+    low: float | None = None
+    high: float | None = None
+
+    @property
+    def random(self) -> bool:
+        """True for a random axis (KEY=lo:hi)."""
+        return self.low is not None
+
+
+def _check_key(key: str, flag: str, spec: str) -> str:
+    key = key.strip()
+    if not key:
+        raise ValueError(f"{flag} needs KEY=..., the key is empty in '{spec}'")
+    if key not in SPECIAL_KEYS and not _KEY.match(key):
+        raise ValueError(
+            f"{flag}: '{key}' is not a parameter key like heat.rate_factor (section.field, as --set takes) "
+            f"nor one of: {', '.join(SPECIAL_KEYS)}"
+        )
+    return key
+
+
+def _split_top(text: str, flag: str, spec: str) -> list[str]:
+    """Split at the commas outside brackets ("[0, 5],[0, 6]" is two values)."""
+    parts: list[str] = []
+    cur: list[str] = []
+    depth = 0
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+            if depth < 0:
+                raise ValueError(f"{flag}: unbalanced brackets in '{spec}'")
+        if ch == "," and depth == 0:
+            parts.append("".join(cur))
+            cur = []
+        else:
+            cur.append(ch)
+    if depth != 0:
+        raise ValueError(f"{flag}: unbalanced brackets in '{spec}'")
+    parts.append("".join(cur))
+    return parts
+
+
+def _value(raw: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw  # a bare word (a controller's name, "own"): the scenario check says if it is wrong
+
+
+def parse_grid(spec: str) -> Axis:
+    """Read ``KEY=v1,v2,...`` (the values as TOML values; commas inside brackets are kept).
+
+    Raises
+    ------
+    ValueError
+        Saying what is wrong: no '=', a bad key, no value, an empty or repeated value, unbalanced
+        brackets, a non-finite number, a layout that is not "own" or a whole number >= 0.
+    """
+    flag = "--grid"
+    key, sep, rest = spec.partition("=")
+    if not sep:
+        raise ValueError(f"{flag} needs KEY=v1,v2,..., got '{spec}'")
+    key = _check_key(key, flag, spec)
+    if not rest.strip():
+        raise ValueError(f"{flag} {key}: no values after '='; give KEY=v1,v2,...")
+    values = []
+    for raw in _split_top(rest, flag, spec):
+        if not raw.strip():
+            raise ValueError(f"{flag} {key}: an empty value in '{rest}' (two commas, or one at an end)")
+        v = _value(raw.strip())
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"{flag} {key}: values must be finite, got '{raw.strip()}'")
+        if key == "layout" and not (v == "own" or (isinstance(v, int) and not isinstance(v, bool) and v >= 0)):
+            raise ValueError(f"{flag} layout: a value is 'own' or a layout number >= 0, got '{raw.strip()}'")
+        if v in values:
+            raise ValueError(f"{flag} {key}: the value '{raw.strip()}' is given twice")
+        values.append(v)
+    return Axis(key, tuple(values))
+
+
+def parse_random(spec: str) -> Axis:
+    """Read ``KEY=lo:hi``: a value drawn uniformly in [lo, hi) for each sample.
+
+    Raises
+    ------
+    ValueError
+        Saying what is wrong: no '=' or ':', a bad key, lo or hi not a finite number, lo >= hi,
+        or a key that takes no number range (layout, controller: use --grid).
+    """
+    flag = "--random"
+    key, sep, rest = spec.partition("=")
+    if not sep:
+        raise ValueError(f"{flag} needs KEY=lo:hi, got '{spec}'")
+    key = _check_key(key, flag, spec)
+    if key in SPECIAL_KEYS:
+        raise ValueError(f"{flag}: '{key}' takes no number range; give its values with --grid {key}=...")
+    lo_text, colon, hi_text = rest.partition(":")
+    if not colon or ":" in hi_text:
+        raise ValueError(f"{flag} {key}: needs one range lo:hi, got '{rest}'")
+    bounds = []
+    for text in (lo_text, hi_text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise ValueError(f"{flag} {key}: '{text.strip()}' is not a number (KEY=lo:hi)") from None
+        if not math.isfinite(v):
+            raise ValueError(f"{flag} {key}: the range must be finite, got '{text.strip()}'")
+        bounds.append(v)
+    if not bounds[0] < bounds[1]:
+        raise ValueError(f"{flag} {key}: needs lo < hi, got {bounds[0]:g}:{bounds[1]:g}")
+    return Axis(key, (), bounds[0], bounds[1])
+
+
+def sweep_points(
+    grid: Sequence[str] = (), ranges: Sequence[str] = (), samples: int | None = None, seed: int = 0
+) -> tuple[list[Axis], list[dict[str, Any]]]:
+    """The axes and the points (one dict {key: value} per case) of a grid or a random search.
+
+    Parameters
+    ----------
+    grid : sequence of str
+        ``KEY=v1,v2,...`` specs: every combination (the first key varies slowest).
+    ranges : sequence of str
+        ``KEY=lo:hi`` specs: `samples` points, each key uniform in its range, drawn with numpy's
+        default_rng(seed); grid keys given too are crossed with every sample.
+    samples : int, optional
+        How many random points (required with `random`, refused without).
+    seed : int
+        Seed of the random points.
+
+    Raises
+    ------
+    ValueError
+        For a bad spec (see `parse_grid`, `parse_random`), a key given twice, no axis at all,
+        `samples` missing, < 1 or given without --random, or more than MAX_CASES points.
+    """
+    import itertools
+
+    import numpy as np
+
+    axes = [parse_grid(g) for g in grid] + [parse_random(r) for r in ranges]
+    if not axes:
+        raise ValueError("name what to sweep: --grid KEY=v1,v2,... or --random KEY=lo:hi --samples N")
+    keys = [a.key for a in axes]
+    for k in keys:
+        if keys.count(k) > 1:
+            raise ValueError(f"the key '{k}' is swept twice; give it once")
+    rand = [a for a in axes if a.random]
+    if rand and samples is None:
+        raise ValueError("--random needs --samples N (how many points to draw)")
+    if not rand and samples is not None:
+        raise ValueError("--samples is for --random KEY=lo:hi; a grid's points are its combinations")
+    if samples is not None and not (isinstance(samples, int) and not isinstance(samples, bool) and samples >= 1):
+        raise ValueError(f"--samples must be a whole number >= 1, got {samples!r}")
+    n = math.prod(len(a.values) for a in axes if not a.random) * (samples or 1)
+    if n > MAX_CASES:
+        raise ValueError(f"the sweep makes {n} cases, more than {MAX_CASES}; use fewer values or samples")
+    combos = [
+        dict(zip([a.key for a in axes if not a.random], c, strict=True))
+        for c in itertools.product(*[a.values for a in axes if not a.random])
+    ]
+    if not rand:
+        return axes, combos
+    rng = np.random.default_rng(seed)
+    draws = rng.uniform(
+        [float(a.low or 0.0) for a in rand], [float(a.high or 0.0) for a in rand], size=(samples or 1, len(rand))
+    )
+    points = [
+        {**combo, **{a.key: round(float(v), 9) for a, v in zip(rand, row, strict=True)}}
+        for row in draws
+        for combo in combos
+    ]
+    return axes, points
+
+
+# ================================================================================================
+# A parameter sweep of flights (`recon sweep`)
+# ================================================================================================
+#: Metrics of a row besides sandbox.metrics.METRICS: "contacts" (contact steps) and "failed"
+#: (1 for a FAILED row, 0 otherwise)
+EXTRA_METRICS = {"contacts": "contact_steps", "failed": None}
+
+
+@dataclass
+class SweepRow:
+    """One case of a sweep: its point, what it flew and what it measured.
+
+    Attributes
+    ----------
+    point : dict
+        The swept keys' values of this case.
+    record : sandbox.compare.RunRecord
+        The run (metrics, verdict, error, wall time); `record.status` is "ok", "failed", "error"
+        or "no patrol".
+    """
+
+    point: dict[str, Any]
+    record: Any
+
+    @property
+    def failed(self) -> bool:
+        """True when the run raised or FAILED its verdict (never a ranked value)."""
+        return self.record.status in ("failed", "error")
+
+    def value(self, metric: str) -> float:
+        """The row's `metric` (NaN when it is missing or the row is not ranked; "failed" is 0/1)."""
+        if metric == "failed":
+            return float(self.failed)
+        if self.record.status != "ok":
+            return float("nan")
+        v = self.record.metrics.get(EXTRA_METRICS.get(metric) or metric)
+        return float("nan") if v is None else float(v)
+
+    def status_text(self) -> str:
+        """ "ok", "FAILED (contact, ...)", "FAILED (error: ...)" or "no patrol"."""
+        rec = self.record
+        if rec.status == "error":
+            return f"FAILED (error: {rec.error})"
+        return "ok" if rec.status == "ok" else rec.label
+
+
+@dataclass
+class Sweep:
+    """The cases of a sweep and their results.
+
+    Attributes
+    ----------
+    axes : list of Axis
+        What was swept.
+    rows : list of SweepRow
+        One per case, in the order of the points.
+    settings : dict
+        The scenario, controller, duration, seed, overrides and runner used.
+    """
+
+    axes: list[Axis]
+    rows: list[SweepRow]
+    settings: dict[str, Any]
+
+    def markdown(self, metric: str = "J") -> str:
+        """The table: one row per case (its keys, status, the metric, wall time)."""
+        from sandbox.metrics import format_value
+
+        keys = [a.key for a in self.axes]
+        s = self.settings
+        lines = [
+            "# Sweep",
+            "",
+            (
+                f"Scenario {s['scenario']}, controller {s['controller']}, {s['duration_s']:g} s per run, "
+                f"seed {s['seed']}; runner: {s['runner']}. A FAILED row (its verdict, or the run raised) has no "
+                f"{metric}."
+            ),
+            "",
+            "| " + " | ".join(["#", *keys, "status", metric, "wall [s]"]) + " |",
+            "|" + "|".join("---" for _ in range(len(keys) + 4)) + "|",
+        ]
+        for i, row in enumerate(self.rows):
+            v = row.value(metric)
+            cells = [
+                str(i),
+                *(str(row.point[k]) for k in keys),
+                row.status_text(),
+                format_value(v),
+                f"{row.record.wall_s:.1f}",
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+        failed = sum(r.failed for r in self.rows)
+        lines += ["", f"{len(self.rows) - failed} of {len(self.rows)} cases passed, {failed} FAILED."]
+        return "\n".join(lines) + "\n"
+
+    def to_json(self) -> dict[str, Any]:
+        """Settings, axes and every row (point, status, metrics, verdict, error, wall time)."""
+        from sandbox.metrics import jsonable
+
+        return jsonable(
+            {
+                "settings": self.settings,
+                "axes": [dataclasses.asdict(a) for a in self.axes],
+                "rows": [
+                    {
+                        "point": r.point,
+                        "status": r.record.status,
+                        "failed": r.failed,
+                        "scenario": r.record.scenario,
+                        "controller": r.record.controller,
+                        "metrics": r.record.metrics,
+                        "verdict": r.record.verdict,
+                        "no_patrol": r.record.no_patrol,
+                        "error": r.record.error,
+                        "wall_s": r.record.wall_s,
+                    }
+                    for r in self.rows
+                ],
+            }
+        )
+
+
+def check_metric(metric: str) -> str:
+    """`metric` if a sweep can show it (a sandbox.metrics key, "contacts" or "failed"); else
+    ValueError listing the choices."""
+    from sandbox.metrics import METRICS
+
+    choices = [m.key for m in METRICS] + list(EXTRA_METRICS)
+    if metric not in choices:
+        raise ValueError(f"unknown metric '{metric}'; choose one of: {', '.join(choices)}")
+    return metric
+
+
+def sweep_scenarios(
+    scenario: str,
+    points: Sequence[dict[str, Any]],
+    overrides: dict[str, Any] | None = None,
+    seed: int = 0,
+) -> list[Any]:
+    """The scenario of every point, loaded here (a bad key or value is refused before any flight).
+
+    Parameters
+    ----------
+    scenario : str
+        A scenario name or TOML path.
+    points : sequence of dict
+        From `sweep_points`; the "controller" key is not applied here, "layout" picks the
+        scenario's own POIs ("own") or random layout k of `seed` (sandbox.compare.random_layouts).
+    overrides : dict, optional
+        `--set` changes for every point (a point's keys win).
+    seed : int
+        Seed of the random layouts.
+
+    Raises
+    ------
+    sandbox.scenario.ScenarioError
+        Naming the file, the key and the fix (an unknown key, a value out of range).
+    """
+    from sandbox.compare import random_layouts
+    from sandbox.scenario import load_scenario
+
+    out = []
+    for point in points:
+        params = {k: v for k, v in point.items() if k not in SPECIAL_KEYS}
+        sc = load_scenario(scenario, {**(overrides or {}), **params})
+        layout = point.get("layout", "own")
+        if layout != "own":
+            sc = random_layouts(sc, int(layout) + 1, seed)[int(layout)]
+        out.append(sc)
+    return out
+
+
+def run_sweep(
+    scenario: str,
+    grid: Sequence[str] = (),
+    ranges: Sequence[str] = (),
+    samples: int | None = None,
+    seed: int = 0,
+    controller: str | None = None,
+    duration_s: float | None = None,
+    overrides: dict[str, Any] | None = None,
+    visit_radius_m: float = 1.0,
+    runner: Runner | None = None,
+    progress: Callable[[int, int, SweepRow], None] | None = None,
+) -> Sweep:
+    """Fly `scenario` at every point of a grid or random search; returns the :class:`Sweep`.
+
+    Parameters
+    ----------
+    scenario : str
+        Scenario name or TOML path.
+    grid, ranges, samples, seed
+        As in `sweep_points`; `seed` also seeds every run and the random layouts.
+    controller : str, optional
+        Default: the scenario's [controller] name (a "controller" grid key wins).
+    duration_s : float, optional
+        Simulated time per run, s (default: the scenario's duration_s).
+    overrides : dict, optional
+        `--set` changes for every case (applied before the point's).
+    visit_radius_m : float
+        Visit radius of the metrics, m.
+    runner : Runner, optional
+        Default: a :class:`SerialRunner`.
+    progress : callable, optional
+        ``progress(done, total, row)`` as each case finishes.
+
+    Raises
+    ------
+    ValueError
+        For a bad spec, key or value (before anything flies).
+    """
+    from sandbox.cli.plugins import spec_label
+    from sandbox.compare import RunRecord, check_controllers, fly_case
+
+    axes, points = sweep_points(grid, ranges, samples, seed)
+    scenarios = sweep_scenarios(scenario, points, overrides, seed)
+    names = [
+        str(p.get("controller") or controller or sc.controller.get("name", "baseline"))
+        for p, sc in zip(points, scenarios, strict=True)
+    ]
+    usable, unavailable = check_controllers(sorted(set(names)))
+    if unavailable:
+        raise ValueError("; ".join(unavailable.values()))
+    durations = [sc.duration_s if duration_s is None else float(duration_s) for sc in scenarios]
+    for d, sc in zip(durations, scenarios, strict=True):
+        if not d >= sc.params.sim.control_period_s:
+            raise ValueError(
+                f"the duration must hold one control period ({sc.params.sim.control_period_s:g} s), got {d:g}"
+            )
+    cases = [
+        Case(f"case {i:0{len(str(len(points)))}d}", fly_case, (sc, name, d, seed, visit_radius_m, False))
+        for i, (sc, name, d) in enumerate(zip(scenarios, names, durations, strict=True))
+    ]
+    rows = [
+        SweepRow(
+            p,
+            RunRecord(
+                "sweep",
+                sc.name,
+                None if p.get("layout", "own") == "own" else int(p["layout"]),
+                name,
+                [list(q.xy_m) for q in sc.pois],
+            ),
+        )
+        for p, sc, name in zip(points, scenarios, names, strict=True)
+    ]
+    order = {c.label: i for i, c in enumerate(cases)}
+
+    def fill(result: CaseResult) -> SweepRow:
+        row = rows[order[result.label]]
+        row.record.wall_s = result.wall_s
+        if result.error is not None:
+            row.record.error = result.error
+        else:
+            rec = row.record
+            rec.metrics, rec.plan, rec.verdict, rec.no_patrol = (
+                result.value[k] for k in ("metrics", "plan", "verdict", "no_patrol")
+            )
+        return row
+
+    def on_case(done: int, total: int, result: CaseResult) -> None:
+        row = fill(result)
+        if progress is not None:
+            progress(done, total, row)
+
+    active = SerialRunner() if runner is None else runner
+    try:
+        for result in active.map(cases, on_case):
+            fill(result)
+    finally:
+        if runner is None:
+            active.close()
+    settings = {
+        "scenario": scenario,
+        "controller": controller or ",".join(sorted(set(names))),
+        "controllers": [spec_label(n) for n in usable],
+        "duration_s": durations[0] if len(set(durations)) == 1 else durations,
+        "seed": seed,
+        "samples": samples,
+        "grid": list(grid),
+        "random": list(ranges),
+        "overrides": dict(overrides or {}),
+        "visit_radius_m": visit_radius_m,
+        "runner": active.description,
+    }
+    return Sweep(axes, rows, settings)
+
+
+__all__ = [
+    "Case",
+    "CaseResult",
+    "run_case",
+    "Runner",
+    "SerialRunner",
+    "DaskRunner",
+    "make_runner",
+    "CaseProgress",
+    "Axis",
+    "parse_grid",
+    "parse_random",
+    "sweep_points",
+    "SweepRow",
+    "Sweep",
+    "check_metric",
+    "sweep_scenarios",
+    "run_sweep",
+]
