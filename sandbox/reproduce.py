@@ -17,6 +17,7 @@ is not met by a run that crashed, whatever it measured before the crash.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import sys
@@ -36,10 +37,22 @@ def reproduce(
     overrides: dict | None = None,
     progress_factory=None,
     seed: int = 0,
+    force: bool = False,
 ):
-    """Run every scenario, write run folders, figures and the claims; returns (claims, run dirs)."""
+    """Run every scenario, write run folders, figures and the claims; returns (claims, run dirs).
+
+    Every run folder (out/<scenario>, and out/obstacle-free) is claimed before anything flies,
+    as `recon run` claims its folder (sandbox.log.claim_run_dir): refused when it already holds
+    a run unless `force` (which removes the old log and figures first), and locked against a
+    second writer until the last run is written.
+
+    Raises
+    ------
+    sandbox.log.RunDirError
+        When a run folder holds a run and not `force`, or another process is writing into it.
+    """
     from sandbox.control.registry import make_controller, scenario_settings
-    from sandbox.log import save_run
+    from sandbox.log import claim_run_dir, save_run
     from sandbox.loop import run
     from sandbox.plots import save_figure
     from sandbox.plots.paper import HEAT_LAW_FIGURES
@@ -49,36 +62,45 @@ def reproduce(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for stem, make in HEAT_LAW_FIGURES.items():
-        save_figure(make(), out / stem)
+    loaded = [(name, load_scenario(name, overrides or {})) for name in scenarios]
+    # the obstacle scenario's claim compares with the same POIs in free space
+    labels = [label for name, sc in loaded for label in (name, *((f"{name}-free",) if _with_free(name, sc) else ()))]
     claims: list[Claim] = []
     run_dirs = {}
+    with contextlib.ExitStack() as stack:
+        claimed = {label: stack.enter_context(claim_run_dir(out / label, force)) for label in labels}
+        for stem, make in HEAT_LAW_FIGURES.items():
+            save_figure(make(), out / stem)
 
-    def fly(scenario, label):
-        ctrl_name = controller or scenario.controller.get("name", "baseline")
-        ctrl = make_controller(ctrl_name, scenario_settings(scenario.controller, ctrl_name))
-        progress = progress_factory(label) if progress_factory else None
-        data = run(scenario, ctrl, duration_s, seed=seed, progress=progress)
-        verdict = attach_verdict(data)
-        run_dir = save_run(data, out / label)
-        for stem, fig in run_figures(data).items():
-            save_figure(fig, run_dir / stem)
-        run_dirs[label] = run_dir
-        return data, verdict
+        def fly(scenario, label):
+            ctrl_name = controller or scenario.controller.get("name", "baseline")
+            ctrl = make_controller(ctrl_name, scenario_settings(scenario.controller, ctrl_name))
+            progress = progress_factory(label) if progress_factory else None
+            data = run(scenario, ctrl, duration_s, seed=seed, progress=progress)
+            verdict = attach_verdict(data)
+            run_dir = save_run(data, claimed[label])
+            for stem, fig in run_figures(data).items():
+                save_figure(fig, run_dir / stem)
+            run_dirs[label] = run_dir
+            return data, verdict
 
-    for name in scenarios:
-        scenario = load_scenario(name, overrides or {})
-        data, verdict = fly(scenario, name)
-        free_rows, free = [], None
-        if name == "obstacle" and scenario.obstacles:  # its claim compares with free space
-            free, free_verdict = fly(free_space_scenario(scenario), f"{name}-free")
-            free_rows = failed_run_claims(check_run(free), free_verdict)
-            free = free if free_verdict.ok else None  # a crashed comparison measures nothing
-        claims += failed_run_claims(check_run(data, free_run=free), verdict) + free_rows
+        for name, scenario in loaded:
+            data, verdict = fly(scenario, name)
+            free_rows, free = [], None
+            if _with_free(name, scenario):
+                free, free_verdict = fly(free_space_scenario(scenario), f"{name}-free")
+                free_rows = failed_run_claims(check_run(free), free_verdict)
+                free = free if free_verdict.ok else None  # a crashed comparison measures nothing
+            claims += failed_run_claims(check_run(data, free_run=free), verdict) + free_rows
     (out / "claims.md").write_text(claims_markdown(claims))
     (out / "claims.json").write_text(json.dumps([c.as_dict() for c in claims], indent=2))
     (out / "README.md").write_text(gallery_markdown(claims, run_dirs, out))
     return claims, run_dirs
+
+
+def _with_free(name: str, scenario) -> bool:
+    """Whether the scenario's claims need its POIs flown without its obstacles too."""
+    return name == "obstacle" and bool(scenario.obstacles)
 
 
 def failed_run_claims(claims: list[Claim], verdict) -> list[Claim]:
@@ -138,6 +160,8 @@ def cmd_reproduce(args) -> int:
         print(f"{name}:", file=sys.stderr)
         return None if args.quiet else Progress()
 
+    from sandbox.log import RunDirError
+
     try:
         claims, run_dirs = reproduce(
             out,
@@ -146,7 +170,10 @@ def cmd_reproduce(args) -> int:
             overrides=parse_set(args.set),
             progress_factory=progress_factory,
             seed=args.seed,
+            force=args.force,
         )
+    except RunDirError as exc:  # a run folder holds a run (no --force) or another writer holds it
+        raise CLIError(str(exc)) from exc
     except (KeyError, TypeError, ValueError) as exc:
         raise CLIError(str(exc).strip("'\"")) from exc
     print(claims_markdown(claims))
@@ -187,6 +214,11 @@ def register(sub) -> None:
     p.add_argument("--controller", help="controller for every scenario (default: each scenario's own)")
     p.add_argument("--duration", type=float, help="simulated seconds per scenario (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the runs already in OUT (otherwise refused, as `recon run` does; the folders are locked)",
+    )
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="parameter override (repeatable)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_reproduce)

@@ -56,11 +56,9 @@ def _grid(axes_, rows, metric: str):
     count = np.zeros((ny, nx), dtype=int)
     for i in range(ny):
         for j in range(nx):
-            vals = np.array([r.value(metric) for r in cells[i][j]], dtype=float)
             failed[i, j] = sum(r.failed for r in cells[i][j])
             count[i, j] = len(cells[i][j])
-            if np.isfinite(vals).any():
-                value[i, j] = float(np.nanmedian(vals))
+            value[i, j] = _median([r.value(metric) for r in cells[i][j]])
     fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * nx + 2.5), max(3.0, 0.6 * ny + 1.8)))
     im = ax.imshow(np.ma.masked_invalid(value), cmap="viridis_r", origin="lower", aspect="auto")
     fig.colorbar(im, ax=ax, label=metric + (" (median over the other keys)" if len(axes_) > 2 else ""))
@@ -85,7 +83,7 @@ def _line(axis, rows, metric: str):
     fig, ax = plt.subplots(figsize=(max(4.0, 0.6 * len(axis.values) + 2.5), 3.2))
     xs = np.arange(len(axis.values))
     by = {v: [r for r in rows if r.point[axis.key] == v] for v in axis.values}
-    ys = np.array([np.nanmedian([r.value(metric) for r in by[v]]) if by[v] else np.nan for v in axis.values])
+    ys = np.array([_median([r.value(metric) for r in by[v]]) for v in axis.values])
     ax.plot(xs, ys, "o-", color="C0")
     bad = [i for i, v in enumerate(axis.values) if any(r.failed for r in by[v])]
     if bad and metric != "failed":
@@ -97,6 +95,12 @@ def _line(axis, rows, metric: str):
     ax.set_ylabel(metric)
     ax.grid(alpha=0.3)
     return fig
+
+
+def _median(values) -> float:
+    """The median of the finite values; NaN when there is none (every run FAILED)."""
+    v = np.asarray(values, dtype=float)
+    return float(np.median(v[np.isfinite(v)])) if np.isfinite(v).any() else float("nan")
 
 
 def _coord(axis, row) -> float:
