@@ -10,6 +10,7 @@ scale of every POI's K_dec; it records the measures of sandbox/claims.py:
 - obstacle: the full-coverage time with the box and without it (the same POIs), their ratio.
 
     python -m sandbox.study run [--sweep NAME ...] [--data docs/data/study.json]   # fly (slow)
+                                [--jobs N | --scheduler tcp://host:port]       # on Dask
     python -m sandbox.study figures [--data ...] [--out docs/img]                  # redraw
 
 `run` appends each point to the data file as soon as it is flown and skips points already
@@ -231,38 +232,60 @@ def load(data: Path = DATA) -> list[dict[str, Any]]:
     return json.loads(data.read_text()) if data.exists() else []
 
 
-def run_sweeps(names, data: Path = DATA) -> None:
+def run_sweeps(names, data: Path = DATA, runner=None) -> int:
+    """Fly the points of the named sweeps that the data file does not hold yet; returns how many
+    FAILED (raised).
+
+    Each point is a case of `runner` (sandbox/sweep.py; default serial): ``--jobs N`` flies N at
+    once on a local Dask cluster, ``--scheduler ADDR`` on an existing one, with the same measures
+    (the flights are seeded; `wall_s` aside). Each point is appended to the data file as soon as
+    it is done (an interrupted study resumes); at the end the file is in the sweeps' order
+    whatever order the points finished in. A point that raised is printed as FAILED and left out
+    of the file, so the next run tries it again.
+    """
+    from sandbox.sweep import Case, SerialRunner
+
     results = load(data)
     done = {
         json.dumps([r["scenario"], r["params"], r["nmpc"], r["k_dec_scale"], r["duration_s"]], sort_keys=True)
         for r in results
     }
+    todo: list[tuple[str, Point]] = []
     for name in names:
         for p in SWEEPS[name]:
-            if p.key in done:
-                continue
-            r = measure(p)
-            results.append(r)
-            done.add(p.key)
-            data.parent.mkdir(parents=True, exist_ok=True)
-            data.write_text(json.dumps(results, indent=1))
-            print(
-                f"{name}: {p.label}: "
-                + ", ".join(
-                    f"{k}={r.get(k)}"
-                    for k in (
-                        "escape_s",
-                        "p2_heat_departure",
-                        "rounds",
-                        "coverage_s",
-                        "coverage_free_s",
-                        "ratio",
-                        "wall_s",
-                    )
-                    if k in r
-                ),
-                flush=True,
-            )
+            if p.key not in done:
+                todo.append((name, p))
+                done.add(p.key)
+    cases = [Case(f"{name}: {p.label} #{i}", measure, (p,)) for i, (name, p) in enumerate(todo)]
+    failed = 0
+
+    def on_point(n_done: int, total: int, result) -> None:
+        nonlocal failed
+        if not result.ok:
+            failed += 1
+            print(f"[{n_done}/{total}] {result.label}: FAILED ({result.error})", flush=True)
+            return
+        r = result.value
+        results.append(r)
+        data.parent.mkdir(parents=True, exist_ok=True)
+        data.write_text(json.dumps(results, indent=1))
+        shown = ("escape_s", "p2_heat_departure", "rounds", "coverage_s", "coverage_free_s", "ratio", "wall_s")
+        print(
+            f"[{n_done}/{total}] {result.label}: " + ", ".join(f"{k}={r.get(k)}" for k in shown if k in r),
+            flush=True,
+        )
+
+    active = SerialRunner() if runner is None else runner
+    active.map(cases, on_point)
+    order = {p.key: i for i, p in enumerate(pt for n in SWEEPS for pt in SWEEPS[n])}
+
+    def key(r: dict[str, Any]) -> str:
+        return json.dumps([r["scenario"], r["params"], r["nmpc"], r["k_dec_scale"], r["duration_s"]], sort_keys=True)
+
+    if cases and results:  # the sweeps' order, old points (of sweeps since renamed) last as they were
+        results.sort(key=lambda r: order.get(key(r), len(order)))
+        data.write_text(json.dumps(results, indent=1))
+    return failed
 
 
 # -- the maps ------------------------------------------------------------------------------------
@@ -486,6 +509,8 @@ def main(argv=None) -> int:
     p_run = sub.add_parser("run", help="fly the sweeps (appends to the data file, resumes)")
     p_run.add_argument("--sweep", action="append", choices=sorted(SWEEPS), help="default: all")
     p_run.add_argument("--data", type=Path, default=DATA)
+    p_run.add_argument("--jobs", type=int, default=1, help="points at once on a local Dask cluster (default 1: serial)")
+    p_run.add_argument("--scheduler", metavar="ADDR", help="an existing Dask scheduler, e.g. tcp://host:8786")
     p_fig = sub.add_parser("figures", help="redraw the study's figures from the data file")
     p_fig.add_argument("--data", type=Path, default=DATA)
     p_fig.add_argument("--out", type=Path, default=IMG)
@@ -495,8 +520,11 @@ def main(argv=None) -> int:
         print(candidate_tables())
         return 0
     if args.cmd == "run":
-        run_sweeps(args.sweep or list(SWEEPS), args.data)
-        return 0
+        from sandbox.sweep import make_runner
+
+        with make_runner(args.jobs, args.scheduler) as runner:
+            failed = run_sweeps(args.sweep or list(SWEEPS), args.data, runner)
+        return 1 if failed else 0
     from sandbox.plots import save_figure
 
     results = load(args.data)

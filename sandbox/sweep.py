@@ -207,7 +207,8 @@ class DaskRunner:
                 n_workers=n,
                 threads_per_worker=1,
                 processes=True,
-                dashboard_address=None,
+                host="127.0.0.1",  # one machine: the scheduler and workers listen on loopback only
+                dashboard_address=":0",  # a free port (the scheduler's HTTP server always runs)
                 silence_logs=40,  # logging.ERROR: the cluster's chatter stays out of the command's output
             )
             self.client = Client(self._cluster, timeout=timeout_s)

@@ -808,13 +808,15 @@ def fly_family(
             if progress:
                 progress(rows[-1])
         return rows
-    import multiprocessing as mp
+    from sandbox.sweep import Case, DaskRunner  # a local Dask cluster of `jobs` processes (docs/sweeps.md)
 
-    with mp.get_context("spawn").Pool(jobs) as pool:
-        for row in pool.imap(_fly_one, todo):
-            rows.append(row)
-            if progress:
-                progress(row)
+    cases = [Case(f"{job[1]} on {job[0]} (#{i})", _fly_one, (job,)) for i, job in enumerate(todo)]
+    with DaskRunner(n_workers=jobs) as runner:
+        done = runner.map(cases, lambda i, n, r: progress(r.value) if progress and r.ok else None)
+    for r in done:  # _fly_one returns a FAILED row itself; only a dead worker gets here without one
+        if not r.ok:
+            raise RuntimeError(f"the worker flying {r.label} died: {r.error}")
+        rows.append(r.value)
     return rows
 
 
