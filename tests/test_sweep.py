@@ -5,6 +5,7 @@ them (--save-runs, `recon reproduce`)."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -430,3 +431,45 @@ def test_reproduce_refuses_an_earlier_run_unless_forced(tmp_path):
     (out / "wall" / "path.png").write_bytes(b"stale")
     _, dirs = reproduce(out, controller="hover", duration_s=1.0, scenarios=("wall",), force=True)
     assert (out / "wall" / "path.png").read_bytes() != b"stale" and not (out / "wall" / ".recon.lock").exists()
+
+
+# --- the study of docs/paper-behaviour.md on the runner ------------------------------------------
+
+
+def test_the_study_runs_its_points_as_cases_and_a_raising_point_is_failed_and_retried(tmp_path, monkeypatch, capsys):
+    """sandbox.study.run_sweeps: every point not yet in the data file is a case; a point that
+    raises is printed as FAILED and left out (the next run flies it again); the file ends in the
+    sweeps' order."""
+    from sandbox import study
+
+    points = [study.Point("s", "conglomerate", f"p{i}", params={"heat.rate_factor": 0.01 * i}) for i in range(4)]
+    monkeypatch.setattr(study, "SWEEPS", {"s": points})
+
+    def fake_measure(p):
+        if p.label == "p2":
+            raise RuntimeError("the solver diverged")
+        return {
+            "scenario": p.scenario,
+            "params": p.params,
+            "nmpc": p.nmpc,
+            "k_dec_scale": p.k_dec_scale,
+            "duration_s": p.duration_s,
+            "label": p.label,
+            "escape_s": 10.0 * int(p.label[1]),
+        }
+
+    monkeypatch.setattr(study, "measure", fake_measure)
+    data = tmp_path / "study.json"
+    assert study.run_sweeps(["s"], data) == 1
+    out = capsys.readouterr().out
+    assert "[3/4] s: p2 #2: FAILED (RuntimeError: the solver diverged)" in out
+    assert [r["label"] for r in json.loads(data.read_text())] == ["p0", "p1", "p3"]
+    flown = []
+
+    def healed(p):
+        flown.append(p.label)
+        return {**fake_measure(dataclasses.replace(p, label="p0")), "label": p.label}
+
+    monkeypatch.setattr(study, "measure", healed)
+    assert study.run_sweeps(["s"], data) == 0  # only p2 is flown again, and lands in its place
+    assert flown == ["p2"] and [r["label"] for r in json.loads(data.read_text())] == ["p0", "p1", "p2", "p3"]
