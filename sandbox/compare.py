@@ -422,6 +422,7 @@ def compare(
         "overrides": changes,
         "visit_radius_m": visit_radius_m,
         "rearm_m": max(1.5, visit_radius_m),
+        "runner": active.description,  # where the runs flew (the results do not depend on it)
     }
     return Comparison(usable, unavailable, groups, records, settings)
 
@@ -567,6 +568,7 @@ def markdown(cmp: Comparison) -> str:
         + ".",
         "",
         f"- {s['duration_s']:g} s simulated per run, seed {s['seed']}; parameter overrides: {law}.",
+        f"- Flown on: {s.get('runner', 'serial')} (sandbox/sweep.py; the results do not depend on it).",
         f"- Visits: planar distance below {s['visit_radius_m']:g} m, re-armed beyond {s['rearm_m']:g} m.",
         (
             "- Random layouts: median [q1, q3] over the layouts; every controller flies the same layouts "

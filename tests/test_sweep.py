@@ -119,6 +119,24 @@ def test_a_local_dask_cluster_gives_the_serial_sweep_exactly():
     ]
 
 
+@pytest.mark.slow
+def test_worlds_fly_on_the_cluster_gives_the_serial_rows(tmp_path):
+    """`recon worlds fly --jobs 2` (worldgen.fly_family) on the sweep runner: the same rows, in
+    the same order, as --jobs 1 (timing aside)."""
+    pytest.importorskip("distributed")
+    from sandbox import worldgen
+
+    def rows(jobs):
+        found = worldgen.fly_family(
+            tmp_path / f"j{jobs}", seeds=[0], kinds=["pillars"], duration_s=3.0, controllers=("tsp", "hover"), jobs=jobs
+        )
+        return [{k: v for k, v in r.items() if k not in TIMING | {"wall_s", "solve_ms_p95"}} for r in found]
+
+    serial = rows(1)
+    assert [r["controller"] for r in serial] == ["tsp", "hover"] and all(np.isfinite(r["J"]) for r in serial)
+    assert rows(2) == serial
+
+
 # --- the grid and random specs -----------------------------------------------------------------
 
 #: (how to spoil a spec, the message it must give): `make(rng)` returns (flag, spec)
