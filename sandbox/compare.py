@@ -725,6 +725,15 @@ def add_runner_flags(p) -> None:
     )
 
 
+def start_runner(args) -> Runner:
+    """The runner of --jobs / --scheduler, its failure to start as one line (CLIError): Dask
+    missing, a scheduler that does not answer, a bad address."""
+    try:
+        return make_runner(args.jobs, args.scheduler)
+    except (ValueError, RuntimeError, OSError) as exc:
+        raise CLIError(str(exc)) from exc
+
+
 def cmd_compare(args) -> int:
     from sandbox.log import RunDirError
     from sandbox.scenario import ScenarioError
@@ -750,7 +759,7 @@ def cmd_compare(args) -> int:
         bar.show(i, n, f"{where:<24} {rec.controller:<15}", record_text(rec), rec.wall_s)
 
     try:
-        with make_runner(args.jobs, args.scheduler) as runner:
+        with start_runner(args) as runner:
             cmp = compare(
                 args.scenarios,
                 usable,

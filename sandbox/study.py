@@ -366,7 +366,7 @@ def fig_escape_options(results):
         color=["0.7" if not np.isfinite(e) else "tab:blue" for e in esc],
     )
     axes[0].axvspan(*C.ESCAPE_WINDOW_S, color="tab:green", alpha=0.2, label="paper: ~114 s")
-    for yi, e, r in zip(y, esc, rows):
+    for yi, e, r in zip(y, esc, rows, strict=True):
         axes[0].text(
             2, yi, ("never" if not np.isfinite(e) else f"{e:.0f} s") + f", {r['rounds']} rd", va="center", fontsize=8
         )
@@ -443,10 +443,10 @@ def fig_obstacle_ratio(results):
         [0 if not np.isfinite(v) else v for v in ratio],
         color=["firebrick" if r["contact_steps"] else "tab:blue" for r in rows],
     )
-    for yi, r, v in zip(y, rows, ratio):
+    for yi, r in zip(y, rows, strict=True):
         ax.text(
             0.03,
-            yi,
+            float(yi),
             f"{_num(r['coverage_s']):.0f} s / {_num(r['coverage_free_s']):.0f} s"
             + (f", contact {r['contact_steps']} steps" if r["contact_steps"] else ""),
             va="center",

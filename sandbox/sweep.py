@@ -126,6 +126,10 @@ class Runner(Protocol):
         """Release what the runner holds (a local cluster is shut down; a remote one is left)."""
         ...
 
+    def __enter__(self) -> Runner: ...
+
+    def __exit__(self, *exc) -> None: ...
+
 
 def _check_labels(cases: Sequence[Case]) -> None:
     seen: set[str] = set()

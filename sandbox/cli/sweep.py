@@ -24,11 +24,11 @@ from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, check_writabl
 
 
 def cmd_sweep(args) -> int:
-    from sandbox.compare import heat_law_overrides, record_text
+    from sandbox.compare import heat_law_overrides, record_text, start_runner
     from sandbox.plots import save_figure
     from sandbox.plots.sweep import sweep_figure
     from sandbox.scenario import ScenarioError
-    from sandbox.sweep import CaseProgress, check_metric, make_runner, run_sweep
+    from sandbox.sweep import CaseProgress, check_metric, run_sweep
 
     out = Path(args.out)
     try:
@@ -44,7 +44,7 @@ def cmd_sweep(args) -> int:
 
     try:
         overrides = {**heat_law_overrides(args.heat_law), **parse_set(args.set)}
-        with make_runner(args.jobs, args.scheduler) as runner:
+        with start_runner(args) as runner:
             result = run_sweep(
                 args.scenario,
                 args.grid,

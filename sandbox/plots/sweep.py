@@ -61,7 +61,7 @@ def _grid(axes_, rows, metric: str):
             value[i, j] = _median([r.value(metric) for r in cells[i][j]])
     fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * nx + 2.5), max(3.0, 0.6 * ny + 1.8)))
     im = ax.imshow(np.ma.masked_invalid(value), cmap="viridis_r", origin="lower", aspect="auto")
-    fig.colorbar(im, ax=ax, label=metric + (" (median over the other keys)" if len(axes_) > 2 else ""))
+    fig.colorbar(im, ax=ax, label=_label(metric) + (" (median over the other keys)" if len(axes_) > 2 else ""))
     for i in range(ny):
         for j in range(nx):
             if failed[i, j] == count[i, j] and count[i, j]:
@@ -71,7 +71,10 @@ def _grid(axes_, rows, metric: str):
             text = f"{value[i, j]:.3g}" if np.isfinite(value[i, j]) else "-"
             if failed[i, j]:
                 text += f"\n{failed[i, j]}/{count[i, j]} FAILED"
-            ax.text(j, i, text, ha="center", va="center", fontsize=7, color="w")
+            light = (
+                np.isfinite(value[i, j]) and float(np.asarray(im.norm(value[i, j]))) < 0.5
+            )  # viridis_r: low is yellow
+            ax.text(j, i, text, ha="center", va="center", fontsize=7, color="k" if light else "w")
     ax.set_xticks(range(nx), _ticks(ax_x.values))
     ax.set_yticks(range(ny), _ticks(ax_y.values))
     ax.set_xlabel(ax_x.key)
@@ -95,6 +98,14 @@ def _line(axis, rows, metric: str):
     ax.set_ylabel(metric)
     ax.grid(alpha=0.3)
     return fig
+
+
+def _label(metric: str) -> str:
+    """The metric's name with which way is better (sandbox/metrics.py)."""
+    from sandbox.metrics import METRICS
+
+    better = {m.key: m.better for m in METRICS}.get("contact_steps" if metric == "contacts" else metric, "lower")
+    return f"{metric} ({better} is better)" if better else metric
 
 
 def _median(values) -> float:
