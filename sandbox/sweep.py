@@ -205,8 +205,8 @@ class DaskRunner:
             self.description = f"dask scheduler {scheduler}, {workers} workers"
         else:
             n = n_workers or os.cpu_count() or 1
-            # processes, one thread each: PyBullet and the compiled solvers are not thread-safe, and
-            # one thread per flight is what a serial run uses (no oversubscription of the cores)
+            # processes, one thread each: PyBullet's client and the solvers' compiled code keep state
+            # per process, and one thread per flight is what a serial run uses (no oversubscription)
             self._cluster = LocalCluster(
                 n_workers=n,
                 threads_per_worker=1,
@@ -237,12 +237,13 @@ class DaskRunner:
         for future in as_completed(futures):
             i = index[future.key]
             try:
-                results[i] = future.result()
+                result = future.result()
             except Exception as exc:  # noqa: BLE001 - the worker died or the result could not travel: its row
-                results[i] = CaseResult(cases[i].label, None, f"{type(exc).__name__}: {exc}", 0.0)
+                result = CaseResult(cases[i].label, None, f"{type(exc).__name__}: {exc}", 0.0)
+            results[i] = result
             done += 1
             if progress is not None:
-                progress(done, len(cases), results[i])  # type: ignore[arg-type]
+                progress(done, len(cases), result)
             future.release()
         return [r for r in results if r is not None]
 
