@@ -491,3 +491,25 @@ def test_the_study_runs_its_points_as_cases_and_a_raising_point_is_failed_and_re
     monkeypatch.setattr(study, "measure", healed)
     assert study.run_sweeps(["s"], data) == 0  # only p2 is flown again, and lands in its place
     assert flown == ["p2"] and [r["label"] for r in json.loads(data.read_text())] == ["p0", "p1", "p2", "p3"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--grid", "heat.rate_factor=0.1,,0.2"], "--grid heat.rate_factor: an empty value in '0.1,,0.2'"),
+        (["--random", "heat.rate_factor=0.2:0.1", "--samples", "3"], "needs lo < hi, got 0.2:0.1"),
+        (["--random", "heat.rate_factor=0:1"], "--random needs --samples N"),
+        (["--grid", "heat.no_such=1,2"], "heat.no_such"),
+        (["--grid", "heat.rate_factor=0.1", "--metric", "speed"], "unknown metric 'speed'; choose one of: J, "),
+        (["--grid", "heat.rate_factor=0.1", "--jobs", "0"], "--jobs must be in [1, 1024], got 0"),
+        (["--grid", "heat.rate_factor=0.1", "--scheduler", "nowhere"], "--scheduler needs an address like tcp://"),
+        ([], "name what to sweep: --grid KEY=v1,v2,... or --random KEY=lo:hi --samples N"),
+    ],
+)
+def test_recon_sweep_turns_a_bad_spec_into_one_line_and_status_2(argv, message, tmp_path, capsys):
+    from sandbox.cli import main
+
+    assert main(["sweep", "wall", "--out", str(tmp_path / "sw"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("recon: error: ") and message in err
+    assert not (tmp_path / "sw" / "sweep.json").exists()
