@@ -75,6 +75,7 @@ nav:
       - The NMPC: nmpc.md
       - Safety: safety.md
       - Disturbances and robustness: robustness.md
+      - Sweeps and comparisons: sweeps.md
       - Speed: speed.md
       - Baselines: baselines.md
       - Your own controller: own_controller.md
