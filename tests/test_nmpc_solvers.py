@@ -191,6 +191,66 @@ def test_compiled_function_is_cached(tmp_path):
     assert len(list(tmp_path.glob("*.so"))) == 1
 
 
+@pytest.mark.parametrize("damage", ["truncate", "random-bytes", "empty", "no-record", "same-size-flip"])
+def test_corrupted_cache_entry_is_rebuilt(tmp_path, damage):
+    """A damaged library in the compile cache (issue 11: a truncated .so killed every run with
+    SIGBUS) is detected against the size and SHA-256 recorded at build time and rebuilt; the
+    rebuilt function gives the original results and the entry verifies again."""
+    import casadi as ca
+
+    from sandbox.control.nmpc_solvers import compiled_library, verify_entry
+
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("bench_test_corrupt", [x], [ca.cos(x) * x])
+    lib, cached = compiled_library(f, tmp_path)
+    assert not cached and verify_entry(lib)
+    good = lib.read_bytes()
+    rng = np.random.default_rng(11)
+    record = lib.with_name(lib.name + ".sha256")
+    if damage == "truncate":
+        lib.write_bytes(good[: len(good) // 3])
+    elif damage == "random-bytes":
+        lib.write_bytes(rng.integers(0, 256, len(good), dtype=np.uint8).tobytes())
+    elif damage == "empty":
+        lib.write_bytes(b"")
+    elif damage == "no-record":
+        record.unlink()
+    else:  # one byte changed, the size kept: only the checksum can tell
+        bad = bytearray(good)
+        bad[len(bad) // 2] ^= 0xFF
+        lib.write_bytes(bytes(bad))
+    assert not verify_entry(lib)
+    lib2, cached2 = compiled_library(f, tmp_path)
+    assert lib2 == lib and not cached2, "a damaged entry must be rebuilt, not loaded"
+    assert verify_entry(lib) and lib.read_bytes() == good
+    g = ca.external(f.name(), str(lib))
+    v = np.array([0.3, -1.2, 2.5])
+    assert np.array_equal(np.asarray(g(v)).ravel(), np.asarray(f(v)).ravel())
+    assert compiled_library(f, tmp_path)[1], "the rebuilt entry is reused"
+    assert not list(tmp_path.glob(".*.part")), "no temporary file left behind"
+
+
+def test_cache_key_includes_flags_and_cpu(tmp_path):
+    """-march=native libraries are keyed by the CPU too; other flags by the flags alone."""
+    import casadi as ca
+
+    from sandbox.control import nmpc_solvers
+
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("bench_test_key", [x], [x * 2])
+    a, _ = nmpc_solvers.compiled_library(f, tmp_path, ("-O2",))
+    b, _ = nmpc_solvers.compiled_library(f, tmp_path, ("-O3", "-march=native"))
+    assert a != b
+    saved = nmpc_solvers._CPU
+    try:
+        nmpc_solvers._CPU = "another CPU"
+        c, cached = nmpc_solvers.compiled_library(f, tmp_path, ("-O3", "-march=native"))
+        d, _ = nmpc_solvers.compiled_library(f, tmp_path, ("-O2",))
+    finally:
+        nmpc_solvers._CPU = saved
+    assert c != b and not cached and d == a
+
+
 @pytest.mark.parametrize("solver", ["rti-hpipm", pytest.param("rti-hpipm-direct", marks=needs_direct_hpipm)])
 def test_compile_off_gives_the_same_step(solver):
     sc = load_scenario("conglomerate")
@@ -212,6 +272,18 @@ def test_default_is_the_direct_hpipm_rti():
     assert ctrl.settings.solver == "rti-hpipm-direct"
     assert isinstance(ctrl.backend, DirectRTISolver if available() else RTISolver) and ctrl.rti is ctrl.backend
     assert NMPC(solver="ipopt").rti is None
+
+
+def test_untested_casadi_warns_and_names_the_fallback(monkeypatch):
+    """On a CasADi the direct binding was not tested on, the library (not only the CLI) warns
+    that the default drops to the slower rti-hpipm, and builds that one."""
+    from sandbox.control import hpipm_solver
+
+    monkeypatch.setattr(hpipm_solver, "available", lambda: False)
+    ctrl = NMPC()
+    with pytest.warns(RuntimeWarning, match=r"falls back to rti-hpipm.*casadi=="):
+        ctrl.reset(load_scenario("conglomerate"))
+    assert ctrl.solver_used == "rti-hpipm" and isinstance(ctrl.backend, RTISolver)
 
 
 # ------------------------------------------------------------------------------------------------

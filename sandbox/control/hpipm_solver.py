@@ -30,6 +30,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from sandbox.control import hpipm_lib
 from sandbox.control.nmpc_solvers import HPIPM_STATUS, RTIBase
 from sandbox.control.solve import SolveStatus
 from sandbox.model.ocp import OCP
@@ -51,19 +52,25 @@ def available() -> bool:
     return ca.__version__ in TESTED_CASADI and all((folder / n).exists() for n in ("libblasfeo.so", "libhpipm.so"))
 
 
+def fallback_message() -> str:
+    """Why the default solver cannot run here and what runs instead (the NMPC warns with it)."""
+    from importlib import metadata
+
+    tested = ", ".join(TESTED_CASADI)
+    return (
+        f"the NMPC's default solver rti-hpipm-direct is tested on CasADi {tested} only and this is "
+        f"{metadata.version('casadi')} (or its libhpipm is missing): it falls back to rti-hpipm, the same RTI "
+        f"through CasADi's conic layer, slower (docs/speed.md); pip install 'casadi=={TESTED_CASADI[-1]}' "
+        "for the fast one"
+    )
+
+
 def _lib() -> ctypes.CDLL:
-    """libhpipm (and libblasfeo) from CasADi's folder; OSError with what is missing."""
+    """libhpipm: the one built for this CPU when there is one, else CasADi's (hpipm_lib.load);
+    OSError with what is missing."""
     global _LIB
     if _LIB is None:
-        folder = Path(ca.__file__).parent
-        for name in ("libblasfeo.so", "libhpipm.so"):
-            if not (folder / name).exists():
-                raise OSError(
-                    f"{name} not found in {folder}: this CasADi wheel has no HPIPM library; "
-                    "use NMPCSettings(solver='rti-hpipm') instead"
-                )
-        ctypes.CDLL(str(folder / "libblasfeo.so"), mode=ctypes.RTLD_GLOBAL)
-        lib = ctypes.CDLL(str(folder / "libhpipm.so"), mode=ctypes.RTLD_GLOBAL)
+        lib, _ = hpipm_lib.load()
         for f in (
             "d_ocp_qp_dim_strsize",
             "d_ocp_qp_strsize",
@@ -193,6 +200,8 @@ class HpipmQP:
         # The layout is checked (dim pointer, vector sizes) and cross-checked against HPIPM's own
         # d_ocp_qp_sol_set_x/get_x; on any mismatch the setters are used instead.
         self._ux = None
+        self.glue: Glue | None = None
+        self._ux_ptrs: ctypes.Array[ctypes.c_void_p] | None = None
         try:
             ptrs = (ctypes.c_void_p * 2).from_address(self.sol.value)
             if ptrs[0] == self.dim.value:
@@ -203,6 +212,30 @@ class HpipmQP:
                     self._ux = ux
         except (RuntimeError, ValueError, OSError):
             self._ux = None
+
+    def attach(self, glue: Glue) -> None:
+        """Use the compiled glue for the per-stage setters and the primal copies (see `GLUE_C`)."""
+        self.glue = glue
+        self._fp: dict[str, int] = {}
+        same = len(set(self.nx)) == 1 and len(set(self.nu[: self.N])) == 1
+        self._ux_ptrs = None
+        if self._ux is not None and same:
+            self._ux_ptrs = (ctypes.c_void_p * (self.N + 1))(*[v.ctypes.data for v in self._ux])
+
+    def set_range(self, field: str, k0: int, k1: int, address: int, stride: int) -> None:
+        """d_ocp_qp_set_<field>(k, address + 8 (k - k0) stride) for k0 <= k < k1 (stride in doubles):
+        one compiled call with the glue, else one ctypes call per stage."""
+        if self.glue is not None:
+            fp = self._fp.get(field)
+            if fp is None:
+                fp = self._fp[field] = int(
+                    ctypes.cast(getattr(self.lib, f"d_ocp_qp_set_{field}"), ctypes.c_void_p).value or 0
+                )
+            self.glue.set_stages(fp, self.qp, k0, k1, address, stride)
+            return
+        f, qp = self.setter(field), self.qp
+        for k in range(k0, k1):
+            f(k, address + 8 * stride * (k - k0), qp)
 
     def setter(self, field: str):
         """d_ocp_qp_set_<field>, typed (stage, address of the column-major data, qp)."""
@@ -221,6 +254,10 @@ class HpipmQP:
 
     def set_guess(self, X: np.ndarray, U: np.ndarray) -> None:
         """The primal starting point (X (nx, N+1), U (nu, N)) for warm_start = 1."""
+        if self._ux_ptrs is not None and self.glue is not None:
+            X, U = np.asfortranarray(X, dtype=float), np.asfortranarray(U, dtype=float)
+            self.glue.ux(self.N, self._ux_ptrs, self.nu[0], self.nx[0], X.ctypes.data, U.ctypes.data, 1)
+            return
         if self._ux is not None:
             for k, v in enumerate(self._ux):
                 nu = self.nu[k]
@@ -247,6 +284,9 @@ class HpipmQP:
         lib = self.lib
         X = np.zeros((self.nx[0], self.N + 1), order="F")
         U = np.zeros((self.nu[0], self.N), order="F")
+        if self._ux_ptrs is not None and self.glue is not None:
+            self.glue.ux(self.N, self._ux_ptrs, self.nu[0], self.nx[0], X.ctypes.data, U.ctypes.data, 0)
+            return X, U
         if self._ux is not None:
             for k, v in enumerate(self._ux):
                 nu = self.nu[k]
@@ -323,6 +363,54 @@ class CFunction:
         return self.out
 
 
+#: The per-step glue in C (compiled once into the verified cache, `Glue`): one call sets a field of
+#: every stage in a range, one copies the primal guess in or the solution out. The setters are
+#: HPIPM's own (passed as function pointers, so the same glue serves either HPIPM of hpipm_lib).
+GLUE_C = b"""
+typedef void (*recon_setter)(int, double *, void *);
+
+void recon_set_stages(recon_setter f, void *qp, int k0, int k1, double *data, long stride)
+{
+    for (int k = k0; k < k1; k++)
+        f(k, data + (long)(k - k0) * stride, qp);
+}
+
+/* ux[k] = [u_k (nu, none at k = N), x_k (nx), slacks]; X (nx, N+1), U (nu, N) column-major.
+   into = 1: X, U -> ux (the primal guess); into = 0: ux -> X, U (the solution). */
+void recon_ux(int N, double **ux, int nu, int nx, double *X, double *U, int into)
+{
+    for (int k = 0; k <= N; k++) {
+        double *v = ux[k];
+        int m = k < N ? nu : 0;
+        for (int i = 0; i < m; i++) {
+            if (into) v[i] = U[(long)k * nu + i]; else U[(long)k * nu + i] = v[i];
+        }
+        for (int i = 0; i < nx; i++) {
+            if (into) v[m + i] = X[(long)k * nx + i]; else X[(long)k * nx + i] = v[m + i];
+        }
+    }
+}
+"""
+
+
+class Glue:
+    """`GLUE_C` compiled and typed; raises RuntimeError/OSError when it cannot be (no compiler)."""
+
+    def __init__(self, cache=None):
+        from sandbox.control.nmpc_solvers import compiled_source
+
+        path, _ = compiled_source("recon_hpipm_glue", GLUE_C, cache, ("-O2",))
+        lib = ctypes.CDLL(str(path))
+        vp, ci, cl = ctypes.c_void_p, ctypes.c_int, ctypes.c_long
+        self.set_stages = lib.recon_set_stages
+        self.set_stages.argtypes = [vp, vp, ci, ci, vp, cl]
+        self.set_stages.restype = None
+        self.ux = lib.recon_ux
+        self.ux.argtypes = [ci, vp, ci, ci, vp, vp, ci]
+        self.ux.restype = None
+        self.lib = lib
+
+
 class DirectRTISolver(RTIBase):
     """`RTIBase`'s real-time iteration with HPIPM called directly (see the module docstring).
 
@@ -349,6 +437,11 @@ class DirectRTISolver(RTIBase):
         self._linearisation()
         self._boxes()
         self._hpipm()
+        if compile_stage:
+            try:
+                self.hp.attach(Glue(cache))
+            except (RuntimeError, OSError, AttributeError):
+                pass  # no compiler: the same setters, one ctypes call per stage
         self._cost()
         r = self.rays
         self._x_pos = None if r is None else self._kpos.get(r.x_index)
@@ -482,13 +575,10 @@ class DirectRTISolver(RTIBase):
             C[nr:, self._kpos[hs.x_index], :] = rows[:, :, 0].T
             C[nr:, self._kpos[hs.y_index], :] = rows[:, :, 1].T
             lg[nr:] = rows[:, :, 2].T
-        qp, sC, slg, sug = hp.qp, hp.setter("C"), hp.setter("lg"), hp.setter("ug")
-        n8, c8 = 8 * (nr + nh), 8 * (nr + nh) * nx
-        aC, alg, aug = C.ctypes.data, lg.ctypes.data, ug.ctypes.data
-        for k in range(1, N + 1):
-            sC(k, aC + (k - 1) * c8, qp)
-            slg(k, alg + (k - 1) * n8, qp)
-            sug(k, aug + (k - 1) * n8, qp)
+        n = nr + nh
+        hp.set_range("C", 1, N + 1, C.ctypes.data, n * nx)
+        hp.set_range("lg", 1, N + 1, lg.ctypes.data, n)
+        hp.set_range("ug", 1, N + 1, ug.ctypes.data, n)
         self._row_data = (C, lg, ug)  # HPIPM copies them; kept alive for clarity
 
     def _linearise(self, zeta0, q, Z, U) -> None:
@@ -500,13 +590,9 @@ class DirectRTISolver(RTIBase):
         else:
             c, A, B = (np.asfortranarray(np.asarray(m)) for m in self.lin(Z[:, :N], U, q))
         c, A, B = (np.asfortranarray(m, dtype=float) for m in (c, A, B))
-        sA, sB, sb, qp = hp.setter("A"), hp.setter("B"), hp.setter("b"), hp.qp
-        nu8, nx8 = 8 * nx * self.ocp.nu, 8 * nx * nx
-        ac, aA, aB = c.ctypes.data, A.ctypes.data, B.ctypes.data
-        for k in range(N):
-            sA(k, aA + k * nx8, qp)
-            sB(k, aB + k * nu8, qp)
-            sb(k, ac + 8 * nx * k, qp)
+        hp.set_range("A", 0, N, A.ctypes.data, nx * nx)
+        hp.set_range("B", 0, N, B.ctypes.data, nx * self.ocp.nu)
+        hp.set_range("b", 0, N, c.ctypes.data, nx)
         self._lin_data = (c, A, B)
 
     def _solve_qp(self, zeta0, Z, U):
@@ -522,4 +608,13 @@ class DirectRTISolver(RTIBase):
         )
 
 
-__all__ = ["DirectRTISolver", "HpipmQP", "CFunction", "HPIPM_STATUS", "available", "TESTED_CASADI"]
+__all__ = [
+    "Glue",
+    "fallback_message",
+    "DirectRTISolver",
+    "HpipmQP",
+    "CFunction",
+    "HPIPM_STATUS",
+    "available",
+    "TESTED_CASADI",
+]

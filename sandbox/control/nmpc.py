@@ -461,6 +461,9 @@ class NMPC:
 
         qp = st.solver.split("-", 1)[1]
         if qp == "hpipm-direct" and not hpipm_solver.available():
+            import warnings
+
+            warnings.warn(hpipm_solver.fallback_message(), RuntimeWarning, stacklevel=4)
             qp = "hpipm"  # an untested CasADi: the same RTI through CasADi's conic layer
         self.solver_used = f"rti-{qp}"
         common = {

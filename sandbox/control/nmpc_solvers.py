@@ -86,26 +86,123 @@ def compiled_function(
 def compiled_library(
     fn: ca.Function, folder: str | os.PathLike | None = None, flags: tuple[str, ...] = ("-O2",)
 ) -> tuple[Path, bool]:
-    """The shared library `compiled_function` loads: (path, was_cached); the same errors."""
-    folder = cache_dir(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    cc = os.environ.get("CC", "gcc")
+    """The shared library `compiled_function` loads: (path, was_cached); the same errors.
+
+    Every entry is verified before it is used: its size and SHA-256 are written beside it
+    (`<lib>.sha256`) when it is built, both by write-to-temp-then-rename, and an entry whose
+    record is missing or disagrees (a truncated or overwritten file, which would otherwise kill
+    the process with SIGBUS when loaded) is rebuilt. The key hashes the C code, the compiler
+    command and, when the flags tune for the CPU (-march=native), the CPU (`cpu_signature`).
+    """
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
         cg.add(fn)
         src_path = Path(cg.generate(tmp + os.sep))
-        source = src_path.read_bytes()
-        key = hashlib.sha256(source + " ".join((cc, *flags)).encode()).hexdigest()[:16]
-        lib = folder / f"{fn.name()}_{key}.so"
-        cached = lib.exists()
-        if not cached:
+        return compiled_source(fn.name(), src_path.read_bytes(), folder, flags)
+
+
+def compiled_source(
+    name: str, source: bytes, folder: str | os.PathLike | None = None, flags: tuple[str, ...] = ("-O2",)
+) -> tuple[Path, bool]:
+    """C `source` compiled to a verified shared library in the cache: (path, was_cached)."""
+    folder = cache_dir(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    cc = os.environ.get("CC", "gcc")
+    tuned = any(f.startswith(("-march=", "-mtune=", "-mcpu=")) for f in flags)
+    salt = " ".join((cc, *flags, cpu_signature() if tuned else ""))
+    key = hashlib.sha256(source + salt.encode()).hexdigest()[:16]
+    lib = folder / f"{name}_{key}.so"
+    cached = verify_entry(lib)
+    if not cached:
+        with tempfile.TemporaryDirectory() as tmp:
+            src_path = Path(tmp) / f"{name}.c"
+            src_path.write_bytes(source)
             part = folder / f".{lib.name}.{os.getpid()}.part"
             cmd = [cc, *flags, "-fPIC", "-shared", str(src_path), "-o", str(part), "-lm"]
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
-                raise RuntimeError(f"compiling {fn.name()} failed ({' '.join(cmd)}): {proc.stderr.strip()[:300]}")
+                part.unlink(missing_ok=True)
+                raise RuntimeError(f"compiling {name} failed ({' '.join(cmd)}): {proc.stderr.strip()[:300]}")
+            record = _record_path(lib)
+            rec_part = folder / f".{record.name}.{os.getpid()}.part"
+            rec_part.write_text(_digest(part))
             part.replace(lib)  # atomic: a parallel process sees the whole library or none
+            rec_part.replace(record)
     return lib, cached
+
+
+_NATIVE: tuple[str, ...] | None = None
+
+
+def native_flags() -> tuple[str, ...]:
+    """("-O3", "-march=native") when the C compiler accepts them (checked once per process),
+    else ("-O2",): what the RTI backends compile their stage functions with."""
+    global _NATIVE
+    if _NATIVE is None:
+        _NATIVE = ("-O2",)
+        cc = os.environ.get("CC", "gcc")
+        with tempfile.TemporaryDirectory() as tmp:
+            src = Path(tmp) / "probe.c"
+            src.write_text("int recon_probe(int x) { return x + 1; }\n")
+            try:
+                cmd = [cc, "-O3", "-march=native", "-fPIC", "-shared", str(src), "-o", str(Path(tmp) / "p.so")]
+                if subprocess.run(cmd, capture_output=True).returncode == 0:
+                    _NATIVE = ("-O3", "-march=native")
+            except OSError:
+                pass
+    return _NATIVE
+
+
+def _record_path(lib: Path) -> Path:
+    return lib.with_name(lib.name + ".sha256")
+
+
+def _digest(path: Path) -> str:
+    """'<size in bytes> <sha256>' of a file."""
+    data = path.read_bytes()
+    return f"{len(data)} {hashlib.sha256(data).hexdigest()}"
+
+
+def verify_entry(lib: Path) -> bool:
+    """True when the cached library `lib` exists and matches the size and SHA-256 recorded when it
+    was built; False for a missing, truncated or altered entry (or one without a record), which
+    the caller rebuilds."""
+    record = _record_path(lib)
+    try:
+        expected = record.read_text().strip()
+        size = lib.stat().st_size
+    except OSError:
+        return False
+    if not expected.startswith(f"{size} "):
+        return False  # the size differs: no need to read the file
+    try:
+        return _digest(lib) == expected
+    except OSError:
+        return False
+
+
+_CPU: str | None = None
+
+
+def cpu_signature() -> str:
+    """The CPU's model name and feature flags (Linux /proc/cpuinfo; else the platform's processor
+    string): a library built with -march=native is only reused on the CPU it was built for."""
+    global _CPU
+    if _CPU is None:
+        import platform
+
+        text = ""
+        try:
+            with open("/proc/cpuinfo") as f:
+                for line in f:
+                    if line.startswith(("model name", "flags")):
+                        text += line.split(":", 1)[1].strip() + ";"
+                    if line.strip() == "":
+                        break  # the first processor is enough
+        except OSError:
+            pass
+        _CPU = text or platform.processor() or platform.machine()
+    return _CPU
 
 
 # ================================================================================================
@@ -142,6 +239,7 @@ class RTIBase:
         self._kpos = {int(i): p for p, i in enumerate(self.keep)}  # zeta index -> QP state index
         self.compile_stage, self.cache = compile_stage, cache
         self.compiled, self.compile_cached = False, False
+        self.compile_flags: tuple[str, ...] = ()
         self.qp_tol, self.qp_iter_max = qp_tol, qp_iter_max
         self.sqp_iterations, self.cold_start_iterations = sqp_iterations, cold_start_iterations
 
@@ -167,7 +265,8 @@ class RTIBase:
         """The shared library of `fn` when compiling is on (cached), else None."""
         if not self.compile_stage:
             return None
-        lib, self.compile_cached = compiled_library(fn, self.cache)
+        self.compile_flags = native_flags()
+        lib, self.compile_cached = compiled_library(fn, self.cache, self.compile_flags)
         self.compiled = True
         return lib
 
@@ -578,6 +677,9 @@ __all__ = [
     "QP_SOLVERS",
     "compiled_function",
     "compiled_library",
+    "compiled_source",
+    "native_flags",
+    "verify_entry",
     "cache_dir",
     "compiler_available",
 ]
