@@ -6,12 +6,18 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint format lessons bench clean
+.PHONY: demo test test-fast lint format lessons bench clean hpipm
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	-$(PY) -m sandbox.control.hpipm_lib fetch
 	@touch $(STAMP)
+
+## hpipm: fetch the AVX2 HPIPM + BLASFEO the NMPC uses on CPUs that have it (docs/speed.md);
+## never installs the wheel they come from (it carries its own casadi package)
+hpipm: $(STAMP)
+	$(PY) -m sandbox.control.hpipm_lib fetch
 
 ## demo: fly the default scenario headless; log and figures land in runs/demo/
 demo: $(STAMP)

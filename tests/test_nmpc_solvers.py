@@ -410,3 +410,90 @@ def test_direct_hpipm_fast_paths_match_hpipm_getters():
     zeta[:, :], u[:, :] = 0.1, 0.2
     for a, b in zip(rti._lin_c(zeta, u, q), rti.lin(zeta, u, q)):
         assert np.allclose(a, np.asarray(b), rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------------------------
+# The HPIPM built for this CPU (sandbox/control/hpipm_lib.py) against CasADi's bundled one
+_HPIPM_RUN = """
+import json, sys
+import numpy as np
+from sandbox.bench import load_states
+from sandbox.control import hpipm_lib
+from sandbox.control.nmpc import NMPC
+from sandbox.scenario import load_scenario
+ctrl = NMPC(solver="rti-hpipm-direct")
+u0, its = [], []
+for seg in load_states()[::3]:
+    ctrl.reset(load_scenario(seg.scenario))
+    for obs in seg.observations(8):
+        u0.append([float(v) for v in ctrl.act(obs)])
+        its.append(int(ctrl.info.extra["iterations"]))
+print(json.dumps({"kind": hpipm_lib.info().kind, "u0": u0, "it": its, "glue": ctrl.rti.hp.glue is not None}))
+"""
+
+#: per component, thrust N and torques N m: the two BLASFEO builds round differently (the AVX2
+#: kernels fuse multiply-adds and sum in another order) and HPIPM's interior point, stopped at
+#: 1e-6, carries those 1e-16 relative differences into the solution (measured at most 6.8e-9 N
+#: and 4.1e-10 N m over the 300 recorded states, docs/speed.md)
+TOL_OPTIMISED = (3e-8, 3e-9)
+
+
+def _hpipm_run(choice: str, tmp_path) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, RECON_HPIPM=choice)
+    out = subprocess.run([sys.executable, "-c", _HPIPM_RUN], capture_output=True, text=True, env=env, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+@needs_direct_hpipm
+@pytest.mark.skipif(
+    not __import__("sandbox.control.hpipm_lib", fromlist=["x"]).optimised_status()[0],
+    reason="the optimised HPIPM is not fetched or this CPU has no AVX2/FMA (make hpipm)",
+)
+def test_optimised_hpipm_gives_the_bundled_inputs(tmp_path):
+    """The AVX2 HPIPM + BLASFEO solves the same QPs as CasADi's bundled one: the same first inputs
+    to rounding (per component) on recorded states of every scenario; the compiled glue is on."""
+    fast, ref = _hpipm_run("auto", tmp_path), _hpipm_run("bundled", tmp_path)
+    assert (fast["kind"], ref["kind"]) == ("optimised", "bundled")
+    assert fast["glue"] and ref["glue"]
+    du = np.abs(np.array(fast["u0"]) - np.array(ref["u0"]))
+    assert du[:, U.FZ].max() <= TOL_OPTIMISED[0], f"thrust differs by {du[:, U.FZ].max():.3g} N"
+    assert du[:, TAU].max() <= TOL_OPTIMISED[1], f"torques differ by {du[:, TAU].max():.3g} N m"
+    assert fast["it"] == ref["it"], "the same interior-point iterations"
+
+
+def test_optimised_hpipm_is_refused_where_it_cannot_run(monkeypatch, tmp_path):
+    """No AVX2/FMA, not fetched, a tampered file, or RECON_HPIPM=bundled: the bundled HPIPM, and
+    the reason says why; an unknown RECON_HPIPM lists the allowed values."""
+    import json
+
+    from sandbox.control import hpipm_lib
+
+    monkeypatch.setenv("RECON_HPIPM_DIR", str(tmp_path))
+    monkeypatch.setenv("RECON_HPIPM", "auto")
+    monkeypatch.setattr(hpipm_lib, "cpu_flags", lambda: {"sse2", "avx", "avx2", "fma"})
+    ok, why = hpipm_lib.optimised_status()
+    assert not ok and "not fetched" in why
+    for name in hpipm_lib.LIBS:
+        (tmp_path / name).write_bytes(b"x" * 64)
+    record = {n: hpipm_lib._sha256(tmp_path / n) for n in hpipm_lib.LIBS}
+    (tmp_path / hpipm_lib.RECORD).write_text(json.dumps(record))
+    assert hpipm_lib.optimised_status() == (True, "")
+    (tmp_path / "libhpipm.so").write_bytes(b"x" * 63)  # truncated after the fetch
+    ok, why = hpipm_lib.optimised_status()
+    assert not ok and "SHA-256" in why
+    (tmp_path / "libhpipm.so").write_bytes(b"x" * 64)
+    monkeypatch.setattr(hpipm_lib, "cpu_flags", lambda: {"sse2", "avx"})
+    ok, why = hpipm_lib.optimised_status()
+    assert not ok and "AVX2" in why
+    monkeypatch.setattr(hpipm_lib, "cpu_flags", lambda: {"avx2", "fma"})
+    monkeypatch.setenv("RECON_HPIPM", "bundled")
+    assert hpipm_lib.optimised_status() == (False, "RECON_HPIPM=bundled")
+    monkeypatch.setenv("RECON_HPIPM", "fastest")
+    with pytest.raises(ValueError, match="auto, optimised, bundled"):
+        hpipm_lib.optimised_status()
