@@ -323,7 +323,25 @@ def bench(
         "configs": out_cfgs,
         "python": sys.version.split()[0],
         "casadi": _casadi_version(),
+        "hpipm": _hpipm_description(),
+        "compile_flags": _compile_flags(),
     }
+
+
+def _compile_flags() -> str:
+    from sandbox.control.nmpc_solvers import compiler_available, native_flags
+
+    return " ".join(native_flags()) if compiler_available() else "none (no C compiler)"
+
+
+def _hpipm_description() -> str:
+    """Which HPIPM the direct binding used in this process (sandbox/control/hpipm_lib.py)."""
+    from sandbox.control import hpipm_lib
+
+    try:
+        return hpipm_lib.describe()
+    except (OSError, ValueError) as exc:
+        return f"unavailable: {exc}"
 
 
 def _casadi_version() -> str:

@@ -86,4 +86,6 @@ def format_table(result: dict[str, Any]) -> str:
         "mem: resident memory growth over the build (MB)"
     )
     lines.append(f"process peak RSS {result['peak_rss_mb']:.0f} MB")
+    if "hpipm" in result:
+        lines.append(f"HPIPM: {result['hpipm']}; stage functions compiled with {result.get('compile_flags', '?')}")
     return "\n".join(lines)

@@ -50,10 +50,20 @@ def _version() -> str:
     return code_version()
 
 
+class _Version(argparse.Action):
+    """--version: the code version and which HPIPM the NMPC uses (evaluated only when asked)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from sandbox.control import hpipm_lib
+
+        sys.stdout.write(f"recon-sandbox {_version()}\nHPIPM: {hpipm_lib.describe()}\n")
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     import_pybullet_quietly()  # the command modules import it; its banner is noise on every command
     parser = Parser(prog="recon", description="MPC reconnaissance sandbox on a PyBullet quadrotor")
-    parser.add_argument("--version", action="version", version=f"recon-sandbox {_version()}")
+    parser.add_argument("--version", action=_Version, nargs=0, help="show the version and which HPIPM is used")
     parser.add_argument(
         "--debug", action="store_true", help="print the traceback of an error too (or set RECON_DEBUG=1)"
     )

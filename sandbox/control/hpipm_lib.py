@@ -149,9 +149,13 @@ _LOADED: tuple[ctypes.CDLL, HpipmInfo] | None = None
 
 
 def bundled_folder() -> Path:
-    import casadi as ca
+    """CasADi's package folder, found without importing CasADi."""
+    import importlib.util
 
-    return Path(ca.__file__).parent
+    spec = importlib.util.find_spec("casadi")
+    if spec is None or spec.origin is None:
+        raise OSError("casadi is not installed")
+    return Path(spec.origin).parent
 
 
 def load() -> tuple[ctypes.CDLL, HpipmInfo]:
