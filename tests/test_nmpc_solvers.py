@@ -38,9 +38,10 @@ TOL_THRUST_N = {"sqp2-hpipm": 0.5}
 TOL_THRUST_N_DEFAULT = 0.1
 TOL_TORQUE_NM = 0.01
 TOL_COST = 0.02
-#: configurations whose first torques do not meet TOL_TORQUE_NM (measured, docs/speed.md "Agreement
-#: per component"): the real-time iterations differ from IPOPT by up to 0.19 N m on the
-#: distributed and obstacle windows while the cost agrees to 0.15 %
+#: configurations whose first torques are not held to TOL_TORQUE_NM against IPOPT: one full SQP
+#: step a period (RTI) differs from IPOPT by up to 0.19 N m on the conglomerate and obstacle
+#: windows, where the undamped SQP iteration does not converge but cycles (docs/speed.md
+#: "Agreement per component"); what holds instead is test_damped_sqp_converges_to_ipopt
 TORQUE_GAP = ("rti-hpipm", "rti-hpipm-plain", "rti-hpipm-direct", "rti-hpipm-vm", "sqp2-hpipm")
 
 FAST = ("rti-hpipm", "rti-hpipm-plain", "rti-hpipm-direct", "ipopt-per-ms")
@@ -88,18 +89,7 @@ def check_torques(label, segments, reference):
 
 
 def torque_cases(labels):
-    return [
-        pytest.param(
-            c,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="measured: RTI's first torques differ from IPOPT's by up to 0.19 N m (docs/speed.md)",
-            ),
-        )
-        if c in TORQUE_GAP
-        else c
-        for c in labels
-    ]
+    return [c for c in labels if c not in TORQUE_GAP]
 
 
 def test_every_solver_is_a_bench_config():
@@ -328,6 +318,48 @@ def test_backend_keeps_ipopt_solution_of_the_same_ocp(make, ipopt_references):
         assert du[U.FZ].max() <= TOL_FIXED_POINT[0], f"{name}: thrust plan moved by {du[U.FZ].max():.3g} N"
         assert du[TAU].max() <= TOL_FIXED_POINT[1], f"{name}: torque plan moved by {du[TAU].max():.3g} N m"
         assert res.iterations > 0 and res.qp_s > 0 and res.message == "one SQP step"
+
+
+#: damped SQP against IPOPT's tight solution: step length, iterations, and per component the
+#: largest first-input difference (thrust N, torques N m; measured at most 0.011 N and 1.6e-4 N m,
+#: 1.5e-6 N m on the two windows where the full step cycles, docs/speed.md) and the largest
+#: defect of the plan against the nonlinear model (measured at most 4.3e-10)
+DAMPED_SQP = (0.5, 100)
+TOL_DAMPED = (0.02, 1e-3, 1e-9)
+
+
+@pytest.mark.slow
+@needs_direct_hpipm
+def test_damped_sqp_converges_to_ipopt():
+    """What the torque gap is (docs/speed.md): the RTI's QP is right, the undamped SQP iteration
+    is what fails to converge on some states. From the RTI controller's own warm guess on the
+    second state of every tested window, SQP steps damped to half length converge (the plan
+    satisfies the nonlinear dynamics) to IPOPT's tight solution of the same OCP, torques
+    included, on every window, those where the full step cycles among them."""
+    alpha, iterations = DAMPED_SQP
+    for seg in load_states()[::3]:
+        ctrl = NMPC(solver="rti-hpipm-direct")
+        ctrl.reset(load_scenario(seg.scenario))
+        first, obs = seg.observations(2)
+        ctrl.act(first)
+        zeta0 = np.concatenate([obs.state, obs.distances_m, obs.heat])
+        q, guess = ctrl.stage_params(zeta0), ctrl._initial_guess(zeta0)
+        assert not guess.cold
+        rows = ctrl.halfspace_rows(guess)
+        ref = IpoptBackend(ctrl.ocp, IpoptOptions(tol=1e-10, max_iter=1000)).solve(zeta0, q, guess, rows)
+        assert ref.ok, ref.message
+        rti = DirectRTISolver(ctrl.ocp, True, qp_iter_max=200)
+        Z, Uu = guess.Z.copy(), guess.U.copy()
+        for _ in range(iterations):
+            res = rti.iterate(zeta0, q, Z, Uu, 1, rows)
+            assert res.ok, f"{seg.name}: {res.message}"
+            Z, Uu = Z + alpha * (res.Z - Z), Uu + alpha * (res.U - Uu)
+        ocp = ctrl.ocp
+        defect = np.abs(np.asarray(ocp.model.F.map(ocp.N)(Z[:, :-1], Uu, q))[rti.keep] - Z[rti.keep, 1:]).max()
+        assert defect <= TOL_DAMPED[2], f"{seg.name}: the damped SQP did not converge (defect {defect:.2g})"
+        du = np.abs(Uu[:, 0] - ref.U[:, 0])
+        assert du[U.FZ] <= TOL_DAMPED[0], f"{seg.name}: first thrust {du[U.FZ]:.3g} N from IPOPT's"
+        assert du[TAU].max() <= TOL_DAMPED[1], f"{seg.name}: first torques {du[TAU].max():.3g} N m from IPOPT's"
 
 
 @pytest.mark.parametrize("make", BACKENDS.values(), ids=BACKENDS.keys())
