@@ -529,3 +529,38 @@ def test_optimised_hpipm_is_refused_where_it_cannot_run(monkeypatch, tmp_path):
     monkeypatch.setenv("RECON_HPIPM", "fastest")
     with pytest.raises(ValueError, match="auto, optimised, bundled"):
         hpipm_lib.optimised_status()
+
+
+def test_real_time_monitor_warns_once_when_the_period_is_missed():
+    """RealTimeWarning when the median of the first warm solves exceeds the control period, with
+    the figures and what to change; never for cold solves, never twice, never when fast enough."""
+    import warnings
+
+    from sandbox.control.solve import RealTimeMonitor, RealTimeWarning
+
+    slow = RealTimeMonitor(0.05, "X on 66 states (50 POIs), N = 30", n_check=5)
+    with pytest.warns(RealTimeWarning, match=r"X on 66 states.*median solve takes 60\.0 ms.*50 ms control period"):
+        slow.record(1.0, cold=True)  # a cold start is not counted
+        for t in (0.06, 0.07, 0.04, 0.06, 0.08):
+            slow.record(t, cold=False)
+    fast = RealTimeMonitor(0.05, "Y", n_check=5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for t in (0.01, 0.2, 0.02, 0.03, 0.2, 0.3, 0.3):  # median of the first five: 30 ms
+            fast.record(t, cold=False)
+        for _ in range(20):
+            slow.record(1.0, cold=False)  # already warned
+    assert slow.warned and not fast.warned
+
+
+def test_nmpc_backend_warns_when_it_cannot_keep_the_period():
+    """The NMPC's backends carry the monitor with the OCP's period: a period shorter than any
+    solve (here 1 us) makes a real flight's steps raise the RealTimeWarning naming the POIs."""
+    from sandbox.control.solve import RealTimeWarning
+
+    ctrl = NMPC(solver="rti-hpipm")
+    ctrl.reset(load_scenario("conglomerate"))
+    ctrl.backend.real_time.period_s = 1e-6
+    with pytest.warns(RealTimeWarning, match=r"\(5 POIs\)"):
+        for obs in load_states()[0].observations(12):
+            ctrl.act(obs)

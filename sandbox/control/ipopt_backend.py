@@ -18,7 +18,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from sandbox.control.solve import Guess, SolveResult, SolveStatus
+from sandbox.control.solve import Guess, RealTimeMonitor, SolveResult, SolveStatus
 from sandbox.model.ocp import OCP, DecisionLayout
 
 #: IPOPT return statuses and what they mean for the controller (any other: NUMERICAL)
@@ -51,6 +51,7 @@ class IpoptBackend:
     def __init__(self, ocp: OCP, options: IpoptOptions):
         self.ocp, self.options = ocp, options
         m, c = ocp.model, ocp.constraints
+        self.real_time = RealTimeMonitor(m.dt_s, f"IPOPT on {m.nz} states ({m.params.n_poi} POIs), N = {m.N}")
         self.layout = DecisionLayout(m.nz, m.nu, c.n_slack, m.N)
         w, Z, U, S = self.layout.symbols()
         self.n_rows = c.n_halfspaces
@@ -198,6 +199,7 @@ class IpoptBackend:
         Z, U, S = lay.unpack(w)
         lam_g = np.asarray(sol["lam_g"]).ravel()
         n_dyn = lay.nz * (N + 1)
+        self.real_time.record(time.perf_counter() - t0, guess.cold)
         return SolveResult(
             IPOPT_STATUS.get(message, SolveStatus.NUMERICAL),
             Z=Z,

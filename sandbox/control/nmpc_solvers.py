@@ -50,7 +50,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from sandbox.control.solve import Guess, SolveResult, SolveStatus
+from sandbox.control.solve import Guess, RealTimeMonitor, SolveResult, SolveStatus
 from sandbox.model.distance import distances_moved
 from sandbox.model.ocp import OCP
 
@@ -242,6 +242,9 @@ class RTIBase:
         self.compile_flags: tuple[str, ...] = ()
         self.qp_tol, self.qp_iter_max = qp_tol, qp_iter_max
         self.sqp_iterations, self.cold_start_iterations = sqp_iterations, cold_start_iterations
+        self.real_time = RealTimeMonitor(
+            ocp.model.dt_s, f"{type(self).__name__} on {ocp.nz} states ({ocp.model.params.n_poi} POIs), N = {ocp.N}"
+        )
 
     # -------------------------------------------------------------------------------------------
     def stage_linearisation(self, name: str) -> ca.Function:
@@ -284,7 +287,9 @@ class RTIBase:
         """The Backend protocol: `solve(zeta0, q, guess, rows) -> SolveResult` (cold guesses take
         `cold_start_iterations` SQP steps, warm ones `sqp_iterations`)."""
         n = self.cold_start_iterations if guess.cold else self.sqp_iterations
-        return self.iterate(zeta0, stage_params, guess.Z, guess.U, n, rows)
+        res = self.iterate(zeta0, stage_params, guess.Z, guess.U, n, rows)
+        self.real_time.record(res.total_s, guess.cold)
+        return res
 
     def iterate(
         self,

@@ -8,8 +8,10 @@ with its traceback (or re-raises with NMPCSettings.debug).
 
 from __future__ import annotations
 
+import math
 import traceback as tb
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 from enum import Enum
 from typing import Protocol
 
@@ -101,6 +103,52 @@ class SolveResult:
         )
 
 
+class RealTimeWarning(RuntimeWarning):
+    """A configuration solves more slowly than its control period on this machine."""
+
+
+@dataclass
+class RealTimeMonitor:
+    """Warns once (`RealTimeWarning`) when the median of a backend's first `n_check` warm solves
+    exceeds `period_s`: the controller cannot run in real time on this machine (a simulation
+    still runs, slower than real time). A measurement, not an estimate; `what` names the problem
+    in the message (e.g. its state size and POIs).
+
+    Attributes
+    ----------
+    period_s : float
+        The time a solve may take, s (the OCP's shooting step: the NMPC replans every period).
+    what : str
+        What is being solved, for the message.
+    n_check : int
+        Warm solves measured before the check (cold starts take more iterations and are skipped).
+    """
+
+    period_s: float
+    what: str
+    n_check: int = 10
+    times_s: list[float] = field(default_factory=list)
+    warned: bool = False
+
+    def record(self, seconds: float, cold: bool) -> None:
+        """One solve's wall time; warns at the `n_check`-th warm one if the median is too slow."""
+        if cold or self.warned or len(self.times_s) >= self.n_check or not math.isfinite(seconds):
+            return
+        self.times_s.append(seconds)
+        if len(self.times_s) == self.n_check:
+            med = sorted(self.times_s)[self.n_check // 2]
+            if med > self.period_s:
+                self.warned = True
+                warnings.warn(
+                    f"{self.what}: the median solve takes {1e3 * med:.1f} ms over {self.n_check} warm steps, "
+                    f"more than the {1e3 * self.period_s:.0f} ms control period: it cannot run in real time on "
+                    "this machine (fewer POIs, a shorter horizon mpc.steps, or the rti-hpipm-direct solver; "
+                    "docs/speed.md has the scaling)",
+                    RealTimeWarning,
+                    stacklevel=4,
+                )
+
+
 class Backend(Protocol):
     """A solver of one OCP description: `solve(zeta0, stage_params, guess) -> SolveResult`."""
 
@@ -128,4 +176,4 @@ class Backend(Protocol):
         ...
 
 
-__all__ = ["Backend", "Guess", "SolveResult", "SolveStatus"]
+__all__ = ["Backend", "Guess", "RealTimeMonitor", "RealTimeWarning", "SolveResult", "SolveStatus"]
