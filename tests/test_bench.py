@@ -161,3 +161,20 @@ def test_a_failed_closed_loop_reads_failed_in_the_table():
     assert "rti-x: closed loop FAILED (fallback-cascade): fallback cascade: 40 consecutive fallbacks from 2 s" in lines
     verdict.update(ok=True, reasons=[], codes=[], label="OK")
     assert " held " in format_table(result)
+
+
+def test_scaling_table_says_which_configurations_miss_the_period():
+    from sandbox.bench.report import format_scaling
+
+    rows = [
+        {"config": "rti-hpipm-direct", "n_pois": 5, "steps": 30, "nz": 21, "median_ms": 1.4, "p95_ms": 2.0}
+        | {"failures": 0, "build_s": 0.3, "period_ms": 50.0},
+        {"config": "rti-hpipm-direct", "n_pois": 100, "steps": 30, "nz": 116, "median_ms": 61.0, "p95_ms": 70.0}
+        | {"failures": 0, "build_s": 40.0, "period_ms": 50.0},
+        {"config": "kinematic-rti", "n_pois": 5, "steps": 30, "nz": 12, "median_ms": 1.0, "p95_ms": 1.1}
+        | {"failures": 0, "build_s": 0.1},
+    ]
+    lines = format_scaling(rows).splitlines()
+    assert lines[1].split()[-1] == "yes" and lines[2].split()[-1] == "NO" and lines[3].split()[-1] == "-"
+    assert lines[-1].startswith("cannot run in real time") and "rti-hpipm-direct at 100 POIs, N = 30" in lines[-1]
+    assert "5 POIs" not in lines[-1]

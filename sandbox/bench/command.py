@@ -22,7 +22,7 @@ def cmd_bench(args) -> int:
     if args.scaling:
         out = Path(args.out).with_name("scaling.json")
         check_writable(out.parent)
-        configs = [c.strip() for c in (args.configs or f"ipopt,rti-hpipm,{KINEMATIC}").split(",") if c.strip()]
+        configs = [c.strip() for c in (args.configs or f"ipopt,rti-hpipm-direct,{KINEMATIC}").split(",") if c.strip()]
         unknown = [c for c in configs if c not in CONFIGS and c != KINEMATIC]
         if unknown:
             raise CLIError(f"unknown --configs {', '.join(unknown)}; choose from: {', '.join(CONFIGS)}")
@@ -129,7 +129,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--scaling",
         action="store_true",
-        help="latency against the number of POIs (5, 10, 20, 50) and the horizon (15, 30, 60), then exit",
+        help="latency against the number of POIs (5, 10, 20, 50, 100) and the horizon (15, 30, 60), then exit",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench)

@@ -354,7 +354,7 @@ def _casadi_version() -> str:
 # ================================================================================================
 # Scaling: latency against the number of POIs and the horizon
 # ================================================================================================
-SCALING_POIS = (5, 10, 20, 50)
+SCALING_POIS = (5, 10, 20, 50, 100)
 SCALING_STEPS = (15, 30, 60)
 
 
@@ -409,6 +409,7 @@ def _kinematic_latency(sc, seg, n_steps: int, cache_dir: str | None) -> dict[str
             Z, U = res.Z, res.U
     return {
         "nz": lay.size,
+        "period_ms": 1e3 * ocp.model.dt_s,
         "build_s": build,
         "median_ms": float(np.median(ms)),
         "p95_ms": float(np.percentile(ms, 95)),
@@ -417,7 +418,7 @@ def _kinematic_latency(sc, seg, n_steps: int, cache_dir: str | None) -> dict[str
 
 
 def scaling(
-    configs=("ipopt", "rti-hpipm", KINEMATIC),
+    configs=("ipopt", "rti-hpipm-direct", KINEMATIC),
     n_pois=SCALING_POIS,
     steps=SCALING_STEPS,
     n_steps: int = 12,
@@ -466,6 +467,8 @@ def scaling(
                     "n_pois": n,
                     "steps": N,
                     "nz": ctrl.layout.size,
+                    "period_ms": 1e3 * ctrl.ocp.model.dt_s,
+                    "solver_used": ctrl.solver_used,
                     "build_s": build,
                     "median_ms": float(np.median(ms)),
                     "p95_ms": float(np.percentile(ms, 95)),

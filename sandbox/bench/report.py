@@ -7,12 +7,23 @@ from typing import Any
 
 
 def format_scaling(rows: list[dict[str, Any]]) -> str:
-    lines = [f"{'config':<12}{'POIs':>6}{'N':>5}{'nz':>5}{'median ms':>11}{'p95 ms':>9}{'fail':>6}{'build s':>9}"]
+    """The scaling table; `real time` says whether the median solve fits the control period
+    (the OCP's step), and a closing line lists the configurations that do not."""
+    head = f"{'config':<17}{'POIs':>6}{'N':>5}{'nz':>5}{'median ms':>11}{'p95 ms':>9}{'fail':>6}{'build s':>9}"
+    lines = [head + f"{'period ms':>11}{'real time':>11}"]
+    missed = []
     for r in rows:
+        period = r.get("period_ms")
+        fits = None if period is None else r["median_ms"] <= period
+        if fits is False:
+            missed.append(f"{r['config']} at {r['n_pois']} POIs, N = {r['steps']}")
         lines.append(
-            f"{r['config']:<12}{r['n_pois']:>6}{r['steps']:>5}{r['nz']:>5}{r['median_ms']:>11.2f}"
+            f"{r['config']:<17}{r['n_pois']:>6}{r['steps']:>5}{r['nz']:>5}{r['median_ms']:>11.2f}"
             f"{r['p95_ms']:>9.2f}{r['failures']:>6}{r['build_s']:>9.2f}"
+            f"{_f(period, '11.0f')}{'-' if fits is None else 'yes' if fits else 'NO':>11}"
         )
+    if missed:
+        lines.append("cannot run in real time on this machine (median solve > control period): " + "; ".join(missed))
     return "\n".join(lines)
 
 
