@@ -64,7 +64,9 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     assert labels == ["ipopt", "rti-hpipm-direct"]
     for c in result["configs"]:
         assert c["error"] is None and c["failures"] == 0
-        assert set(c["latency"]) == {"median_ms", "p95_ms", "max_ms", "n_steps"} and c["latency"]["n_steps"] > 0
+        lat = c["latency"]
+        assert set(lat) == {"median_ms", "p95_ms", "max_ms", "n_steps", "cpu_median_ms", "cpu_p95_ms"}
+        assert lat["n_steps"] > 0 and 0 < lat["cpu_median_ms"] and c["cpu_speedup_vs_ipopt"] > 0
         assert {"du0_max", "dcost_rel_max"} <= set(c["agreement"])
         assert {"build_s", "rss_increase_mb", "python_peak_mb", "compiled_from_cache"} <= set(c["build"])
         assert c["speedup_vs_ipopt"] > 0 and c["solver_used"] in ("ipopt", "rti-hpipm-direct", "rti-hpipm")
@@ -72,6 +74,9 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     assert rti["build"]["compiled"] is True and rti["build"]["compiled_from_cache"] is False  # fresh cache
     printed = capsys.readouterr().out
     assert "rti-hpipm-direct" in printed and "json:" in printed
+    from sandbox.control import hpipm_lib
+
+    assert result["hpipm"] == hpipm_lib.describe() and f"HPIPM: {result['hpipm']}" in printed
 
 
 @pytest.mark.slow

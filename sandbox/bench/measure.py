@@ -77,6 +77,9 @@ class ConfigResult:
     py_peak_mb: float = math.nan  # tracemalloc peak during the build
     latency_ms: list[float] = field(default_factory=list)  # warm steps
     cold_ms: list[float] = field(default_factory=list)  # each segment's first step
+    # the warm steps' thread CPU time: on a shared machine it moves less with the load than the
+    # wall time (preemption is not counted; cache and core sharing still are)
+    cpu_ms: list[float] = field(default_factory=list)
     failures: int = 0
     u0: list[list[float]] = field(default_factory=list)  # per state (all steps, in order)
     objective: list[float] = field(default_factory=list)
@@ -92,6 +95,8 @@ class ConfigResult:
             "p95_ms": float(np.percentile(a, 95)),
             "max_ms": float(a.max()),
             "n_steps": int(a.size),
+            "cpu_median_ms": float(np.median(self.cpu_ms)) if self.cpu_ms else math.nan,
+            "cpu_p95_ms": float(np.percentile(self.cpu_ms, 95)) if self.cpu_ms else math.nan,
         }
 
 
@@ -144,10 +149,12 @@ class _ConfigRun:
         else:
             ctrl.reset(scenario)
         for i, obs in enumerate(seg.observations(steps_per_segment)):
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             u = ctrl.act(obs)
             ms = 1e3 * (time.perf_counter() - t0)
             (res.cold_ms if i == 0 else res.latency_ms).append(ms)
+            if i:
+                res.cpu_ms.append(1e3 * (time.thread_time() - c0))
             res.failures += bool(ctrl.info.fallback)
             res.u0.append([float(v) for v in u])
             res.objective.append(float(ctrl.info.extra.get("objective", math.nan)))
@@ -298,6 +305,9 @@ def bench(
             "latency": lat,
             "cold_start_ms": (float(np.median(r.cold_ms)) if r.cold_ms else math.nan),
             "speedup_vs_ipopt": ref_med / lat["median_ms"] if lat["n_steps"] else math.nan,
+            "cpu_speedup_vs_ipopt": ref.latency_stats()["cpu_median_ms"] / lat["cpu_median_ms"]
+            if lat["n_steps"]
+            else math.nan,
             "agreement": agreement(r, ref),
             "failures": r.failures,
             "solver_used": r.solver_used,

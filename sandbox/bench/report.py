@@ -89,6 +89,13 @@ def format_table(result: dict[str, Any]) -> str:
             f"{'%' if cl else ' '}"
             f"{_f(cl.get('fallbacks'), '4d')}{bounds:>7}{_f(b['build_s'], '8.2f')}{_f(b['rss_increase_mb'], '7.0f')}"
         )
+    lines.append("thread CPU time of the same warm steps (moves less with the machine's load than the wall time):")
+    for c in result["configs"]:
+        lat = c["latency"]
+        if not c["error"] and "cpu_median_ms" in lat:
+            med, p95 = _f(lat["cpu_median_ms"], "7.2f"), _f(lat["cpu_p95_ms"], "7.2f")
+            ratio = _f(c.get("cpu_speedup_vs_ipopt"), "6.1f")
+            lines.append(f"  {c['label']:<17}cpu median {med} ms  p95 {p95} ms  x ipopt {ratio}")
     lines += verdicts
     lines.append(
         "du0 max: largest first-input difference to the reference (N, N m); dJ rel: largest relative "
