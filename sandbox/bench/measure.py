@@ -477,7 +477,7 @@ def scaling(
                     "n_pois": n,
                     "steps": N,
                     "nz": ctrl.layout.size,
-                    "period_ms": 1e3 * ctrl.ocp.model.dt_s,
+                    "period_ms": 1e3 * ctrl.ocp.model.dt_s if ctrl.ocp is not None else math.nan,
                     "solver_used": ctrl.solver_used,
                     "build_s": build,
                     "median_ms": float(np.median(ms)),
