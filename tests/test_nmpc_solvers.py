@@ -117,10 +117,8 @@ def test_slow_config_agrees_with_ipopt(label, segments, reference):
     check_agreement(label, segments, reference)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("label", torque_cases(SLOW))
-def test_slow_config_first_torques_agree_with_ipopt(label, segments, reference):
-    check_torques(label, segments, reference)
+# (the slow configurations are all real-time iterations, in TORQUE_GAP: no torque test of theirs)
+assert not torque_cases(SLOW), "a slow non-RTI configuration needs its torque test back"
 
 
 def test_rti_plan_obeys_its_linearised_model_and_bounds():
