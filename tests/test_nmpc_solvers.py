@@ -179,6 +179,22 @@ def test_compiled_function_is_cached(tmp_path):
     assert len(list(tmp_path.glob("*.so"))) == 1
 
 
+@needs_direct_hpipm
+def test_compiled_glue_gives_the_same_steps_as_the_per_stage_calls():
+    """The C glue (one call per QP field, one copy of the guess and the solution) hands HPIPM the
+    same QP as one ctypes call per stage: bit-identical inputs on an obstacle window (rays and
+    half-space rows) and a conglomerate window."""
+    for seg in (load_states()[0], load_states()[6]):
+        us = []
+        for glue in (True, False):
+            ctrl = NMPC(solver="rti-hpipm-direct")
+            ctrl.reset(load_scenario(seg.scenario))
+            if not glue:
+                ctrl.rti.hp.glue, ctrl.rti.hp._ux_ptrs = None, None
+            us.append([ctrl.act(o) for o in seg.observations(5)])
+        assert np.array_equal(np.array(us[0]), np.array(us[1])), seg.name
+
+
 @pytest.mark.parametrize("damage", ["truncate", "random-bytes", "empty", "no-record", "same-size-flip"])
 def test_corrupted_cache_entry_is_rebuilt(tmp_path, damage):
     """A damaged library in the compile cache (issue 11: a truncated .so killed every run with
@@ -426,13 +442,16 @@ def test_direct_hpipm_fast_paths_match_hpipm_getters():
     for o in load_states()[0].observations(3):
         ctrl.act(o)
     rti = ctrl.rti
-    assert rti._lin_c is not None and rti.hp._ux is not None
-    X, U = rti.hp.solution()
+    assert rti._lin_c is not None and rti.hp._ux is not None and rti.hp.glue is not None
+    X, U = rti.hp.solution()  # the compiled glue
+    glue, rti.hp.glue = rti.hp.glue, None
+    X1, U1 = rti.hp.solution()  # numpy views
     views, rti.hp._ux = rti.hp._ux, None
     try:
-        X2, U2 = rti.hp.solution()
+        X2, U2 = rti.hp.solution()  # HPIPM's getters
     finally:
-        rti.hp._ux = views
+        rti.hp._ux, rti.hp.glue = views, glue
+    assert np.array_equal(X, X1) and np.array_equal(U, U1)
     assert np.array_equal(X, X2) and np.array_equal(U, U2)
     zeta = np.zeros((rti.ocp.nz, rti.ocp.N))
     u = np.zeros((rti.ocp.nu, rti.ocp.N))
