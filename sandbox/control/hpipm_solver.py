@@ -1,4 +1,5 @@
-"""Real-time iteration with HPIPM called directly (ctypes on the libhpipm CasADi ships).
+"""Real-time iteration with HPIPM called directly (ctypes on libhpipm: the one built for this CPU
+when `hpipm_lib` finds it, else the one CasADi ships).
 
 The same OCP and stage QP as `nmpc_solvers.RTISolver` (read its docstring first; the SQP loop,
 state reduction and linearisation are `nmpc_solvers.RTIBase`'s), without the CasADi conic
@@ -14,7 +15,9 @@ boxes every variable at +-1e8 and has no soft constraints). Here:
   general constraints C x >= lg, soft as well;
 - the map's half-spaces (OCPConstraints.halfspaces) are general rows too, after the rays', with
   their own C_k, lg_k at every node (set per solve), soft with one slack each;
-- the previous plan, shifted, is the primal guess (`warm_start`).
+- the previous plan, shifted, is the primal guess (`warm_start`);
+- with a C compiler, the per-stage setter calls and the primal copies are one compiled call each
+  (`GLUE_C`, `Glue`); without one, one ctypes call per stage.
 
 HPIPM's C API used here (hpipm/include/hpipm_d_ocp_qp*.h): d_ocp_qp_dim_set, d_ocp_qp_set_*,
 d_ocp_qp_ipm_arg_set_* (mu0, var_init_scheme, tolerances), d_ocp_qp_sol_set_x/u and get_x/u, d_ocp_qp_ipm_solve,
