@@ -64,7 +64,9 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     assert labels == ["ipopt", "rti-hpipm-direct"]
     for c in result["configs"]:
         assert c["error"] is None and c["failures"] == 0
-        assert set(c["latency"]) == {"median_ms", "p95_ms", "max_ms", "n_steps"} and c["latency"]["n_steps"] > 0
+        lat = c["latency"]
+        assert set(lat) == {"median_ms", "p95_ms", "max_ms", "n_steps", "cpu_median_ms", "cpu_p95_ms"}
+        assert lat["n_steps"] > 0 and 0 < lat["cpu_median_ms"] and c["cpu_speedup_vs_ipopt"] > 0
         assert {"du0_max", "dcost_rel_max"} <= set(c["agreement"])
         assert {"build_s", "rss_increase_mb", "python_peak_mb", "compiled_from_cache"} <= set(c["build"])
         assert c["speedup_vs_ipopt"] > 0 and c["solver_used"] in ("ipopt", "rti-hpipm-direct", "rti-hpipm")
@@ -72,6 +74,9 @@ def test_bench_quick_writes_json(tmp_path, capsys):
     assert rti["build"]["compiled"] is True and rti["build"]["compiled_from_cache"] is False  # fresh cache
     printed = capsys.readouterr().out
     assert "rti-hpipm-direct" in printed and "json:" in printed
+    from sandbox.control import hpipm_lib
+
+    assert result["hpipm"] == hpipm_lib.describe() and f"HPIPM: {result['hpipm']}" in printed
 
 
 @pytest.mark.slow
@@ -161,3 +166,20 @@ def test_a_failed_closed_loop_reads_failed_in_the_table():
     assert "rti-x: closed loop FAILED (fallback-cascade): fallback cascade: 40 consecutive fallbacks from 2 s" in lines
     verdict.update(ok=True, reasons=[], codes=[], label="OK")
     assert " held " in format_table(result)
+
+
+def test_scaling_table_says_which_configurations_miss_the_period():
+    from sandbox.bench.report import format_scaling
+
+    rows = [
+        {"config": "rti-hpipm-direct", "n_pois": 5, "steps": 30, "nz": 21, "median_ms": 1.4, "p95_ms": 2.0}
+        | {"failures": 0, "build_s": 0.3, "period_ms": 50.0},
+        {"config": "rti-hpipm-direct", "n_pois": 100, "steps": 30, "nz": 116, "median_ms": 61.0, "p95_ms": 70.0}
+        | {"failures": 0, "build_s": 40.0, "period_ms": 50.0},
+        {"config": "kinematic-rti", "n_pois": 5, "steps": 30, "nz": 12, "median_ms": 1.0, "p95_ms": 1.1}
+        | {"failures": 0, "build_s": 0.1},
+    ]
+    lines = format_scaling(rows).splitlines()
+    assert lines[1].split()[-1] == "yes" and lines[2].split()[-1] == "NO" and lines[3].split()[-1] == "-"
+    assert lines[-1].startswith("cannot run in real time") and "rti-hpipm-direct at 100 POIs, N = 30" in lines[-1]
+    assert "5 POIs" not in lines[-1]

@@ -38,9 +38,10 @@ TOL_THRUST_N = {"sqp2-hpipm": 0.5}
 TOL_THRUST_N_DEFAULT = 0.1
 TOL_TORQUE_NM = 0.01
 TOL_COST = 0.02
-#: configurations whose first torques do not meet TOL_TORQUE_NM (measured, docs/speed.md "Agreement
-#: per component"): the real-time iterations differ from IPOPT by up to 0.19 N m on the
-#: distributed and obstacle windows while the cost agrees to 0.15 %
+#: configurations whose first torques are not held to TOL_TORQUE_NM against IPOPT: one full SQP
+#: step a period (RTI) differs from IPOPT by up to 0.19 N m on the conglomerate and obstacle
+#: windows, where the undamped SQP iteration does not converge but cycles (docs/speed.md
+#: "Agreement per component"); what holds instead is test_damped_sqp_converges_to_ipopt
 TORQUE_GAP = ("rti-hpipm", "rti-hpipm-plain", "rti-hpipm-direct", "rti-hpipm-vm", "sqp2-hpipm")
 
 FAST = ("rti-hpipm", "rti-hpipm-plain", "rti-hpipm-direct", "ipopt-per-ms")
@@ -88,18 +89,7 @@ def check_torques(label, segments, reference):
 
 
 def torque_cases(labels):
-    return [
-        pytest.param(
-            c,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="measured: RTI's first torques differ from IPOPT's by up to 0.19 N m (docs/speed.md)",
-            ),
-        )
-        if c in TORQUE_GAP
-        else c
-        for c in labels
-    ]
+    return [c for c in labels if c not in TORQUE_GAP]
 
 
 def test_every_solver_is_a_bench_config():
@@ -127,10 +117,8 @@ def test_slow_config_agrees_with_ipopt(label, segments, reference):
     check_agreement(label, segments, reference)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("label", torque_cases(SLOW))
-def test_slow_config_first_torques_agree_with_ipopt(label, segments, reference):
-    check_torques(label, segments, reference)
+# (the slow configurations are all real-time iterations, in TORQUE_GAP: no torque test of theirs)
+assert not torque_cases(SLOW), "a slow non-RTI configuration needs its torque test back"
 
 
 def test_rti_plan_obeys_its_linearised_model_and_bounds():
@@ -191,6 +179,82 @@ def test_compiled_function_is_cached(tmp_path):
     assert len(list(tmp_path.glob("*.so"))) == 1
 
 
+@needs_direct_hpipm
+def test_compiled_glue_gives_the_same_steps_as_the_per_stage_calls():
+    """The C glue (one call per QP field, one copy of the guess and the solution) hands HPIPM the
+    same QP as one ctypes call per stage: bit-identical inputs on an obstacle window (rays and
+    half-space rows) and a conglomerate window."""
+    for seg in (load_states()[0], load_states()[6]):
+        us = []
+        for glue in (True, False):
+            ctrl = NMPC(solver="rti-hpipm-direct")
+            ctrl.reset(load_scenario(seg.scenario))
+            if not glue:
+                ctrl.rti.hp.glue, ctrl.rti.hp._ux_ptrs = None, None
+            us.append([ctrl.act(o) for o in seg.observations(5)])
+        assert np.array_equal(np.array(us[0]), np.array(us[1])), seg.name
+
+
+@pytest.mark.parametrize("damage", ["truncate", "random-bytes", "empty", "no-record", "same-size-flip"])
+def test_corrupted_cache_entry_is_rebuilt(tmp_path, damage):
+    """A damaged library in the compile cache (issue 11: a truncated .so killed every run with
+    SIGBUS) is detected against the size and SHA-256 recorded at build time and rebuilt; the
+    rebuilt function gives the original results and the entry verifies again."""
+    import casadi as ca
+
+    from sandbox.control.nmpc_solvers import compiled_library, verify_entry
+
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("bench_test_corrupt", [x], [ca.cos(x) * x])
+    lib, cached = compiled_library(f, tmp_path)
+    assert not cached and verify_entry(lib)
+    good = lib.read_bytes()
+    rng = np.random.default_rng(11)
+    record = lib.with_name(lib.name + ".sha256")
+    if damage == "truncate":
+        lib.write_bytes(good[: len(good) // 3])
+    elif damage == "random-bytes":
+        lib.write_bytes(rng.integers(0, 256, len(good), dtype=np.uint8).tobytes())
+    elif damage == "empty":
+        lib.write_bytes(b"")
+    elif damage == "no-record":
+        record.unlink()
+    else:  # one byte changed, the size kept: only the checksum can tell
+        bad = bytearray(good)
+        bad[len(bad) // 2] ^= 0xFF
+        lib.write_bytes(bytes(bad))
+    assert not verify_entry(lib)
+    lib2, cached2 = compiled_library(f, tmp_path)
+    assert lib2 == lib and not cached2, "a damaged entry must be rebuilt, not loaded"
+    assert verify_entry(lib) and lib.read_bytes() == good
+    g = ca.external(f.name(), str(lib))
+    v = np.array([0.3, -1.2, 2.5])
+    assert np.array_equal(np.asarray(g(v)).ravel(), np.asarray(f(v)).ravel())
+    assert compiled_library(f, tmp_path)[1], "the rebuilt entry is reused"
+    assert not list(tmp_path.glob(".*.part")), "no temporary file left behind"
+
+
+def test_cache_key_includes_flags_and_cpu(tmp_path):
+    """-march=native libraries are keyed by the CPU too; other flags by the flags alone."""
+    import casadi as ca
+
+    from sandbox.control import nmpc_solvers
+
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("bench_test_key", [x], [x * 2])
+    a, _ = nmpc_solvers.compiled_library(f, tmp_path, ("-O2",))
+    b, _ = nmpc_solvers.compiled_library(f, tmp_path, ("-O3", "-march=native"))
+    assert a != b
+    saved = nmpc_solvers._CPU
+    try:
+        nmpc_solvers._CPU = "another CPU"
+        c, cached = nmpc_solvers.compiled_library(f, tmp_path, ("-O3", "-march=native"))
+        d, _ = nmpc_solvers.compiled_library(f, tmp_path, ("-O2",))
+    finally:
+        nmpc_solvers._CPU = saved
+    assert c != b and not cached and d == a
+
+
 @pytest.mark.parametrize("solver", ["rti-hpipm", pytest.param("rti-hpipm-direct", marks=needs_direct_hpipm)])
 def test_compile_off_gives_the_same_step(solver):
     sc = load_scenario("conglomerate")
@@ -212,6 +276,18 @@ def test_default_is_the_direct_hpipm_rti():
     assert ctrl.settings.solver == "rti-hpipm-direct"
     assert isinstance(ctrl.backend, DirectRTISolver if available() else RTISolver) and ctrl.rti is ctrl.backend
     assert NMPC(solver="ipopt").rti is None
+
+
+def test_untested_casadi_warns_and_names_the_fallback(monkeypatch):
+    """On a CasADi the direct binding was not tested on, the library (not only the CLI) warns
+    that the default drops to the slower rti-hpipm, and builds that one."""
+    from sandbox.control import hpipm_solver
+
+    monkeypatch.setattr(hpipm_solver, "available", lambda: False)
+    ctrl = NMPC()
+    with pytest.warns(RuntimeWarning, match=r"falls back to rti-hpipm.*casadi=="):
+        ctrl.reset(load_scenario("conglomerate"))
+    assert ctrl.solver_used == "rti-hpipm" and isinstance(ctrl.backend, RTISolver)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -256,6 +332,48 @@ def test_backend_keeps_ipopt_solution_of_the_same_ocp(make, ipopt_references):
         assert du[U.FZ].max() <= TOL_FIXED_POINT[0], f"{name}: thrust plan moved by {du[U.FZ].max():.3g} N"
         assert du[TAU].max() <= TOL_FIXED_POINT[1], f"{name}: torque plan moved by {du[TAU].max():.3g} N m"
         assert res.iterations > 0 and res.qp_s > 0 and res.message == "one SQP step"
+
+
+#: damped SQP against IPOPT's tight solution: step length, iterations, and per component the
+#: largest first-input difference (thrust N, torques N m; measured at most 0.011 N and 1.6e-4 N m,
+#: 1.5e-6 N m on the two windows where the full step cycles, docs/speed.md) and the largest
+#: defect of the plan against the nonlinear model (measured at most 4.3e-10)
+DAMPED_SQP = (0.5, 100)
+TOL_DAMPED = (0.02, 1e-3, 1e-9)
+
+
+@pytest.mark.slow
+@needs_direct_hpipm
+def test_damped_sqp_converges_to_ipopt():
+    """What the torque gap is (docs/speed.md): the RTI's QP is right, the undamped SQP iteration
+    is what fails to converge on some states. From the RTI controller's own warm guess on the
+    second state of every tested window, SQP steps damped to half length converge (the plan
+    satisfies the nonlinear dynamics) to IPOPT's tight solution of the same OCP, torques
+    included, on every window, those where the full step cycles among them."""
+    alpha, iterations = DAMPED_SQP
+    for seg in load_states()[::3]:
+        ctrl = NMPC(solver="rti-hpipm-direct")
+        ctrl.reset(load_scenario(seg.scenario))
+        first, obs = seg.observations(2)
+        ctrl.act(first)
+        zeta0 = np.concatenate([obs.state, obs.distances_m, obs.heat])
+        q, guess = ctrl.stage_params(zeta0), ctrl._initial_guess(zeta0)
+        assert not guess.cold
+        rows = ctrl.halfspace_rows(guess)
+        ref = IpoptBackend(ctrl.ocp, IpoptOptions(tol=1e-10, max_iter=1000)).solve(zeta0, q, guess, rows)
+        assert ref.ok, ref.message
+        rti = DirectRTISolver(ctrl.ocp, True, qp_iter_max=200)
+        Z, Uu = guess.Z.copy(), guess.U.copy()
+        for _ in range(iterations):
+            res = rti.iterate(zeta0, q, Z, Uu, 1, rows)
+            assert res.ok, f"{seg.name}: {res.message}"
+            Z, Uu = Z + alpha * (res.Z - Z), Uu + alpha * (res.U - Uu)
+        ocp = ctrl.ocp
+        defect = np.abs(np.asarray(ocp.model.F.map(ocp.N)(Z[:, :-1], Uu, q))[rti.keep] - Z[rti.keep, 1:]).max()
+        assert defect <= TOL_DAMPED[2], f"{seg.name}: the damped SQP did not converge (defect {defect:.2g})"
+        du = np.abs(Uu[:, 0] - ref.U[:, 0])
+        assert du[U.FZ] <= TOL_DAMPED[0], f"{seg.name}: first thrust {du[U.FZ]:.3g} N from IPOPT's"
+        assert du[TAU].max() <= TOL_DAMPED[1], f"{seg.name}: first torques {du[TAU].max():.3g} N m from IPOPT's"
 
 
 @pytest.mark.parametrize("make", BACKENDS.values(), ids=BACKENDS.keys())
@@ -324,13 +442,16 @@ def test_direct_hpipm_fast_paths_match_hpipm_getters():
     for o in load_states()[0].observations(3):
         ctrl.act(o)
     rti = ctrl.rti
-    assert rti._lin_c is not None and rti.hp._ux is not None
-    X, U = rti.hp.solution()
+    assert rti._lin_c is not None and rti.hp._ux is not None and rti.hp.glue is not None
+    X, U = rti.hp.solution()  # the compiled glue
+    glue, rti.hp.glue = rti.hp.glue, None
+    X1, U1 = rti.hp.solution()  # numpy views
     views, rti.hp._ux = rti.hp._ux, None
     try:
-        X2, U2 = rti.hp.solution()
+        X2, U2 = rti.hp.solution()  # HPIPM's getters
     finally:
-        rti.hp._ux = views
+        rti.hp._ux, rti.hp.glue = views, glue
+    assert np.array_equal(X, X1) and np.array_equal(U, U1)
     assert np.array_equal(X, X2) and np.array_equal(U, U2)
     zeta = np.zeros((rti.ocp.nz, rti.ocp.N))
     u = np.zeros((rti.ocp.nu, rti.ocp.N))
@@ -338,3 +459,125 @@ def test_direct_hpipm_fast_paths_match_hpipm_getters():
     zeta[:, :], u[:, :] = 0.1, 0.2
     for a, b in zip(rti._lin_c(zeta, u, q), rti.lin(zeta, u, q)):
         assert np.allclose(a, np.asarray(b), rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------------------------
+# The HPIPM built for this CPU (sandbox/control/hpipm_lib.py) against CasADi's bundled one
+_HPIPM_RUN = """
+import json, sys
+import numpy as np
+from sandbox.bench import load_states
+from sandbox.control import hpipm_lib
+from sandbox.control.nmpc import NMPC
+from sandbox.scenario import load_scenario
+ctrl = NMPC(solver="rti-hpipm-direct")
+u0, its = [], []
+for seg in load_states()[::3]:
+    ctrl.reset(load_scenario(seg.scenario))
+    for obs in seg.observations(8):
+        u0.append([float(v) for v in ctrl.act(obs)])
+        its.append(int(ctrl.info.extra["iterations"]))
+print(json.dumps({"kind": hpipm_lib.info().kind, "u0": u0, "it": its, "glue": ctrl.rti.hp.glue is not None}))
+"""
+
+#: per component, thrust N and torques N m: the two BLASFEO builds round differently (the AVX2
+#: kernels fuse multiply-adds and sum in another order) and HPIPM's interior point, stopped at
+#: 1e-6, carries those 1e-16 relative differences into the solution (measured at most 6.8e-9 N
+#: and 4.1e-10 N m over the 300 recorded states, docs/speed.md)
+TOL_OPTIMISED = (3e-8, 3e-9)
+
+
+def _hpipm_run(choice: str, tmp_path) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, RECON_HPIPM=choice)
+    out = subprocess.run([sys.executable, "-c", _HPIPM_RUN], capture_output=True, text=True, env=env, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+@needs_direct_hpipm
+@pytest.mark.skipif(
+    not __import__("sandbox.control.hpipm_lib", fromlist=["x"]).optimised_status()[0],
+    reason="the optimised HPIPM is not fetched or this CPU has no AVX2/FMA (make hpipm)",
+)
+def test_optimised_hpipm_gives_the_bundled_inputs(tmp_path):
+    """The AVX2 HPIPM + BLASFEO solves the same QPs as CasADi's bundled one: the same first inputs
+    to rounding (per component) on recorded states of every scenario; the compiled glue is on."""
+    fast, ref = _hpipm_run("auto", tmp_path), _hpipm_run("bundled", tmp_path)
+    assert (fast["kind"], ref["kind"]) == ("optimised", "bundled")
+    assert fast["glue"] and ref["glue"]
+    du = np.abs(np.array(fast["u0"]) - np.array(ref["u0"]))
+    assert du[:, U.FZ].max() <= TOL_OPTIMISED[0], f"thrust differs by {du[:, U.FZ].max():.3g} N"
+    assert du[:, TAU].max() <= TOL_OPTIMISED[1], f"torques differ by {du[:, TAU].max():.3g} N m"
+    assert fast["it"] == ref["it"], "the same interior-point iterations"
+
+
+def test_optimised_hpipm_is_refused_where_it_cannot_run(monkeypatch, tmp_path):
+    """No AVX2/FMA, not fetched, a tampered file, or RECON_HPIPM=bundled: the bundled HPIPM, and
+    the reason says why; an unknown RECON_HPIPM lists the allowed values."""
+    import json
+
+    from sandbox.control import hpipm_lib
+
+    monkeypatch.setenv("RECON_HPIPM_DIR", str(tmp_path))
+    monkeypatch.setenv("RECON_HPIPM", "auto")
+    monkeypatch.setattr(hpipm_lib, "cpu_flags", lambda: {"sse2", "avx", "avx2", "fma"})
+    ok, why = hpipm_lib.optimised_status()
+    assert not ok and "not fetched" in why
+    for name in hpipm_lib.LIBS:
+        (tmp_path / name).write_bytes(b"x" * 64)
+    record = {n: hpipm_lib._sha256(tmp_path / n) for n in hpipm_lib.LIBS}
+    (tmp_path / hpipm_lib.RECORD).write_text(json.dumps(record))
+    assert hpipm_lib.optimised_status() == (True, "")
+    (tmp_path / "libhpipm.so").write_bytes(b"x" * 63)  # truncated after the fetch
+    ok, why = hpipm_lib.optimised_status()
+    assert not ok and "SHA-256" in why
+    (tmp_path / "libhpipm.so").write_bytes(b"x" * 64)
+    monkeypatch.setattr(hpipm_lib, "cpu_flags", lambda: {"sse2", "avx"})
+    ok, why = hpipm_lib.optimised_status()
+    assert not ok and "AVX2" in why
+    monkeypatch.setattr(hpipm_lib, "cpu_flags", lambda: {"avx2", "fma"})
+    monkeypatch.setenv("RECON_HPIPM", "bundled")
+    assert hpipm_lib.optimised_status() == (False, "RECON_HPIPM=bundled")
+    monkeypatch.setenv("RECON_HPIPM", "fastest")
+    with pytest.raises(ValueError, match="auto, optimised, bundled"):
+        hpipm_lib.optimised_status()
+
+
+def test_real_time_monitor_warns_once_when_the_period_is_missed():
+    """RealTimeWarning when the median of the first warm solves exceeds the control period, with
+    the figures and what to change; never for cold solves, never twice, never when fast enough."""
+    import warnings
+
+    from sandbox.control.solve import RealTimeMonitor, RealTimeWarning
+
+    slow = RealTimeMonitor(0.05, "X on 66 states (50 POIs), N = 30", n_check=5)
+    with pytest.warns(RealTimeWarning, match=r"X on 66 states.*median solve takes 60\.0 ms.*50 ms control period"):
+        slow.record(1.0, cold=True)  # a cold start is not counted
+        for t in (0.06, 0.07, 0.04, 0.06, 0.08):
+            slow.record(t, cold=False)
+    fast = RealTimeMonitor(0.05, "Y", n_check=5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for t in (0.01, 0.2, 0.02, 0.03, 0.2, 0.3, 0.3):  # median of the first five: 30 ms
+            fast.record(t, cold=False)
+        for _ in range(20):
+            slow.record(1.0, cold=False)  # already warned
+    assert slow.warned and not fast.warned
+
+
+def test_nmpc_backend_warns_when_it_cannot_keep_the_period():
+    """The NMPC's backends carry the monitor with the OCP's period: a period shorter than any
+    solve (here 1 us) makes a real flight's steps raise the RealTimeWarning naming the POIs."""
+    from sandbox.control.solve import RealTimeWarning
+
+    ctrl = NMPC(solver="rti-hpipm")
+    ctrl.reset(load_scenario("conglomerate"))
+    ctrl.backend.real_time.period_s = 1e-6
+    with pytest.warns(RealTimeWarning, match=r"\(5 POIs\)"):
+        for obs in load_states()[0].observations(12):
+            ctrl.act(obs)

@@ -77,6 +77,9 @@ class ConfigResult:
     py_peak_mb: float = math.nan  # tracemalloc peak during the build
     latency_ms: list[float] = field(default_factory=list)  # warm steps
     cold_ms: list[float] = field(default_factory=list)  # each segment's first step
+    # the warm steps' thread CPU time: on a shared machine it moves less with the load than the
+    # wall time (preemption is not counted; cache and core sharing still are)
+    cpu_ms: list[float] = field(default_factory=list)
     failures: int = 0
     u0: list[list[float]] = field(default_factory=list)  # per state (all steps, in order)
     objective: list[float] = field(default_factory=list)
@@ -92,6 +95,8 @@ class ConfigResult:
             "p95_ms": float(np.percentile(a, 95)),
             "max_ms": float(a.max()),
             "n_steps": int(a.size),
+            "cpu_median_ms": float(np.median(self.cpu_ms)) if self.cpu_ms else math.nan,
+            "cpu_p95_ms": float(np.percentile(self.cpu_ms, 95)) if self.cpu_ms else math.nan,
         }
 
 
@@ -144,10 +149,12 @@ class _ConfigRun:
         else:
             ctrl.reset(scenario)
         for i, obs in enumerate(seg.observations(steps_per_segment)):
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             u = ctrl.act(obs)
             ms = 1e3 * (time.perf_counter() - t0)
             (res.cold_ms if i == 0 else res.latency_ms).append(ms)
+            if i:
+                res.cpu_ms.append(1e3 * (time.thread_time() - c0))
             res.failures += bool(ctrl.info.fallback)
             res.u0.append([float(v) for v in u])
             res.objective.append(float(ctrl.info.extra.get("objective", math.nan)))
@@ -298,6 +305,9 @@ def bench(
             "latency": lat,
             "cold_start_ms": (float(np.median(r.cold_ms)) if r.cold_ms else math.nan),
             "speedup_vs_ipopt": ref_med / lat["median_ms"] if lat["n_steps"] else math.nan,
+            "cpu_speedup_vs_ipopt": ref.latency_stats()["cpu_median_ms"] / lat["cpu_median_ms"]
+            if lat["n_steps"]
+            else math.nan,
             "agreement": agreement(r, ref),
             "failures": r.failures,
             "solver_used": r.solver_used,
@@ -323,7 +333,25 @@ def bench(
         "configs": out_cfgs,
         "python": sys.version.split()[0],
         "casadi": _casadi_version(),
+        "hpipm": _hpipm_description(),
+        "compile_flags": _compile_flags(),
     }
+
+
+def _compile_flags() -> str:
+    from sandbox.control.nmpc_solvers import compiler_available, native_flags
+
+    return " ".join(native_flags()) if compiler_available() else "none (no C compiler)"
+
+
+def _hpipm_description() -> str:
+    """Which HPIPM the direct binding used in this process (sandbox/control/hpipm_lib.py)."""
+    from sandbox.control import hpipm_lib
+
+    try:
+        return hpipm_lib.describe()
+    except (OSError, ValueError) as exc:
+        return f"unavailable: {exc}"
 
 
 def _casadi_version() -> str:
@@ -336,7 +364,7 @@ def _casadi_version() -> str:
 # ================================================================================================
 # Scaling: latency against the number of POIs and the horizon
 # ================================================================================================
-SCALING_POIS = (5, 10, 20, 50)
+SCALING_POIS = (5, 10, 20, 50, 100)
 SCALING_STEPS = (15, 30, 60)
 
 
@@ -391,6 +419,7 @@ def _kinematic_latency(sc, seg, n_steps: int, cache_dir: str | None) -> dict[str
             Z, U = res.Z, res.U
     return {
         "nz": lay.size,
+        "period_ms": 1e3 * ocp.model.dt_s,
         "build_s": build,
         "median_ms": float(np.median(ms)),
         "p95_ms": float(np.percentile(ms, 95)),
@@ -399,7 +428,7 @@ def _kinematic_latency(sc, seg, n_steps: int, cache_dir: str | None) -> dict[str
 
 
 def scaling(
-    configs=("ipopt", "rti-hpipm", KINEMATIC),
+    configs=("ipopt", "rti-hpipm-direct", KINEMATIC),
     n_pois=SCALING_POIS,
     steps=SCALING_STEPS,
     n_steps: int = 12,
@@ -448,6 +477,8 @@ def scaling(
                     "n_pois": n,
                     "steps": N,
                     "nz": ctrl.layout.size,
+                    "period_ms": 1e3 * ctrl.ocp.model.dt_s if ctrl.ocp is not None else math.nan,
+                    "solver_used": ctrl.solver_used,
                     "build_s": build,
                     "median_ms": float(np.median(ms)),
                     "p95_ms": float(np.percentile(ms, 95)),
