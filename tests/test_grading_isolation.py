@@ -571,7 +571,7 @@ def test_the_child_sends_plain_data_only():
     assert isinstance(plain(object()), Opaque) and plain(object()).type_name == "object"
     assert isinstance(plain(np.array(["x"])), Opaque)
     for junk in ({"x": 1}, {"a": "f", "s": [3], "v": [1.0]}, {"weird": 1}):
-        with pytest.raises(ValueError, match="unexpected value in a child's message|array message with a wrong size"):
+        with pytest.raises(ValueError, match=r"unexpected value in a child's message|array message with a wrong size"):
             decode(junk)
     assert encode(np.bool_(True)) is True
 

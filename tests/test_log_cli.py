@@ -115,7 +115,7 @@ def test_animation_gif_has_one_frame_per_stride(short_run, tmp_path):
     path = animate_run(short_run, tmp_path / "flight.gif", fps=10, speedup=4.0)
     with Image.open(path) as im:
         assert im.n_frames == len(range(0, len(short_run.t_s), 8))
-    with pytest.raises(ValueError, match=".gif or .mp4"):
+    with pytest.raises(ValueError, match=r"\.gif or \.mp4"):
         animate_run(short_run, tmp_path / "flight.avi")
 
 

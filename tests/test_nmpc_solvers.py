@@ -172,7 +172,7 @@ def test_compiled_function_is_cached(tmp_path):
 
     x = ca.SX.sym("x", 3)
     f = ca.Function("bench_test_fn", [x], [ca.sin(x) * 2])
-    g1, cached1 = compiled_function(f, tmp_path)
+    _g1, cached1 = compiled_function(f, tmp_path)
     g2, cached2 = compiled_function(f, tmp_path)
     assert (cached1, cached2) == (False, True)
     assert np.allclose(np.asarray(g2([1.0, 2.0, 3.0])).ravel(), 2 * np.sin([1.0, 2.0, 3.0]))
@@ -378,7 +378,7 @@ def test_damped_sqp_converges_to_ipopt():
 
 @pytest.mark.parametrize("make", BACKENDS.values(), ids=BACKENDS.keys())
 def test_backend_reports_failure_as_a_status(make, ipopt_references):
-    name, ocp, zeta0, q, ref = ipopt_references[0]
+    _name, ocp, zeta0, q, ref = ipopt_references[0]
     res = make(ocp, it=0).iterate(zeta0, q, ref.Z, ref.U, 1)  # no QP iteration allowed
     assert not res.ok and res.status is SolveStatus.MAX_ITER and res.message == "hpipm failed: status 1"
 
@@ -429,7 +429,7 @@ def test_compiled_stage_function_called_directly_matches_casadi(tmp_path):
     xv, yv = np.arange(6.0).reshape(3, 2), np.array([0.5, -2.0])
     out = g(xv, yv)
     ref = f(xv, yv)
-    for o, r in zip(out, ref):
+    for o, r in zip(out, ref, strict=True):
         assert o.shape == r.shape and np.allclose(o, np.asarray(r), rtol=0, atol=1e-14)
 
 
@@ -457,7 +457,7 @@ def test_direct_hpipm_fast_paths_match_hpipm_getters():
     u = np.zeros((rti.ocp.nu, rti.ocp.N))
     q = ctrl.stage_params(np.zeros(rti.ocp.nz))
     zeta[:, :], u[:, :] = 0.1, 0.2
-    for a, b in zip(rti._lin_c(zeta, u, q), rti.lin(zeta, u, q)):
+    for a, b in zip(rti._lin_c(zeta, u, q), rti.lin(zeta, u, q), strict=True):
         assert np.allclose(a, np.asarray(b), rtol=0, atol=1e-12)
 
 

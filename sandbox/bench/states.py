@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ def record_states(
     from sandbox.scenario import load_scenario
 
     dt = None
-    arrays: dict[str, np.ndarray] = {}
+    arrays: dict[str, Any] = {}
     seg_names, seg_scen = [], []
     for i, name in enumerate(scenarios):
         scenario = load_scenario(name)
@@ -43,7 +44,7 @@ def record_states(
         t_end = max(t0 + n * dt for t0, n in windows)
         data = run(scenario, NMPC(solver="ipopt"), t_end + dt)
         for w, (t0, n) in enumerate(windows):
-            k0 = int(round(t0 / dt))
+            k0 = round(t0 / dt)
             key = f"{name}_{w}"
             sl = slice(k0, k0 + n)
             arrays[f"{key}/t_s"] = data.t_s[sl]
@@ -87,5 +88,5 @@ def load_states(path: str | Path = STATES_PATH) -> list[Segment]:
             Segment(
                 str(name), str(scen), z[f"{name}/t_s"], z[f"{name}/state"], z[f"{name}/distances_m"], z[f"{name}/heat"]
             )
-            for name, scen in zip(z["segments"], z["scenarios"])
+            for name, scen in zip(z["segments"], z["scenarios"], strict=True)
         ]

@@ -276,15 +276,21 @@ def summary_text(run, visit_radius_m: float = 1.0) -> str:
 
     st = run.solve_time_s[:-1] * 1e3
     lines = [
-        f"scenario {run.meta['scenario']['name']}, controller {run.meta['controller']}, "
-        f"{run.meta['duration_s']:.1f} s simulated",
-        f"solve time: median {np.median(st):.2f} ms, p95 {np.percentile(st, 95):.2f} ms, "
-        f"max {st.max():.2f} ms; fallbacks {int(run.fallback.sum())}",
-        f"time-averaged summed heat {mean_summed_heat(run):.3f}; peak heat {run.heat.max():.3f}; "
-        f"contact steps {int(run.contact.sum())}; saturated steps {int(run.saturated.sum())}",
+        (
+            f"scenario {run.meta['scenario']['name']}, controller {run.meta['controller']}, "
+            f"{run.meta['duration_s']:.1f} s simulated"
+        ),
+        (
+            f"solve time: median {np.median(st):.2f} ms, p95 {np.percentile(st, 95):.2f} ms, "
+            f"max {st.max():.2f} ms; fallbacks {int(run.fallback.sum())}"
+        ),
+        (
+            f"time-averaged summed heat {mean_summed_heat(run):.3f}; peak heat {run.heat.max():.3f}; "
+            f"contact steps {int(run.contact.sum())}; saturated steps {int(run.saturated.sum())}"
+        ),
         f"visits (planar distance < {visit_radius_m:g} m):",
     ]
-    for name, times in zip(run.poi_names, visit_times(run, visit_radius_m)):
+    for name, times in zip(run.poi_names, visit_times(run, visit_radius_m), strict=True):
         first = f"first at {times[0]:.1f} s" if times else "never"
         lines.append(f"  {name}: {len(times)} visit(s), {first}")
     lines.append("patrol metrics (definitions: sandbox/metrics.py, docs/baselines.md):")

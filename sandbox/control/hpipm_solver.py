@@ -29,6 +29,7 @@ from __future__ import annotations
 import ctypes
 import os
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -52,7 +53,8 @@ TESTED_CASADI = ("3.8.2",)
 def available() -> bool:
     """True when this CasADi is a tested one and ships libhpipm and libblasfeo."""
     folder = Path(ca.__file__).parent
-    return ca.__version__ in TESTED_CASADI and all((folder / n).exists() for n in ("libblasfeo.so", "libhpipm.so"))
+    version = getattr(ca, "__version__", "")  # set by CasADi at import; not in its stubs
+    return version in TESTED_CASADI and all((folder / n).exists() for n in ("libblasfeo.so", "libhpipm.so"))
 
 
 def fallback_message() -> str:
@@ -110,7 +112,7 @@ def _blasfeo_dvecs(base: int, sizes: list[int]) -> list[np.ndarray]:
         m = ctypes.c_int.from_address(base + 32 * k + 16).value
         if m != n or (n and not pa):
             raise RuntimeError(f"unexpected blasfeo_dvec layout (size {m}, expected {n})")
-        out.append(np.ctypeslib.as_array((ctypes.c_double * max(n, 1)).from_address(pa))[:n] if n else np.zeros(0))
+        out.append(np.ctypeslib.as_array((ctypes.c_double * max(n, 1)).from_address(pa or 0))[:n] if n else np.zeros(0))
     return out
 
 
@@ -135,7 +137,7 @@ class HpipmQP:
     ):
         lib = self.lib = _lib()
         self.N = N
-        self._keep = []  # every buffer HPIPM points into must outlive it
+        self._keep: list[object] = []  # every buffer HPIPM points into must outlive it
 
         def buf(n: int):
             b = ctypes.create_string_buffer(max(_size(n), 8))
@@ -197,7 +199,7 @@ class HpipmQP:
                 lib.d_ocp_qp_set_lus(k, _ptr(zeros), self.qp)
         self.nx, self.nu = nx, nu
         self._status, self._iter = ctypes.c_int(0), ctypes.c_int(0)
-        self._setters: dict[str, ctypes._CFuncPtr] = {}
+        self._setters: dict[str, Any] = {}  # ctypes function pointers
         # The solution's primal vectors ux[k] = [u_k, x_k, slacks], written and read as numpy views
         # (no ctypes call per stage): struct d_ocp_qp_sol {d_ocp_qp_dim *dim; blasfeo_dvec *ux; ...}.
         # The layout is checked (dim pointer, vector sizes) and cross-checked against HPIPM's own
@@ -207,7 +209,7 @@ class HpipmQP:
         self._ux_ptrs: ctypes.Array[ctypes.c_void_p] | None = None
         try:
             ptrs = (ctypes.c_void_p * 2).from_address(self.sol.value)
-            if ptrs[0] == self.dim.value:
+            if ptrs[0] == self.dim.value and ptrs[1] is not None:
                 ux = _blasfeo_dvecs(ptrs[1], [nu[k] + nx[k] + 2 * ns[k] for k in range(N + 1)])
                 probe = np.arange(1.0, nx[N] + 1)
                 lib.d_ocp_qp_sol_set_x(N, _ptr(probe), self.sol)
@@ -355,7 +357,7 @@ class CFunction:
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
         keep = []
-        for i, (a, shape) in enumerate(zip(args, self._in_shapes)):
+        for i, (a, shape) in enumerate(zip(args, self._in_shapes, strict=True)):
             a = np.asfortranarray(a, dtype=float)
             if a.size != shape[0] * shape[1]:
                 raise ValueError(f"input {i}: size {a.size}, expected {shape}")
@@ -471,7 +473,7 @@ class DirectRTISolver(RTIBase):
         c, kpos = self.ocp.constraints, self._kpos
         lo, hi = c.z_lo.copy(), c.z_hi.copy()
         soft_box, self.d_rows = {}, []  # zeta index -> (lo, hi, rho); the eliminated rays' rows
-        for i, l, h, rho in zip(c.soft.index, c.soft.lower, c.soft.upper, c.soft.weight):
+        for i, l, h, rho in zip(c.soft.index, c.soft.lower, c.soft.upper, c.soft.weight, strict=True):
             i = int(i)
             if i in kpos:
                 soft_box[i] = (l, h, rho)
@@ -567,6 +569,7 @@ class DirectRTISolver(RTIBase):
         lg, ug = np.zeros((nr + nh, N), order="F"), np.full((nr + nh, N), BIG, order="F")
         if nr:
             r = self.rays
+            assert r is not None  # nr counts the eliminated rays
             h = np.asarray(r.angles_rad) + float(q[-1])
             C[:nr, self._x_pos, :] = -np.cos(h)[:, None]
             C[:nr, self._y_pos, :] = -np.sin(h)[:, None]
@@ -575,6 +578,7 @@ class DirectRTISolver(RTIBase):
             ug[:nr] = np.minimum(self.ug_d - off, BIG)[:, None]
         if nh:
             hs, rows = self.ocp.constraints.halfspaces, self.rows
+            assert hs is not None and rows is not None  # nh counts their rows
             C[nr:, self._kpos[hs.x_index], :] = rows[:, :, 0].T
             C[nr:, self._kpos[hs.y_index], :] = rows[:, :, 1].T
             lg[nr:] = rows[:, :, 2].T

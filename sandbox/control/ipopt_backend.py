@@ -75,6 +75,7 @@ class IpoptBackend:
         lo_parts = [soft.lower[has_lo], np.full(len(has_hi), -np.inf)]
         hi_parts = [np.full(len(has_lo), np.inf), soft.upper[has_hi]]
         if nh:
+            assert hs is not None  # nh counts its rows
             # n_x x_k + n_y y_k + h - b >= 0: column k-1 of P holds node k's rows [n_x, n_y, b] x nh
             P = ca.reshape(p[nz + nq :], 3 * nh, N)
             X, Y = ca.repmat(Z[hs.x_index, 1:], nh, 1), ca.repmat(Z[hs.y_index, 1:], nh, 1)
@@ -125,9 +126,10 @@ class IpoptBackend:
         if self.options.hessian == "heat-curvature":
             # sum_k lam_{k+1, xi} . (dt xi_dot(x_k, y_k, xi_k)): node k+1's heat defect multiplier
             # times an Euler step of the heat law
-            xi = m.xi_index
+            xi, xi_dot = m.xi_index, m.xi_dot
+            assert xi_dot is not None, "OCPModel.xi_dot is needed for hessian='heat-curvature'"
             L = sum(
-                ca.dot(Lg[xi, k + 1], dt * m.xi_dot(ca.vertcat(Zx[m.x_index, k], Zx[m.y_index, k]), Zx[xi, k], qs))
+                ca.dot(Lg[xi, k + 1], dt * xi_dot(ca.vertcat(Zx[m.x_index, k], Zx[m.y_index, k]), Zx[xi, k], qs))  # type: ignore[misc, index]  # CasADi SX, slice index
                 for k in range(N)
             )
             H = H + ca.hessian(L, xs)[0]
@@ -135,7 +137,9 @@ class IpoptBackend:
             # sum_k lam_{k+1} . (dt f_zeta(Z_k, U_k)): the exact Hessian of the forward-Euler
             # transcription, standing in for RK4's
             Ux = ca.reshape(xs[nz * (N + 1) : nz * (N + 1) + nu * N], nu, N)
-            L = sum(ca.dot(Lg[:, k + 1], dt * m.f(Zx[:, k], Ux[:, k], qs)) for k in range(N))
+            f = m.f
+            assert f is not None, "OCPModel.f is needed for hessian='euler'"
+            L = sum(ca.dot(Lg[:, k + 1], dt * f(Zx[:, k], Ux[:, k], qs)) for k in range(N))  # type: ignore[misc]
             H = H + ca.hessian(L, xs)[0]
         return ca.Function(
             "nlp_hess_l", [xs, ps, lam_f, lam_g], [ca.triu(H)], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]

@@ -276,6 +276,7 @@ class RTIBase:
     def distances(self, zeta0: np.ndarray, psi_ray: float, Z: np.ndarray) -> np.ndarray:
         """The eliminated d over the plan, from its position (exact for frozen rays)."""
         r = self.rays
+        assert r is not None, "distances() needs eliminated rays (eliminate_d)"
         return distances_moved(
             zeta0[self.elim], Z[r.x_index] - zeta0[r.x_index], Z[r.y_index] - zeta0[r.y_index], psi_ray, r.angles_rad
         )
@@ -445,7 +446,7 @@ class RTISolver(RTIBase):
         self._rho_g = np.array([soft.weight[self.soft_group == g].max() for g in groups])
         hs = self.ocp.constraints.halfspaces
         self.nh = 0 if hs is None else hs.n_rows
-        if self.nh:
+        if hs is not None and self.nh:
             n_hs_slacks = 1 if self._shared else self.nh
             self._hs_group = self.ns + (np.zeros(self.nh, dtype=int) if self._shared else np.arange(self.nh))
             self.ns += n_hs_slacks
@@ -607,6 +608,7 @@ class RTISolver(RTIBase):
             if i in self._kpos:
                 M[row, self._kpos[i]] = 1.0
             else:  # an eliminated ray distance: d0 - [cos h, sin h] . (p - p0)
+                assert r is not None  # only eliminated rays are missing from the QP state
                 h = r.angles_rad[self._ray_of[i]] + psi_ray
                 ch, sh = math.cos(h), math.sin(h)
                 M[row, self._kpos[r.x_index]], M[row, self._kpos[r.y_index]] = -ch, -sh
@@ -620,6 +622,7 @@ class RTISolver(RTIBase):
         nh, n_sr = self.nh, self.n_sr
         H = np.zeros((nh, 2 * N))
         if nh:
+            assert self.rows is not None  # set with the half-spaces
             H[:, 0::2], H[:, 1::2] = self.rows[:, :, 0].T, self.rows[:, :, 1].T
         c, Mc, a, Hc = self.lin(Z[:, :N], U, q, M, H)
         c, Mc = np.asarray(c), np.asarray(Mc)
@@ -628,6 +631,7 @@ class RTISolver(RTIBase):
         lba[nx : nx + n_sr] = (self._lo_rows - m0)[:, None] - Mc
         uba[nx : nx + n_sr] = (self._hi_rows - m0)[:, None] - Mc
         if nh:
+            assert self.rows is not None
             lba[nx + n_sr :] = self.rows[:, :, 2].T - np.asarray(Hc)
             uba[nx + n_sr :] = np.inf
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
@@ -656,8 +660,9 @@ class RTISolver(RTIBase):
         )
         for g in range(self.ns):
             v[self.spos[g]] = viol[self._row_group == g].max(axis=0, initial=0.0)
-        if self.nh:
-            hv = self.ocp.constraints.halfspaces.violations(Z, self.rows)  # (nh, N)
+        hs = self.ocp.constraints.halfspaces
+        if self.nh and hs is not None and self.rows is not None:
+            hv = hs.violations(Z, self.rows)  # (nh, N)
             for g in np.unique(self._hs_group):
                 v[self.spos[g]] = hv[self._hs_group == g].max(axis=0)
         return v

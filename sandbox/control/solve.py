@@ -18,7 +18,7 @@ from typing import Protocol
 import numpy as np
 
 
-class SolveStatus(str, Enum):
+class SolveStatus(str, Enum):  # noqa: UP042 - str() stays "SolveStatus.X" in messages and logs
     """How a solve ended; only SOLVED gives a plan the controller uses."""
 
     SOLVED = "solved"
