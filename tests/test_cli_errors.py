@@ -352,3 +352,25 @@ def test_an_untested_casadi_is_a_loud_warning(monkeypatch):
     assert "falls back to rti-hpipm" in text and "slower" in text
     assert solver_warning(SimpleNamespace(settings=SimpleNamespace(solver="ipopt"))) is None
     assert solver_warning(SimpleNamespace()) is None  # not an NMPC
+
+
+def test_library_warnings_print_as_one_line_once(monkeypatch, capsys):
+    """A warning raised by the library during a command (e.g. RealTimeWarning) reads
+    `recon: warning: ...` on one line, without Python's file:line prefix, and is not repeated."""
+    import importlib
+    import warnings
+
+    cli_main = importlib.import_module("sandbox.cli.main")  # the module (sandbox.cli.main is also the function)
+
+    def warns(args):
+        for _ in range(3):
+            warnings.warn("the solve takes 61 ms,\nmore than the 50 ms period", RuntimeWarning, stacklevel=1)
+        warnings.warn("another one", UserWarning, stacklevel=1)
+
+    monkeypatch.setattr(cli_main, "_installed_data_defaults", warns)
+    assert cli_main.main(["list"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == [
+        "recon: warning: the solve takes 61 ms,; more than the 50 ms period",
+        "recon: warning: another one",
+    ], err

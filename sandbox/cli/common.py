@@ -320,7 +320,34 @@ def write_figures(run, out_dir: Path) -> list[Path]:
     return paths
 
 
+_shown_warnings: set[str] = set()
+
+
+def show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A library warning (e.g. `RealTimeWarning`, the CasADi fallback) as `recon: warning: ...`,
+    without the file and line Python's default adds; a text already printed (by the command
+    itself) is not repeated within one command."""
+    text = one_line(message)
+    if text in _shown_warnings:
+        return
+    _shown_warnings.add(text)
+    print(f"recon: warning: {text}", file=sys.stderr)
+
+
+def forget_shown_warnings() -> None:
+    """A new command: every warning may be shown again."""
+    _shown_warnings.clear()
+
+
+def note_warning_shown(text: str) -> None:
+    """Tell the warning printer a command has printed `text` itself (so it is shown once)."""
+    _shown_warnings.add(one_line(text))
+
+
 __all__ = [
+    "show_warning",
+    "forget_shown_warnings",
+    "note_warning_shown",
     "CLIError",
     "Number",
     "NUMERIC_FLAGS",

@@ -13,6 +13,7 @@ import importlib
 import os
 import sys
 import traceback
+import warnings
 from collections.abc import Sequence
 
 from sandbox.cli.common import (
@@ -22,8 +23,10 @@ from sandbox.cli.common import (
     CLIError,
     Parser,
     debug_enabled,
+    forget_shown_warnings,
     import_pybullet_quietly,
     one_line,
+    show_warning,
 )
 
 #: Modules that add sub-commands, in the order `recon --help` lists them: each has
@@ -83,8 +86,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else EXIT_USER_ERROR
     debug = debug_enabled(args.debug)
     try:
-        _installed_data_defaults(args)
-        return args.func(args)
+        with warnings.catch_warnings():
+            forget_shown_warnings()  # once per command
+            warnings.showwarning = show_warning  # the library's warnings as one line each, once
+            _installed_data_defaults(args)
+            return args.func(args)
     except CLIError as exc:
         if debug:
             traceback.print_exc()

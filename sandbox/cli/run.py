@@ -15,6 +15,7 @@ from sandbox.cli.common import (
     CLIError,
     Progress,
     check_duration,
+    note_warning_shown,
     parse_set,
     sigterm_as_interrupt,
     summary_text,
@@ -81,15 +82,7 @@ def solver_warning(controller) -> str | None:
 
     if hpipm_solver.available():
         return None
-    from importlib import metadata
-
-    tested = ", ".join(hpipm_solver.TESTED_CASADI)
-    return (
-        f"the NMPC's default solver rti-hpipm-direct is tested on CasADi {tested} only and this is "
-        f"{metadata.version('casadi')} (or its libhpipm is missing): it falls back to rti-hpipm, the same RTI through "
-        f"CasADi's conic layer, slower (docs/speed.md); pip install 'casadi=={hpipm_solver.TESTED_CASADI[-1]}' "
-        "for the fast one"
-    )
+    return hpipm_solver.fallback_message()
 
 
 def safe_component(text: str) -> str:
@@ -163,6 +156,7 @@ def cmd_run(args) -> int:
     for warning in [*scenario.warnings, solver_warning(controller)]:
         if warning:
             print(f"recon: warning: {warning}", file=sys.stderr)
+            note_warning_shown(warning)
     with contextlib.ExitStack() as stack:
         stack.push(claimed)  # releases the lock however the flight ends
         return _fly(args, scenario, controller, label, duration, record, out)
