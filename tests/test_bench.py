@@ -183,3 +183,31 @@ def test_scaling_table_says_which_configurations_miss_the_period():
     assert lines[1].split()[-1] == "yes" and lines[2].split()[-1] == "NO" and lines[3].split()[-1] == "-"
     assert lines[-1].startswith("cannot run in real time") and "rti-hpipm-direct at 100 POIs, N = 30" in lines[-1]
     assert "5 POIs" not in lines[-1]
+
+
+def test_bench_progress_writes_plain_lines_when_not_a_terminal():
+    """Into a file or a CI log the bench's bar is a line when the work starts and one per tenth of
+    it, never a \\r redraw."""
+    import io
+
+    from sandbox.bench.command import _bar
+
+    stream = io.StringIO()
+    progress = _bar("states", stream=stream)
+    for i in range(1, 301):
+        progress(i, 300, f"state {i}")
+    text = stream.getvalue()
+    assert "\r" not in text
+    lines = text.splitlines()
+    assert len(lines) == 11, lines
+    assert lines[0].startswith("states: 1/300 state 1") and lines[-1].startswith("states: 300/300 state 300"), lines
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty = Terminal()
+    progress = _bar("states", stream=tty)
+    for i in range(1, 4):
+        progress(i, 3, "x")
+    assert tty.getvalue().startswith("\rstates [") and tty.getvalue().endswith("\n")

@@ -80,21 +80,30 @@ def _json_default(x):
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
-def _bar(title: str, width: int = 28) -> ProgressFn:
-    t0, last = time.perf_counter(), [0.0]
+def _bar(title: str, width: int = 28, stream=None) -> ProgressFn:
+    """A progress bar on `stream` (stderr): redrawn in place with \\r on a terminal; elsewhere (a
+    file, a pipe, a CI log) one plain line per tenth of the work, so a log is not one long line."""
+    out = stream if stream is not None else sys.stderr
+    tty = bool(getattr(out, "isatty", lambda: False)())
+    t0, last, tenth = time.perf_counter(), [0.0], [-1]
 
     def progress(done: int, total: int, what: str) -> None:
         now = time.perf_counter()
+        if not tty:
+            k = 10 * done // max(total, 1)
+            if k > tenth[0]:
+                tenth[0] = k
+                out.write(f"{title}: {done}/{total} {what} wall={now - t0:.1f} s\n")
+                out.flush()
+            return
         if done < total and now - last[0] < 0.1:
             return
         last[0] = now
         n = int(width * done / max(total, 1))
-        sys.stderr.write(
-            f"\r{title} [{'#' * n}{'-' * (width - n)}] {done}/{total} {what:<32.32} wall={now - t0:6.1f} s"
-        )
+        out.write(f"\r{title} [{'#' * n}{'-' * (width - n)}] {done}/{total} {what:<32.32} wall={now - t0:6.1f} s")
         if done >= total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+            out.write("\n")
+        out.flush()
 
     return progress
 
