@@ -77,3 +77,14 @@ def pytest_report_header(config: pytest.Config) -> str:
     if os.environ.get(KEEP_CACHE_ENV):
         return f"recon: compile cache {os.environ['RECON_CACHE_DIR']} (kept, from ${KEEP_CACHE_ENV})"
     return f"recon: compile cache {os.environ.get('RECON_CACHE_DIR')} (cold, removed after the session)"
+
+
+@pytest.fixture(autouse=True)
+def _close_figures():
+    """Close every matplotlib figure a test left open (pyplot keeps them, and a later test that
+    draws a run's dozen figures would pass matplotlib's 20-figure warning)."""
+    yield
+    import sys
+
+    if "matplotlib.pyplot" in sys.modules:
+        sys.modules["matplotlib.pyplot"].close("all")
