@@ -16,6 +16,11 @@ scenario's default controller (its `[controller] name`, flown when no controller
 `recon run SCENARIO` and `recon reproduce`) runs behind the layer: `default_controller_name`
 (measured: the layer changes none of the five paper scenarios' claims and keeps the extreme
 starts off the walls; docs/safety.md).
+
+Latency compensation (sandbox/control/compensation.py, docs/robustness.md) wraps any of these,
+the layered ones too, with the name prefix "comp-": `make_controller("comp-safe-nmpc",
+{"compensation": {"latency_steps": 1}, ...})`; the optional "compensation" entry holds
+CompensationSettings fields (the known delay k), the rest go to the wrapped controller.
 """
 
 from __future__ import annotations
@@ -112,6 +117,17 @@ SAFE_PREFIX = "safe-"
 DEFAULT_BEHIND_LAYER = True
 
 
+#: The name prefix that wraps a controller in the latency compensation ("comp-safe-nmpc").
+COMP_PREFIX = "comp-"
+
+
+def _strip_comp(name: str) -> str | None:
+    """The wrapped name of "comp-X" when X is registered, else None."""
+    if name.startswith(COMP_PREFIX) and is_registered(name[len(COMP_PREFIX) :]):
+        return name[len(COMP_PREFIX) :]
+    return None
+
+
 def default_controller_name(controller_table: dict[str, Any], fallback: str = "baseline") -> str:
     """The controller a run flies when none is named: the scenario's `[controller] name`
     (`fallback` when it has none) behind the safety layer ("nmpc" -> "safe-nmpc"). A name that
@@ -134,7 +150,9 @@ def is_available(name: str) -> bool:
 
 
 def is_registered(name: str) -> bool:
-    """True for a key of CONTROLLERS and for "safe-" + one."""
+    """True for a key of CONTROLLERS, for "safe-" + one, and for "comp-" + either."""
+    if name.startswith(COMP_PREFIX) and _strip_comp(name) is not None:
+        return True
     return name in CONTROLLERS or (name.startswith(SAFE_PREFIX) and name[len(SAFE_PREFIX) :] in CONTROLLERS)
 
 
@@ -149,6 +167,9 @@ def scenario_settings(controller_tables: dict[str, Any], name: str) -> dict[str,
         value = controller_tables.get(key, {})
         return dict(value) if isinstance(value, dict) else {}
 
+    wrapped = _strip_comp(name)
+    if wrapped is not None:
+        return {**scenario_settings(controller_tables, wrapped), **table(name)}
     if name.startswith(SAFE_PREFIX) and name[len(SAFE_PREFIX) :] in CONTROLLERS:
         return {**table(name[len(SAFE_PREFIX) :]), **table(name)}
     return table(name)
@@ -169,6 +190,12 @@ def make_controller(name: str, settings: dict[str, Any] | None = None, safety: A
         defaults; a dict of SafetySettings fields or a SafetySettings: the layer with those.
     """
     settings = dict(settings or {})
+    wrapped = _strip_comp(name)
+    if wrapped is not None:
+        from sandbox.control.compensation import CompensationSettings, LatencyCompensation
+
+        comp = CompensationSettings.from_dict(settings.pop("compensation", None))
+        return LatencyCompensation(make_controller(wrapped, settings, safety), comp)
     if name.startswith(SAFE_PREFIX) and name[len(SAFE_PREFIX) :] in CONTROLLERS:
         name = name[len(SAFE_PREFIX) :]
         table = settings.pop("safety", {})

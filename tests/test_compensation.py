@@ -1,0 +1,166 @@
+"""Latency compensation (sandbox/control/compensation.py): the predictor against the model, the
+wrapper in a delayed loop, its settings, and the closed loop on the plant with one period of delay."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sandbox.control.base import ControllerInfo, Observation
+from sandbox.control.compensation import CompensationSettings, DelayPredictor, LatencyCompensation
+from sandbox.control.registry import is_registered, make_controller, scenario_settings
+from sandbox.loop import run
+from sandbox.model.layout import EULER_RATE, S, make_state
+from sandbox.model.quadrotor import QuadrotorModel
+from sandbox.params import paper
+from sandbox.scenario import load_scenario
+
+PARAMS = paper()
+DT = PARAMS.sim.control_period_s
+MODEL = QuadrotorModel(PARAMS.drone)
+MG = PARAMS.drone.hover_thrust_n
+
+
+def random_case(rng: np.random.Generator, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A state near hover in flight and k inputs around hover (seeded)."""
+    x = make_state(
+        pos_m=rng.uniform([1, 1, 1.5], [9, 9, 3]),
+        euler_rad=rng.uniform(-0.3, 0.3, 3),
+        vel_m_s=rng.uniform(-0.8, 0.8, 3),
+        euler_rate_rad_s=rng.uniform(-1.0, 1.0, 3),
+    )
+    inputs = [np.array([MG * rng.uniform(0.7, 1.3), *rng.uniform(-0.05, 0.05, 3)]) for _ in range(k)]  # layout U
+    return x, inputs
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_predictor_equals_the_models_k_step_prediction(k):
+    """Against the shared model integrated finely (1 ms RK4) with each pending input held for
+    one period, oldest first, on a seeded family of states and inputs."""
+    rng = np.random.default_rng(17 + k)
+    for _ in range(5):
+        x, inputs = random_case(rng, k)
+        pred = DelayPredictor(MODEL, DT, k, substeps=4)
+        for u in inputs:
+            pred.sent(u)
+        reference = x
+        for u in inputs:
+            reference = MODEL.simulate(reference, u, DT, dt_s=1e-3)[-1]
+        got = pred.predict(x)
+        np.testing.assert_allclose(got, reference, rtol=0, atol=1e-6)
+        # and the order matters: the inputs reversed give another state (so the check can fail)
+        if k > 1:
+            reversed_ref = x
+            for u in inputs[::-1]:
+                reversed_ref = MODEL.simulate(reversed_ref, u, DT, dt_s=1e-3)[-1]
+            assert np.abs(reversed_ref - got).max() > 1e-4
+
+
+def test_predictor_starts_from_the_hover_input_the_flight_computer_applies():
+    """Before k inputs are sent, the queue holds [m g, 0, 0, 0]: a hovering state stays put."""
+    x = MODEL.hover_state((5.0, 5.0, 2.0))
+    pred = DelayPredictor(MODEL, DT, 2)
+    np.testing.assert_allclose(pred.predict(x), x, rtol=0, atol=1e-12)
+    u = np.array([MG * 1.2, 0.0, 0.0, 0.0])
+    pred.sent(u)  # the queue is now [hover, u]
+    expected = MODEL.simulate(MODEL.simulate(x, MODEL.hover_input(), DT, dt_s=1e-3)[-1], u, DT, dt_s=1e-3)[-1]
+    np.testing.assert_allclose(pred.predict(x), expected, rtol=0, atol=1e-6)
+    assert expected[S.VZ] > 0.3 * DT * 9.81 * 0.2  # the 20% extra thrust does climb in the second period
+
+
+class Recorder:
+    """A controller returning a seeded input sequence and remembering the states it was given."""
+
+    name = "recorder"
+
+    def __init__(self, inputs: np.ndarray):
+        self.inputs, self.seen, self.info = inputs, [], ControllerInfo()
+
+    def reset(self, scenario) -> None:
+        self.seen = []
+
+    def act(self, obs: Observation) -> np.ndarray:
+        self.seen.append(np.array(obs.state))
+        return self.inputs[len(self.seen) - 1]
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_wrapper_gives_the_inner_controller_the_state_its_input_lands_on(k):
+    """A plant that is the model with a k-period input delay: the state the inner controller sees
+    at step n is the plant's true state at step n + k (the predictor is exact when the model is)."""
+    rng = np.random.default_rng(5)
+    n = 12
+    inputs = np.array([[MG * rng.uniform(0.8, 1.2), *rng.uniform(-0.03, 0.03, 3)] for _ in range(n)])
+    scenario = load_scenario("conglomerate")
+    inner = Recorder(inputs)
+    comp = LatencyCompensation(inner, CompensationSettings(latency_steps=k, substeps=4))
+    comp.reset(scenario)
+    x = make_state(pos_m=(5, 5, 2), vel_m_s=(0.3, -0.2, 0.0))
+    queue = [MODEL.hover_input()] * k
+    true = [x]
+    for step in range(n):
+        obs = Observation(t_s=step * DT, state=true[-1], distances_m=np.zeros(4), heat=np.zeros(1))
+        queue.append(comp.act(obs))
+        applied = queue.pop(0)
+        for _ in range(4):  # the same integration as the predictor: the check is of the bookkeeping
+            x = MODEL.step_rk4(x, applied, DT / 4)
+        true.append(x)
+    for step in range(n - k):
+        np.testing.assert_allclose(inner.seen[step], true[step + k], rtol=0, atol=1e-9)
+    assert np.abs(inner.seen[n - k - 1] - true[n - k - 1]).max() > 1e-3  # not the delayed state itself
+
+
+def test_zero_latency_passes_the_observation_through():
+    inner = Recorder(np.tile([MG, 0.0, 0.0, 0.0], (3, 1)))
+    comp = LatencyCompensation(inner, CompensationSettings(latency_steps=0))
+    comp.reset(load_scenario("conglomerate"))
+    x = make_state(pos_m=(5, 5, 2), vel_m_s=(0.5, 0, 0))
+    comp.act(Observation(0.0, x, np.zeros(4), np.zeros(1)))
+    np.testing.assert_array_equal(inner.seen[0], x)
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"latency_steps": -1}, "latency_steps must be an integer >= 0"),
+        ({"latency_steps": 1.5}, "latency_steps must be an integer >= 0"),
+        ({"latency_steps": True}, "latency_steps must be an integer >= 0"),
+        ({"substeps": 0}, "substeps must be an integer >= 1"),
+        ({"latency_step": 1}, "unknown compensation setting 'latency_step'.*latency_steps"),
+    ],
+)
+def test_settings_refuse_bad_values_naming_the_field(table, message):
+    with pytest.raises(ValueError, match=message):
+        CompensationSettings.from_dict(table)
+
+
+def test_registry_builds_the_wrapper_around_the_layered_controller():
+    assert is_registered("comp-safe-nmpc") and is_registered("comp-baseline")
+    assert not is_registered("comp-nonsense")
+    c = make_controller("comp-safe-baseline", {"compensation": {"latency_steps": 2}})
+    assert isinstance(c, LatencyCompensation) and c.settings.latency_steps == 2
+    assert c.name == "comp-safe-baseline"
+    tables = {"baseline": {"tolerance_m": 0.2}, "comp-baseline": {"compensation": {"latency_steps": 3}}}
+    settings = scenario_settings(tables, "comp-baseline")
+    assert settings == {"tolerance_m": 0.2, "compensation": {"latency_steps": 3}}
+    with pytest.raises(ValueError, match="unknown compensation setting"):
+        make_controller("comp-baseline", {"compensation": {"steps": 1}})
+
+
+def max_rate_and_events(name: str, latency: int, duration_s: float):
+    scenario = load_scenario("conglomerate", {"disturbances.latency.periods": latency})
+    data = run(scenario, make_controller(name, scenario_settings(scenario.controller, name)), duration_s=duration_s)
+    return float(np.abs(data.state[:, EULER_RATE]).max()), int(data.contact.sum()), int(data.fallback.sum())
+
+
+@pytest.mark.slow
+def test_compensation_keeps_the_delayed_nmpc_within_its_rate_bounds():
+    """One period of delay on conglomerate (seed 0, 3 s): the layered NMPC breaks its 2 rad/s rate
+    bound (docs/robustness.md: from 0.15-0.2 s); with the compensation told k = 1, it holds it."""
+    bound = PARAMS.bounds.euler_rate_rad_s
+    rate, _, _ = max_rate_and_events("safe-nmpc", 1, 3.0)
+    assert rate > 1.5 * bound
+    rate_c, contact_c, fallbacks_c = max_rate_and_events("comp-safe-nmpc", 1, 3.0)
+    assert rate_c <= 1.01 * bound
+    assert contact_c == 0 and fallbacks_c == 0
+
