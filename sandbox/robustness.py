@@ -115,6 +115,7 @@ class Job:
     level: float
     duration_s: float | None  # None: the scenario's own duration
     seed: int = 0
+    settings_json: str = "{}"  # controller settings over the scenario's table (JSON: a job pickles and hashes)
 
 
 @dataclass
@@ -154,7 +155,8 @@ def fly_case(job: Job) -> Cell:
     t0 = time.perf_counter()
     try:
         scenario = load_scenario(job.scenario, case_overrides(job.kind, job.level))
-        controller = make_controller(job.controller, scenario_settings(scenario.controller, job.controller))
+        settings = merge_settings(scenario_settings(scenario.controller, job.controller), json.loads(job.settings_json))
+        controller = make_controller(job.controller, settings)
         data = run(scenario, controller, duration_s=job.duration_s, seed=job.seed)
     except Exception as exc:  # noqa: BLE001 (one failed run is a failed cell; the matrix goes on)
         return Cell(
@@ -177,6 +179,17 @@ def fly_case(job: Job) -> Cell:
         verdict=v.label,
         wall_s=time.perf_counter() - t0,
     )
+
+
+def merge_settings(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
+    """base updated by changes, nested tables merged key by key (a controller's settings over the
+    scenario's `[controller.NAME]` table)."""
+    out = dict(base)
+    for key, value in changes.items():
+        out[key] = (
+            merge_settings(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        )
+    return out
 
 
 def map_runs(fn: Callable[[Job], Cell], jobs: Sequence[Job], n_jobs: int = 1, progress=None) -> list[Cell]:
@@ -211,6 +224,7 @@ class Result:
     levels: list[float]
     duration_s: float | None
     seed: int
+    controller_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def targets_met(self) -> bool:
@@ -249,6 +263,7 @@ def robustness(
     seed: int = 0,
     jobs: int = 1,
     progress: Callable[[Cell], None] | None = None,
+    controller_settings: dict[str, dict[str, Any]] | None = None,
 ) -> Result:
     """Fly the matrix: for each scenario and controller, the undisturbed run and every kind at
     every level; judge each cell against the undisturbed one.
@@ -271,6 +286,9 @@ def robustness(
         Runs in parallel processes.
     progress : callable, optional
         Called with each cell as it is flown.
+    controller_settings : dict, optional
+        Per controller name, settings over the scenario's table for it (nested tables merged),
+        e.g. {"comp-safe-nmpc": {"compensation": {"latency_steps": 1}}}.
 
     Raises
     ------
@@ -285,8 +303,14 @@ def robustness(
             case_overrides(kind, level)  # refuse a bad kind or level before flying anything
     if duration_s is not None and not duration_s > 0:
         raise ValueError(f"the duration must be positive, got {duration_s!r} s")
+    controller_settings = dict(controller_settings or {})
+    unknown = sorted(set(controller_settings) - set(controllers))
+    if unknown:
+        raise ValueError(
+            f"settings given for controller '{unknown[0]}', which is not flown; flown: {', '.join(controllers)}"
+        )
     todo = [
-        Job(s, c, kind, level, duration_s, seed)
+        Job(s, c, kind, level, duration_s, seed, json.dumps(controller_settings.get(c, {}), sort_keys=True))
         for s in scenarios
         for c in controllers
         for kind, level in [(REFERENCE, 0.0)] + [(k, lv) for k in kinds for lv in levels]
@@ -295,7 +319,7 @@ def robustness(
     refs = {(c.scenario, c.controller): c for c in cells if c.kind == REFERENCE}
     for cell in cells:
         judge(cell, refs.get((cell.scenario, cell.controller)))
-    return Result(cells, kinds, levels, duration_s, seed)
+    return Result(cells, kinds, levels, duration_s, seed, controller_settings)
 
 
 # --- output ----------------------------------------------------------------------------------
@@ -344,6 +368,7 @@ def to_json(result: Result) -> dict[str, Any]:
             "levels": result.levels,
             "duration_s": result.duration_s,
             "seed": result.seed,
+            "controller_settings": result.controller_settings,
             "targets_met": result.targets_met,
             "cells": [asdict(c) | {"case": c.case} for c in result.cells],
         }
@@ -386,7 +411,7 @@ def _floats(text: str) -> list[float]:
 
 
 def cmd_robustness(args) -> int:
-    from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError
+    from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, parse_set
     from sandbox.control.registry import CONTROLLERS, SAFE_PREFIX, is_registered
     from sandbox.options import did_you_mean
     from sandbox.scenario import ScenarioError, load_scenario
@@ -418,10 +443,27 @@ def cmd_robustness(args) -> int:
             flush=True,
         )
 
+    controller_settings: dict[str, dict[str, Any]] = {}
+    for key, value in parse_set(args.set).items():
+        name, _, rest = key.partition(".")
+        if name not in controllers or not rest:
+            raise CLIError(
+                f"--set needs CONTROLLER.key=value with CONTROLLER one of --controllers ({', '.join(controllers)}), "
+                f"e.g. comp-safe-nmpc.compensation.latency_steps=1; got '{key}'"
+            )
+        table = controller_settings.setdefault(name, {})
+        *parents, leaf = rest.split(".")
+        for part in parents:
+            table = table.setdefault(part, {})
+        table[leaf] = value
     t0 = time.perf_counter()
-    result = robustness(
-        scenarios, controllers, kinds, levels, args.duration, args.seed, args.jobs, None if args.quiet else show
-    )
+    try:
+        result = robustness(
+            scenarios, controllers, kinds, levels, args.duration, args.seed, args.jobs, None if args.quiet else show,
+            controller_settings,
+        )  # fmt: skip
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
     text = "\n".join(table_lines(result))
     print(text)  # noqa: T201
     print(f"\n{len(result.cells)} runs in {time.perf_counter() - t0:.0f} s wall")  # noqa: T201
@@ -448,5 +490,13 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="the seed of every run (default 0)")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (default 1)")
     p.add_argument("--out", default=None, help="folder for robustness.json, robustness.md and robustness.png")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="CONTROLLER.KEY=VALUE",
+        help="a controller setting over the scenario's table, e.g. "
+        "--set comp-safe-nmpc.compensation.latency_steps=1 (repeatable)",
+    )
     p.add_argument("--quiet", action="store_true", help="no line per run on stderr")
     p.set_defaults(func=cmd_robustness)

@@ -163,4 +163,3 @@ def test_compensation_keeps_the_delayed_nmpc_within_its_rate_bounds():
     rate_c, contact_c, fallbacks_c = max_rate_and_events("comp-safe-nmpc", 1, 3.0)
     assert rate_c <= 1.01 * bound
     assert contact_c == 0 and fallbacks_c == 0
-

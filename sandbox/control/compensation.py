@@ -1,6 +1,6 @@
-"""Latency compensation: a wrapper that gives any controller the state its input will land on.
+"""Latency compensation and a vertical force bias observer: wrappers of any controller.
 
-    obs(x_t) --> [ predictor: x_t and the k inputs already sent ] --x_hat(t + k dt)--> [ inner ] --u--> (delay k) --> plant
+    obs(x_t) --> [ predictor: x_t, the k inputs sent ] --x_hat(t + k dt)--> [ inner ] --u--> (delay k) --> plant
 
 With a known delay of k control periods, the input a controller returns at t reaches the plant
 at t + k dt (the plant flies the k inputs sent before it first). A controller that plans from
@@ -23,10 +23,26 @@ what the flight computer applies before the first command arrives (sandbox/sim/d
 
 The observation's time, rays and heat are passed unchanged (the heat moves by a fraction of a
 percent in k dt; the rays cannot be predicted without the map): only the state is predicted.
+
+Vertical force bias (`bias_observer = true`). A plant lighter or heavier than the model (or a
+constant vertical force) makes the model's vertical acceleration wrong by a bias d (m/s^2,
+world z). Each period the wrapper predicts the vertical velocity the input it applied should
+have given (one period of the model from the previous observed state, plus d_hat dt) and
+updates the estimate with the innovation,
+
+    d_hat <- clip(d_hat + bias_gain (vz_observed - vz_predicted) / dt, +-bias_max_m_s2),
+
+a first-order disturbance observer (the offset-free MPC's constant-disturbance estimate, kept
+outside the inner controller). The estimate is used twice: the prediction adds d_hat to the
+model's vertical acceleration (exact for a constant additive acceleration: the model's z and vz
+do not feed back into anything), and the thrust command is offset by -m d_hat / (cos phi cos theta)
+at the predicted attitude, so the plant responds to the inner controller's thrust as its model
+does. For a mass scale s the plant's bias at hover is g (1 - s) (+1.96 m/s^2 at s = 0.8).
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, fields
 from typing import Any
@@ -34,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.control.base import ControllerInfo, Observation
-from sandbox.model.layout import N_INPUT, POS, U
+from sandbox.model.layout import N_INPUT, POS, S, U
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.scenario import Scenario
 
@@ -47,19 +63,43 @@ class CompensationSettings:
     ----------
     latency_steps : int
         k, the delay in control periods between the controller returning an input and the
-        plant applying it (>= 0; 0 passes the observation through untouched).
+        plant applying it (>= 0; 0, the default, passes the state through unpredicted).
     substeps : int
         RK4 steps per control period of the prediction (>= 1).
+    bias_observer : bool
+        Estimate a vertical acceleration bias (m/s^2) and offset the thrust by it (module
+        docstring).
+    bias_gain : float
+        Fraction (0, 1] of the innovation the estimate takes per control period (a time
+        constant of about dt / bias_gain).
+    bias_max_m_s2 : float
+        Bound on |d_hat| (m/s^2): an innovation from a collision or a recovery cannot drive it
+        past this.
     """
 
-    latency_steps: int = 1
+    latency_steps: int = 0
     substeps: int = 4
+    bias_observer: bool = False
+    bias_gain: float = 0.3
+    bias_max_m_s2: float = 4.0
 
     def __post_init__(self) -> None:
         for name, low in (("latency_steps", 0), ("substeps", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"CompensationSettings.{name} must be an integer >= {low}, got {value!r}")
+        if not isinstance(self.bias_observer, bool):
+            raise ValueError(f"CompensationSettings.bias_observer must be true or false, got {self.bias_observer!r}")
+        if isinstance(self.bias_gain, bool) or not (
+            isinstance(self.bias_gain, (int, float)) and 0 < self.bias_gain <= 1
+        ):
+            raise ValueError(f"CompensationSettings.bias_gain must be a number in (0, 1], got {self.bias_gain!r}")
+        if isinstance(self.bias_max_m_s2, bool) or not (
+            isinstance(self.bias_max_m_s2, (int, float)) and 0 < self.bias_max_m_s2 < math.inf
+        ):
+            raise ValueError(
+                f"CompensationSettings.bias_max_m_s2 must be a finite number > 0, got {self.bias_max_m_s2!r}"
+            )
 
     @classmethod
     def from_dict(cls, table: dict[str, Any] | None) -> CompensationSettings:
@@ -96,14 +136,30 @@ class DelayPredictor:
         self.model, self.dt_s, self.k, self.substeps = model, float(dt_s), int(latency_steps), int(substeps)
         self.pending: deque[np.ndarray] = deque([model.hover_input()] * self.k, maxlen=max(self.k, 1))
 
-    def predict(self, x: np.ndarray) -> np.ndarray:
-        """The state k periods after x under the pending inputs (oldest first)."""
+    def predict(self, x: np.ndarray, bias_m_s2: float = 0.0) -> np.ndarray:
+        """The state k periods after x under the pending inputs (oldest first), with a constant
+        vertical acceleration bias (m/s^2, world z) added to the model's."""
         x = np.array(x, dtype=float)
-        h = self.dt_s / self.substeps
         for u in list(self.pending)[: self.k]:
-            for _ in range(self.substeps):
-                x = self.model.step_rk4(x, u, h)
+            x = self.step(x, u, bias_m_s2)
         return x
+
+    def step(self, x: np.ndarray, u: np.ndarray, bias_m_s2: float = 0.0) -> np.ndarray:
+        """One control period of the model under u held, plus the vertical bias."""
+        h = self.dt_s / self.substeps
+        for _ in range(self.substeps):
+            x = self.model.step_rk4(x, u, h)
+        if bias_m_s2:
+            x = np.array(x)
+            x[S.Z] += 0.5 * bias_m_s2 * self.dt_s**2
+            x[S.VZ] += bias_m_s2 * self.dt_s
+        return x
+
+    @property
+    def landing(self) -> np.ndarray:
+        """The input the plant applies in the coming period (the oldest pending one, before the
+        input returned this period is `sent`)."""
+        return self.pending[0]
 
     def sent(self, u: np.ndarray) -> None:
         """Record the input just returned to the plant (it lands k periods from now)."""
@@ -138,25 +194,53 @@ class LatencyCompensation:
             self.settings.latency_steps,
             self.settings.substeps,
         )
+        self.mass_kg = params.drone.mass_kg
+        self.fz_bounds = (float(params.u_lower()[U.FZ]), float(params.u_upper()[U.FZ]))
+        self.bias_m_s2 = 0.0
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # (observed state, input it flew)
         self.info = ControllerInfo()
 
+    def _update_bias(self, x: np.ndarray) -> None:
+        """The disturbance observer's step: the innovation of the last period's vz prediction."""
+        if self._last is None:
+            return
+        x_prev, u_prev = self._last
+        vz_pred = self.predictor.step(x_prev, u_prev, self.bias_m_s2)[S.VZ]
+        s = self.settings
+        innovation = (x[S.VZ] - vz_pred) / self.predictor.dt_s
+        if math.isfinite(innovation):
+            self.bias_m_s2 = float(
+                np.clip(self.bias_m_s2 + s.bias_gain * innovation, -s.bias_max_m_s2, s.bias_max_m_s2)
+            )
+
     def act(self, obs: Observation) -> np.ndarray:
+        s = self.settings
         x = np.asarray(obs.state, dtype=float)
-        x_hat = self.predictor.predict(x) if self.settings.latency_steps > 0 else x
+        if s.bias_observer:
+            self._update_bias(x)
+        x_hat = self.predictor.predict(x, self.bias_m_s2) if s.latency_steps > 0 else x
         inner_obs = Observation(t_s=obs.t_s, state=x_hat, distances_m=obs.distances_m, heat=obs.heat)
-        u = np.asarray(self.inner.act(inner_obs), dtype=float)
+        u = np.array(self.inner.act(inner_obs), dtype=float)
         if u.shape != (N_INPUT,):
-            raise ValueError(f"{self.name}: the inner controller returned an input of shape {u.shape}, not ({N_INPUT},)")
-        if np.all(np.isfinite(u)):
-            self.predictor.sent(u)
-        else:  # the plant will not fly a non-finite input either: assume hover is what lands
-            hover = np.zeros(N_INPUT)
-            hover[U.FZ] = self.predictor.model.drone.hover_thrust_n
-            self.predictor.sent(hover)
+            raise ValueError(
+                f"{self.name}: the inner controller returned an input of shape {u.shape}, not ({N_INPUT},)"
+            )
+        if s.bias_observer and np.all(np.isfinite(u)):
+            tilt_cos = max(math.cos(x_hat[S.PHI]) * math.cos(x_hat[S.THETA]), 0.5)  # 60 deg: no blow-up
+            u[U.FZ] = float(np.clip(u[U.FZ] - self.mass_kg * self.bias_m_s2 / tilt_cos, *self.fz_bounds))
+        if not np.all(np.isfinite(u)):  # the plant will not fly a non-finite input: assume hover lands
+            sent = np.zeros(N_INPUT)
+            sent[U.FZ] = self.predictor.model.drone.hover_thrust_n
+        else:
+            sent = u
+        # the input the plant flies in the coming period: the oldest pending one (k > 0), or this one
+        self._last = (x, self.predictor.landing if s.latency_steps > 0 else sent)
+        self.predictor.sent(sent)
         inner_info = getattr(self.inner, "info", ControllerInfo())
         extra = dict(inner_info.extra)
-        extra["comp_latency_steps"] = self.settings.latency_steps
+        extra["comp_latency_steps"] = s.latency_steps
         extra["comp_shift_m"] = float(np.linalg.norm(x_hat[POS] - x[POS]))
+        extra["comp_bias_m_s2"] = self.bias_m_s2
         self.info = ControllerInfo(
             solve_time_s=inner_info.solve_time_s,
             status=inner_info.status,
