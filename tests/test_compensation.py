@@ -3,6 +3,8 @@ wrapper in a delayed loop, its settings, and the closed loop on the plant with o
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -163,3 +165,77 @@ def test_compensation_keeps_the_delayed_nmpc_within_its_rate_bounds():
     rate_c, contact_c, fallbacks_c = max_rate_and_events("comp-safe-nmpc", 1, 3.0)
     assert rate_c <= 1.01 * bound
     assert contact_c == 0 and fallbacks_c == 0
+
+
+class Constant:
+    """A controller returning the nominal hover input whatever it sees."""
+
+    name = "constant"
+
+    def __init__(self):
+        self.info = ControllerInfo()
+
+    def reset(self, scenario) -> None:
+        pass
+
+    def act(self, obs: Observation) -> np.ndarray:
+        return MODEL.hover_input()
+
+
+@pytest.mark.parametrize("scale", [0.8, 0.9, 1.2])
+@pytest.mark.parametrize("k", [0, 1])
+def test_bias_observer_converges_to_the_mass_mismatch_bias_and_the_plant_hovers(scale, k):
+    """Plant: the shared model with mass x scale (and a k-period delay). The inner controller
+    commands the nominal hover thrust m g; at the observer's fixed point the offset thrust
+    m (g - d) holds the plant, which needs m s g: d = g (1 - s), and the plant stops sinking."""
+    g = PARAMS.drone.gravity_m_s2
+    plant = QuadrotorModel(dataclasses.replace(PARAMS.drone, mass_kg=PARAMS.drone.mass_kg * scale))
+    comp = LatencyCompensation(Constant(), CompensationSettings(latency_steps=k, bias_observer=True))
+    comp.reset(load_scenario("conglomerate"))
+    x = MODEL.hover_state((5.0, 5.0, 2.0))
+    queue = [MODEL.hover_input()] * k
+    vz = []
+    for step in range(60):  # 3 s
+        queue.append(comp.act(Observation(step * DT, x, np.zeros(4), np.zeros(1))))
+        for _ in range(4):
+            x = plant.step_rk4(x, queue[0], DT / 4)
+        queue.pop(0)
+        vz.append(x[S.VZ])
+    expected = g * (1.0 - scale)
+    assert comp.bias_m_s2 == pytest.approx(expected, rel=0.005)
+    # the plant's vertical acceleration is gone: over the last second vz changes by < 5 mm/s
+    # (without the observer by |g (1/s - 1)| x 1 s, 1.6-2.5 m/s)
+    assert abs(vz[-1] - vz[-21]) < 0.005
+    assert comp.info.extra["comp_bias_m_s2"] == comp.bias_m_s2
+
+
+def test_bias_observer_refuses_bad_settings():
+    for table, message in (
+        ({"bias_observer": 1}, "bias_observer must be true or false"),
+        ({"bias_gain": 0.0}, r"bias_gain must be a number in \(0, 1\]"),
+        ({"bias_gain": 1.5}, r"bias_gain must be a number in \(0, 1\]"),
+        ({"bias_max_m_s2": float("inf")}, "bias_max_m_s2 must be a finite number > 0"),
+        ({"bias_max_m_s2": -1.0}, "bias_max_m_s2 must be a finite number > 0"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            CompensationSettings.from_dict(table)
+
+
+@pytest.mark.slow
+def test_bias_observer_keeps_the_lighter_drone_within_its_speed_bound():
+    """Mass -20% on conglomerate (seed 0, 8 s): the layered NMPC passes its planar speed bound
+    (docs/robustness.md: from 0.55 s); with the bias observer it holds it, without a fallback."""
+    overrides = {"disturbances.mismatch.mass_scale": 0.8}
+
+    def fly(name: str, settings: dict):
+        scenario = load_scenario("conglomerate", overrides)
+        controller = make_controller(name, {**scenario_settings(scenario.controller, name), **settings})
+        data = run(scenario, controller, duration_s=8.0)
+        speed = float(np.abs(data.state[:, [S.VX, S.VY]]).max())
+        return speed, int(data.fallback.sum()), controller, scenario.params.bounds.vxy_m_s
+
+    speed, _, _, bound = fly("safe-nmpc", {})
+    assert speed > 1.03 * bound
+    speed_c, fallbacks_c, controller, _ = fly("comp-safe-nmpc", {"compensation": {"bias_observer": True}})
+    assert speed_c <= 1.01 * bound and fallbacks_c == 0
+    assert controller.bias_m_s2 == pytest.approx(PARAMS.drone.gravity_m_s2 * 0.2, rel=0.01)
