@@ -309,6 +309,13 @@ def robustness(
         raise ValueError(
             f"settings given for controller '{unknown[0]}', which is not flown; flown: {', '.join(controllers)}"
         )
+    if controller_settings:  # refuse bad settings before flying anything (one build per controller)
+        from sandbox.control.registry import make_controller, scenario_settings
+        from sandbox.scenario import load_scenario
+
+        first = load_scenario(scenarios[0])
+        for name, changes in controller_settings.items():
+            make_controller(name, merge_settings(scenario_settings(first.controller, name), changes))
     todo = [
         Job(s, c, kind, level, duration_s, seed, json.dumps(controller_settings.get(c, {}), sort_keys=True))
         for s in scenarios

@@ -239,3 +239,46 @@ def test_bias_observer_keeps_the_lighter_drone_within_its_speed_bound():
     speed_c, fallbacks_c, controller, _ = fly("comp-safe-nmpc", {"compensation": {"bias_observer": True}})
     assert speed_c <= 1.01 * bound and fallbacks_c == 0
     assert controller.bias_m_s2 == pytest.approx(PARAMS.drone.gravity_m_s2 * 0.2, rel=0.01)
+
+
+@pytest.mark.parametrize(
+    ("extra", "pattern"),
+    [
+        (["--set", "nmpc.compensation.latency_steps=1"], "--set needs CONTROLLER.key=value with CONTROLLER one of"),
+        (["--set", "comp-safe-nmpc=1"], "--set needs CONTROLLER.key=value"),
+        (["--set", "comp-safe-nmpc.compensation.latency_steps=-1"], "latency_steps must be an integer >= 0"),
+    ],
+)
+def test_robustness_cli_refuses_bad_controller_settings_in_one_line(extra, pattern, capsys, tmp_path, monkeypatch):
+    from sandbox.cli import main
+    from sandbox.cli.common import EXIT_USER_ERROR
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["robustness", "conglomerate", "--controllers", "comp-safe-nmpc", "--kinds", "delay", "--duration", "0.1"]
+    status = main(argv + extra)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == EXIT_USER_ERROR and len(err) == 1 and pattern in err[0], err
+
+
+def test_robustness_passes_controller_settings_to_every_cell():
+    from sandbox.robustness import merge_settings, robustness
+
+    base = {"safety": {"d_safe_m": 0.5}, "horizon": 10}
+    assert merge_settings(base, {"safety": {"memory_s": 2.0}, "compensation": {"latency_steps": 1}}) == {
+        "safety": {"d_safe_m": 0.5, "memory_s": 2.0},
+        "horizon": 10,
+        "compensation": {"latency_steps": 1},
+    }
+    with pytest.raises(ValueError, match="settings given for controller 'nmpc', which is not flown"):
+        robustness(["conglomerate"], ["baseline"], ["delay"], controller_settings={"nmpc": {}})
+    with pytest.raises(ValueError, match="latency_steps must be an integer >= 0"):  # before flying
+        robustness(
+            ["conglomerate"],
+            ["comp-baseline"],
+            ["delay"],
+            controller_settings={"comp-baseline": {"compensation": {"latency_steps": -1}}},
+        )
+    settings = {"comp-baseline": {"compensation": {"latency_steps": 1}}}
+    result = robustness(["conglomerate"], ["comp-baseline"], ["delay"], duration_s=0.5, controller_settings=settings)
+    assert result.controller_settings == settings
+    assert [c.error for c in result.cells] == [None, None] and all(c.contact_steps == 0 for c in result.cells)
