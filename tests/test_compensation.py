@@ -282,3 +282,17 @@ def test_robustness_passes_controller_settings_to_every_cell():
     result = robustness(["conglomerate"], ["comp-baseline"], ["delay"], duration_s=0.5, controller_settings=settings)
     assert result.controller_settings == settings
     assert [c.error for c in result.cells] == [None, None] and all(c.contact_steps == 0 for c in result.cells)
+
+
+def test_a_non_finite_prediction_gives_the_inner_controller_the_observed_state():
+    """A tumbling drone can overflow the RK4 prediction; the inner controller then gets the
+    observed state (finite) and the event is counted, instead of a NaN reaching its solver."""
+    inner = Recorder(np.tile([MG, 0.0, 0.0, 0.0], (2, 1)))
+    comp = LatencyCompensation(inner, CompensationSettings(latency_steps=1))
+    comp.reset(load_scenario("conglomerate"))
+    x = make_state(pos_m=(5, 5, 2), euler_rate_rad_s=(1e200, -1e200, 1e200))
+    with np.errstate(all="ignore"):
+        assert not np.all(np.isfinite(comp.predictor.predict(x)))
+        comp.act(Observation(0.0, x, np.zeros(4), np.zeros(1)))
+    np.testing.assert_array_equal(inner.seen[0], x)
+    assert comp.info.extra["comp_nonfinite_predictions"] == 1

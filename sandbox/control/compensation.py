@@ -197,6 +197,7 @@ class LatencyCompensation:
         self.mass_kg = params.drone.mass_kg
         self.fz_bounds = (float(params.u_lower()[U.FZ]), float(params.u_upper()[U.FZ]))
         self.bias_m_s2 = 0.0
+        self.nonfinite_predictions = 0
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (observed state, input it flew)
         self.info = ControllerInfo()
 
@@ -219,6 +220,9 @@ class LatencyCompensation:
         if s.bias_observer:
             self._update_bias(x)
         x_hat = self.predictor.predict(x, self.bias_m_s2) if s.latency_steps > 0 else x
+        if not np.all(np.isfinite(x_hat)):  # a tumbling drone overflows the RK4: give the observed state
+            self.nonfinite_predictions += 1
+            x_hat = x
         inner_obs = Observation(t_s=obs.t_s, state=x_hat, distances_m=obs.distances_m, heat=obs.heat)
         u = np.array(self.inner.act(inner_obs), dtype=float)
         if u.shape != (N_INPUT,):
@@ -241,6 +245,7 @@ class LatencyCompensation:
         extra["comp_latency_steps"] = s.latency_steps
         extra["comp_shift_m"] = float(np.linalg.norm(x_hat[POS] - x[POS]))
         extra["comp_bias_m_s2"] = self.bias_m_s2
+        extra["comp_nonfinite_predictions"] = self.nonfinite_predictions
         self.info = ControllerInfo(
             solve_time_s=inner_info.solve_time_s,
             status=inner_info.status,
