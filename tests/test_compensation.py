@@ -149,9 +149,10 @@ def test_registry_builds_the_wrapper_around_the_layered_controller():
         make_controller("comp-baseline", {"compensation": {"steps": 1}})
 
 
-def max_rate_and_events(name: str, latency: int, duration_s: float):
+def max_rate_and_events(name: str, latency: int, duration_s: float, settings: dict | None = None):
     scenario = load_scenario("conglomerate", {"disturbances.latency.periods": latency})
-    data = run(scenario, make_controller(name, scenario_settings(scenario.controller, name)), duration_s=duration_s)
+    controller = make_controller(name, {**scenario_settings(scenario.controller, name), **(settings or {})})
+    data = run(scenario, controller, duration_s=duration_s)
     return float(np.abs(data.state[:, EULER_RATE]).max()), int(data.contact.sum()), int(data.fallback.sum())
 
 
@@ -162,7 +163,9 @@ def test_compensation_keeps_the_delayed_nmpc_within_its_rate_bounds():
     bound = PARAMS.bounds.euler_rate_rad_s
     rate, _, _ = max_rate_and_events("safe-nmpc", 1, 3.0)
     assert rate > 1.5 * bound
-    rate_c, contact_c, fallbacks_c = max_rate_and_events("comp-safe-nmpc", 1, 3.0)
+    rate_c, contact_c, fallbacks_c = max_rate_and_events(
+        "comp-safe-nmpc", 1, 3.0, {"compensation": {"latency_steps": 1}}
+    )
     assert rate_c <= 1.01 * bound
     assert contact_c == 0 and fallbacks_c == 0
 
