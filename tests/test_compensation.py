@@ -1,0 +1,301 @@
+"""Latency compensation (sandbox/control/compensation.py): the predictor against the model, the
+wrapper in a delayed loop, its settings, and the closed loop on the plant with one period of delay."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from sandbox.control.base import ControllerInfo, Observation
+from sandbox.control.compensation import CompensationSettings, DelayPredictor, LatencyCompensation
+from sandbox.control.registry import is_registered, make_controller, scenario_settings
+from sandbox.loop import run
+from sandbox.model.layout import EULER_RATE, S, make_state
+from sandbox.model.quadrotor import QuadrotorModel
+from sandbox.params import paper
+from sandbox.scenario import load_scenario
+
+PARAMS = paper()
+DT = PARAMS.sim.control_period_s
+MODEL = QuadrotorModel(PARAMS.drone)
+MG = PARAMS.drone.hover_thrust_n
+
+
+def random_case(rng: np.random.Generator, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A state near hover in flight and k inputs around hover (seeded)."""
+    x = make_state(
+        pos_m=rng.uniform([1, 1, 1.5], [9, 9, 3]),
+        euler_rad=rng.uniform(-0.3, 0.3, 3),
+        vel_m_s=rng.uniform(-0.8, 0.8, 3),
+        euler_rate_rad_s=rng.uniform(-1.0, 1.0, 3),
+    )
+    inputs = [np.array([MG * rng.uniform(0.7, 1.3), *rng.uniform(-0.05, 0.05, 3)]) for _ in range(k)]  # layout U
+    return x, inputs
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_predictor_equals_the_models_k_step_prediction(k):
+    """Against the shared model integrated finely (1 ms RK4) with each pending input held for
+    one period, oldest first, on a seeded family of states and inputs."""
+    rng = np.random.default_rng(17 + k)
+    for _ in range(5):
+        x, inputs = random_case(rng, k)
+        pred = DelayPredictor(MODEL, DT, k, substeps=4)
+        for u in inputs:
+            pred.sent(u)
+        reference = x
+        for u in inputs:
+            reference = MODEL.simulate(reference, u, DT, dt_s=1e-3)[-1]
+        got = pred.predict(x)
+        np.testing.assert_allclose(got, reference, rtol=0, atol=1e-6)
+        # and the order matters: the inputs reversed give another state (so the check can fail)
+        if k > 1:
+            reversed_ref = x
+            for u in inputs[::-1]:
+                reversed_ref = MODEL.simulate(reversed_ref, u, DT, dt_s=1e-3)[-1]
+            assert np.abs(reversed_ref - got).max() > 1e-4
+
+
+def test_predictor_starts_from_the_hover_input_the_flight_computer_applies():
+    """Before k inputs are sent, the queue holds [m g, 0, 0, 0]: a hovering state stays put."""
+    x = MODEL.hover_state((5.0, 5.0, 2.0))
+    pred = DelayPredictor(MODEL, DT, 2)
+    np.testing.assert_allclose(pred.predict(x), x, rtol=0, atol=1e-12)
+    u = np.array([MG * 1.2, 0.0, 0.0, 0.0])
+    pred.sent(u)  # the queue is now [hover, u]
+    expected = MODEL.simulate(MODEL.simulate(x, MODEL.hover_input(), DT, dt_s=1e-3)[-1], u, DT, dt_s=1e-3)[-1]
+    np.testing.assert_allclose(pred.predict(x), expected, rtol=0, atol=1e-6)
+    assert expected[S.VZ] > 0.3 * DT * 9.81 * 0.2  # the 20% extra thrust does climb in the second period
+
+
+class Recorder:
+    """A controller returning a seeded input sequence and remembering the states it was given."""
+
+    name = "recorder"
+
+    def __init__(self, inputs: np.ndarray):
+        self.inputs, self.seen, self.info = inputs, [], ControllerInfo()
+
+    def reset(self, scenario) -> None:
+        self.seen = []
+
+    def act(self, obs: Observation) -> np.ndarray:
+        self.seen.append(np.array(obs.state))
+        return self.inputs[len(self.seen) - 1]
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_wrapper_gives_the_inner_controller_the_state_its_input_lands_on(k):
+    """A plant that is the model with a k-period input delay: the state the inner controller sees
+    at step n is the plant's true state at step n + k (the predictor is exact when the model is)."""
+    rng = np.random.default_rng(5)
+    n = 12
+    inputs = np.array([[MG * rng.uniform(0.8, 1.2), *rng.uniform(-0.03, 0.03, 3)] for _ in range(n)])
+    scenario = load_scenario("conglomerate")
+    inner = Recorder(inputs)
+    comp = LatencyCompensation(inner, CompensationSettings(latency_steps=k, substeps=4))
+    comp.reset(scenario)
+    x = make_state(pos_m=(5, 5, 2), vel_m_s=(0.3, -0.2, 0.0))
+    queue = [MODEL.hover_input()] * k
+    true = [x]
+    for step in range(n):
+        obs = Observation(t_s=step * DT, state=true[-1], distances_m=np.zeros(4), heat=np.zeros(1))
+        queue.append(comp.act(obs))
+        applied = queue.pop(0)
+        for _ in range(4):  # the same integration as the predictor: the check is of the bookkeeping
+            x = MODEL.step_rk4(x, applied, DT / 4)
+        true.append(x)
+    for step in range(n - k):
+        np.testing.assert_allclose(inner.seen[step], true[step + k], rtol=0, atol=1e-9)
+    assert np.abs(inner.seen[n - k - 1] - true[n - k - 1]).max() > 1e-3  # not the delayed state itself
+
+
+def test_zero_latency_passes_the_observation_through():
+    inner = Recorder(np.tile([MG, 0.0, 0.0, 0.0], (3, 1)))
+    comp = LatencyCompensation(inner, CompensationSettings(latency_steps=0))
+    comp.reset(load_scenario("conglomerate"))
+    x = make_state(pos_m=(5, 5, 2), vel_m_s=(0.5, 0, 0))
+    comp.act(Observation(0.0, x, np.zeros(4), np.zeros(1)))
+    np.testing.assert_array_equal(inner.seen[0], x)
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"latency_steps": -1}, "latency_steps must be an integer >= 0"),
+        ({"latency_steps": 1.5}, "latency_steps must be an integer >= 0"),
+        ({"latency_steps": True}, "latency_steps must be an integer >= 0"),
+        ({"substeps": 0}, "substeps must be an integer >= 1"),
+        ({"latency_step": 1}, "unknown compensation setting 'latency_step'.*latency_steps"),
+    ],
+)
+def test_settings_refuse_bad_values_naming_the_field(table, message):
+    with pytest.raises(ValueError, match=message):
+        CompensationSettings.from_dict(table)
+
+
+def test_registry_builds_the_wrapper_around_the_layered_controller():
+    assert is_registered("comp-safe-nmpc") and is_registered("comp-baseline")
+    assert not is_registered("comp-nonsense")
+    c = make_controller("comp-safe-baseline", {"compensation": {"latency_steps": 2}})
+    assert isinstance(c, LatencyCompensation) and c.settings.latency_steps == 2
+    assert c.name == "comp-safe-baseline"
+    tables = {"baseline": {"tolerance_m": 0.2}, "comp-baseline": {"compensation": {"latency_steps": 3}}}
+    settings = scenario_settings(tables, "comp-baseline")
+    assert settings == {"tolerance_m": 0.2, "compensation": {"latency_steps": 3}}
+    with pytest.raises(ValueError, match="unknown compensation setting"):
+        make_controller("comp-baseline", {"compensation": {"steps": 1}})
+
+
+def max_rate_and_events(name: str, latency: int, duration_s: float, settings: dict | None = None):
+    scenario = load_scenario("conglomerate", {"disturbances.latency.periods": latency})
+    controller = make_controller(name, {**scenario_settings(scenario.controller, name), **(settings or {})})
+    data = run(scenario, controller, duration_s=duration_s)
+    return float(np.abs(data.state[:, EULER_RATE]).max()), int(data.contact.sum()), int(data.fallback.sum())
+
+
+@pytest.mark.slow
+def test_compensation_keeps_the_delayed_nmpc_within_its_rate_bounds():
+    """One period of delay on conglomerate (seed 0, 3 s): the layered NMPC breaks its 2 rad/s rate
+    bound (docs/robustness.md: from 0.15-0.2 s); with the compensation told k = 1, it holds it."""
+    bound = PARAMS.bounds.euler_rate_rad_s
+    rate, _, _ = max_rate_and_events("safe-nmpc", 1, 3.0)
+    assert rate > 1.5 * bound
+    rate_c, contact_c, fallbacks_c = max_rate_and_events(
+        "comp-safe-nmpc", 1, 3.0, {"compensation": {"latency_steps": 1}}
+    )
+    assert rate_c <= 1.01 * bound
+    assert contact_c == 0 and fallbacks_c == 0
+
+
+class Constant:
+    """A controller returning the nominal hover input whatever it sees."""
+
+    name = "constant"
+
+    def __init__(self):
+        self.info = ControllerInfo()
+
+    def reset(self, scenario) -> None:
+        pass
+
+    def act(self, obs: Observation) -> np.ndarray:
+        return MODEL.hover_input()
+
+
+@pytest.mark.parametrize("scale", [0.8, 0.9, 1.2])
+@pytest.mark.parametrize("k", [0, 1])
+def test_bias_observer_converges_to_the_mass_mismatch_bias_and_the_plant_hovers(scale, k):
+    """Plant: the shared model with mass x scale (and a k-period delay). The inner controller
+    commands the nominal hover thrust m g; at the observer's fixed point the offset thrust
+    m (g - d) holds the plant, which needs m s g: d = g (1 - s), and the plant stops sinking."""
+    g = PARAMS.drone.gravity_m_s2
+    plant = QuadrotorModel(dataclasses.replace(PARAMS.drone, mass_kg=PARAMS.drone.mass_kg * scale))
+    comp = LatencyCompensation(Constant(), CompensationSettings(latency_steps=k, bias_observer=True))
+    comp.reset(load_scenario("conglomerate"))
+    x = MODEL.hover_state((5.0, 5.0, 2.0))
+    queue = [MODEL.hover_input()] * k
+    vz = []
+    for step in range(60):  # 3 s
+        queue.append(comp.act(Observation(step * DT, x, np.zeros(4), np.zeros(1))))
+        for _ in range(4):
+            x = plant.step_rk4(x, queue[0], DT / 4)
+        queue.pop(0)
+        vz.append(x[S.VZ])
+    expected = g * (1.0 - scale)
+    assert comp.bias_m_s2 == pytest.approx(expected, rel=0.005)
+    # the plant's vertical acceleration is gone: over the last second vz changes by < 5 mm/s
+    # (without the observer by |g (1/s - 1)| x 1 s, 1.6-2.5 m/s)
+    assert abs(vz[-1] - vz[-21]) < 0.005
+    assert comp.info.extra["comp_bias_m_s2"] == comp.bias_m_s2
+
+
+def test_bias_observer_refuses_bad_settings():
+    for table, message in (
+        ({"bias_observer": 1}, "bias_observer must be true or false"),
+        ({"bias_gain": 0.0}, r"bias_gain must be a number in \(0, 1\]"),
+        ({"bias_gain": 1.5}, r"bias_gain must be a number in \(0, 1\]"),
+        ({"bias_max_m_s2": float("inf")}, "bias_max_m_s2 must be a finite number > 0"),
+        ({"bias_max_m_s2": -1.0}, "bias_max_m_s2 must be a finite number > 0"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            CompensationSettings.from_dict(table)
+
+
+@pytest.mark.slow
+def test_bias_observer_keeps_the_lighter_drone_within_its_speed_bound():
+    """Mass -20% on conglomerate (seed 0, 8 s): the layered NMPC passes its planar speed bound
+    (docs/robustness.md: from 0.55 s); with the bias observer it holds it, without a fallback."""
+    overrides = {"disturbances.mismatch.mass_scale": 0.8}
+
+    def fly(name: str, settings: dict):
+        scenario = load_scenario("conglomerate", overrides)
+        controller = make_controller(name, {**scenario_settings(scenario.controller, name), **settings})
+        data = run(scenario, controller, duration_s=8.0)
+        speed = float(np.abs(data.state[:, [S.VX, S.VY]]).max())
+        return speed, int(data.fallback.sum()), controller, scenario.params.bounds.vxy_m_s
+
+    speed, _, _, bound = fly("safe-nmpc", {})
+    assert speed > 1.03 * bound
+    speed_c, fallbacks_c, controller, _ = fly("comp-safe-nmpc", {"compensation": {"bias_observer": True}})
+    assert speed_c <= 1.01 * bound and fallbacks_c == 0
+    assert controller.bias_m_s2 == pytest.approx(PARAMS.drone.gravity_m_s2 * 0.2, rel=0.01)
+
+
+@pytest.mark.parametrize(
+    ("extra", "pattern"),
+    [
+        (["--set", "nmpc.compensation.latency_steps=1"], "--set needs CONTROLLER.key=value with CONTROLLER one of"),
+        (["--set", "comp-safe-nmpc=1"], "--set needs CONTROLLER.key=value"),
+        (["--set", "comp-safe-nmpc.compensation.latency_steps=-1"], "latency_steps must be an integer >= 0"),
+    ],
+)
+def test_robustness_cli_refuses_bad_controller_settings_in_one_line(extra, pattern, capsys, tmp_path, monkeypatch):
+    from sandbox.cli import main
+    from sandbox.cli.common import EXIT_USER_ERROR
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["robustness", "conglomerate", "--controllers", "comp-safe-nmpc", "--kinds", "delay", "--duration", "0.1"]
+    status = main(argv + extra)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == EXIT_USER_ERROR and len(err) == 1 and pattern in err[0], err
+
+
+def test_robustness_passes_controller_settings_to_every_cell():
+    from sandbox.robustness import merge_settings, robustness
+
+    base = {"safety": {"d_safe_m": 0.5}, "horizon": 10}
+    assert merge_settings(base, {"safety": {"memory_s": 2.0}, "compensation": {"latency_steps": 1}}) == {
+        "safety": {"d_safe_m": 0.5, "memory_s": 2.0},
+        "horizon": 10,
+        "compensation": {"latency_steps": 1},
+    }
+    with pytest.raises(ValueError, match="settings given for controller 'nmpc', which is not flown"):
+        robustness(["conglomerate"], ["baseline"], ["delay"], controller_settings={"nmpc": {}})
+    with pytest.raises(ValueError, match="latency_steps must be an integer >= 0"):  # before flying
+        robustness(
+            ["conglomerate"],
+            ["comp-baseline"],
+            ["delay"],
+            controller_settings={"comp-baseline": {"compensation": {"latency_steps": -1}}},
+        )
+    settings = {"comp-baseline": {"compensation": {"latency_steps": 1}}}
+    result = robustness(["conglomerate"], ["comp-baseline"], ["delay"], duration_s=0.5, controller_settings=settings)
+    assert result.controller_settings == settings
+    assert [c.error for c in result.cells] == [None, None] and all(c.contact_steps == 0 for c in result.cells)
+
+
+def test_a_non_finite_prediction_gives_the_inner_controller_the_observed_state():
+    """A tumbling drone can overflow the RK4 prediction; the inner controller then gets the
+    observed state (finite) and the event is counted, instead of a NaN reaching its solver."""
+    inner = Recorder(np.tile([MG, 0.0, 0.0, 0.0], (2, 1)))
+    comp = LatencyCompensation(inner, CompensationSettings(latency_steps=1))
+    comp.reset(load_scenario("conglomerate"))
+    x = make_state(pos_m=(5, 5, 2), euler_rate_rad_s=(1e200, -1e200, 1e200))
+    with np.errstate(all="ignore"):
+        assert not np.all(np.isfinite(comp.predictor.predict(x)))
+        comp.act(Observation(0.0, x, np.zeros(4), np.zeros(1)))
+    np.testing.assert_array_equal(inner.seen[0], x)
+    assert comp.info.extra["comp_nonfinite_predictions"] == 1
