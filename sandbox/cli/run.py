@@ -296,7 +296,8 @@ def register(sub) -> None:
         metavar="NAME|module:Class|file.py:Class",
         help=f"controller: {', '.join(_controller_names())}, any of them behind the safety layer as "
         "safe-NAME (default: the scenario's [controller] name behind the layer, e.g. safe-nmpc; "
-        "--controller nmpc flies it bare), or your own class as module:Class or path/to/file.py:Class",
+        "--controller nmpc flies it bare), with latency compensation and a bias observer as comp-NAME "
+        "(docs/robustness.md), or your own class as module:Class or path/to/file.py:Class",
     )
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's duration_s)")
     p.add_argument("--solver", help=f"the NMPC's solver: {_solver_names()} (docs/speed.md)")
