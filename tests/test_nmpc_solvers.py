@@ -83,9 +83,9 @@ def check_agreement(label, segments, reference):
     assert np.all(np.isfinite(a)) and rel.max() <= TOL_COST, f"{label}: cost differs by {rel.max():.2%}"
 
 
-def check_torques(label, segments, reference):
+def check_torques(label, segments, reference, tol=TOL_TORQUE_NM):
     du = np.abs(np.asarray(measured(label, segments).u0) - np.asarray(reference.u0))[:, TAU]
-    assert du.max() <= TOL_TORQUE_NM, f"{label}: first torques differ by {du.max():.3g} N m"
+    assert du.max() <= tol, f"{label}: first torques differ by {du.max():.3g} N m (bound {tol:g})"
 
 
 def torque_cases(labels):
@@ -117,7 +117,20 @@ def test_slow_config_agrees_with_ipopt(label, segments, reference):
     check_agreement(label, segments, reference)
 
 
-# (the slow configurations are all real-time iterations, in TORQUE_GAP: no torque test of theirs)
+@pytest.mark.parametrize("other", ["rti-hpipm", "rti-hpipm-plain"])
+def test_default_rti_torques_agree_with_the_conic_rti(other, segments):
+    """The default's first torques are not IPOPT's (the one-iteration RTI differs by up to
+    0.19 N m, more than IPOPT's torques themselves: docs/speed.md), so they are cross-checked
+    against the same RTI solved through CasADi's conic interface on the same OCP, per component:
+    a sign, a scale or a row wrong in the direct HPIPM path shows here (its torques reach
+    0.15 N m on these states; the two paths differ by at most 2e-3 N m, measured)."""
+    direct = np.asarray(measured("rti-hpipm-direct", segments).u0)[:, TAU]
+    conic = np.asarray(measured(other, segments).u0)[:, TAU]
+    du = np.abs(direct - conic).max(axis=0)
+    assert np.all(du <= TOL_TORQUE_NM), f"rti-hpipm-direct vs {other}: first torques differ by {du} N m"
+
+
+# (the slow configurations are all real-time iterations, in TORQUE_GAP: no torque test against IPOPT)
 assert not torque_cases(SLOW), "a slow non-RTI configuration needs its torque test back"
 
 
