@@ -412,3 +412,23 @@ def test_the_examples_run_and_report_what_docs_gym_says(tmp_path):
     import matplotlib.image
 
     assert matplotlib.image.imread(frame).shape[:2] == (240, 320)
+
+
+def test_env_logs_the_true_state_under_estimation_noise():
+    """With [disturbances.estimation] noise the observation is noisy, but the environment's log
+    (like `recon run`'s) holds the true state, and the disturbance arrays say by how much."""
+    from sandbox.envs.recon_env import ReconEnv
+    from sandbox.scenario import load_scenario
+
+    sc = load_scenario("distributed", overrides={"disturbances.estimation.position_std_m": 0.05})
+    env = ReconEnv(sc)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    for _ in range(5):
+        env.step(0.1 * env.action_space.sample())
+    data = env.run_data()
+    err = data.extras["dist_observed_minus_true"]
+    assert err.shape == data.state.shape == (5, 12)  # one row per step (the episode goes on)
+    assert 0.01 < np.abs(err[:5, 0]).max() < 0.25  # the 5 cm noise is on the observation...
+    assert abs(data.state[0, 0] - sc.start_xyz_m[0]) < 1e-9  # ...not on the logged start
+    env.close()

@@ -285,9 +285,11 @@ class ReconEnv(gym.Env):
         u = self._wrench(np.asarray(action, dtype=float).ravel())
         step = self._sim.step(u)
         before, after, report = step.before, step.after, step.report
+        # the log and the termination judge the true state; the observation may carry the
+        # [disturbances.estimation] noise (sandbox/sim/disturbances.py), as in sandbox/loop.py
         self._recorder.record(
             before.t_s,
-            before.state,
+            step.true_before,
             u,
             report.u_applied,
             report.saturated,
@@ -295,7 +297,8 @@ class ReconEnv(gym.Env):
             before.distances_m,
             bool(report.contacts),
         )
-        failure = failure_codes(after.state, report, self.scenario.map_size_m)
+        self._recorder.record_extras(step.disturbance)
+        failure = failure_codes(self._sim.true_state, report, self.scenario.map_size_m)
         terminated = bool(failure)
         truncated = not terminated and self._sim.k >= self.n_steps
         reward = -0.5 * self.dt_s * (float(before.heat.sum()) + float(after.heat.sum()))
@@ -304,7 +307,9 @@ class ReconEnv(gym.Env):
         self._done = terminated or truncated
         if self._done:
             nan_u = np.full(N_INPUT, np.nan)
-            self._recorder.record(after.t_s, after.state, nan_u, nan_u, False, after.heat, after.distances_m, False)
+            true_after = self._sim.true_state
+            self._recorder.record(after.t_s, true_after, nan_u, nan_u, False, after.heat, after.distances_m, False)
+            self._recorder.record_extras(self._sim.final_disturbance_row())
         info = {
             "t_s": after.t_s,
             "u_cmd": u.copy(),  # never the caller's action array itself
