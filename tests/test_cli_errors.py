@@ -311,6 +311,13 @@ def test_version(capsys):
     assert capsys.readouterr().out.startswith(f"recon-sandbox {metadata.version('recon-sandbox')}")
 
 
+def test_version_with_a_bad_hpipm_choice_is_one_line(monkeypatch, capsys):
+    monkeypatch.setenv("RECON_HPIPM", "bogus")
+    assert main(["--version"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "RECON_HPIPM='bogus' is not one of auto, optimised, bundled" in err, err
+
+
 def test_numeric_flags_of_every_command_are_checked():
     """Every float/int flag any command declares is refused when not finite (the Parser swaps in
     a checked type), so a new command cannot forget it."""

@@ -61,7 +61,11 @@ class _Version(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         from sandbox.control import hpipm_lib
 
-        sys.stdout.write(f"recon-sandbox {_version()}\nHPIPM: {hpipm_lib.describe()}\n")
+        try:
+            hpipm = hpipm_lib.describe()
+        except (OSError, ValueError) as exc:  # e.g. RECON_HPIPM set to an unknown value
+            parser.error(one_line(exc))
+        sys.stdout.write(f"recon-sandbox {_version()}\nHPIPM: {hpipm}\n")
         parser.exit()
 
 
