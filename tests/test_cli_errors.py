@@ -312,6 +312,10 @@ def test_version(capsys):
 
 
 def test_version_with_a_bad_hpipm_choice_is_one_line(monkeypatch, capsys):
+    from sandbox.control import hpipm_lib
+
+    # as in a new process: once an earlier test has loaded an HPIPM, describe() names that one
+    monkeypatch.setattr(hpipm_lib, "_LOADED", None)
     monkeypatch.setenv("RECON_HPIPM", "bogus")
     assert main(["--version"]) == 2
     err = capsys.readouterr().err
