@@ -44,4 +44,21 @@ def check_choice(value: Any, allowed: object, what: str) -> Any:
     raise ValueError(f"{what} must be one of {listing}, got {value!r}{hint}")
 
 
-__all__ = ["check_choice", "did_you_mean"]
+def check_known_keys(table: Any, known: Iterable[str], what: str) -> dict[str, Any]:
+    """A copy of the settings `table` (a dict or None) after refusing any key not in `known`.
+
+    Raises ValueError naming the first unknown key, the closest known one and all of them:
+    ``unknown safety setting 'd_saf' (did you mean 'd_safe_m'?); known: ...``, `what` being
+    "safety setting" there.
+    """
+    table = dict(table or {})
+    known = set(known)
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ValueError(
+            f"unknown {what} '{unknown[0]}'{did_you_mean(unknown[0], known)}; known: {', '.join(sorted(known))}"
+        )
+    return table
+
+
+__all__ = ["check_choice", "check_known_keys", "did_you_mean"]

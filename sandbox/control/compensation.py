@@ -104,16 +104,9 @@ class CompensationSettings:
     @classmethod
     def from_dict(cls, table: dict[str, Any] | None) -> CompensationSettings:
         """Build from a TOML-like table; unknown keys raise ValueError listing the known ones."""
-        table = dict(table or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(table) - known)
-        if unknown:
-            from sandbox.options import did_you_mean
+        from sandbox.options import check_known_keys
 
-            raise ValueError(
-                f"unknown compensation setting '{unknown[0]}'{did_you_mean(unknown[0], known)}; "
-                f"known: {', '.join(sorted(known))}"
-            )
+        table = check_known_keys(table, (f.name for f in fields(cls)), "compensation setting")
         return cls(**table)
 
 

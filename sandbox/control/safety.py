@@ -232,16 +232,9 @@ class SafetySettings:
     @classmethod
     def from_dict(cls, table: dict[str, Any] | None) -> SafetySettings:
         """Build from a TOML-like table; unknown keys raise ValueError listing the known ones."""
-        table = dict(table or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(table) - known)
-        if unknown:
-            from sandbox.options import did_you_mean
+        from sandbox.options import check_known_keys
 
-            raise ValueError(
-                f"unknown safety setting '{unknown[0]}'{did_you_mean(unknown[0], known)}; "
-                f"known: {', '.join(sorted(known))}"
-            )
+        table = check_known_keys(table, (f.name for f in fields(cls)), "safety setting")
         if isinstance(table.get("recovery_weights"), dict):
             table["recovery_weights"] = LQRWeights(**table["recovery_weights"])
         return cls(**table)
