@@ -385,17 +385,24 @@ def override(params: Params, changes: dict[str, Any]) -> Params:
     ValueError
         When the result breaks a bound (for instance sigma_min > sigma_max).
     """
+    return replace_fields(params, changes, "parameter", keys(params)).validate()
+
+
+def replace_fields(bundle: Any, changes: dict[str, Any], what: str, valid: list[str], prefix: str = "") -> Any:
+    """A copy of a dataclass of dataclasses (`Params`, the disturbances) with 'section.field'
+    keys replaced, each value coerced to its field's type (not validated: the caller does).
+
+    Raises KeyError "unknown {what} 'key'; valid keys: ..." for a key not in `valid`; `prefix` is
+    put before a key in the coercion's messages (e.g. "disturbances.")."""
     sections: dict[str, dict[str, Any]] = {}
     for key, value in changes.items():
+        if key not in valid:
+            raise KeyError(f"unknown {what} '{key}'; valid keys: {', '.join(valid)}")
         sec, _, name = key.partition(".")
-        fields = {f.name for f in dataclasses.fields(getattr(params, sec))} if hasattr(params, sec) and name else set()
-        if name not in fields:
-            raise KeyError(f"unknown parameter '{key}'; valid keys: {', '.join(keys(params))}")
-        sections.setdefault(sec, {})[name] = _coerce(key, getattr(getattr(params, sec), name), value)
-    new = dataclasses.replace(
-        params, **{sec: dataclasses.replace(getattr(params, sec), **vals) for sec, vals in sections.items()}
+        sections.setdefault(sec, {})[name] = _coerce(f"{prefix}{key}", getattr(getattr(bundle, sec), name), value)
+    return dataclasses.replace(
+        bundle, **{sec: dataclasses.replace(getattr(bundle, sec), **vals) for sec, vals in sections.items()}
     )
-    return new.validate()
 
 
 def _is_number(value: Any) -> bool:

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.model.layout import EULER, EULER_RATE, N_INPUT, N_STATE, POS, VEL, S, U
-from sandbox.params import InvalidParameter, Params, _coerce
+from sandbox.params import InvalidParameter, Params, replace_fields
 
 #: SeedSequence stream of each random disturbance (never renumber: it would change the draws).
 STREAMS = {"wind": 1, "actuators": 2, "estimation": 3}
@@ -224,18 +224,7 @@ def override(settings: DisturbanceSettings, changes: dict[str, Any]) -> Disturba
     InvalidParameter
         (a ValueError) For a value out of range: a negative std, a scale <= 0, ...
     """
-    kinds: dict[str, dict[str, Any]] = {}
-    valid = keys()
-    for key, value in changes.items():
-        if key not in valid:
-            raise KeyError(f"unknown disturbance '{key}'; valid keys: {', '.join(valid)}")
-        kind, _, name = key.partition(".")
-        current = getattr(getattr(settings, kind), name)
-        kinds.setdefault(kind, {})[name] = _coerce(f"disturbances.{key}", current, value)
-    new = dataclasses.replace(
-        settings, **{kind: dataclasses.replace(getattr(settings, kind), **vals) for kind, vals in kinds.items()}
-    )
-    return new.validate()
+    return replace_fields(settings, changes, "disturbance", keys(), prefix="disturbances.").validate()
 
 
 def plant_params(nominal: Params, settings: DisturbanceSettings) -> Params:
