@@ -149,10 +149,9 @@ class NMPCSettings:
     # (cooling wells of sigma <= 2 m) does not reach: "geodesic" prices each metre of geodesic
     # path to the POI with the largest heat per metre at 1/v s of the current heat cost, taken by
     # the OCP as a travel term a dl/dt on that POI's predicted heat (l along the path;
-    # sandbox.control.ocp.travel_gains), given per solve as stage parameters; it removed the
-    # parks it was measured on, but the drone lost its attitude in `obstacle` at 52 s and the
-    # median heat was worse (docs/safety.md, "No parking"), so the default is "none": the
-    # paper's cost alone
+    # sandbox.control.ocp.travel_gains), given per solve as stage parameters; the default is
+    # "none", the paper's cost alone, because with it the paper scenarios fare worse (measured:
+    # docs/safety.md, "No parking")
     cost_to_go: CostToGo = "none"
     cost_to_go_gain: float = 1.0  # multiplies the travel gains (1: the travel heat as derived)
     # -- soft constraints (exact penalty rho * s, s >= 0, per unit of violation) ---------------
