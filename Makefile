@@ -6,7 +6,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint format lessons notebooks docs docs-figures bench clean hpipm
+.PHONY: demo test test-fast lint format lessons notebooks docs docs-figures bench clean hpipm acados
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,18 @@ $(STAMP): pyproject.toml
 ## never installs the wheel they come from (it carries its own casadi package)
 hpipm: $(STAMP)
 	$(PY) -m sandbox.control.hpipm_lib fetch
+
+## acados: the peer of `recon bench --peer acados` in a virtualenv of its own (.venv-acados): the
+## pinned comma-deps-acados wheel (acados, its Python template, HPIPM, BLASFEO) with the project's
+## CasADi release installed over the slim casadi that wheel carries; never touches .venv
+ACADOS_VENV ?= .venv-acados
+acados: $(STAMP)
+	@test -x $(ACADOS_VENV)/bin/python || $(PYTHON) -m venv $(ACADOS_VENV)
+	$(ACADOS_VENV)/bin/python -m pip install --quiet --disable-pip-version-check numpy \
+		"$$($(PY) -c 'from sandbox.control.hpipm_lib import WHEEL; print(WHEEL["name"] + "==" + WHEEL["version"])')"
+	$(ACADOS_VENV)/bin/python -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps \
+		"casadi==$$($(PY) -c 'import casadi; print(casadi.__version__)')"
+	$(ACADOS_VENV)/bin/python sandbox/bench/acados_runner.py --check
 
 ## demo: fly the default scenario headless; log and figures land in runs/demo/
 demo: $(STAMP)

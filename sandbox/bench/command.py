@@ -14,11 +14,12 @@ import numpy as np
 
 from sandbox.bench.measure import CONFIGS, DEFAULT_CONFIGS, KINEMATIC, QUICK_CONFIGS, bench, scaling
 from sandbox.bench.report import format_scaling, format_table, scaling_figure
-from sandbox.bench.states import STATES_PATH, ProgressFn, record_states
+from sandbox.bench.states import STATES_PATH, ProgressFn, load_states, record_states
 from sandbox.cli.common import CLIError, check_writable
 
 
 def cmd_bench(args) -> int:
+    peer = _peer(args)
     if args.scaling:
         out = Path(args.out).with_name("scaling.json")
         check_writable(out.parent)
@@ -68,10 +69,29 @@ def cmd_bench(args) -> int:
         )
     except FileNotFoundError as exc:
         raise CLIError(str(exc)) from exc
+    if peer is not None:
+        result["peers"] = {peer.PEERS[0]: peer.run_peer(load_states(args.states), steps, args.cache_dir)}
     out.write_text(json.dumps(result, indent=2, default=_json_default))
     print(format_table(result))
+    if peer is not None:
+        print(peer.format_peer(result["peers"][peer.PEERS[0]], result))
     print(f"json: {out}")
     return 0
+
+
+def _peer(args):
+    """sandbox.bench.acados_peer when `--peer acados` is asked for and installed (else CLIError:
+    the allowed values, or how to install it), None without `--peer`."""
+    if args.peer is None:
+        return None
+    from sandbox.bench import acados_peer
+
+    try:
+        acados_peer.check_peer(args.peer)
+        acados_peer.check_installed()
+    except (ValueError, acados_peer.PeerUnavailable) as exc:
+        raise CLIError(str(exc)) from exc
+    return acados_peer
 
 
 def _json_default(x):
@@ -139,6 +159,11 @@ def register(subparsers) -> None:
         "--scaling",
         action="store_true",
         help="latency against the number of POIs (5, 10, 20, 50, 100) and the horizon (15, 30, 60), then exit",
+    )
+    p.add_argument(
+        "--peer",
+        help="also solve the default's problems on the same states with a peer solver in its own environment: "
+        "acados (SQP_RTI + HPIPM; install with `make acados`)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench)

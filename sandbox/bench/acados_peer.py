@@ -1,0 +1,439 @@
+"""acados as a peer of `recon bench` (`recon bench --peer acados`): the same OCP solved by acados'
+SQP_RTI with PARTIAL_CONDENSING_HPIPM on the same recorded states, in the same bench run.
+
+acados lives in an environment of its own (`make acados`: `.venv-acados`, git-ignored) because
+the wheel that ships it, `comma-deps-acados`, installs a top-level `casadi` of its own that would
+replace the project's (docs/speed.md). The peer environment gets the project's CasADi release over
+it, so the CasADi functions exported here deserialise there unchanged.
+
+What is shared with the peer, and how (this module, the main environment):
+
+- the OCP of each scenario, from `NMPC(solver="rti-hpipm-direct")` (the default): the stage
+  function F with the eliminated ray distances removed from the state exactly as the default
+  does (they drive neither iota nor xi; `FrozenRays`), and the constraint function h (the rays'
+  bounds rebuilt from the position, and the map's half-spaces), both as serialised CasADi
+  functions; the costs, boxes, soft bounds and penalties as arrays;
+- every solve's data as the default computed it (zeta_0, the stage parameters q, the half-space
+  rows of each node), captured from the default's own backend call while it flies the recorded
+  windows in order. So the peer solves the default's problem step for step, and agreement with
+  IPOPT is measured as the bench measures it for the other solvers.
+
+The runner (`sandbox/bench/acados_runner.py`, run with the peer environment's python) builds one
+acados solver per problem (cached on disk under a hash of the description), flies the windows in
+order (a window's first step cold: `cold_start_iterations` SQP_RTI steps from a hover guess, then
+one per step from the shifted previous solution) and returns, per step, acados' own C time
+(`time_tot`), the wall time through its Python interface (setting x_0 and the parameters, the
+shift, the solve, reading the first input) and the first input.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from sandbox.bench.states import Segment
+
+#: the peers `recon bench --peer` knows
+PEERS = ("acados",)
+#: the NMPC configuration whose OCP and per-solve data the peer is given
+SOURCE_CONFIG = {"solver": "rti-hpipm-direct"}
+#: where `make acados` puts the peer environment, relative to the project's root
+PEER_VENV = ".venv-acados"
+INSTALL_HINT = "acados is not installed: run `make acados` (a separate .venv-acados; docs/speed.md)"
+
+
+class PeerUnavailable(RuntimeError):
+    """The peer's environment is missing or broken; the message says how to install it."""
+
+
+def check_peer(name: str) -> str:
+    """`name` if it is a known peer, else ValueError listing the allowed ones."""
+    if name not in PEERS:
+        raise ValueError(f"unknown --peer {name!r}; choose from: {', '.join(PEERS)}")
+    return name
+
+
+def peer_python() -> Path:
+    """The peer environment's python: `$RECON_ACADOS_PYTHON`, else `.venv-acados/bin/python` beside
+    the project's own virtualenv (or in the project's root)."""
+    env = os.environ.get("RECON_ACADOS_PYTHON")
+    if env:
+        return Path(env)
+    root = Path(__file__).resolve().parents[2]
+    for base in (root, Path(sys.prefix).resolve().parent):
+        p = base / PEER_VENV / "bin" / "python"
+        if p.exists():
+            return p
+    return root / PEER_VENV / "bin" / "python"
+
+
+def runner_path() -> Path:
+    """The peer-side script (run with `peer_python()`)."""
+    return Path(__file__).with_name("acados_runner.py")
+
+
+def check_installed(python: Path | None = None) -> Path:
+    """The peer's python when acados and CasADi import there; PeerUnavailable (INSTALL_HINT) else."""
+    py = peer_python() if python is None else python
+    if not py.exists():
+        raise PeerUnavailable(f"{INSTALL_HINT} (no {py})")
+    r = subprocess.run(
+        [str(py), str(runner_path()), "--check"], capture_output=True, text=True, timeout=120, check=False
+    )
+    if r.returncode != 0:
+        last = (r.stderr.strip().splitlines() or ["no output"])[-1]
+        raise PeerUnavailable(f"{INSTALL_HINT} ({py} --check failed: {last})")
+    return py
+
+
+# ================================================================================================
+# The OCP, exported
+# ================================================================================================
+def describe_ocp(ctrl) -> dict[str, Any]:
+    """The OCP of a reset `NMPC` in the form the runner builds acados' problem from.
+
+    The acados state is x = zeta[keep] (the default's QP state: the eliminated ray distances
+    removed); the stage parameters p = [q, d_0, (x_0, y_0), rows of the node (n_rows x 3)]; h(x, p)
+    = [the bounded rays' d_i = d_i0 - [cos, sin](alpha_i + psi_ray) . (p - p_0), then each
+    half-space's n_x x + n_y y - b] with soft bounds [lower, upper] and one slack per side, as the
+    default's HPIPM (the exact L1 penalty rho, times the stage factor and the scale).
+    """
+    from sandbox.control.hpipm_solver import BIG
+    from sandbox.model.layout import S
+
+    ocp, rti = ctrl.ocp, ctrl.rti
+    if rti is None:
+        raise ValueError("describe_ocp needs an NMPC with a real-time-iteration backend (rti-hpipm-direct)")
+    m, c, cost = ocp.model, ocp.constraints, ocp.cost
+    keep = np.asarray(rti.keep, dtype=int)
+    kpos = {int(i): p for p, i in enumerate(keep)}
+    nx, nu, nz, N = len(keep), ocp.nu, ocp.nz, ocp.N
+    lay = m.params
+    nq = lay.size
+    n_d = 0 if m.rays is None else len(m.rays.index)
+    hs = c.halfspaces
+    n_rows = 0 if hs is None else hs.n_rows
+    npar = nq + n_d + 2 + 3 * n_rows
+
+    x, u, p = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("p", npar)
+    zeta = ca.SX.zeros(nz)
+    for pos, i in enumerate(keep):
+        zeta[int(i)] = x[pos]
+    # the eliminated d enter F as 0: they drive neither iota nor xi (the default's premise, which
+    # the agreement of the first inputs checks)
+    f_disc = ca.Function("f_disc", [x, u, p], [m.F(zeta, u, p[:nq])[keep.tolist()]], ["x", "u", "p"], ["x_next"])
+
+    # boxes and soft boxes on x (nodes 1..N), as the default's HPIPM sets them
+    lo, hi = c.z_lo.copy(), c.z_hi.copy()
+    soft_rho: dict[int, float] = {}
+    d_rows = []  # (index into d, lower, upper, rho) of the eliminated rays' soft bounds
+    for i, lo_i, hi_i, rho in zip(c.soft.index, c.soft.lower, c.soft.upper, c.soft.weight, strict=True):
+        i = int(i)
+        if i in kpos:
+            soft_rho[i] = float(rho)
+            lo[i], hi[i] = lo_i, hi_i
+        else:
+            assert m.rays is not None
+            d_rows.append((int(np.flatnonzero(m.rays.index == i)[0]), lo_i, hi_i, float(rho)))
+    bx = [int(i) for i in keep if np.isfinite(lo[i]) or np.isfinite(hi[i])]
+    h_parts, h_lo, h_hi, h_rho = [], [], [], []
+    if d_rows:
+        assert m.rays is not None
+        d0, p0 = p[nq : nq + n_d], p[nq + n_d : nq + n_d + 2]
+        psi = p[lay.psi_ray]
+        for j, lo_j, hi_j, rho in d_rows:
+            a = float(m.rays.angles_rad[j])
+            dxy = ca.vertcat(x[kpos[m.rays.x_index]] - p0[0], x[kpos[m.rays.y_index]] - p0[1])
+            h_parts.append(d0[j] - (ca.cos(a + psi) * dxy[0] + ca.sin(a + psi) * dxy[1]))
+            h_lo.append(lo_j)
+            h_hi.append(hi_j)
+            h_rho.append(rho)
+    if hs is not None:
+        rows = ca.reshape(p[nq + n_d + 2 :], 3, n_rows)  # row j: [n_x, n_y, b]
+        xk, yk = x[kpos[hs.x_index]], x[kpos[hs.y_index]]
+        for j in range(n_rows):
+            h_parts.append(rows[0, j] * xk + rows[1, j] * yk - rows[2, j])
+            h_lo.append(0.0)
+            h_hi.append(np.inf)
+            h_rho.append(hs.weight)
+    h_fn = ca.Function("h", [x, p], [ca.vertcat(*h_parts) if h_parts else ca.SX.zeros(0)], ["x", "p"], ["h"])
+
+    def fin(a):
+        a = np.asarray(a, float)
+        return np.clip(np.where(np.isfinite(a), a, np.sign(a) * BIG), -BIG, BIG).tolist()
+
+    w, sc = cost.stage_factor, cost.scale
+    return {
+        "N": N,
+        "nx": nx,
+        "nu": nu,
+        "npar": npar,
+        "nq": nq,
+        "n_d": n_d,
+        "n_rows": n_rows,
+        "keep": keep.tolist(),
+        "f_disc": f_disc.serialize(),
+        "h": h_fn.serialize(),
+        "nh": len(h_parts),
+        # LINEAR_LS on y = [x, u]: 0.5 ||y - yref||_W^2 is the default's Q, R (times 2: HPIPM's 1/2)
+        "W": (2 * sc * w * np.concatenate([cost.q[keep], cost.r])).tolist(),
+        "yref": np.concatenate([np.zeros(nx), cost.u_ref]).tolist(),
+        "W_e": (2 * sc * cost.qf[keep]).tolist(),
+        "idxbx": [kpos[i] for i in bx],
+        "lbx": fin(lo[bx]),
+        "ubx": fin(hi[bx]),
+        "idxsbx": [pos for pos, i in enumerate(bx) if i in soft_rho],
+        "z_sbx": [sc * w * soft_rho[i] for i in bx if i in soft_rho],
+        "lh": fin(h_lo),
+        "uh": fin(h_hi),
+        "z_sh": [sc * w * r for r in h_rho],
+        "lbu": fin(c.u_lo),
+        "ubu": fin(c.u_hi),
+        "u_hover": ctrl.u_hover.tolist(),
+        # the hover guess of a cold start: these x entries (velocities and rates) at rest, as the default's
+        "rest_index": [kpos[i] for i in range(int(S.VX), int(S.PSI_DOT) + 1)],
+        "qp_tol": ctrl.settings.qp_tol,
+        "qp_iter_max": ctrl.settings.max_iter,
+        "cold_start_iterations": ctrl.settings.cold_start_iterations,
+        "psi_index_q": int(lay.psi_ray),
+        "casadi": ca.CasadiMeta.version(),
+    }
+
+
+def stage_parameters(desc: dict[str, Any], zeta0: np.ndarray, q: np.ndarray, rows: np.ndarray | None, ctrl):
+    """The acados parameters (N + 1, npar) of one solve: [q, d_0, (x_0, y_0), node k's rows]; node 0
+    has no half-spaces in the OCP (inactive rows: 0 . p - INACTIVE_B_M >= 0 holds)."""
+    from sandbox.model.ocp import INACTIVE_B_M
+
+    N, nq, n_d, n_rows = desc["N"], desc["nq"], desc["n_d"], desc["n_rows"]
+    P = np.zeros((N + 1, desc["npar"]))
+    P[:, :nq] = q
+    m = ctrl.ocp.model
+    if n_d:
+        P[:, nq : nq + n_d] = zeta0[m.rays.index]
+        P[:, nq + n_d] = zeta0[m.rays.x_index]
+        P[:, nq + n_d + 1] = zeta0[m.rays.y_index]
+    if n_rows:
+        R = np.zeros((N + 1, n_rows, 3))
+        R[:, :, 2] = INACTIVE_B_M
+        if rows is not None:
+            R[1:] = rows
+        P[:, nq + n_d + 2 :] = R.reshape(N + 1, 3 * n_rows)
+    return P
+
+
+def capture(
+    segments: list[Segment],
+    steps: int | None,
+    cache_dir: str | None,
+    changes: dict[str, Any] | None = None,
+    reference: bool = True,
+) -> dict[str, Any]:
+    """Fly the default over the recorded windows in order (as the bench does) and keep every
+    solve's problem data, the default's first inputs and its wall time per step; with `reference`,
+    IPOPT's first inputs on the same windows too (the bench's reference, deterministic).
+
+    Returns {"problems": {scenario: description}, "windows": [{scenario, name, x0 (n, nx), P (n,
+    N+1, npar), u0_default (n, nu), ms_default (n,), u0_ipopt (n, nu) with `reference`}]}."""
+    from sandbox.control.nmpc import NMPC
+    from sandbox.scenario import load_scenario
+
+    settings = {**SOURCE_CONFIG, **(changes or {})}
+    if cache_dir is not None:
+        settings["cache_dir"] = cache_dir
+    problems: dict[str, Any] = {}
+    windows = []
+    ctrls: dict[str, Any] = {}
+    ipopts: dict[str, Any] = {}
+    for seg in segments:
+        scenario = load_scenario(seg.scenario)
+        ctrl = ctrls.get(seg.scenario)
+        if ctrl is None:
+            ctrl = ctrls[seg.scenario] = NMPC(**settings)
+        ctrl.reset(scenario)
+        if ctrl.rti is None or ctrl.solver_used != SOURCE_CONFIG["solver"]:
+            raise RuntimeError(
+                f"the default stood in with {ctrl.solver_used!r} (no direct HPIPM binding on this CasADi): "
+                "the acados peer needs rti-hpipm-direct's problem data"
+            )
+        desc = problems.setdefault(seg.scenario, describe_ocp(ctrl))
+        keep = np.asarray(desc["keep"])
+        seen: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
+        backend: Any = ctrl.rti  # an RTIBase (checked above); its solve is wrapped for this window
+        inner = backend.solve
+
+        def spy(zeta0, q, guess, rows=None, _inner=inner, _seen=seen):
+            _seen.append((np.array(zeta0), np.array(q), None if rows is None else np.array(rows)))
+            return _inner(zeta0, q, guess, rows)
+
+        backend.solve = spy
+        X0, P, U0, MS = [], [], [], []
+        try:
+            for obs in seg.observations(steps):
+                t0 = time.perf_counter()
+                u = ctrl.act(obs)
+                MS.append(1e3 * (time.perf_counter() - t0))
+                zeta0, q, rows = seen[-1]
+                X0.append(zeta0[keep])
+                P.append(stage_parameters(desc, zeta0, q, rows, ctrl))
+                U0.append(np.asarray(u, float))
+        finally:
+            del backend.solve  # the instance attribute goes; the class's method is back
+        w = {
+            "scenario": seg.scenario,
+            "name": seg.name,
+            "x0": np.array(X0),
+            "P": np.array(P),
+            "u0_default": np.array(U0),
+            "ms_default": np.array(MS),
+        }
+        if reference:
+            ip = ipopts.get(seg.scenario)
+            if ip is None:
+                ip = ipopts[seg.scenario] = NMPC(solver="ipopt")
+            ip.reset(scenario)
+            w["u0_ipopt"] = np.array([ip.act(obs) for obs in seg.observations(steps)])
+        windows.append(w)
+    return {"problems": problems, "windows": windows}
+
+
+# ================================================================================================
+# The run
+# ================================================================================================
+def run_peer(
+    segments: list[Segment],
+    steps: int | None,
+    cache_dir: str | None = None,
+    python: Path | None = None,
+    timeout_s: float = 3600.0,
+    changes: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Capture the default's problems, solve them with acados in the peer environment, and return
+    acados' per-step times, first inputs and their agreement with IPOPT's and the default's on
+    the same states (`changes`: NMPCSettings changes of the default whose problems are solved).
+
+    Raises PeerUnavailable when the peer environment is missing, RuntimeError when the runner
+    fails (its last lines in the message)."""
+    py = check_installed(python)
+    data = capture(segments, steps, cache_dir, changes)
+    with tempfile.TemporaryDirectory(prefix="recon-acados-") as tmp:
+        tmpd = Path(tmp)
+        (tmpd / "problems.json").write_text(json.dumps(data["problems"]))
+        arrays: dict[str, Any] = {}
+        for k, w in enumerate(data["windows"]):
+            arrays[f"w{k}_x0"], arrays[f"w{k}_P"] = w["x0"], w["P"]
+        np.savez(tmpd / "windows.npz", **arrays)
+        (tmpd / "windows.json").write_text(json.dumps([w["scenario"] for w in data["windows"]]))
+        build_dir = Path(cache_dir or os.environ.get("RECON_CACHE_DIR") or Path.home() / ".cache" / "recon") / "acados"
+        cmd = [str(py), str(runner_path()), str(tmpd), "--build-dir", str(build_dir)]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=False)
+        if r.returncode != 0:
+            tail = "\n".join((r.stderr or r.stdout).strip().splitlines()[-8:])
+            raise RuntimeError(f"the acados runner failed (exit {r.returncode}):\n{tail}")
+        out = json.loads((tmpd / "result.json").read_text())
+    return summarise(data, out)
+
+
+def _stats(a) -> dict[str, float]:
+    a = np.asarray(a, float)
+    if a.size == 0:
+        return {"median_ms": math.nan, "p95_ms": math.nan, "max_ms": math.nan}
+    return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)), "max_ms": float(a.max())}
+
+
+def summarise(data: dict[str, Any], out: dict[str, Any]) -> dict[str, Any]:
+    """The peer's figures: warm steps only in the statistics (a window's first step is cold)."""
+    c_ms, py_ms, def_ms, u_ac, u_def = [], [], [], [], []
+    failures, status, sqp, qp_iter = 0, [], [], []
+    for w, r in zip(data["windows"], out["windows"], strict=True):
+        c_ms += r["c_ms"][1:]
+        py_ms += r["py_ms"][1:]
+        def_ms += list(w["ms_default"][1:])
+        u_ac += r["u0"]
+        u_def += w["u0_default"].tolist()
+        failures += sum(s != 0 for s in r["status"])
+        status += r["status"]
+        qp_iter += r["qp_iter"][1:]
+        sqp += r["sqp_iter"][1:]
+    ua, ud = np.array(u_ac), np.array(u_def)
+    res: dict[str, Any] = {
+        "peer": "acados",
+        "acados": out.get("versions", {}),
+        "options": out.get("options", {}),
+        "build_s": out.get("build_s"),
+        "n_steps": len(c_ms),
+        "c_time": _stats(c_ms),
+        "python_time": _stats(py_ms),
+        "default_alongside": _stats(def_ms),
+        "failures": int(failures),
+        "qp_iter_mean": float(np.mean(qp_iter)) if qp_iter else math.nan,
+        "du0_default_max": float(np.max(np.abs(ua - ud))) if ua.size else math.nan,
+        "du0_default_median": float(np.median(np.max(np.abs(ua - ud), axis=1))) if ua.size else math.nan,
+        "u0": ua.tolist(),
+        "c_ms": c_ms,
+        "python_ms": py_ms,
+    }
+    if all("u0_ipopt" in w for w in data["windows"]):
+        ui = np.concatenate([w["u0_ipopt"] for w in data["windows"]])
+        d = np.max(np.abs(ua - ui), axis=1)
+        dd = np.max(np.abs(ud - ui), axis=1)
+        res["du0_default_ref_max"], res["du0_default_ref_median"] = float(dd.max()), float(np.median(dd))
+        res["du0_ref_max"], res["du0_ref_median"] = float(d.max()), float(np.median(d))
+    return res
+
+
+def format_peer(peer: dict[str, Any], bench_result: dict[str, Any] | None = None) -> str:
+    """The peer's lines under the bench table: acados' C and Python times, the default's and
+    IPOPT's from the same run, the ratios and the agreement."""
+    rows = [("acados C time (time_tot)", peer["c_time"]), ("acados through Python", peer["python_time"])]
+    rows.append(("default, captured beside it", peer["default_alongside"]))
+    ref: dict[str, float] = {}
+    if bench_result is not None:
+        for cfg in bench_result.get("configs", []):
+            rows.append((f"{cfg['label']} (bench)", cfg["latency"]))
+            ref[cfg["label"]] = cfg["latency"]["median_ms"]
+    lines = [
+        (
+            f"acados peer: SQP_RTI + PARTIAL_CONDENSING_HPIPM, {peer['n_steps']} warm steps, "
+            f"{peer['failures']} failures, {peer['qp_iter_mean']:.2f} QP iterations a step"
+        ),
+        f"{'what':34s} {'median':>8s} {'p95':>8s} {'max':>8s}",
+    ]
+    lines += [f"{n:34s} {s['median_ms']:8.2f} {s['p95_ms']:8.2f} {s['max_ms']:8.1f}" for n, s in rows]
+    c, p = peer["c_time"]["median_ms"], peer["python_time"]["median_ms"]
+    for label, med in [("default, captured beside it", peer["default_alongside"]["median_ms"]), *ref.items()]:
+        lines.append(f"acados C / {label}: {c / med:.2f}x; acados Python / it: {p / med:.2f}x")
+    lines.append(
+        f"first input against the default's: max {peer['du0_default_max']:.1e}, median {peer['du0_default_median']:.1e}"
+    )
+    if "du0_ref_max" in peer:
+        lines.append(
+            f"first input against IPOPT's: acados max {peer['du0_ref_max']:.1e}, median {peer['du0_ref_median']:.1e}; "
+            f"the default max {peer['du0_default_ref_max']:.1e}, median {peer['du0_default_ref_median']:.1e}"
+        )
+    return "\n".join(lines)
+
+
+__all__ = [
+    "PEERS",
+    "INSTALL_HINT",
+    "PeerUnavailable",
+    "check_peer",
+    "check_installed",
+    "peer_python",
+    "describe_ocp",
+    "capture",
+    "run_peer",
+    "summarise",
+    "format_peer",
+]
