@@ -49,6 +49,10 @@ PEERS = ("acados",)
 SOURCE_CONFIG = {"solver": "rti-hpipm-direct"}
 #: where `make acados` puts the peer environment, relative to the project's root
 PEER_VENV = ".venv-acados"
+#: the default's HPIPM starts its barrier at mu0 = 10 (sandbox/control/hpipm_solver.py, `_hpipm`);
+#: acados is given the same (its own default took 11.2 QP iterations a step against 8.3 on the
+#: recorded states, 1.9 against 1.3 ms: docs/speed.md)
+DEFAULT_MU0 = 10.0
 INSTALL_HINT = "acados is not installed: run `make acados` (a separate .venv-acados; docs/speed.md)"
 
 
@@ -203,6 +207,7 @@ def describe_ocp(ctrl) -> dict[str, Any]:
         # the hover guess of a cold start: these x entries (velocities and rates) at rest, as the default's
         "rest_index": [kpos[i] for i in range(int(S.VX), int(S.PSI_DOT) + 1)],
         "qp_tol": ctrl.settings.qp_tol,
+        "qp_mu0": DEFAULT_MU0,
         "qp_iter_max": ctrl.settings.max_iter,
         "cold_start_iterations": ctrl.settings.cold_start_iterations,
         "psi_index_q": int(lay.psi_ray),
@@ -232,79 +237,101 @@ def stage_parameters(desc: dict[str, Any], zeta0: np.ndarray, q: np.ndarray, row
     return P
 
 
-def capture(
-    segments: list[Segment],
-    steps: int | None,
-    cache_dir: str | None,
-    changes: dict[str, Any] | None = None,
-    reference: bool = True,
-) -> dict[str, Any]:
-    """Fly the default over the recorded windows in order (as the bench does) and keep every
-    solve's problem data, the default's first inputs and its wall time per step; with `reference`,
-    IPOPT's first inputs on the same windows too (the bench's reference, deterministic).
+class _Flyer:
+    """One NMPC configuration fed recorded windows in order: per step its first input, wall and
+    thread CPU time; with `spy`, every solve's problem data (zeta_0, q, half-spaces) as its backend
+    was called with them, turned into acados' x_0 and parameters."""
 
-    Returns {"problems": {scenario: description}, "windows": [{scenario, name, x0 (n, nx), P (n,
-    N+1, npar), u0_default (n, nu), ms_default (n,), u0_ipopt (n, nu) with `reference`}]}."""
-    from sandbox.control.nmpc import NMPC
-    from sandbox.scenario import load_scenario
+    def __init__(self, settings: dict[str, Any], spy: bool):
+        self.settings, self.spy = settings, spy
+        self.ctrls: dict[str, Any] = {}
 
-    settings = {**SOURCE_CONFIG, **(changes or {})}
-    if cache_dir is not None:
-        settings["cache_dir"] = cache_dir
-    problems: dict[str, Any] = {}
-    windows = []
-    ctrls: dict[str, Any] = {}
-    ipopts: dict[str, Any] = {}
-    for seg in segments:
-        scenario = load_scenario(seg.scenario)
-        ctrl = ctrls.get(seg.scenario)
+    def reset(self, scenario_name: str, scenario):
+        from sandbox.control.nmpc import NMPC
+
+        ctrl = self.ctrls.get(scenario_name)
         if ctrl is None:
-            ctrl = ctrls[seg.scenario] = NMPC(**settings)
+            ctrl = self.ctrls[scenario_name] = NMPC(**self.settings)
         ctrl.reset(scenario)
-        if ctrl.rti is None or ctrl.solver_used != SOURCE_CONFIG["solver"]:
+        if self.spy and (ctrl.rti is None or ctrl.solver_used != SOURCE_CONFIG["solver"]):
             raise RuntimeError(
                 f"the default stood in with {ctrl.solver_used!r} (no direct HPIPM binding on this CasADi): "
                 "the acados peer needs rti-hpipm-direct's problem data"
             )
-        desc = problems.setdefault(seg.scenario, describe_ocp(ctrl))
-        keep = np.asarray(desc["keep"])
+        return ctrl
+
+    def fly(self, seg: Segment, scenario, steps: int | None, desc: dict[str, Any] | None = None) -> dict[str, Any]:
+        ctrl = self.reset(seg.scenario, scenario)
         seen: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
-        backend: Any = ctrl.rti  # an RTIBase (checked above); its solve is wrapped for this window
-        inner = backend.solve
+        backend: Any = ctrl.backend
+        if self.spy:
+            inner = backend.solve
 
-        def spy(zeta0, q, guess, rows=None, _inner=inner, _seen=seen):
-            _seen.append((np.array(zeta0), np.array(q), None if rows is None else np.array(rows)))
-            return _inner(zeta0, q, guess, rows)
+            def spy(zeta0, q, guess, rows=None, _inner=inner, _seen=seen):
+                _seen.append((np.array(zeta0), np.array(q), None if rows is None else np.array(rows)))
+                return _inner(zeta0, q, guess, rows)
 
-        backend.solve = spy
-        X0, P, U0, MS = [], [], [], []
+            backend.solve = spy
+        out: dict[str, list] = {"u0": [], "ms": [], "cpu_ms": [], "x0": [], "P": [], "fallback": []}
         try:
             for obs in seg.observations(steps):
-                t0 = time.perf_counter()
+                c0, t0 = time.thread_time(), time.perf_counter()
                 u = ctrl.act(obs)
-                MS.append(1e3 * (time.perf_counter() - t0))
-                zeta0, q, rows = seen[-1]
-                X0.append(zeta0[keep])
-                P.append(stage_parameters(desc, zeta0, q, rows, ctrl))
-                U0.append(np.asarray(u, float))
+                out["ms"].append(1e3 * (time.perf_counter() - t0))
+                out["cpu_ms"].append(1e3 * (time.thread_time() - c0))
+                out["u0"].append(np.asarray(u, float))
+                out["fallback"].append(bool(ctrl.info.fallback))
+                if self.spy:
+                    assert desc is not None
+                    zeta0, q, rows = seen[-1]
+                    out["x0"].append(zeta0[np.asarray(desc["keep"])])
+                    out["P"].append(stage_parameters(desc, zeta0, q, rows, ctrl))
         finally:
-            del backend.solve  # the instance attribute goes; the class's method is back
-        w = {
-            "scenario": seg.scenario,
-            "name": seg.name,
-            "x0": np.array(X0),
-            "P": np.array(P),
-            "u0_default": np.array(U0),
-            "ms_default": np.array(MS),
-        }
-        if reference:
-            ip = ipopts.get(seg.scenario)
-            if ip is None:
-                ip = ipopts[seg.scenario] = NMPC(solver="ipopt")
-            ip.reset(scenario)
-            w["u0_ipopt"] = np.array([ip.act(obs) for obs in seg.observations(steps)])
-        windows.append(w)
-    return {"problems": problems, "windows": windows}
+            if self.spy:
+                del backend.solve  # the instance attribute goes; the class's method is back
+        return {k: np.array(v) for k, v in out.items()}
+
+
+class _Runner:
+    """The peer process (`acados_runner.py --serve DIR`): builds the solvers once, then solves one
+    window per request (a line of JSON on its stdin naming an .npz; the reply is a line on its
+    stdout)."""
+
+    def __init__(self, py: Path, problems: dict[str, Any], tmp: Path, build_dir: Path):
+        (tmp / "problems.json").write_text(json.dumps(problems))
+        self.tmp, self.n = tmp, 0
+        self.err = open(tmp / "runner.log", "w+")  # closed in close()
+        cmd = [str(py), str(runner_path()), "--serve", str(tmp), "--build-dir", str(build_dir)]
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.err, text=True)
+        self.ready = self._reply()
+
+    def _reply(self) -> dict[str, Any]:
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        if not line:
+            self.proc.wait(timeout=60)
+            self.err.seek(0)
+            tail = "\n".join(self.err.read().strip().splitlines()[-8:])
+            raise RuntimeError(f"the acados runner failed (exit {self.proc.returncode}):\n{tail}")
+        return json.loads(line)
+
+    def solve(self, scenario: str, x0: np.ndarray, P: np.ndarray) -> dict[str, Any]:
+        assert self.proc.stdin is not None
+        path = self.tmp / f"window{self.n}.npz"
+        self.n += 1
+        np.savez(path, x0=x0, P=P)
+        self.proc.stdin.write(json.dumps({"scenario": scenario, "file": str(path)}) + "\n")
+        self.proc.stdin.flush()
+        return self._reply()
+
+    def close(self) -> None:
+        if self.proc.poll() is None and self.proc.stdin is not None:
+            self.proc.stdin.close()
+            try:
+                self.proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.err.close()
 
 
 # ================================================================================================
@@ -315,33 +342,48 @@ def run_peer(
     steps: int | None,
     cache_dir: str | None = None,
     python: Path | None = None,
-    timeout_s: float = 3600.0,
     changes: dict[str, Any] | None = None,
+    reference: bool = True,
 ) -> dict[str, Any]:
-    """Capture the default's problems, solve them with acados in the peer environment, and return
-    acados' per-step times, first inputs and their agreement with IPOPT's and the default's on
-    the same states (`changes`: NMPCSettings changes of the default whose problems are solved).
+    """The default, acados (on the default's problem data of the same step) and, with `reference`,
+    IPOPT, interleaved window by window on the recorded states (the order rotated each window, as
+    the bench does, so that a change of the machine's load hits all alike). Returns acados' per-step
+    times, the default's and IPOPT's beside them, and the first inputs' agreement (`changes`:
+    NMPCSettings changes of the default whose problems acados solves).
 
     Raises PeerUnavailable when the peer environment is missing, RuntimeError when the runner
     fails (its last lines in the message)."""
+    from sandbox.scenario import load_scenario
+
     py = check_installed(python)
-    data = capture(segments, steps, cache_dir, changes)
+    settings = {**SOURCE_CONFIG, **(changes or {})}
+    if cache_dir is not None:
+        settings["cache_dir"] = cache_dir
+    default = _Flyer(settings, spy=True)
+    ipopt = _Flyer({"solver": "ipopt"}, spy=False) if reference else None
+    scenarios = {s.scenario: load_scenario(s.scenario) for s in segments}
+    problems = {name: describe_ocp(default.reset(name, sc)) for name, sc in scenarios.items()}
+    build_dir = Path(cache_dir or os.environ.get("RECON_CACHE_DIR") or Path.home() / ".cache" / "recon") / "acados"
+    windows = []
     with tempfile.TemporaryDirectory(prefix="recon-acados-") as tmp:
-        tmpd = Path(tmp)
-        (tmpd / "problems.json").write_text(json.dumps(data["problems"]))
-        arrays: dict[str, Any] = {}
-        for k, w in enumerate(data["windows"]):
-            arrays[f"w{k}_x0"], arrays[f"w{k}_P"] = w["x0"], w["P"]
-        np.savez(tmpd / "windows.npz", **arrays)
-        (tmpd / "windows.json").write_text(json.dumps([w["scenario"] for w in data["windows"]]))
-        build_dir = Path(cache_dir or os.environ.get("RECON_CACHE_DIR") or Path.home() / ".cache" / "recon") / "acados"
-        cmd = [str(py), str(runner_path()), str(tmpd), "--build-dir", str(build_dir)]
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=False)
-        if r.returncode != 0:
-            tail = "\n".join((r.stderr or r.stdout).strip().splitlines()[-8:])
-            raise RuntimeError(f"the acados runner failed (exit {r.returncode}):\n{tail}")
-        out = json.loads((tmpd / "result.json").read_text())
-    return summarise(data, out)
+        runner = _Runner(py, problems, Path(tmp), build_dir)
+        try:
+            for k, seg in enumerate(segments):
+                sc, desc = scenarios[seg.scenario], problems[seg.scenario]
+                w: dict[str, Any] = {"scenario": seg.scenario, "name": seg.name}
+                # the peer needs the default's data of the window, so the default flies first; the
+                # rotation moves IPOPT between them, or after both
+                w["default"] = default.fly(seg, sc, steps, desc)
+                order = ["ipopt", "acados"] if (k % 2 and ipopt is not None) else ["acados", "ipopt"]
+                for who in order:
+                    if who == "acados":
+                        w["acados"] = runner.solve(seg.scenario, w["default"]["x0"], w["default"]["P"])
+                    elif ipopt is not None:
+                        w["ipopt"] = ipopt.fly(seg, sc, steps)
+                windows.append(w)
+        finally:
+            runner.close()
+    return summarise(windows, runner.ready)
 
 
 def _stats(a) -> dict[str, float]:
@@ -351,68 +393,74 @@ def _stats(a) -> dict[str, float]:
     return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)), "max_ms": float(a.max())}
 
 
-def summarise(data: dict[str, Any], out: dict[str, Any]) -> dict[str, Any]:
+def summarise(windows: list[dict[str, Any]], ready: dict[str, Any]) -> dict[str, Any]:
     """The peer's figures: warm steps only in the statistics (a window's first step is cold)."""
-    c_ms, py_ms, def_ms, u_ac, u_def = [], [], [], [], []
-    failures, status, sqp, qp_iter = 0, [], [], []
-    for w, r in zip(data["windows"], out["windows"], strict=True):
-        c_ms += r["c_ms"][1:]
-        py_ms += r["py_ms"][1:]
-        def_ms += list(w["ms_default"][1:])
-        u_ac += r["u0"]
-        u_def += w["u0_default"].tolist()
-        failures += sum(s != 0 for s in r["status"])
-        status += r["status"]
-        qp_iter += r["qp_iter"][1:]
-        sqp += r["sqp_iter"][1:]
-    ua, ud = np.array(u_ac), np.array(u_def)
+
+    def warm(who: str, field: str) -> list[float]:
+        return [float(v) for w in windows if who in w for v in np.asarray(w[who][field])[1:]]
+
+    def every(who: str, field: str) -> np.ndarray:
+        return np.concatenate([np.asarray(w[who][field], float) for w in windows])
+
+    ua, ud = every("acados", "u0"), every("default", "u0")
+    dd = np.max(np.abs(ua - ud), axis=1)
     res: dict[str, Any] = {
         "peer": "acados",
-        "acados": out.get("versions", {}),
-        "options": out.get("options", {}),
-        "build_s": out.get("build_s"),
-        "n_steps": len(c_ms),
-        "c_time": _stats(c_ms),
-        "python_time": _stats(py_ms),
-        "default_alongside": _stats(def_ms),
-        "failures": int(failures),
-        "qp_iter_mean": float(np.mean(qp_iter)) if qp_iter else math.nan,
-        "du0_default_max": float(np.max(np.abs(ua - ud))) if ua.size else math.nan,
-        "du0_default_median": float(np.median(np.max(np.abs(ua - ud), axis=1))) if ua.size else math.nan,
-        "u0": ua.tolist(),
-        "c_ms": c_ms,
-        "python_ms": py_ms,
+        "versions": ready.get("versions", {}),
+        "options": ready.get("options", {}),
+        "build_s": ready.get("build_s"),
+        "n_steps": len(warm("acados", "c_ms")),
+        "times": {
+            "acados C (time_tot)": _stats(warm("acados", "c_ms")),
+            "acados through Python": _stats(warm("acados", "py_ms")),
+            "acados through Python, CPU": _stats(warm("acados", "py_cpu_ms")),
+            "default": _stats(warm("default", "ms")),
+            "default, CPU": _stats(warm("default", "cpu_ms")),
+        },
+        "failures": int(sum(s != 0 for w in windows for s in w["acados"]["status"])),
+        "default_fallbacks": int(sum(bool(f) for w in windows for f in w["default"]["fallback"])),
+        "qp_iter_mean": float(np.mean(warm("acados", "qp_iter"))),
+        "du0_default_max": float(dd.max()),
+        "du0_default_median": float(np.median(dd)),
+        "windows": [
+            {"name": w["name"], "acados": w["acados"], "default_u0": np.asarray(w["default"]["u0"]).tolist()}
+            for w in windows
+        ],
     }
-    if all("u0_ipopt" in w for w in data["windows"]):
-        ui = np.concatenate([w["u0_ipopt"] for w in data["windows"]])
-        d = np.max(np.abs(ua - ui), axis=1)
-        dd = np.max(np.abs(ud - ui), axis=1)
-        res["du0_default_ref_max"], res["du0_default_ref_median"] = float(dd.max()), float(np.median(dd))
-        res["du0_ref_max"], res["du0_ref_median"] = float(d.max()), float(np.median(d))
+    if all("ipopt" in w for w in windows):
+        res["times"]["ipopt"] = _stats(warm("ipopt", "ms"))
+        res["times"]["ipopt, CPU"] = _stats(warm("ipopt", "cpu_ms"))
+        ui = every("ipopt", "u0")
+        da, di = np.max(np.abs(ua - ui), axis=1), np.max(np.abs(ud - ui), axis=1)
+        res["du0_ref_max"], res["du0_ref_median"] = float(da.max()), float(np.median(da))
+        res["du0_default_ref_max"], res["du0_default_ref_median"] = float(di.max()), float(np.median(di))
     return res
 
 
-def format_peer(peer: dict[str, Any], bench_result: dict[str, Any] | None = None) -> str:
-    """The peer's lines under the bench table: acados' C and Python times, the default's and
-    IPOPT's from the same run, the ratios and the agreement."""
-    rows = [("acados C time (time_tot)", peer["c_time"]), ("acados through Python", peer["python_time"])]
-    rows.append(("default, captured beside it", peer["default_alongside"]))
-    ref: dict[str, float] = {}
-    if bench_result is not None:
-        for cfg in bench_result.get("configs", []):
-            rows.append((f"{cfg['label']} (bench)", cfg["latency"]))
-            ref[cfg["label"]] = cfg["latency"]["median_ms"]
+def format_peer(peer: dict[str, Any]) -> str:
+    """The peer's lines under the bench table: acados' C and Python times beside the default's and
+    IPOPT's of the same interleaved windows, the ratios and the agreement."""
+    t = peer["times"]
     lines = [
         (
-            f"acados peer: SQP_RTI + PARTIAL_CONDENSING_HPIPM, {peer['n_steps']} warm steps, "
-            f"{peer['failures']} failures, {peer['qp_iter_mean']:.2f} QP iterations a step"
+            f"acados peer (interleaved with the default and IPOPT, window by window): SQP_RTI + "
+            f"PARTIAL_CONDENSING_HPIPM, {peer['n_steps']} warm steps, {peer['failures']} failures, "
+            f"{peer['qp_iter_mean']:.2f} QP iterations a step"
         ),
-        f"{'what':34s} {'median':>8s} {'p95':>8s} {'max':>8s}",
+        f"{'what':30s} {'median':>8s} {'p95':>8s} {'max':>8s}",
     ]
-    lines += [f"{n:34s} {s['median_ms']:8.2f} {s['p95_ms']:8.2f} {s['max_ms']:8.1f}" for n, s in rows]
-    c, p = peer["c_time"]["median_ms"], peer["python_time"]["median_ms"]
-    for label, med in [("default, captured beside it", peer["default_alongside"]["median_ms"]), *ref.items()]:
-        lines.append(f"acados C / {label}: {c / med:.2f}x; acados Python / it: {p / med:.2f}x")
+    lines += [f"{n:30s} {s['median_ms']:8.2f} {s['p95_ms']:8.2f} {s['max_ms']:8.1f}" for n, s in t.items()]
+    d = t["default"]["median_ms"]
+    lines.append(
+        f"default faster than acados by (median): {t['acados C (time_tot)']['median_ms'] / d:.2f}x (acados' C time), "
+        f"{t['acados through Python']['median_ms'] / d:.2f}x (through Python); CPU "
+        f"{t['acados through Python, CPU']['median_ms'] / t['default, CPU']['median_ms']:.2f}x"
+    )
+    if "ipopt" in t:
+        lines.append(
+            f"x ipopt: default {t['ipopt']['median_ms'] / d:.1f}, "
+            f"acados C {t['ipopt']['median_ms'] / t['acados C (time_tot)']['median_ms']:.1f}"
+        )
     lines.append(
         f"first input against the default's: max {peer['du0_default_max']:.1e}, median {peer['du0_default_median']:.1e}"
     )
@@ -432,7 +480,6 @@ __all__ = [
     "check_installed",
     "peer_python",
     "describe_ocp",
-    "capture",
     "run_peer",
     "summarise",
     "format_peer",

@@ -1,8 +1,8 @@
 """The acados side of `recon bench --peer acados`: run with the peer environment's python
 (`.venv-acados/bin/python`, made by `make acados`), never imported by the project.
 
-    python acados_runner.py --check                   # acados and CasADi import: exit 0
-    python acados_runner.py DIR [--build-dir BUILD]   # DIR holds what sandbox/bench/acados_peer.py wrote
+    python acados_runner.py --check                           # acados and CasADi import: exit 0
+    python acados_runner.py --serve DIR [--build-dir BUILD]   # DIR/problems.json from acados_peer.py
 
 It needs numpy, casadi and the `acados` package of the `comma-deps-acados` wheel (acados_template,
 the libraries, the headers and the t_renderer binary): nothing of the project, so it cannot pull
@@ -11,7 +11,8 @@ builds an AcadosOcp: DISCRETE dynamics x+ = f_disc(x, u, p) (the default's RK4 s
 deserialised), LINEAR_LS cost with the default's weights, boxes on u and x, soft boxes and soft
 nonlinear rows h(x, p) with one slack per side and an L1 penalty, SQP_RTI with
 PARTIAL_CONDENSING_HPIPM. The generated solver is cached in BUILD under a hash of the problem.
-Then it flies each window of DIR/windows.npz in order and writes DIR/result.json.
+Then it solves the windows it is sent one by one on its stdin (acados_peer interleaves them with
+the default's and IPOPT's), each in order, and answers each with a line of JSON on its stdout.
 """
 
 from __future__ import annotations
@@ -145,6 +146,7 @@ def solver_for(desc: dict, build_root: Path):
     try:
         t0 = time.perf_counter()
         solver = AcadosOcpSolver(ocp, json_file=json_file, build=not cached, generate=not cached, verbose=False)
+        solver.options_set("qp_mu0", float(desc["qp_mu0"]))  # a run-time option of acados' HPIPM
         return solver, time.perf_counter() - t0, cached
     finally:
         os.chdir(cwd)
@@ -158,11 +160,11 @@ def fly(solver, desc: dict, X0, P) -> dict:
 
     N = desc["N"]
     u_hover = np.asarray(desc["u_hover"])
-    out: dict[str, list] = {"c_ms": [], "py_ms": [], "u0": [], "status": [], "qp_iter": [], "sqp_iter": []}
+    out: dict[str, list] = {k: [] for k in ("c_ms", "py_ms", "py_cpu_ms", "u0", "status", "qp_iter", "sqp_iter")}
     for k in range(len(X0)):
         x0 = np.asarray(X0[k], float)
         cold = k == 0
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         solver.set(0, "lbx", x0)
         solver.set(0, "ubx", x0)
         for j in range(N + 1):
@@ -192,6 +194,7 @@ def fly(solver, desc: dict, X0, P) -> dict:
                 break
         u0 = solver.get(0, "u")
         out["py_ms"].append(1e3 * (time.perf_counter() - t0))
+        out["py_cpu_ms"].append(1e3 * (time.thread_time() - c0))
         out["c_ms"].append(1e3 * c_s)
         out["u0"].append([float(v) for v in u0])
         out["status"].append(int(status))
@@ -200,27 +203,15 @@ def fly(solver, desc: dict, X0, P) -> dict:
     return out
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("dir", nargs="?")
-    ap.add_argument("--check", action="store_true")
-    ap.add_argument("--build-dir")
-    a = ap.parse_args(argv)
-    acados, *_ = _import_acados()
+def serve(d: Path, build_root: Path, replies) -> int:
+    """Build a solver per problem of d/problems.json, say so (one line of JSON on `replies`), then
+    answer each request line {"scenario", "file"} (an .npz of x0 (n, nx), P (n, N+1, npar)) with
+    one line: `fly`'s result. Ends at the end of stdin."""
     import casadi as ca
     import numpy as np
 
-    if a.check:
-        xs = ca.SX.sym("x")
-        ca.Function.deserialize(ca.Function("f", [xs], [2 * xs]).serialize())
-        return 0
-    if not a.dir:
-        ap.error("DIR is needed (or --check)")
-    d = Path(a.dir)
+    acados, *_ = _import_acados()
     problems = json.loads((d / "problems.json").read_text())
-    scen = json.loads((d / "windows.json").read_text())
-    arrays = np.load(d / "windows.npz")
-    build_root = Path(a.build_dir) if a.build_dir else d / "build"
     solvers, build_s = {}, {}
     for name, desc in problems.items():
         if desc["casadi"] != ca.CasadiMeta.version():
@@ -229,17 +220,39 @@ def main(argv=None) -> int:
             )
             return 3
         solvers[name], build_s[name], _ = solver_for(desc, build_root)
-    windows = []
-    for k, sc in enumerate(scen):
-        windows.append(fly(solvers[sc], problems[sc], arrays[f"w{k}_x0"], arrays[f"w{k}_P"]))
-    result = {
-        "windows": windows,
-        "build_s": build_s,
-        "versions": {"casadi": ca.CasadiMeta.version(), "acados_dir": acados.DIR},
-        "options": OPTIONS,
-    }
-    (d / "result.json").write_text(json.dumps(result))
+    ready = {"build_s": build_s, "versions": {"casadi": ca.CasadiMeta.version(), "acados_dir": acados.DIR}}
+    replies.write(json.dumps({**ready, "options": OPTIONS}) + "\n")
+    replies.flush()
+    for line in sys.stdin:
+        req = json.loads(line)
+        with np.load(req["file"]) as z:
+            out = fly(solvers[req["scenario"]], problems[req["scenario"]], z["x0"], z["P"])
+        replies.write(json.dumps(out) + "\n")
+        replies.flush()
     return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="exit 0 when acados and CasADi import")
+    ap.add_argument("--serve", metavar="DIR", help="build DIR/problems.json's solvers, then solve windows")
+    ap.add_argument("--build-dir", help="where the generated solvers are cached (default DIR/build)")
+    a = ap.parse_args(argv)
+    if a.check:
+        import casadi as ca
+
+        _import_acados()
+        xs = ca.SX.sym("x")
+        ca.Function.deserialize(ca.Function("f", [xs], [2 * xs]).serialize())
+        return 0
+    if not a.serve:
+        ap.error("--serve DIR or --check is needed")
+    # the replies go to the real stdout; acados' and the compiler's own prints go to stderr
+    replies = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    d = Path(a.serve)
+    return serve(d, Path(a.build_dir) if a.build_dir else d / "build", replies)
 
 
 if __name__ == "__main__":

@@ -74,7 +74,7 @@ def cmd_bench(args) -> int:
     out.write_text(json.dumps(result, indent=2, default=_json_default))
     print(format_table(result))
     if peer is not None:
-        print(peer.format_peer(result["peers"][peer.PEERS[0]], result))
+        print(peer.format_peer(result["peers"][peer.PEERS[0]]))
     print(f"json: {out}")
     return 0
 
