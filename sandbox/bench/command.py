@@ -84,6 +84,8 @@ def _peer(args):
     the allowed values, or how to install it), None without `--peer`."""
     if args.peer is None:
         return None
+    if args.scaling or args.record_states:
+        raise CLIError("--peer measures the recorded states: it does not go with --scaling or --record-states")
     from sandbox.bench import acados_peer
 
     try:
