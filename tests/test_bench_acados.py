@@ -103,8 +103,10 @@ def test_acados_inputs_agree_with_the_default(tmp_path):
         pytest.skip(reason)
     segs = load_states()
     segs = [s for s in segs if s.name in ("conglomerate_0", "wall_1")]
-    tight = acados_peer.run_peer(segs, 4, cache_dir=str(tmp_path), changes={"qp_tol": 1e-9})
-    assert tight["failures"] == 0
-    assert tight["n_steps"] == 2 * 3
-    assert tight["du0_default_max"] < 1e-3, tight["du0_default_max"]
-    assert np.all(np.asarray(tight["c_ms"]) > 0) and np.all(np.asarray(tight["python_ms"]) >= tight["c_ms"])
+    tight = acados_peer.run_peer(segs, 4, cache_dir=str(tmp_path), changes={"qp_tol": 1e-9}, reference=False)
+    assert tight["failures"] == 0 and tight["n_steps"] == 2 * 3
+    shifted = tight["variants"]["acados"]
+    assert shifted["du0_default"]["max"] < 1e-3, shifted["du0_default"]
+    for w in tight["windows"]:
+        c, py = np.asarray(w["acados"]["c_ms"]), np.asarray(w["acados"]["py_ms"])
+        assert np.all(c > 0) and np.all(py >= c)  # the C call is inside the step's wall time

@@ -53,6 +53,9 @@ PEER_VENV = ".venv-acados"
 #: acados is given the same (its own default took 11.2 QP iterations a step against 8.3 on the
 #: recorded states, 1.9 against 1.3 ms: docs/speed.md)
 DEFAULT_MU0 = 10.0
+#: acados' warm start in the measured runs: label -> shift (the previous solution shifted by one node
+#: through the Python interface, as the default's guess) or not (the iterate acados keeps)
+ACADOS_VARIANTS = {"acados": True, "acados unshifted": False}
 INSTALL_HINT = "acados is not installed: run `make acados` (a separate .venv-acados; docs/speed.md)"
 
 
@@ -315,12 +318,12 @@ class _Runner:
             raise RuntimeError(f"the acados runner failed (exit {self.proc.returncode}):\n{tail}")
         return json.loads(line)
 
-    def solve(self, scenario: str, x0: np.ndarray, P: np.ndarray) -> dict[str, Any]:
+    def solve(self, scenario: str, x0: np.ndarray, P: np.ndarray, shift: bool) -> dict[str, Any]:
         assert self.proc.stdin is not None
         path = self.tmp / f"window{self.n}.npz"
         self.n += 1
         np.savez(path, x0=x0, P=P)
-        self.proc.stdin.write(json.dumps({"scenario": scenario, "file": str(path)}) + "\n")
+        self.proc.stdin.write(json.dumps({"scenario": scenario, "file": str(path), "shift": shift}) + "\n")
         self.proc.stdin.flush()
         return self._reply()
 
@@ -374,10 +377,12 @@ def run_peer(
                 # the peer needs the default's data of the window, so the default flies first; the
                 # rotation moves IPOPT between them, or after both
                 w["default"] = default.fly(seg, sc, steps, desc)
-                order = ["ipopt", "acados"] if (k % 2 and ipopt is not None) else ["acados", "ipopt"]
+                order = [*ACADOS_VARIANTS, "ipopt"] if ipopt is not None else list(ACADOS_VARIANTS)
+                order = order[k % len(order) :] + order[: k % len(order)]
                 for who in order:
-                    if who == "acados":
-                        w["acados"] = runner.solve(seg.scenario, w["default"]["x0"], w["default"]["P"])
+                    if who in ACADOS_VARIANTS:
+                        x0, P = w["default"]["x0"], w["default"]["P"]
+                        w[who] = runner.solve(seg.scenario, x0, P, ACADOS_VARIANTS[who])
                     elif ipopt is not None:
                         w["ipopt"] = ipopt.fly(seg, sc, steps)
                 windows.append(w)
@@ -402,39 +407,54 @@ def summarise(windows: list[dict[str, Any]], ready: dict[str, Any]) -> dict[str,
     def every(who: str, field: str) -> np.ndarray:
         return np.concatenate([np.asarray(w[who][field], float) for w in windows])
 
-    ua, ud = every("acados", "u0"), every("default", "u0")
-    dd = np.max(np.abs(ua - ud), axis=1)
-    res: dict[str, Any] = {
+    def du0(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+        d = np.max(np.abs(a - b), axis=1)
+        return {"max": float(d.max()), "median": float(np.median(d))}
+
+    ud = every("default", "u0")
+    ref = all("ipopt" in w for w in windows)
+    ui = every("ipopt", "u0") if ref else None
+    times: dict[str, dict[str, float]] = {}
+    variants: dict[str, Any] = {}
+    for v in ACADOS_VARIANTS:
+        times[f"{v}: C (time_tot)"] = _stats(warm(v, "c_ms"))
+        times[f"{v}:   linearisation"] = _stats(warm(v, "c_lin_ms"))
+        times[f"{v}:   QP"] = _stats(warm(v, "c_qp_ms"))
+        times[f"{v}: through Python"] = _stats(warm(v, "py_ms"))
+        times[f"{v}: through Python, CPU"] = _stats(warm(v, "py_cpu_ms"))
+        ua = every(v, "u0")
+        variants[v] = {
+            "shift": ACADOS_VARIANTS[v],
+            "failures": int(sum(s != 0 for w in windows for s in w[v]["status"])),
+            "qp_iter_mean": float(np.mean(warm(v, "qp_iter"))),
+            "du0_default": du0(ua, ud),
+            "du0_ipopt": du0(ua, ui) if ui is not None else None,
+        }
+    times["default"] = _stats(warm("default", "ms"))
+    times["default, CPU"] = _stats(warm("default", "cpu_ms"))
+    if ref:
+        times["ipopt"] = _stats(warm("ipopt", "ms"))
+        times["ipopt, CPU"] = _stats(warm("ipopt", "cpu_ms"))
+    return {
         "peer": "acados",
         "versions": ready.get("versions", {}),
         "options": ready.get("options", {}),
         "build_s": ready.get("build_s"),
-        "n_steps": len(warm("acados", "c_ms")),
-        "times": {
-            "acados C (time_tot)": _stats(warm("acados", "c_ms")),
-            "acados through Python": _stats(warm("acados", "py_ms")),
-            "acados through Python, CPU": _stats(warm("acados", "py_cpu_ms")),
-            "default": _stats(warm("default", "ms")),
-            "default, CPU": _stats(warm("default", "cpu_ms")),
-        },
-        "failures": int(sum(s != 0 for w in windows for s in w["acados"]["status"])),
+        "n_steps": len(warm("default", "ms")),
+        "times": times,
+        "variants": variants,
+        "failures": int(sum(x["failures"] for x in variants.values())),
         "default_fallbacks": int(sum(bool(f) for w in windows for f in w["default"]["fallback"])),
-        "qp_iter_mean": float(np.mean(warm("acados", "qp_iter"))),
-        "du0_default_max": float(dd.max()),
-        "du0_default_median": float(np.median(dd)),
+        "du0_default_ipopt": du0(ud, ui) if ui is not None else None,
         "windows": [
-            {"name": w["name"], "acados": w["acados"], "default_u0": np.asarray(w["default"]["u0"]).tolist()}
+            {
+                "name": w["name"],
+                **{v: w[v] for v in ACADOS_VARIANTS},
+                "default_u0": np.asarray(w["default"]["u0"]).tolist(),
+            }
             for w in windows
         ],
     }
-    if all("ipopt" in w for w in windows):
-        res["times"]["ipopt"] = _stats(warm("ipopt", "ms"))
-        res["times"]["ipopt, CPU"] = _stats(warm("ipopt", "cpu_ms"))
-        ui = every("ipopt", "u0")
-        da, di = np.max(np.abs(ua - ui), axis=1), np.max(np.abs(ud - ui), axis=1)
-        res["du0_ref_max"], res["du0_ref_median"] = float(da.max()), float(np.median(da))
-        res["du0_default_ref_max"], res["du0_default_ref_median"] = float(di.max()), float(np.median(di))
-    return res
 
 
 def format_peer(peer: dict[str, Any]) -> str:
@@ -444,31 +464,28 @@ def format_peer(peer: dict[str, Any]) -> str:
     lines = [
         (
             f"acados peer (interleaved with the default and IPOPT, window by window): SQP_RTI + "
-            f"PARTIAL_CONDENSING_HPIPM, {peer['n_steps']} warm steps, {peer['failures']} failures, "
-            f"{peer['qp_iter_mean']:.2f} QP iterations a step"
+            f"PARTIAL_CONDENSING_HPIPM, {peer['n_steps']} warm steps, {peer['failures']} failures"
         ),
-        f"{'what':30s} {'median':>8s} {'p95':>8s} {'max':>8s}",
+        f"{'what':36s} {'median':>8s} {'p95':>8s} {'max':>8s}",
     ]
-    lines += [f"{n:30s} {s['median_ms']:8.2f} {s['p95_ms']:8.2f} {s['max_ms']:8.1f}" for n, s in t.items()]
-    d = t["default"]["median_ms"]
-    lines.append(
-        f"default faster than acados by (median): {t['acados C (time_tot)']['median_ms'] / d:.2f}x (acados' C time), "
-        f"{t['acados through Python']['median_ms'] / d:.2f}x (through Python); CPU "
-        f"{t['acados through Python, CPU']['median_ms'] / t['default, CPU']['median_ms']:.2f}x"
-    )
+    lines += [f"{n:36s} {s['median_ms']:8.2f} {s['p95_ms']:8.2f} {s['max_ms']:8.1f}" for n, s in t.items()]
+    d, dc = t["default"]["median_ms"], t["default, CPU"]["median_ms"]
+    for v, info in peer["variants"].items():
+        c, py, pc = (t[f"{v}: {k}"]["median_ms"] for k in ("C (time_tot)", "through Python", "through Python, CPU"))
+        lines.append(
+            f"{v}: its median time / the default's (issue 16 asks >= 1.5): C {c / d:.2f}, through Python "
+            f"{py / d:.2f} (CPU {pc / dc:.2f}); {info['qp_iter_mean']:.2f} QP iterations a step"
+        )
+        agree = f"  first input against the default's: max {info['du0_default']['max']:.1e}, median "
+        agree += f"{info['du0_default']['median']:.1e}"
+        if info["du0_ipopt"] is not None:
+            agree += f"; against IPOPT's: max {info['du0_ipopt']['max']:.1e}, median {info['du0_ipopt']['median']:.1e}"
+        lines.append(agree)
+    if peer["du0_default_ipopt"] is not None:
+        di = peer["du0_default_ipopt"]
+        lines.append(f"the default's first input against IPOPT's: max {di['max']:.1e}, median {di['median']:.1e}")
     if "ipopt" in t:
-        lines.append(
-            f"x ipopt: default {t['ipopt']['median_ms'] / d:.1f}, "
-            f"acados C {t['ipopt']['median_ms'] / t['acados C (time_tot)']['median_ms']:.1f}"
-        )
-    lines.append(
-        f"first input against the default's: max {peer['du0_default_max']:.1e}, median {peer['du0_default_median']:.1e}"
-    )
-    if "du0_ref_max" in peer:
-        lines.append(
-            f"first input against IPOPT's: acados max {peer['du0_ref_max']:.1e}, median {peer['du0_ref_median']:.1e}; "
-            f"the default max {peer['du0_default_ref_max']:.1e}, median {peer['du0_default_ref_median']:.1e}"
-        )
+        lines.append(f"x ipopt (wall): default {t['ipopt']['median_ms'] / d:.1f}")
     return "\n".join(lines)
 
 

@@ -152,15 +152,29 @@ def solver_for(desc: dict, build_root: Path):
         os.chdir(cwd)
 
 
-def fly(solver, desc: dict, X0, P) -> dict:
+#: acados' own timings of a solve (get_stats field -> result key, ms): the whole C call, the
+#: linearisation (the generated dynamics and constraint Jacobians), the QP (condensing and HPIPM)
+STAT_TIMES = {"time_tot": "c_ms", "time_lin": "c_lin_ms", "time_qp": "c_qp_ms"}
+
+
+def _stat_times(solver):
+    import numpy as np
+
+    return np.array([float(np.ravel(solver.get_stats(f))[0]) for f in STAT_TIMES])
+
+
+def fly(solver, desc: dict, X0, P, shift: bool = True) -> dict:
     """One window in order: the first step cold (`cold_start_iterations` SQP_RTI steps from a
-    hover guess), each later one a single SQP_RTI step from the previous solution shifted by one
-    node. Per step: acados' C time, the wall time of the whole step through Python, u_0."""
+    hover guess), each later one a single SQP_RTI step from the previous solution, shifted by one
+    node (as the default's guess) or, with `shift` False, as it is (what acados keeps by itself:
+    no get/set of the iterate through Python). Per step: acados' C times, the wall and thread CPU
+    time of the whole step through Python, u_0."""
     import numpy as np
 
     N = desc["N"]
     u_hover = np.asarray(desc["u_hover"])
-    out: dict[str, list] = {k: [] for k in ("c_ms", "py_ms", "py_cpu_ms", "u0", "status", "qp_iter", "sqp_iter")}
+    keys = ("py_ms", "py_cpu_ms", *STAT_TIMES.values(), "u0", "status", "qp_iter", "sqp_iter")
+    out: dict[str, list] = {k: [] for k in keys}
     for k in range(len(X0)):
         x0 = np.asarray(X0[k], float)
         cold = k == 0
@@ -176,7 +190,7 @@ def fly(solver, desc: dict, X0, P) -> dict:
                 solver.set(j, "x", xg if j else x0)
             for j in range(N):
                 solver.set(j, "u", u_hover)
-        else:  # the previous solution shifted by one node, x_0 the measured state
+        elif shift:  # the previous solution shifted by one node, x_0 the measured state
             xs = [solver.get(j, "x") for j in range(1, N + 1)]
             us = [solver.get(j, "u") for j in range(1, N)]
             solver.set(0, "x", x0)
@@ -185,17 +199,23 @@ def fly(solver, desc: dict, X0, P) -> dict:
             for j in range(N - 1):
                 solver.set(j, "u", us[j])
         n_iter = int(desc["cold_start_iterations"]) if cold else 1
-        c_s, qp_it, status = 0.0, 0, 0
-        for _ in range(n_iter):
+        times = np.zeros(len(STAT_TIMES))
+        qp_it, status = 0, 0
+        for i in range(n_iter):
             status = solver.solve()
-            c_s += float(np.ravel(solver.get_stats("time_tot"))[0])
-            qp_it += int(np.sum(solver.get_stats("qp_iter")))
-            if status != 0:
-                break
+            if i + 1 < n_iter:  # a cold start's earlier steps: their statistics before the next solve
+                times += _stat_times(solver)
+                qp_it += int(np.sum(solver.get_stats("qp_iter")))
+                if status != 0:
+                    break
         u0 = solver.get(0, "u")
         out["py_ms"].append(1e3 * (time.perf_counter() - t0))
         out["py_cpu_ms"].append(1e3 * (time.thread_time() - c0))
-        out["c_ms"].append(1e3 * c_s)
+        # the last solve's statistics, read after the clocks stopped (reading them is no part of a step)
+        times += _stat_times(solver)
+        qp_it += int(np.sum(solver.get_stats("qp_iter")))
+        for name, v in zip(STAT_TIMES, times, strict=True):
+            out[STAT_TIMES[name]].append(1e3 * float(v))
         out["u0"].append([float(v) for v in u0])
         out["status"].append(int(status))
         out["qp_iter"].append(qp_it)
@@ -226,7 +246,7 @@ def serve(d: Path, build_root: Path, replies) -> int:
     for line in sys.stdin:
         req = json.loads(line)
         with np.load(req["file"]) as z:
-            out = fly(solvers[req["scenario"]], problems[req["scenario"]], z["x0"], z["P"])
+            out = fly(solvers[req["scenario"]], problems[req["scenario"]], z["x0"], z["P"], bool(req["shift"]))
         replies.write(json.dumps(out) + "\n")
         replies.flush()
     return 0
