@@ -418,6 +418,7 @@ def summarise(windows: list[dict[str, Any]], ready: dict[str, Any]) -> dict[str,
     variants: dict[str, Any] = {}
     for v in ACADOS_VARIANTS:
         times[f"{v}: C (time_tot)"] = _stats(warm(v, "c_ms"))
+        times[f"{v}: C, CPU"] = _stats(warm(v, "c_cpu_ms"))
         times[f"{v}:   linearisation"] = _stats(warm(v, "c_lin_ms"))
         times[f"{v}:   QP"] = _stats(warm(v, "c_qp_ms"))
         times[f"{v}: through Python"] = _stats(warm(v, "py_ms"))
@@ -471,10 +472,11 @@ def format_peer(peer: dict[str, Any]) -> str:
     lines += [f"{n:36s} {s['median_ms']:8.2f} {s['p95_ms']:8.2f} {s['max_ms']:8.1f}" for n, s in t.items()]
     d, dc = t["default"]["median_ms"], t["default, CPU"]["median_ms"]
     for v, info in peer["variants"].items():
-        c, py, pc = (t[f"{v}: {k}"]["median_ms"] for k in ("C (time_tot)", "through Python", "through Python, CPU"))
+        keys = ("C (time_tot)", "C, CPU", "through Python", "through Python, CPU")
+        c, cc, py, pc = (t[f"{v}: {k}"]["median_ms"] for k in keys)
         lines.append(
-            f"{v}: its median time / the default's (issue 16 asks >= 1.5): C {c / d:.2f}, through Python "
-            f"{py / d:.2f} (CPU {pc / dc:.2f}); {info['qp_iter_mean']:.2f} QP iterations a step"
+            f"{v}: its median time / the default's (issue 16 asks >= 1.5): C {c / d:.2f} (CPU {cc / dc:.2f}), "
+            f"through Python {py / d:.2f} (CPU {pc / dc:.2f}); {info['qp_iter_mean']:.2f} QP iterations a step"
         )
         agree = f"  first input against the default's: max {info['du0_default']['max']:.1e}, median "
         agree += f"{info['du0_default']['median']:.1e}"

@@ -167,13 +167,14 @@ def fly(solver, desc: dict, X0, P, shift: bool = True) -> dict:
     """One window in order: the first step cold (`cold_start_iterations` SQP_RTI steps from a
     hover guess), each later one a single SQP_RTI step from the previous solution, shifted by one
     node (as the default's guess) or, with `shift` False, as it is (what acados keeps by itself:
-    no get/set of the iterate through Python). Per step: acados' C times, the wall and thread CPU
-    time of the whole step through Python, u_0."""
+    no get/set of the iterate through Python). Per step: acados' C times (its own clock, wall time,
+    and the thread CPU time of the solve call), the wall and thread CPU time of the whole step
+    through Python, u_0."""
     import numpy as np
 
     N = desc["N"]
     u_hover = np.asarray(desc["u_hover"])
-    keys = ("py_ms", "py_cpu_ms", *STAT_TIMES.values(), "u0", "status", "qp_iter", "sqp_iter")
+    keys = ("py_ms", "py_cpu_ms", "c_cpu_ms", *STAT_TIMES.values(), "u0", "status", "qp_iter", "sqp_iter")
     out: dict[str, list] = {k: [] for k in keys}
     for k in range(len(X0)):
         x0 = np.asarray(X0[k], float)
@@ -201,8 +202,11 @@ def fly(solver, desc: dict, X0, P, shift: bool = True) -> dict:
         n_iter = int(desc["cold_start_iterations"]) if cold else 1
         times = np.zeros(len(STAT_TIMES))
         qp_it, status = 0, 0
+        solve_cpu = 0.0
         for i in range(n_iter):
+            cs = time.thread_time()
             status = solver.solve()
+            solve_cpu += time.thread_time() - cs
             if i + 1 < n_iter:  # a cold start's earlier steps: their statistics before the next solve
                 times += _stat_times(solver)
                 qp_it += int(np.sum(solver.get_stats("qp_iter")))
@@ -211,6 +215,7 @@ def fly(solver, desc: dict, X0, P, shift: bool = True) -> dict:
         u0 = solver.get(0, "u")
         out["py_ms"].append(1e3 * (time.perf_counter() - t0))
         out["py_cpu_ms"].append(1e3 * (time.thread_time() - c0))
+        out["c_cpu_ms"].append(1e3 * solve_cpu)
         # the last solve's statistics, read after the clocks stopped (reading them is no part of a step)
         times += _stat_times(solver)
         qp_it += int(np.sum(solver.get_stats("qp_iter")))
