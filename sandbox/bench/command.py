@@ -15,7 +15,7 @@ import numpy as np
 from sandbox.bench.measure import CONFIGS, DEFAULT_CONFIGS, KINEMATIC, QUICK_CONFIGS, bench, scaling
 from sandbox.bench.report import format_scaling, format_table, scaling_figure
 from sandbox.bench.states import STATES_PATH, ProgressFn, load_states, record_states
-from sandbox.cli.common import CLIError, check_writable
+from sandbox.cli.common import EXIT_RUN_FAILED, CLIError, check_writable
 
 
 def cmd_bench(args) -> int:
@@ -69,13 +69,21 @@ def cmd_bench(args) -> int:
         )
     except FileNotFoundError as exc:
         raise CLIError(str(exc)) from exc
+    peer_error = None
     if peer is not None:
-        result["peers"] = {peer.PEERS[0]: peer.run_peer(load_states(args.states), steps, args.cache_dir)}
+        try:  # the bench's own figures are kept (and written) when the peer fails
+            result["peers"] = {peer.PEERS[0]: peer.run_peer(load_states(args.states), steps, args.cache_dir)}
+        except (RuntimeError, peer.PeerUnavailable) as exc:
+            peer_error = str(exc)
+            result["peers"] = {peer.PEERS[0]: {"error": peer_error}}
     out.write_text(json.dumps(result, indent=2, default=_json_default))
     print(format_table(result))
-    if peer is not None:
+    if peer is not None and peer_error is None:
         print(peer.format_peer(result["peers"][peer.PEERS[0]]))
     print(f"json: {out}")
+    if peer_error is not None:
+        print(f"recon: error: the {args.peer} peer FAILED: {' | '.join(peer_error.splitlines())}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     return 0
 
 
