@@ -14,11 +14,12 @@ import numpy as np
 
 from sandbox.bench.measure import CONFIGS, DEFAULT_CONFIGS, KINEMATIC, QUICK_CONFIGS, bench, scaling
 from sandbox.bench.report import format_scaling, format_table, scaling_figure
-from sandbox.bench.states import STATES_PATH, ProgressFn, record_states
-from sandbox.cli.common import CLIError, check_writable
+from sandbox.bench.states import STATES_PATH, ProgressFn, load_states, record_states
+from sandbox.cli.common import EXIT_RUN_FAILED, CLIError, check_writable
 
 
 def cmd_bench(args) -> int:
+    peer = _peer(args)
     if args.scaling:
         out = Path(args.out).with_name("scaling.json")
         check_writable(out.parent)
@@ -68,10 +69,39 @@ def cmd_bench(args) -> int:
         )
     except FileNotFoundError as exc:
         raise CLIError(str(exc)) from exc
+    peer_error = None
+    if peer is not None:
+        try:  # the bench's own figures are kept (and written) when the peer fails
+            result["peers"] = {peer.PEERS[0]: peer.run_peer(load_states(args.states), steps, args.cache_dir)}
+        except (RuntimeError, peer.PeerUnavailable) as exc:
+            peer_error = str(exc)
+            result["peers"] = {peer.PEERS[0]: {"error": peer_error}}
     out.write_text(json.dumps(result, indent=2, default=_json_default))
     print(format_table(result))
+    if peer is not None and peer_error is None:
+        print(peer.format_peer(result["peers"][peer.PEERS[0]]))
     print(f"json: {out}")
+    if peer_error is not None:
+        print(f"recon: error: the {args.peer} peer FAILED: {' | '.join(peer_error.splitlines())}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     return 0
+
+
+def _peer(args):
+    """sandbox.bench.acados_peer when `--peer acados` is asked for and installed (else CLIError:
+    the allowed values, or how to install it), None without `--peer`."""
+    if args.peer is None:
+        return None
+    if args.scaling or args.record_states:
+        raise CLIError("--peer measures the recorded states: it does not go with --scaling or --record-states")
+    from sandbox.bench import acados_peer
+
+    try:
+        acados_peer.check_peer(args.peer)
+        acados_peer.check_installed()
+    except (ValueError, acados_peer.PeerUnavailable) as exc:
+        raise CLIError(str(exc)) from exc
+    return acados_peer
 
 
 def _json_default(x):
@@ -139,6 +169,11 @@ def register(subparsers) -> None:
         "--scaling",
         action="store_true",
         help="latency against the number of POIs (5, 10, 20, 50, 100) and the horizon (15, 30, 60), then exit",
+    )
+    p.add_argument(
+        "--peer",
+        help="also solve the default's problems on the same states with a peer solver in its own environment: "
+        "acados (SQP_RTI + HPIPM; install with `make acados`)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench)
