@@ -6,6 +6,8 @@ No timing is asserted here: speed is what `recon bench` prints.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -478,6 +480,8 @@ def test_direct_hpipm_fast_paths_match_hpipm_getters():
 # The HPIPM built for this CPU (sandbox/control/hpipm_lib.py) against CasADi's bundled one
 _HPIPM_RUN = """
 import json, sys
+from pathlib import Path
+
 import numpy as np
 from sandbox.bench import load_states
 from sandbox.control import hpipm_lib
@@ -594,3 +598,70 @@ def test_nmpc_backend_warns_when_it_cannot_keep_the_period():
     with pytest.warns(RealTimeWarning, match=r"\(5 POIs\)"):
         for obs in load_states()[0].observations(12):
             ctrl.act(obs)
+
+
+# ------------------------------------------------------------------------------------------------
+# The default solver's per-step glue (issue 16, "The limit per step"): the rewritten Python around
+# HPIPM must give the inputs, plans and iterations it gave before, on the recorded states
+REFERENCE_STEPS = Path(__file__).parent / "data" / "default_nmpc_steps.npz"
+#: first inputs (N, N m), plans and the OCP's cost (paper's units): the code recorded in
+#: REFERENCE_STEPS and this one must agree to rounding (the same QPs to the last bits)
+TOL_SAME_STEPS = 1e-9
+
+
+def _platform_key() -> str:
+    """What decides the last bits of a step: the HPIPM loaded, CasADi, the compile flags, the CPU."""
+    import hashlib
+
+    import casadi as ca
+
+    from sandbox.control import hpipm_lib
+    from sandbox.control.nmpc_solvers import cpu_signature, native_flags
+
+    what = f"{hpipm_lib.info().kind};{ca.__version__};{' '.join(native_flags())};{cpu_signature()}"
+    return hashlib.sha256(what.encode()).hexdigest()[:16]
+
+
+def default_steps() -> dict[str, np.ndarray]:
+    """The default NMPC on every third recorded window, 8 steps each (a cold start, then warm
+    ones): first inputs, objectives, plans (flattened) and QP iterations."""
+    ctrl = NMPC()
+    u, obj, plans, its = [], [], [], []
+    for seg in load_states()[::3]:
+        ctrl.reset(load_scenario(seg.scenario))
+        for obs in seg.observations(8):
+            u.append(ctrl.act(obs))
+            obj.append(ctrl.info.extra["objective"])
+            plans.append(ctrl.info.extra["plan_zeta"].ravel())
+            its.append(ctrl.info.extra["iterations"])
+    return {
+        "u": np.array(u),
+        "objective": np.array(obj),
+        "plans": np.concatenate(plans),
+        "iterations": np.array(its),
+        "platform": np.array(_platform_key()),
+    }
+
+
+@needs_direct_hpipm
+def test_default_steps_equal_the_recorded_ones():
+    """The default NMPC's inputs, plans, costs and iterations on recorded states equal those
+    recorded before the per-step glue was rewritten (regenerate: python tests/test_nmpc_solvers.py
+    record, only for a change that is meant to move them)."""
+    ref = np.load(REFERENCE_STEPS)
+    if str(ref["platform"]) != _platform_key():
+        pytest.skip("recorded with another HPIPM, CasADi, compile flags or CPU: the last bits differ (docs/speed.md)")
+    new = default_steps()
+    assert np.array_equal(new["iterations"], ref["iterations"]), "the same interior-point iterations"
+    for name in ("u", "objective", "plans"):
+        d = np.abs(new[name] - ref[name]).max()
+        assert d <= TOL_SAME_STEPS, f"{name} differs by {d:.3g} from the recorded steps"
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:] == ["record"]:
+        REFERENCE_STEPS.parent.mkdir(exist_ok=True)
+        np.savez_compressed(REFERENCE_STEPS, **default_steps())
+        sys.stdout.write(f"wrote {REFERENCE_STEPS}\n")
