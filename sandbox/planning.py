@@ -432,10 +432,10 @@ class GeodesicGuide:
         values = self.field_at(np.vstack([p0, p0 + r * dirs]))
         return dirs, values[:, 0], values[:, 1:]
 
-    def _path(self, p0) -> tuple[np.ndarray, np.ndarray]:
+    def _path(self, p0, probe=None) -> tuple[np.ndarray, np.ndarray]:
         """Every goal's geodesic distance D (n,), m (inf: cut off), and the index of the best probe
-        direction (n,) (-1 where no probe is finite), from p0 (2,)."""
-        _, at, around = self._probe(p0)
+        direction (n,) (-1 where no probe is finite), from p0 (2,); `probe`: `_probe(p0)` if known."""
+        _, at, around = self._probe(p0) if probe is None else probe
         r = self.PROBE_CELLS * self.cell_m
         finite = np.isfinite(around)
         best = np.where(finite.any(axis=1), np.argmin(np.where(finite, around, np.inf), axis=1), -1)
@@ -466,8 +466,9 @@ class GeodesicGuide:
         """
         p0 = np.asarray(p0, dtype=float).reshape(2)
         out = self.goals.copy()
-        dirs, _, around = self._probe(p0)
-        D, best = self._path(p0)
+        probe = self._probe(p0)
+        dirs, _, around = probe
+        D, best = self._path(p0, probe)
         for i, goal in enumerate(self.goals):
             if best[i] < 0:
                 continue  # cut off, or deep in the grown obstacles: the goal itself

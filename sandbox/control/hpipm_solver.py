@@ -451,6 +451,11 @@ class DirectRTISolver(RTIBase):
         r = self.rays
         self._x_pos = None if r is None else self._kpos.get(r.x_index)
         self._y_pos = None if r is None else self._kpos.get(r.y_index)
+        self._ray_angles = None if r is None else np.asarray(r.angles_rad, dtype=float)
+        hs = self.ocp.constraints.halfspaces
+        self._hs_x = None if hs is None else self._kpos[hs.x_index]
+        self._hs_y = None if hs is None else self._kpos[hs.y_index]
+        self._row_data: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # _prepare's buffers
 
     # ---------------------------------------------------------------- construction -----------
     def _linearisation(self) -> None:
@@ -565,28 +570,34 @@ class DirectRTISolver(RTIBase):
         nr, nh = len(self.d_rows), self.n_hs
         if not nr + nh:
             return
-        C = np.zeros((nr + nh, nx, N), order="F")  # C[:, :, k-1]: node k's rows
-        lg, ug = np.zeros((nr + nh, N), order="F"), np.full((nr + nh, N), BIG, order="F")
+        if self._row_data is None:  # C[:, :, k-1]: node k's rows; only the entries set below change
+            self._row_data = (
+                np.zeros((nr + nh, nx, N), order="F"),
+                np.zeros((nr + nh, N), order="F"),
+                np.full((nr + nh, N), BIG, order="F"),
+            )
+        C, lg, ug = self._row_data  # HPIPM copies them at set time: the buffers are reused
         if nr:
             r = self.rays
             assert r is not None  # nr counts the eliminated rays
-            h = np.asarray(r.angles_rad) + float(q[-1])
-            C[:nr, self._x_pos, :] = -np.cos(h)[:, None]
-            C[:nr, self._y_pos, :] = -np.sin(h)[:, None]
-            off = zeta0[self.elim] + np.cos(h) * zeta0[r.x_index] + np.sin(h) * zeta0[r.y_index]
+            assert self._ray_angles is not None
+            h = self._ray_angles + float(q[-1])
+            ch, sh = np.cos(h), np.sin(h)
+            C[:nr, self._x_pos, :] = -ch[:, None]
+            C[:nr, self._y_pos, :] = -sh[:, None]
+            off = zeta0[self.elim] + ch * zeta0[r.x_index] + sh * zeta0[r.y_index]
             lg[:nr] = (self.lg_d - off)[:, None]
             ug[:nr] = np.minimum(self.ug_d - off, BIG)[:, None]
         if nh:
-            hs, rows = self.ocp.constraints.halfspaces, self.rows
-            assert hs is not None and rows is not None  # nh counts their rows
-            C[nr:, self._kpos[hs.x_index], :] = rows[:, :, 0].T
-            C[nr:, self._kpos[hs.y_index], :] = rows[:, :, 1].T
+            rows = self.rows
+            assert rows is not None  # nh counts their rows
+            C[nr:, self._hs_x, :] = rows[:, :, 0].T
+            C[nr:, self._hs_y, :] = rows[:, :, 1].T
             lg[nr:] = rows[:, :, 2].T
         n = nr + nh
         hp.set_range("C", 1, N + 1, C.ctypes.data, n * nx)
         hp.set_range("lg", 1, N + 1, lg.ctypes.data, n)
         hp.set_range("ug", 1, N + 1, ug.ctypes.data, n)
-        self._row_data = (C, lg, ug)  # HPIPM copies them; kept alive for clarity
 
     def _linearise(self, zeta0, q, Z, U) -> None:
         """(c, A, B) at every node, passed to HPIPM by address (stage k's blocks are contiguous in

@@ -402,12 +402,22 @@ class NMPC:
             self._build(params)
             self._shape_key = key
         self._p_poi = self.poi_vector(scenario)
+        self._step_constants(params)
         self.obstacle_rows = self._obstacle_rows(scenario)
         self.guide = self._guide(scenario)
         self.drop_warm_start()
         self.n_solves = 0
         self.n_failures = 0
         self.info = ControllerInfo()
+
+    def _step_constants(self, params: Params) -> None:
+        """What every step reads and no step changes, computed once per reset (docs/speed.md, "The
+        limit per step"): the cost's weights, the input bounds, the plan's time offsets and the
+        slacks' penalty weights."""
+        self._w_q, _, self._w_r = weights(params, self.layout, self.settings.xy_pull)
+        self._u_lo, self._u_hi = params.u_lower(), params.u_upper()
+        self._plan_dt = self.dt * np.arange(self.N + 1)
+        self._rho = self.ocp.constraints.slack_weights()
 
     def drop_warm_start(self) -> None:
         """Forget the previous plan: the next solve is a cold start from a hover guess.
@@ -600,7 +610,7 @@ class NMPC:
         J = ||zeta - 0||_Q^2 = J_iota + J_xi (J_d = 0 since Q's d block is 0); J_u =
         ||u - u_ref||_R^2 is reported beside it, not inside J (it depends on the command).
         """
-        q, _, r = self.weights()
+        q, r = self._w_q, self._w_r  # weights(), cached by reset
         lay = self.layout
         terms = q * zeta * zeta
         out = {
@@ -610,7 +620,7 @@ class NMPC:
         }
         out["J"] = out["J_iota"] + out["J_d"] + out["J_xi"]
         if u is not None:
-            du = np.asarray(u) - self.u_ref()
+            du = np.asarray(u) - self.ocp.cost.u_ref
             out["J_u"] = float(np.dot(r * du, du))
         return out
 
@@ -637,7 +647,7 @@ class NMPC:
     def solve(self, zeta0: np.ndarray) -> SolveResult:
         """One solve from zeta0. A failed solve is a status; an unexpected exception (a bug) is
         recorded with its traceback (status EXCEPTION), or re-raised with settings.debug."""
-        if not np.all(np.isfinite(zeta0)):
+        if not np.isfinite(zeta0).all():
             return SolveResult(SolveStatus.INVALID_INPUT, message="the measured zeta has non-finite entries")
         if self.backend is None:
             raise RuntimeError("NMPC.solve called before reset(scenario)")
@@ -653,12 +663,29 @@ class NMPC:
             return SolveResult.from_exception(exc)
         if res.ok and res.S is None:  # the RTI plan's per-bound slacks: its soft-bound violations
             assert res.Z is not None and res.U is not None  # an ok result carries its plan
-            res.S = self.ocp.constraints.violations(res.Z, rows)
-            res.objective = self.ocp.cost.scale * self.plan_cost(res.Z, res.U, res.S)
+            res.S = self._violations(res.Z, rows)
+            cost = self.ocp.cost
+            res.objective = cost.scale * cost.plan_cost(res.Z, res.U, res.S, self._rho)
         return res
 
+    def _violations(self, Z: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
+        """OCPConstraints.violations(Z, rows) of a plan, written into one array (the rows of a
+        solve are already checked)."""
+        con = self.ocp.constraints
+        soft, hs = con.soft, con.halfspaces
+        n_soft = len(soft)
+        out = np.empty((con.n_slack, self.N))
+        Zs = Z[soft.index, 1:]
+        np.maximum(0.0, np.maximum(soft.lower[:, None] - Zs, Zs - soft.upper[:, None]), out=out[:n_soft])
+        if hs is not None:
+            r = hs.empty(self.N) if rows is None else rows
+            x, y = Z[hs.x_index, 1:], Z[hs.y_index, 1:]
+            lhs = r[:, :, 0] * x[:, None] + r[:, :, 1] * y[:, None]
+            out[n_soft:] = np.maximum(0.0, r[:, :, 2] - lhs).T
+        return out
+
     def _post_process(self, obs: Observation, zeta0: np.ndarray, res: SolveResult, solve_time: float) -> np.ndarray:
-        lay, N = self.layout, self.N
+        lay = self.layout
         ok = res.ok
         if ok:
             assert res.Z is not None and res.U is not None  # an ok result carries its plan
@@ -671,8 +698,8 @@ class NMPC:
             fallback = True
             self._plan_age += 1
 
-        u = np.clip(u, self.params.u_lower(), self.params.u_upper())
-        finite = bool(np.all(np.isfinite(zeta0)))
+        u = np.minimum(np.maximum(u, self._u_lo), self._u_hi)  # np.clip, without its wrapper's cost
+        finite = bool(np.isfinite(zeta0).all())
         extra: dict[str, Any] = {
             "iterations": res.iterations,
             "n_failures": self.n_failures,
@@ -692,7 +719,7 @@ class NMPC:
             extra["objective"] = res.objective / self.ocp.cost.scale  # the OCP's cost (3), paper's units
             if self.settings.log_plan:
                 assert res.Z is not None and res.U is not None
-                extra["plan_t_s"] = obs.t_s + self.dt * np.arange(N + 1)
+                extra["plan_t_s"] = obs.t_s + self._plan_dt
                 extra["plan_zeta"] = res.Z.T.copy()
                 extra["plan_u"] = res.U.T.copy()
         self.info = ControllerInfo(solve_time_s=solve_time, status=res.status.value, fallback=fallback, extra=extra)
@@ -704,7 +731,10 @@ class NMPC:
         if n <= 0:
             return M.copy()
         n = min(n, M.shape[1])
-        return np.concatenate([M[:, n:], np.repeat(M[:, -1:], n, axis=1)], axis=1)
+        out = np.empty_like(M)
+        out[:, : M.shape[1] - n] = M[:, n:]
+        out[:, M.shape[1] - n :] = M[:, -1:]
+        return out
 
     def _initial_guess(self, zeta0: np.ndarray) -> Guess:
         """Shifted previous solution (primal and dual); a hover guess at zeta0 without one."""

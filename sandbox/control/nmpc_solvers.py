@@ -337,11 +337,11 @@ class RTIBase:
             res.linearise_s += t2 - t1
             res.qp_s += time.perf_counter() - t2
             res.iterations += it
-            if status is not SolveStatus.SOLVED or not (np.all(np.isfinite(X)) and np.all(np.isfinite(Un))):
+            if status is not SolveStatus.SOLVED or not (np.isfinite(X).all() and np.isfinite(Un).all()):
                 res.status = SolveStatus.NUMERICAL if status is SolveStatus.SOLVED else status
                 res.message = message
                 break
-            Z = np.zeros_like(Z)
+            Z = np.empty_like(Z)  # every row is written: the kept states, then the eliminated d
             Z[self.keep] = X
             if len(self.elim):
                 Z[self.elim] = self.distances(zeta0, float(q[-1]), Z)

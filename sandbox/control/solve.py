@@ -90,7 +90,7 @@ class SolveResult:
             self.status is SolveStatus.SOLVED
             and self.Z is not None
             and self.U is not None
-            and all(bool(np.all(np.isfinite(a))) for a in parts)
+            and all(bool(np.isfinite(a).all()) for a in parts)
         )
 
     @classmethod
