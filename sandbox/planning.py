@@ -426,11 +426,18 @@ class GeodesicGuide:
     def _probe(self, p0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """At p0 (2,), m: the probe directions (N_DIRECTIONS, 2), every goal's field at p0
         (n_goals,) and at the probes (n_goals, N_DIRECTIONS)."""
+        dirs, offsets = self._probe_dirs
+        values = self.field_at(np.vstack([p0, p0 + offsets]))
+        return dirs, values[:, 0], values[:, 1:]
+
+    @cached_property
+    def _probe_dirs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The probe directions (N_DIRECTIONS, 2) and the probes' offsets from p0, m (the same
+        every solve: computed once)."""
         r = self.PROBE_CELLS * self.cell_m
         ang = 2 * np.pi * np.arange(self.N_DIRECTIONS) / self.N_DIRECTIONS
         dirs = np.column_stack([np.cos(ang), np.sin(ang)])
-        values = self.field_at(np.vstack([p0, p0 + r * dirs]))
-        return dirs, values[:, 0], values[:, 1:]
+        return dirs, r * dirs
 
     def _path(self, p0, probe=None) -> tuple[np.ndarray, np.ndarray]:
         """Every goal's geodesic distance D (n,), m (inf: cut off), and the index of the best probe

@@ -16,7 +16,7 @@ from sandbox.control.hpipm_solver import TESTED_CASADI, DirectRTISolver
 from sandbox.control.hpipm_solver import available as direct_hpipm_available
 from sandbox.control.ipopt_backend import IpoptBackend, IpoptOptions
 from sandbox.control.nmpc import NMPC, SOLVERS
-from sandbox.control.nmpc_solvers import RTISolver, compiled_function
+from sandbox.control.nmpc_solvers import RTISolver, compiled_function, compiler_available
 from sandbox.control.solve import SolveStatus
 from sandbox.model.layout import TAU, S, U
 from sandbox.scenario import load_scenario
@@ -665,3 +665,33 @@ if __name__ == "__main__":
         REFERENCE_STEPS.parent.mkdir(exist_ok=True)
         np.savez_compressed(REFERENCE_STEPS, **default_steps())
         sys.stdout.write(f"wrote {REFERENCE_STEPS}\n")
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler: the half-space rows stay in numpy")
+def test_compiled_halfspace_rows_equal_numpy():
+    """MapHalfSpaces.rows through its C port (obstacles.ROWS_C) gives numpy's rows to the last bit
+    on a seeded family of maps: 1-8 rotated boxes, duplicated boxes (ties), points inside, on a
+    side and far away, 1-5 rows, ranges 0.5-6 m."""
+    from sandbox.control.obstacles import MapHalfSpaces
+    from sandbox.geometry import Footprint
+
+    rng = np.random.default_rng(16)
+    for trial in range(200):
+        m = int(rng.integers(1, 9))
+        fps = [
+            Footprint(
+                (float(rng.uniform(0, 10)), float(rng.uniform(0, 10))),
+                (float(rng.uniform(0.05, 1.5)), float(rng.uniform(0.05, 1.5))),
+                float(rng.choice([0.0, rng.uniform(-3, 3)])),
+            )
+            for _ in range(m)
+        ]
+        if trial % 5 == 0:
+            fps.append(Footprint(fps[0].center_xy, fps[0].half_xy, fps[0].yaw_rad))
+        n_rows, range_m = int(rng.integers(1, 6)), float(rng.uniform(0.5, 6.0))
+        fast = MapHalfSpaces(fps, n_rows, 0.35, range_m, compiled=True)
+        slow = MapHalfSpaces(fps, n_rows, 0.35, range_m, compiled=False)
+        p = rng.uniform(-1, 11, (30, 2))
+        p[0] = fps[0].center_xy
+        p[1] = (fps[0].center_xy[0] + fps[0].half_xy[0], fps[0].center_xy[1])  # on a side (yaw 0)
+        assert np.array_equal(fast.rows(p), slow.rows(p)), f"trial {trial}: the compiled rows differ"

@@ -22,6 +22,97 @@ import numpy as np
 from sandbox.geometry import Footprint
 from sandbox.model.ocp import INACTIVE_B_M
 
+#: `MapHalfSpaces.closest` and `rows` in C, one call per solve instead of some sixty numpy
+#: operations on (nodes, footprints) arrays (docs/speed.md, "The limit per step"). The same
+#: operations in the same order, compiled without -march=native (no fused multiply-adds), so the
+#: rows equal numpy's to the last bit; ties between equally distant footprints keep their order.
+ROWS_C = b"""
+#include <math.h>
+static double sgn(double x) { return (double)((x > 0) - (x < 0)); }
+
+void recon_halfspace_rows(int n, const double *xy, int m, const double *c, const double *h,
+                          const double *cs, const double *sn, int n_rows, double clearance,
+                          double range, double inactive, double *out, double *work, int *order)
+{
+    for (int i = 0; i < n; i++) {
+        double px = xy[2 * i], py = xy[2 * i + 1];
+        double *dist = work, *nx = work + m, *ny = work + 2 * m, *qx_w = work + 3 * m, *qy_w = work + 4 * m;
+        for (int j = 0; j < m; j++) {
+            double co = cs[j], si = sn[j];
+            double dx = px - c[2 * j], dy = py - c[2 * j + 1];
+            double lx = co * dx + si * dy, ly = -si * dx + co * dy;
+            double hx = h[2 * j], hy = h[2 * j + 1];
+            double qx = lx < -hx ? -hx : (lx > hx ? hx : lx);
+            double qy = ly < -hy ? -hy : (ly > hy ? hy : ly);
+            int inside = fabs(lx) < hx && fabs(ly) < hy;
+            double to_x = hx - fabs(lx), to_y = hy - fabs(ly);
+            int side_x = inside && to_x <= to_y, side_y = inside && !side_x;
+            if (side_x) qx = sgn(lx + (double)(lx == 0)) * hx;
+            if (side_y) qy = sgn(ly + (double)(ly == 0)) * hy;
+            double vx = lx - qx, vy = ly - qy;
+            double d = hypot(vx, vy);
+            double safe = d > 1e-12 ? d : 1.0;
+            double nxl = inside ? -sgn(vx) * (double)side_x : vx / safe;
+            double nyl = inside ? -sgn(vy) * (double)side_y : vy / safe;
+            int edge = !inside && d <= 1e-12;
+            if (edge) nxl = fabs(lx) >= hx ? sgn(lx) : 0.0;
+            if (edge && nxl == 0) nyl = sgn(ly);
+            double gx = co * nxl - si * nyl, gy = si * nxl + co * nyl;
+            double norm = sqrt(gx * gx + gy * gy);
+            if (norm < 1e-12) norm = 1e-12;
+            nx[j] = gx / norm;
+            ny[j] = gy / norm;
+            qx_w[j] = c[2 * j] + (co * qx - si * qy);
+            qy_w[j] = c[2 * j + 1] + (si * qx + co * qy);
+            double mt = to_x < to_y ? to_x : to_y;
+            dist[j] = inside ? -mt : d;
+        }
+        for (int j = 0; j < m; j++) order[j] = j;
+        for (int j = 1; j < m; j++) { /* stable insertion sort of the distances */
+            int o = order[j], k = j - 1;
+            while (k >= 0 && dist[order[k]] > dist[o]) { order[k + 1] = order[k]; k--; }
+            order[k + 1] = o;
+        }
+        double *row = out + (long)i * n_rows * 3;
+        for (int r = 0; r < n_rows; r++) {
+            if (r < m && dist[order[r]] < range) {
+                int j = order[r];
+                row[3 * r] = nx[j];
+                row[3 * r + 1] = ny[j];
+                row[3 * r + 2] = (nx[j] * qx_w[j] + ny[j] * qy_w[j]) + clearance;
+            } else {
+                row[3 * r] = 0.0;
+                row[3 * r + 1] = 0.0;
+                row[3 * r + 2] = inactive;
+            }
+        }
+    }
+}
+"""
+_ROWS_LIB: list = []  # [ctypes function or None], filled on first use
+
+
+def _compiled_rows():
+    """The compiled `ROWS_C` (cached on disk with the NMPC's stage functions), or None without a
+    C compiler (numpy then)."""
+    if not _ROWS_LIB:
+        import ctypes
+
+        from sandbox.control.nmpc_solvers import compiled_source, compiler_available
+
+        fn = None
+        if compiler_available():
+            try:
+                path, _ = compiled_source("recon_halfspace_rows", ROWS_C, None, ("-O2",))
+                fn = ctypes.CDLL(str(path)).recon_halfspace_rows
+                vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+                fn.argtypes = [ci, vp, ci, vp, vp, vp, vp, ci, cd, cd, cd, vp, vp, vp]
+                fn.restype = None
+            except (RuntimeError, OSError):
+                fn = None
+        _ROWS_LIB.append(fn)
+    return _ROWS_LIB[0]
+
 
 class MapHalfSpaces:
     """Rows (N, n_rows, 3) of [n_x, n_y, b] for given node positions (see the module docstring).
@@ -38,14 +129,29 @@ class MapHalfSpaces:
         Footprints farther than this from a node's position give no row at that node, m.
     """
 
-    def __init__(self, footprints: Sequence[Footprint], n_rows: int, clearance_m: float, range_m: float):
+    def __init__(
+        self,
+        footprints: Sequence[Footprint],
+        n_rows: int,
+        clearance_m: float,
+        range_m: float,
+        compiled: bool | None = None,
+    ):
         self.footprints = list(footprints)
         self.n_rows, self.clearance_m, self.range_m = int(n_rows), float(clearance_m), float(range_m)
+        # compiled: `rows` through ROWS_C (None: when a C compiler is found; False: numpy only)
+        self._fast = None
         if self.footprints:
             self._c = np.array([f.center_xy for f in self.footprints], float)  # (m, 2)
             self._h = np.array([f.half_xy for f in self.footprints], float)
             yaw = np.array([f.yaw_rad for f in self.footprints], float)
             self._cos, self._sin = np.cos(yaw), np.sin(yaw)
+            if compiled is not False:
+                self._fast = _compiled_rows()
+                if compiled and self._fast is None:
+                    raise RuntimeError("MapHalfSpaces(compiled=True) needs a C compiler (CC or gcc on PATH)")
+                m = len(self.footprints)
+                self._work, self._order = np.zeros(5 * m), np.zeros(m, dtype=np.intc)
 
     def closest(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(signed distance (n, m), unit normal (n, m, 2), closest boundary point (n, m, 2)) of
@@ -78,7 +184,26 @@ class MapHalfSpaces:
 
     def rows(self, xy: np.ndarray) -> np.ndarray:
         """The half-space rows (n, n_rows, 3) at the node positions xy (n, 2), nearest first."""
-        xy = np.asarray(xy, float).reshape(-1, 2)
+        xy = np.ascontiguousarray(xy, dtype=float).reshape(-1, 2)
+        if self._fast is not None:
+            out = np.empty((len(xy), self.n_rows, 3))
+            self._fast(
+                len(xy),
+                xy.ctypes.data,
+                len(self.footprints),
+                self._c.ctypes.data,
+                self._h.ctypes.data,
+                self._cos.ctypes.data,
+                self._sin.ctypes.data,
+                self.n_rows,
+                self.clearance_m,
+                self.range_m,
+                INACTIVE_B_M,
+                out.ctypes.data,
+                self._work.ctypes.data,
+                self._order.ctypes.data,
+            )
+            return out
         out = np.zeros((len(xy), self.n_rows, 3))
         out[:, :, 2] = INACTIVE_B_M
         if not self.footprints:
