@@ -196,9 +196,9 @@ def test_compiled_function_is_cached(tmp_path):
 
 @needs_direct_hpipm
 def test_compiled_glue_gives_the_same_steps_as_the_per_stage_calls():
-    """The C glue (one call per QP field, one copy of the guess and the solution) hands HPIPM the
-    same QP as one ctypes call per stage: bit-identical inputs on an obstacle window (rays and
-    half-space rows) and a conglomerate window."""
+    """The C glue (the whole QP, the guess, the solve and the solution in one call,
+    hpipm_solver.OneCallSolve) hands HPIPM the same QP as one ctypes call per stage: bit-identical
+    inputs on an obstacle window (rays and half-space rows) and a conglomerate window."""
     for seg in (load_states()[0], load_states()[6]):
         us = []
         for glue in (True, False):
@@ -207,6 +207,7 @@ def test_compiled_glue_gives_the_same_steps_as_the_per_stage_calls():
             if not glue:
                 ctrl.rti.hp.glue, ctrl.rti.hp._ux_ptrs = None, None
             us.append([ctrl.act(o) for o in seg.observations(5)])
+            assert (ctrl.rti._one_call() is not None) == glue
         assert np.array_equal(np.array(us[0]), np.array(us[1])), seg.name
 
 

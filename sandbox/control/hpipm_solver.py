@@ -242,6 +242,17 @@ class HpipmQP:
         for k in range(k0, k1):
             f(k, address + 8 * stride * (k - k0), qp)
 
+    def function_address(self, name: str) -> int:
+        """The address of HPIPM's function `name` (for the compiled glue)."""
+        return int(ctypes.cast(getattr(self.lib, name), ctypes.c_void_p).value or 0)
+
+    def one_call(self, ranges: list[tuple[str, int, int, np.ndarray, int]]) -> OneCallSolve | None:
+        """A `OneCallSolve` setting `ranges` (field, k0, k1, buffer, stride in doubles) before each
+        solve, or None without the compiled glue or the solution's numpy views."""
+        if self.glue is None or self._ux_ptrs is None:
+            return None
+        return OneCallSolve(self, ranges)
+
     def setter(self, field: str):
         """d_ocp_qp_set_<field>, typed (stage, address of the column-major data, qp)."""
         fn = self._setters.get(field)
@@ -304,6 +315,63 @@ class HpipmQP:
             if k < self.N:
                 lib.d_ocp_qp_sol_get_u(k, self.sol, _ptr(U[:, k]))
         return X, U
+
+
+class OneCallSolve:
+    """One QP solve as one compiled call (`recon_solve` of `GLUE_C`): the per-stage setters of the
+    fixed buffers given at construction (their addresses are taken once: the buffers must be
+    filled in place), the primal guess, HPIPM's interior point, its status and iterations, and
+    the solution, instead of some fourteen ctypes calls a solve (docs/speed.md)."""
+
+    def __init__(self, hp: HpipmQP, ranges: list[tuple[str, int, int, np.ndarray, int]]):
+        assert hp.glue is not None and hp._ux_ptrs is not None
+        self.hp, n = hp, len(ranges)
+        self._buffers = [b for _, _, _, b, _ in ranges]  # kept alive: their addresses are in _data
+        self._f = (ctypes.c_void_p * n)(*[hp.function_address(f"d_ocp_qp_set_{f}") for f, *_ in ranges])
+        self._k0 = (ctypes.c_int * n)(*[k0 for _, k0, _, _, _ in ranges])
+        self._k1 = (ctypes.c_int * n)(*[k1 for _, _, k1, _, _ in ranges])
+        self._data = (ctypes.c_void_p * n)(*[b.ctypes.data for b in self._buffers])
+        self._stride = (ctypes.c_long * n)(*[st for *_, st in ranges])
+        self._n = n
+        self._fns = [hp.function_address(f"d_ocp_qp_ipm_{f}") for f in ("solve", "get_status", "get_iter")]
+        self._out = np.zeros(2, dtype=np.intc)
+        N, nx, nu = hp.N, hp.nx[0], hp.nu[0]
+        self.Xg = np.zeros((nx, N + 1), order="F")  # the primal guess, filled by the caller
+        self.Ug = np.zeros((nu, N), order="F")
+
+    def __call__(self) -> tuple[int, int, np.ndarray, np.ndarray]:
+        """(status, iterations, X (nx, N+1), U (nu, N)) of a solve from the guess Xg, Ug."""
+        hp = self.hp
+        assert hp.glue is not None
+        N, nx, nu = hp.N, hp.nx[0], hp.nu[0]
+        X = np.empty((nx, N + 1), order="F")
+        U = np.empty((nu, N), order="F")
+        solve, status, it = self._fns
+        hp.glue.solve(
+            self._n,
+            self._f,
+            self._k0,
+            self._k1,
+            self._data,
+            self._stride,
+            hp.qp,
+            hp.sol,
+            hp.arg,
+            hp.ws,
+            solve,
+            status,
+            it,
+            N,
+            hp._ux_ptrs,
+            nu,
+            nx,
+            self.Xg.ctypes.data,
+            self.Ug.ctypes.data,
+            X.ctypes.data,
+            U.ctypes.data,
+            self._out.ctypes.data,
+        )
+        return int(self._out[0]), int(self._out[1]), X, U
 
 
 class CFunction:
@@ -395,6 +463,26 @@ void recon_ux(int N, double **ux, int nu, int nx, double *X, double *U, int into
         }
     }
 }
+
+typedef void (*recon_ipm)(void *, void *, void *, void *);
+typedef void (*recon_get)(void *, int *);
+
+/* One QP solve in one call: the n_set field ranges (setter f[i] on stages k0[i] <= k < k1[i], data
+   data[i] + (k - k0[i]) stride[i]), the primal guess Xg, Ug, HPIPM's interior point, its status and
+   iterations (out[0], out[1]) and the solution Xo, Uo. */
+void recon_solve(int n_set, recon_setter *f, int *k0, int *k1, double **data, long *stride,
+                 void *qp, void *sol, void *arg, void *ws, recon_ipm solve, recon_get status,
+                 recon_get iter, int N, double **ux, int nu, int nx, double *Xg, double *Ug,
+                 double *Xo, double *Uo, int *out)
+{
+    for (int i = 0; i < n_set; i++)
+        recon_set_stages(f[i], qp, k0[i], k1[i], data[i], stride[i]);
+    recon_ux(N, ux, nu, nx, Xg, Ug, 1);
+    solve(qp, sol, arg, ws);
+    status(ws, out);
+    iter(ws, out + 1);
+    recon_ux(N, ux, nu, nx, Xo, Uo, 0);
+}
 """
 
 
@@ -413,6 +501,9 @@ class Glue:
         self.ux = lib.recon_ux
         self.ux.argtypes = [ci, vp, ci, ci, vp, vp, ci]
         self.ux.restype = None
+        self.solve = lib.recon_solve
+        self.solve.argtypes = [ci] + [vp] * 9 + [vp, vp, vp, ci, vp, ci, ci, vp, vp, vp, vp, vp]
+        self.solve.restype = None
         self.lib = lib
 
 
@@ -456,6 +547,8 @@ class DirectRTISolver(RTIBase):
         self._hs_x = None if hs is None else self._kpos[hs.x_index]
         self._hs_y = None if hs is None else self._kpos[hs.y_index]
         self._row_data: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # _prepare's buffers
+        self._x0 = np.zeros(self.nx)  # x_0 = zeta_0 without d, HPIPM's box of stage 0
+        self._one: OneCallSolve | bool | None = None  # _one_call(): None not built yet, False none
 
     # ---------------------------------------------------------------- construction -----------
     def _linearisation(self) -> None:
@@ -564,18 +657,16 @@ class DirectRTISolver(RTIBase):
         """x_0 = zeta_0; the rays' rows d_i = d_i0 - [cos h, sin h] . (p - p0) >= lg at every node,
         then node k's half-spaces n_x x + n_y y >= b."""
         hp, N, nx = self.hp, self.ocp.N, self.nx
-        x0 = zeta0[self.keep]
-        hp.set("lbx", 0, x0)
-        hp.set("ubx", 0, x0)
+        one = self._one_call()  # it sets every field below in its own call
+        np.take(zeta0, self.keep, out=self._x0)
+        if one is None:
+            hp.set("lbx", 0, self._x0)
+            hp.set("ubx", 0, self._x0)
         nr, nh = len(self.d_rows), self.n_hs
         if not nr + nh:
             return
-        if self._row_data is None:  # C[:, :, k-1]: node k's rows; only the entries set below change
-            self._row_data = (
-                np.zeros((nr + nh, nx, N), order="F"),
-                np.zeros((nr + nh, N), order="F"),
-                np.full((nr + nh, N), BIG, order="F"),
-            )
+        if self._row_data is None:
+            self._row_data = self._row_buffers()
         C, lg, ug = self._row_data  # HPIPM copies them at set time: the buffers are reused
         if nr:
             r = self.rays
@@ -594,15 +685,48 @@ class DirectRTISolver(RTIBase):
             C[nr:, self._hs_x, :] = rows[:, :, 0].T
             C[nr:, self._hs_y, :] = rows[:, :, 1].T
             lg[nr:] = rows[:, :, 2].T
+        if one is not None:
+            return
         n = nr + nh
         hp.set_range("C", 1, N + 1, C.ctypes.data, n * nx)
         hp.set_range("lg", 1, N + 1, lg.ctypes.data, n)
         hp.set_range("ug", 1, N + 1, ug.ctypes.data, n)
 
+    def _row_buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """C (rows, nx, N), lg, ug (rows, N), Fortran order: C[:, :, k-1] is node k's; only the
+        entries `_prepare` sets ever change."""
+        n, nx, N = len(self.d_rows) + self.n_hs, self.nx, self.ocp.N
+        return np.zeros((n, nx, N), order="F"), np.zeros((n, N), order="F"), np.full((n, N), BIG, order="F")
+
+    def _one_call(self) -> OneCallSolve | None:
+        """The one-call solve over this solver's fixed buffers (x_0, the rows, the compiled
+        linearisation's outputs), built once; None where a buffer is not fixed (no compiled
+        linearisation or glue): then the per-field calls below."""
+        if self._one is None and self._lin_c is not None:
+            N, nx, nu = self.ocp.N, self.nx, self.ocp.nu
+            c, A, B = self._lin_c.out
+            ranges: list[tuple[str, int, int, np.ndarray, int]] = [
+                ("lbx", 0, 1, self._x0, nx),
+                ("ubx", 0, 1, self._x0, nx),
+            ]
+            n = len(self.d_rows) + self.n_hs
+            if n:
+                if self._row_data is None:
+                    self._row_data = self._row_buffers()
+                C, lg, ug = self._row_data
+                ranges += [("C", 1, N + 1, C, n * nx), ("lg", 1, N + 1, lg, n), ("ug", 1, N + 1, ug, n)]
+            ranges += [("A", 0, N, A, nx * nx), ("B", 0, N, B, nx * nu), ("b", 0, N, c, nx)]
+            self._one = self.hp.one_call(ranges) or False
+        return self._one if isinstance(self._one, OneCallSolve) else None
+
     def _linearise(self, zeta0, q, Z, U) -> None:
         """(c, A, B) at every node, passed to HPIPM by address (stage k's blocks are contiguous in
-        the Fortran-order outputs)."""
+        the Fortran-order outputs); with the one-call solve, HPIPM reads them in `_solve_qp`."""
         hp, N, nx = self.hp, self.ocp.N, self.nx
+        if self._one_call() is not None:
+            assert self._lin_c is not None
+            self._lin_c(Z[:, :N], U, q)  # into the buffers the one-call solve reads
+            return
         if self._lin_c is not None:
             c, A, B = self._lin_c(Z[:, :N], U, q)
         else:
@@ -614,9 +738,15 @@ class DirectRTISolver(RTIBase):
         self._lin_data = (c, A, B)
 
     def _solve_qp(self, zeta0, Z, U):
-        self.hp.set_guess(Z[self.keep], U)
-        status, it = self.hp.solve()
-        X, Un = self.hp.solution()
+        one = self._one_call()
+        if one is not None:
+            np.take(Z, self.keep, axis=0, out=one.Xg)
+            one.Ug[:] = U
+            status, it, X, Un = one()
+        else:
+            self.hp.set_guess(Z[self.keep], U)
+            status, it = self.hp.solve()
+            X, Un = self.hp.solution()
         return (
             HPIPM_STATUS.get(status, SolveStatus.NUMERICAL),
             "" if status == 0 else f"hpipm failed: status {status}",
@@ -628,6 +758,7 @@ class DirectRTISolver(RTIBase):
 
 __all__ = [
     "Glue",
+    "OneCallSolve",
     "fallback_message",
     "DirectRTISolver",
     "HpipmQP",
