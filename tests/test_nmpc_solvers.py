@@ -625,8 +625,10 @@ def _platform_key() -> str:
 
 def default_steps() -> dict[str, np.ndarray]:
     """The default NMPC on every third recorded window, 8 steps each (a cold start, then warm
-    ones): first inputs, objectives, plans (flattened) and QP iterations."""
-    ctrl = NMPC()
+    ones): first inputs, objectives, plans (flattened) and QP iterations. With HPIPM's exit
+    tolerance of the recording (qp_tol_comp = None: qp_tol), which a documented setting changed
+    since (NMPCSettings.qp_tol_comp; its agreement with IPOPT is what the tests above check)."""
+    ctrl = NMPC(qp_tol_comp=None)
     u, obj, plans, its = [], [], [], []
     for seg in load_states()[::3]:
         ctrl.reset(load_scenario(seg.scenario))

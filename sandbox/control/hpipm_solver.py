@@ -134,6 +134,7 @@ class HpipmQP:
         warm_start: int = 1,
         mu0: float | None = None,
         var_init_scheme: int | None = None,
+        tol_comp: float | None = None,
     ):
         lib = self.lib = _lib()
         self.N = N
@@ -165,7 +166,7 @@ class HpipmQP:
             ("tol_stat", ctypes.c_double(tol)),
             ("tol_eq", ctypes.c_double(tol)),
             ("tol_ineq", ctypes.c_double(tol)),
-            ("tol_comp", ctypes.c_double(tol)),
+            ("tol_comp", ctypes.c_double(tol if tol_comp is None else tol_comp)),
         ):
             getattr(lib, f"d_ocp_qp_ipm_arg_set_{setter}")(ctypes.byref(value), self.arg)
         if mu0 is not None:
@@ -526,10 +527,12 @@ class DirectRTISolver(RTIBase):
         eliminate_d: bool = True,
         sqp_iterations: int = 1,
         cold_start_iterations: int = 30,
+        tol_comp: float | None = None,
     ):
         super().__init__(
             ocp, compile_stage, cache, qp_tol, qp_iter_max, eliminate_d, sqp_iterations, cold_start_iterations
         )
+        self.tol_comp = tol_comp  # HPIPM's exit test in speed_abs mode (None: qp_tol)
         self._linearisation()
         self._boxes()
         self._hpipm()
@@ -624,6 +627,7 @@ class DirectRTISolver(RTIBase):
             self.qp_iter_max,
             mu0=10.0,
             var_init_scheme=1,
+            tol_comp=self.tol_comp,
         )
 
     def _cost(self) -> None:

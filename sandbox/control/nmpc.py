@@ -190,6 +190,11 @@ class NMPCSettings:
     sqp_iterations: int = 1  # SQP steps per control period (RTI: 1; bench config sqp2-hpipm: 2)
     cold_start_iterations: int = 30  # SQP steps of a solve without a previous plan (the first)
     qp_tol: float = 1e-6  # the QP solver's residual tolerances (on the scaled objective)
+    # rti-hpipm-direct's exit test: HPIPM's speed_abs mode stops when the complementarity mu falls
+    # below it (its other residuals are not tested in that mode); None: qp_tol. 3e-6 (measured:
+    # docs/speed.md "The limit per step") takes 7.9 interior-point iterations a step instead of
+    # 8.45 with the same agreement with IPOPT; 5e-6 moved the first inputs away from IPOPT's
+    qp_tol_comp: float | None = 3e-6
     # the QP's slacks: "grouped" one per group of soft bounds and node (position, velocity, rays,
     # heats; the same OCP while no soft bound is broken, smaller Riccati blocks) or "per-bound"
     # (one per soft bound, as the NLP). rti-hpipm-direct always uses HPIPM's own soft
@@ -286,12 +291,13 @@ _NUMBER_RANGES = (
     ("sqp_iterations", 1, False),
     ("cold_start_iterations", 1, False),
     ("qp_tol", 0.0, True),
+    ("qp_tol_comp", 0.0, True),
     ("max_iter", 0, False),
     ("tol", 0.0, True),
     ("acceptable_tol", 0.0, True),
     ("max_cpu_time_s", 0.0, True),
 )
-_OPTIONAL_NUMBERS = ("obstacle_clearance_m", "slack_weight_xi", "slack_weight_d", "max_cpu_time_s")
+_OPTIONAL_NUMBERS = ("obstacle_clearance_m", "slack_weight_xi", "slack_weight_d", "max_cpu_time_s", "qp_tol_comp")
 _INTEGERS = ("obstacle_rows", "rk4_substeps", "sqp_iterations", "cold_start_iterations", "max_iter")
 
 
@@ -513,7 +519,9 @@ class NMPC:
 
         def make(compiled: bool) -> RTIBase:
             if qp == "hpipm-direct":
-                return hpipm_solver.DirectRTISolver(self.ocp, compiled, st.cache_dir, st.qp_tol, st.max_iter, **common)
+                return hpipm_solver.DirectRTISolver(
+                    self.ocp, compiled, st.cache_dir, st.qp_tol, st.max_iter, tol_comp=st.qp_tol_comp, **common
+                )
             return RTISolver(
                 self.ocp,
                 qp,
