@@ -339,6 +339,7 @@ class OneCallSolve:
         N, nx, nu = hp.N, hp.nx[0], hp.nu[0]
         self.Xg = np.zeros((nx, N + 1), order="F")  # the primal guess, filled by the caller
         self.Ug = np.zeros((nu, N), order="F")
+        self._fixed = (self.Xg.ctypes.data, self.Ug.ctypes.data, self._out.ctypes.data)  # taken once
 
     def __call__(self) -> tuple[int, int, np.ndarray, np.ndarray]:
         """(status, iterations, X (nx, N+1), U (nu, N)) of a solve from the guess Xg, Ug."""
@@ -366,11 +367,11 @@ class OneCallSolve:
             hp._ux_ptrs,
             nu,
             nx,
-            self.Xg.ctypes.data,
-            self.Ug.ctypes.data,
+            self._fixed[0],
+            self._fixed[1],
             X.ctypes.data,
             U.ctypes.data,
-            self._out.ctypes.data,
+            self._fixed[2],
         )
         return int(self._out[0]), int(self._out[1]), X, U
 

@@ -713,7 +713,7 @@ class NMPC:
             "n_failures": self.n_failures,
             "n_solves": self.n_solves,
             "u_source": source,
-            "sum_heat": float(np.sum(zeta0[lay.xi])) if finite else math.nan,
+            "sum_heat": float(zeta0[lay.xi].sum()) if finite else math.nan,
             "solver_message": res.message,
             "linearise_s": res.linearise_s,
             "qp_s": res.qp_s,

@@ -152,6 +152,8 @@ class MapHalfSpaces:
                     raise RuntimeError("MapHalfSpaces(compiled=True) needs a C compiler (CC or gcc on PATH)")
                 m = len(self.footprints)
                 self._work, self._order = np.zeros(5 * m), np.zeros(m, dtype=np.intc)
+                # the fixed arrays' addresses, taken once (ROWS_C's arguments after the points)
+                self._addr = [a.ctypes.data for a in (self._c, self._h, self._cos, self._sin, self._work, self._order)]
 
     def closest(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(signed distance (n, m), unit normal (n, m, 2), closest boundary point (n, m, 2)) of
@@ -187,21 +189,22 @@ class MapHalfSpaces:
         xy = np.ascontiguousarray(xy, dtype=float).reshape(-1, 2)
         if self._fast is not None:
             out = np.empty((len(xy), self.n_rows, 3))
+            c, h, cs, sn, work, order = self._addr
             self._fast(
                 len(xy),
                 xy.ctypes.data,
                 len(self.footprints),
-                self._c.ctypes.data,
-                self._h.ctypes.data,
-                self._cos.ctypes.data,
-                self._sin.ctypes.data,
+                c,
+                h,
+                cs,
+                sn,
                 self.n_rows,
                 self.clearance_m,
                 self.range_m,
                 INACTIVE_B_M,
                 out.ctypes.data,
-                self._work.ctypes.data,
-                self._order.ctypes.data,
+                work,
+                order,
             )
             return out
         out = np.zeros((len(xy), self.n_rows, 3))
