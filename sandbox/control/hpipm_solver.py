@@ -16,8 +16,9 @@ boxes every variable at +-1e8 and has no soft constraints). Here:
 - the map's half-spaces (OCPConstraints.halfspaces) are general rows too, after the rays', with
   their own C_k, lg_k at every node (set per solve), soft with one slack each;
 - the previous plan, shifted, is the primal guess (`warm_start`);
-- with a C compiler, the per-stage setter calls and the primal copies are one compiled call each
-  (`GLUE_C`, `Glue`); without one, one ctypes call per stage.
+- with a C compiler and the compiled linearisation, one QP solve is one compiled call (`GLUE_C`'s
+  `recon_solve`, `OneCallSolve`: every setter, the guess, the solve and the solution); with the
+  glue alone, one compiled call per field; without a compiler, one ctypes call per stage.
 
 HPIPM's C API used here (hpipm/include/hpipm_d_ocp_qp*.h): d_ocp_qp_dim_set, d_ocp_qp_set_*,
 d_ocp_qp_ipm_arg_set_* (mu0, var_init_scheme, tolerances), d_ocp_qp_sol_set_x/u and get_x/u, d_ocp_qp_ipm_solve,
