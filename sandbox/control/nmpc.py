@@ -191,9 +191,8 @@ class NMPCSettings:
     cold_start_iterations: int = 30  # SQP steps of a solve without a previous plan (the first)
     qp_tol: float = 1e-6  # the QP solver's residual tolerances (on the scaled objective)
     # rti-hpipm-direct's exit test: HPIPM's speed_abs mode stops when the complementarity mu falls
-    # below it (its other residuals are not tested in that mode); None: qp_tol. 3e-6 (measured:
-    # docs/speed.md "The limit per step") takes 7.9 interior-point iterations a step instead of
-    # 8.45 with the same agreement with IPOPT; 5e-6 moved the first inputs away from IPOPT's
+    # below it (its other residuals are not tested in that mode); None: qp_tol. The default is the
+    # largest that kept the first inputs' agreement with IPOPT (docs/speed.md, "The limit per step")
     qp_tol_comp: float | None = 3e-6
     # the QP's slacks: "grouped" one per group of soft bounds and node (position, velocity, rays,
     # heats; the same OCP while no soft bound is broken, smaller Riccati blocks) or "per-bound"
