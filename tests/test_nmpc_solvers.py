@@ -6,6 +6,8 @@ No timing is asserted here: speed is what `recon bench` prints.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ from sandbox.control.hpipm_solver import TESTED_CASADI, DirectRTISolver
 from sandbox.control.hpipm_solver import available as direct_hpipm_available
 from sandbox.control.ipopt_backend import IpoptBackend, IpoptOptions
 from sandbox.control.nmpc import NMPC, SOLVERS
-from sandbox.control.nmpc_solvers import RTISolver, compiled_function
+from sandbox.control.nmpc_solvers import RTISolver, compiled_function, compiler_available
 from sandbox.control.solve import SolveStatus
 from sandbox.model.layout import TAU, S, U
 from sandbox.scenario import load_scenario
@@ -194,9 +196,9 @@ def test_compiled_function_is_cached(tmp_path):
 
 @needs_direct_hpipm
 def test_compiled_glue_gives_the_same_steps_as_the_per_stage_calls():
-    """The C glue (one call per QP field, one copy of the guess and the solution) hands HPIPM the
-    same QP as one ctypes call per stage: bit-identical inputs on an obstacle window (rays and
-    half-space rows) and a conglomerate window."""
+    """The C glue (the whole QP, the guess, the solve and the solution in one call,
+    hpipm_solver.OneCallSolve) hands HPIPM the same QP as one ctypes call per stage: bit-identical
+    inputs on an obstacle window (rays and half-space rows) and a conglomerate window."""
     for seg in (load_states()[0], load_states()[6]):
         us = []
         for glue in (True, False):
@@ -205,6 +207,7 @@ def test_compiled_glue_gives_the_same_steps_as_the_per_stage_calls():
             if not glue:
                 ctrl.rti.hp.glue, ctrl.rti.hp._ux_ptrs = None, None
             us.append([ctrl.act(o) for o in seg.observations(5)])
+            assert (ctrl.rti._one_call() is not None) == glue
         assert np.array_equal(np.array(us[0]), np.array(us[1])), seg.name
 
 
@@ -478,6 +481,8 @@ def test_direct_hpipm_fast_paths_match_hpipm_getters():
 # The HPIPM built for this CPU (sandbox/control/hpipm_lib.py) against CasADi's bundled one
 _HPIPM_RUN = """
 import json, sys
+from pathlib import Path
+
 import numpy as np
 from sandbox.bench import load_states
 from sandbox.control import hpipm_lib
@@ -594,3 +599,102 @@ def test_nmpc_backend_warns_when_it_cannot_keep_the_period():
     with pytest.warns(RealTimeWarning, match=r"\(5 POIs\)"):
         for obs in load_states()[0].observations(12):
             ctrl.act(obs)
+
+
+# ------------------------------------------------------------------------------------------------
+# The default solver's per-step glue (issue 16, "The limit per step"): the rewritten Python around
+# HPIPM must give the inputs, plans and iterations it gave before, on the recorded states
+REFERENCE_STEPS = Path(__file__).parent / "data" / "default_nmpc_steps.npz"
+#: first inputs (N, N m), plans and the OCP's cost (paper's units): the code recorded in
+#: REFERENCE_STEPS and this one must agree to rounding (the same QPs to the last bits)
+TOL_SAME_STEPS = 1e-9
+
+
+def _platform_key() -> str:
+    """What decides the last bits of a step: the HPIPM loaded, CasADi, the compile flags, the CPU."""
+    import hashlib
+
+    import casadi as ca
+
+    from sandbox.control import hpipm_lib
+    from sandbox.control.nmpc_solvers import cpu_signature, native_flags
+
+    what = f"{hpipm_lib.info().kind};{ca.__version__};{' '.join(native_flags())};{cpu_signature()}"
+    return hashlib.sha256(what.encode()).hexdigest()[:16]
+
+
+def default_steps() -> dict[str, np.ndarray]:
+    """The default NMPC on every third recorded window, 8 steps each (a cold start, then warm
+    ones): first inputs, objectives, plans (flattened) and QP iterations. With HPIPM's exit
+    tolerance of the recording (qp_tol_comp = None: qp_tol), which a documented setting changed
+    since (NMPCSettings.qp_tol_comp; its agreement with IPOPT is what the tests above check)."""
+    ctrl = NMPC(qp_tol_comp=None)
+    u, obj, plans, its = [], [], [], []
+    for seg in load_states()[::3]:
+        ctrl.reset(load_scenario(seg.scenario))
+        for obs in seg.observations(8):
+            u.append(ctrl.act(obs))
+            obj.append(ctrl.info.extra["objective"])
+            plans.append(ctrl.info.extra["plan_zeta"].ravel())
+            its.append(ctrl.info.extra["iterations"])
+    return {
+        "u": np.array(u),
+        "objective": np.array(obj),
+        "plans": np.concatenate(plans),
+        "iterations": np.array(its),
+        "platform": np.array(_platform_key()),
+    }
+
+
+@needs_direct_hpipm
+def test_default_steps_equal_the_recorded_ones():
+    """The default NMPC's inputs, plans, costs and iterations on recorded states equal those
+    recorded before the per-step glue was rewritten (regenerate: python tests/test_nmpc_solvers.py
+    record, only for a change that is meant to move them)."""
+    ref = np.load(REFERENCE_STEPS)
+    if str(ref["platform"]) != _platform_key():
+        pytest.skip("recorded with another HPIPM, CasADi, compile flags or CPU: the last bits differ (docs/speed.md)")
+    new = default_steps()
+    assert np.array_equal(new["iterations"], ref["iterations"]), "the same interior-point iterations"
+    for name in ("u", "objective", "plans"):
+        d = np.abs(new[name] - ref[name]).max()
+        assert d <= TOL_SAME_STEPS, f"{name} differs by {d:.3g} from the recorded steps"
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:] == ["record"]:
+        REFERENCE_STEPS.parent.mkdir(exist_ok=True)
+        np.savez_compressed(REFERENCE_STEPS, **default_steps())
+        sys.stdout.write(f"wrote {REFERENCE_STEPS}\n")
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler: the half-space rows stay in numpy")
+def test_compiled_halfspace_rows_equal_numpy():
+    """MapHalfSpaces.rows through its C port (obstacles.ROWS_C) gives numpy's rows to the last bit
+    on a seeded family of maps: 1-8 rotated boxes, duplicated boxes (ties), points inside, on a
+    side and far away, 1-5 rows, ranges 0.5-6 m."""
+    from sandbox.control.obstacles import MapHalfSpaces
+    from sandbox.geometry import Footprint
+
+    rng = np.random.default_rng(16)
+    for trial in range(200):
+        m = int(rng.integers(1, 9))
+        fps = [
+            Footprint(
+                (float(rng.uniform(0, 10)), float(rng.uniform(0, 10))),
+                (float(rng.uniform(0.05, 1.5)), float(rng.uniform(0.05, 1.5))),
+                float(rng.choice([0.0, rng.uniform(-3, 3)])),
+            )
+            for _ in range(m)
+        ]
+        if trial % 5 == 0:
+            fps.append(Footprint(fps[0].center_xy, fps[0].half_xy, fps[0].yaw_rad))
+        n_rows, range_m = int(rng.integers(1, 6)), float(rng.uniform(0.5, 6.0))
+        fast = MapHalfSpaces(fps, n_rows, 0.35, range_m, compiled=True)
+        slow = MapHalfSpaces(fps, n_rows, 0.35, range_m, compiled=False)
+        p = rng.uniform(-1, 11, (30, 2))
+        p[0] = fps[0].center_xy
+        p[1] = (fps[0].center_xy[0] + fps[0].half_xy[0], fps[0].center_xy[1])  # on a side (yaw 0)
+        assert np.array_equal(fast.rows(p), slow.rows(p)), f"trial {trial}: the compiled rows differ"
