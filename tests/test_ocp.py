@@ -147,3 +147,75 @@ def test_ocp_refuses_parts_that_do_not_fit():
             ocp,
             constraints=dataclasses.replace(ocp.constraints, soft=dataclasses.replace(soft, index=soft.index + 100)),
         )
+
+
+def _stage_inputs(rng, lay: ZetaLayout, plo, drone_hover_n: float):
+    """A seeded state near flight (position in a 10 m map, small angles and rates, rays 0.3-3 m,
+    heats 0-1), an input near hover and q of seeded POIs (travel gains where the layout has them)."""
+    iota = np.zeros(12)
+    iota[[S.X, S.Y]] = rng.uniform(0, 10, 2)
+    iota[S.Z] = rng.uniform(0.5, 2)
+    iota[3:] = rng.normal(0, 0.3, 9)
+    z = lay.pack(iota, rng.uniform(0.3, 3, lay.n_d), rng.uniform(0, 1, lay.n_xi))
+    u = np.array([drone_hover_n, 0, 0, 0]) + rng.normal(0, [1, 0.02, 0.02, 0.005])
+    n = lay.n_xi  # gains around the scenarios' (K_inc 1, K_dec 3, K_sigma 1, l_max 10 m)
+    g = POIGains(
+        rng.uniform(0, 10, (n, 2)),
+        rng.uniform(0.5, 2, n),
+        rng.uniform(1, 5, n),
+        rng.uniform(0.5, 2, n),
+        rng.uniform(5, 15, n),
+    )
+    psi = rng.uniform(-np.pi, np.pi)
+    q = (
+        plo.pack(g, psi, rng.uniform(0, 0.2, lay.n_xi))
+        if hasattr(plo, "travel") and plo.cost_to_go
+        else plo.pack(g, psi)
+    )
+    return z, u, q
+
+
+@pytest.mark.parametrize("n", [5, 50])
+@pytest.mark.parametrize(
+    "changes",
+    [{}, {"cost_to_go": "geodesic"}, {"ray_yaw": "state"}, {"rk4_substeps": 2, "heat_far": "paper"}],
+    ids=["default", "cost-to-go", "rays-in-state", "substeps-paper-far"],
+)
+def test_mapped_heats_linearise_like_the_expanded_ones(n, changes):
+    """heat_form "mapped" (one POI's heat law mapped over the POIs, the linearisation from F's
+    structure) gives the expanded form's F and its RTI linearisation (c, A, B) to 1e-12."""
+    from sandbox.control.nmpc_solvers import RTIBase
+    from sandbox.model.quadrotor import QuadrotorModel
+
+    p = load_scenario("conglomerate").params
+    lay = ZetaLayout(len(p.sensors.angles_rad), n)
+    st = NMPCSettings(**changes)
+    ocps = {form: nmpc_ocp(p, lay, st, heat_form=form) for form in ("expanded", "mapped")}
+    assert ocps["expanded"].model.linearisation is None and ocps["mapped"].model.linearisation is not None
+    lins = {form: RTIBase(o, compile_stage=False).stage_linearisation(f"lin_{form}") for form, o in ocps.items()}
+    hover = float(QuadrotorModel(p.drone).hover_input()[0])
+    rng = np.random.default_rng(n)
+    for _ in range(5):
+        z, u, q = _stage_inputs(rng, lay, ocps["expanded"].model.params, hover)
+        f_e, f_m = (np.asarray(o.model.F(z, u, q)) for o in ocps.values())
+        assert np.max(np.abs(f_e - f_m)) <= 1e-12 * max(1.0, np.max(np.abs(f_e)))
+        for name, a, b in zip("cAB", lins["expanded"](z, u, q), lins["mapped"](z, u, q), strict=True):
+            a, b = np.asarray(a), np.asarray(b)
+            assert a.shape == b.shape
+            assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(a))), name
+        # the heats really are driven: their rows of A have entries in x, y (else the test is empty)
+        # and agree on their own scale (the entries are small: dt times the heat law's gradient)
+        A_e, A_m = (np.asarray(lin(z, u, q)[1])[-n:, [S.X, S.Y]] for lin in lins.values())
+        assert np.max(np.abs(A_e)) > 1e-4
+        assert np.max(np.abs(A_e - A_m)) <= 1e-12 * np.max(np.abs(A_e))
+
+
+def test_heat_form_auto_and_unknown_values():
+    from sandbox.control.ocp import HEAT_FORMS, MAPPED_FROM_POIS, heat_form_used
+
+    assert heat_form_used("auto", MAPPED_FROM_POIS - 1) == "expanded"
+    assert heat_form_used("auto", MAPPED_FROM_POIS) == "mapped"
+    assert all(heat_form_used(f, 3) in ("expanded", "mapped") for f in HEAT_FORMS)
+    p = load_scenario("conglomerate").params
+    with pytest.raises(ValueError, match=r"heat_form must be one of \('auto', 'expanded', 'mapped'\), got 'mapd'"):
+        nmpc_ocp(p, ZetaLayout(len(p.sensors.angles_rad), 3), NMPCSettings(), heat_form="mapd")

@@ -252,6 +252,12 @@ class RTIBase:
 
         A drops the columns of the eliminated d: d drives neither iota nor xi (exact)."""
         ocp, keep = self.ocp, self.keep.tolist()
+        lin = ocp.model.linearisation
+        if lin is not None:  # the model's own, from F's structure (heats mapped over the POIs)
+            zm, um, qm = ca.MX.sym("z", ocp.nz), ca.MX.sym("u", ocp.nu), ca.MX.sym("q", ocp.model.params.size)
+            zn_m, A_m, B_m = lin(zm, um, qm)
+            zn_m, A_m, B_m = zn_m[keep], A_m[keep, keep], B_m[keep, :]
+            return ca.Function(name, [zm, um, qm], [zn_m - A_m @ zm[keep] - B_m @ um, ca.densify(A_m), ca.densify(B_m)])
         zs, us, qs = ca.SX.sym("z", ocp.nz), ca.SX.sym("u", ocp.nu), ca.SX.sym("q", ocp.model.params.size)
         zn = ocp.model.F(zs, us, qs)[keep]
         A = ca.jacobian(zn, zs)[:, keep]

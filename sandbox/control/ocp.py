@@ -169,18 +169,41 @@ def weights(params: Params, layout: ZetaLayout, xy_pull: bool) -> tuple[np.ndarr
     return q, qf, r
 
 
-def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> OCPModel:
-    """The stage function F(zeta, u, q) (RK4, `rk4_substeps` per interval) and its parts."""
+#: nmpc_dynamics' forms of the heats in F: "expanded" (one SX expression, every POI's heat law
+#: written out), "mapped" (one POI's heat law as a CasADi Function, mapped over the POIs: the
+#: generated linearisation is a loop), "auto" (mapped from MAPPED_FROM_POIS POIs on)
+HEAT_FORMS = ("auto", "expanded", "mapped")
+#: "auto" maps the heats from this many POIs on (docs/speed.md "Many POIs": below it the expanded
+#: code builds in a few seconds and linearises faster)
+MAPPED_FROM_POIS = 10
+
+
+def heat_form_used(heat_form: str, n_poi: int) -> str:
+    """The form nmpc_dynamics builds: "expanded" or "mapped" (ValueError for an unknown form)."""
+    if heat_form not in HEAT_FORMS:
+        raise ValueError(f"heat_form must be one of {HEAT_FORMS}, got {heat_form!r}")
+    if heat_form == "auto":
+        return "mapped" if n_poi >= MAPPED_FROM_POIS else "expanded"
+    return heat_form
+
+
+def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, heat_form: str = "auto") -> OCPModel:
+    """The stage function F(zeta, u, q) (RK4, `rk4_substeps` per interval) and its parts.
+
+    `heat_form` (HEAT_FORMS) chooses how F holds the heats: the same function either way (equal
+    to round-off), "mapped" an MX function whose per-POI part is written once (its C code, and
+    gcc's time, nearly independent of the POI count), "expanded" an SX function (faster to
+    evaluate and differentiate, but its code grows with the POIs).
+    """
     mpc, heat, angles = params.mpc, params.heat, params.sensors.angles_rad
     nz, N, dt = layout.size, mpc.steps, mpc.dt_s
+    form = heat_form_used(heat_form, layout.n_xi)
     f_iota = QuadrotorModel(params.drone).f_sym
     # without the cost-to-go, the paper's q (the layout the kinematic planner shares)
     travel = settings.cost_to_go != "none"
     plo = NMPCParamLayout(layout.n_xi, True) if travel else StageParamLayout(layout.n_xi)
-    q = ca.SX.sym("q", plo.size)
-    poi_xy, k_inc, k_dec, k_sigma, l_max, psi_ray_q = plo.unpack(q)
 
-    def distance(xy):
+    def distance(xy, poi_xy, l_max):
         """The predictor's l: the planar distance, capped smoothly at h_inc's peak (0.8785 l_max)
         with heat_far = "capped" (a POI farther away would otherwise heat *slower*, so that the
         predictor rewards fleeing to a far corner of the map)."""
@@ -190,51 +213,171 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
         peak = H_INC_PEAK * l_max
         return peak - ca.log1p(ca.exp(CAP_SHARPNESS_1_M * (peak - l))) / CAP_SHARPNESS_1_M
 
-    def f_zeta(z, u):
-        iota = z[layout.iota]
-        l = distance(ca.vertcat(iota[S.X], iota[S.Y]))
-        xi_dot = heat_law.xi_dot(l, z[layout.xi], k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
-        if isinstance(plo, NMPCParamLayout):
+    def rates(p, xi, poi_xy, k_inc, k_dec, k_sigma, l_max, a):
+        """xi_dot of POIs at poi_xy (n, 2) for the drone at p = [x, y, vx, vy]; a: travel gains
+        (None without the cost-to-go). Elementwise in the POIs: one POI or all of them."""
+        l = distance(ca.vertcat(p[0], p[1]), poi_xy, l_max)
+        xi_dot = heat_law.xi_dot(l, xi, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
+        if a is not None:
             # the travel term a_i dl_i/dt (travel_gains): l_i the uncapped distance to the (virtual)
             # POI, so that each metre along the geodesic path adds a_i of heat (exactly: the term
             # integrates to a_i (l_i(p_k) - l_i(p_0)), whatever the path), l_i measured to the
             # POI, smoothed within the widest cooling well (sqrt(l^2 + sigma_max^2): the pull
             # fades where the heat law's own well pulls, and has no cone at the POI, where the
             # direction of |p - v| flips and the plan chattered across it)
-            dx, dy = iota[S.X] - poi_xy[:, 0], iota[S.Y] - poi_xy[:, 1]
-            dl_dt = (dx * iota[S.VX] + dy * iota[S.VY]) / ca.sqrt(dx**2 + dy**2 + heat.sigma_max_m**2)
-            xi_dot = xi_dot + q[plo.travel] * dl_dt
+            dx, dy = p[0] - poi_xy[:, 0], p[1] - poi_xy[:, 1]
+            dl_dt = (dx * p[2] + dy * p[3]) / ca.sqrt(dx**2 + dy**2 + heat.sigma_max_m**2)
+            xi_dot = xi_dot + a * dl_dt
+        return xi_dot
+
+    q_sx = ca.SX.sym("q", plo.size)
+    poi_xy, k_inc, k_dec, k_sigma, l_max, psi_ray_sx = plo.unpack(q_sx)
+    a_sx = q_sx[plo.travel] if isinstance(plo, NMPCParamLayout) else None
+
+    def ray_heading(iota, psi_ray_q):
         # ray_yaw "frozen": the rays keep the measured heading psi_0 (q's psi_ray) over the horizon
-        psi_ray = psi_ray_q if settings.ray_yaw == "frozen" else iota[S.PSI]
-        d_dot = distance_rates(iota[S.VX], iota[S.VY], psi_ray, angles, xp=ca)
+        return psi_ray_q if settings.ray_yaw == "frozen" else iota[S.PSI]
+
+    def f_zeta(z, u):
+        iota = z[layout.iota]
+        p = ca.vertcat(iota[S.X], iota[S.Y], iota[S.VX], iota[S.VY])
+        xi_dot = rates(p, z[layout.xi], poi_xy, k_inc, k_dec, k_sigma, l_max, a_sx)
+        d_dot = distance_rates(iota[S.VX], iota[S.VY], ray_heading(iota, psi_ray_sx), angles, xp=ca)
         return ca.vertcat(f_iota(iota, u), d_dot, xi_dot)
 
     xy_s, xi_s = ca.SX.sym("xy", 2), ca.SX.sym("xi", layout.n_xi)
     xi_dot_fn = ca.Function(
-        "xi_dot", [xy_s, xi_s, q], [heat_law.xi_dot(distance(xy_s), xi_s, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)]
+        "xi_dot",
+        [xy_s, xi_s, q_sx],
+        [heat_law.xi_dot(distance(xy_s, poi_xy, l_max), xi_s, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)],
     )
     zs, us = ca.SX.sym("z", nz), ca.SX.sym("u", N_INPUT)
     h = dt / settings.rk4_substeps
-    z_next = zs
-    for _ in range(settings.rk4_substeps):
-        z_next = rk4(f_zeta, z_next, us, h)
+    linearisation = None
+    if form == "expanded":
+        z_next = zs
+        for _ in range(settings.rk4_substeps):
+            z_next = rk4(f_zeta, z_next, us, h)
+        F = ca.Function("F", [zs, us, q_sx], [z_next], ["zeta", "u", "q"], ["zeta_next"])
+    else:
+        F, linearisation = _mapped_stage(
+            layout, plo, travel, settings.rk4_substeps, h, f_iota, rates, ray_heading, angles
+        )
     rays = None
     if settings.ray_yaw == "frozen" and layout.n_d > 0:
         rays = FrozenRays(np.arange(layout.d.start, layout.d.stop), np.asarray(angles, float), int(S.X), int(S.Y))
     return OCPModel(
-        F=ca.Function("F", [zs, us, q], [z_next], ["zeta", "u", "q"], ["zeta_next"]),
+        F=F,
         nz=nz,
         nu=N_INPUT,
         N=N,
         dt_s=dt,
         params=plo,
         rays=rays,
-        f=ca.Function("f_zeta", [zs, us, q], [f_zeta(zs, us)]),
+        f=ca.Function("f_zeta", [zs, us, q_sx], [f_zeta(zs, us)]),
         xi_dot=xi_dot_fn,
         xi_index=layout.xi,
         x_index=int(S.X),
         y_index=int(S.Y),
+        linearisation=linearisation,
     )
+
+
+def _rk4_points(f, x, u, dt, point):
+    """rk4(f, x, u, dt) written out (the same operations in the same order), with `point` of the
+    four states f is evaluated at: (x_next, [point(x), point(x + dt/2 k1), ...])."""
+    k1 = f(x, u)
+    x2 = x + dt / 2 * k1
+    k2 = f(x2, u)
+    x3 = x + dt / 2 * k2
+    k3 = f(x3, u)
+    x4 = x + dt * k3
+    k4 = f(x4, u)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), [point(x), point(x2), point(x3), point(x4)]
+
+
+def _mapped_stage(
+    layout: ZetaLayout, plo: StageParamLayout, travel: bool, substeps: int, h: float, f_iota, rates, ray_heading, angles
+):
+    """F and its linearisation with the heats as one POI's function mapped over the POIs.
+
+    The heats never drive the drone or the rays, so the interval splits in two: the drone and
+    rays' RK4 w = [iota, d] -> w_next (expanded, its size independent of the POIs), which also
+    returns the planar position and velocity P = [x, y, vx, vy] at each of RK4's evaluation
+    points; then each heat's own RK4 driven by those points, one POI's function (P, xi_i, c_i)
+    -> xi_i_next, c_i = [x_i, y_i, K_inc, K_dec, K_sigma, l_max (, a_i)], mapped. The
+    linearisation follows the same split: the heats' rows of A and B are dxi_next/dP (each POI's
+    gradient, mapped) times dP/d(w, u) (the drone's), and their diagonal dxi_next/dxi.
+
+    Returns
+    -------
+    (F, linearisation) : (casadi.Function, casadi.Function)
+        F (zeta, u, q) -> zeta_next and (zeta, u, q) -> (zeta_next, dF/dzeta, dF/du).
+    """
+    n, n_w = plo.n_poi, layout.xi.start
+    w1, u1, psi1 = ca.SX.sym("w", n_w), ca.SX.sym("u", N_INPUT), ca.SX.sym("psi_ray")
+
+    def f_w(w, u):
+        iota = w[layout.iota]
+        d_dot = distance_rates(iota[S.VX], iota[S.VY], ray_heading(iota, psi1), angles, xp=ca)
+        return ca.vertcat(f_iota(iota, u), d_dot)
+
+    def point(w):
+        return ca.vertcat(w[S.X], w[S.Y], w[S.VX], w[S.VY])
+
+    w_next, pts = w1, []
+    for _ in range(substeps):
+        w_next, more = _rk4_points(f_w, w_next, u1, h, point)
+        pts += more
+    P = ca.vertcat(*pts)  # (16 substeps,): 4 entries per evaluation point
+    wu = ca.vertcat(w1, u1)
+    drone = ca.Function("drone_rk4", [w1, u1, psi1], [w_next, P])
+    J = ca.densify(ca.jacobian(ca.vertcat(w_next, P), wu))  # one sweep for both: shared code
+    drone_lin = ca.Function("drone_rk4_lin", [w1, u1, psi1], [w_next, P, J[:n_w, :], J[n_w:, :]])
+    zm, um, qm = ca.MX.sym("z", layout.size), ca.MX.sym("u", N_INPUT), ca.MX.sym("q", plo.size)
+    psi_q = qm[plo.psi_ray]
+    if n == 0:
+        wn, _ = drone(zm, um, psi_q)
+        wn2, _, Jw, _ = drone_lin(zm, um, psi_q)
+        F = ca.Function("F", [zm, um, qm], [wn], ["zeta", "u", "q"], ["zeta_next"])
+        lin = ca.Function("F_lin", [zm, um, qm], [wn2, Jw[:, :n_w], Jw[:, n_w:]])
+        return F, lin
+    n_c = len(plo.FIELDS) + int(travel)
+    Pv, xi1, c1 = ca.SX.sym("P", P.numel()), ca.SX.sym("xi"), ca.SX.sym("c", n_c)
+
+    def g(p, xi):
+        return rates(p, xi, c1[0:2].T, c1[2], c1[3], c1[4], c1[5], c1[6] if travel else None)
+
+    x = xi1
+    for s in range(substeps):
+        k1 = g(Pv[16 * s : 16 * s + 4], x)
+        k2 = g(Pv[16 * s + 4 : 16 * s + 8], x + h / 2 * k1)
+        k3 = g(Pv[16 * s + 8 : 16 * s + 12], x + h / 2 * k2)
+        k4 = g(Pv[16 * s + 12 : 16 * s + 16], x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    poi = ca.Function("poi_rk4", [Pv, xi1, c1], [x]).map(n, "serial")
+    JP1 = ca.SX.sym("JP", P.numel(), n_w + N_INPUT)
+    # each POI's row of [A B] computed inside its own function (dxi_next/dP times the drone's
+    # dP/d(w, u)): straight-line code per POI instead of a sparse product after the map
+    row = ca.jacobian(x, Pv) @ JP1
+    poi_lin = ca.Function("poi_rk4_lin", [Pv, xi1, c1, JP1], [x, ca.densify(row).T, ca.jacobian(x, xi1)]).map(
+        n, "serial"
+    )
+    # q's POI data is field-major (StageParamLayout): reshaped to (n, fields) and transposed,
+    # column i is POI i's
+    C = ca.reshape(qm[plo.poi], n, len(plo.FIELDS)).T
+    if isinstance(plo, NMPCParamLayout):
+        C = ca.vertcat(C, qm[plo.travel].T)
+    w, xi = zm[:n_w], zm[layout.xi].T
+    wn, Pm = drone(w, um, psi_q)
+    F = ca.Function("F", [zm, um, qm], [ca.vertcat(wn, poi(Pm, xi, C).T)], ["zeta", "u", "q"], ["zeta_next"])
+    wn, Pm, Jw, JP = drone_lin(w, um, psi_q)
+    xn, GJt, gxi = poi_lin(Pm, xi, C, JP)  # (1, n), (n_w + nu, n), (1, n)
+    GJ = GJt.T
+    A = ca.vertcat(ca.horzcat(Jw[:, :n_w], ca.MX(n_w, n)), ca.horzcat(GJ[:, :n_w], ca.diag(gxi.T)))
+    B = ca.vertcat(Jw[:, n_w:], GJ[:, n_w:])
+    lin = ca.Function("F_lin", [zm, um, qm], [ca.vertcat(wn, xn.T), A, B], ["zeta", "u", "q"], ["zeta_next", "A", "B"])
+    return F, lin
 
 
 def nmpc_soft_bounds(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> SoftBounds:
@@ -290,7 +433,7 @@ def nmpc_cost(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> OCP
     )
 
 
-def nmpc_ocp(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> OCP:
+def nmpc_ocp(params: Params, layout: ZetaLayout, settings: NMPCSettings, heat_form: str = "auto") -> OCP:
     """The NMPC's OCP: model, cost and constraints from the shared parameters and the settings.
 
     Parameters
@@ -301,13 +444,15 @@ def nmpc_ocp(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> OCP:
         The state layout (rays and POIs of the scenario).
     settings : NMPCSettings
         The validated formulation choices.
+    heat_form : str
+        How the stage function holds the heats (HEAT_FORMS; nmpc_dynamics): the same OCP.
 
     Returns
     -------
     OCP
     """
     return OCP(
-        model=nmpc_dynamics(params, layout, settings),
+        model=nmpc_dynamics(params, layout, settings, heat_form),
         cost=nmpc_cost(params, layout, settings),
         constraints=nmpc_constraints(params, layout, settings),
     )
@@ -318,6 +463,9 @@ __all__ = [
     "travel_gains",
     "nmpc_ocp",
     "nmpc_dynamics",
+    "HEAT_FORMS",
+    "MAPPED_FROM_POIS",
+    "heat_form_used",
     "nmpc_cost",
     "nmpc_constraints",
     "nmpc_soft_bounds",

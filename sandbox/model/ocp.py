@@ -72,6 +72,9 @@ class OCPModel:
     xi_index: slice | None = None  # where xi sits in zeta
     x_index: int = 0
     y_index: int = 1
+    #: (zeta, u, q) -> (zeta_next, dF/dzeta, dF/du) built from F's structure (MX), or None: the
+    #: backends differentiate F themselves (sandbox/control/ocp.py, heat_form "mapped")
+    linearisation: ca.Function | None = None
 
 
 @dataclass(frozen=True)
