@@ -173,16 +173,27 @@ def test_scaling_table_says_which_configurations_miss_the_period():
 
     rows = [
         {"config": "rti-hpipm-direct", "n_pois": 5, "steps": 30, "nz": 21, "median_ms": 1.4, "p95_ms": 2.0}
-        | {"failures": 0, "build_s": 0.3, "period_ms": 50.0},
+        | {"failures": 0, "build_cold_s": 3.0, "build_cached_s": 0.3, "period_ms": 50.0},
         {"config": "rti-hpipm-direct", "n_pois": 100, "steps": 30, "nz": 116, "median_ms": 61.0, "p95_ms": 70.0}
-        | {"failures": 0, "build_s": 40.0, "period_ms": 50.0},
+        | {"failures": 0, "build_cold_s": 40.0, "build_cached_s": 0.5, "period_ms": 50.0},
         {"config": "kinematic-rti", "n_pois": 5, "steps": 30, "nz": 12, "median_ms": 1.0, "p95_ms": 1.1}
-        | {"failures": 0, "build_s": 0.1},
+        | {"failures": 0, "build_cold_s": 0.1, "build_cached_s": 0.05},
+        {"config": "ipopt", "n_pois": 100, "steps": 30, "nz": 116, "median_ms": 300.0, "p95_ms": 400.0}
+        | {"failures": 0, "build_cold_s": 9.0, "build_cached_s": float("nan"), "period_ms": 50.0},
     ]
     lines = format_scaling(rows).splitlines()
     assert lines[1].split()[-1] == "yes" and lines[2].split()[-1] == "NO" and lines[3].split()[-1] == "-"
-    assert lines[-1].startswith("cannot run in real time") and "rti-hpipm-direct at 100 POIs, N = 30" in lines[-1]
-    assert "5 POIs" not in lines[-1]
+    assert lines[2].split()[7:9] == ["40.00", "0.50"] and lines[4].split()[7:9] == ["9.00", "-"]
+    [period] = [s for s in lines if s.startswith("cannot run in real time")]
+    assert "rti-hpipm-direct at 100 POIs, N = 30" in period and "ipopt at 100 POIs" in period
+    assert "5 POIs" not in period
+    # the issue's targets concern the default only: its 100-POI median and cold build, not IPOPT's
+    assert lines[-1] == (
+        "misses the targets of issue 16: rti-hpipm-direct at 100 POIs, N = 30: median 61.0 ms > 12 ms; "
+        "rti-hpipm-direct at 100 POIs, N = 30: cold build 40.0 s > 5 s"
+    )
+    rows[1] |= {"median_ms": 11.0, "build_cold_s": 4.0}
+    assert not any(s.startswith("misses the targets") for s in format_scaling(rows).splitlines())
 
 
 def test_bench_progress_writes_plain_lines_when_not_a_terminal():

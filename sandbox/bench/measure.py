@@ -389,16 +389,19 @@ def scaled_scenario(n_pois: int, steps: int, seed: int = 0):
 KINEMATIC = "kinematic-rti"
 
 
-def _kinematic_latency(sc, seg, n_steps: int, cache_dir: str | None) -> dict[str, Any]:
-    """RTI (HPIPM) on the kinematic model's OCP along the recorded motion: the solver's time only."""
+def _kinematic_latency(sc, seg, n_steps: int, cache_dir: str) -> dict[str, Any]:
+    """RTI (HPIPM) on the kinematic model's OCP along the recorded motion: the solver's time only.
+    `cache_dir` should start empty: the build is timed cold, then again from that cache."""
     from sandbox.control.nmpc import NMPC
     from sandbox.control.nmpc_solvers import RTISolver, compiler_available
     from sandbox.model.kinematic import kinematic_ocp
 
-    t0 = time.perf_counter()
-    ocp, lay = kinematic_ocp(sc)
-    rti = RTISolver(ocp, "hpipm", compiler_available(), cache_dir, 1e-6, 100)
-    build = time.perf_counter() - t0
+    builds = []
+    for _ in range(2):  # cold, then from the cache the first build filled
+        t0 = time.perf_counter()
+        ocp, lay = kinematic_ocp(sc)
+        rti = RTISolver(ocp, "hpipm", compiler_available(), cache_dir, 1e-6, 100)
+        builds.append(time.perf_counter() - t0)
     p_poi, xi = NMPC.poi_vector(sc), sc.xi0()
     Z = U = None
     ms, fails = [], 0
@@ -420,11 +423,36 @@ def _kinematic_latency(sc, seg, n_steps: int, cache_dir: str | None) -> dict[str
     return {
         "nz": lay.size,
         "period_ms": 1e3 * ocp.model.dt_s,
-        "build_s": build,
+        "build_cold_s": builds[0],
+        "build_cached_s": builds[1],
         "median_ms": float(np.median(ms)),
         "p95_ms": float(np.percentile(ms, 95)),
         "failures": fails,
     }
+
+
+#: issue 16's targets for the default NMPC on this machine (quiet): median ms per (POIs, N) and
+#: the largest cold build, s, per POI count; `scaling_misses` lists the rows that miss them
+SCALING_TARGET_CONFIG = "rti-hpipm-direct"
+SCALING_TARGET_MEDIAN_MS = {(50, 30): 5.0, (100, 30): 12.0}
+SCALING_TARGET_BUILD_S = {100: 5.0}
+
+
+def scaling_misses(rows: list[dict[str, Any]]) -> list[str]:
+    """The issue's targets (SCALING_TARGET_*) that the default's rows of `scaling` miss, one line
+    each with the measured figure; rows of other configurations have no target."""
+    missed = []
+    for r in rows:
+        if r["config"] != SCALING_TARGET_CONFIG:
+            continue
+        where = f"{r['config']} at {r['n_pois']} POIs, N = {r['steps']}"
+        limit = SCALING_TARGET_MEDIAN_MS.get((r["n_pois"], r["steps"]))
+        if limit is not None and not r["median_ms"] <= limit:
+            missed.append(f"{where}: median {r['median_ms']:.1f} ms > {limit:g} ms")
+        limit = SCALING_TARGET_BUILD_S.get(r["n_pois"])
+        if limit is not None and not r["build_cold_s"] <= limit:
+            missed.append(f"{where}: cold build {r['build_cold_s']:.1f} s > {limit:g} s")
+    return missed
 
 
 def scaling(
@@ -437,40 +465,52 @@ def scaling(
 ) -> list[dict[str, Any]]:
     """Per-step latency of each configuration on conglomerate's recorded motion, per POI count
     (horizon 30 steps) and per horizon length (5 POIs). Heats follow the scenario's POIs.
-    `KINEMATIC` is the kinematic model's OCP (RTI, HPIPM; the solver's time, no NMPC.act)."""
+    `KINEMATIC` is the kinematic model's OCP (RTI, HPIPM; the solver's time, no NMPC.act).
+
+    Each configuration is built twice: first with an empty compile cache (a temporary folder
+    inside `cache_dir`, or the system's temporary folder; removed afterwards), `build_cold_s`,
+    then from the cache that build filled, `build_cached_s` (NaN for IPOPT, which compiles
+    nothing); the second controller is the one timed."""
+    import tempfile
+
     from sandbox.control.base import Observation
     from sandbox.control.nmpc import NMPC
 
     seg = next(s for s in load_states() if s.scenario == "conglomerate")
     cases = [(n, 30) for n in n_pois] + [(5, N) for N in steps if N != 30]
     rows, total, done = [], len(cases) * len(configs), 0
+    if cache_dir is not None:
+        Path(cache_dir).mkdir(parents=True, exist_ok=True)
     for n, N in cases:
         sc = scaled_scenario(n, N)
         xi = sc.xi0()
         for label in configs:
-            if label == KINEMATIC:
-                rows.append(
-                    {"config": label, "n_pois": n, "steps": N, **_kinematic_latency(sc, seg, n_steps, cache_dir)}
-                )
-                done += 1
-                if progress:
-                    progress(done, total, f"{label} {n} POIs N={N}")
-                continue
-            settings = dict(CONFIGS[label][0])
-            if cache_dir is not None and settings.get("solver", "rti-hpipm") != "ipopt":
-                settings["cache_dir"] = cache_dir
-            ctrl = NMPC(**settings)
-            t0 = time.perf_counter()
-            ctrl.reset(sc)
-            build = time.perf_counter() - t0
-            ms, fails = [], 0
-            for i in range(min(n_steps, len(seg.t_s))):
-                obs = Observation(float(seg.t_s[i]), seg.state[i], seg.distances_m[i], xi)
-                t1 = time.perf_counter()
-                ctrl.act(obs)
-                if i > 0:
-                    ms.append(1e3 * (time.perf_counter() - t1))
-                fails += bool(ctrl.info.fallback)
+            with tempfile.TemporaryDirectory(prefix="recon-cold-", dir=cache_dir) as cold:
+                if label == KINEMATIC:
+                    row = _kinematic_latency(sc, seg, n_steps, cold)
+                    rows.append({"config": label, "n_pois": n, "steps": N, **row})
+                    done += 1
+                    if progress:
+                        progress(done, total, f"{label} {n} POIs N={N}")
+                    continue
+                settings = dict(CONFIGS[label][0])
+                compiles = settings.get("solver", "rti-hpipm") != "ipopt"
+                if compiles:
+                    settings["cache_dir"] = cold
+                builds = []
+                for _ in range(2 if compiles else 1):  # cold, then from the cache just filled
+                    ctrl = NMPC(**settings)
+                    t0 = time.perf_counter()
+                    ctrl.reset(sc)
+                    builds.append(time.perf_counter() - t0)
+                ms, fails = [], 0
+                for i in range(min(n_steps, len(seg.t_s))):
+                    obs = Observation(float(seg.t_s[i]), seg.state[i], seg.distances_m[i], xi)
+                    t1 = time.perf_counter()
+                    ctrl.act(obs)
+                    if i > 0:
+                        ms.append(1e3 * (time.perf_counter() - t1))
+                    fails += bool(ctrl.info.fallback)
             rows.append(
                 {
                     "config": label,
@@ -479,7 +519,9 @@ def scaling(
                     "nz": ctrl.layout.size,
                     "period_ms": 1e3 * ctrl.ocp.model.dt_s if ctrl.ocp is not None else math.nan,
                     "solver_used": ctrl.solver_used,
-                    "build_s": build,
+                    "heat_form": "expanded" if ctrl.ocp is None or ctrl.ocp.model.linearisation is None else "mapped",
+                    "build_cold_s": builds[0],
+                    "build_cached_s": builds[1] if compiles else math.nan,
                     "median_ms": float(np.median(ms)),
                     "p95_ms": float(np.percentile(ms, 95)),
                     "failures": fails,

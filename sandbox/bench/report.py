@@ -8,9 +8,13 @@ from typing import Any
 
 def format_scaling(rows: list[dict[str, Any]]) -> str:
     """The scaling table; `real time` says whether the median solve fits the control period
-    (the OCP's step), and a closing line lists the configurations that do not."""
-    head = f"{'config':<17}{'POIs':>6}{'N':>5}{'nz':>5}{'median ms':>11}{'p95 ms':>9}{'fail':>6}{'build s':>9}"
-    lines = [head + f"{'period ms':>11}{'real time':>11}"]
+    (the OCP's step), the builds are timed with an empty compile cache and from the cache; closing
+    lines list the configurations that do not fit their period and the issue's targets missed
+    (`measure.scaling_misses`)."""
+    from sandbox.bench.measure import scaling_misses
+
+    head = f"{'config':<17}{'POIs':>6}{'N':>5}{'nz':>5}{'median ms':>11}{'p95 ms':>9}{'fail':>6}"
+    lines = [head + f"{'build cold s':>14}{'cached s':>10}{'period ms':>11}{'real time':>11}"]
     missed = []
     for r in rows:
         period = r.get("period_ms")
@@ -19,11 +23,15 @@ def format_scaling(rows: list[dict[str, Any]]) -> str:
             missed.append(f"{r['config']} at {r['n_pois']} POIs, N = {r['steps']}")
         lines.append(
             f"{r['config']:<17}{r['n_pois']:>6}{r['steps']:>5}{r['nz']:>5}{r['median_ms']:>11.2f}"
-            f"{r['p95_ms']:>9.2f}{r['failures']:>6}{r['build_s']:>9.2f}"
+            f"{r['p95_ms']:>9.2f}{r['failures']:>6}{_f(r.get('build_cold_s'), '14.2f')}"
+            f"{_f(r.get('build_cached_s'), '10.2f')}"
             f"{_f(period, '11.0f')}{'-' if fits is None else 'yes' if fits else 'NO':>11}"
         )
     if missed:
         lines.append("cannot run in real time on this machine (median solve > control period): " + "; ".join(missed))
+    targets = scaling_misses(rows)
+    if targets:
+        lines.append("misses the targets of issue 16: " + "; ".join(targets))
     return "\n".join(lines)
 
 
