@@ -197,6 +197,11 @@ class NMPCSettings:
     rti_slacks: RTISlacks = "grouped"
     # with frozen rays, d leaves the QP's state (exact: d is rebuilt from the position)
     rti_eliminate_d: bool = True
+    # heats kept as states of rti-hpipm-direct's QP: 0 (default) every heat; K >= 1: the K POIs
+    # nearest the drone, every other heat an affine cost on the drone (its exact gradient, no
+    # curvature, no soft bounds): an approximation that cuts HPIPM's nx^3 at many POIs
+    # (sandbox/control/heat_condensing.py, measured in docs/speed.md "Many POIs")
+    qp_heats: int = 0
     # compile the stage linearisation with the system C compiler (cached in cache_dir, default
     # $RECON_CACHE_DIR or ~/.cache/recon): "auto" when a compiler is found, True, False
     compile_stage: bool | Literal["auto"] = "auto"
@@ -285,6 +290,7 @@ _NUMBER_RANGES = (
     ("rk4_substeps", 1, False),
     ("sqp_iterations", 1, False),
     ("cold_start_iterations", 1, False),
+    ("qp_heats", 0, False),
     ("qp_tol", 0.0, True),
     ("max_iter", 0, False),
     ("tol", 0.0, True),
@@ -292,7 +298,7 @@ _NUMBER_RANGES = (
     ("max_cpu_time_s", 0.0, True),
 )
 _OPTIONAL_NUMBERS = ("obstacle_clearance_m", "slack_weight_xi", "slack_weight_d", "max_cpu_time_s")
-_INTEGERS = ("obstacle_rows", "rk4_substeps", "sqp_iterations", "cold_start_iterations", "max_iter")
+_INTEGERS = ("obstacle_rows", "rk4_substeps", "sqp_iterations", "cold_start_iterations", "max_iter", "qp_heats")
 
 
 def choices_of(annotation: Any) -> tuple[Any, ...] | None:
@@ -502,6 +508,12 @@ class NMPC:
         }
 
         def make(compiled: bool) -> RTIBase:
+            if qp == "hpipm-direct" and 1 <= st.qp_heats < self.layout.n_xi:
+                from sandbox.control.heat_condensing import HeatReducedRTI
+
+                lay = ZetaLayout(n_d=self.layout.n_d, n_xi=st.qp_heats)
+                reduced = nmpc_ocp(self.params, lay, st)
+                return HeatReducedRTI(self.ocp, reduced, compiled, st.cache_dir, st.qp_tol, st.max_iter, **common)  # type: ignore[return-value]
             if qp == "hpipm-direct":
                 return hpipm_solver.DirectRTISolver(self.ocp, compiled, st.cache_dir, st.qp_tol, st.max_iter, **common)
             return RTISolver(
