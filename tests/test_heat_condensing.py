@@ -38,11 +38,12 @@ def test_reduced_params_put_each_selected_poi_in_its_slot():
 
 
 @pytest.mark.parametrize("cost_to_go", ["none", "geodesic"])
-def test_far_heat_gradient_is_the_exact_one(cost_to_go):
+@pytest.mark.parametrize("n", [9, 14])  # below and above MAPPED_FROM_POIS: both heat forms' rows
+def test_far_heat_gradient_is_the_exact_one(cost_to_go, n):
     """On a plan without gaps (rolled out through F), the adjoint gradient of the far heats' cost
     equals CasADi's gradient of that cost through F's heat rows, with respect to every drone state
     and input of the plan."""
-    n, K = 9, 3
+    K = 3
     rti, full, lay, p = _backend(n, K, cost_to_go=cost_to_go)
     N, m = full.N, full.model
     rng = np.random.default_rng(11)

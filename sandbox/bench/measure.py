@@ -44,6 +44,10 @@ CONFIGS: dict[str, tuple[dict[str, Any], str]] = {
         {"solver": "rti-hpipm-direct"},
         "default: RTI, HPIPM called directly (ctypes), native soft constraints, d eliminated",
     ),
+    "rti-qp-heats-10": (
+        {"solver": "rti-hpipm-direct", "qp_heats": 10},
+        "the default with 10 heats in the QP (the nearest POIs), the others an affine cost (heat_condensing)",
+    ),
     "rti-osqp": ({"solver": "rti-osqp"}, "RTI with OSQP (sparse ADMM) on the same QP"),
     "rti-qrqp": ({"solver": "rti-qrqp"}, "RTI with qrqp (CasADi's sparse active set) on the same QP"),
 }

@@ -142,18 +142,14 @@ class HeatReducedRTI:
         linearised dynamics at the N nodes (the drone's columns; d never drives a heat)."""
         m, N, nz, nu = self.full.model, self.full.N, self.full.nz, self.full.nu
         zs, us, qs = ca.MX.sym("z", nz), ca.MX.sym("u", nu), ca.MX.sym("q", m.params.size)
-        xi = list(range(self.xi.start, self.xi.stop))
-        if m.linearisation is not None:
-            zn, A, B = m.linearisation(zs, us, qs)
+        if m.heat_rows is not None:  # the mapped model's own: no full A is formed
+            hn, D, a, b = m.heat_rows(zs, us, qs)
         else:
+            xi, iota = list(range(self.xi.start, self.xi.stop)), list(range(12))
             zn = m.F(zs, us, qs)
             A, B = ca.jacobian(zn, zs), ca.jacobian(zn, us)
-        iota = list(range(12))
-        one = ca.Function(
-            "heat_rows",
-            [zs, us, qs],
-            [zn[xi], ca.diag(A[xi, xi]), ca.vec(ca.densify(A[xi, iota]).T), ca.vec(ca.densify(B[xi, :]).T)],
-        )
+            hn, D, a, b = zn[xi], ca.diag(A[xi, xi]), A[xi, iota].T, B[xi, :].T
+        one = ca.Function("heat_rows", [zs, us, qs], [hn, D, ca.vec(ca.densify(a)), ca.vec(ca.densify(b))])
         zb, ub, qb = ca.MX.sym("Z", nz, N), ca.MX.sym("U", nu, N), ca.MX.sym("q", m.params.size)
         outs = one.map(N, "serial")(zb, ub, qb)
         fn = ca.Function("heat_rows_all", [zb, ub, qb], [ca.densify(o) for o in outs])

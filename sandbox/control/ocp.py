@@ -253,14 +253,14 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
     )
     zs, us = ca.SX.sym("z", nz), ca.SX.sym("u", N_INPUT)
     h = dt / settings.rk4_substeps
-    linearisation = None
+    linearisation = heat_rows = None
     if form == "expanded":
         z_next = zs
         for _ in range(settings.rk4_substeps):
             z_next = rk4(f_zeta, z_next, us, h)
         F = ca.Function("F", [zs, us, q_sx], [z_next], ["zeta", "u", "q"], ["zeta_next"])
     else:
-        F, linearisation = _mapped_stage(
+        F, linearisation, heat_rows = _mapped_stage(
             layout, plo, travel, settings.rk4_substeps, h, f_iota, rates, ray_heading, angles
         )
     rays = None
@@ -280,6 +280,7 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
         x_index=int(S.X),
         y_index=int(S.Y),
         linearisation=linearisation,
+        heat_rows=heat_rows,
     )
 
 
@@ -311,8 +312,9 @@ def _mapped_stage(
 
     Returns
     -------
-    (F, linearisation) : (casadi.Function, casadi.Function)
-        F (zeta, u, q) -> zeta_next and (zeta, u, q) -> (zeta_next, dF/dzeta, dF/du).
+    (F, linearisation, heat_rows) : casadi.Function (heat_rows None without POIs)
+        F (zeta, u, q) -> zeta_next, (zeta, u, q) -> (zeta_next, dF/dzeta, dF/du) and the heats'
+        rows alone (OCPModel.heat_rows).
     """
     n, n_w = plo.n_poi, layout.xi.start
     w1, u1, psi1 = ca.SX.sym("w", n_w), ca.SX.sym("u", N_INPUT), ca.SX.sym("psi_ray")
@@ -341,7 +343,7 @@ def _mapped_stage(
         wn2, _, Jw, _ = drone_lin(zm, um, psi_q)
         F = ca.Function("F", [zm, um, qm], [wn], ["zeta", "u", "q"], ["zeta_next"])
         lin = ca.Function("F_lin", [zm, um, qm], [wn2, Jw[:, :n_w], Jw[:, n_w:]])
-        return F, lin
+        return F, lin, None
     n_c = len(plo.FIELDS) + int(travel)
     Pv, xi1, c1 = ca.SX.sym("P", P.numel()), ca.SX.sym("xi"), ca.SX.sym("c", n_c)
 
@@ -377,7 +379,14 @@ def _mapped_stage(
     A = ca.vertcat(ca.horzcat(Jw[:, :n_w], ca.MX(n_w, n)), ca.horzcat(GJ[:, :n_w], ca.diag(gxi.T)))
     B = ca.vertcat(Jw[:, n_w:], GJ[:, n_w:])
     lin = ca.Function("F_lin", [zm, um, qm], [ca.vertcat(wn, xn.T), A, B], ["zeta", "u", "q"], ["zeta_next", "A", "B"])
-    return F, lin
+    rows = ca.Function(
+        "heat_rows",
+        [zm, um, qm],
+        [xn.T, gxi.T, GJt[: len(S), :], GJt[n_w:, :]],
+        ["zeta", "u", "q"],
+        ["xi_next", "D", "a", "b"],
+    )
+    return F, lin, rows
 
 
 def nmpc_soft_bounds(params: Params, layout: ZetaLayout, settings: NMPCSettings) -> SoftBounds:

@@ -75,6 +75,9 @@ class OCPModel:
     #: (zeta, u, q) -> (zeta_next, dF/dzeta, dF/du) built from F's structure (MX), or None: the
     #: backends differentiate F themselves (sandbox/control/ocp.py, heat_form "mapped")
     linearisation: ca.Function | None = None
+    #: (zeta, u, q) -> (xi_next (n,), dxi_next/dxi (n,), dxi_next/diota (12, n), dxi_next/du (nu, n)):
+    #: each heat's row of the linearised dynamics alone (heat_form "mapped"; None otherwise)
+    heat_rows: ca.Function | None = None
 
 
 @dataclass(frozen=True)
