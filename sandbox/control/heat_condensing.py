@@ -184,17 +184,19 @@ class HeatReducedRTI:
         Z = self._full_plan(Zr)
         hn, D, a, b = self._rows(Z, U)
         f, N = self._far, self.full.N
+        hn, D, a, b = hn[f], D[f], a[:, f], b[:, f]  # the far heats' rows only
         H = Z[self.xi][f]  # the far heats at the linearisation point
         h = np.empty((len(f), N + 1))
         h[:, 0] = self._zeta0[self.xi][f]
         for k in range(N):  # the linearised recursion from the measured heats (gaps closed)
-            h[:, k + 1] = hn[f, k] + D[f, k] * (h[:, k] - H[:, k])
-        lam = self._qf2[f] * h[:, N]
-        gx, gu = np.zeros((12, N)), np.zeros((self.full.nu, N))
-        for k in range(N - 1, -1, -1):  # lam = d cost / d h_k+1 on entry
-            gx[:, k] = a[:, f, k] @ lam
-            gu[:, k] = b[:, f, k] @ lam
-            lam = self._q2[f] * h[:, k] + D[f, k] * lam
+            h[:, k + 1] = hn[:, k] + D[:, k] * (h[:, k] - H[:, k])
+        lam = np.empty((len(f), N))  # lam[:, k] = d cost / d h_k+1
+        lam[:, N - 1] = self._qf2[f] * h[:, N]
+        q2 = self._q2[f]
+        for k in range(N - 1, 0, -1):
+            lam[:, k - 1] = q2 * h[:, k] + D[:, k] * lam[:, k]
+        gx = np.einsum("jik,ik->jk", a, lam)
+        gu = np.einsum("jik,ik->jk", b, lam)
         self._lin = (Z, U.copy(), hn, D, a, b, h)
         return gx, gu
 
@@ -238,12 +240,13 @@ class HeatReducedRTI:
         Zl, Ul, hn, D, a, b, _ = self._lin
         Z = self._full_plan(Zr)
         f, N = self._far, self.full.N
-        dx, du = Z[:12] - Zl[:12], U - Ul
+        # the drone's move drives each far heat: a' dx_k + b' du_k, all stages at once
+        drive = np.einsum("jik,jk->ik", a, Z[:12, :N] - Zl[:12, :N]) + np.einsum("jik,jk->ik", b, U - Ul)
         h = np.empty((len(f), N + 1))
         h[:, 0] = self._zeta0[self.xi][f]
         H = Zl[self.xi][f]
         for k in range(N):
-            h[:, k + 1] = hn[f, k] + D[f, k] * (h[:, k] - H[:, k]) + dx[:, k] @ a[:, f, k] + du[:, k] @ b[:, f, k]
+            h[:, k + 1] = hn[:, k] + D[:, k] * (h[:, k] - H[:, k]) + drive[:, k]
         Z[self.xi.start + f] = h
         return Z
 
