@@ -297,6 +297,43 @@ def _rk4_points(f, x, u, dt, point):
     return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), [point(x), point(x2), point(x3), point(x4)]
 
 
+def _drone_rk4_lin(f_w, w1, u1, psi1, substeps: int, h: float, point) -> ca.Function:
+    """(w, u, psi_ray) -> (w_next, P, dw_next/d(w, u), dP/d(w, u)) of the drone and rays' RK4, the
+    Jacobian by the chain rule through RK4's four stages (MX), with f's own Jacobian (expanded SX,
+    small) at each: the generated code holds f's Jacobian once instead of RK4's expanded one,
+    which was most of the mapped form's C code."""
+    n_w, nu = w1.numel(), u1.numel()
+    wu = ca.vertcat(w1, u1)
+    fw = f_w(w1, u1)
+    f_lin = ca.Function("drone_f_lin", [w1, u1, psi1], [fw, ca.densify(ca.jacobian(fw, wu))])
+    wm, um, pm = ca.MX.sym("w", n_w), ca.MX.sym("u", nu), ca.MX.sym("psi_ray")
+    du = ca.horzcat(ca.MX(nu, n_w), ca.MX.eye(nu))  # du/d(w0, u)
+
+    def rows(dx):  # point() of a Jacobian: its x, y, vx, vy rows
+        return ca.vertcat(*[dx[int(i), :] for i in (S.X, S.Y, S.VX, S.VY)])
+
+    def f(x, dx):
+        k, J = f_lin(x, um, pm)
+        return k, J @ ca.vertcat(dx, du)
+
+    x, dx = wm, ca.horzcat(ca.MX.eye(n_w), ca.MX(n_w, nu))
+    pts, dpts = [], []
+    for _ in range(substeps):  # rk4 / _rk4_points written out, each stage with its derivative
+        k1, d1 = f(x, dx)
+        x2, dx2 = x + h / 2 * k1, dx + h / 2 * d1
+        k2, d2 = f(x2, dx2)
+        x3, dx3 = x + h / 2 * k2, dx + h / 2 * d2
+        k3, d3 = f(x3, dx3)
+        x4, dx4 = x + h * k3, dx + h * d3
+        k4, d4 = f(x4, dx4)
+        pts += [point(x), point(x2), point(x3), point(x4)]
+        dpts += [rows(dx), rows(dx2), rows(dx3), rows(dx4)]
+        x, dx = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), dx + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
+    return ca.Function(
+        "drone_rk4_lin", [wm, um, pm], [x, ca.vertcat(*pts), ca.densify(dx), ca.densify(ca.vertcat(*dpts))]
+    )
+
+
 def _mapped_stage(
     layout: ZetaLayout, plo: StageParamLayout, travel: bool, substeps: int, h: float, f_iota, rates, ray_heading, angles
 ):
@@ -332,10 +369,8 @@ def _mapped_stage(
         w_next, more = _rk4_points(f_w, w_next, u1, h, point)
         pts += more
     P = ca.vertcat(*pts)  # (16 substeps,): 4 entries per evaluation point
-    wu = ca.vertcat(w1, u1)
     drone = ca.Function("drone_rk4", [w1, u1, psi1], [w_next, P])
-    J = ca.densify(ca.jacobian(ca.vertcat(w_next, P), wu))  # one sweep for both: shared code
-    drone_lin = ca.Function("drone_rk4_lin", [w1, u1, psi1], [w_next, P, J[:n_w, :], J[n_w:, :]])
+    drone_lin = _drone_rk4_lin(f_w, w1, u1, psi1, substeps, h, point)
     zm, um, qm = ca.MX.sym("z", layout.size), ca.MX.sym("u", N_INPUT), ca.MX.sym("q", plo.size)
     psi_q = qm[plo.psi_ray]
     if n == 0:
