@@ -686,8 +686,10 @@ def family(
 # ================================================================================================
 # The acceptance runner (issue 10)
 # ================================================================================================
-#: The controllers `fly_family` compares: the default NMPC and the tsp tour (the heat reference)
-FLY_CONTROLLERS = ("nmpc", "tsp")
+#: The controllers `fly_family` compares: the default controller (the NMPC behind the safety
+#: layer, what `recon run` flies when no controller is named) and the bare `tsp` tour (the heat
+#: reference, flown as before so the ratio keeps its meaning)
+FLY_CONTROLLERS = ("safe-nmpc", "tsp")
 FLY_DURATION_S = 90.0
 
 
@@ -702,9 +704,18 @@ def reachable_pois(scenario: Scenario) -> list[int]:
     return [k for k in range(len(scenario.pois)) if k not in bad]
 
 
-def fly_world(scenario: Scenario, controller: str, duration_s: float = FLY_DURATION_S, seed: int = 0) -> dict[str, Any]:
+def fly_world(
+    scenario: Scenario,
+    controller: str,
+    duration_s: float = FLY_DURATION_S,
+    seed: int = 0,
+    settings: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """One run's row of the acceptance table: controller, verdict, contact steps, bounds broken,
-    reachable POIs visited, parks, time-averaged summed heat J, solve times, wall time."""
+    reachable POIs visited, parks, time-averaged summed heat J, solve times, wall time.
+
+    `settings` update the scenario's settings of `controller` (for "safe-X", X's settings; the
+    layer's go in their "safety" entry), e.g. ``{"cost_to_go": "geodesic"}``."""
     import time
 
     from sandbox.control.registry import make_controller, scenario_settings
@@ -712,7 +723,7 @@ def fly_world(scenario: Scenario, controller: str, duration_s: float = FLY_DURAT
     from sandbox.metrics import patrol_metrics
     from sandbox.verdict import verdict
 
-    ctrl = make_controller(controller, scenario_settings(scenario.controller, controller))
+    ctrl = make_controller(controller, {**scenario_settings(scenario.controller, controller), **(settings or {})})
     t0 = time.perf_counter()
     data = run(scenario, ctrl, duration_s=duration_s, seed=seed)
     wall = time.perf_counter() - t0
@@ -734,16 +745,17 @@ def fly_world(scenario: Scenario, controller: str, duration_s: float = FLY_DURAT
         "park_s": m["park_s"],
         "J": m["J"],
         "fallbacks": m["fallbacks"],
+        "shield": v.shield,
         "solve_ms_median": m["solve_ms_median"],
         "solve_ms_p95": m["solve_ms_p95"],
         "wall_s": wall,
     }
 
 
-def _fly_one(job: tuple[str, str, float]) -> dict[str, Any]:
-    path, controller, duration = job
+def _fly_one(job: tuple[str, str, float, dict[str, Any]]) -> dict[str, Any]:
+    path, controller, duration, settings = job
     try:
-        return fly_world(load_scenario(path), controller, duration)
+        return fly_world(load_scenario(path), controller, duration, settings=settings if controller != "tsp" else None)
     except Exception as exc:  # noqa: BLE001 - a run that raises is a failed row, the others go on
         return {
             "world": Path(path).stem,
@@ -773,6 +785,7 @@ def fly_family(
     controllers=FLY_CONTROLLERS,
     jobs: int = 1,
     progress: Callable[[dict], None] | None = None,
+    settings: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Write the family (`family`) into out_dir and fly every controller on every world.
 
@@ -785,12 +798,15 @@ def fly_family(
     duration_s : float
         Simulated time per run, s.
     controllers : sequence of str
-        Registry names; the first is the one judged, "tsp" the heat reference.
+        Registry names; the first is the one judged (default "safe-nmpc", the default
+        controller), "tsp" the heat reference.
     jobs : int
         Runs flown in parallel processes (each run is single-threaded and seeded: the rows do not
         depend on `jobs`).
     progress : callable, optional
         Called with each row as it is done.
+    settings : dict, optional
+        Updates of every controller's settings but the tsp reference's (see `fly_world`).
 
     Returns
     -------
@@ -802,7 +818,7 @@ def fly_family(
     if not duration_s > 0:
         raise ValueError(f"the duration must be positive, got {duration_s!r} s")
     worlds = family(out_dir, seeds, kinds)
-    todo = [(str(sc.source), c, float(duration_s)) for sc in worlds for c in controllers]
+    todo = [(str(sc.source), c, float(duration_s), dict(settings or {})) for sc in worlds for c in controllers]
     rows: list[dict[str, Any]] = []
     if jobs == 1:
         for job in todo:
@@ -915,16 +931,28 @@ def cmd_fly(args) -> int:
     import sys
     import time
 
-    from sandbox.cli.common import CLIError
+    from sandbox.cli.common import CLIError, parse_set
+    from sandbox.control.registry import is_registered, make_controller
 
     kinds = None if args.kind == "all" else (args.kind,)
     if args.count < 1:
         raise CLIError(f"--count must be at least 1, got {args.count}")
+    if args.controller == "tsp" or not is_registered(args.controller):
+        raise CLIError(
+            f"--controller must be a registered controller other than the tsp reference "
+            f"(e.g. safe-nmpc, nmpc), got '{args.controller}'"
+        )
+    settings = parse_set(args.controller_set)
+    try:  # an unknown setting is refused here, once, rather than in every run's row
+        make_controller(args.controller, settings)
+    except ValueError as exc:
+        raise CLIError(f"--controller-set: {exc}") from exc
+    controllers = (args.controller, "tsp")
     t0 = time.perf_counter()
 
     def show(row: dict[str, Any]) -> None:
         print(
-            f"{row['world']:<18} {row['controller']:<6} {row['verdict']:<22} contact {row['contact_steps']:>4}  "
+            f"{row['world']:<18} {row['controller']:<9} {row['verdict']:<22} contact {row['contact_steps']:>4}  "
             f"visited {row['visited']}/{row['reachable']}  parks {row['parks']}  J {row['J']:.3f}  "
             f"({row['wall_s']:.0f} s)",
             file=sys.stderr,
@@ -937,16 +965,18 @@ def cmd_fly(args) -> int:
             range(args.seed, args.seed + args.count),
             kinds,
             args.duration,
+            controllers=controllers,
             jobs=args.jobs,
             progress=None if args.quiet else show,
+            settings=settings,
         )
     except (ScenarioError, ValueError, OSError) as exc:
         raise CLIError(str(exc)) from exc
-    lines = fly_table(rows)
+    lines = fly_table(rows, args.controller)
     text = "\n".join(lines) + f"\n\n{len(rows)} runs of {args.duration:g} s in {time.perf_counter() - t0:.0f} s wall\n"
     print(text)
     Path(args.out, "fly.md").write_text(text)
-    return 0 if fly_summary(rows)["targets_met"] else 3
+    return 0 if fly_summary(rows, args.controller)["targets_met"] else 3
 
 
 def register(subparsers) -> None:
@@ -977,8 +1007,22 @@ def register(subparsers) -> None:
     k.set_defaults(func=cmd_list_kinds)
     f = sub.add_parser(
         "fly",
-        help="fly the default NMPC and the tsp tour on a generated family (issue 10's "
+        help="fly the default controller (safe-nmpc) and the tsp tour on a generated family (issue 10's "
         "acceptance); exit 3 when a target is not met",
+    )
+    f.add_argument(
+        "--controller",
+        default=FLY_CONTROLLERS[0],
+        help=f"the controller judged (default {FLY_CONTROLLERS[0]}, the NMPC behind the safety layer, as "
+        "`recon run` flies it; nmpc flies it bare); tsp is always flown as the heat reference",
+    )
+    f.add_argument(
+        "--controller-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help='a setting of the judged controller, e.g. cost_to_go="geodesic" (TOML value; repeatable; '
+        "for safe-X the settings of X)",
     )
     f.add_argument("--out", required=True, help="folder for the worlds and fly.md (the table)")
     f.add_argument("--kind", default="all", choices=(*KINDS, "all"), help="one kind, or all of them (default)")
