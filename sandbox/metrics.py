@@ -243,8 +243,13 @@ class BoundCheck:
         return self.worst_low >= self.lower - self.tolerance and self.worst_high <= self.upper + self.tolerance
 
 
-def constraint_table(run: RunData, rel_tol: float = 0.01) -> list[BoundCheck]:
-    """Worst plant values against every bound of Section IV (tolerance: rel_tol of the bound's size)."""
+#: The rows of `constraint_table` that bound the inputs (the rest bound the state, the rays and the heats).
+INPUT_BOUNDS = ("tau_phi [N m]", "tau_theta [N m]", "tau_psi [N m]", "f_z [N]")
+
+
+def _bound_rows(run: RunData) -> list[tuple[str, float, float, np.ndarray]]:
+    """(name, lower, upper, values per row) of every bound of Section IV; the inputs' values
+    have one row fewer (a log's last row has no command after it)."""
     b = run.meta["params"]["bounds"]
     x, u = run.state, run.u_applied[:-1]
     rows = [
@@ -260,8 +265,13 @@ def constraint_table(run: RunData, rel_tol: float = 0.01) -> list[BoundCheck]:
             (f"{n} [rad/s]", -b["euler_rate_rad_s"], b["euler_rate_rad_s"], x[:, s])
             for n, s in (("phi_dot", S.PHI_DOT), ("theta_dot", S.THETA_DOT), ("psi_dot", S.PSI_DOT))
         ],
-        ("d [m]", b["d_min_m"], np.inf, run.distances_m.min(axis=1) if run.distances_m.size else np.array([np.inf])),
-        ("xi", *b["xi"], run.heat.ravel()),
+        (
+            "d [m]",
+            b["d_min_m"],
+            np.inf,
+            run.distances_m.min(axis=1) if run.distances_m.size else np.full(len(x), np.inf),
+        ),
+        ("xi", *b["xi"], run.heat),
         *[
             (f"{n} [N m]", -b["torque_n_m"], b["torque_n_m"], u[:, i])
             for n, i in (("tau_phi", U.TAU_PHI), ("tau_theta", U.TAU_THETA), ("tau_psi", U.TAU_PSI))
@@ -273,13 +283,47 @@ def constraint_table(run: RunData, rel_tol: float = 0.01) -> list[BoundCheck]:
         else 2 * run.meta["params"]["drone"]["mass_kg"] * run.meta["params"]["drone"]["gravity_m_s2"]
     )
     rows.append(("f_z [N]", b["thrust_min_n"], fz_hi, u[:, U.FZ]))
+    return [(name, float(lo), float(hi), np.asarray(v, dtype=float)) for name, lo, hi, v in rows]
+
+
+def _tolerance(lo: float, hi: float, rel_tol: float) -> float:
+    width = (hi - lo) if np.isfinite(hi - lo) else abs(lo)
+    return rel_tol * width
+
+
+def constraint_table(run: RunData, rel_tol: float = 0.01) -> list[BoundCheck]:
+    """Worst plant values against every bound of Section IV (tolerance: rel_tol of the bound's size)."""
     table = []
-    for name, lo, hi, values in rows:
-        width = (hi - lo) if np.isfinite(hi - lo) else abs(lo)
-        table.append(
-            BoundCheck(name, float(lo), float(hi), float(np.nanmin(values)), float(np.nanmax(values)), rel_tol * width)
-        )
+    for name, lo, hi, values in _bound_rows(run):
+        v = values.ravel()
+        worst_low = float(np.nanmin(v)) if v.size else math.inf
+        worst_high = float(np.nanmax(v)) if v.size else -math.inf
+        table.append(BoundCheck(name, lo, hi, worst_low, worst_high, _tolerance(lo, hi, rel_tol)))
     return table
+
+
+def state_bounds_by_row(run: RunData, rel_tol: float = 0.01) -> tuple[list[str], np.ndarray]:
+    """Which bound of the state, the rays and the heats (the rows of `constraint_table` but
+    INPUT_BOUNDS) holds at each row of the log, with constraint_table's tolerance.
+
+    Returns
+    -------
+    names : list of str
+        The bounds, as named in constraint_table.
+    holds : numpy.ndarray
+        (rows, len(names)) bool; NaN values do not hold.
+    """
+    names, cols = [], []
+    for name, lo, hi, values in _bound_rows(run):
+        if name in INPUT_BOUNDS:
+            continue
+        tol = _tolerance(lo, hi, rel_tol)
+        v = values.reshape(len(values), -1)
+        with np.errstate(invalid="ignore"):
+            ok = np.all((v >= lo - tol) & (v <= hi + tol), axis=1)
+        names.append(name)
+        cols.append(ok)
+    return names, np.stack(cols, axis=1) if cols else np.zeros((len(run.t_s), 0), dtype=bool)
 
 
 def broken_bounds(run: RunData, rel_tol: float = 0.01) -> list[str]:

@@ -43,6 +43,22 @@ is never silent: for a run behind the safety layer (a log whose `shield_mode` co
 steps, 31 recovery steps in 1 recovery)", and recorded with it in meta.json ("shield": the
 counts).
 
+**A start outside the bounds.** A run may start where the controller never put it (a test's or
+a user's `initial_state`: a roll of 0.6 rad, 2 m/s, inside d_min). A bound of the state, the
+rays or the heats broken at row 0, before any controller acted, is not the controller's
+failure. The verdict reports it as its own category (`Verdict.start`, printed on the line, OK
+or FAILED: "start outside bounds: phi -0.6 rad < -0.524 rad; inside every bound from 0.3 s")
+and judges those bounds from the first row at which every one of them holds (the same tolerance)
+to the end of the log: a bound broken after that row FAILS the run as always. The inputs'
+bounds are judged on the whole log (the controller chose every input). A start that never gets
+back inside is judged on the whole log (FAILED, the start's bounds among the reasons). What the
+controller broke on the way in, bounds that held at row 0, is listed in the note ("on the way:
+theta_dot -4.3 rad/s < -2 rad/s, ..."), so it is recorded, not hidden; it does not fail the run,
+since from a state outside the bounds there may be no way back that keeps the others (braking
+from 2 m/s 1 m before a wall within the rate bound hits the wall: docs/safety.md). Why not "from
+the safety layer's hand-back on": that would excuse what the recovery does after the state is
+back inside.
+
 A bound's time is that of the first breach: the end of the shortest head of the log on which
 `metrics.broken_bounds` names it (so the bound check is written once, in sandbox/metrics.py).
 
@@ -64,7 +80,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.log import SHIELD_MODES, RunData
-from sandbox.metrics import DEFAULT_RADIUS_M, broken_bounds, constraint_table
+from sandbox.metrics import DEFAULT_RADIUS_M, INPUT_BOUNDS, broken_bounds, constraint_table, state_bounds_by_row
 from sandbox.model.layout import S
 
 #: tolerance of the bound check, as a fraction of each bound's range (as in the claims and summary)
@@ -91,7 +107,11 @@ class Verdict:
     recovery-held, bounds. `first_failure_s` is the earliest time any failure was seen (None
     when OK). `shield` holds what the safety layer did (None for a run without it): the steps
     per mode ("inner", "filter", "recovery"), "recoveries" (how many began) and "layer_time_s"
-    (median and p95 of its own time per step).
+    (median and p95 of its own time per step). `start` is None unless the log's first row broke
+    a bound of the state: then "broken" (the start's bounds, as reasons), "inside_s" (the first
+    time every bound of the state held again, None if never), "on_the_way" (bounds that held at
+    the start and were broken before inside_s) and "handback_s" (the safety layer's first
+    hand-back, None without one).
     """
 
     ok: bool
@@ -99,6 +119,7 @@ class Verdict:
     codes: list[str] = field(default_factory=list)
     first_failure_s: float | None = None
     shield: dict[str, Any] | None = None
+    start: dict[str, Any] | None = None
 
     def __post_init__(self):
         if len(self.reasons) != len(self.codes):
@@ -122,11 +143,24 @@ class Verdict:
             f"{'recovery' if n_rec == 1 else 'recoveries'}"
         )
 
+    def start_note(self) -> str:
+        """ "start outside bounds: phi -0.6 rad < -0.524 rad; inside every bound from 0.3 s ..." ("" otherwise)."""
+        if not self.start:
+            return ""
+        text = "start outside bounds: " + ", ".join(self.start.get("broken", []))
+        inside = self.start.get("inside_s")
+        text += f"; inside every bound from {_t(inside)} s" if inside is not None else "; never back inside every bound"
+        if self.start.get("handback_s") is not None:
+            text += f", safety layer handed back at {_t(self.start['handback_s'])} s"
+        if self.start.get("on_the_way"):
+            text += " (on the way: " + ", ".join(self.start["on_the_way"]) + ")"
+        return text
+
     def line(self, max_bounds: int = 3) -> str:
         """The verdict line: "VERDICT: OK" or "VERDICT: FAILED: reason; reason; ...", with the
         first `max_bounds` broken bounds (earliest first) and a count of the others; a run behind
         the safety layer adds what the layer did, e.g. "VERDICT: OK (safety layer: ...)"."""
-        note = self.shield_note()
+        note = "; ".join(n for n in (self.start_note(), self.shield_note()) if n)
         if self.ok:
             return f"VERDICT: OK ({note})" if note else "VERDICT: OK"
         shown = [r for r, c in zip(self.reasons, self.codes, strict=True) if c != "bounds"]
@@ -140,6 +174,8 @@ class Verdict:
         out = {**asdict(self), "label": self.label}
         if out["shield"] is None:  # a run without the layer records what it always did
             del out["shield"]
+        if out["start"] is None:  # a start inside the bounds: as before
+            del out["start"]
         return out
 
     @classmethod
@@ -150,6 +186,7 @@ class Verdict:
             list(data.get("codes", [])),
             data.get("first_failure_s"),
             data.get("shield"),
+            data.get("start"),
         )
 
 
@@ -166,13 +203,27 @@ def verdict(run: RunData, rel_tol: float = BOUND_REL_TOL) -> Verdict:
     found += _contact(run, n_ok)
     found += _fallback_cascade(run)
     found += _recovery_held(run)
+    start = None
     if head is not None:
-        found += _bounds(head, rel_tol)
+        start, inside_row = _start_outside(head, rel_tol)
+        if inside_row is None:
+            found += _bounds(head, rel_tol)
+        else:  # the state's bounds from the row where it was back inside, the inputs' on all rows
+            found += _bounds(head, rel_tol, only=INPUT_BOUNDS)
+            if inside_row < n_ok - 1:
+                found += _bounds(_tail(head, inside_row), rel_tol, skip=INPUT_BOUNDS)
+        if start is not None:
+            start["handback_s"] = _first_handback_s(run)
     shield = shield_counts(run)
     if not found:
-        return Verdict(True, shield=shield)
+        return Verdict(True, shield=shield, start=start)
     return Verdict(
-        False, [r for _, r, _ in found], [c for c, _, _ in found], min(t for _, _, t in found), shield=shield
+        False,
+        [r for _, r, _ in found],
+        [c for c, _, _ in found],
+        min(t for _, _, t in found),
+        shield=shield,
+        start=start,
     )
 
 
@@ -309,21 +360,72 @@ def _fallback_cascade(run: RunData) -> list[tuple[str, str, float]]:
     return [("fallback-cascade", text, float(run.t_s[cascades[0][0]]))]
 
 
-def _bounds(run: RunData, rel_tol: float) -> list[tuple[str, str, float]]:
+def _breach_text(row) -> str:
+    """ "phi_dot 6.38 rad/s > 2 rad/s" for a constraint_table row that does not hold."""
+    base, _, unit = row.name.partition(" [")
+    unit = f" {unit.rstrip(']')}" if unit else ""
+    sides = []
+    if row.worst_high > row.upper + row.tolerance:
+        sides.append(f"{row.worst_high:.3g}{unit} > {row.upper:.3g}{unit}")
+    if row.worst_low < row.lower - row.tolerance:
+        sides.append(f"{row.worst_low:.3g}{unit} < {row.lower:.3g}{unit}")
+    return f"{base} {' and '.join(sides)}"
+
+
+def _bounds(
+    run: RunData, rel_tol: float, only: tuple[str, ...] | None = None, skip: tuple[str, ...] = ()
+) -> list[tuple[str, str, float]]:
     out = []
     for row in constraint_table(run, rel_tol):
-        if row.holds:
+        if row.holds or row.name in skip or (only is not None and row.name not in only):
             continue
-        base, _, unit = row.name.partition(" [")
-        unit = f" {unit.rstrip(']')}" if unit else ""
-        sides = []
-        if row.worst_high > row.upper + row.tolerance:
-            sides.append(f"{row.worst_high:.3g}{unit} > {row.upper:.3g}{unit}")
-        if row.worst_low < row.lower - row.tolerance:
-            sides.append(f"{row.worst_low:.3g}{unit} < {row.lower:.3g}{unit}")
         t = first_breach_s(run, row.name, rel_tol)
-        out.append(("bounds", f"{base} {' and '.join(sides)} bound (first at {_t(t)} s)", t))
+        out.append(("bounds", f"{_breach_text(row)} bound (first at {_t(t)} s)", t))
     return sorted(out, key=lambda f: f[2])  # the earliest breach first: most often the cause
+
+
+def _tail(run: RunData, first_row: int) -> RunData:
+    """The log from row first_row on (the same meta): the rows the controller is judged on
+    after a start outside the bounds."""
+    return RunData(
+        **{name: getattr(run, name)[first_row:] for name in RunData.ALL_ARRAYS},
+        meta=run.meta,
+        extras={name: a[first_row:] for name, a in run.extras.items()},
+    )
+
+
+def _start_outside(run: RunData, rel_tol: float) -> tuple[dict[str, Any] | None, int | None]:
+    """(Verdict.start, the first row at which every bound of the state holds) when row 0 broke
+    one; (None, None) when the start was inside. The row is None when it never gets back."""
+    names, holds = state_bounds_by_row(run, rel_tol)
+    if not holds.size or holds[0].all():
+        return None, None
+    inside = np.flatnonzero(holds.all(axis=1))
+    row = int(inside[0]) if inside.size else None
+    by_name = {c.name: c for c in constraint_table(run.head(1), rel_tol)}
+    broken = [_breach_text(by_name[n]) for n, ok in zip(names, holds[0], strict=True) if not ok]
+    on_the_way: list[str] = []
+    if row is not None and row > 1:
+        before = run.head(row)  # rows 0..row-1, the way back in
+        at_start = set(np.array(names)[~holds[0]])
+        on_the_way = [
+            _breach_text(c)
+            for c in constraint_table(before, rel_tol)
+            if not c.holds and c.name not in at_start and c.name not in INPUT_BOUNDS
+        ]
+    start = {
+        "broken": broken,
+        "inside_s": None if row is None else float(run.t_s[row]),
+        "on_the_way": on_the_way,
+    }
+    return start, row
+
+
+def _first_handback_s(run: RunData) -> float | None:
+    """The time of the first row after a recovery of the safety layer ends (None without one)."""
+    runs = fallback_runs(_recovering(run))
+    ends = [k + n for k, n in runs if k + n < len(run.t_s)]
+    return float(run.t_s[ends[0]]) if ends else None
 
 
 def first_breach_s(run: RunData, name: str, rel_tol: float = BOUND_REL_TOL) -> float:

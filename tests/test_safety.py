@@ -116,7 +116,12 @@ def wall():
 # ------------------------------------------------------------------------------------------------
 # Settings: refused values (the python-control meta-test)
 # ------------------------------------------------------------------------------------------------
-STRING_OPTIONS = {"filter": ("cbf-qp", "none"), "qp_solver": ("CLARABEL",), "handback_reset": ("auto", "reset", "none")}
+STRING_OPTIONS = {
+    "filter": ("cbf-qp", "none"),
+    "qp_solver": ("CLARABEL",),
+    "handback_reset": ("auto", "reset", "none"),
+    "recovery_attitude": ("rate-limited", "lqr"),
+}
 
 
 @pytest.mark.parametrize("name", list(STRING_OPTIONS))

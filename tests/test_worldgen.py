@@ -235,10 +235,32 @@ def test_fly_runner_reports_the_targets_per_world(tmp_path):
     assert ("targets met" in table[-1]) == summary["targets_met"]
 
 
+def test_recon_worlds_fly_judges_the_default_controller_and_refuses_bad_choices(tmp_path):
+    from sandbox.cli import CLIError
+    from sandbox.control.registry import default_controller_name
+
+    # the default controller of a run (the NMPC behind the safety layer), not the bare NMPC
+    assert worldgen.FLY_CONTROLLERS == (default_controller_name({"name": "nmpc"}), "tsp")
+    parser = argparse.ArgumentParser(prog="recon")
+    worldgen.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["worlds", "fly", "--out", str(tmp_path)])
+    assert args.controller == "safe-nmpc" and args.controller_set == []
+    for argv, message in (
+        (["--controller", "tsp"], "other than the tsp reference"),
+        (["--controller", "nmpcx"], "registered controller"),
+        (["--controller-set", "bogus=1"], "--controller-set: bad settings for controller 'nmpc'.*bogus"),
+        (["--controller-set", "cost_to_go=geodesic", "--controller-set", "nope"], "--set needs section.key=value"),
+    ):
+        args = parser.parse_args(["worlds", "fly", "--out", str(tmp_path / "w"), "--count", "1", *argv])
+        with pytest.raises(CLIError, match=message):
+            args.func(args)
+    assert not (tmp_path / "w").exists()  # refused before a world was written or flown
+
+
 def test_fly_summary_counts_failures_as_failures():
     row = {
         "world": "w",
-        "controller": "nmpc",
+        "controller": worldgen.FLY_CONTROLLERS[0],
         "ok": False,
         "verdict": "FAILED (contact)",
         "contact_steps": 12,

@@ -62,6 +62,7 @@ from sandbox.options import check_choice
 from sandbox.scenario import Scenario
 
 FilterKind = Literal["cbf-qp", "none"]
+RecoveryAttitude = Literal["rate-limited", "lqr"]
 HandbackReset = Literal["auto", "reset", "none"]
 QPSolver = Literal["CLARABEL"]
 #: SafetySettings fields that must be > 0 (the other numbers, but distance_margin_m, are >= 0).
@@ -75,6 +76,8 @@ _POSITIVE_FIELDS = (
     "hover_speed_m_s",
     "recovery_bandwidth_rad_s",
     "level_tilt_rad",
+    "recovery_rate_rad_s",
+    "attitude_bandwidth_rad_s",
 )
 
 #: The layer's modes, as logged in info.extra["shield_mode"].
@@ -141,6 +144,21 @@ class SafetySettings:
     recovery_bandwidth_rad_s : float
         omega (rad/s) of the recovery's planar loop: a = omega^2 (p_rec - p) - 2 omega v
         (critically damped), realised through the LQR's attitude.
+    recovery_attitude : {"rate-limited", "lqr"}
+        How the recovery's planar acceleration becomes an input. "rate-limited": the LQR tracks
+        an Euler-rate set-point clip(attitude_bandwidth_rad_s (eta_target - eta),
+        +-recovery_rate_rad_s) from the current attitude (a reference governor: the attitude
+        moves at most at the rate bound), and the thrust is the desired acceleration projected
+        on the body z axis, f = m (a_des + g e3) . R e3 (a tilted drone is not pushed sideways
+        while it levels). "lqr": the LQR given the target attitude at once and the thrust
+        divided by cos(phi) cos(theta) (faster, past the rate bound: docs/safety.md). The
+        filter's own acceleration is always realised the "lqr" way: when the barrier asks for
+        braking, it gets it at once.
+    recovery_rate_rad_s : float or None
+        The rate-limited recovery's bound on its Euler-rate set-points (rad/s). None:
+        bounds.euler_rate_rad_s.
+    attitude_bandwidth_rad_s : float
+        Gain (1/s) from attitude error to Euler-rate set-point in the rate-limited recovery.
     level_tilt_rad : float
         Past this tilt (rad) the recovery first levels the drone with a geometric (SO(3))
         attitude controller: the Euler-angle LQR about hover is not valid that far from hover.
@@ -190,6 +208,9 @@ class SafetySettings:
     distance_margin_m: float = 0.0
     recovery_weights: LQRWeights | None = None
     recovery_bandwidth_rad_s: float = 2.0
+    recovery_attitude: str = "rate-limited"
+    recovery_rate_rad_s: float | None = None
+    attitude_bandwidth_rad_s: float = 8.0
     recovery_lead_s: float = 0.25
     level_tilt_rad: float = 1.0
     recovery_clearance_m: float = 0.3
@@ -204,11 +225,12 @@ class SafetySettings:
         check_choice(self.filter, FilterKind, "SafetySettings.filter")
         check_choice(self.qp_solver, QPSolver, "SafetySettings.qp_solver")
         check_choice(self.handback_reset, HandbackReset, "SafetySettings.handback_reset")
+        check_choice(self.recovery_attitude, RecoveryAttitude, "SafetySettings.recovery_attitude")
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("filter", "qp_solver", "handback_reset", "recovery_weights"):
+            if f.name in ("filter", "qp_solver", "handback_reset", "recovery_weights", "recovery_attitude"):
                 continue
-            if value is None and f.name in ("d_safe_m", "accel_max_m_s2"):
+            if value is None and f.name in ("d_safe_m", "accel_max_m_s2", "recovery_rate_rad_s"):
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"SafetySettings.{f.name} must be a finite number, got {value!r}")
@@ -238,6 +260,18 @@ class SafetySettings:
         if isinstance(table.get("recovery_weights"), dict):
             table["recovery_weights"] = LQRWeights(**table["recovery_weights"])
         return cls(**table)
+
+
+#: The settings' trigger margins all zero: `SafetyLayer._outside_bounds` checks the bounds themselves.
+_NO_MARGINS = SafetySettings(
+    tilt_margin_rad=0.0,
+    rate_margin_rad_s=0.0,
+    speed_margin_m_s=0.0,
+    vz_margin_m_s=0.0,
+    altitude_margin_m=0.0,
+    map_margin_m=0.0,
+    distance_margin_m=0.0,
+)
 
 
 # ================================================================================================
@@ -397,6 +431,7 @@ class SafetyLayer:
             if s.accel_max_m_s2 is None
             else s.accel_max_m_s2
         )
+        self.rate_limit = b.euler_rate_rad_s if s.recovery_rate_rad_s is None else s.recovery_rate_rad_s
         self.memory = HitMemory(s, params.sensors.angles_rad, params.sensors.max_range_m)
         if s.filter == "cbf-qp" and (self._qp is None or self._qp.n_rows != s.max_constraints):
             self._qp = CBFQP(s.max_constraints, s.slack_weight, s.qp_solver)
@@ -405,6 +440,7 @@ class SafetyLayer:
         self._recovery_since = -math.inf
         self._calm_since: float | None = None
         self._rec_ref: np.ndarray | None = None
+        self._tumbled = False
         self.counts = {
             "filter_steps": 0,
             "recovery_steps": 0,
@@ -507,15 +543,24 @@ class SafetyLayer:
         if info.fallback:
             self.counts["inner_fallbacks"] += 1
             self._fallback_run += 1
-            if self._fallback_run >= self.settings.fallback_steps:
+            # outside the bounds (no margin) the optimiser failed because its start is infeasible:
+            # its replayed plan is open loop from a state it cannot handle, so recover at once
+            # (roll 0.6 rad: two replayed steps of hover thrust gave 0.55 m/s sideways, docs/safety.md)
+            if self._fallback_run >= self.settings.fallback_steps or self._outside_bounds(obs):
                 return None, "fallback", info.status, True, extra
         else:
             self._fallback_run = 0
         return u, None, info.status, bool(info.fallback), extra
 
-    def _state_violation(self, x: np.ndarray, d: np.ndarray) -> str | None:
-        """Which part of the feasible set the state has left (by more than its margin), or None."""
-        s, b = self.settings, self.bounds
+    def _outside_bounds(self, obs: Observation) -> bool:
+        """True when the state breaks a bound of params.bounds itself (margins 0)."""
+        return self._state_violation(np.asarray(obs.state, dtype=float), obs.distances_m, margins=False) is not None
+
+    def _state_violation(self, x: np.ndarray, d: np.ndarray, margins: bool = True) -> str | None:
+        """Which part of the feasible set the state has left (by more than its margin; by
+        anything with margins=False), or None."""
+        b = self.bounds
+        s = self.settings if margins else _NO_MARGINS
         if not np.all(np.isfinite(x)):
             return "nonfinite"
         if max(abs(x[S.PHI]), abs(x[S.THETA])) > b.tilt_rad + s.tilt_margin_rad:
@@ -554,6 +599,7 @@ class SafetyLayer:
         z = float(np.clip(finite[S.Z], b.z_m[0] + inset, b.z_m[1] - inset))
         psi = float(finite[S.PSI])
         self._rec_ref = make_state((p[0], p[1], z), (0.0, 0.0, psi))
+        self._tumbled = False
 
     def _push_away(self, p: np.ndarray, clearance_m: float) -> np.ndarray:
         """Move p to at least clearance_m from the remembered points, into the map.
@@ -686,6 +732,9 @@ class SafetyLayer:
         # obstacle points seen since the recovery began push its point further off (cheap)
         ref[[S.X, S.Y]] = self._push_away(ref[[S.X, S.Y]], self.d_safe + self.settings.recovery_clearance_m)
         if max(abs(x[S.PHI]), abs(x[S.THETA])) > self.settings.level_tilt_rad:
+            # tumbled: every bound is far behind; once level, stop the drift at full authority
+            # (rate-limited, 4 seeded tumbles on the model still drifted at 0.14-0.5 m/s after 5 s)
+            self._tumbled = True
             return self.level_command(x, float(ref[S.PSI]))
         w = self.settings.recovery_bandwidth_rad_s
         e = ref[[S.X, S.Y]] - x[[S.X, S.Y]]
@@ -696,7 +745,13 @@ class SafetyLayer:
         norm = float(np.linalg.norm(a))
         if norm > self.a_max:
             a *= self.a_max / norm
-        return self.realise(x, a, z_ref_m=float(ref[S.Z]), psi_ref_rad=float(ref[S.PSI]))
+        return self.realise(
+            x,
+            a,
+            z_ref_m=float(ref[S.Z]),
+            psi_ref_rad=float(ref[S.PSI]),
+            rate_limited=self.settings.recovery_attitude == "rate-limited" and not self._tumbled,
+        )
 
     def level_command(self, x: np.ndarray, psi_ref_rad: float) -> np.ndarray:
         """Level a drone tilted past level_tilt_rad (after a contact it may be upside down, where
@@ -719,13 +774,22 @@ class SafetyLayer:
         return np.clip(u, self.lqr.u_lo, self.lqr.u_hi)
 
     def realise(
-        self, x: np.ndarray, a_xy: np.ndarray, z_ref_m: float | None = None, psi_ref_rad: float | None = None
+        self,
+        x: np.ndarray,
+        a_xy: np.ndarray,
+        z_ref_m: float | None = None,
+        psi_ref_rad: float | None = None,
+        rate_limited: bool = False,
     ) -> np.ndarray:
         """The hover LQR's input that tilts the drone to planar acceleration a_xy (m/s^2, world).
 
         The LQR gets the attitude of a_xy as its reference (theta = atan(a_fwd / g), phi =
         -atan(a_left / g) in the heading frame), the measured position and velocity (no error
         there) and the altitude z_ref_m (default: the current one clipped into the band).
+        `rate_limited` (the recovery's "rate-limited" attitude, SafetySettings.recovery_attitude):
+        the LQR gets the current attitude and an Euler-rate set-point towards that attitude,
+        clipped to the rate limit, and the thrust is the desired acceleration projected on the
+        body z axis.
         """
         b, s = self.bounds, self.settings
         psi = float(x[S.PSI]) if psi_ref_rad is None else psi_ref_rad
@@ -734,10 +798,25 @@ class SafetyLayer:
         phi = math.atan2(sn * a_xy[0] - c * a_xy[1], self.g)
         inset = min(s.altitude_inset_m, 0.25 * (b.z_m[1] - b.z_m[0]))
         z = float(np.clip(x[S.Z] if z_ref_m is None else z_ref_m, b.z_m[0] + inset, b.z_m[1] - inset))
-        ref = make_state((x[S.X], x[S.Y], z), (phi, theta, psi), (x[S.VX], x[S.VY], 0.0))
+        if not rate_limited:
+            ref = make_state((x[S.X], x[S.Y], z), (phi, theta, psi), (x[S.VX], x[S.VY], 0.0))
+            u = self.lqr_command(x, ref)
+            # the hover LQR's thrust holds m g along body z; a tilted drone needs 1 / cos of it
+            u[U.FZ] = min(u[U.FZ] / max(math.cos(x[S.PHI]) * math.cos(x[S.THETA]), 0.5), self.lqr.u_hi[U.FZ])
+            return u
+        # a reference governor on the attitude: no attitude error, a rate set-point towards the
+        # target attitude within the rate bound (the LQR's rate feedback tracks it)
+        error = np.array([phi - x[S.PHI], theta - x[S.THETA]])
+        rate = np.clip(self.settings.attitude_bandwidth_rad_s * error, -self.rate_limit, self.rate_limit)
+        ref = make_state((x[S.X], x[S.Y], z), (x[S.PHI], x[S.THETA], psi), (x[S.VX], x[S.VY], 0.0))
+        ref[S.PHI_DOT], ref[S.THETA_DOT] = rate
         u = self.lqr_command(x, ref)
-        # the hover LQR's thrust holds m g along body z; a tilted drone needs 1 / cos of it
-        u[U.FZ] = min(u[U.FZ] / max(math.cos(x[S.PHI]) * math.cos(x[S.THETA]), 0.5), self.lqr.u_hi[U.FZ])
+        # thrust: the desired acceleration (a_xy, and the LQR's vertical m a_z + m g) along body z;
+        # at the target attitude it is the 1 / cos of the other branch, on the way it does not
+        # push a drone that is still tilted the wrong way sideways (roll 0.6 rad: docs/safety.md)
+        R = rotation_zyx(x[S.PHI], x[S.THETA], x[S.PSI])
+        f = self.mass * float(np.asarray(a_xy, dtype=float) @ R[:2, 2]) + u[U.FZ] * R[2, 2]
+        u[U.FZ] = float(np.clip(f, self.lqr.u_lo[U.FZ], self.lqr.u_hi[U.FZ]))
         return u
 
 
