@@ -17,6 +17,7 @@ from sandbox.loop import run
 from sandbox.model.layout import S, make_state
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.scenario import WORLDS_DIR, load_scenario
+from sandbox.verdict import verdict
 
 DT = 0.05
 
@@ -358,6 +359,13 @@ def test_extreme_starts_recover_to_a_hover_without_contact_then_the_patrol_resum
         handback = 0.0
     after = data.state[round(handback / DT) :]
     assert modes[-1] in ("inner", "filter")  # the NMPC is flying again at the end
+    # the verdict: a bound the start broke is its own category, recovered from within 3 s; every
+    # bound holds from then on (a bound broken after the state was back inside would fail it)
+    v = verdict(data)
+    assert v.ok, f"{label}: {v.line()}"
+    if v.start is not None:
+        assert v.start["inside_s"] is not None and v.start["inside_s"] <= 3.0, f"{label}: {v.line()}"
+        assert "start outside bounds" in v.line()
     pois = np.array([p.xy_m for p in wall.pois])
     gap = np.linalg.norm(after[:, None, :2] - pois[None], axis=2).min()
     assert gap < 0.5, f"{label}: closest POI approach after the hand-back {gap:.2f} m"

@@ -341,3 +341,81 @@ def test_a_recovery_held_for_10_s_fails(steps, fails):
 def test_a_log_without_the_layer_has_no_shield_note():
     v = verdict(synthetic())
     assert v.shield is None and "shield" not in v.as_dict() and v.line() == "VERDICT: OK"
+
+
+# ------------------------------------------------------------------------------------------------
+# A start outside the bounds (issue 10's extreme starts): its own category, judged from re-entry
+# ------------------------------------------------------------------------------------------------
+def levelling(k, row, rate_peak=1.5, rate_at=None, recovery_rows=30):
+    """Roll 0.6 rad at row 0 levelled linearly to 0 over rows 0..8 (0.075 rad per step: 1.5 rad/s),
+    then hovering; the layer's recovery on rows 0..recovery_rows-1. rate_at: (row, rad/s) sets
+    phi_dot on that row."""
+    if k <= 8:
+        row["state"][S.PHI] = 0.6 - 0.075 * k
+        row["state"][S.PHI_DOT] = -rate_peak if 0 < k < 8 else 0.0
+    if rate_at is not None and k == rate_at[0]:
+        row["state"][S.PHI_DOT] = rate_at[1]
+    row["shield"] = 2 if k < recovery_rows else 0
+    row["shield_time_s"] = 1e-4
+
+
+def test_a_start_outside_the_bounds_that_is_recovered_is_ok_and_says_so():
+    """arena: tilt bound 0.5236 rad + 0.0105 tolerance: row 0 (0.6) and row 1 (0.525 < 0.5341:
+    inside) -> back inside at 0.05 s; the layer hands back at row 30 (1.5 s)."""
+    v = verdict(synthetic(edit=levelling))
+    assert v.ok and v.codes == []
+    assert v.start == {
+        "broken": ["phi 0.6 rad > 0.524 rad"],
+        "inside_s": pytest.approx(0.05),
+        "on_the_way": [],
+        "handback_s": pytest.approx(1.5),
+    }
+    assert v.line() == (
+        "VERDICT: OK (start outside bounds: phi 0.6 rad > 0.524 rad; inside every bound from 0.05 s, "
+        "safety layer handed back at 1.5 s; safety layer: 0 filter steps, 30 recovery steps in 1 recovery)"
+    )
+    assert Verdict.from_dict(json.loads(json.dumps(v.as_dict()))) == v  # meta.json keeps it
+
+
+def test_a_bound_broken_after_the_state_was_back_inside_still_fails():
+    # phi_dot 2.5 rad/s > 2 (+0.04) at row 20 (1 s), after the state was inside at row 1
+    v = verdict(synthetic(edit=lambda k, row: levelling(k, row, rate_at=(20, 2.5))))
+    assert not v.ok and v.codes == ["bounds"]
+    assert v.reasons == ["phi_dot 2.5 rad/s > 2 rad/s bound (first at 1 s)"]
+    assert v.start["broken"] == ["phi 0.6 rad > 0.524 rad"]  # still reported as the start's
+    # ... and the same breach on a log that started inside fails the same way
+    w = verdict(synthetic(edit=lambda k, row: row["state"].__setitem__(S.PHI_DOT, 2.5 if k == 20 else 0.0)))
+    assert w.reasons == v.reasons and w.start is None
+
+
+def test_what_is_broken_on_the_way_back_is_listed_not_hidden():
+    """A levelling too slow to be inside at row 1: phi 0.6 - 0.01 k is inside (<= 0.5341) from row
+    7; a phi_dot of 3 rad/s at row 3, while phi is still outside, is listed on the way."""
+
+    def edit(k, row):
+        if k <= 60:
+            row["state"][S.PHI] = max(0.6 - 0.01 * k, 0.0)
+            row["state"][S.PHI_DOT] = 3.0 if k == 3 else -0.2 * (0 < k < 60)
+        row["shield"] = 2 if k < 30 else 0
+
+    v = verdict(synthetic(edit=edit))
+    assert v.ok
+    assert v.start["inside_s"] == pytest.approx(0.35) and v.start["on_the_way"] == ["phi_dot 3 rad/s > 2 rad/s"]
+    assert "(on the way: phi_dot 3 rad/s > 2 rad/s)" in v.line()
+
+
+def test_a_start_that_never_gets_back_inside_fails_on_the_whole_log():
+    v = verdict(synthetic(edit=lambda k, row: row["state"].__setitem__(S.PHI, 0.6)))
+    assert not v.ok and v.codes == ["bounds"] and v.reasons == ["phi 0.6 rad > 0.524 rad bound (first at 0 s)"]
+    assert v.start["inside_s"] is None and "never back inside every bound" in v.line()
+
+
+def test_the_inputs_bounds_are_judged_on_every_row_even_before_re_entry():
+    def edit(k, row):
+        row["state"][S.VX] = 2.0 if k < 10 else 0.0  # 2 m/s > 0.6 m/s (arena) at the start, inside from row 10
+        if k == 3:
+            row["u"][U.TAU_PHI] = 3.0  # arena: torque bound 1.2 N m
+
+    v = verdict(synthetic(edit=edit))
+    assert not v.ok and v.reasons == ["tau_phi 3 N m > 1.2 N m bound (first at 0.15 s)"]
+    assert v.start["broken"] == ["vx 2 m/s > 0.6 m/s"] and v.start["inside_s"] == pytest.approx(0.5)
