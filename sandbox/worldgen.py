@@ -864,15 +864,20 @@ def fly_summary(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], re
     }
 
 
+def _layer_cell(shield: dict[str, Any] | None) -> str:
+    """ "3 / 0" (the safety layer's filter and recovery steps), "-" for a run without the layer."""
+    return "-" if not shield else f"{int(shield.get('filter', 0))} / {int(shield.get('recovery', 0))}"
+
+
 def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], reference: str = "tsp") -> list[str]:
     """The acceptance table (markdown) and its summary line."""
     ref = {r["world"]: r for r in rows if r["controller"] == reference}
     out = [
         (
             f"| world | {judged} verdict | contact steps | bounds broken | reachable POIs visited | parks (s) | "
-            f"J {judged} | J {reference} | ratio | {reference} verdict |"
+            f"J {judged} | J {reference} | ratio | {reference} verdict | layer: filter / recovery steps |"
         ),
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in (r for r in rows if r["controller"] == judged):
         t = ref.get(r["world"])
@@ -881,7 +886,7 @@ def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], refe
         out.append(
             f"| {r['world']} | {r['verdict']} | {r['contact_steps']} | {len(r['bounds_broken'])} | "
             f"{r['visited']}/{r['reachable']} | {r['parks']} ({r['park_s']:.0f}) | {r['J']:.3f} | {j_ref:.3f} | "
-            f"{ratio:.2f} | {t['verdict'] if t else '-'} |"
+            f"{ratio:.2f} | {t['verdict'] if t else '-'} | {_layer_cell(r.get('shield'))} |"
         )
     s = fly_summary(rows, judged, reference)
     out.append("")

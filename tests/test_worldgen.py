@@ -223,15 +223,18 @@ def test_fly_runner_reports_the_targets_per_world(tmp_path):
     """The acceptance runner on one pillar world (20 s): one row per controller with the run's own
     figures, the default NMPC without contact, and a summary that says whether the targets hold."""
     rows = worldgen.fly_family(tmp_path, seeds=[0], kinds=["pillars"], duration_s=20.0)
-    assert [(r["world"], r["controller"]) for r in rows] == [("pillars-000", "nmpc"), ("pillars-000", "tsp")]
+    assert [(r["world"], r["controller"]) for r in rows] == [("pillars-000", "safe-nmpc"), ("pillars-000", "tsp")]
     nmpc = rows[0]
     assert nmpc["ok"] and nmpc["contact_steps"] == 0 and nmpc["bounds_broken"] == []
+    assert nmpc["shield"] is not None and rows[1]["shield"] is None  # behind the layer; the reference bare
     assert nmpc["reachable"] == 5 and 0 <= nmpc["visited"] <= 5 and np.isfinite(nmpc["J"]) and nmpc["J"] > 0
     summary = worldgen.fly_summary(rows)
     assert summary["worlds"] == 1 and summary["median_heat_ratio"] == pytest.approx(rows[0]["J"] / rows[1]["J"])
     assert summary["targets_met"] == (nmpc["visited"] == 5 and nmpc["parks"] == 0 and summary["median_heat_ratio"] <= 1)
     table = worldgen.fly_table(rows)
     assert table[2].startswith("| pillars-000 | OK | 0 | 0 |")
+    shield = nmpc["shield"]
+    assert table[2].endswith(f"| {shield['filter']} / {shield['recovery']} |")
     assert ("targets met" in table[-1]) == summary["targets_met"]
 
 
