@@ -271,6 +271,43 @@ def test_fallbacks_start_a_recovery_after_fallback_steps_in_a_row(wall):
     assert modes == ["inner", "inner", "recovery", "recovery"]
 
 
+def test_a_fallback_outside_the_bounds_starts_the_recovery_at_once(wall):
+    """Roll 0.55 rad: past bounds.tilt_rad (0.524) but inside the tilt trigger (0.624 rad), so the
+    inner controller is asked; its first fallback there starts the recovery (no 3 in a row)."""
+    for roll, expected in ((0.55, ["recovery", "recovery"]), (0.45, ["inner", "inner"])):
+        layer = SafetyLayer(Fixed(fallback=True), SafetySettings(fallback_steps=3))
+        layer.reset(wall)
+        modes = []
+        for k in range(2):
+            layer.act(obs_at(make_state((1, 1, 1.8), (roll, 0, 0)), [12.0] * 4, t=k * DT))
+            modes.append(layer.info.extra["shield_mode"])
+        assert modes == expected, roll
+        assert layer.info.extra["shield_trigger"] == ("fallback" if roll > 0.524 else "")
+
+
+@pytest.mark.parametrize("attitude", ["rate-limited", "lqr"])
+def test_the_rate_limited_recovery_levels_a_roll_of_0p6_within_the_rate_and_speed_bounds(wall, attitude):
+    """On the model, from roll +-0.6 rad at rest: the rate-limited recovery keeps |Euler rates| at
+    the bound (2 rad/s) and |v_xy| below 1 m/s, |v_z| below 0.5 m/s; the LQR given the target
+    attitude at once levels at more than twice the rate bound."""
+    b = wall.params.bounds
+    model = QuadrotorModel(wall.params.drone)
+    for sign in (-1.0, 1.0):
+        layer = SafetyLayer(Fixed(u=[np.nan] * 4), SafetySettings(recovery_attitude=attitude))
+        layer.reset(wall)
+        x = make_state((3, 3, 1.8), (sign * 0.6, 0.0, 0.0))
+        peak = np.zeros(3)
+        for k in range(80):
+            x = model.step_rk4(x, layer.act(obs_at(x, [12.0] * 4, t=k * DT)), DT)
+            peak = np.maximum(peak, np.abs([x[S.PHI_DOT], np.hypot(x[S.VX], x[S.VY]), x[S.VZ]]))
+        assert np.linalg.norm(x[[S.VX, S.VY, S.VZ]]) < 0.05 and abs(x[S.PHI]) < 0.02  # a hover at 4 s
+        if attitude == "rate-limited":
+            assert peak[0] <= b.euler_rate_rad_s + 1e-6, peak
+            assert peak[1] < b.vxy_m_s and peak[2] < b.vz_m_s, peak
+        else:
+            assert peak[0] > 2 * b.euler_rate_rad_s, peak
+
+
 @pytest.mark.parametrize(
     "x, trigger",
     [
