@@ -154,6 +154,10 @@ class NMPCSettings:
     # docs/safety.md, "No parking")
     cost_to_go: CostToGo = "none"
     cost_to_go_gain: float = 1.0  # multiplies the travel gains (1: the travel heat as derived)
+    # the model adds a constant world-frame acceleration (m/s^2), NMPC.known_acceleration_m_s2,
+    # given per solve in the stage parameters: the hook of a disturbance observer (the wind's
+    # drag / m, sandbox/control/compensation.py); False: the paper's model
+    known_acceleration: bool = False
     # -- soft constraints (exact penalty rho * s, s >= 0, per unit of violation) ---------------
     slack_weight_xi: float | None = None  # None: params.mpc.slack_weight
     slack_weight_d: float | None = None  # None: params.mpc.slack_weight
@@ -362,6 +366,8 @@ class NMPC:
         self.obstacle_rows: MapHalfSpaces | None = None
         self.last_rows: np.ndarray | None = None  # the half-spaces of the last solve (N, n_rows, 3)
         self.guide: GeodesicGuide | None = None
+        #: with settings.known_acceleration: the acceleration (x, y, z, m/s^2, world) the model adds
+        self.known_acceleration_m_s2 = np.zeros(3)
 
     @property
     def ocp(self) -> OCP:
@@ -550,6 +556,8 @@ class NMPC:
             q[lay.xy] = self.guide.virtual_goals(xy).ravel("F")
         if isinstance(lay, NMPCParamLayout) and lay.cost_to_go:
             q[lay.travel] = self.travel_gains(zeta0) if self._travel is None else self._travel
+        if isinstance(lay, NMPCParamLayout) and lay.known_acceleration:
+            q[lay.accel] = self.known_acceleration_m_s2
         return q
 
     def _update_travel(self, zeta0: np.ndarray) -> None:

@@ -58,12 +58,15 @@ MAP_ROWS = ("map", "map+rays")
 class NMPCParamLayout(StageParamLayout):
     """The NMPC's stage parameters: StageParamLayout's POI data, then, with `cost_to_go`, one
     travel gain a_i (heat per metre) per POI (`travel_gains`; 0: no travel term for that POI),
+    then, with `known_acceleration`, a constant acceleration (3, m/s^2, world frame) the model adds,
     then psi_ray, last as in StageParamLayout (the RTI backends read the rays' heading as q[-1]).
 
-        q = [x | y | K_inc | K_dec | K_sigma | l_max | travel (n, with cost_to_go) | psi_ray]
+        q = [x | y | K_inc | K_dec | K_sigma | l_max | travel (n, with cost_to_go)
+             | accel (3, with known_acceleration) | psi_ray]
     """
 
     cost_to_go: bool = False
+    known_acceleration: bool = False
 
     @property
     def travel(self) -> slice:
@@ -72,12 +75,18 @@ class NMPCParamLayout(StageParamLayout):
         return slice(start, start + (self.n_poi if self.cost_to_go else 0))
 
     @property
+    def accel(self) -> slice:
+        """The known acceleration (x, y, z, m/s^2, world frame) added to the model's (empty
+        without known_acceleration): the hook of a disturbance observer."""
+        return slice(self.travel.stop, self.travel.stop + (3 if self.known_acceleration else 0))
+
+    @property
     def psi_ray(self) -> int:
-        return self.travel.stop
+        return self.accel.stop
 
     @property
     def size(self) -> int:
-        return self.travel.stop + 1
+        return self.accel.stop + 1
 
     def pack(self, gains, psi_ray_rad: float, travel=None) -> np.ndarray:
         """The whole q: the POI data of `gains`, the travel gains (None: 0) and psi_ray_rad."""
@@ -85,7 +94,8 @@ class NMPCParamLayout(StageParamLayout):
         a = np.zeros(n_travel) if travel is None else np.asarray(travel, float).ravel()
         if a.shape != (n_travel,):
             raise ValueError(f"NMPCParamLayout.pack: {a.size} travel gains, the layout expects {n_travel}")
-        return np.concatenate([self.pack_poi(gains), a, [float(psi_ray_rad)]])
+        acc = np.zeros(self.accel.stop - self.accel.start)
+        return np.concatenate([self.pack_poi(gains), a, acc, [float(psi_ray_rad)]])
 
 
 #: travel_gains: the smallest heat of the target a_j is divided by (bounds a_j near xi = 0)
@@ -176,7 +186,8 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
     f_iota = QuadrotorModel(params.drone).f_sym
     # without the cost-to-go, the paper's q (the layout the kinematic planner shares)
     travel = settings.cost_to_go != "none"
-    plo = NMPCParamLayout(layout.n_xi, True) if travel else StageParamLayout(layout.n_xi)
+    accel = settings.known_acceleration
+    plo = NMPCParamLayout(layout.n_xi, travel, accel) if travel or accel else StageParamLayout(layout.n_xi)
     q = ca.SX.sym("q", plo.size)
     poi_xy, k_inc, k_dec, k_sigma, l_max, psi_ray_q = plo.unpack(q)
 
@@ -194,7 +205,7 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
         iota = z[layout.iota]
         l = distance(ca.vertcat(iota[S.X], iota[S.Y]))
         xi_dot = heat_law.xi_dot(l, z[layout.xi], k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
-        if isinstance(plo, NMPCParamLayout):
+        if isinstance(plo, NMPCParamLayout) and plo.cost_to_go:
             # the travel term a_i dl_i/dt (travel_gains): l_i the uncapped distance to the (virtual)
             # POI, so that each metre along the geodesic path adds a_i of heat (exactly: the term
             # integrates to a_i (l_i(p_k) - l_i(p_0)), whatever the path), l_i measured to the
@@ -207,7 +218,10 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings) ->
         # ray_yaw "frozen": the rays keep the measured heading psi_0 (q's psi_ray) over the horizon
         psi_ray = psi_ray_q if settings.ray_yaw == "frozen" else iota[S.PSI]
         d_dot = distance_rates(iota[S.VX], iota[S.VY], psi_ray, angles, xp=ca)
-        return ca.vertcat(f_iota(iota, u), d_dot, xi_dot)
+        iota_dot = f_iota(iota, u)
+        if isinstance(plo, NMPCParamLayout) and plo.known_acceleration:  # a constant force / m, world frame
+            iota_dot = iota_dot + ca.vertcat(ca.SX.zeros(6), q[plo.accel], ca.SX.zeros(3))
+        return ca.vertcat(iota_dot, d_dot, xi_dot)
 
     xy_s, xi_s = ca.SX.sym("xy", 2), ca.SX.sym("xi", layout.n_xi)
     xi_dot_fn = ca.Function(
