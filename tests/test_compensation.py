@@ -299,3 +299,175 @@ def test_a_non_finite_prediction_gives_the_inner_controller_the_observed_state()
         comp.act(Observation(0.0, x, np.zeros(4), np.zeros(1)))
     np.testing.assert_array_equal(inner.seen[0], x)
     assert comp.info.extra["comp_nonfinite_predictions"] == 1
+
+
+# --- the horizontal force estimate (horizontal_observer) ------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class HookSettings:
+    known_acceleration: bool = False
+
+
+class HookedHover:
+    """A hover LQR at a fixed point with a known-acceleration hook (as the NMPC's): it holds the
+    attitude whose thrust cancels the known acceleration, so with the true one it hovers at the
+    point, and with none the drag's force pushes it off by F / (its position gain)."""
+
+    name = "hooked-hover"
+
+    def __init__(self, p_ref_m=(5.0, 5.0, 2.0)):
+        from sandbox.control.lqr import HoverLQR
+
+        self.settings = HookSettings()
+        self.known_acceleration_m_s2 = np.zeros(3)
+        self.lqr = HoverLQR(PARAMS)
+        self.p_ref = np.array(p_ref_m)
+        self.info = ControllerInfo()
+
+    def reset(self, scenario) -> None:
+        pass
+
+    def act(self, obs: Observation) -> np.ndarray:
+        g = PARAMS.drone.gravity_m_s2
+        d = self.known_acceleration_m_s2
+        # psi = 0: R e3 = [cos(phi) sin(theta), -sin(phi), cos(phi) cos(theta)]
+        x_ref = make_state(pos_m=self.p_ref, euler_rad=(np.arcsin(d[1] / g), np.arctan(-d[0] / g), 0.0))
+        return self.lqr.command(obs.state, x_ref)
+
+
+def fly_in_drag(comp, wind_m_s, seconds: float = 8.0, c: float = 0.3, p0=(5.0, 5.0, 2.0)):
+    """The shared model plus a linear drag c (w - v) (the plant's law, sandbox/sim/plant.py), 4
+    RK4 steps per period with the force held over each; returns the last state and the drag
+    force at the end (N)."""
+    m = PARAMS.drone.mass_kg
+    w = np.asarray(wind_m_s, float)
+    x = MODEL.hover_state(p0)
+    comp.reset(load_scenario("conglomerate"))
+    h = DT / 4
+    force = np.zeros(3)
+    for step in range(round(seconds / DT)):
+        u = comp.act(Observation(step * DT, x, np.zeros(4), np.zeros(1)))
+        for _ in range(4):
+            force = c * (w - x[S.VX : S.VZ + 1])
+            x = MODEL.step_rk4(x, u, h)
+            x[S.X : S.Z + 1] += 0.5 * force / m * h**2
+            x[S.VX : S.VZ + 1] += force / m * h
+    return x, force
+
+
+@pytest.mark.parametrize("wind", [(2.0, 0.0, 0.0), (-1.0, 1.5, 0.0)])
+def test_horizontal_observer_estimates_the_drag_force_and_removes_the_hover_offset(wind):
+    """Constant wind w, linear drag F = c (w - v), c = 0.3 N s/m: at steady hover (v = 0) the
+    estimate equals F / m = c w / m within 1% and the hover offset goes to zero (< 1 mm), where
+    without the observer the drag holds the drone off its point (measured below: > 2 cm)."""
+    m = PARAMS.drone.mass_kg
+    inner = HookedHover()
+    comp = LatencyCompensation(inner, CompensationSettings(horizontal_observer=True, bias_observer=True))
+    x, force = fly_in_drag(comp, wind)
+    expected = 0.3 * np.asarray(wind)[:2] / m
+    np.testing.assert_allclose(comp.horizontal_bias_m_s2, expected, rtol=0.01)
+    np.testing.assert_allclose(force[:2] / m, expected, rtol=0.01)  # it is at rest: F = c w
+    assert inner.settings.known_acceleration  # the wrapper switched the hook on
+    np.testing.assert_allclose(inner.known_acceleration_m_s2[:2], comp.horizontal_bias_m_s2)
+    offset = np.linalg.norm(x[[S.X, S.Y]] - inner.p_ref[:2])
+    assert offset < 1e-3
+    assert comp.info.extra["comp_bias_x_m_s2"] == pytest.approx(expected[0], rel=0.01)
+
+    bare = LatencyCompensation(HookedHover(), CompensationSettings())
+    x_bare, _ = fly_in_drag(bare, wind)
+    assert np.linalg.norm(x_bare[[S.X, S.Y]] - inner.p_ref[:2]) > 0.02
+
+
+def test_horizontal_observer_refuses_a_chain_without_the_hook():
+    comp = LatencyCompensation(Constant(), CompensationSettings(horizontal_observer=True))
+    with pytest.raises(ValueError, match="horizontal_observer needs a controller with a known-acceleration hook"):
+        comp.reset(load_scenario("conglomerate"))
+
+
+def test_the_nmpc_model_adds_the_known_acceleration_exactly():
+    """The NMPC's stage function with the hook's parameters set to d is the one without, plus
+    d dt on the velocities and d dt^2 / 2 on the positions (nothing else moves: the model's
+    position and velocity feed back into nothing but the rays' and heats' rates, which d moves
+    through the positions only)."""
+    from sandbox.control.nmpc import NMPCSettings
+    from sandbox.control.ocp import nmpc_ocp
+    from sandbox.model.layout import ZetaLayout
+
+    scenario = load_scenario("conglomerate")
+    layout = ZetaLayout(n_d=len(PARAMS.sensors.angles_rad), n_xi=len(scenario.pois))
+    ocp = nmpc_ocp(scenario.params, layout, NMPCSettings(known_acceleration=True))
+    lay = ocp.model.params
+    assert lay.accel.stop - lay.accel.start == 3 and lay.psi_ray == lay.size - 1
+    rng = np.random.default_rng(4)
+    x, (u,) = random_case(rng, 1)
+    zeta = np.concatenate([x, np.full(layout.n_d, 5.0), np.full(layout.n_xi, 0.3)])
+    q = np.zeros(lay.size)
+    q[lay.poi] = lay.pack_poi(scenario.poi_gains())
+    d = np.array([0.4, -0.3, 0.2])
+    q_d = q.copy()
+    q_d[lay.accel] = d
+    z0 = np.asarray(ocp.model.F(zeta, u, q)).ravel()
+    z1 = np.asarray(ocp.model.F(zeta, u, q_d)).ravel()
+    dt = ocp.model.dt_s
+    np.testing.assert_allclose(z1[S.VX : S.VZ + 1] - z0[S.VX : S.VZ + 1], d * dt, atol=1e-9)
+    np.testing.assert_allclose(z1[S.X : S.Z + 1] - z0[S.X : S.Z + 1], 0.5 * d * dt**2, atol=1e-9)
+    np.testing.assert_allclose(z1[S.PHI : S.PSI + 1], z0[S.PHI : S.PSI + 1], atol=1e-12)
+    np.testing.assert_allclose(z1[S.PHI_DOT : S.PSI_DOT + 1], z0[S.PHI_DOT : S.PSI_DOT + 1], atol=1e-12)
+
+
+def test_bias_init_first_takes_the_first_innovation_whole():
+    """bias_init "first": after one period the estimate is the bias the plant showed under the
+    hover thrust m g (mass x 1.2: g (1/1.2 - 1)) to 0.5%; "zero" takes bias_gain (0.3) of it."""
+    g = PARAMS.drone.gravity_m_s2
+    plant = QuadrotorModel(dataclasses.replace(PARAMS.drone, mass_kg=PARAMS.drone.mass_kg * 1.2))
+    for init, share in (("first", 1.0), ("zero", 0.3)):
+        comp = LatencyCompensation(Constant(), CompensationSettings(bias_observer=True, bias_init=init))
+        comp.reset(load_scenario("conglomerate"))
+        x = MODEL.hover_state((5.0, 5.0, 2.0))
+        for step in range(2):
+            u = comp.act(Observation(step * DT, x, np.zeros(4), np.zeros(1)))
+            for _ in range(4):
+                x = plant.step_rk4(x, u, DT / 4)
+        assert comp.bias_m_s2 == pytest.approx(share * g * (1 / 1.2 - 1), rel=0.005)
+
+
+def fly_case(name: str, overrides: dict, settings: dict, seconds: float):
+    scenario = load_scenario("conglomerate", overrides)
+    controller = make_controller(name, {**scenario_settings(scenario.controller, name), **settings})
+    return run(scenario, controller, duration_s=seconds), controller, scenario.params.bounds
+
+
+#: the remedies of docs/robustness.md's matrix (k = 0)
+REMEDIES = {"bias_observer": True, "horizontal_observer": True, "speed_backoff_m_s": 0.05, "bias_gain": 0.6}
+
+
+@pytest.mark.slow
+def test_the_horizontal_estimate_and_back_off_hold_the_speed_bound_in_the_wind():
+    """The issue's wind (2 m/s + 1 m/s gusts) on conglomerate, 8 s, seed 0: the layered NMPC
+    passes its planar speed bound (1.026 m/s in these 8 s; 1.04 m/s over 120 s, docs/robustness.md); with the
+    estimate in its model and the 0.05 m/s back-off it stays below the bound itself, and the
+    estimate at the end is the drag / m the plant logged (its mean over the last 0.25 s, within
+    0.1 m/s^2 of about 0.47)."""
+    from sandbox.robustness import case_overrides
+
+    data, _, b = fly_case("safe-nmpc", case_overrides("wind"), {}, 8.0)
+    # broken as the verdict counts it: by more than 1% of the bound's span, 2 vxy
+    assert np.abs(data.state[:, [S.VX, S.VY]]).max() > 1.02 * b.vxy_m_s
+    data, controller, b = fly_case("comp-safe-nmpc", case_overrides("wind"), {"compensation": REMEDIES}, 8.0)
+    assert np.abs(data.state[:, [S.VX, S.VY]]).max() <= b.vxy_m_s
+    assert int(data.contact.sum()) == 0 and int(data.fallback.sum()) == 0
+    last = data.t_s[:-1] >= 7.75
+    drag = data.extras["dist_wind_force_n"][:-1][last, 0] / PARAMS.drone.mass_kg
+    assert abs(controller.horizontal_bias_m_s2[0] - float(np.mean(drag))) < 0.1
+
+
+@pytest.mark.slow
+def test_the_first_innovation_removes_the_heavier_drones_start_up_sink():
+    """Mass +20% on conglomerate, 2 s: the NMPC's start dives to -0.598 m/s without an observer,
+    -0.522 m/s with the observer starting at 0 (bias_init "zero", bias_gain 0.3) against the
+    0.5 m/s bound; starting from the first measured bias it stays within the bound."""
+    over = {"disturbances.mismatch.mass_scale": 1.2}
+    bound = PARAMS.bounds.vz_m_s
+    data, _, _ = fly_case("comp-safe-nmpc", over, {"compensation": {"bias_observer": True, "bias_init": "zero"}}, 2.0)
+    assert data.state[:, S.VZ].min() < -1.03 * bound
+    data, _, _ = fly_case("comp-safe-nmpc", over, {"compensation": {"bias_observer": True}}, 2.0)
+    assert data.state[:, S.VZ].min() >= -bound

@@ -38,19 +38,39 @@ model's vertical acceleration (exact for a constant additive acceleration: the m
 do not feed back into anything), and the thrust command is offset by -m d_hat / (cos phi cos theta)
 at the predicted attitude, so the plant responds to the inner controller's thrust as its model
 does. For a mass scale s the plant's bias at hover is g (1 - s) (+1.96 m/s^2 at s = 0.8).
+
+Horizontal force (`horizontal_observer = true`). The same observer on vx and vy estimates a
+planar acceleration bias (a wind's drag / m, world frame). A horizontal bias cannot be undone
+by offsetting the input (the thrust points along the body axis, which the attitude, a state,
+sets), so the estimate is handed to the inner controller as a known acceleration in its model:
+the NMPC's `known_acceleration` hook (NMPCSettings.known_acceleration, the model adds
+q's accel entries to p_ddot), which the wrapper switches on in the first controller of its chain
+that has one (`inner`, `inner.inner`, ...; ValueError naming the chain when none has). The
+prediction adds it too. At steady state under a constant force F the estimate is F / m (tested).
+
+Start (`bias_init = "first"`): the first update takes the whole innovation (the estimate
+starts at the first measured bias, not at 0); the later ones take `bias_gain` of it.
+
+Back-off (`speed_backoff_m_s`, `tilt_backoff_rad`): the inner controller is reset with the
+planar speed and tilt bounds reduced by these fixed margins (the whole inner chain, the safety
+layer's triggers included, sees the tightened bounds; its margins lie beyond them), so that what
+the estimate misses (a gust's change within the observer's time constant, the drag's change with
+the drone's own speed) can push the plant over the planned bound by that much and stay within
+the true one.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from sandbox.control.base import ControllerInfo, Observation
-from sandbox.model.layout import N_INPUT, POS, S, U
+from sandbox.model.layout import N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.scenario import Scenario
 
@@ -73,8 +93,20 @@ class CompensationSettings:
         Fraction (0, 1] of the innovation the estimate takes per control period (a time
         constant of about dt / bias_gain).
     bias_max_m_s2 : float
-        Bound on |d_hat| (m/s^2): an innovation from a collision or a recovery cannot drive it
-        past this.
+        Bound on each axis of d_hat (m/s^2): an innovation from a collision or a recovery cannot
+        drive it past this.
+    horizontal_observer : bool
+        Estimate the planar acceleration bias as well and hand it to the inner controller's
+        known-acceleration hook (the NMPC's; module docstring).
+    bias_init : {"first", "zero"}
+        "first": the first update takes the whole innovation; "zero": the estimate starts at 0
+        and every update takes bias_gain of it.
+    speed_backoff_m_s : float
+        The inner controller plans with the planar speed bound reduced by this, m/s (>= 0, below
+        the bound).
+    tilt_backoff_rad : float
+        The inner controller plans with the tilt bound reduced by this, rad (>= 0, below the
+        bound).
     """
 
     latency_steps: int = 0
@@ -82,14 +114,26 @@ class CompensationSettings:
     bias_observer: bool = False
     bias_gain: float = 0.3
     bias_max_m_s2: float = 4.0
+    horizontal_observer: bool = False
+    bias_init: Literal["first", "zero"] = "first"
+    speed_backoff_m_s: float = 0.0
+    tilt_backoff_rad: float = 0.0
 
     def __post_init__(self) -> None:
         for name, low in (("latency_steps", 0), ("substeps", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"CompensationSettings.{name} must be an integer >= {low}, got {value!r}")
-        if not isinstance(self.bias_observer, bool):
-            raise ValueError(f"CompensationSettings.bias_observer must be true or false, got {self.bias_observer!r}")
+        for name in ("bias_observer", "horizontal_observer"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"CompensationSettings.{name} must be true or false, got {getattr(self, name)!r}")
+        from sandbox.options import check_choice
+
+        check_choice(self.bias_init, ("first", "zero"), "CompensationSettings.bias_init")
+        for name in ("speed_backoff_m_s", "tilt_backoff_rad"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 <= value < math.inf):
+                raise ValueError(f"CompensationSettings.{name} must be a finite number >= 0, got {value!r}")
         if isinstance(self.bias_gain, bool) or not (
             isinstance(self.bias_gain, (int, float)) and 0 < self.bias_gain <= 1
         ):
@@ -129,23 +173,28 @@ class DelayPredictor:
         self.model, self.dt_s, self.k, self.substeps = model, float(dt_s), int(latency_steps), int(substeps)
         self.pending: deque[np.ndarray] = deque([model.hover_input()] * self.k, maxlen=max(self.k, 1))
 
-    def predict(self, x: np.ndarray, bias_m_s2: float = 0.0) -> np.ndarray:
+    def predict(self, x: np.ndarray, bias_m_s2: Any = 0.0) -> np.ndarray:
         """The state k periods after x under the pending inputs (oldest first), with a constant
-        vertical acceleration bias (m/s^2, world z) added to the model's."""
+        acceleration bias (m/s^2, world frame: a number for z alone, or (x, y, z)) added to the
+        model's."""
         x = np.array(x, dtype=float)
         for u in list(self.pending)[: self.k]:
             x = self.step(x, u, bias_m_s2)
         return x
 
-    def step(self, x: np.ndarray, u: np.ndarray, bias_m_s2: float = 0.0) -> np.ndarray:
-        """One control period of the model under u held, plus the vertical bias."""
+    def step(self, x: np.ndarray, u: np.ndarray, bias_m_s2: Any = 0.0) -> np.ndarray:
+        """One control period of the model under u held, plus the bias (exact: position and
+        velocity feed back into nothing in the model)."""
         h = self.dt_s / self.substeps
         for _ in range(self.substeps):
             x = self.model.step_rk4(x, u, h)
-        if bias_m_s2:
+        bias = np.asarray(bias_m_s2, dtype=float)
+        if bias.ndim == 0:
+            bias = np.array([0.0, 0.0, float(bias)])
+        if np.any(bias):
             x = np.array(x)
-            x[S.Z] += 0.5 * bias_m_s2 * self.dt_s**2
-            x[S.VZ] += bias_m_s2 * self.dt_s
+            x[POS] += 0.5 * bias * self.dt_s**2
+            x[VEL] += bias * self.dt_s
         return x
 
     @property
@@ -180,7 +229,13 @@ class LatencyCompensation:
 
     def reset(self, scenario: Scenario) -> None:
         params = scenario.params
-        self.inner.reset(scenario)
+        s = self.settings
+        self.hook = None
+        if s.horizontal_observer:
+            self.hook = self._acceleration_hook()
+            if not self.hook.settings.known_acceleration:
+                self.hook.settings = dataclasses.replace(self.hook.settings, known_acceleration=True)
+        self.inner.reset(self._backed_off(scenario))
         self.predictor = DelayPredictor(
             QuadrotorModel(params.drone),
             params.sim.control_period_s,
@@ -189,30 +244,78 @@ class LatencyCompensation:
         )
         self.mass_kg = params.drone.mass_kg
         self.fz_bounds = (float(params.u_lower()[U.FZ]), float(params.u_upper()[U.FZ]))
-        self.bias_m_s2 = 0.0
+        self.bias = np.zeros(3)  # the estimate d_hat (x, y, z), m/s^2, world frame
+        self.n_updates = 0
         self.nonfinite_predictions = 0
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (observed state, input it flew)
         self.info = ControllerInfo()
 
+    @property
+    def bias_m_s2(self) -> float:
+        """The vertical estimate, m/s^2 (world z)."""
+        return float(self.bias[2])
+
+    @property
+    def horizontal_bias_m_s2(self) -> np.ndarray:
+        """The planar estimate (x, y), m/s^2."""
+        return self.bias[:2].copy()
+
+    def _acceleration_hook(self) -> Any:
+        """The first controller of the inner chain with a known-acceleration hook (the NMPC)."""
+        chain, c = [], self.inner
+        while c is not None:
+            chain.append(getattr(c, "name", type(c).__name__))
+            if hasattr(c, "known_acceleration_m_s2") and hasattr(getattr(c, "settings", None), "known_acceleration"):
+                return c
+            c = getattr(c, "inner", None)
+        raise ValueError(
+            f"{self.name}: horizontal_observer needs a controller with a known-acceleration hook (the NMPC) "
+            f"in its chain ({' -> '.join(chain)} has none): set compensation.horizontal_observer = false"
+        )
+
+    def _backed_off(self, scenario: Scenario) -> Scenario:
+        """The scenario with the speed and tilt bounds the inner controller plans with."""
+        s = self.settings
+        if not (s.speed_backoff_m_s or s.tilt_backoff_rad):
+            return scenario
+        b = scenario.params.bounds
+        for name, margin, bound in (
+            ("speed_backoff_m_s", s.speed_backoff_m_s, b.vxy_m_s),
+            ("tilt_backoff_rad", s.tilt_backoff_rad, b.tilt_rad),
+        ):
+            if margin >= bound:
+                raise ValueError(
+                    f"CompensationSettings.{name} = {margin:g} leaves no bound (the scenario's: {bound:g})"
+                )
+        tight = dataclasses.replace(
+            b, vxy_m_s=b.vxy_m_s - s.speed_backoff_m_s, tilt_rad=b.tilt_rad - s.tilt_backoff_rad
+        )
+        return dataclasses.replace(scenario, params=dataclasses.replace(scenario.params, bounds=tight))
+
     def _update_bias(self, x: np.ndarray) -> None:
-        """The disturbance observer's step: the innovation of the last period's vz prediction."""
+        """The disturbance observer's step: the innovation of the last period's velocity prediction
+        on the estimated axes (z with bias_observer, x and y with horizontal_observer)."""
         if self._last is None:
             return
         x_prev, u_prev = self._last
-        vz_pred = self.predictor.step(x_prev, u_prev, self.bias_m_s2)[S.VZ]
+        v_pred = self.predictor.step(x_prev, u_prev, self.bias)[VEL]
         s = self.settings
-        innovation = (x[S.VZ] - vz_pred) / self.predictor.dt_s
-        if math.isfinite(innovation):
-            self.bias_m_s2 = float(
-                np.clip(self.bias_m_s2 + s.bias_gain * innovation, -s.bias_max_m_s2, s.bias_max_m_s2)
-            )
+        innovation = (x[VEL] - v_pred) / self.predictor.dt_s
+        axes = np.array([s.horizontal_observer, s.horizontal_observer, s.bias_observer])
+        if not np.all(np.isfinite(innovation)):
+            return
+        gain = 1.0 if (self.n_updates == 0 and s.bias_init == "first") else s.bias_gain
+        self.bias = np.where(axes, np.clip(self.bias + gain * innovation, -s.bias_max_m_s2, s.bias_max_m_s2), 0.0)
+        self.n_updates += 1
 
     def act(self, obs: Observation) -> np.ndarray:
         s = self.settings
         x = np.asarray(obs.state, dtype=float)
-        if s.bias_observer:
+        if s.bias_observer or s.horizontal_observer:
             self._update_bias(x)
-        x_hat = self.predictor.predict(x, self.bias_m_s2) if s.latency_steps > 0 else x
+        if self.hook is not None:
+            self.hook.known_acceleration_m_s2 = np.array([self.bias[0], self.bias[1], 0.0])
+        x_hat = self.predictor.predict(x, self.bias) if s.latency_steps > 0 else x
         if not np.all(np.isfinite(x_hat)):  # a tumbling drone overflows the RK4: give the observed state
             self.nonfinite_predictions += 1
             x_hat = x
@@ -238,6 +341,7 @@ class LatencyCompensation:
         extra["comp_latency_steps"] = s.latency_steps
         extra["comp_shift_m"] = float(np.linalg.norm(x_hat[POS] - x[POS]))
         extra["comp_bias_m_s2"] = self.bias_m_s2
+        extra["comp_bias_x_m_s2"], extra["comp_bias_y_m_s2"] = float(self.bias[0]), float(self.bias[1])
         extra["comp_nonfinite_predictions"] = self.nonfinite_predictions
         self.info = ControllerInfo(
             solve_time_s=inner_info.solve_time_s,
