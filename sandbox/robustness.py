@@ -452,7 +452,8 @@ def cmd_robustness(args) -> int:
 
     controller_settings: dict[str, dict[str, Any]] = {}
     for key, value in parse_set(args.set).items():
-        name, _, rest = key.partition(".")
+        # `recon run --set controller.NAME.key=value` spells the same setting with its section
+        name, _, rest = key.removeprefix("controller.").partition(".")
         if name not in controllers or not rest:
             raise CLIError(
                 f"--set needs CONTROLLER.key=value with CONTROLLER one of --controllers ({', '.join(controllers)}), "
@@ -502,8 +503,9 @@ def register(subparsers) -> None:
         action="append",
         default=[],
         metavar="CONTROLLER.KEY=VALUE",
-        help="a controller setting over the scenario's table, e.g. "
-        "--set comp-safe-nmpc.compensation.latency_steps=1 (repeatable)",
+        help="a setting of a flown controller over the scenario's [controller.NAME] table, NAME.key=value "
+        "(recon run's controller.NAME.key=value is accepted too), e.g. "
+        "comp-safe-nmpc.compensation.latency_steps=1; not a scenario parameter (repeatable)",
     )
     p.add_argument("--quiet", action="store_true", help="no line per run on stderr")
     p.set_defaults(func=cmd_robustness)

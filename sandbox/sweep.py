@@ -34,6 +34,7 @@ import sys
 import time
 import tomllib
 import uuid
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -78,12 +79,16 @@ class CaseResult:
         ``"ExceptionType: message"`` when the function raised or its worker died, else None.
     wall_s : float
         Wall-clock time of the function call, s (measured where it ran).
+    warnings : list of (category, message)
+        The warnings the call raised, each once, in order (a Dask worker's would otherwise stay in
+        the worker's log); the runner warns them again in the calling process (`rewarn`).
     """
 
     label: str
     value: Any = None
     error: str | None = None
     wall_s: float = 0.0
+    warnings: list[tuple[type[Warning], str]] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -105,11 +110,26 @@ def run_case(case: Case) -> CaseResult:
         Its value, or its error as ``"Type: message"``; the wall time either way.
     """
     t0 = time.perf_counter()
-    try:
-        value = case.fn(*case.args, **case.kwargs)
-    except Exception as exc:  # noqa: BLE001 - a failing case is that case's row, never the end of the sweep
-        return CaseResult(case.label, None, f"{type(exc).__name__}: {exc}", time.perf_counter() - t0)
-    return CaseResult(case.label, value, None, time.perf_counter() - t0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            value = case.fn(*case.args, **case.kwargs)
+            error = None
+        except Exception as exc:  # noqa: BLE001 - a failing case is that case's row, never the end of the sweep
+            value, error = None, f"{type(exc).__name__}: {exc}"
+    seen: list[tuple[type[Warning], str]] = []
+    for w in caught:
+        item = (w.category, str(w.message))
+        if item not in seen:
+            seen.append(item)
+    return CaseResult(case.label, value, error, time.perf_counter() - t0, seen)
+
+
+def rewarn(result: CaseResult) -> None:
+    """Warn, in this process, what the case's call warned where it ran (the CLI prints each text
+    once per command, sandbox/cli/common.py `show_warning`)."""
+    for category, message in result.warnings:
+        warnings.warn(message, category, stacklevel=2)
 
 
 class Runner(Protocol):
@@ -150,6 +170,7 @@ class SerialRunner:
         results = []
         for case in cases:
             results.append(run_case(case))
+            rewarn(results[-1])
             if progress is not None:
                 progress(len(results), len(cases), results[-1])
         return results
@@ -240,6 +261,7 @@ class DaskRunner:
                 result = future.result()
             except Exception as exc:  # noqa: BLE001 - the worker died or the result could not travel: its row
                 result = CaseResult(cases[i].label, None, f"{type(exc).__name__}: {exc}", 0.0)
+            rewarn(result)
             results[i] = result
             done += 1
             if progress is not None:

@@ -172,3 +172,31 @@ def test_wind_figure_draws_the_logged_wind_and_drag():
     calm = run(load_scenario("conglomerate"), make_controller("hover"), duration_s=0.5)
     with pytest.raises(ValueError, match="no logged wind"):
         wind_figure(calm)
+
+
+def test_run_figures_draw_the_wind_when_the_log_has_it():
+    """`recon figures RUN` (sandbox.plots.run.run_figures): a "wind" figure with the logged wind
+    for a windy run, none for a calm one."""
+    import matplotlib.pyplot as plt
+
+    from sandbox.plots.run import run_figures
+
+    windy = run(load_scenario("wall", rb.case_overrides("wind")), make_controller("hover"), duration_s=0.5)
+    figs = run_figures(windy)
+    np.testing.assert_array_equal(figs["wind"].axes[0].lines[0].get_ydata(), windy.extras["dist_wind_m_s"][:, 0])
+    plt.close("all")
+    calm = run(load_scenario("wall"), make_controller("hover"), duration_s=0.5)
+    assert "wind" not in run_figures(calm)
+    plt.close("all")
+
+
+def test_robustness_set_takes_recon_runs_controller_section_spelling_too(tmp_path, capsys):
+    """`--set NAME.key=value` and recon run's `--set controller.NAME.key=value` are one setting."""
+    out = []
+    for i, key in enumerate(
+        ("comp-baseline.compensation.latency_steps", "controller.comp-baseline.compensation.latency_steps")
+    ):
+        argv = ["robustness", "wall", "--controllers", "comp-baseline", "--kinds", "delay", "--duration", "0.2"]
+        main([*argv, "--set", f"{key}=1", "--quiet", "--out", str(tmp_path / str(i))])
+        out.append(json.loads((tmp_path / str(i) / "robustness.json").read_text())["controller_settings"])
+    assert out[0] == out[1] == {"comp-baseline": {"compensation": {"latency_steps": 1}}}

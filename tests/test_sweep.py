@@ -63,6 +63,39 @@ def test_the_serial_runner_keeps_the_order_and_makes_a_raising_case_its_own_row(
     assert seen == [(i + 1, 5, f"c{i}") for i in range(5)]
 
 
+def _warns(x: float) -> float:
+    import warnings
+
+    for _ in range(3):  # the same text three times: one record
+        warnings.warn(f"case {x} is slow", RuntimeWarning, stacklevel=1)
+    warnings.warn("another text", UserWarning, stacklevel=1)
+    return x
+
+
+def test_a_cases_warnings_travel_with_its_result_once_and_are_warned_again_in_the_caller():
+    """A Dask worker's warnings would stay in its log: run_case returns them with the result
+    (each text once, with its category) and the runner warns them in the calling process."""
+    import warnings
+
+    from sandbox.sweep import rewarn, run_case
+
+    result = run_case(Case("w", _warns, (2.0,)))
+    assert result.value == 2.0 and result.warnings == [
+        (RuntimeWarning, "case 2.0 is slow"),
+        (UserWarning, "another text"),
+    ]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rewarn(result)
+        SerialRunner().map([Case("w", _warns, (1.0,))])
+    assert [(w.category, str(w.message)) for w in caught] == [
+        (RuntimeWarning, "case 2.0 is slow"),
+        (UserWarning, "another text"),
+        (RuntimeWarning, "case 1.0 is slow"),
+        (UserWarning, "another text"),
+    ]
+
+
 def test_labels_must_be_unique():
     with pytest.raises(ValueError, match="two cases of the sweep are labelled 'a'; labels must be unique"):
         SerialRunner().map([Case("a", _square, (1.0,)), Case("a", _square, (2.0,))])
@@ -109,6 +142,9 @@ def test_a_local_dask_cluster_gives_the_serial_sweep_exactly():
         assert len(pids) == 2 and os.getpid() not in pids  # processes, not threads of this one
         parallel = run_sweep(**spec, runner=runner)
         raising = runner.map([Case("ok", _square, (3.0,)), Case("bad", _boom, (1.0,))])
+        with pytest.warns(RuntimeWarning, match="case 5.0 is slow"):  # a worker's warning, warned here
+            warned = runner.map([Case("w", _warns, (5.0,))])
+        assert warned[0].warnings[0] == (RuntimeWarning, "case 5.0 is slow")
     assert len(serial.rows) == 8 and all(r.record.status == "ok" for r in serial.rows)
     assert _flown(parallel) == _flown(serial)
     assert len({json.dumps(f[2], sort_keys=True) for f in _flown(serial)}) == 8  # the cases differ

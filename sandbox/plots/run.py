@@ -152,7 +152,8 @@ def distances_figure(run: RunData, **kw):
 
 def run_figures(run: RunData) -> dict[str, plt.Figure]:
     """Every figure of a run, by file stem: path, heat, cost (and distances with obstacles; shield
-    behind the safety layer), plus the paper's figures for its scenario (sandbox.plots.paper)."""
+    behind the safety layer; wind when the log has one, sandbox.plots.robustness.wind_figure),
+    plus the paper's figures for its scenario (sandbox.plots.paper)."""
     from sandbox.plots.paper import scenario_figures
 
     figs = {"path": path_figure(run), "heat": heat_figure(run), "cost": cost_figure(run)}
@@ -163,6 +164,10 @@ def run_figures(run: RunData) -> dict[str, plt.Figure]:
         from sandbox.plots.safety import shield_figure
 
         figs["shield"] = shield_figure(run)
+    if "dist_wind_m_s" in getattr(run, "extras", {}):  # flown with a [disturbances.wind] table
+        from sandbox.plots.robustness import wind_figure
+
+        figs["wind"] = wind_figure(run)
     partial = run.meta.get("partial")
     if partial:  # an interrupted run: every figure says it shows only part of the planned flight
         flown, planned = partial.get("flown_s", float("nan")), partial.get("planned_s", float("nan"))
