@@ -205,14 +205,33 @@ def map_runs(fn: Callable[[Job], Cell], jobs: Sequence[Job], n_jobs: int = 1, pr
             if progress:
                 progress(cells[-1])
         return cells
+    import functools
     import multiprocessing as mp
+    import warnings
 
     with mp.get_context("spawn").Pool(n_jobs) as pool:
-        for cell in pool.imap(fn, jobs):
+        for cell, raised in pool.imap(functools.partial(_capturing_warnings, fn), jobs):
+            for category, message in raised:  # a worker's warnings, to this process's printer
+                warnings.warn(message, category, stacklevel=2)
             cells.append(cell)
             if progress:
                 progress(cell)
     return cells
+
+
+def _capturing_warnings(fn: Callable[[Job], Cell], job: Job) -> tuple[Cell, list[tuple[type[Warning], str]]]:
+    """fn(job) in a worker, with the warnings it raised (each text once): a worker's stderr is not
+    the CLI's one-line printer (sandbox/cli/common.py `show_warning`)."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cell = fn(job)
+    raised: list[tuple[type[Warning], str]] = []
+    for w in caught:
+        if (w.category, str(w.message)) not in raised:
+            raised.append((w.category, str(w.message)))
+    return cell, raised
 
 
 @dataclass

@@ -200,3 +200,25 @@ def test_robustness_set_takes_recon_runs_controller_section_spelling_too(tmp_pat
         main([*argv, "--set", f"{key}=1", "--quiet", "--out", str(tmp_path / str(i))])
         out.append(json.loads((tmp_path / str(i) / "robustness.json").read_text())["controller_settings"])
     assert out[0] == out[1] == {"comp-baseline": {"compensation": {"latency_steps": 1}}}
+
+
+def _warning_cell(job):
+    import warnings
+
+    warnings.warn(f"job {job} warns", RuntimeWarning, stacklevel=1)
+    warnings.warn(f"job {job} warns", RuntimeWarning, stacklevel=1)
+    return job * 2
+
+
+def test_map_runs_warns_a_workers_warnings_in_the_caller_once_per_run():
+    """With jobs > 1 the runs fly in spawned processes, whose warnings would go to their own
+    stderr and skip the CLI's printer: map_runs warns them again here, each text once per run."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert rb.map_runs(_warning_cell, [1, 2], n_jobs=2) == [2, 4]
+    assert [(w.category, str(w.message)) for w in caught] == [
+        (RuntimeWarning, "job 1 warns"),
+        (RuntimeWarning, "job 2 warns"),
+    ]
