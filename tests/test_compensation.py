@@ -219,6 +219,11 @@ def test_bias_observer_refuses_bad_settings():
         ({"bias_gain": 1.5}, r"bias_gain must be a number in \(0, 1\]"),
         ({"bias_max_m_s2": float("inf")}, "bias_max_m_s2 must be a finite number > 0"),
         ({"bias_max_m_s2": -1.0}, "bias_max_m_s2 must be a finite number > 0"),
+        ({"horizontal_observer": "yes"}, "horizontal_observer must be true or false"),
+        ({"horizontal_gain": 0.0}, r"horizontal_gain must be a number in \(0, 1\] or None"),
+        ({"bias_init": "last"}, "bias_init"),
+        ({"speed_backoff_m_s": -0.1}, "speed_backoff_m_s must be a finite number >= 0"),
+        ({"tilt_backoff_rad": float("nan")}, "tilt_backoff_rad must be a finite number >= 0"),
     ):
         with pytest.raises(ValueError, match=message):
             CompensationSettings.from_dict(table)

@@ -98,6 +98,9 @@ class CompensationSettings:
     horizontal_observer : bool
         Estimate the planar acceleration bias as well and hand it to the inner controller's
         known-acceleration hook (the NMPC's; module docstring).
+    horizontal_gain : float or None
+        The gain of the planar axes, in (0, 1]; None: bias_gain. (The planar innovation carries
+        the observed attitude's noise times g, 0.17 m/s^2 per degree.)
     bias_init : {"first", "zero"}
         "first": the first update takes the whole innovation; "zero": the estimate starts at 0
         and every update takes bias_gain of it.
@@ -115,6 +118,7 @@ class CompensationSettings:
     bias_gain: float = 0.3
     bias_max_m_s2: float = 4.0
     horizontal_observer: bool = False
+    horizontal_gain: float | None = None
     bias_init: Literal["first", "zero"] = "first"
     speed_backoff_m_s: float = 0.0
     tilt_backoff_rad: float = 0.0
@@ -127,6 +131,13 @@ class CompensationSettings:
         for name in ("bias_observer", "horizontal_observer"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"CompensationSettings.{name} must be true or false, got {getattr(self, name)!r}")
+        if self.horizontal_gain is not None and (
+            isinstance(self.horizontal_gain, bool)
+            or not (isinstance(self.horizontal_gain, (int, float)) and 0 < self.horizontal_gain <= 1)
+        ):
+            raise ValueError(
+                f"CompensationSettings.horizontal_gain must be a number in (0, 1] or None, got {self.horizontal_gain!r}"
+            )
         from sandbox.options import check_choice
 
         check_choice(self.bias_init, ("first", "zero"), "CompensationSettings.bias_init")
@@ -304,7 +315,10 @@ class LatencyCompensation:
         axes = np.array([s.horizontal_observer, s.horizontal_observer, s.bias_observer])
         if not np.all(np.isfinite(innovation)):
             return
-        gain = 1.0 if (self.n_updates == 0 and s.bias_init == "first") else s.bias_gain
+        h_gain = s.bias_gain if s.horizontal_gain is None else s.horizontal_gain
+        gain = np.array([h_gain, h_gain, s.bias_gain])
+        if self.n_updates == 0 and s.bias_init == "first":
+            gain = np.ones(3)
         self.bias = np.where(axes, np.clip(self.bias + gain * innovation, -s.bias_max_m_s2, s.bias_max_m_s2), 0.0)
         self.n_updates += 1
 
