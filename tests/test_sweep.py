@@ -13,6 +13,7 @@ import re
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import numpy as np
 import pytest
@@ -142,9 +143,11 @@ def test_a_local_dask_cluster_gives_the_serial_sweep_exactly():
         assert len(pids) == 2 and os.getpid() not in pids  # processes, not threads of this one
         parallel = run_sweep(**spec, runner=runner)
         raising = runner.map([Case("ok", _square, (3.0,)), Case("bad", _boom, (1.0,))])
-        with pytest.warns(RuntimeWarning, match="case 5.0 is slow"):  # a worker's warning, warned here
+        with warnings.catch_warnings(record=True) as caught:  # a worker's warnings, warned here
+            warnings.simplefilter("always")
             warned = runner.map([Case("w", _warns, (5.0,))])
-        assert warned[0].warnings[0] == (RuntimeWarning, "case 5.0 is slow")
+        assert [(w.category, str(w.message)) for w in caught] == warned[0].warnings
+        assert warned[0].warnings == [(RuntimeWarning, "case 5.0 is slow"), (UserWarning, "another text")]
     assert len(serial.rows) == 8 and all(r.record.status == "ok" for r in serial.rows)
     assert _flown(parallel) == _flown(serial)
     assert len({json.dumps(f[2], sort_keys=True) for f in _flown(serial)}) == 8  # the cases differ
