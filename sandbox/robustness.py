@@ -205,14 +205,33 @@ def map_runs(fn: Callable[[Job], Cell], jobs: Sequence[Job], n_jobs: int = 1, pr
             if progress:
                 progress(cells[-1])
         return cells
+    import functools
     import multiprocessing as mp
+    import warnings
 
     with mp.get_context("spawn").Pool(n_jobs) as pool:
-        for cell in pool.imap(fn, jobs):
+        for cell, raised in pool.imap(functools.partial(_capturing_warnings, fn), jobs):
+            for category, message in raised:  # a worker's warnings, to this process's printer
+                warnings.warn(message, category, stacklevel=2)
             cells.append(cell)
             if progress:
                 progress(cell)
     return cells
+
+
+def _capturing_warnings(fn: Callable[[Job], Cell], job: Job) -> tuple[Cell, list[tuple[type[Warning], str]]]:
+    """fn(job) in a worker, with the warnings it raised (each text once): a worker's stderr is not
+    the CLI's one-line printer (sandbox/cli/common.py `show_warning`)."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cell = fn(job)
+    raised: list[tuple[type[Warning], str]] = []
+    for w in caught:
+        if (w.category, str(w.message)) not in raised:
+            raised.append((w.category, str(w.message)))
+    return cell, raised
 
 
 @dataclass
@@ -452,7 +471,8 @@ def cmd_robustness(args) -> int:
 
     controller_settings: dict[str, dict[str, Any]] = {}
     for key, value in parse_set(args.set).items():
-        name, _, rest = key.partition(".")
+        # `recon run --set controller.NAME.key=value` spells the same setting with its section
+        name, _, rest = key.removeprefix("controller.").partition(".")
         if name not in controllers or not rest:
             raise CLIError(
                 f"--set needs CONTROLLER.key=value with CONTROLLER one of --controllers ({', '.join(controllers)}), "
@@ -502,8 +522,9 @@ def register(subparsers) -> None:
         action="append",
         default=[],
         metavar="CONTROLLER.KEY=VALUE",
-        help="a controller setting over the scenario's table, e.g. "
-        "--set comp-safe-nmpc.compensation.latency_steps=1 (repeatable)",
+        help="a setting of a flown controller over the scenario's [controller.NAME] table, NAME.key=value "
+        "(recon run's controller.NAME.key=value is accepted too), e.g. "
+        "comp-safe-nmpc.compensation.latency_steps=1; not a scenario parameter (repeatable)",
     )
     p.add_argument("--quiet", action="store_true", help="no line per run on stderr")
     p.set_defaults(func=cmd_robustness)

@@ -178,8 +178,15 @@ def _stage_inputs(rng, lay: ZetaLayout, plo, drone_hover_n: float):
 @pytest.mark.parametrize("n", [5, 50])
 @pytest.mark.parametrize(
     "changes",
-    [{}, {"cost_to_go": "geodesic"}, {"ray_yaw": "state"}, {"rk4_substeps": 2, "heat_far": "paper"}],
-    ids=["default", "cost-to-go", "rays-in-state", "substeps-paper-far"],
+    [
+        {},
+        {"cost_to_go": "geodesic"},
+        {"ray_yaw": "state"},
+        {"rk4_substeps": 2, "heat_far": "paper"},
+        {"known_acceleration": True},
+        {"known_acceleration": True, "cost_to_go": "geodesic"},
+    ],
+    ids=["default", "cost-to-go", "rays-in-state", "substeps-paper-far", "known-accel", "known-accel-cost-to-go"],
 )
 def test_mapped_heats_linearise_like_the_expanded_ones(n, changes):
     """heat_form "mapped" (one POI's heat law mapped over the POIs, the linearisation from F's
@@ -196,7 +203,16 @@ def test_mapped_heats_linearise_like_the_expanded_ones(n, changes):
     hover = float(QuadrotorModel(p.drone).hover_input()[0])
     rng = np.random.default_rng(n)
     for _ in range(5):
-        z, u, q = _stage_inputs(rng, lay, ocps["expanded"].model.params, hover)
+        plo = ocps["expanded"].model.params
+        z, u, q = _stage_inputs(rng, lay, plo, hover)
+        if st.known_acceleration:  # a force estimate the model adds (m/s^2): both forms take it
+            q[plo.accel] = rng.normal(0.0, 0.5, 3)
+            q0 = q.copy()
+            q0[plo.accel] = 0.0
+            dt = p.mpc.dt_s
+            for o in ocps.values():  # a constant acceleration a adds a dt to the velocities
+                dv = np.asarray(o.model.F(z, u, q) - o.model.F(z, u, q0)).ravel()[[S.VX, S.VY, S.VZ]]
+                np.testing.assert_allclose(dv, q[plo.accel] * dt, atol=1e-9)
         f_e, f_m = (np.asarray(o.model.F(z, u, q)) for o in ocps.values())
         assert np.max(np.abs(f_e - f_m)) <= 1e-12 * max(1.0, np.max(np.abs(f_e)))
         for name, a, b in zip("cAB", lins["expanded"](z, u, q), lins["mapped"](z, u, q), strict=True):

@@ -45,13 +45,16 @@ from sandbox.model.ocp import OCP
 
 def reduced_params(full: StageParamLayout, reduced: StageParamLayout, q: np.ndarray, sel: np.ndarray) -> np.ndarray:
     """The stage parameters of the K-POI OCP from those of the full one: POIs `sel` in its slots
-    (every per-POI field, the travel gains where the layouts have them), the same psi_ray."""
+    (every per-POI field, the travel gains where the layouts have them), the same known
+    acceleration and psi_ray."""
     out = np.zeros(reduced.size)
     for name in full.FIELDS:
         out[reduced.block(name)] = q[full.block(name)][sel]
     t_full, t_red = getattr(full, "travel", slice(0, 0)), getattr(reduced, "travel", slice(0, 0))
     if t_red.stop > t_red.start:
         out[t_red] = q[t_full][sel]
+    a_full, a_red = getattr(full, "accel", slice(0, 0)), getattr(reduced, "accel", slice(0, 0))
+    out[a_red] = q[a_full]  # the known acceleration (both or neither have it: the same settings)
     out[reduced.psi_ray] = q[full.psi_ray]
     return out
 

@@ -58,12 +58,15 @@ MAP_ROWS = ("map", "map+rays")
 class NMPCParamLayout(StageParamLayout):
     """The NMPC's stage parameters: StageParamLayout's POI data, then, with `cost_to_go`, one
     travel gain a_i (heat per metre) per POI (`travel_gains`; 0: no travel term for that POI),
+    then, with `known_acceleration`, a constant acceleration (3, m/s^2, world frame) the model adds,
     then psi_ray, last as in StageParamLayout (the RTI backends read the rays' heading as q[-1]).
 
-        q = [x | y | K_inc | K_dec | K_sigma | l_max | travel (n, with cost_to_go) | psi_ray]
+        q = [x | y | K_inc | K_dec | K_sigma | l_max | travel (n, with cost_to_go)
+             | accel (3, with known_acceleration) | psi_ray]
     """
 
     cost_to_go: bool = False
+    known_acceleration: bool = False
 
     @property
     def travel(self) -> slice:
@@ -72,12 +75,18 @@ class NMPCParamLayout(StageParamLayout):
         return slice(start, start + (self.n_poi if self.cost_to_go else 0))
 
     @property
+    def accel(self) -> slice:
+        """The known acceleration (x, y, z, m/s^2, world frame) added to the model's (empty
+        without known_acceleration): the hook of a disturbance observer."""
+        return slice(self.travel.stop, self.travel.stop + (3 if self.known_acceleration else 0))
+
+    @property
     def psi_ray(self) -> int:
-        return self.travel.stop
+        return self.accel.stop
 
     @property
     def size(self) -> int:
-        return self.travel.stop + 1
+        return self.accel.stop + 1
 
     def pack(self, gains, psi_ray_rad: float, travel=None) -> np.ndarray:
         """The whole q: the POI data of `gains`, the travel gains (None: 0) and psi_ray_rad."""
@@ -85,7 +94,8 @@ class NMPCParamLayout(StageParamLayout):
         a = np.zeros(n_travel) if travel is None else np.asarray(travel, float).ravel()
         if a.shape != (n_travel,):
             raise ValueError(f"NMPCParamLayout.pack: {a.size} travel gains, the layout expects {n_travel}")
-        return np.concatenate([self.pack_poi(gains), a, [float(psi_ray_rad)]])
+        acc = np.zeros(self.accel.stop - self.accel.start)
+        return np.concatenate([self.pack_poi(gains), a, acc, [float(psi_ray_rad)]])
 
 
 #: travel_gains: the smallest heat of the target a_j is divided by (bounds a_j near xi = 0)
@@ -201,7 +211,8 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
     f_iota = QuadrotorModel(params.drone).f_sym
     # without the cost-to-go, the paper's q (the layout the kinematic planner shares)
     travel = settings.cost_to_go != "none"
-    plo = NMPCParamLayout(layout.n_xi, True) if travel else StageParamLayout(layout.n_xi)
+    accel = settings.known_acceleration
+    plo = NMPCParamLayout(layout.n_xi, travel, accel) if travel or accel else StageParamLayout(layout.n_xi)
 
     def distance(xy, poi_xy, l_max):
         """The predictor's l: the planar distance, capped smoothly at h_inc's peak (0.8785 l_max)
@@ -231,19 +242,30 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
         return xi_dot
 
     q_sx = ca.SX.sym("q", plo.size)
-    poi_xy, k_inc, k_dec, k_sigma, l_max, psi_ray_sx = plo.unpack(q_sx)
-    a_sx = q_sx[plo.travel] if isinstance(plo, NMPCParamLayout) else None
+    poi_xy, k_inc, k_dec, k_sigma, l_max, _psi_ray = plo.unpack(q_sx)
+    a_sx = q_sx[plo.travel] if isinstance(plo, NMPCParamLayout) and travel else None
+    # the drone's parameters in q: psi_ray, then (known_acceleration) the acceleration
+    drone_q = [plo.psi_ray] + (list(range(plo.accel.start, plo.accel.stop)) if isinstance(plo, NMPCParamLayout) else [])
 
     def ray_heading(iota, psi_ray_q):
         # ray_yaw "frozen": the rays keep the measured heading psi_0 (q's psi_ray) over the horizon
         return psi_ray_q if settings.ray_yaw == "frozen" else iota[S.PSI]
 
+    def drone_rates(iota, u, e):
+        """iota_dot and d_dot for the drone's parameters e = q[drone_q]: psi_ray (and the known
+        acceleration, a constant force / m in the world frame, added to the velocities' rates)."""
+        iota_dot = f_iota(iota, u)
+        if accel:
+            iota_dot = iota_dot + ca.vertcat(ca.SX.zeros(int(S.VX)), e[1:4], ca.SX.zeros(len(S) - int(S.VZ) - 1))
+        d_dot = distance_rates(iota[S.VX], iota[S.VY], ray_heading(iota, e[0]), angles, xp=ca)
+        return iota_dot, d_dot
+
     def f_zeta(z, u):
         iota = z[layout.iota]
         p = ca.vertcat(iota[S.X], iota[S.Y], iota[S.VX], iota[S.VY])
         xi_dot = rates(p, z[layout.xi], poi_xy, k_inc, k_dec, k_sigma, l_max, a_sx)
-        d_dot = distance_rates(iota[S.VX], iota[S.VY], ray_heading(iota, psi_ray_sx), angles, xp=ca)
-        return ca.vertcat(f_iota(iota, u), d_dot, xi_dot)
+        iota_dot, d_dot = drone_rates(iota, u, q_sx[drone_q])
+        return ca.vertcat(iota_dot, d_dot, xi_dot)
 
     xy_s, xi_s = ca.SX.sym("xy", 2), ca.SX.sym("xi", layout.n_xi)
     xi_dot_fn = ca.Function(
@@ -261,7 +283,7 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
         F = ca.Function("F", [zs, us, q_sx], [z_next], ["zeta", "u", "q"], ["zeta_next"])
     else:
         F, linearisation, heat_rows = _mapped_stage(
-            layout, plo, travel, settings.rk4_substeps, h, f_iota, rates, ray_heading, angles
+            layout, plo, travel, drone_q, settings.rk4_substeps, h, drone_rates, rates
         )
     rays = None
     if settings.ray_yaw == "frozen" and layout.n_d > 0:
@@ -298,7 +320,8 @@ def _rk4_points(f, x, u, dt, point):
 
 
 def _drone_rk4_lin(f_w, w1, u1, psi1, substeps: int, h: float, point) -> ca.Function:
-    """(w, u, psi_ray) -> (w_next, P, dw_next/d(w, u), dP/d(w, u)) of the drone and rays' RK4, the
+    """(w, u, e) -> (w_next, P, dw_next/d(w, u), dP/d(w, u)) of the drone and rays' RK4 (e: the
+    drone's parameters, psi_ray (and the known acceleration)), the
     Jacobian by the chain rule through RK4's four stages (MX), with f's own Jacobian (expanded SX,
     small) at each: the generated code holds f's Jacobian once instead of RK4's expanded one,
     which was most of the mapped form's C code."""
@@ -306,7 +329,7 @@ def _drone_rk4_lin(f_w, w1, u1, psi1, substeps: int, h: float, point) -> ca.Func
     wu = ca.vertcat(w1, u1)
     fw = f_w(w1, u1)
     f_lin = ca.Function("drone_f_lin", [w1, u1, psi1], [fw, ca.densify(ca.jacobian(fw, wu))])
-    wm, um, pm = ca.MX.sym("w", n_w), ca.MX.sym("u", nu), ca.MX.sym("psi_ray")
+    wm, um, pm = ca.MX.sym("w", n_w), ca.MX.sym("u", nu), ca.MX.sym("e", psi1.numel())
     du = ca.horzcat(ca.MX(nu, n_w), ca.MX.eye(nu))  # du/d(w0, u)
 
     def rows(dx):  # point() of a Jacobian: its x, y, vx, vy rows
@@ -335,7 +358,14 @@ def _drone_rk4_lin(f_w, w1, u1, psi1, substeps: int, h: float, point) -> ca.Func
 
 
 def _mapped_stage(
-    layout: ZetaLayout, plo: StageParamLayout, travel: bool, substeps: int, h: float, f_iota, rates, ray_heading, angles
+    layout: ZetaLayout,
+    plo: StageParamLayout,
+    travel: bool,
+    drone_q: list[int],
+    substeps: int,
+    h: float,
+    drone_rates,
+    rates,
 ):
     """F and its linearisation with the heats as one POI's function mapped over the POIs.
 
@@ -354,12 +384,10 @@ def _mapped_stage(
         rows alone (OCPModel.heat_rows).
     """
     n, n_w = plo.n_poi, layout.xi.start
-    w1, u1, psi1 = ca.SX.sym("w", n_w), ca.SX.sym("u", N_INPUT), ca.SX.sym("psi_ray")
+    w1, u1, psi1 = ca.SX.sym("w", n_w), ca.SX.sym("u", N_INPUT), ca.SX.sym("e", len(drone_q))
 
     def f_w(w, u):
-        iota = w[layout.iota]
-        d_dot = distance_rates(iota[S.VX], iota[S.VY], ray_heading(iota, psi1), angles, xp=ca)
-        return ca.vertcat(f_iota(iota, u), d_dot)
+        return ca.vertcat(*drone_rates(w[layout.iota], u, psi1))
 
     def point(w):
         return ca.vertcat(w[S.X], w[S.Y], w[S.VX], w[S.VY])
@@ -372,7 +400,7 @@ def _mapped_stage(
     drone = ca.Function("drone_rk4", [w1, u1, psi1], [w_next, P])
     drone_lin = _drone_rk4_lin(f_w, w1, u1, psi1, substeps, h, point)
     zm, um, qm = ca.MX.sym("z", layout.size), ca.MX.sym("u", N_INPUT), ca.MX.sym("q", plo.size)
-    psi_q = qm[plo.psi_ray]
+    psi_q = qm[drone_q]
     if n == 0:
         wn, _ = drone(zm, um, psi_q)
         wn2, _, Jw, _ = drone_lin(zm, um, psi_q)
@@ -403,7 +431,7 @@ def _mapped_stage(
     # q's POI data is field-major (StageParamLayout): reshaped to (n, fields) and transposed,
     # column i is POI i's
     C = ca.reshape(qm[plo.poi], n, len(plo.FIELDS)).T
-    if isinstance(plo, NMPCParamLayout):
+    if isinstance(plo, NMPCParamLayout) and travel:
         C = ca.vertcat(C, qm[plo.travel].T)
     w, xi = zm[:n_w], zm[layout.xi].T
     wn, Pm = drone(w, um, psi_q)
