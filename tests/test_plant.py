@@ -206,6 +206,41 @@ def test_obstacles_are_placed_and_collide():
         assert report.contacts[0].body_name == "wall"
 
 
+def _contacts_per_step(plant, x0, commands, wind=None):
+    """Every physics step's contacts (body, point, force) flying `commands`, one per step."""
+    plant.reset(x0)
+    out = []
+    for u in commands:
+        report = plant.step(u, n_steps=1, wind_m_s=wind)
+        out.append([(c.body_id, c.position_m, c.normal_force_n) for c in report.contacts])
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_contact_gate_finds_every_contact_of_the_ungated_query(seed):
+    """`Plant.step` queries contacts only near a static body (CONTACT_GATE_M). Over a seeded
+    family of flights into the box, the wall and the floor (random starts, velocities, inputs,
+    with and without the disturbed path), it reports exactly what a query after every physics
+    step reports, and the flights do touch something."""
+    rng = np.random.default_rng(seed)
+    box = Obstacle(urdf=WORLDS_DIR / "box.urdf", position_m=(5.0, 5.0, 0.0), yaw_rad=float(rng.uniform(0, 1)))
+    wall = Obstacle(urdf=WORLDS_DIR / "wall.urdf", position_m=(2.0, 7.0, 0.0), yaw_rad=float(rng.uniform(0, 3)))
+    start = rng.uniform((2.5, 3.0, 0.3), (7.5, 7.5, 2.0))
+    aim = np.array([5.0, 5.0, rng.uniform(0.0, 2.0)]) - start  # towards the box, up or down
+    x0 = make_state(pos_m=start, vel_m_s=rng.uniform(1.0, 4.0) * aim / np.linalg.norm(aim))
+    commands = [make_input(MG * rng.uniform(0.0, 1.3), rng.normal(0.0, 0.02, 3)) for _ in range(480)]
+    wind = (1.0, -0.5, 0.0) if seed % 2 else None
+    kwargs = dict(obstacles=[box, wall], floor_urdf=WORLDS_DIR / "floor_10x10.urdf")
+    with Plant(PARAMS, **kwargs) as gated, Plant(PARAMS, **kwargs) as ungated:
+        ungated._contact_boxes = [(-math.inf,) * 3 + (math.inf,) * 3]  # every step queried
+        got = _contacts_per_step(gated, x0, commands, wind)
+        want = _contacts_per_step(ungated, x0, commands, wind)
+        far = make_state(pos_m=(8.5, 2.0, 2.0))
+        assert not gated._near_static(far[POS])  # the gate does skip the query in open space
+    assert got == want
+    assert sum(map(len, got)) > 0
+
+
 def test_saturation_applies_twice_the_weight():
     with Plant(PARAMS) as plant:
         plant.reset(make_state(pos_m=(0, 0, 2)))

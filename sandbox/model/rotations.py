@@ -11,6 +11,8 @@ and the NumPy plant read back through the same lines. Quaternions are (x, y, z, 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -61,24 +63,38 @@ def skew(w, xp=np):
     return _stack([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], xp)
 
 
-def euler_from_rotation(R: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles (phi, theta, psi) of a rotation matrix (NumPy; theta in [-pi/2, pi/2])."""
-    theta = -np.arcsin(np.clip(R[2, 0], -1.0, 1.0))
-    phi = np.arctan2(R[2, 1], R[2, 2])
-    psi = np.arctan2(R[1, 0], R[0, 0])
+def euler_from_rotation(R) -> np.ndarray:
+    """ZYX Euler angles (phi, theta, psi) of a rotation matrix (NumPy; theta in [-pi/2, pi/2]).
+
+    `R` is a 3 x 3 array or its rows as sequences (`rotation_rows_from_quaternion`).
+    """
+    theta = -np.arcsin(min(max(R[2][0], -1.0), 1.0))  # np.clip's result, without its call overhead
+    phi = np.arctan2(R[2][1], R[2][2])
+    psi = np.arctan2(R[1][0], R[0][0])
     return np.array([phi, theta, psi])
+
+
+def rotation_rows_from_quaternion(q) -> tuple[tuple[float, float, float], ...]:
+    """The rows of the rotation matrix of a unit quaternion (x, y, z, w), as Python floats.
+
+    The plant calls this at every physics step, so it avoids NumPy's per-call overhead where
+    that changes no bit: the quaternion is normalised by sqrt(q . q), which is what
+    `np.linalg.norm` computes for a vector (the same BLAS dot, hence the same rounding), and the
+    entries are the same expressions in the same order on IEEE doubles.
+    """
+    qa = np.array(q, dtype=float)
+    n = math.sqrt(qa.dot(qa))
+    x, y, z, w = float(qa[0]) / n, float(qa[1]) / n, float(qa[2]) / n, float(qa[3]) / n
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+        (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+        (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
+    )
 
 
 def rotation_from_quaternion(q) -> np.ndarray:
     """Rotation matrix of a unit quaternion (x, y, z, w)."""
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return np.array(rotation_rows_from_quaternion(q))
 
 
 def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:

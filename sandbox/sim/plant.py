@@ -44,7 +44,7 @@ from sandbox.model.rotations import (
     euler_from_rotation,
     euler_rates_from_body_rates,
     quaternion_from_euler,
-    rotation_from_quaternion,
+    rotation_rows_from_quaternion,
     rotation_zyx,
 )
 from sandbox.params import DroneParams, Params
@@ -56,7 +56,13 @@ DRONE_URDF = WORLDS_DIR / "quadrotor.urdf"
 DRONE_COLLISION_GROUP = 1 << 5
 #: Where the drone waits until the first reset: level, at rest, 1 m above the origin.
 _PARKED_STATE = make_state(pos_m=(0.0, 0.0, 1.0))
-_E3 = np.array([0.0, 0.0, 1.0])
+#: Contacts are only queried after a physics step that began with the drone's bounding sphere
+#: within this distance (m) of a static body's bounding box. Bullet keeps a contact point only
+#: within its contact breaking threshold (0.02 m) plus the shapes' collision margins (0.04 m
+#: each), and the drone covers 0.04 m in one 1/240 s step at 10 m/s, so farther away there is
+#: nothing to find: the query's answer is the empty list either way (tests/test_plant.py checks
+#: it against querying after every step).
+CONTACT_GATE_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -176,6 +182,28 @@ class Plant:
             i: p.getBodyInfo(i, physicsClientId=cid)[1].decode() for i in range(p.getNumBodies(physicsClientId=cid))
         }
         self.reset(_PARKED_STATE)
+        self._contact_boxes = self._static_boxes(CONTACT_GATE_M)
+
+    def _static_boxes(self, margin_m: float) -> list[tuple[float, float, float, float, float, float]]:
+        """Each static link's bounding box grown by the drone's bounding radius + margin_m:
+        (x_min, y_min, z_min, x_max, y_max, z_max) in m, world frame. The bodies are fixed, so
+        their boxes are too. The radius bounds the drone's shape about its base position in any
+        attitude (half the diagonal of its box, measured at the parked pose, plus the offset)."""
+        cid = self.client
+        lo, hi = (np.asarray(v) for v in p.getAABB(self.drone_id, -1, physicsClientId=cid))
+        centre = np.asarray(p.getBasePositionAndOrientation(self.drone_id, physicsClientId=cid)[0])
+        grow = float(np.linalg.norm(hi - lo) / 2 + np.linalg.norm((hi + lo) / 2 - centre)) + margin_m
+        boxes = []
+        for body in [b for b in (self.floor_id, *self.obstacle_ids) if b is not None]:
+            for link in range(-1, p.getNumJoints(body, physicsClientId=cid)):
+                b_lo, b_hi = p.getAABB(body, link, physicsClientId=cid)
+                boxes.append((*(v - grow for v in b_lo), *(v + grow for v in b_hi)))
+        return boxes
+
+    def _near_static(self, pos) -> bool:
+        """True when the drone at base position `pos` may touch a static body (see CONTACT_GATE_M)."""
+        x, y, z = pos
+        return any(x0 <= x <= x1 and y0 <= y <= y1 and z0 <= z <= z1 for x0, y0, z0, x1, y1, z1 in self._contact_boxes)
 
     # -- lifecycle ---------------------------------------------------------------------------
     def close(self) -> None:
@@ -209,11 +237,11 @@ class Plant:
         cid = self._cid()
         pos, quat = p.getBasePositionAndOrientation(self.drone_id, physicsClientId=cid)
         vel, omega_w = p.getBaseVelocity(self.drone_id, physicsClientId=cid)
-        R = rotation_from_quaternion(quat)
-        eta = euler_from_rotation(R)
+        rows = rotation_rows_from_quaternion(quat)
+        eta = euler_from_rotation(rows)
         x = np.empty(N_STATE)
         x[POS], x[EULER], x[VEL] = pos, eta, vel
-        x[EULER_RATE] = euler_rates_from_body_rates(eta, R.T @ np.asarray(omega_w))
+        x[EULER_RATE] = euler_rates_from_body_rates(eta, np.array(rows).T @ np.asarray(omega_w))
         return x
 
     # -- stepping ----------------------------------------------------------------------------
@@ -258,16 +286,22 @@ class Plant:
             return self._step_disturbed(u, int(n_steps), wind_m_s, thrust_noise_n)
         u_applied, saturated = self.mixer.apply_limits(u)
         contacts: list[Contact] = []
+        fz, tau = float(u_applied[U.FZ]), u_applied[TAU]
+        body, dt = self.drone_id, self.dt_s
+        # The body of this loop runs 12 times a control period: plain floats where they give the
+        # same bits as the NumPy expressions (F_w = f_z R e3 is f_z times R's last column; R tau
+        # stays a NumPy product, whose BLAS rounding a Python sum would not reproduce).
         for _ in range(int(n_steps)):
-            pos, quat = p.getBasePositionAndOrientation(self.drone_id, physicsClientId=cid)
-            R = rotation_from_quaternion(quat)
-            force_w = u_applied[U.FZ] * (R @ _E3)
-            torque_w = R @ u_applied[TAU]
-            p.applyExternalForce(self.drone_id, -1, force_w.tolist(), pos, p.WORLD_FRAME, physicsClientId=cid)
-            p.applyExternalTorque(self.drone_id, -1, torque_w.tolist(), p.WORLD_FRAME, physicsClientId=cid)
+            pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+            rows = rotation_rows_from_quaternion(quat)
+            force_w = [fz * rows[0][2], fz * rows[1][2], fz * rows[2][2]]
+            torque_w = (np.array(rows) @ tau).tolist()
+            p.applyExternalForce(body, -1, force_w, pos, p.WORLD_FRAME, physicsClientId=cid)
+            p.applyExternalTorque(body, -1, torque_w, p.WORLD_FRAME, physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
-            self.time_s += self.dt_s
-            contacts += self.contacts()
+            self.time_s += dt
+            if self._near_static(pos):
+                contacts += self.contacts()
         return StepReport(u_applied=u_applied, saturated=saturated, contacts=contacts, t_s=self.time_s)
 
     def _step_disturbed(self, u: np.ndarray, n_steps: int, wind_m_s, thrust_noise_n) -> StepReport:
@@ -285,23 +319,26 @@ class Plant:
         drag_c = self.params.drone.drag_coefficient_n_s_m
         wrench_sum, drag_sum = np.zeros(N_INPUT), np.zeros(3)
         contacts: list[Contact] = []
+        allocation, body = self.mixer.allocation, self.drone_id
         for _ in range(n_steps):
             self.rotor_thrusts_n = self.rotor_thrusts_n + alpha * (f_target - self.rotor_thrusts_n)
-            wrench = self.mixer.wrench(self.rotor_thrusts_n)
-            pos, quat = p.getBasePositionAndOrientation(self.drone_id, physicsClientId=cid)
-            R = rotation_from_quaternion(quat)
-            force_w = wrench[U.FZ] * (R @ _E3)
+            wrench = allocation @ self.rotor_thrusts_n  # Mixer.wrench without its checks
+            pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+            rows = rotation_rows_from_quaternion(quat)
+            fz = float(wrench[U.FZ])
+            force_w = [fz * rows[0][2], fz * rows[1][2], fz * rows[2][2]]
             if wind is not None:
-                vel = np.asarray(p.getBaseVelocity(self.drone_id, physicsClientId=cid)[0])
+                vel = np.asarray(p.getBaseVelocity(body, physicsClientId=cid)[0])
                 drag = drag_c * (wind - vel)
-                force_w = force_w + drag
+                force_w = (np.asarray(force_w) + drag).tolist()
                 drag_sum += drag
-            torque_w = R @ wrench[TAU]
-            p.applyExternalForce(self.drone_id, -1, force_w.tolist(), pos, p.WORLD_FRAME, physicsClientId=cid)
-            p.applyExternalTorque(self.drone_id, -1, torque_w.tolist(), p.WORLD_FRAME, physicsClientId=cid)
+            torque_w = (np.array(rows) @ wrench[TAU]).tolist()
+            p.applyExternalForce(body, -1, force_w, pos, p.WORLD_FRAME, physicsClientId=cid)
+            p.applyExternalTorque(body, -1, torque_w, p.WORLD_FRAME, physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
             self.time_s += self.dt_s
-            contacts += self.contacts()
+            if self._near_static(pos):
+                contacts += self.contacts()
             wrench_sum += wrench
         return StepReport(
             u_applied=wrench_sum / n_steps,
