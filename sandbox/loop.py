@@ -19,8 +19,9 @@ still save and draw them.
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict
 
 import numpy as np
@@ -30,9 +31,9 @@ from sandbox.log import RunData, RunRecorder, package_versions, shield_code
 from sandbox.model.layout import N_INPUT
 from sandbox.scenario import Scenario
 from sandbox.sim.plant import Plant
-from sandbox.sim.simulation import Simulation, start_state
+from sandbox.sim.simulation import LoopTiming, Simulation, start_state
 
-__all__ = ["ProgressFn", "RunInterrupted", "run", "scenario_meta", "start_state"]
+__all__ = ["LoopTiming", "ProgressFn", "RunInterrupted", "run", "scenario_meta", "start_state"]
 
 #: progress(step, n_steps, row) is called after every control step; row has t_s, heat_sum,
 #: solve_time_s and fallbacks so far.
@@ -85,6 +86,16 @@ def scenario_meta(scenario: Scenario) -> dict:
     }
 
 
+@contextlib.contextmanager
+def _timed(timing: LoopTiming, sim: Simulation, t_start: float) -> Iterator[None]:
+    """Share `timing` with the simulation, and record the loop's wall time however it ends."""
+    sim.timing = timing
+    try:
+        yield
+    finally:
+        timing.total_s = time.perf_counter() - t_start
+
+
 def run(
     scenario: Scenario,
     controller: Controller,
@@ -94,6 +105,7 @@ def run(
     progress: ProgressFn | None = None,
     on_frame: Callable[[Plant, int], None] | None = None,
     initial_state: np.ndarray | None = None,
+    timing: LoopTiming | None = None,
 ) -> RunData:
     """Fly `controller` on `scenario` and return the log.
 
@@ -116,6 +128,9 @@ def run(
         ``on_frame(plant, k)`` after every control step (video frames).
     initial_state : numpy.ndarray, optional
         12-vector in layout `S`; default hovering at the scenario's start pose.
+    timing : LoopTiming, optional
+        Filled with where the wall time went (controller, plant, sensors, heat, the whole loop)
+        and the simulated time, also when the run is interrupted; `recon run` prints it.
 
     Returns
     -------
@@ -146,21 +161,26 @@ def run(
         meta["disturbances"] = scenario.disturbances.to_dict()
     recorder = RunRecorder(len(scenario.pois), len(params.sensors.angles_rad), meta)
     fallbacks = 0
+    timing = LoopTiming() if timing is None else timing
+    t_start = time.perf_counter()
 
-    with Simulation(scenario, gui=gui) as sim:
+    with Simulation(scenario, gui=gui) as sim, _timed(timing, sim, t_start):
         obs = sim.reset(seed, initial_state)
         controller.reset(scenario)
+        timing.setup_s = time.perf_counter() - t_start
         try:
             for k in range(n_steps):
                 t0 = time.perf_counter()
                 u = np.asarray(controller.act(obs), dtype=float)
                 solve_time = time.perf_counter() - t0
+                timing.controller_s += solve_time
                 if u.shape != (N_INPUT,) or not np.all(np.isfinite(u)):
                     raise ValueError(
                         f"controller '{meta['controller']}' returned {u!r} at t = {k * dt:.2f} s; "
                         f"it must return {N_INPUT} finite numbers [f_z, tau_phi, tau_theta, tau_psi]"
                     )
                 step = sim.step(u, solve_time_s=solve_time)
+                timing.simulated_s = (k + 1) * dt
                 report = step.report
                 info = controller.info
                 fallbacks += bool(info.fallback)

@@ -218,6 +218,24 @@ def test_closed_loop_flies_the_golden_trajectory(case, golden):
     check_equal(case, record(case, golden), golden)
 
 
+def test_loop_timing_accounts_for_the_run():
+    """`run(timing=...)` says where the wall time went: every part measured, the parts within
+    the stepping, set-up plus stepping the whole, the simulated time the run's (no speed is
+    asserted: the figures depend on the machine)."""
+    from sandbox.control.registry import make_controller
+    from sandbox.loop import LoopTiming, run
+    from sandbox.scenario import load_scenario
+
+    timing = LoopTiming()
+    run(load_scenario("obstacle"), make_controller("baseline"), 2.0, timing=timing)
+    parts = (timing.controller_s, timing.plant_s, timing.sensors_s, timing.heat_s)
+    assert timing.simulated_s == pytest.approx(2.0) and timing.setup_s > 0 and all(v > 0 for v in parts)
+    assert timing.setup_s + timing.stepping_s == pytest.approx(timing.total_s)
+    assert sum(parts) + timing.other_s == pytest.approx(timing.stepping_s) and timing.other_s > 0
+    assert timing.real_time_factor == pytest.approx(2.0 / timing.stepping_s)
+    assert timing.summary().startswith("2 s simulated in ")
+
+
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     write_golden()

@@ -179,3 +179,22 @@ def test_distances_moved_is_the_integral_of_equation_4():
     moved = distances_moved(d0, np.sin(t[-1]), t[-1] ** 2, psi, angles)[:, 0]
     assert np.allclose(moved, integrated, rtol=0, atol=1e-7)
     assert np.allclose(distances_moved(d0, 0.0, 0.0, psi, angles)[:, 0], d0)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_reading_from_a_given_state_is_reading_from_the_plant(seed):
+    """`read(state)` (what `Simulation.step` passes: the state it has just read) gives exactly
+    the readings and noise draws of `read()`, which reads the state from PyBullet itself."""
+    rng = np.random.default_rng(seed)
+    noisy = SensorParams(angles_rad=SIXTEEN_RAYS.angles_rad, noise_std_m=0.05, dropout_prob=0.1)
+    with Plant(PARAMS, obstacles=[WALL, BOX], floor_urdf=FLOOR) as plant:
+        given, own = RaySensors(plant, noisy, seed=seed, height_offset_m=0.05), RaySensors(plant, noisy, seed=seed)
+        own.height_offset_m = 0.05
+        readings = []
+        for _ in range(20):
+            euler = (*rng.uniform(-0.4, 0.4, 2), rng.uniform(-math.pi, math.pi))
+            plant.reset(make_state(pos_m=rng.uniform((1, 1, 0.5), (9, 9, 2.5)), euler_rad=euler))
+            a, b = given.read(plant.state()), own.read()
+            np.testing.assert_array_equal(a, b)
+            readings.append(a)
+    assert np.mean(np.array(readings) < MAX_RANGE_M) > 0.2  # the rays do hit the wall and the box

@@ -164,10 +164,11 @@ def cmd_run(args) -> int:
 
 def _fly(args, scenario, controller, label: str, duration: float, record: Path | None, out: Path) -> int:
     from sandbox.log import save_run
-    from sandbox.loop import RunInterrupted, run
+    from sandbox.loop import LoopTiming, RunInterrupted, run
     from sandbox.verdict import attach_verdict, no_patrol_reason
 
     print(f"flying '{scenario.name}' with '{label}' for {duration:g} s -> {out}/", file=sys.stderr)
+    timing = LoopTiming()
     with sigterm_as_interrupt():
         try:
             data = run(
@@ -177,6 +178,7 @@ def _fly(args, scenario, controller, label: str, duration: float, record: Path |
                 seed=args.seed,
                 gui=args.gui,
                 progress=None if args.quiet else Progress(),
+                timing=timing,
             )
         except RunInterrupted as stop:
             return _save_partial(stop, out, args)
@@ -184,6 +186,8 @@ def _fly(args, scenario, controller, label: str, duration: float, record: Path |
     data.meta["no_patrol"] = no_patrol_reason(data, controller)
     save_run(data, out)
     print(summary_text(data))
+    # the result before the figures, which take a second or two: flushed, so a pipe shows it too
+    print(timing.summary(), flush=True)
     if not args.no_figures:
         paths = write_figures(data, out)
         print(f"figures: {', '.join(p.name for p in paths if p.suffix == '.png')} in {out}/")

@@ -64,23 +64,35 @@ class RaySensors:
         """World heading of each ray for drone yaw psi_rad."""
         return self.angles_rad + psi_rad
 
-    def true_distances(self) -> np.ndarray:
-        """Noise-free distances (N_d,) in m from the drone's current pose; r_max on a miss."""
-        x = self.plant.state()
+    def true_distances(self, state: np.ndarray | None = None) -> np.ndarray:
+        """Noise-free distances (N_d,) in m from the drone's pose; r_max on a miss.
+
+        Parameters
+        ----------
+        state : numpy.ndarray, optional
+            The plant's current 12-state (layout S) if the caller has just read it (as
+            `Simulation.step` has), so it is not read from PyBullet a second time; default
+            `plant.state()`. Only its position and yaw are used.
+        """
+        x = self.plant.state() if state is None else state
         origin = x[POS] + np.array([0.0, 0.0, self.height_offset_m])
         heading = self.headings_rad(x[S.PSI])
-        directions = np.stack([np.cos(heading), np.sin(heading), np.zeros_like(heading)], axis=1)
-        starts = np.tile(origin, (self.n_rays, 1))
-        ends = starts + self.max_range_m * directions
+        directions = np.empty((self.n_rays, 3))
+        directions[:, 0], directions[:, 1], directions[:, 2] = np.cos(heading), np.sin(heading), 0.0
+        start = origin.tolist()
+        ends = origin + self.max_range_m * directions  # each row: start + r_max direction
         hits = p.rayTestBatch(
-            starts.tolist(), ends.tolist(), collisionFilterMask=_RAY_MASK, physicsClientId=self.plant.client
+            [start] * self.n_rays, ends.tolist(), collisionFilterMask=_RAY_MASK, physicsClientId=self.plant.client
         )
         fractions = np.array([h[2] if h[0] >= 0 else 1.0 for h in hits])
         return fractions * self.max_range_m
 
-    def read(self) -> np.ndarray:
-        """Readings (N_d,) in m: true distances with the seeded noise and dropout of SensorParams."""
-        d = self.true_distances()
+    def read(self, state: np.ndarray | None = None) -> np.ndarray:
+        """Readings (N_d,) in m: true distances with the seeded noise and dropout of SensorParams.
+
+        `state`: as in `true_distances` (the plant's current state, if just read).
+        """
+        d = self.true_distances(state)
         hit = d < self.max_range_m
         noise = self.rng.normal(0.0, 1.0, self.n_rays) * self.sensors.noise_std_m
         lost = self.rng.random(self.n_rays) < self.sensors.dropout_prob

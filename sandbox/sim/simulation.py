@@ -9,7 +9,7 @@ One control period k (dt = params.sim.control_period_s):
     step(u_k):         hold u_k for params.sim.substeps physics steps (the mixer saturates rotors);
                        x_{k+1} = plant state;
                        xi_{k+1} = heat.step(p_k, p_{k+1}, dt) (RK4 along the flown segment);
-                       d_{k+1} = sensors.read()
+                       d_{k+1} = sensors.read(x_{k+1}) (rays from the state just read)
 
 The sensors' generator is drawn once per observation (after the step, before the controller
 sees it), so a run consumes the same noise and dropout draws whoever reads the observations.
@@ -25,6 +25,7 @@ true x_k (what the log records) and `Step.disturbance` the period's row of `LOG_
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,6 +72,48 @@ class Step:
     disturbance: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+@dataclass
+class LoopTiming:
+    """Wall time a closed loop spent in each of its parts, in s (accumulated over the steps).
+
+    `Simulation.step` adds to `plant_s`, `sensors_s` and `heat_s`; `sandbox.loop.run` fills the
+    controller's time, the whole loop's and the simulated time. Measured with
+    `time.perf_counter`, so it varies with the machine's load: a figure to print, never to test.
+    """
+
+    plant_s: float = 0.0  # Plant.step over the control periods and the state read after each
+    sensors_s: float = 0.0  # RaySensors.read
+    heat_s: float = 0.0  # HeatField.step
+    controller_s: float = 0.0  # controller.act (the loop's solve times)
+    setup_s: float = 0.0  # building the world, the first reset and controller.reset
+    total_s: float = 0.0  # the loop from the world's construction to its last row
+    simulated_s: float = 0.0  # simulated time flown
+
+    @property
+    def stepping_s(self) -> float:
+        """The loop's wall time after the set-up: what the real-time factor is of."""
+        return self.total_s - self.setup_s
+
+    @property
+    def other_s(self) -> float:
+        """The stepping's wall time outside the four parts (the loop, its log, the glue)."""
+        return self.stepping_s - self.controller_s - self.plant_s - self.sensors_s - self.heat_s
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated seconds per second of stepping (NaN before anything was timed)."""
+        return self.simulated_s / self.stepping_s if self.stepping_s > 0 else math.nan
+
+    def summary(self) -> str:
+        """One line: simulated and wall times, the real-time factor and where the time went."""
+        return (
+            f"{self.simulated_s:g} s simulated in {self.stepping_s:.2f} s (+ {self.setup_s:.2f} s set-up): "
+            f"real-time factor {self.real_time_factor:.1f}x; controller {self.controller_s:.2f} s, "
+            f"plant {self.plant_s:.2f} s, sensors {self.sensors_s:.2f} s, heat {self.heat_s:.2f} s, "
+            f"loop and log {self.other_s:.2f} s"
+        )
+
+
 class Simulation:
     """A scenario's world (PyBullet plant, ray sensors, heat field) with reset/step.
 
@@ -95,6 +138,9 @@ class Simulation:
         The latest observation (t_k, x_k, d_k, xi_k).
     k : int
         Control periods stepped since the last reset.
+    timing : LoopTiming
+        Wall time spent in the plant, the sensors and the heat field (accumulated by `step`;
+        replace it to start afresh).
     """
 
     def __init__(self, scenario: Scenario, gui: bool = False):
@@ -120,6 +166,7 @@ class Simulation:
         self._observation: Observation | None = None
         self._true_state: np.ndarray | None = None
         self.k = 0
+        self.timing = LoopTiming()
 
     # -- lifecycle ---------------------------------------------------------------------------
     def close(self) -> None:
@@ -155,7 +202,9 @@ class Simulation:
         self.k = 0
         self.disturbances = Disturbances(self.settings, self.params, seed) if self.settings.active else None
         self._true_state = self.plant.state()
-        self._observation = Observation(0.0, self._observe(self._true_state), self.sensors.read(), self.heat.xi.copy())
+        self._observation = Observation(
+            0.0, self._observe(self._true_state), self.sensors.read(self._true_state), self.heat.xi.copy()
+        )
         return self._observation
 
     @property
@@ -225,15 +274,23 @@ class Simulation:
             )
         true_before = self.true_state
         row: dict[str, np.ndarray] = {}
+        timing, clock = self.timing, time.perf_counter
+        t0 = clock()
         if self.disturbances is None:
             report = self.plant.step(u, self.substeps)
         else:
             report, row = self._disturbed_step(u, solve_time_s)
         x_next = self.plant.state()
+        t1 = clock()
         xi_next = self.heat.step(true_before[POS], x_next[POS], self.dt_s)
+        t2 = clock()
+        distances = self.sensors.read(x_next)  # the state just read: no second read from PyBullet
+        timing.plant_s += t1 - t0
+        timing.heat_s += t2 - t1
+        timing.sensors_s += clock() - t2
         self.k += 1
         self._true_state = x_next
-        self._observation = Observation(self.k * self.dt_s, self._observe(x_next), self.sensors.read(), xi_next)
+        self._observation = Observation(self.k * self.dt_s, self._observe(x_next), distances, xi_next)
         return Step(before, u, report, self._observation, true_before, row)
 
     def _disturbed_step(self, u: np.ndarray, solve_time_s: float | None) -> tuple[StepReport, dict[str, np.ndarray]]:
