@@ -236,6 +236,25 @@ def test_loop_timing_accounts_for_the_run():
     assert timing.summary().startswith("2 s simulated in ")
 
 
+def test_loop_bench_splits_the_wall_time_and_compares_two_runs():
+    """`recon bench --loop`'s measurement: every component timed, their sum the wall time, the
+    medians over the repeats, and a saved run printed beside with its ratio."""
+    from sandbox.bench.loop import COMPONENTS, format_loop, measure_loop
+
+    result = measure_loop("obstacle", 1.0, "baseline", repeats=2)
+    assert len(result["runs"]) == 2 and result["duration_s"] == pytest.approx(1.0)
+    for r in result["runs"]:
+        assert all(r[c] > 0 for c in COMPONENTS)
+        assert sum(r[c] for c in COMPONENTS) == pytest.approx(r["wall"])
+    m = result["median"]
+    assert m["rtf"] == pytest.approx(1.0 / m["steps"])
+    before = {**result, "median": {k: 2 * v for k, v in m.items()}}
+    text = format_loop(result, against=before)
+    assert "before/after" in text and text.count("2.00x") == len(COMPONENTS)
+    with pytest.raises(ValueError, match="repeats"):
+        measure_loop("obstacle", 1.0, "baseline", repeats=0)
+
+
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     write_golden()

@@ -19,6 +19,13 @@ from sandbox.cli.common import CLIError, check_writable
 
 
 def cmd_bench(args) -> int:
+    if args.loop:  # the closed loop's time per component (sandbox/bench/loop.py)
+        from sandbox.bench.loop import run_from_args
+
+        try:
+            return run_from_args(args)
+        except (ValueError, OSError) as exc:
+            raise CLIError(f"--loop: {exc}") from exc
     if args.scaling:
         out = Path(args.out).with_name("scaling.json")
         check_writable(out.parent)
@@ -141,4 +148,10 @@ def register(subparsers) -> None:
         help="latency against the number of POIs (5, 10, 20, 50, 100) and the horizon (15, 30, 60), then exit",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--loop", action="store_true", help="time the closed loop per component (plant, sensors, ...), then exit"
+    )
+    from sandbox.bench.loop import add_arguments
+
+    add_arguments(p.add_argument_group("--loop options"))
     p.set_defaults(func=cmd_bench)
