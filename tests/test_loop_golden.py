@@ -218,6 +218,47 @@ def test_closed_loop_flies_the_golden_trajectory(case, golden):
     check_equal(case, record(case, golden), golden)
 
 
+def _rk4_of_heat_rates(xi, a, b, dt_s, pois, heat):
+    """HeatField.step as first written: RK4 through four `model.heat.heat_rates` calls."""
+    from sandbox.model.heat import heat_rates
+
+    mid = 0.5 * (a + b)
+    k1 = heat_rates(a, xi, pois, heat)
+    k2 = heat_rates(mid, xi + dt_s / 2 * k1, pois, heat)
+    k3 = heat_rates(mid, xi + dt_s / 2 * k2, pois, heat)
+    k4 = heat_rates(b, xi + dt_s * k3, pois, heat)
+    return np.clip(xi + dt_s / 6 * (k1 + 2 * k2 + 2 * k3 + k4), 0.0, heat.xi_max)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_heat_field_step_is_rk4_of_heat_rates_bit_for_bit(seed):
+    """`HeatField.step` reuses the distances and h_inc across RK4's stages; over a seeded family
+    of POI layouts, gains, heat settings and flown segments it gives exactly the heat of RK4
+    through `heat_rates` (the shared law), so the golden record cannot drift from the law."""
+    from sandbox.model.heat import POIGains
+    from sandbox.params import HeatParams
+    from sandbox.sim.heatfield import HeatField
+
+    rng = np.random.default_rng(seed)
+    for _ in range(50):
+        n = int(rng.integers(1, 25))
+        pois = POIGains(
+            xy_m=rng.uniform(0, 10, (n, 2)),
+            k_inc=rng.uniform(0.1, 2, n),
+            k_dec=rng.uniform(0.5, 5, n),
+            k_sigma=rng.uniform(0.2, 2, n),
+            l_max_m=rng.uniform(5, 15, n),
+        )
+        heat = HeatParams(gaussian_normalised=bool(rng.integers(2)), rate_factor=float(rng.uniform(0.05, 1.0)))
+        field = HeatField(pois, heat, rng.uniform(0, heat.xi_max, n))
+        a = np.append(rng.uniform(0, 10, 2), 1.8)  # (x, y, z): the field uses x and y
+        for _ in range(5):
+            b = a + np.append(rng.normal(0, 0.1, 2), 0.0)
+            want = _rk4_of_heat_rates(field.xi.copy(), a[:2], b[:2], 0.05, pois, heat)
+            assert field.step(a, b, 0.05).tobytes() == want.tobytes()
+            a = b
+
+
 def test_loop_timing_accounts_for_the_run():
     """`run(timing=...)` says where the wall time went: every part measured, the parts within
     the stepping, set-up plus stepping the whole, the simulated time the run's (no speed is
