@@ -84,7 +84,8 @@ def rotation_rows_from_quaternion(q) -> tuple[tuple[float, float, float], ...]:
     """
     qa = np.array(q, dtype=float)
     n = math.sqrt(qa.dot(qa))
-    x, y, z, w = float(qa[0]) / n, float(qa[1]) / n, float(qa[2]) / n, float(qa[3]) / n
+    qx, qy, qz, qw = q if isinstance(q, tuple) else qa.tolist()  # PyBullet's tuple: no conversion
+    x, y, z, w = qx / n, qy / n, qz / n, qw / n
     return (
         (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
         (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),

@@ -64,7 +64,8 @@ class Mixer:
                 f"Mixer.rotor_thrusts: u needs {N_INPUT} entries [f_z, tau_phi, tau_theta, tau_psi], got {u.size}"
             )
         f = self.allocation_inv @ u
-        saturated = bool(np.any(f < -_SATURATION_TOL_N) or np.any(f > self.f_max_n + _SATURATION_TOL_N))
+        low, high = -_SATURATION_TOL_N, self.f_max_n + _SATURATION_TOL_N
+        saturated = any(v < low or v > high for v in f.tolist())  # four floats: cheaper than np.any
         return np.clip(f, 0.0, self.f_max_n), saturated
 
     def wrench(self, f) -> np.ndarray:
@@ -77,4 +78,4 @@ class Mixer:
     def apply_limits(self, u) -> tuple[np.ndarray, bool]:
         """The wrench the rotors can deliver for command u (A clip(A^-1 u)), and whether it saturated."""
         f, saturated = self.rotor_thrusts(u)
-        return self.wrench(f), saturated
+        return self.allocation @ f, saturated  # self.wrench(f) without checking f again
