@@ -153,5 +153,5 @@ def register(subparsers) -> None:
     )
     from sandbox.bench.loop import add_arguments
 
-    add_arguments(p.add_argument_group("--loop options"))
+    add_arguments(p)  # on the parser itself, whose add_argument checks numeric flags
     p.set_defaults(func=cmd_bench)

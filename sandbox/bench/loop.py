@@ -227,14 +227,14 @@ def format_loop(result: dict[str, Any], against: dict[str, Any] | None = None) -
     return "\n".join(lines)
 
 
-def add_arguments(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of the loop bench (shared by `python -m sandbox.bench.loop` and `recon bench --loop`)."""
-    p.add_argument("--scenario", default="conglomerate", help="scenario name or TOML (default conglomerate)")
-    p.add_argument("--loop-duration", type=float, default=120.0, help="simulated seconds per run (default 120)")
-    p.add_argument("--controller", help="controller name (default: the scenario's, behind the safety layer)")
-    p.add_argument("--repeats", type=int, default=3, help="timed runs; the medians are over them (default 3)")
-    p.add_argument("--json", metavar="FILE", help="save this measurement as JSON")
-    p.add_argument("--against", metavar="FILE", help="a saved measurement (--json) to print beside this one")
+    p.add_argument("--scenario", default="conglomerate", help="--loop: scenario name or TOML (default conglomerate)")
+    p.add_argument("--loop-duration", type=float, default=120.0, help="--loop: simulated seconds per run (default 120)")
+    p.add_argument("--controller", help="--loop: controller (default: the scenario's, behind the safety layer)")
+    p.add_argument("--repeats", type=int, default=3, help="--loop: timed runs; medians over them (default 3)")
+    p.add_argument("--json", metavar="FILE", help="--loop: save this measurement as JSON")
+    p.add_argument("--against", metavar="FILE", help="--loop: a saved measurement (--json) to print beside")
 
 
 def run_from_args(args, write: Callable[[str], Any] = sys.stdout.write) -> int:
