@@ -277,6 +277,23 @@ def test_loop_timing_accounts_for_the_run():
     assert timing.summary().startswith("2 s simulated in ")
 
 
+@pytest.mark.slow  # it draws the run's figures: seconds, more on a loaded machine
+def test_recon_run_prints_the_real_time_factor_after_the_verdict_and_before_the_figures(tmp_path, capsys):
+    """The user sees the verdict and the real-time factor before the figures are drawn."""
+    from sandbox.cli.main import main
+
+    assert (
+        main(
+            ["run", "obstacle", "--controller", "baseline", "--duration", "1", "--out", str(tmp_path / "r"), "--quiet"]
+        )
+        == 0
+    )
+    lines = capsys.readouterr().out.splitlines()
+    verdict = next(i for i, line in enumerate(lines) if line.startswith("VERDICT: "))
+    assert lines[verdict + 1].startswith("1 s simulated in ") and "real-time factor" in lines[verdict + 1]
+    assert lines[verdict + 2].startswith("figures: ")
+
+
 def test_loop_bench_splits_the_wall_time_and_compares_two_runs():
     """`recon bench --loop`'s measurement: every component timed, their sum the wall time, the
     medians over the repeats, and a saved run printed beside with its ratio."""
