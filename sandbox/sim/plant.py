@@ -81,7 +81,7 @@ class StepReport:
 
     u_applied: np.ndarray  # the wrench the rotors delivered, after saturation (N, N m)
     saturated: bool  # a rotor hit 0 or its limit (the input is held, so every step or none)
-    contacts: list[Contact] = field(default_factory=list)  # gathered after every physics step
+    contacts: list[Contact] = field(default_factory=list)  # after every physics step (CONTACT_GATE_M)
     t_s: float = 0.0  # plant time at the end of the step
     # mean wind drag force over the step, world frame, N (zero when no wind is applied)
     wind_force_n: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -264,7 +264,8 @@ class Plant:
         -------
         StepReport
             The wrench delivered after saturation, whether a rotor saturated, and every
-            contact gathered after each physics step.
+            contact gathered after each physics step (queried only near a static body, where one
+            can be: CONTACT_GATE_M).
 
         Raises
         ------
