@@ -20,6 +20,13 @@ from sandbox.cli.common import EXIT_RUN_FAILED, CLIError, check_writable
 
 def cmd_bench(args) -> int:
     peer = _peer(args)
+    if args.loop:  # the closed loop's time per component (sandbox/bench/loop.py)
+        from sandbox.bench.loop import run_from_args
+
+        try:
+            return run_from_args(args)
+        except (ValueError, OSError) as exc:
+            raise CLIError(f"--loop: {exc}") from exc
     if args.scaling:
         out = Path(args.out).with_name("scaling.json")
         check_writable(out.parent)
@@ -92,8 +99,8 @@ def _peer(args):
     the allowed values, or how to install it), None without `--peer`."""
     if args.peer is None:
         return None
-    if args.scaling or args.record_states:
-        raise CLIError("--peer measures the recorded states: it does not go with --scaling or --record-states")
+    if args.scaling or args.record_states or args.loop:
+        raise CLIError("--peer measures the recorded states: it does not go with --scaling, --record-states or --loop")
     from sandbox.bench import acados_peer
 
     try:
@@ -176,4 +183,10 @@ def register(subparsers) -> None:
         "acados (SQP_RTI + HPIPM; install with `make acados`)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--loop", action="store_true", help="time the closed loop per component (plant, sensors, ...), then exit"
+    )
+    from sandbox.bench.loop import add_arguments
+
+    add_arguments(p)  # on the parser itself, whose add_argument checks numeric flags
     p.set_defaults(func=cmd_bench)
