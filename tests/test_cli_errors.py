@@ -346,6 +346,27 @@ def test_numeric_flags_of_every_command_are_checked():
     assert {d for _, d, _ in seen} >= {"duration", "seed", "random_layouts", "steps"}
 
 
+@pytest.mark.parametrize(
+    ("number", "text", "message"),
+    [
+        ({}, "nan", "needs a finite number, got 'nan'"),
+        ({"integer": True}, "1.5", "needs a whole number, got '1.5'"),
+        ({"lo": 0, "lo_open": True}, "inf", "needs a positive finite number, got 'inf'"),
+        ({"lo": 1, "hi": 9, "integer": True}, "10", "must be in [1, 9], got 10"),
+    ],
+)
+def test_a_number_flag_names_what_it_needs(number, text, message):
+    """The message of a refused number says what is wanted once (a flag without a range read
+    "needs a finite number finite")."""
+    import argparse
+
+    from sandbox.cli.common import Number
+
+    with pytest.raises(argparse.ArgumentTypeError) as err:
+        Number(**number)(text)
+    assert str(err.value) == message
+
+
 def test_an_untested_casadi_is_a_loud_warning(monkeypatch):
     """The NMPC's default solver needs a tested CasADi; on another one the run warns and names the
     slower solver it falls back to (the controller itself falls back silently)."""

@@ -65,15 +65,12 @@ class Number:
             return "positive" if self.lo_open else "non-negative"
         if lo is not None:
             return f"{'>' if self.lo_open else '>='} {lo}"
-        return f"<= {hi}" if hi is not None else "finite"
+        return f"<= {hi}" if hi is not None else ""
 
     def __call__(self, text: str) -> float | int:
         kind = "whole number" if self.integer else "finite number"
-        wanted = (
-            f"a {self.range_text()} {kind}"
-            if self.range_text() in ("positive", "non-negative")
-            else f"a {kind} {self.range_text()}"
-        )
+        rng = self.range_text()
+        wanted = f"a {rng} {kind}" if rng in ("positive", "non-negative") else f"a {kind} {rng}".rstrip()
         try:
             value = float(text)
         except ValueError:
@@ -102,6 +99,8 @@ NUMERIC_FLAGS: dict[str, Number] = {
     "steps": Number(1, None, integer=True),
     "jobs": Number(1, 1024, integer=True),  # worker processes of a sweep (sandbox/sweep.py)
     "samples": Number(1, 1_000_000, integer=True),  # random cases of `recon sweep`
+    "loop_duration": Number(0, None, lo_open=True),  # `recon bench --loop`: simulated seconds
+    "repeats": Number(1, 1_000, integer=True),
 }
 
 
