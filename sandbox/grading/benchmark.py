@@ -5,9 +5,11 @@
 Builds N submissions in a temporary folder from the lesson's solution (the solution, the
 exported stub, and plausible wrong edits, in turn), grades them with one worker, then with J,
 R times interleaved (`--repeat`, default 3: on a shared machine the load changes between runs),
-and prints each run's wall time, CPU seconds (children and grader) and load average, then the
-median and spread of each, the ratio of the medians, and whether every gradebook agrees score
-for score. Figures belong in docs/instructors.md, not in tests.
+and prints each run's wall time (the gradebook CSV written included), CPU seconds (children
+and grader) and load average, then the median and spread of each, the ratio of the medians, and
+whether every gradebook CSV agrees score for score. `--profile` adds, for each run, where its
+wall time went (`timing`: per phase, count, wall and CPU seconds; how long 0, 1, 2... children
+were alive; the slowest submissions). Figures belong in docs/instructors.md, not in tests.
 """
 
 from __future__ import annotations
@@ -63,29 +65,66 @@ def _median(xs: list[float]) -> float:
     return s[len(s) // 2] if len(s) % 2 else 0.5 * (s[len(s) // 2 - 1] + s[len(s) // 2])
 
 
-def _grade_once(subs, jobs: int) -> dict:
-    """One batch with `jobs` workers: wall seconds, the load at the start, CPU seconds of the
-    grader (the judging) and of its children (reaped: the grading servers are shut down)."""
+def _csv_scores(path: Path) -> list[tuple[str, ...]]:
+    """Each row of a gradebook CSV without its timing column (seconds): what must agree."""
+    import csv
+
+    with open(path, newline="") as fh:
+        return [tuple(v for k, v in row.items() if k != "seconds") for row in csv.DictReader(fh)]
+
+
+def _grade_once(subs, jobs: int, out: Path, profile: bool = False) -> dict:
+    """One batch with `jobs` workers and its gradebook CSV at `out`: wall seconds, the load at
+    the start, CPU seconds of the grader (the judging) and of its children (reaped: the grading
+    servers are shut down), the CSV's rows, and the timing recording when `profile`."""
+    import contextlib
     import resource
 
-    from sandbox.grading import isolation
-    from sandbox.grading.batch import grade_batch, gradebook_rows
+    from sandbox.grading import isolation, timing
+    from sandbox.grading.batch import grade_batch, write_gradebook
 
     load = os.getloadavg()[0]
     cpu_self, cpu_children = _cpu_s(resource.RUSAGE_SELF), _cpu_s(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    reports = grade_batch(subs, jobs=jobs, limits=isolation.Limits())
-    wall = time.perf_counter() - t0
-    shutdown = getattr(isolation, "shutdown_servers", None)
-    if shutdown is not None:  # each run starts its own servers; their CPU is counted once reaped
-        shutdown()
+    with timing.recording() if profile else contextlib.nullcontext() as rec:
+        t0 = time.perf_counter()
+        reports = grade_batch(subs, jobs=jobs, limits=isolation.Limits())
+        with timing.span("", "gradebook"):
+            write_gradebook(reports, out)
+        wall = time.perf_counter() - t0
+    isolation.shutdown_servers()  # each run starts its own servers; their CPU is counted once reaped
     return {
         "wall": wall,
         "load": load,
         "parent_cpu": _cpu_s(resource.RUSAGE_SELF) - cpu_self,
         "children_cpu": _cpu_s(resource.RUSAGE_CHILDREN) - cpu_children,
-        "scores": [(r["student"], r["points"]) for r in gradebook_rows(reports)[1]],
+        "scores": _csv_scores(out),
+        "profile": rec,
     }
+
+
+def _profile_lines(rec, wall: float, jobs: int) -> list[str]:
+    """Where one run's wall time went (see `timing`)."""
+    lines = [f"  {'phase':<16}{'count':>6}{'wall s':>9}{'CPU s':>8}"]
+    for phase, (n, phase_wall, cpu) in rec.phases().items():
+        cpu_text = f"{cpu:8.1f}" if cpu is not None else f"{'-':>8}"
+        lines.append(f"  {phase:<16}{n:>6}{phase_wall:>9.1f}{cpu_text}")
+    alive = rec.concurrency("collect", until_s=rec.started_s + wall)
+    lines.append(
+        "  children alive: "
+        + ", ".join(f"{k} for {alive[k]:.1f} s" for k in sorted(alive))
+        + f" (of {wall:.1f} s; {jobs} worker(s))"
+    )
+    per_sub: dict[str, float] = {}
+    for e in rec.events:
+        if e.phase == "collect":
+            per_sub[e.who] = per_sub.get(e.who, 0.0) + e.wall_s
+    times = sorted(per_sub.values(), reverse=True)
+    if times:
+        lines.append(
+            f"  per submission (collect): longest {times[0]:.2f} s, shortest {times[-1]:.2f} s, "
+            f"sum {sum(times):.1f} s over {len(times)}"
+        )
+    return lines
 
 
 def main(argv=None) -> int:
@@ -97,6 +136,9 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--repeat", type=int, default=3, help="repetitions of each, interleaved serial / parallel (default 3)"
     )
+    ap.add_argument(
+        "--profile", action="store_true", help="print where each run's wall time went (phases, children alive)"
+    )
     args = ap.parse_args(argv)
     if args.n < 1 or args.jobs < 2 or args.repeat < 1:
         ap.error("--n and --repeat must be at least 1, --jobs at least 2")
@@ -105,13 +147,16 @@ def main(argv=None) -> int:
         subs = find_submissions(make_submissions(Path(tmp), args.n))
         for rep in range(args.repeat):
             for jobs in (1, args.jobs):  # interleaved: a change of the machine's load hits both
-                r = _grade_once(subs, jobs)
+                r = _grade_once(subs, jobs, Path(tmp) / f"gradebook-{rep}-{jobs}.csv", args.profile)
                 runs[jobs].append(r)
                 _say(
                     f"run {rep + 1}, jobs {jobs}: {r['wall']:.1f} s for {args.n} submissions; CPU: children "
                     f"{r['children_cpu']:.1f} s, grader {r['parent_cpu']:.1f} s (load average {r['load']:.1f} "
                     "at the start)"
                 )
+                if r["profile"] is not None:
+                    for line in _profile_lines(r["profile"], r["wall"], jobs):
+                        _say(line)
     serial, parallel = runs[1], runs[args.jobs]
     same = all(r["scores"] == serial[0]["scores"] for r in serial + parallel)
     for jobs, rs in runs.items():
@@ -125,7 +170,7 @@ def main(argv=None) -> int:
     _say(
         f"ratio jobs {args.jobs} / serial: {ratio:.2f} (medians; run by run "
         f"{', '.join(f'{x:.2f}' for x in pairs)}); gradebooks "
-        f"{'agree' if same else 'DIFFER'} score for score over all runs; {os.cpu_count()} cores"
+        f"{'agree' if same else 'DIFFER'} score for score (CSV) over all runs; {os.cpu_count()} cores"
     )
     return 0 if same else 1
 

@@ -29,7 +29,8 @@ Nothing in here decides a grade: the parent judges the values.
 Server <-> grader messages (one JSON object per SOCK_SEQPACKET datagram):
 grader -> server: {"kind": "fork", "request": {...}} with 3 descriptors; {"kind": "kill"};
 server -> grader: {"kind": "ready", "pid": ...}, {"kind": "started", "pid": ...},
-{"kind": "exit", "code": N} (N < 0: killed by signal -N, as subprocess reports it).
+{"kind": "exit", "code": N, "cpu_s": S} (N < 0: killed by signal -N, as subprocess reports it;
+S: the child's CPU seconds).
 """
 
 from __future__ import annotations
@@ -175,7 +176,8 @@ def serve(lesson_id: str, sock_fd: int) -> int:
     def send(kind: str, **fields) -> None:
         sock.send(json.dumps({"kind": kind, **fields}).encode())
 
-    send("ready", pid=os.getpid(), modules=len(sys.modules))
+    usage = resource.getrusage(resource.RUSAGE_SELF)  # the start-up's CPU seconds (`timing`)
+    send("ready", pid=os.getpid(), modules=len(sys.modules), cpu_s=usage.ru_utime + usage.ru_stime)
     while True:
         msg, fds, _flags, _addr = socket.recv_fds(sock, MAX_REQUEST_BYTES, 3)
         if not msg:  # the grader is gone
@@ -197,15 +199,16 @@ def serve(lesson_id: str, sock_fd: int) -> int:
         for fd in fds:
             os.close(fd)
         send("started", pid=pid)
-        code, gone = _watch(sock, pid)
+        code, cpu_s, gone = _watch(sock, pid)
         if gone:
             return 0
-        send("exit", code=code)
+        send("exit", code=code, cpu_s=cpu_s)
 
 
-def _watch(sock, pid: int) -> tuple[int, bool]:
+def _watch(sock, pid: int) -> tuple[int, float, bool]:
     """Wait for the child `pid` to exit, or for the grader's "kill" (or its end: EOF); kill the
-    child's process group, reap it; its exit code and whether the grader is gone."""
+    child's process group, reap it; its exit code, its CPU seconds (with the descendants it
+    reaped) and whether the grader is gone."""
     import select
     import signal
 
@@ -242,8 +245,8 @@ def _watch(sock, pid: int) -> tuple[int, bool]:
             kill(pid, signal.SIGKILL)
         except OSError:
             pass
-    _, status = os.waitpid(pid, 0)
-    return os.waitstatus_to_exitcode(status), gone
+    _, status, usage = os.wait4(pid, 0)
+    return os.waitstatus_to_exitcode(status), usage.ru_utime + usage.ru_stime, gone
 
 
 def _child(request: dict, sock, result_fd: int, out_fd: int, err_fd: int) -> None:

@@ -25,6 +25,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sandbox.grading import timing
 from sandbox.grading.harness import Collect, Replay, StopCollecting, StudentFailed
 from sandbox.grading.loader import LessonLoadError, lesson_id_of, load_lesson, read_source
 from sandbox.grading.probes import Probe
@@ -268,7 +269,8 @@ def _judge_outcome(exercise: Exercise, path: Path, outcome, seed) -> ExerciseRes
         error = outcome.error
         if error is None and not outcome.finished:
             error = "the grading process stopped before this exercise finished (it wrote to the grader's channel?)"
-        result = judge(exercise, outcome.values, error, seed)
+        with timing.span(str(path), "judge"):
+            result = judge(exercise, outcome.values, error, seed)
         if error and not result.error:  # every value arrived, but the child did not end well
             result.error = error
             result.status = _status_of(error)
@@ -422,6 +424,7 @@ def grade_file(
     for e in exercises:
         if e.name not in marked:
             problems.append(f"no '# BEGIN EXERCISE {e.name}' region in the file (graded anyway if the function exists)")
+    timing.note(str(path), "parse", t_start, time.perf_counter())
     results: list[ExerciseResult] = []
     if isolate:
         results = grade_exercises_isolated(chosen, path, lesson_id, source, limits)

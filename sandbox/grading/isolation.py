@@ -39,6 +39,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sandbox.grading import timing
 from sandbox.grading.harness import MAX_MESSAGE_CHARS
 
 _GRADING_DIR = Path(__file__).resolve().parent
@@ -174,13 +175,16 @@ def run_in_child(
 
     limits = limits.validate()
     path = Path(path)
+    who = str(path)
     user = limits.user()
     run = _Run(list(exercises), limits)
     try:
-        server = _acquire(lesson_id, limits)
+        with timing.span(who, "server wait"):
+            server = _acquire(lesson_id, limits)
     except ServerError as exc:
         run.close(None, str(exc), False)  # "failed to start": every exercise fails alike
         return run.outcomes
+    t_copy = time.perf_counter()
     workdir = tempfile.mkdtemp(prefix="recon-grade-", dir=limits.workdir_root)
     healthy = False
     try:
@@ -218,12 +222,18 @@ def run_in_child(
                 return run.outcomes
             finally:
                 os.close(write_fd)
+            t_forked = time.perf_counter()
+            timing.note(who, "copy + fork", t_copy, t_forked)
             killed = run.collect(proc, read_fd)
             healthy = proc.returncode is not None and not server.broken
             run.close(proc.returncode, _tail(err), killed)
+            if timing.active():
+                run.note_timing(who, t_forked, proc.cpu_s)
     finally:
+        t_clean = time.perf_counter()
         shutil.rmtree(workdir, ignore_errors=True)
         _release(server, healthy)
+        timing.note(who, "cleanup", t_clean, time.perf_counter())
     return run.outcomes
 
 
@@ -247,6 +257,7 @@ class GradingServer:
         self.folder = tempfile.mkdtemp(prefix="recon-grade-server-")  # its HOME, MPLCONFIGDIR (font cache)
         self.log = tempfile.TemporaryFile()
         self.sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        t_start = time.perf_counter()
         try:
             self.proc = subprocess.Popen(
                 [
@@ -281,6 +292,7 @@ class GradingServer:
                 f"the grading server for lesson {lesson_id} {why} within {start_timeout_s:g} s of its start: {tail}"
             )
         self.pid = int(msg["pid"])
+        timing.note("", "server start", t_start, time.perf_counter(), _number(msg.get("cpu_s")))
 
     def alive(self) -> bool:
         return not self.broken and self.proc.poll() is None
@@ -352,12 +364,14 @@ class ForkedChild:
     def __init__(self, server: GradingServer, pid: int):
         self.server, self.pid = server, pid
         self.returncode: int | None = None
+        self.cpu_s: float | None = None  # the child's CPU seconds, as the server reaped them
 
     def _take(self, msg) -> None:
         if msg is _EOF:  # the server died; the child got SIGKILL with it
             self.returncode = -signal.SIGKILL
         elif isinstance(msg, dict) and msg.get("kind") == "exit":
             self.returncode = int(msg.get("code", -signal.SIGKILL))
+            self.cpu_s = _number(msg.get("cpu_s"))
 
     def poll(self) -> int | None:
         if self.returncode is None:
@@ -365,6 +379,13 @@ class ForkedChild:
         return self.returncode
 
     def kill(self, timeout_s: float = 10.0) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._kill(timeout_s)
+        finally:
+            timing.note("", "reap", t0, time.perf_counter())
+
+    def _kill(self, timeout_s: float) -> None:
         """SIGKILL the child's process group (done by the server, which has not reaped it yet, so
         the pid cannot be another process's) and wait for its exit status."""
         if self.returncode is not None:
@@ -439,6 +460,7 @@ class _Run:
         self.load_failure: str | None = None
         self.started = self.phase_start = time.monotonic()
         self.malformed: str | None = None
+        self.marks: list[tuple[str, float]] = []  # (message kind, perf_counter at its arrival): `timing`
 
     def restart_clock(self) -> None:
         self.started = self.phase_start = time.monotonic()
@@ -453,6 +475,7 @@ class _Run:
             self.malformed = "sent a malformed message to the grader (wrote to its channel?)"
             return True
         cur = self.current
+        self.marks.append((str(kind), time.perf_counter()))
         if kind == "ready":
             self.phase = "ready"
         elif kind == "loaded":
@@ -519,6 +542,21 @@ class _Run:
         proc.kill()  # the whole process group, whatever it left behind
         return killed
 
+    def note_timing(self, who: str, forked_s: float, cpu_s: float | None) -> None:
+        """The child's phases as the grader saw its messages arrive (`timing`)."""
+        previous = begin = forked_s
+        for kind, when in self.marks:
+            if kind == "ready":
+                timing.note(who, "child setup", forked_s, when)
+            elif kind == "loaded":
+                timing.note(who, "child load", previous, when)
+            elif kind == "begin":
+                begin = when
+            elif kind == "end":
+                timing.note(who, "child exercise", begin, when)
+            previous = when
+        timing.note(who, "collect", forked_s, previous, cpu_s)
+
     def close(self, code: int | None, stderr_tail: str, killed) -> None:
         """Name the reason of an abnormal end, on the exercise (or the loading) it hit."""
         if self.phase == "done" and self.malformed is None:
@@ -584,6 +622,10 @@ def _describe_exit(
         f"the grading process exited with status {code} {where}: sys.exit() or os._exit() in your code? "
         "The grader calls your functions; they must return"
     )
+
+
+def _number(value) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
 
 
 def _tail(fh, n: int = 2000) -> str:

@@ -1,0 +1,65 @@
+"""Where a batch's time goes (`timing`, the benchmark's --profile): the recorder's arithmetic on
+known intervals, and what a real isolated batch records (lesson 8: its children start fast)."""
+
+from pathlib import Path
+
+import pytest
+
+from sandbox.grading import timing
+from sandbox.grading.batch import find_submissions, grade_batch
+from sandbox.grading.export import LESSONS_DIR
+from sandbox.grading.isolation import Limits
+from sandbox.grading.regions import student_version
+
+
+def test_concurrency_adds_up_the_overlaps_of_known_intervals():
+    rec = timing.Recorder(started_s=0.0)
+    # children alive over [1, 4] and [2, 6], a judging over [4, 5] (another phase: not counted)
+    for who, start, end in (("a", 1.0, 4.0), ("b", 2.0, 6.0)):
+        rec.add(timing.Event(who, "collect", start, end - start, cpu_s=0.5))
+    rec.add(timing.Event("a", "judge", 4.0, 1.0))
+    alive = rec.concurrency("collect", until_s=8.0)
+    assert alive == pytest.approx({0: 1.0 + 2.0, 1: 1.0 + 2.0, 2: 2.0})
+    assert sum(alive.values()) == pytest.approx(8.0)
+    phases = rec.phases()
+    assert phases["collect"] == (2, pytest.approx(7.0), pytest.approx(1.0))
+    assert phases["judge"] == (1, pytest.approx(1.0), None)
+
+
+def test_nothing_is_recorded_outside_a_recording_and_recordings_do_not_nest():
+    timing.note("x", "parse", 0.0, 1.0)  # no recording: nothing happens
+    with timing.span("x", "parse"):
+        pass
+    with timing.recording() as rec:
+        with pytest.raises(RuntimeError, match="already active"):
+            with timing.recording():
+                pass
+        with timing.span("x", "parse"):
+            sum(range(10000))
+    assert [(e.who, e.phase) for e in rec.events] == [("x", "parse")]
+    assert rec.events[0].wall_s > 0 and rec.events[0].cpu_s is not None
+    assert not timing.active()
+
+
+def test_an_isolated_batch_records_each_phase_of_each_submission(tmp_path: Path):
+    solution = (LESSONS_DIR / "08_arena.py").read_text()
+    for who, text in (("ada", solution), ("ben", student_version(solution))):
+        (tmp_path / who).mkdir()
+        (tmp_path / who / "08_arena.py").write_text(text)
+    subs = find_submissions([tmp_path])
+    with timing.recording() as rec:
+        reports = grade_batch(subs, jobs=1, limits=Limits(wall_s=20.0))
+    assert [r.score for r in reports] == [3, 0]
+    phases = rec.phases()
+    for name in ("parse", "server wait", "copy + fork", "child setup", "child load", "collect", "reap", "judge"):
+        assert name in phases, name
+    assert phases["collect"][0] == 2  # one child per submission (no exercise killed one)
+    assert phases["child exercise"][0] == 4 and phases["judge"][0] == 4  # two exercises each
+    _count, _wall, child_cpu = phases["collect"]
+    assert child_cpu is not None and child_cpu > 0  # reaped by the server with wait4
+    # the children's phases lie within their collect intervals
+    collects = {e.who: e for e in rec.events if e.phase == "collect"}
+    for e in rec.events:
+        if e.phase.startswith("child "):
+            c = collects[e.who]
+            assert c.start_s - 1e-6 <= e.start_s and e.start_s + e.wall_s <= c.start_s + c.wall_s + 1e-6
