@@ -63,3 +63,28 @@ def test_an_isolated_batch_records_each_phase_of_each_submission(tmp_path: Path)
         if e.phase.startswith("child "):
             c = collects[e.who]
             assert c.start_s - 1e-6 <= e.start_s and e.start_s + e.wall_s <= c.start_s + c.wall_s + 1e-6
+
+
+def test_prepared_references_are_the_ones_the_graders_use(monkeypatch):
+    """`prepare_references` computes, per seed, exactly what the lesson-3 graders then take from
+    `ctx.shared` (the same objects: nothing is computed again), and the solution still passes."""
+    from sandbox.grading import harness, lesson03
+    from sandbox.grading.grader import grade_file, prepare_references
+
+    monkeypatch.setattr(harness, "_SHARED", {})
+    prepare_references("03_linear_mpc", seed=5)
+    keys = sorted(k for k in harness._SHARED)
+    assert keys == [("lesson03 reference solutions", 5), ("lesson03 weights", 5)]
+    before = {k: id(v) for k, v in harness._SHARED.items()}
+    draws = []
+    real = lesson03._probe_states
+    monkeypatch.setattr(lesson03, "_probe_states", lambda rng, n=3: draws.append(n) or real(rng, n))
+    report = grade_file(LESSONS_DIR / "03_linear_mpc.py", isolate=False, limits=Limits(seed=5))
+    assert report.score == report.max_score, report.text()
+    assert {k: id(v) for k, v in harness._SHARED.items() if k in before} == before
+    assert sorted(harness._SHARED) == keys  # no other reference was added for this seed
+    # the probe states are drawn by the graders (collect and judge of both exercises), never
+    # again by a reference: 2 exercises x 2 halves
+    assert len(draws) == 4
+    prepare_references("03_linear_mpc", seed=6)  # another seed: its own references
+    assert len(harness._SHARED) == 4

@@ -8,21 +8,25 @@ Every submission gets a record, including a file that does not parse, does not s
 or whose child is killed: `LessonReport.status` says which ("pass", "fail", or a did-not-run
 status of `grader.STATUSES`). Each worker is a thread that waits on its submission's child
 processes, so `jobs` children run at once; each busy worker has a grading server of its own
-(`isolation`), which forks those children.
+(`isolation`), which forks those children. The judging of a submission (the probes, in this
+process) is done by one more thread, so a worker starts its next child as soon as the last one
+ends: the children's slots do not wait for the judging (it depends only on what the children
+sent, so the results are those of `grade_file`).
 """
 
 from __future__ import annotations
 
+import ast
 import csv
 import json
 import os
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
-from sandbox.grading.grader import ExerciseResult, LessonReport, grade_file
-from sandbox.grading.loader import LessonLoadError
+from sandbox.grading.grader import ExerciseResult, LessonReport, collect_file, grade_file, prepare_references
+from sandbox.grading.loader import LessonLoadError, lesson_id_of
 
 #: Submission files a folder is searched for (a notebook is graded like its .py twin).
 SUBMISSION_SUFFIXES = (".py", ".ipynb")
@@ -100,6 +104,28 @@ def grade_one(sub: Submission, limits=None, lesson_id: str | None = None, only=N
         return _failed_report(sub, lesson_id, str(exc))
 
 
+def _collect_one(
+    sub: Submission, judges: ThreadPoolExecutor, limits, lesson_id: str | None, only
+) -> LessonReport | Future:
+    """A worker's part of `grade_one`: the children; the judging is queued on `judges` (its
+    future is returned), or the finished record when the file could not be graded at all."""
+    try:
+        finish = collect_file(sub.path, lesson_id=lesson_id, only=only, limits=limits, student_id=sub.student_id)
+    except LessonLoadError as exc:
+        return _failed_report(sub, lesson_id, str(exc))
+    return judges.submit(finish)
+
+
+def _prepare(lesson_ids: list[str], seed: int | None) -> None:
+    """The references of the lessons the batch will judge, computed by the judging thread while
+    the workers' grading servers start (else the first judging would wait for them)."""
+    for lesson in lesson_ids:
+        try:
+            prepare_references(lesson, seed)
+        except LessonLoadError:  # not a lesson after all: its submissions say so themselves
+            continue
+
+
 def grade_batch(
     subs: Iterable[Submission],
     jobs: int | None = None,
@@ -114,21 +140,36 @@ def grade_batch(
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     reports: list[LessonReport | None] = [None] * len(subs)
     done = 0
-    pool = ThreadPoolExecutor(max_workers=jobs)
+    pool = ThreadPoolExecutor(max_workers=jobs)  # the workers: each waits on one child at a time
+    judges = ThreadPoolExecutor(max_workers=1)  # the judging, off the workers' way
+    # the lessons, as the file names say (a file's LESSON_ID line may differ: a guess suffices)
+    guessed = [lesson_id or lesson_id_of(ast.Module([], []), s.path) for s in subs]
+    judges.submit(_prepare, [g for g in dict.fromkeys(guessed) if g], getattr(limits, "seed", None))
     try:
         # one queue, in the given order: each worker takes the next submission when it is free
-        futures = {pool.submit(grade_one, s, limits, lesson_id, only): i for i, s in enumerate(subs)}
-        for fut in as_completed(futures):
-            report = reports[futures[fut]] = fut.result()
-            done += 1
-            if progress is not None:
-                progress(done, len(subs), report)
+        pending: dict[Future, int] = {
+            pool.submit(_collect_one, s, judges, limits, lesson_id, only): i for i, s in enumerate(subs)
+        }
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                i = pending.pop(fut)
+                result = fut.result()
+                if isinstance(result, Future):  # collected; its judging is queued
+                    pending[result] = i
+                    continue
+                reports[i] = result
+                done += 1
+                if progress is not None:
+                    progress(done, len(subs), result)
     except BaseException:
         # Ctrl-C (or a failure of the grader itself): the queued submissions are not started;
         # the running ones end within their limits
         pool.shutdown(wait=True, cancel_futures=True)
+        judges.shutdown(wait=True, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+    judges.shutdown(wait=True)
     return [r for r in reports if r is not None]
 
 

@@ -108,12 +108,23 @@ def _profile_lines(rec, wall: float, jobs: int) -> list[str]:
     for phase, (n, phase_wall, cpu) in rec.phases().items():
         cpu_text = f"{cpu:8.1f}" if cpu is not None else f"{'-':>8}"
         lines.append(f"  {phase:<16}{n:>6}{phase_wall:>9.1f}{cpu_text}")
-    alive = rec.concurrency("collect", until_s=rec.started_s + wall)
+    end = rec.started_s + wall
+    alive = rec.concurrency("collect", until_s=end)
     lines.append(
         "  children alive: "
         + ", ".join(f"{k} for {alive[k]:.1f} s" for k in sorted(alive))
         + f" (of {wall:.1f} s; {jobs} worker(s))"
     )
+    starts = sorted(e.start_s for e in rec.events if e.phase == "collect")
+    ends = sorted(e.start_s + e.wall_s for e in rec.events if e.phase == "collect")
+    if ends:
+        # the start (no child until a server is ready) and the tail (the last child alone, once
+        # the other worker has nothing left to take): what no ordering of the middle fills
+        alone = ends[-1] - ends[-2] if len(ends) > 1 else ends[-1] - starts[-1]
+        lines.append(
+            f"  first child after {starts[0] - rec.started_s:.1f} s; the last child alone for the last "
+            f"{alone:.1f} s; after the last child's end {end - ends[-1]:.1f} s"
+        )
     per_sub: dict[str, float] = {}
     for e in rec.events:
         if e.phase == "collect":

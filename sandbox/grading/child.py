@@ -1,8 +1,10 @@
-"""The grading server and its children: `python -I -B -m sandbox.grading.child LESSON SOCKET_FD`.
+"""The grading server and its children: `python -I -B -m sandbox.grading.child LESSON SOCKET_FD [SEED]`.
 
-The server (a "zygote", one per lesson and busy worker, started by `isolation`) imports the
-trusted modules once: the lesson's graders, their preloads, and the modules the lesson's own
-file imports (NumPy, CVXPY, CasADi, matplotlib, the library). Then, for each request that comes
+The server (a "zygote", one per lesson, seed and busy worker, started by `isolation`) imports
+the trusted modules once: the lesson's graders, their preloads, and the modules the lesson's own
+file imports (NumPy, CVXPY, CasADi, matplotlib, the library); and it computes the graders'
+shared references for SEED (`Exercise.references`: a child would otherwise compute them again
+for every submission, though the parent judges against its own). Then, for each request that comes
 on SOCKET_FD (a JSON request with three descriptors: the result pipe, stdout, stderr), it forks
 a fresh child that grades one submission, and reports the child's pid and, when it has reaped
 it, its exit status. The server never runs student code; each child runs exactly one
@@ -159,16 +161,19 @@ def _import_optional(names: list[str]) -> None:
 
 
 # ---- the server ------------------------------------------------------------------------------
-def serve(lesson_id: str, sock_fd: int) -> int:
+def serve(lesson_id: str, sock_fd: int, seed: int | None = None) -> int:
     import gc
     import importlib
     import socket
+
+    from sandbox.grading import grader
 
     sock = socket.socket(fileno=sock_fd)
     required, optional = trusted_modules(lesson_id)
     for name in required:
         importlib.import_module(name)
     _import_optional(optional)
+    grader.prepare_references(lesson_id, seed)  # before the forks: every child starts with them
     _load_prctl()
     gc.collect()
     gc.freeze()  # the children's garbage collector leaves the server's objects alone (fewer copied pages)
@@ -393,7 +398,7 @@ def _cpu_budget(seconds: float) -> None:
 if __name__ == "__main__":
     code = 2
     try:
-        code = serve(sys.argv[1], int(sys.argv[2]))
+        code = serve(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]) if len(sys.argv) > 3 else None)
     finally:
         sys.stdout.flush()
         sys.stderr.flush()

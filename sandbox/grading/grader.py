@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sandbox.grading import timing
-from sandbox.grading.harness import Collect, Replay, StopCollecting, StudentFailed
+from sandbox.grading.harness import Collect, Prepare, Replay, StopCollecting, StudentFailed
 from sandbox.grading.loader import LessonLoadError, lesson_id_of, load_lesson, read_source
 from sandbox.grading.probes import Probe
 
@@ -76,6 +76,10 @@ class Exercise:
     forbidden: dotted names of library objects that solve the exercise; using one is refused
         (an AST check of the file in the parent, a tripwire on calls in the child).
     preload: modules the child imports before the student's code (the guards come after).
+    references: functions `f(ctx)` computing the exercise's references with `ctx.shared` from
+        the context alone (its seed), the same functions the grader calls; `prepare_references`
+        runs them ahead: the grading server before its forks (every child starts with them
+        instead of computing them again), a batch's judging thread while the servers start.
     """
 
     name: str
@@ -84,6 +88,7 @@ class Exercise:
     hint: str = ""
     forbidden: tuple[str, ...] = ()
     preload: tuple[str, ...] = ()
+    references: tuple[Callable, ...] = ()
 
 
 @dataclass
@@ -214,6 +219,19 @@ def exercises_for(lesson_id: str) -> tuple[Exercise, ...]:
     return importlib.import_module(GRADER_MODULES[lesson_id]).EXERCISES
 
 
+def prepare_references(lesson_id: str, seed: int | None = None) -> None:
+    """Compute the shared references of the lesson's exercises (`Exercise.references`) in this
+    process, for `seed`. Trusted code only. A reference that fails here is left alone: the
+    grader that needs it computes it again, and meets the failure where it did before."""
+    ctx = Prepare(seed)
+    for exercise in exercises_for(lesson_id):
+        for compute in exercise.references:
+            try:
+                compute(ctx)
+            except Exception:  # noqa: BLE001 - see the docstring: the grader meets it again
+                continue
+
+
 # -- judging (parent) --------------------------------------------------------------------------
 def _status_of(error: str) -> str:
     if error.startswith("not done yet"):
@@ -289,25 +307,34 @@ def _judge_outcome(exercise: Exercise, path: Path, outcome, seed) -> ExerciseRes
 def grade_exercises_isolated(exercises, path: Path, lesson_id: str, source: str, limits) -> list[ExerciseResult]:
     """The exercises in one child process (isolation.run_in_child), judged here; an exercise the
     child did not reach (it died in an earlier one) gets a child of its own."""
+    return collect_exercises_isolated(exercises, path, lesson_id, source, limits)()
+
+
+def collect_exercises_isolated(
+    exercises, path: Path, lesson_id: str, source: str, limits
+) -> Callable[[], list[ExerciseResult]]:
+    """Run the children of `grade_exercises_isolated` now; return the judging, to be called
+    later (a batch judges one submission while the next one's child runs). The judging depends
+    only on what the children sent, so when it runs does not change a result."""
     from sandbox.grading.guard import forbidden_uses
     from sandbox.grading.isolation import run_in_child
 
     results: dict[str, ExerciseResult] = {}
-    for e in exercises:
-        uses = forbidden_uses(source, e.name, e.forbidden)
-        if uses:
-            results[e.name] = _refused(
-                e,
-                f"uses the library's own implementation of this exercise: "
-                f"{'; '.join(uses)}. Write it yourself (the instructions are in the lesson)",
-            )
+    with timing.span(str(path), "import check"):
+        for e in exercises:
+            uses = forbidden_uses(source, e.name, e.forbidden)
+            if uses:
+                results[e.name] = _refused(
+                    e,
+                    f"uses the library's own implementation of this exercise: "
+                    f"{'; '.join(uses)}. Write it yourself (the instructions are in the lesson)",
+                )
+    outcomes: dict[str, object] = {}  # exercise -> its ChildOutcome, judged later
     pending = [e for e in exercises if e.name not in results]
     while pending:
-        outcomes = run_in_child(path, lesson_id, [e.name for e in pending], limits)
-        for e in pending:
-            if e.name in outcomes:
-                results[e.name] = _judge_outcome(e, path, outcomes[e.name], limits.seed)
-        left = [e for e in pending if e.name not in outcomes]
+        got = run_in_child(path, lesson_id, [e.name for e in pending], limits)
+        outcomes.update((e.name, got[e.name]) for e in pending if e.name in got)
+        left = [e for e in pending if e.name not in got]
         if len(left) == len(pending):  # the child reached none of them (it cannot start?): give up
             for e in left:
                 results[e.name] = ExerciseResult(
@@ -319,7 +346,14 @@ def grade_exercises_isolated(exercises, path: Path, lesson_id: str, source: str,
                 )
             break
         pending = left  # a fresh child for the rest: each round settles at least one exercise
-    return [results[e.name] for e in exercises]
+
+    def judge_all() -> list[ExerciseResult]:
+        for e in exercises:
+            if e.name in outcomes:
+                results[e.name] = _judge_outcome(e, path, outcomes[e.name], limits.seed)
+        return [results[e.name] for e in exercises]
+
+    return judge_all
 
 
 def grade_exercise(exercise: Exercise, lesson, seed: int | None = None) -> ExerciseResult:
@@ -379,6 +413,20 @@ def grade_file(
     A file that does not parse gets a report whose exercises all carry the syntax error (in
     isolated mode; the in-process mode raises LessonLoadError as the loader does).
     """
+    return collect_file(path, lesson_id, only, limits, isolate, student_id)()
+
+
+def collect_file(
+    path: str | Path,
+    lesson_id: str | None = None,
+    only: Iterable[str] | None = None,
+    limits=None,
+    isolate: bool = True,
+    student_id: str = "",
+) -> Callable[[], LessonReport]:
+    """`grade_file` in two steps: this call reads the file and runs its children; the function
+    it returns judges what they sent and builds the report (in isolated mode; in-process, it
+    returns the finished report). Raises LessonLoadError as `grade_file` does."""
     from sandbox.grading.isolation import Limits
 
     t_start = time.perf_counter()
@@ -410,7 +458,7 @@ def grade_file(
             raise LessonLoadError(f"{path}:{syntax.lineno}: syntax error: {syntax.msg} (fix it, then grade again)")
         report = _syntax_report(path, lesson_id, chosen, syntax, student_id)
         report.seconds = time.perf_counter() - t_start
-        return report
+        return lambda: report
     from sandbox.grading.regions import RegionError, find_regions
 
     problems = []
@@ -425,15 +473,23 @@ def grade_file(
         if e.name not in marked:
             problems.append(f"no '# BEGIN EXERCISE {e.name}' region in the file (graded anyway if the function exists)")
     timing.note(str(path), "parse", t_start, time.perf_counter())
-    results: list[ExerciseResult] = []
-    if isolate:
-        results = grade_exercises_isolated(chosen, path, lesson_id, source, limits)
-    else:
+    if not isolate:
         lesson = load_lesson(path)
         results = [grade_exercise(e, lesson, limits.seed) for e in chosen]
-    report = LessonReport(path, lesson_id, results, problems, student_id=student_id)
-    report.seconds = time.perf_counter() - t_start
-    return report
+        report = LessonReport(path, lesson_id, results, problems, student_id=student_id)
+        report.seconds = time.perf_counter() - t_start
+        return lambda: report
+    judge_all = collect_exercises_isolated(chosen, path, lesson_id, source, limits)
+    collected_s = time.perf_counter() - t_start
+    known_id: str = lesson_id  # (narrowed above; a closure does not see the narrowing)
+
+    def finish() -> LessonReport:
+        t_judge = time.perf_counter()
+        report = LessonReport(path, known_id, judge_all(), problems, student_id=student_id)
+        report.seconds = collected_s + time.perf_counter() - t_judge  # not the wait for a judge
+        return report
+
+    return finish
 
 
 __all__ = [
@@ -444,8 +500,11 @@ __all__ = [
     "STATUSES",
     "DID_NOT_RUN",
     "grade_file",
+    "collect_file",
     "grade_exercise",
     "judge",
     "exercises_for",
     "grade_exercises_isolated",
+    "collect_exercises_isolated",
+    "prepare_references",
 ]

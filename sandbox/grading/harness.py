@@ -150,6 +150,11 @@ class _Context:
         return np.random.default_rng(stream if self.seed is None else [int(self.seed), stream])
 
 
+class Prepare(_Context):
+    """A context with `shared` and `rng` only: computes references ahead of any submission
+    (`grader.prepare_references`); it has no student's function to run."""
+
+
 class Collect(_Context):
     """Child side: run the student's function, record each result as plain data."""
 
@@ -203,6 +208,7 @@ class Replay(_Context):
 
 
 __all__ = [
+    "Prepare",
     "Collect",
     "Replay",
     "Opaque",

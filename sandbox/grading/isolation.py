@@ -161,6 +161,24 @@ def _child_env(workdir: str) -> dict:
     return env
 
 
+def _server_env(folder: str) -> dict:
+    """A child's environment, with the grader's own matplotlib cache: the server imports
+    matplotlib once for its children, and a font cache in its empty folder would be built
+    again at every server start (0.12 CPU s of ~1.7). The children keep their own folder."""
+    env = _child_env(folder)
+    cache = os.environ.get("MPLCONFIGDIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "matplotlib"
+    )
+    try:
+        os.makedirs(cache, exist_ok=True)
+        usable = os.access(cache, os.W_OK | os.X_OK)
+    except OSError:
+        usable = False
+    if usable:
+        env["MPLCONFIGDIR"] = cache
+    return env
+
+
 def run_in_child(
     path: str | Path, lesson_id: str, exercises: list[str], limits: Limits, unreadable: tuple[str, ...] | None = None
 ) -> dict[str, ChildOutcome]:
@@ -224,7 +242,9 @@ def run_in_child(
                 os.close(write_fd)
             t_forked = time.perf_counter()
             timing.note(who, "copy + fork", t_copy, t_forked)
+            c_read = time.thread_time()
             killed = run.collect(proc, read_fd)
+            timing.note(who, "grader reads", t_forked, time.perf_counter(), time.thread_time() - c_read)
             healthy = proc.returncode is not None and not server.broken
             run.close(proc.returncode, _tail(err), killed)
             if timing.active():
@@ -249,12 +269,13 @@ class GradingServer:
     done once, then a fork per submission (`fork`), each child reaped by the server, which
     reports its exit status. The grader talks to it over a Unix socket pair (SOCK_SEQPACKET: one
     JSON message per datagram, descriptors passed with SCM_RIGHTS). It serves one child at a
-    time; `_acquire` keeps a pool of them (one per busy worker)."""
+    time; `_acquire` keeps a pool of them (one per busy worker), each for one lesson and seed
+    (its children start with that seed's references)."""
 
-    def __init__(self, lesson_id: str, start_timeout_s: float):
-        self.lesson_id = lesson_id
+    def __init__(self, lesson_id: str, start_timeout_s: float, seed: int | None = None):
+        self.lesson_id, self.seed = lesson_id, seed
         self.broken = False
-        self.folder = tempfile.mkdtemp(prefix="recon-grade-server-")  # its HOME, MPLCONFIGDIR (font cache)
+        self.folder = tempfile.mkdtemp(prefix="recon-grade-server-")  # its HOME and cwd
         self.log = tempfile.TemporaryFile()
         self.sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         t_start = time.perf_counter()
@@ -268,9 +289,10 @@ class GradingServer:
                     "sandbox.grading.child",
                     lesson_id,
                     str(theirs.fileno()),
+                    *([] if seed is None else [str(int(seed))]),  # the seed of its references
                 ],
                 cwd=self.folder,
-                env=_child_env(self.folder),
+                env=_server_env(self.folder),
                 stdin=subprocess.DEVNULL,
                 stdout=self.log,
                 stderr=self.log,
@@ -415,14 +437,14 @@ _IDLE: list[GradingServer] = []
 def _acquire(lesson_id: str, limits: Limits) -> GradingServer:
     with _POOL_LOCK:
         for server in reversed(_IDLE):
-            if server.lesson_id == lesson_id:
+            if server.lesson_id == lesson_id and server.seed == limits.seed:
                 _IDLE.remove(server)
                 if server.alive():
                     return server
                 server.close()
                 break
     # a loaded machine takes its time over the imports; a broken install fails within this
-    return GradingServer(lesson_id, start_timeout_s=max(120.0, limits.wall_s))
+    return GradingServer(lesson_id, start_timeout_s=max(120.0, limits.wall_s), seed=limits.seed)
 
 
 def _release(server: GradingServer, healthy: bool) -> None:

@@ -42,6 +42,29 @@ def _probe_states(rng, n=3):
     return states
 
 
+def reference_solutions(ctx) -> list:
+    """The reference problem's solutions at the seeded probe states (shared: once per process
+    and seed; `Exercise.references` computes it in the grading server, before the forks)."""
+
+    def solve():
+        params, model, settings, Problem = _setup()
+        reference = Problem(model, params, settings)
+        return [reference.solve(x, goal) for x, goal in _probe_states(ctx.rng(11))]
+
+    return ctx.shared("lesson03 reference solutions", solve)
+
+
+def reference_weights(ctx) -> tuple:
+    """Q, R, P of the library's problem (shared, as `reference_solutions`)."""
+
+    def weights():
+        params, model, settings, Problem = _setup()
+        ref_problem = Problem(model, params, settings)
+        return ref_problem.Q, ref_problem.R, ref_problem.P
+
+    return ctx.shared("lesson03 weights", weights)
+
+
 def _solution(sol) -> dict:
     """What the parent needs of an MPCSolution (plain data)."""
     return {"status": str(sol.status), "U": sol.U, "X": sol.X, "cost": float(sol.cost), "u0": sol.u0}
@@ -70,12 +93,7 @@ def _compare_with_reference(ctx, make_student, label, hint=""):
     params, model, settings, Problem = _setup()
     student = ctx.keep(lambda fn: make_student(fn, Problem, model, params, settings))
     probes = _probe_states(ctx.rng(11))
-
-    def reference_solutions():
-        reference = Problem(model, params, settings)
-        return [reference.solve(x, goal) for x, goal in probes]
-
-    wanted = ctx.shared("lesson03 reference solutions", reference_solutions)
+    wanted = reference_solutions(ctx)
     yield check(
         "the problem is DPP",
         ctx.run(lambda fn: bool(is_dpp(student.problem))),
@@ -233,15 +251,8 @@ def _cost_values(fn, model, Q, R, P, cases) -> dict:
 
 
 def grade_tracking_cost(ctx):
-    from sandbox.control.linear_mpc import LinearMPCProblem
-
-    params, model, settings, _Problem = _setup()
-
-    def weights():
-        ref_problem = LinearMPCProblem(model, params, settings)
-        return ref_problem.Q, ref_problem.R, ref_problem.P
-
-    Q, R, P = ctx.shared("lesson03 weights", weights)
+    _params, model, _settings, _Problem = _setup()
+    Q, R, P = reference_weights(ctx)
     u_ref = model.u_hover
     rng = ctx.rng(4)
     N = STEPS
@@ -336,6 +347,7 @@ EXERCISES = (
         points=2,
         hint="x_0 == x0, then x_{k+1} == Ad x_k + Bd u_k + c for k = 0..N-1, as CVXPY constraints",
         preload=("cvxpy",),
+        references=(reference_solutions,),
     ),
     Exercise(
         "tracking_cost",
@@ -344,5 +356,6 @@ EXERCISES = (
         hint="sum_{k<N} ||x_k - r_k||_Q^2 + ||u_k - u_ref||_R^2 + ||x_N - r_N||_P^2, each as "
         "cp.sum_squares(M @ e) with M^T M = W",
         preload=("cvxpy",),
+        references=(reference_weights, reference_solutions),
     ),
 )

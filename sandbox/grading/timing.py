@@ -9,10 +9,12 @@ Off unless a `recording()` is active (then `span` and `note` cost a clock read);
 turns it on with `--profile`. Phases (wall seconds as the grader sees them; CPU seconds of the
 process or thread that did the work):
 
-- grader: "parse" (read and parse the file, find its regions), "server wait" (acquiring a
+- grader: "parse" (read and parse the file, find its regions), "import check" (the AST
+  check for the library's own solutions), "server wait" (acquiring a
   grading server, its start-up included), "copy + fork" (the child's folder and the fork
   round trip), "collect" (fork to the child's last message; CPU: the child's, descendants
-  included, as the server reaped it), "reap" (killing its group, the exit
+  included, as the server reaped it), "grader reads" (the same interval; CPU: the grader's
+  thread reading the child's messages), "reap" (killing its group, the exit
   status), "cleanup" (its folder, the server back to the pool), "judge" (replaying an exercise
   against the references: its CPU is the worker thread's);
 - server: "server start" (CPU: the server's own, imports included);
