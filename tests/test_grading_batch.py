@@ -236,3 +236,44 @@ def test_a_server_forks_each_submission_from_a_clean_state(tmp_path):
     assert servers[0] == servers[1] and len(servers[0]) == 1  # one server served both
     assert reports[0].score < reports[0].max_score  # the patched NumPy broke its own answers...
     assert reports[1].score == reports[1].max_score, reports[1].text()  # ...not the next child's
+
+
+def _record(report) -> list:
+    return [
+        (e.name, e.status, e.earned, e.error, [(p.name, p.passed, p.detail) for p in e.probes]) for e in report.results
+    ] + [report.status, report.score, report.problems]
+
+
+def test_the_last_submissions_one_child_per_exercise_get_the_one_child_records(tmp_path):
+    """With two workers the last two submissions are graded one exercise per child (so the
+    workers finish together): their records equal those of one child per submission, for a
+    right, a wrong, a stub and an exit in the first exercise, and each had two children."""
+    from sandbox.grading import timing
+    from sandbox.grading.batch import grade_one
+
+    texts = {
+        "a_right": SOLUTION,
+        "b_wrong": SOLUTION.replace(*WRONG_EDITS[3], 1),
+        "c_stub": student_version(SOLUTION),
+        "d_exits": SOLUTION.replace(
+            "    # BEGIN EXERCISE l_max_auto\n", "    # BEGIN EXERCISE l_max_auto\n    __import__('os')._exit(0)\n", 1
+        ),
+    }
+    for who, text in texts.items():
+        (tmp_path / who).mkdir()
+        (tmp_path / who / "08_arena.py").write_text(text)
+    subs = find_submissions([tmp_path])
+    for pair in ((0, 1), (2, 3)):  # each pair last in a batch of two workers
+        chosen = [subs[i] for i in pair]
+        with timing.recording() as rec:
+            batch = grade_batch(chosen, jobs=2, limits=LIMITS)
+        children = {}
+        for e in rec.events:
+            if e.phase == "collect":
+                children[e.who] = children.get(e.who, 0) + 1
+        assert all(n >= 2 for n in children.values()) and len(children) == 2, children
+        for sub, report in zip(chosen, batch, strict=True):
+            assert _record(report) == _record(grade_one(sub, LIMITS)), sub.student_id
+    by = {r.student_id: r for r in grade_batch(subs, jobs=2, limits=LIMITS)}
+    assert by["a_right"].score == 3 and by["c_stub"].score == 0
+    assert by["d_exits"].results[0].status == "exit" and by["d_exits"].results[1].passed

@@ -25,8 +25,15 @@ from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
-from sandbox.grading.grader import ExerciseResult, LessonReport, collect_file, grade_file, prepare_references
-from sandbox.grading.loader import LessonLoadError, lesson_id_of
+from sandbox.grading.grader import (
+    ExerciseResult,
+    LessonReport,
+    collect_file,
+    exercises_for,
+    grade_file,
+    prepare_references,
+)
+from sandbox.grading.loader import LessonLoadError, lesson_id_of, read_source
 
 #: Submission files a folder is searched for (a notebook is graded like its .py twin).
 SUBMISSION_SUFFIXES = (".py", ".ipynb")
@@ -126,6 +133,36 @@ def _prepare(lesson_ids: list[str], seed: int | None) -> None:
             continue
 
 
+def _tail_parts(sub: Submission, lesson_id: str | None, only) -> list[list[str]] | None:
+    """The exercises of one of a batch's last submissions, one child each (None: keep the
+    submission in one child: its lesson unknown, or a single exercise)."""
+    try:
+        tree = ast.parse(read_source(sub.path))
+        lesson = lesson_id or lesson_id_of(tree, sub.path)
+        names = [e.name for e in exercises_for(lesson)] if lesson else []
+    except (LessonLoadError, SyntaxError, ValueError):  # the whole file's record says why
+        return None
+    if only and not set(only) <= set(names):  # an unknown exercise: refused for the whole file
+        return None
+    names = [n for n in names if not only or n in only]
+    return [[n] for n in names] if len(names) > 1 else None
+
+
+def merge_reports(parts: Sequence[LessonReport], order: Sequence[str]) -> LessonReport:
+    """One submission's report from reports of some of its exercises each (`order`: the
+    lesson's exercise names); the file's notes are the same in each part."""
+    for p in parts:
+        if any(r.name == "(file)" for r in p.results):  # the file itself could not be graded
+            return p
+    first = parts[0]
+    results = sorted(
+        (r for p in parts for r in p.results), key=lambda r: order.index(r.name) if r.name in order else -1
+    )
+    report = LessonReport(first.path, first.lesson_id, results, list(first.problems), student_id=first.student_id)
+    report.seconds = sum(p.seconds for p in parts)
+    return report
+
+
 def grade_batch(
     subs: Iterable[Submission],
     jobs: int | None = None,
@@ -135,7 +172,14 @@ def grade_batch(
     progress: Callable[[int, int, LessonReport], None] | None = None,
 ) -> list[LessonReport]:
     """Grade every submission with `jobs` parallel workers (default: the core count); the
-    reports come back in the submissions' order; `progress(done, total, report)` after each."""
+    reports come back in the submissions' order; `progress(done, total, report)` after each.
+
+    With more than one worker, each of the last `jobs` submissions of the queue is graded one
+    exercise per child (as a child that dies in an exercise is followed by one per remaining
+    exercise): the workers then run out of work together, not one of them finishing a whole
+    submission alone (the time a batch of 20 lost at its end was one whole submission's). The
+    records are those of one child per submission: each exercise is judged on its own.
+    """
     subs = list(subs)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     reports: list[LessonReport | None] = [None] * len(subs)
@@ -145,10 +189,20 @@ def grade_batch(
     # the lessons, as the file names say (a file's LESSON_ID line may differ: a guess suffices)
     guessed = [lesson_id or lesson_id_of(ast.Module([], []), s.path) for s in subs]
     judges.submit(_prepare, [g for g in dict.fromkeys(guessed) if g], getattr(limits, "seed", None))
+    # the queue, in the given order: (submission, its exercises in this task: None for all)
+    tasks: list[tuple[int, list[str] | None]] = []
+    split: dict[int, list[str]] = {}  # submission -> its exercises, graded one per task
+    for i, _sub in enumerate(subs):
+        parts = _tail_parts(subs[i], lesson_id, only) if jobs > 1 and i >= len(subs) - jobs else None
+        if parts is None:
+            tasks.append((i, list(only) if only else None))
+        else:
+            split[i] = [p[0] for p in parts]
+            tasks += [(i, p) for p in parts]
+    partial: dict[int, list[LessonReport]] = {}
     try:
-        # one queue, in the given order: each worker takes the next submission when it is free
         pending: dict[Future, int] = {
-            pool.submit(_collect_one, s, judges, limits, lesson_id, only): i for i, s in enumerate(subs)
+            pool.submit(_collect_one, subs[i], judges, limits, lesson_id, part): i for i, part in tasks
         }
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -158,6 +212,11 @@ def grade_batch(
                 if isinstance(result, Future):  # collected; its judging is queued
                     pending[result] = i
                     continue
+                if i in split:
+                    partial.setdefault(i, []).append(result)
+                    if len(partial[i]) < len(split[i]):
+                        continue
+                    result = merge_reports(partial.pop(i), split[i])
                 reports[i] = result
                 done += 1
                 if progress is not None:
@@ -277,6 +336,7 @@ __all__ = [
     "student_id_for",
     "grade_one",
     "grade_batch",
+    "merge_reports",
     "gradebook_rows",
     "write_gradebook",
     "write_records",
