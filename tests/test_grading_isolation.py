@@ -11,6 +11,7 @@ wall, for a loaded machine).
 from __future__ import annotations
 
 import ast
+import os
 import random
 import re
 import textwrap
@@ -620,3 +621,66 @@ def test_the_forked_child_holds_none_of_the_servers_descriptors(tmp_path):
     fds = dict(ast.literal_eval(found.group(1)))
     assert not any("socket" in target for target in fds.values()), fds
     assert set(fds) == {0, 1, 2, 3}, fds
+
+
+def _fds_submission(folder: Path) -> Path:
+    text = with_body(
+        "visit_starts",
+        """
+        import os
+        fds = {}
+        for fd in os.listdir('/proc/self/fd'):
+            try:
+                fds[int(fd)] = os.readlink('/proc/self/fd/' + fd)
+            except OSError:
+                pass
+        raise RuntimeError('descriptors ' + repr(sorted(fds.items())) + ' parent ' + str(os.getppid()))""",
+    )
+    folder.mkdir()
+    (folder / f"{LESSON}.py").write_text(text)
+    return folder / f"{LESSON}.py"
+
+
+def test_a_copied_server_forks_children_as_guarded_as_the_first(tmp_path):
+    """The second worker's server is a copy of the first (`GradingServer.clone`): no child of
+    the grader nor of the first server, it forks children that hold none of its descriptors,
+    and a batch of two workers started with no idle server imports once and copies once, the
+    worst attacks failing there with their reason as anywhere."""
+    from sandbox.grading import isolation, timing
+
+    isolation.shutdown_servers()
+    lim = limits(tmp_path)
+    first = isolation.GradingServer(LESSON, 120.0)
+    copy = first.clone()
+    try:
+        assert copy.pid not in (first.pid, os.getpid()) and copy.alive()
+        ppid = int(Path(f"/proc/{copy.pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+        assert ppid not in (first.pid, os.getpid())  # orphaned at once: init (or a subreaper) reaps it
+        with isolation._POOL_LOCK:
+            isolation._IDLE.append(copy)
+        report = grade_file(_fds_submission(tmp_path / "fds"), only=["visit_starts"], limits=lim)
+        (result,) = report.results
+        found = re.search(r"descriptors (\[.*\]) parent (\d+)", result.error)
+        assert found, result.error
+        fds = dict(ast.literal_eval(found.group(1)))
+        assert set(fds) == {0, 1, 2, 3} and not any("socket" in t for t in fds.values()), fds
+        assert int(found.group(2)) == copy.pid  # forked by the copy
+        watch = os.pidfd_open(copy.pid)
+    finally:
+        isolation.shutdown_servers()
+        first.close()
+    import select
+
+    try:  # the copy ended with its socket (the grader's end closed), as a server does
+        assert select.select([watch], [], [], 10.0)[0], "the copy is still running"
+    finally:
+        os.close(watch)
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    cases = [c for c in hostile_family(0, outside) if c.name in FAST and c.exercise == "visit_starts"]
+    assert len(cases) >= 2
+    with timing.recording() as rec:
+        reports, _ = grade_cases(cases, tmp_path, jobs=2)
+    phases = rec.phases()
+    assert phases["server start"][0] == 1 and phases["server clone"][0] == 1, phases
+    check_cases(cases, reports, tmp_path)

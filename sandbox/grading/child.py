@@ -30,6 +30,8 @@ Nothing in here decides a grade: the parent judges the values.
 
 Server <-> grader messages (one JSON object per SOCK_SEQPACKET datagram):
 grader -> server: {"kind": "fork", "request": {...}} with 3 descriptors; {"kind": "kill"};
+{"kind": "clone"} with 1 descriptor (a socket: a copy of the server serves it and says
+"ready" on it; asked of an idle server only);
 server -> grader: {"kind": "ready", "pid": ...}, {"kind": "started", "pid": ...},
 {"kind": "exit", "code": N, "cpu_s": S} (N < 0: killed by signal -N, as subprocess reports it;
 S: the child's CPU seconds).
@@ -178,6 +180,13 @@ def serve(lesson_id: str, sock_fd: int, seed: int | None = None) -> int:
     gc.collect()
     gc.freeze()  # the children's garbage collector leaves the server's objects alone (fewer copied pages)
 
+    return _serve_loop(sock)
+
+
+def _serve_loop(sock) -> int:
+    """Say ready, then fork a child per request until the grader's end of `sock` closes."""
+    import socket
+
     def send(kind: str, **fields) -> None:
         sock.send(json.dumps({"kind": kind, **fields}).encode())
 
@@ -191,6 +200,9 @@ def serve(lesson_id: str, sock_fd: int, seed: int | None = None) -> int:
             kind = json.loads(msg).get("kind")
         except ValueError:
             kind = None
+        if kind == "clone" and len(fds) == 1:
+            _clone(sock, fds[0])
+            continue
         if kind != "fork" or len(fds) != 3:  # a "kill" for a child already reaped, or junk
             for fd in fds:
                 os.close(fd)
@@ -208,6 +220,30 @@ def serve(lesson_id: str, sock_fd: int, seed: int | None = None) -> int:
         if gone:
             return 0
         send("exit", code=code, cpu_s=cpu_s)
+
+
+def _clone(sock, their_fd: int) -> None:
+    """A second server, this one's copy (its imports and references done), serving the socket
+    `their_fd`: forked twice, so that it is nobody's child here (init reaps it) and lives on
+    its own: it ends when the grader's end of its socket closes, as this one does. Asked for
+    between two children only (the grader clones an idle server), never while a child runs."""
+    import socket
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            if os.fork() != 0:
+                os._exit(0)  # the intermediate: reaped below; the clone is orphaned at once
+            sock.close()
+            os.setsid()  # a session of its own, as the first server's (`start_new_session`)
+            code = _serve_loop(socket.socket(fileno=their_fd))
+        finally:
+            os._exit(code)
+    os.close(their_fd)
+    os.waitpid(pid, 0)
 
 
 def _watch(sock, pid: int) -> tuple[int, float, bool]:

@@ -38,6 +38,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 from sandbox.grading import timing
 from sandbox.grading.harness import MAX_MESSAGE_CHARS
@@ -272,13 +273,20 @@ class GradingServer:
     time; `_acquire` keeps a pool of them (one per busy worker), each for one lesson and seed
     (its children start with that seed's references)."""
 
-    def __init__(self, lesson_id: str, start_timeout_s: float, seed: int | None = None):
+    def __init__(
+        self, lesson_id: str, start_timeout_s: float, seed: int | None = None, origin: GradingServer | None = None
+    ):
         self.lesson_id, self.seed = lesson_id, seed
         self.broken = False
+        self.proc: subprocess.Popen | None = None
+        self.pidfd: int | None = None  # a clone's (it is not our child: no Popen to wait on)
         self.folder = tempfile.mkdtemp(prefix="recon-grade-server-")  # its HOME and cwd
-        self.log = tempfile.TemporaryFile()
+        self.log: IO[bytes] = tempfile.TemporaryFile() if origin is None else _reopen(origin.log)
         self.sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         t_start = time.perf_counter()
+        if origin is not None:
+            self._clone_of(origin, theirs, start_timeout_s, t_start)
+            return
         try:
             self.proc = subprocess.Popen(
                 [
@@ -316,8 +324,39 @@ class GradingServer:
         self.pid = int(msg["pid"])
         timing.note("", "server start", t_start, time.perf_counter(), _number(msg.get("cpu_s")))
 
+    def _clone_of(self, origin: GradingServer, theirs: socket.socket, timeout_s: float, t_start: float) -> None:
+        """Become the handle of a copy of the idle server `origin` (see `clone`)."""
+        try:
+            origin._send({"kind": "clone"}, (theirs.fileno(),))
+        except ServerError:
+            self.close()
+            raise
+        finally:
+            theirs.close()
+        msg = self._receive(timeout_s)
+        try:
+            if not isinstance(msg, dict) or msg.get("kind") != "ready":
+                raise OSError("no answer" if msg is None else "it stopped")
+            self.pid = int(msg["pid"])
+            self.pidfd = os.pidfd_open(self.pid)  # alive and waiting on us: the pid is its own
+        except (OSError, AttributeError, ValueError) as exc:
+            self.close()
+            raise ServerError(f"the grading server for lesson {self.lesson_id} could not be copied: {exc}") from None
+        timing.note("", "server clone", t_start, time.perf_counter())
+
+    def clone(self, start_timeout_s: float = 60.0) -> GradingServer:
+        """A second server for the same lesson and seed, forked from this idle one with its
+        imports and references done (milliseconds, against the seconds of a start): the
+        server forks it twice, so it is no process's child but init's, lives on its own, and
+        ends as a server does, when its socket closes. Raises ServerError."""
+        return GradingServer(self.lesson_id, start_timeout_s, self.seed, origin=self)
+
     def alive(self) -> bool:
-        return not self.broken and self.proc.poll() is None
+        if self.broken:
+            return False
+        if self.proc is not None:
+            return self.proc.poll() is None
+        return self.pidfd is not None and not select.select([self.pidfd], [], [], 0)[0]
 
     def _receive(self, timeout_s: float):
         """The next message (a dict), None after `timeout_s`, `_EOF` when the server is gone."""
@@ -375,6 +414,16 @@ class GradingServer:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+        pidfd = getattr(self, "pidfd", None)
+        if pidfd is not None:  # a clone: wait for its exit through its pidfd, else kill it
+            self.pidfd = None
+            try:
+                if not select.select([pidfd], [], [], 5.0)[0]:
+                    signal.pidfd_send_signal(pidfd, signal.SIGKILL)
+            except OSError:
+                pass
+            finally:
+                os.close(pidfd)
         shutil.rmtree(self.folder, ignore_errors=True)
         self.log.close()
 
@@ -434,17 +483,63 @@ _POOL_LOCK = threading.Lock()
 _IDLE: list[GradingServer] = []
 
 
+_STARTING: dict[tuple, threading.Event] = {}  # (lesson, seed) -> set when its server has started
+_WAITING: dict[tuple, int] = {}  # (lesson, seed) -> workers waiting for that server
+
+
+def _take_idle(key: tuple) -> GradingServer | None:
+    """An idle live server for (lesson, seed), out of the pool (call with _POOL_LOCK held)."""
+    for server in reversed(_IDLE):
+        if (server.lesson_id, server.seed) == key:
+            _IDLE.remove(server)
+            if server.alive():
+                return server
+            server.close()
+            break
+    return None
+
+
 def _acquire(lesson_id: str, limits: Limits) -> GradingServer:
-    with _POOL_LOCK:
-        for server in reversed(_IDLE):
-            if server.lesson_id == lesson_id and server.seed == limits.seed:
-                _IDLE.remove(server)
-                if server.alive():
-                    return server
-                server.close()
-                break
+    """An idle server for the lesson and seed, or a new one. Workers that ask while one is
+    starting wait for it: it is then copied for each of them (`GradingServer.clone`), so a
+    batch of N workers imports once, not N times at once on the same cores; a worker whose
+    copy fails starts a server of its own."""
+    key = (lesson_id, limits.seed)
     # a loaded machine takes its time over the imports; a broken install fails within this
-    return GradingServer(lesson_id, start_timeout_s=max(120.0, limits.wall_s), seed=limits.seed)
+    timeout_s = max(120.0, limits.wall_s)
+    with _POOL_LOCK:
+        server = _take_idle(key)
+        if server is not None:
+            return server
+        event = _STARTING.get(key)
+        starter = event is None
+        if event is None:
+            event = _STARTING[key] = threading.Event()
+        else:
+            _WAITING[key] = _WAITING.get(key, 0) + 1
+    if not starter:
+        event.wait()
+        with _POOL_LOCK:
+            _WAITING[key] -= 1
+            server = _take_idle(key)
+        return server if server is not None else GradingServer(lesson_id, timeout_s, limits.seed)
+    try:
+        server = GradingServer(lesson_id, timeout_s, limits.seed)
+        with _POOL_LOCK:
+            wanted = _WAITING.get(key, 0)
+        copies = []
+        for _ in range(wanted):
+            try:
+                copies.append(server.clone(timeout_s))
+            except ServerError:
+                break
+        with _POOL_LOCK:
+            _IDLE.extend(copies)
+        return server
+    finally:
+        with _POOL_LOCK:
+            del _STARTING[key]
+        event.set()
 
 
 def _release(server: GradingServer, healthy: bool) -> None:
@@ -648,6 +743,15 @@ def _describe_exit(
 
 def _number(value) -> float | None:
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _reopen(fh: IO[bytes]) -> IO[bytes]:
+    """A second handle on the open file `fh`, with its own offset (a clone's log is its
+    origin's: they share stdout and stderr)."""
+    try:
+        return open(f"/proc/self/fd/{fh.fileno()}", "rb")  # closed with the server
+    except OSError:
+        return os.fdopen(os.dup(fh.fileno()), "rb")
 
 
 def _tail(fh, n: int = 2000) -> str:
