@@ -5,11 +5,12 @@
 Builds N submissions in a temporary folder from the lesson's solution (the solution, the
 exported stub, and plausible wrong edits, in turn), grades them with one worker, then with J,
 R times interleaved (`--repeat`, default 3: on a shared machine the load changes between runs),
-and prints each run's wall time (the gradebook CSV written included), CPU seconds (children
-and grader) and load average, then the median and spread of each, the ratio of the medians, and
-whether every gradebook CSV agrees score for score. `--profile` adds, for each run, where its
-wall time went (`timing`: per phase, count, wall and CPU seconds; how long 0, 1, 2... children
-were alive; the slowest submissions). Figures belong in docs/instructors.md, not in tests.
+and prints each run's wall time (the gradebook CSV written included), CPU seconds (the
+children's, as their servers reaped them; the servers' start-ups; the grader's) and load
+average, then the median and spread of each, the ratio of the medians, and whether every
+gradebook CSV agrees score for score. `--profile` adds, for each run, where its wall time went
+(`timing`: per phase, count, wall and CPU seconds; how long 0, 1, 2... children were alive; the
+first child, the tail). Figures belong in docs/instructors.md, not in tests.
 """
 
 from __future__ import annotations
@@ -73,30 +74,33 @@ def _csv_scores(path: Path) -> list[tuple[str, ...]]:
         return [tuple(v for k, v in row.items() if k != "seconds") for row in csv.DictReader(fh)]
 
 
-def _grade_once(subs, jobs: int, out: Path, profile: bool = False) -> dict:
+def _grade_once(subs, jobs: int, out: Path) -> dict:
     """One batch with `jobs` workers and its gradebook CSV at `out`: wall seconds, the load at
-    the start, CPU seconds of the grader (the judging) and of its children (reaped: the grading
-    servers are shut down), the CSV's rows, and the timing recording when `profile`."""
-    import contextlib
+    the start, CPU seconds of the grader (the judging) and of the children (as their servers
+    reaped them: a copied server is not the grader's child, so the grader's own rusage of its
+    children misses it and its children) and of the servers' start-ups, the CSV's rows, and
+    the timing recording (`timing`)."""
     import resource
 
     from sandbox.grading import isolation, timing
     from sandbox.grading.batch import grade_batch, write_gradebook
 
     load = os.getloadavg()[0]
-    cpu_self, cpu_children = _cpu_s(resource.RUSAGE_SELF), _cpu_s(resource.RUSAGE_CHILDREN)
-    with timing.recording() if profile else contextlib.nullcontext() as rec:
+    cpu_self = _cpu_s(resource.RUSAGE_SELF)
+    with timing.recording() as rec:
         t0 = time.perf_counter()
         reports = grade_batch(subs, jobs=jobs, limits=isolation.Limits())
         with timing.span("", "gradebook"):
             write_gradebook(reports, out)
         wall = time.perf_counter() - t0
     isolation.shutdown_servers()  # each run starts its own servers; their CPU is counted once reaped
+    phases = rec.phases()
     return {
         "wall": wall,
         "load": load,
         "parent_cpu": _cpu_s(resource.RUSAGE_SELF) - cpu_self,
-        "children_cpu": _cpu_s(resource.RUSAGE_CHILDREN) - cpu_children,
+        "children_cpu": phases.get("collect", (0, 0.0, None))[2] or 0.0,
+        "servers_cpu": phases.get("server start", (0, 0.0, None))[2] or 0.0,
         "scores": _csv_scores(out),
         "profile": rec,
     }
@@ -158,14 +162,14 @@ def main(argv=None) -> int:
         subs = find_submissions(make_submissions(Path(tmp), args.n))
         for rep in range(args.repeat):
             for jobs in (1, args.jobs):  # interleaved: a change of the machine's load hits both
-                r = _grade_once(subs, jobs, Path(tmp) / f"gradebook-{rep}-{jobs}.csv", args.profile)
+                r = _grade_once(subs, jobs, Path(tmp) / f"gradebook-{rep}-{jobs}.csv")
                 runs[jobs].append(r)
                 _say(
                     f"run {rep + 1}, jobs {jobs}: {r['wall']:.1f} s for {args.n} submissions; CPU: children "
-                    f"{r['children_cpu']:.1f} s, grader {r['parent_cpu']:.1f} s (load average {r['load']:.1f} "
-                    "at the start)"
+                    f"{r['children_cpu']:.1f} s, servers' start {r['servers_cpu']:.1f} s, grader "
+                    f"{r['parent_cpu']:.1f} s (load average {r['load']:.1f} at the start)"
                 )
-                if r["profile"] is not None:
+                if args.profile:
                     for line in _profile_lines(r["profile"], r["wall"], jobs):
                         _say(line)
     serial, parallel = runs[1], runs[args.jobs]
