@@ -6,8 +6,10 @@ Builds N submissions in a temporary folder from the lesson's solution (the solut
 exported stub, and plausible wrong edits, in turn), grades them with one worker, then with J,
 R times interleaved (`--repeat`, default 3: on a shared machine the load changes between runs),
 and prints each run's wall time (the gradebook CSV written included), CPU seconds (the
-children's, as their servers reaped them; the servers' start-ups; the grader's) and load
-average, then the median and spread of each, the ratio of the medians, and whether every
+children's, as their servers reaped them; the servers' start-ups; the grader's), load average
+and the cores the children got (their CPU seconds per second of the run, and per second of
+each child's life: on a shared machine the load average does not say how the load falls on
+the cores, this does), then the median and spread of each, the ratio of the medians, and whether every
 gradebook CSV agrees score for score. `--profile` adds, for each run, where its wall time went
 (`timing`: per phase, count, wall and CPU seconds; how long 0, 1, 2... children were alive; the
 first child, the tail). Figures belong in docs/instructors.md, not in tests.
@@ -100,6 +102,7 @@ def _grade_once(subs, jobs: int, out: Path) -> dict:
         "load": load,
         "parent_cpu": _cpu_s(resource.RUSAGE_SELF) - cpu_self,
         "children_cpu": phases.get("collect", (0, 0.0, None))[2] or 0.0,
+        "children_wall": phases.get("collect", (0, 0.0, None))[1],
         "servers_cpu": phases.get("server start", (0, 0.0, None))[2] or 0.0,
         "scores": _csv_scores(out),
         "profile": rec,
@@ -167,7 +170,9 @@ def main(argv=None) -> int:
                 _say(
                     f"run {rep + 1}, jobs {jobs}: {r['wall']:.1f} s for {args.n} submissions; CPU: children "
                     f"{r['children_cpu']:.1f} s, servers' start {r['servers_cpu']:.1f} s, grader "
-                    f"{r['parent_cpu']:.1f} s (load average {r['load']:.1f} at the start)"
+                    f"{r['parent_cpu']:.1f} s (load average {r['load']:.1f} at the start); the children had "
+                    f"{r['children_cpu'] / r['wall']:.2f} cores on average, "
+                    f"{r['children_cpu'] / max(r['children_wall'], 1e-9):.2f} each"
                 )
                 if args.profile:
                     for line in _profile_lines(r["profile"], r["wall"], jobs):
