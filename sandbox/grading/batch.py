@@ -192,8 +192,8 @@ def grade_batch(
     # the queue, in the given order: (submission, its exercises in this task: None for all)
     tasks: list[tuple[int, list[str] | None]] = []
     split: dict[int, list[str]] = {}  # submission -> its exercises, graded one per task
-    for i, _sub in enumerate(subs):
-        parts = _tail_parts(subs[i], lesson_id, only) if jobs > 1 and i >= len(subs) - jobs else None
+    for i, sub in enumerate(subs):
+        parts = _tail_parts(sub, lesson_id, only) if jobs > 1 and i >= len(subs) - jobs else None
         if parts is None:
             tasks.append((i, list(only) if only else None))
         else:
