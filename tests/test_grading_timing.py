@@ -82,9 +82,34 @@ def test_prepared_references_are_the_ones_the_graders_use(monkeypatch):
     report = grade_file(LESSONS_DIR / "03_linear_mpc.py", isolate=False, limits=Limits(seed=5))
     assert report.score == report.max_score, report.text()
     assert {k: id(v) for k, v in harness._SHARED.items() if k in before} == before
-    assert sorted(harness._SHARED) == keys  # no other reference was added for this seed
+    # no other reference was added for this seed; the judge's inputs (`ctx.setup`) were
+    assert sorted(harness._SHARED) == sorted([*keys, ("lesson03 setup", 5)])
     # the probe states are drawn by the graders (collect and judge of both exercises), never
     # again by a reference: 2 exercises x 2 halves
     assert len(draws) == 4
     prepare_references("03_linear_mpc", seed=6)  # another seed: its own references
-    assert len(harness._SHARED) == 4
+    assert len(harness._SHARED) == 5
+
+
+def test_the_graders_inputs_are_built_once_in_the_judge_and_afresh_in_the_child(monkeypatch):
+    """`ctx.setup`: the judge (Replay) builds the inputs once per seed; the child (Collect)
+    builds them at every call, since the student's code is handed them and may change them."""
+    from sandbox.grading import harness
+
+    monkeypatch.setattr(harness, "_SHARED", {})
+    built = []
+
+    def build():
+        built.append(1)
+        return [0.0, 1.0]
+
+    judge = harness.Replay([], None)
+    first = judge.setup("inputs", build)
+    assert judge.setup("inputs", build) is first and len(built) == 1
+    assert harness.Replay([], None, seed=3).setup("inputs", build) is not first and len(built) == 2
+    child = harness.Collect(lambda: None, lambda value: None)
+    a = child.setup("inputs", build)
+    a[0] = 99.0  # what a student's code may do to what it is handed
+    b = child.setup("inputs", build)
+    assert b == [0.0, 1.0] and b is not a and len(built) == 4
+    assert first == [0.0, 1.0]  # the judge's copy untouched

@@ -17,9 +17,11 @@ input is drawn in the generator itself, outside `ctx.run`, so both draw the same
 control flow of the generator is identical in both processes.
 
 `ctx.shared(key, f)` memoises a reference (per process and seed) so that a batch computes it
-once. `ctx.keep(f)` runs `f(fn)` in the child and keeps the live object there (a CVXPY problem built
-with the student's block); the parent gets a placeholder that only later `ctx.run` lambdas may
-use. `ctx.reference(f)` runs an expensive reference in the parent only; it must come after the
+once; `ctx.setup(key, f)` memoises the grader's inputs in the parent only (the child builds
+them afresh: the student's code is handed them and may change them). `ctx.keep(f)` runs
+`f(fn)` in the child and keeps the live object there (a CVXPY problem built with the student's
+block); the parent gets a placeholder that only later `ctx.run` lambdas may use.
+`ctx.reference(f)` runs an expensive reference in the parent only; it must come after the
 generator's last `call`/`run` (the child stops collecting there).
 """
 
@@ -144,6 +146,13 @@ class _Context:
                 _SHARED[full] = f()
             return _SHARED[full]
 
+    def setup(self, key: str, f: Callable[[], Any]):
+        """f(), for the grader's own inputs (models, parameters) that the student's code is
+        also handed: once per process and seed where nothing untrusted runs (the judge, a
+        preparation), afresh at each call in the child, where the student's code may change
+        them in place (so each exercise, and each call, starts from untouched ones)."""
+        return self.shared(key, f)
+
     def rng(self, stream: int) -> np.random.Generator:
         """The random stream `stream` of this grading run: the published probes when no seed
         is set (seed None), the instructor's own when `--seed` is given."""
@@ -161,6 +170,9 @@ class Collect(_Context):
     def __init__(self, fn: Callable, send: Callable[[Any], None], seed: int | None = None):
         super().__init__(seed)
         self._fn, self._send = fn, send
+
+    def setup(self, key: str, f: Callable[[], Any]):
+        return f()
 
     def call(self, *args, **kwargs):
         return self.run(lambda fn: fn(*args, **kwargs))

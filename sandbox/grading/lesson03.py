@@ -20,13 +20,19 @@ from sandbox.params import paper
 STEPS = 10
 
 
-def _setup():
+def _build_setup():
     from sandbox.control.linear_mpc import LinearModel, LinearMPCProblem, LinearMPCSettings
 
     params = paper()
-    model = LinearModel.hover(params)
+    model = LinearModel.hover(params)  # a CasADi Jacobian and a matrix exponential: ~0.01 CPU s
     settings = LinearMPCSettings(steps=STEPS)
     return params, model, settings, LinearMPCProblem
+
+
+def _setup(ctx=None):
+    """The paper's parameters, the hover model, the settings, the problem class: built afresh
+    (the child, the references), or once per batch in the judge (`ctx.setup`)."""
+    return _build_setup() if ctx is None else ctx.setup("lesson03 setup", _build_setup)
 
 
 def _probe_states(rng, n=3):
@@ -90,7 +96,7 @@ def _compare_with_reference(ctx, make_student, label, hint=""):
     """Probes shared by both exercises: optimum vs reference, DPP, compiled once, closed loop."""
     from sandbox.control.linear_mpc import USABLE_STATUSES, is_dpp
 
-    params, model, settings, Problem = _setup()
+    params, model, settings, Problem = _setup(ctx)
     student = ctx.keep(lambda fn: make_student(fn, Problem, model, params, settings))
     probes = _probe_states(ctx.rng(11))
     wanted = reference_solutions(ctx)
@@ -182,7 +188,7 @@ def _dynamics_residual(fn, model, u_val, x0_val) -> dict:
 
 
 def grade_dynamics_constraints(ctx):
-    _params, model, _settings, _Problem = _setup()
+    _params, model, _settings, _Problem = _setup(ctx)
     hint = "x_0 == x0, then x_{k+1} == Ad x_k + Bd u_k + c for every k = 0..N-1 (c carries gravity)"
     rng = ctx.rng(2)
     x0_val = make_state((5.0, 5.0, 2.0), (0.05, -0.05, 0.1), (0.2, -0.1, 0.0))
@@ -251,7 +257,7 @@ def _cost_values(fn, model, Q, R, P, cases) -> dict:
 
 
 def grade_tracking_cost(ctx):
-    _params, model, _settings, _Problem = _setup()
+    _params, model, _settings, _Problem = _setup(ctx)
     Q, R, P = reference_weights(ctx)
     u_ref = model.u_hover
     rng = ctx.rng(4)
