@@ -8,21 +8,32 @@ Every submission gets a record, including a file that does not parse, does not s
 or whose child is killed: `LessonReport.status` says which ("pass", "fail", or a did-not-run
 status of `grader.STATUSES`). Each worker is a thread that waits on its submission's child
 processes, so `jobs` children run at once; each busy worker has a grading server of its own
-(`isolation`), which forks those children.
+(`isolation`), which forks those children. The judging of a submission (the probes, in this
+process) is done by one more thread, so a worker starts its next child as soon as the last one
+ends: the children's slots do not wait for the judging (it depends only on what the children
+sent, so the results are those of `grade_file`).
 """
 
 from __future__ import annotations
 
+import ast
 import csv
 import json
 import os
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
-from sandbox.grading.grader import ExerciseResult, LessonReport, grade_file
-from sandbox.grading.loader import LessonLoadError
+from sandbox.grading.grader import (
+    ExerciseResult,
+    LessonReport,
+    collect_file,
+    exercises_for,
+    grade_file,
+    prepare_references,
+)
+from sandbox.grading.loader import LessonLoadError, lesson_id_of, read_source
 
 #: Submission files a folder is searched for (a notebook is graded like its .py twin).
 SUBMISSION_SUFFIXES = (".py", ".ipynb")
@@ -100,6 +111,58 @@ def grade_one(sub: Submission, limits=None, lesson_id: str | None = None, only=N
         return _failed_report(sub, lesson_id, str(exc))
 
 
+def _collect_one(
+    sub: Submission, judges: ThreadPoolExecutor, limits, lesson_id: str | None, only
+) -> LessonReport | Future:
+    """A worker's part of `grade_one`: the children; the judging is queued on `judges` (its
+    future is returned), or the finished record when the file could not be graded at all."""
+    try:
+        finish = collect_file(sub.path, lesson_id=lesson_id, only=only, limits=limits, student_id=sub.student_id)
+    except LessonLoadError as exc:
+        return _failed_report(sub, lesson_id, str(exc))
+    return judges.submit(finish)
+
+
+def _prepare(lesson_ids: list[str], seed: int | None) -> None:
+    """The references of the lessons the batch will judge, computed by the judging thread while
+    the workers' grading servers start (else the first judging would wait for them)."""
+    for lesson in lesson_ids:
+        try:
+            prepare_references(lesson, seed)
+        except LessonLoadError:  # not a lesson after all: its submissions say so themselves
+            continue
+
+
+def _tail_parts(sub: Submission, lesson_id: str | None, only) -> list[list[str]] | None:
+    """The exercises of one of a batch's last submissions, one child each (None: keep the
+    submission in one child: its lesson unknown, or a single exercise)."""
+    try:
+        tree = ast.parse(read_source(sub.path))
+        lesson = lesson_id or lesson_id_of(tree, sub.path)
+        names = [e.name for e in exercises_for(lesson)] if lesson else []
+    except (LessonLoadError, SyntaxError, ValueError):  # the whole file's record says why
+        return None
+    if only and not set(only) <= set(names):  # an unknown exercise: refused for the whole file
+        return None
+    names = [n for n in names if not only or n in only]
+    return [[n] for n in names] if len(names) > 1 else None
+
+
+def merge_reports(parts: Sequence[LessonReport], order: Sequence[str]) -> LessonReport:
+    """One submission's report from reports of some of its exercises each (`order`: the
+    lesson's exercise names); the file's notes are the same in each part."""
+    for p in parts:
+        if any(r.name == "(file)" for r in p.results):  # the file itself could not be graded
+            return p
+    first = parts[0]
+    results = sorted(
+        (r for p in parts for r in p.results), key=lambda r: order.index(r.name) if r.name in order else -1
+    )
+    report = LessonReport(first.path, first.lesson_id, results, list(first.problems), student_id=first.student_id)
+    report.seconds = sum(p.seconds for p in parts)
+    return report
+
+
 def grade_batch(
     subs: Iterable[Submission],
     jobs: int | None = None,
@@ -109,26 +172,63 @@ def grade_batch(
     progress: Callable[[int, int, LessonReport], None] | None = None,
 ) -> list[LessonReport]:
     """Grade every submission with `jobs` parallel workers (default: the core count); the
-    reports come back in the submissions' order; `progress(done, total, report)` after each."""
+    reports come back in the submissions' order; `progress(done, total, report)` after each.
+
+    With more than one worker, each of the last `jobs` submissions of the queue is graded one
+    exercise per child (as a child that dies in an exercise is followed by one per remaining
+    exercise): the workers then run out of work together, not one of them finishing a whole
+    submission alone (the time a batch of 20 lost at its end was one whole submission's). The
+    records are those of one child per submission: each exercise is judged on its own.
+    """
     subs = list(subs)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
     reports: list[LessonReport | None] = [None] * len(subs)
     done = 0
-    pool = ThreadPoolExecutor(max_workers=jobs)
+    pool = ThreadPoolExecutor(max_workers=jobs)  # the workers: each waits on one child at a time
+    judges = ThreadPoolExecutor(max_workers=1)  # the judging, off the workers' way
+    # the lessons, as the file names say (a file's LESSON_ID line may differ: a guess suffices)
+    guessed = [lesson_id or lesson_id_of(ast.Module([], []), s.path) for s in subs]
+    judges.submit(_prepare, [g for g in dict.fromkeys(guessed) if g], getattr(limits, "seed", None))
+    # the queue, in the given order: (submission, its exercises in this task: None for all)
+    tasks: list[tuple[int, list[str] | None]] = []
+    split: dict[int, list[str]] = {}  # submission -> its exercises, graded one per task
+    for i, sub in enumerate(subs):
+        parts = _tail_parts(sub, lesson_id, only) if jobs > 1 and i >= len(subs) - jobs else None
+        if parts is None:
+            tasks.append((i, list(only) if only else None))
+        else:
+            split[i] = [p[0] for p in parts]
+            tasks += [(i, p) for p in parts]
+    partial: dict[int, list[LessonReport]] = {}
     try:
-        # one queue, in the given order: each worker takes the next submission when it is free
-        futures = {pool.submit(grade_one, s, limits, lesson_id, only): i for i, s in enumerate(subs)}
-        for fut in as_completed(futures):
-            report = reports[futures[fut]] = fut.result()
-            done += 1
-            if progress is not None:
-                progress(done, len(subs), report)
+        pending: dict[Future, int] = {
+            pool.submit(_collect_one, subs[i], judges, limits, lesson_id, part): i for i, part in tasks
+        }
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                i = pending.pop(fut)
+                result = fut.result()
+                if isinstance(result, Future):  # collected; its judging is queued
+                    pending[result] = i
+                    continue
+                if i in split:
+                    partial.setdefault(i, []).append(result)
+                    if len(partial[i]) < len(split[i]):
+                        continue
+                    result = merge_reports(partial.pop(i), split[i])
+                reports[i] = result
+                done += 1
+                if progress is not None:
+                    progress(done, len(subs), result)
     except BaseException:
         # Ctrl-C (or a failure of the grader itself): the queued submissions are not started;
         # the running ones end within their limits
         pool.shutdown(wait=True, cancel_futures=True)
+        judges.shutdown(wait=True, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+    judges.shutdown(wait=True)
     return [r for r in reports if r is not None]
 
 
@@ -236,6 +336,7 @@ __all__ = [
     "student_id_for",
     "grade_one",
     "grade_batch",
+    "merge_reports",
     "gradebook_rows",
     "write_gradebook",
     "write_records",

@@ -1,8 +1,10 @@
-"""The grading server and its children: `python -I -B -m sandbox.grading.child LESSON SOCKET_FD`.
+"""The grading server and its children: `python -I -B -m sandbox.grading.child LESSON SOCKET_FD [SEED]`.
 
-The server (a "zygote", one per lesson and busy worker, started by `isolation`) imports the
-trusted modules once: the lesson's graders, their preloads, and the modules the lesson's own
-file imports (NumPy, CVXPY, CasADi, matplotlib, the library). Then, for each request that comes
+The server (a "zygote", one per lesson, seed and busy worker, started by `isolation`) imports
+the trusted modules once: the lesson's graders, their preloads, and the modules the lesson's own
+file imports (NumPy, CVXPY, CasADi, matplotlib, the library); and it computes the graders'
+shared references for SEED (`Exercise.references`: a child would otherwise compute them again
+for every submission, though the parent judges against its own). Then, for each request that comes
 on SOCKET_FD (a JSON request with three descriptors: the result pipe, stdout, stderr), it forks
 a fresh child that grades one submission, and reports the child's pid and, when it has reaped
 it, its exit status. The server never runs student code; each child runs exactly one
@@ -28,8 +30,11 @@ Nothing in here decides a grade: the parent judges the values.
 
 Server <-> grader messages (one JSON object per SOCK_SEQPACKET datagram):
 grader -> server: {"kind": "fork", "request": {...}} with 3 descriptors; {"kind": "kill"};
+{"kind": "clone"} with 1 descriptor (a socket: a copy of the server serves it and says
+"ready" on it; asked of an idle server only);
 server -> grader: {"kind": "ready", "pid": ...}, {"kind": "started", "pid": ...},
-{"kind": "exit", "code": N} (N < 0: killed by signal -N, as subprocess reports it).
+{"kind": "exit", "code": N, "cpu_s": S} (N < 0: killed by signal -N, as subprocess reports it;
+S: the child's CPU seconds).
 """
 
 from __future__ import annotations
@@ -158,24 +163,35 @@ def _import_optional(names: list[str]) -> None:
 
 
 # ---- the server ------------------------------------------------------------------------------
-def serve(lesson_id: str, sock_fd: int) -> int:
+def serve(lesson_id: str, sock_fd: int, seed: int | None = None) -> int:
     import gc
     import importlib
     import socket
+
+    from sandbox.grading import grader
 
     sock = socket.socket(fileno=sock_fd)
     required, optional = trusted_modules(lesson_id)
     for name in required:
         importlib.import_module(name)
     _import_optional(optional)
+    grader.prepare_references(lesson_id, seed)  # before the forks: every child starts with them
     _load_prctl()
     gc.collect()
     gc.freeze()  # the children's garbage collector leaves the server's objects alone (fewer copied pages)
 
+    return _serve_loop(sock)
+
+
+def _serve_loop(sock) -> int:
+    """Say ready, then fork a child per request until the grader's end of `sock` closes."""
+    import socket
+
     def send(kind: str, **fields) -> None:
         sock.send(json.dumps({"kind": kind, **fields}).encode())
 
-    send("ready", pid=os.getpid(), modules=len(sys.modules))
+    usage = resource.getrusage(resource.RUSAGE_SELF)  # the start-up's CPU seconds (`timing`)
+    send("ready", pid=os.getpid(), modules=len(sys.modules), cpu_s=usage.ru_utime + usage.ru_stime)
     while True:
         msg, fds, _flags, _addr = socket.recv_fds(sock, MAX_REQUEST_BYTES, 3)
         if not msg:  # the grader is gone
@@ -184,6 +200,9 @@ def serve(lesson_id: str, sock_fd: int) -> int:
             kind = json.loads(msg).get("kind")
         except ValueError:
             kind = None
+        if kind == "clone" and len(fds) == 1:
+            _clone(sock, fds[0])
+            continue
         if kind != "fork" or len(fds) != 3:  # a "kill" for a child already reaped, or junk
             for fd in fds:
                 os.close(fd)
@@ -197,15 +216,40 @@ def serve(lesson_id: str, sock_fd: int) -> int:
         for fd in fds:
             os.close(fd)
         send("started", pid=pid)
-        code, gone = _watch(sock, pid)
+        code, cpu_s, gone = _watch(sock, pid)
         if gone:
             return 0
-        send("exit", code=code)
+        send("exit", code=code, cpu_s=cpu_s)
 
 
-def _watch(sock, pid: int) -> tuple[int, bool]:
+def _clone(sock, their_fd: int) -> None:
+    """A second server, this one's copy (its imports and references done), serving the socket
+    `their_fd`: forked twice, so that it is nobody's child here (init reaps it) and lives on
+    its own: it ends when the grader's end of its socket closes, as this one does. Asked for
+    between two children only (the grader clones an idle server), never while a child runs."""
+    import socket
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:
+        code = 1
+        try:
+            if os.fork() != 0:
+                os._exit(0)  # the intermediate: reaped below; the clone is orphaned at once
+            sock.close()
+            os.setsid()  # a session of its own, as the first server's (`start_new_session`)
+            code = _serve_loop(socket.socket(fileno=their_fd))
+        finally:
+            os._exit(code)
+    os.close(their_fd)
+    os.waitpid(pid, 0)
+
+
+def _watch(sock, pid: int) -> tuple[int, float, bool]:
     """Wait for the child `pid` to exit, or for the grader's "kill" (or its end: EOF); kill the
-    child's process group, reap it; its exit code and whether the grader is gone."""
+    child's process group, reap it; its exit code, its CPU seconds (with the descendants it
+    reaped) and whether the grader is gone."""
     import select
     import signal
 
@@ -242,8 +286,8 @@ def _watch(sock, pid: int) -> tuple[int, bool]:
             kill(pid, signal.SIGKILL)
         except OSError:
             pass
-    _, status = os.waitpid(pid, 0)
-    return os.waitstatus_to_exitcode(status), gone
+    _, status, usage = os.wait4(pid, 0)
+    return os.waitstatus_to_exitcode(status), usage.ru_utime + usage.ru_stime, gone
 
 
 def _child(request: dict, sock, result_fd: int, out_fd: int, err_fd: int) -> None:
@@ -390,7 +434,7 @@ def _cpu_budget(seconds: float) -> None:
 if __name__ == "__main__":
     code = 2
     try:
-        code = serve(sys.argv[1], int(sys.argv[2]))
+        code = serve(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]) if len(sys.argv) > 3 else None)
     finally:
         sys.stdout.flush()
         sys.stderr.flush()

@@ -38,7 +38,9 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
+from sandbox.grading import timing
 from sandbox.grading.harness import MAX_MESSAGE_CHARS
 
 _GRADING_DIR = Path(__file__).resolve().parent
@@ -160,6 +162,24 @@ def _child_env(workdir: str) -> dict:
     return env
 
 
+def _server_env(folder: str) -> dict:
+    """A child's environment, with the grader's own matplotlib cache: the server imports
+    matplotlib once for its children, and a font cache in its empty folder would be built
+    again at every server start (0.12 CPU s of ~1.7). The children keep their own folder."""
+    env = _child_env(folder)
+    cache = os.environ.get("MPLCONFIGDIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "matplotlib"
+    )
+    try:
+        os.makedirs(cache, exist_ok=True)
+        usable = os.access(cache, os.W_OK | os.X_OK)
+    except OSError:
+        usable = False
+    if usable:
+        env["MPLCONFIGDIR"] = cache
+    return env
+
+
 def run_in_child(
     path: str | Path, lesson_id: str, exercises: list[str], limits: Limits, unreadable: tuple[str, ...] | None = None
 ) -> dict[str, ChildOutcome]:
@@ -174,13 +194,16 @@ def run_in_child(
 
     limits = limits.validate()
     path = Path(path)
+    who = str(path)
     user = limits.user()
     run = _Run(list(exercises), limits)
     try:
-        server = _acquire(lesson_id, limits)
+        with timing.span(who, "server wait"):
+            server = _acquire(lesson_id, limits)
     except ServerError as exc:
         run.close(None, str(exc), False)  # "failed to start": every exercise fails alike
         return run.outcomes
+    t_copy = time.perf_counter()
     workdir = tempfile.mkdtemp(prefix="recon-grade-", dir=limits.workdir_root)
     healthy = False
     try:
@@ -218,12 +241,20 @@ def run_in_child(
                 return run.outcomes
             finally:
                 os.close(write_fd)
+            t_forked = time.perf_counter()
+            timing.note(who, "copy + fork", t_copy, t_forked)
+            c_read = time.thread_time()
             killed = run.collect(proc, read_fd)
+            timing.note(who, "grader reads", t_forked, time.perf_counter(), time.thread_time() - c_read)
             healthy = proc.returncode is not None and not server.broken
             run.close(proc.returncode, _tail(err), killed)
+            if timing.active():
+                run.note_timing(who, t_forked, proc.cpu_s)
     finally:
+        t_clean = time.perf_counter()
         shutil.rmtree(workdir, ignore_errors=True)
         _release(server, healthy)
+        timing.note(who, "cleanup", t_clean, time.perf_counter())
     return run.outcomes
 
 
@@ -239,14 +270,23 @@ class GradingServer:
     done once, then a fork per submission (`fork`), each child reaped by the server, which
     reports its exit status. The grader talks to it over a Unix socket pair (SOCK_SEQPACKET: one
     JSON message per datagram, descriptors passed with SCM_RIGHTS). It serves one child at a
-    time; `_acquire` keeps a pool of them (one per busy worker)."""
+    time; `_acquire` keeps a pool of them (one per busy worker), each for one lesson and seed
+    (its children start with that seed's references)."""
 
-    def __init__(self, lesson_id: str, start_timeout_s: float):
-        self.lesson_id = lesson_id
+    def __init__(
+        self, lesson_id: str, start_timeout_s: float, seed: int | None = None, origin: GradingServer | None = None
+    ):
+        self.lesson_id, self.seed = lesson_id, seed
         self.broken = False
-        self.folder = tempfile.mkdtemp(prefix="recon-grade-server-")  # its HOME, MPLCONFIGDIR (font cache)
-        self.log = tempfile.TemporaryFile()
+        self.proc: subprocess.Popen | None = None
+        self.pidfd: int | None = None  # a clone's (it is not our child: no Popen to wait on)
+        self.folder = tempfile.mkdtemp(prefix="recon-grade-server-")  # its HOME and cwd
+        self.log: IO[bytes] = tempfile.TemporaryFile() if origin is None else _reopen(origin.log)
         self.sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        t_start = time.perf_counter()
+        if origin is not None:
+            self._clone_of(origin, theirs, start_timeout_s, t_start)
+            return
         try:
             self.proc = subprocess.Popen(
                 [
@@ -257,9 +297,10 @@ class GradingServer:
                     "sandbox.grading.child",
                     lesson_id,
                     str(theirs.fileno()),
+                    *([] if seed is None else [str(int(seed))]),  # the seed of its references
                 ],
                 cwd=self.folder,
-                env=_child_env(self.folder),
+                env=_server_env(self.folder),
                 stdin=subprocess.DEVNULL,
                 stdout=self.log,
                 stderr=self.log,
@@ -281,9 +322,41 @@ class GradingServer:
                 f"the grading server for lesson {lesson_id} {why} within {start_timeout_s:g} s of its start: {tail}"
             )
         self.pid = int(msg["pid"])
+        timing.note("", "server start", t_start, time.perf_counter(), _number(msg.get("cpu_s")))
+
+    def _clone_of(self, origin: GradingServer, theirs: socket.socket, timeout_s: float, t_start: float) -> None:
+        """Become the handle of a copy of the idle server `origin` (see `clone`)."""
+        try:
+            origin._send({"kind": "clone"}, (theirs.fileno(),))
+        except ServerError:
+            self.close()
+            raise
+        finally:
+            theirs.close()
+        msg = self._receive(timeout_s)
+        try:
+            if not isinstance(msg, dict) or msg.get("kind") != "ready":
+                raise OSError("no answer" if msg is None else "it stopped")
+            self.pid = int(msg["pid"])
+            self.pidfd = os.pidfd_open(self.pid)  # alive and waiting on us: the pid is its own
+        except (OSError, AttributeError, ValueError) as exc:
+            self.close()
+            raise ServerError(f"the grading server for lesson {self.lesson_id} could not be copied: {exc}") from None
+        timing.note("", "server clone", t_start, time.perf_counter())
+
+    def clone(self, start_timeout_s: float = 60.0) -> GradingServer:
+        """A second server for the same lesson and seed, forked from this idle one with its
+        imports and references done (milliseconds, against the seconds of a start): the
+        server forks it twice, so it is no process's child but init's, lives on its own, and
+        ends as a server does, when its socket closes. Raises ServerError."""
+        return GradingServer(self.lesson_id, start_timeout_s, self.seed, origin=self)
 
     def alive(self) -> bool:
-        return not self.broken and self.proc.poll() is None
+        if self.broken:
+            return False
+        if self.proc is not None:
+            return self.proc.poll() is None
+        return self.pidfd is not None and not select.select([self.pidfd], [], [], 0)[0]
 
     def _receive(self, timeout_s: float):
         """The next message (a dict), None after `timeout_s`, `_EOF` when the server is gone."""
@@ -341,6 +414,16 @@ class GradingServer:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+        pidfd = getattr(self, "pidfd", None)
+        if pidfd is not None:  # a clone: wait for its exit through its pidfd, else kill it
+            self.pidfd = None
+            try:
+                if not select.select([pidfd], [], [], 5.0)[0]:
+                    signal.pidfd_send_signal(pidfd, signal.SIGKILL)
+            except OSError:
+                pass
+            finally:
+                os.close(pidfd)
         shutil.rmtree(self.folder, ignore_errors=True)
         self.log.close()
 
@@ -352,12 +435,14 @@ class ForkedChild:
     def __init__(self, server: GradingServer, pid: int):
         self.server, self.pid = server, pid
         self.returncode: int | None = None
+        self.cpu_s: float | None = None  # the child's CPU seconds, as the server reaped them
 
     def _take(self, msg) -> None:
         if msg is _EOF:  # the server died; the child got SIGKILL with it
             self.returncode = -signal.SIGKILL
         elif isinstance(msg, dict) and msg.get("kind") == "exit":
             self.returncode = int(msg.get("code", -signal.SIGKILL))
+            self.cpu_s = _number(msg.get("cpu_s"))
 
     def poll(self) -> int | None:
         if self.returncode is None:
@@ -365,6 +450,13 @@ class ForkedChild:
         return self.returncode
 
     def kill(self, timeout_s: float = 10.0) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._kill(timeout_s)
+        finally:
+            timing.note("", "reap", t0, time.perf_counter())
+
+    def _kill(self, timeout_s: float) -> None:
         """SIGKILL the child's process group (done by the server, which has not reaped it yet, so
         the pid cannot be another process's) and wait for its exit status."""
         if self.returncode is not None:
@@ -391,17 +483,63 @@ _POOL_LOCK = threading.Lock()
 _IDLE: list[GradingServer] = []
 
 
+_STARTING: dict[tuple, threading.Event] = {}  # (lesson, seed) -> set when its server has started
+_WAITING: dict[tuple, int] = {}  # (lesson, seed) -> workers waiting for that server
+
+
+def _take_idle(key: tuple) -> GradingServer | None:
+    """An idle live server for (lesson, seed), out of the pool (call with _POOL_LOCK held)."""
+    for server in reversed(_IDLE):
+        if (server.lesson_id, server.seed) == key:
+            _IDLE.remove(server)
+            if server.alive():
+                return server
+            server.close()
+            break
+    return None
+
+
 def _acquire(lesson_id: str, limits: Limits) -> GradingServer:
-    with _POOL_LOCK:
-        for server in reversed(_IDLE):
-            if server.lesson_id == lesson_id:
-                _IDLE.remove(server)
-                if server.alive():
-                    return server
-                server.close()
-                break
+    """An idle server for the lesson and seed, or a new one. Workers that ask while one is
+    starting wait for it: it is then copied for each of them (`GradingServer.clone`), so a
+    batch of N workers imports once, not N times at once on the same cores; a worker whose
+    copy fails starts a server of its own."""
+    key = (lesson_id, limits.seed)
     # a loaded machine takes its time over the imports; a broken install fails within this
-    return GradingServer(lesson_id, start_timeout_s=max(120.0, limits.wall_s))
+    timeout_s = max(120.0, limits.wall_s)
+    with _POOL_LOCK:
+        server = _take_idle(key)
+        if server is not None:
+            return server
+        event = _STARTING.get(key)
+        starter = event is None
+        if event is None:
+            event = _STARTING[key] = threading.Event()
+        else:
+            _WAITING[key] = _WAITING.get(key, 0) + 1
+    if not starter:
+        event.wait()
+        with _POOL_LOCK:
+            _WAITING[key] -= 1
+            server = _take_idle(key)
+        return server if server is not None else GradingServer(lesson_id, timeout_s, limits.seed)
+    try:
+        server = GradingServer(lesson_id, timeout_s, limits.seed)
+        with _POOL_LOCK:
+            wanted = _WAITING.get(key, 0)
+        copies = []
+        for _ in range(wanted):
+            try:
+                copies.append(server.clone(timeout_s))
+            except ServerError:
+                break
+        with _POOL_LOCK:
+            _IDLE.extend(copies)
+        return server
+    finally:
+        with _POOL_LOCK:
+            del _STARTING[key]
+        event.set()
 
 
 def _release(server: GradingServer, healthy: bool) -> None:
@@ -439,6 +577,7 @@ class _Run:
         self.load_failure: str | None = None
         self.started = self.phase_start = time.monotonic()
         self.malformed: str | None = None
+        self.marks: list[tuple[str, float]] = []  # (message kind, perf_counter at its arrival): `timing`
 
     def restart_clock(self) -> None:
         self.started = self.phase_start = time.monotonic()
@@ -453,6 +592,7 @@ class _Run:
             self.malformed = "sent a malformed message to the grader (wrote to its channel?)"
             return True
         cur = self.current
+        self.marks.append((str(kind), time.perf_counter()))
         if kind == "ready":
             self.phase = "ready"
         elif kind == "loaded":
@@ -519,6 +659,21 @@ class _Run:
         proc.kill()  # the whole process group, whatever it left behind
         return killed
 
+    def note_timing(self, who: str, forked_s: float, cpu_s: float | None) -> None:
+        """The child's phases as the grader saw its messages arrive (`timing`)."""
+        previous = begin = forked_s
+        for kind, when in self.marks:
+            if kind == "ready":
+                timing.note(who, "child setup", forked_s, when)
+            elif kind == "loaded":
+                timing.note(who, "child load", previous, when)
+            elif kind == "begin":
+                begin = when
+            elif kind == "end":
+                timing.note(who, "child exercise", begin, when)
+            previous = when
+        timing.note(who, "collect", forked_s, previous, cpu_s)
+
     def close(self, code: int | None, stderr_tail: str, killed) -> None:
         """Name the reason of an abnormal end, on the exercise (or the loading) it hit."""
         if self.phase == "done" and self.malformed is None:
@@ -584,6 +739,19 @@ def _describe_exit(
         f"the grading process exited with status {code} {where}: sys.exit() or os._exit() in your code? "
         "The grader calls your functions; they must return"
     )
+
+
+def _number(value) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _reopen(fh: IO[bytes]) -> IO[bytes]:
+    """A second handle on the open file `fh`, with its own offset (a clone's log is its
+    origin's: they share stdout and stderr)."""
+    try:
+        return open(f"/proc/self/fd/{fh.fileno()}", "rb")  # closed with the server
+    except OSError:
+        return os.fdopen(os.dup(fh.fileno()), "rb")
 
 
 def _tail(fh, n: int = 2000) -> str:

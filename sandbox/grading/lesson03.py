@@ -20,13 +20,19 @@ from sandbox.params import paper
 STEPS = 10
 
 
-def _setup():
+def _build_setup():
     from sandbox.control.linear_mpc import LinearModel, LinearMPCProblem, LinearMPCSettings
 
     params = paper()
-    model = LinearModel.hover(params)
+    model = LinearModel.hover(params)  # a CasADi Jacobian and a matrix exponential: ~0.01 CPU s
     settings = LinearMPCSettings(steps=STEPS)
     return params, model, settings, LinearMPCProblem
+
+
+def _setup(ctx=None):
+    """The paper's parameters, the hover model, the settings, the problem class: built afresh
+    (the child, the references), or once per batch in the judge (`ctx.setup`)."""
+    return _build_setup() if ctx is None else ctx.setup("lesson03 setup", _build_setup)
 
 
 def _probe_states(rng, n=3):
@@ -40,6 +46,29 @@ def _probe_states(rng, n=3):
         goal = make_state(x[POS] + rng.uniform(-1.5, 1.5, 3) * np.array([1, 1, 0.2]))
         states.append((x, goal))
     return states
+
+
+def reference_solutions(ctx) -> list:
+    """The reference problem's solutions at the seeded probe states (shared: once per process
+    and seed; `Exercise.references` computes it in the grading server, before the forks)."""
+
+    def solve():
+        params, model, settings, Problem = _setup()
+        reference = Problem(model, params, settings)
+        return [reference.solve(x, goal) for x, goal in _probe_states(ctx.rng(11))]
+
+    return ctx.shared("lesson03 reference solutions", solve)
+
+
+def reference_weights(ctx) -> tuple:
+    """Q, R, P of the library's problem (shared, as `reference_solutions`)."""
+
+    def weights():
+        params, model, settings, Problem = _setup()
+        ref_problem = Problem(model, params, settings)
+        return ref_problem.Q, ref_problem.R, ref_problem.P
+
+    return ctx.shared("lesson03 weights", weights)
 
 
 def _solution(sol) -> dict:
@@ -67,15 +96,10 @@ def _compare_with_reference(ctx, make_student, label, hint=""):
     """Probes shared by both exercises: optimum vs reference, DPP, compiled once, closed loop."""
     from sandbox.control.linear_mpc import USABLE_STATUSES, is_dpp
 
-    params, model, settings, Problem = _setup()
+    params, model, settings, Problem = _setup(ctx)
     student = ctx.keep(lambda fn: make_student(fn, Problem, model, params, settings))
     probes = _probe_states(ctx.rng(11))
-
-    def reference_solutions():
-        reference = Problem(model, params, settings)
-        return [reference.solve(x, goal) for x, goal in probes]
-
-    wanted = ctx.shared("lesson03 reference solutions", reference_solutions)
+    wanted = reference_solutions(ctx)
     yield check(
         "the problem is DPP",
         ctx.run(lambda fn: bool(is_dpp(student.problem))),
@@ -164,7 +188,7 @@ def _dynamics_residual(fn, model, u_val, x0_val) -> dict:
 
 
 def grade_dynamics_constraints(ctx):
-    _params, model, _settings, _Problem = _setup()
+    _params, model, _settings, _Problem = _setup(ctx)
     hint = "x_0 == x0, then x_{k+1} == Ad x_k + Bd u_k + c for every k = 0..N-1 (c carries gravity)"
     rng = ctx.rng(2)
     x0_val = make_state((5.0, 5.0, 2.0), (0.05, -0.05, 0.1), (0.2, -0.1, 0.0))
@@ -233,15 +257,8 @@ def _cost_values(fn, model, Q, R, P, cases) -> dict:
 
 
 def grade_tracking_cost(ctx):
-    from sandbox.control.linear_mpc import LinearMPCProblem
-
-    params, model, settings, _Problem = _setup()
-
-    def weights():
-        ref_problem = LinearMPCProblem(model, params, settings)
-        return ref_problem.Q, ref_problem.R, ref_problem.P
-
-    Q, R, P = ctx.shared("lesson03 weights", weights)
+    _params, model, _settings, _Problem = _setup(ctx)
+    Q, R, P = reference_weights(ctx)
     u_ref = model.u_hover
     rng = ctx.rng(4)
     N = STEPS
@@ -336,6 +353,7 @@ EXERCISES = (
         points=2,
         hint="x_0 == x0, then x_{k+1} == Ad x_k + Bd u_k + c for k = 0..N-1, as CVXPY constraints",
         preload=("cvxpy",),
+        references=(reference_solutions,),
     ),
     Exercise(
         "tracking_cost",
@@ -344,5 +362,6 @@ EXERCISES = (
         hint="sum_{k<N} ||x_k - r_k||_Q^2 + ||u_k - u_ref||_R^2 + ||x_N - r_N||_P^2, each as "
         "cp.sum_squares(M @ e) with M^T M = W",
         preload=("cvxpy",),
+        references=(reference_weights, reference_solutions),
     ),
 )
