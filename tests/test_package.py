@@ -31,7 +31,12 @@ from sandbox.resources import DataNotFound, data_dir, lessons_dir, worlds_dir
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 # Modules the code imports only inside a try (optional extras), with the feature they serve
-OPTIONAL_IMPORTS = {"imageio_ffmpeg": ".mp4 recording", "IPython": "figures inline in a notebook"}
+OPTIONAL_IMPORTS = {
+    "imageio_ffmpeg": ".mp4 recording",
+    "IPython": "figures inline in a notebook",
+    # the acados peer's runner runs in its own virtualenv (`make acados`), never in the project's
+    "acados": "recon bench --peer acados",
+}
 # Sub-packages that need an extra: what only they import must be declared in that extra
 EXTRA_OF_FOLDER = {"sandbox/envs/": "gym", "sandbox/widgets.py": "notebook", "sandbox/sweep.py": "sweep"}
 
