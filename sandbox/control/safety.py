@@ -144,8 +144,9 @@ class SafetySettings:
     recovery_bandwidth_rad_s : float
         omega (rad/s) of the recovery's planar loop: a = omega^2 (p_rec - p) - 2 omega v
         (critically damped), realised through the LQR's attitude.
-    recovery_attitude : {"rate-limited", "lqr"}
-        How the recovery's planar acceleration becomes an input. "rate-limited": the LQR tracks
+    recovery_attitude : {"lqr", "rate-limited"}
+        How the recovery's planar acceleration becomes an input (default "lqr": the rate-limited
+        one lost the drone on an unseen corner, docs/safety.md). "rate-limited": the LQR tracks
         an Euler-rate set-point clip(attitude_bandwidth_rad_s (eta_target - eta),
         +-recovery_rate_rad_s) from the current attitude (a reference governor: the attitude
         moves at most at the rate bound), and the thrust is the desired acceleration projected
@@ -208,7 +209,7 @@ class SafetySettings:
     distance_margin_m: float = 0.0
     recovery_weights: LQRWeights | None = None
     recovery_bandwidth_rad_s: float = 2.0
-    recovery_attitude: str = "rate-limited"
+    recovery_attitude: str = "lqr"
     recovery_rate_rad_s: float | None = None
     attitude_bandwidth_rad_s: float = 8.0
     recovery_lead_s: float = 0.25
