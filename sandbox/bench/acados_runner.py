@@ -133,7 +133,10 @@ def build_ocp(desc: dict, name: str, export_dir: Path):
 def solver_for(desc: dict, build_root: Path):
     """An AcadosOcpSolver for `desc`, built once into build_root/<hash> and reused from there."""
     _, _, _, AcadosOcpSolver = _import_acados()
-    key = hashlib.sha256(json.dumps([desc, OPTIONS], sort_keys=True).encode()).hexdigest()[:16]
+    # the acados install is part of the key: a generated solver links it by its path (a cache
+    # built from another .venv-acados failed to load once that one was removed)
+    key = hashlib.sha256(json.dumps([desc, OPTIONS, os.environ["ACADOS_SOURCE_DIR"]], sort_keys=True).encode())
+    key = key.hexdigest()[:16]
     name = f"recon_{key}"
     d = build_root / key
     d.mkdir(parents=True, exist_ok=True)
