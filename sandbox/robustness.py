@@ -508,7 +508,12 @@ def register(subparsers) -> None:
         "exit 3 when a target is not met",
     )
     p.add_argument("scenario", nargs="+", help="scenario names or TOML paths")
-    p.add_argument("--controllers", default="nmpc", help="comma-separated controller names (default nmpc)")
+    p.add_argument(
+        "--controllers",
+        default="safe-nmpc",
+        help="comma-separated controller names (default safe-nmpc: the scenarios' default, the NMPC behind "
+        "the safety layer)",
+    )
     p.add_argument(
         "--kinds", default=",".join(KINDS), help=f"comma-separated disturbance kinds (default all: {','.join(KINDS)})"
     )
