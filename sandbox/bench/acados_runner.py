@@ -135,8 +135,8 @@ def solver_for(desc: dict, build_root: Path):
     _, _, _, AcadosOcpSolver = _import_acados()
     # the acados install is part of the key: a generated solver links it by its path (a cache
     # built from another .venv-acados failed to load once that one was removed)
-    key = hashlib.sha256(json.dumps([desc, OPTIONS, os.environ["ACADOS_SOURCE_DIR"]], sort_keys=True).encode())
-    key = key.hexdigest()[:16]
+    problem = json.dumps([desc, OPTIONS, os.environ["ACADOS_SOURCE_DIR"]], sort_keys=True)
+    key = hashlib.sha256(problem.encode()).hexdigest()[:16]
     name = f"recon_{key}"
     d = build_root / key
     d.mkdir(parents=True, exist_ok=True)
