@@ -26,14 +26,23 @@ def _backend(n: int, K: int, **changes):
 
 def test_reduced_params_put_each_selected_poi_in_its_slot():
     rng = np.random.default_rng(3)
-    for full, red in ((StageParamLayout(7), StageParamLayout(3)), (NMPCParamLayout(7, True), NMPCParamLayout(3, True))):
+    pairs = [
+        (StageParamLayout(7), StageParamLayout(3)),
+        (NMPCParamLayout(7, True), NMPCParamLayout(3, True)),
+        (NMPCParamLayout(7, False, True), NMPCParamLayout(3, False, True)),  # the known acceleration
+        (NMPCParamLayout(7, True, True), NMPCParamLayout(3, True, True)),
+    ]
+    for full, red in pairs:
         q = rng.normal(size=full.size)
         sel = np.array([1, 4, 6])
         qr = reduced_params(full, red, q, sel)
         for name in full.FIELDS:
             assert np.array_equal(qr[red.block(name)], q[full.block(name)][sel])
         if isinstance(full, NMPCParamLayout):
-            assert np.array_equal(qr[red.travel], q[full.travel][sel])
+            if full.cost_to_go:
+                assert np.array_equal(qr[red.travel], q[full.travel][sel])
+            assert np.array_equal(qr[red.accel], q[full.accel])
+            assert (red.accel.stop - red.accel.start) == 3 * full.known_acceleration
         assert qr[red.psi_ray] == q[full.psi_ray]
 
 
