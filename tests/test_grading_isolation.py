@@ -600,21 +600,7 @@ def test_the_forked_child_holds_none_of_the_servers_descriptors(tmp_path):
     """The child starts from the grading server's memory, not from its descriptors: only stdin,
     stdout, stderr and its result pipe are open (no socket: a child able to write to the
     server's socket could ask it for a child without guards)."""
-    text = with_body(
-        "visit_starts",
-        """
-        import os
-        fds = {}
-        for fd in os.listdir('/proc/self/fd'):
-            try:
-                fds[int(fd)] = os.readlink('/proc/self/fd/' + fd)
-            except OSError:  # listdir's own descriptor, closed by now
-                pass
-        raise RuntimeError('descriptors ' + repr(sorted(fds.items())))""",
-    )
-    (tmp_path / "fds").mkdir()
-    (tmp_path / "fds" / f"{LESSON}.py").write_text(text)
-    report = grade_file(tmp_path / "fds" / f"{LESSON}.py", only=["visit_starts"], limits=limits(tmp_path))
+    report = grade_file(_fds_submission(tmp_path / "fds"), only=["visit_starts"], limits=limits(tmp_path))
     (result,) = report.results
     found = re.search(r"descriptors (\[.*\])", result.error)
     assert found, result.error
