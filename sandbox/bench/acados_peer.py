@@ -50,8 +50,7 @@ SOURCE_CONFIG = {"solver": "rti-hpipm-direct"}
 #: where `make acados` puts the peer environment, relative to the project's root
 PEER_VENV = ".venv-acados"
 #: the default's HPIPM starts its barrier at mu0 = 10 (sandbox/control/hpipm_solver.py, `_hpipm`);
-#: acados is given the same (its own default took 11.2 QP iterations a step against 8.3 on the
-#: recorded states, 1.9 against 1.3 ms: docs/speed.md)
+#: acados is given the same (its own default takes more QP iterations a step: docs/speed.md)
 DEFAULT_MU0 = 10.0
 #: acados' warm start in the measured runs: label -> shift (the previous solution shifted by one node
 #: through the Python interface, as the default's guess) or not (the iterate acados keeps)

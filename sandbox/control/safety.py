@@ -734,7 +734,7 @@ class SafetyLayer:
         ref[[S.X, S.Y]] = self._push_away(ref[[S.X, S.Y]], self.d_safe + self.settings.recovery_clearance_m)
         if max(abs(x[S.PHI]), abs(x[S.THETA])) > self.settings.level_tilt_rad:
             # tumbled: every bound is far behind; once level, stop the drift at full authority
-            # (rate-limited, 4 seeded tumbles on the model still drifted at 0.14-0.5 m/s after 5 s)
+            # (rate-limited, seeded tumbles on the model were still drifting after 5 s: docs/safety.md)
             self._tumbled = True
             return self.level_command(x, float(ref[S.PSI]))
         w = self.settings.recovery_bandwidth_rad_s
