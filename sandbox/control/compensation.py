@@ -51,6 +51,15 @@ prediction adds it too. At steady state under a constant force F the estimate is
 Start (`bias_init = "first"`): the first update takes the whole innovation (the estimate
 starts at the first measured bias, not at 0); the later ones take `bias_gain` of it.
 
+State estimator (`estimator = "kalman"`): instead of the velocity-innovation observer above, an
+extended Kalman filter on the shared model with the bias (x, y, z) as augmented states
+(sandbox/control/estimation.py, settings `kalman = {...}`, `KalmanSettings`) estimates the state
+and the bias from the observation and the input the plant flew; the inner controller then sees the
+filtered state (predicted k periods ahead as above), and the bias is used as the observer's is
+(the vertical one on the thrust with `bias_observer`, the planar one in the NMPC's model with
+`horizontal_observer`). `bias_gain`, `horizontal_gain` and `bias_init` are the observer's and
+unused by the filter, whose bandwidth its noise model sets.
+
 Back-off (`speed_backoff_m_s`, `tilt_backoff_rad`): the inner controller is reset with the
 planar speed and tilt bounds reduced by these fixed margins (the whole inner chain, the safety
 layer's triggers included, sees the tightened bounds; its margins lie beyond them), so that what
@@ -64,12 +73,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 import numpy as np
 
 from sandbox.control.base import ControllerInfo, Observation
+from sandbox.control.estimation import KalmanEstimator, KalmanSettings
 from sandbox.model.layout import N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.scenario import Scenario
@@ -110,6 +120,12 @@ class CompensationSettings:
     tilt_backoff_rad : float
         The inner controller plans with the tilt bound reduced by this, rad (>= 0, below the
         bound).
+    estimator : {"observer", "kalman"}
+        "observer": the velocity-innovation observer on the observed state (the inner controller
+        sees the observation); "kalman": the EKF of sandbox/control/estimation.py (the inner
+        controller sees its estimate; the bias comes from it).
+    kalman : KalmanSettings
+        The EKF's noise model (a table of KalmanSettings' fields in from_dict).
     """
 
     latency_steps: int = 0
@@ -122,6 +138,8 @@ class CompensationSettings:
     bias_init: Literal["first", "zero"] = "first"
     speed_backoff_m_s: float = 0.0
     tilt_backoff_rad: float = 0.0
+    estimator: Literal["observer", "kalman"] = "observer"
+    kalman: KalmanSettings = field(default_factory=KalmanSettings)
 
     def __post_init__(self) -> None:
         for name, low in (("latency_steps", 0), ("substeps", 1)):
@@ -141,6 +159,9 @@ class CompensationSettings:
         from sandbox.options import check_choice
 
         check_choice(self.bias_init, ("first", "zero"), "CompensationSettings.bias_init")
+        check_choice(self.estimator, ("observer", "kalman"), "CompensationSettings.estimator")
+        if not isinstance(self.kalman, KalmanSettings):
+            raise ValueError(f"CompensationSettings.kalman must be a KalmanSettings, got {self.kalman!r}")
         for name in ("speed_backoff_m_s", "tilt_backoff_rad"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 <= value < math.inf):
@@ -162,6 +183,8 @@ class CompensationSettings:
         from sandbox.options import check_known_keys
 
         table = check_known_keys(table, (f.name for f in fields(cls)), "compensation setting")
+        if "kalman" in table and not isinstance(table["kalman"], KalmanSettings):
+            table["kalman"] = KalmanSettings.from_dict(table["kalman"])
         return cls(**table)
 
 
@@ -255,7 +278,14 @@ class LatencyCompensation:
         )
         self.mass_kg = params.drone.mass_kg
         self.fz_bounds = (float(params.u_lower()[U.FZ]), float(params.u_upper()[U.FZ]))
-        self.bias = np.zeros(3)  # the estimate d_hat (x, y, z), m/s^2, world frame
+        self.bias = np.zeros(3)  # the estimate d_hat (x, y, z), m/s^2, world frame (the axes in use)
+        self.kalman = (
+            KalmanEstimator(
+                self.predictor.model, self.predictor.dt_s, s.kalman, s.substeps, bias_max_m_s2=s.bias_max_m_s2
+            )
+            if s.estimator == "kalman"
+            else None
+        )
         self.n_updates = 0
         self.nonfinite_predictions = 0
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (observed state, input it flew)
@@ -325,14 +355,21 @@ class LatencyCompensation:
     def act(self, obs: Observation) -> np.ndarray:
         s = self.settings
         x = np.asarray(obs.state, dtype=float)
-        if s.bias_observer or s.horizontal_observer:
-            self._update_bias(x)
+        axes = np.array([s.horizontal_observer, s.horizontal_observer, s.bias_observer])
+        if self.kalman is not None:
+            x_est = self.kalman.update(x, None if self._last is None else self._last[1])
+            model_bias = self.kalman.bias_m_s2  # what the plant will do: every axis, used or not
+            self.bias = np.where(axes, model_bias, 0.0)
+        else:
+            if s.bias_observer or s.horizontal_observer:
+                self._update_bias(x)
+            x_est, model_bias = x, self.bias
         if self.hook is not None:
             self.hook.known_acceleration_m_s2 = np.array([self.bias[0], self.bias[1], 0.0])
-        x_hat = self.predictor.predict(x, self.bias) if s.latency_steps > 0 else x
+        x_hat = self.predictor.predict(x_est, model_bias) if s.latency_steps > 0 else x_est
         if not np.all(np.isfinite(x_hat)):  # a tumbling drone overflows the RK4: give the observed state
             self.nonfinite_predictions += 1
-            x_hat = x
+            x_hat = x_est
         inner_obs = Observation(t_s=obs.t_s, state=x_hat, distances_m=obs.distances_m, heat=obs.heat)
         u = np.array(self.inner.act(inner_obs), dtype=float)
         if u.shape != (N_INPUT,):
@@ -357,6 +394,8 @@ class LatencyCompensation:
         extra["comp_bias_m_s2"] = self.bias_m_s2
         extra["comp_bias_x_m_s2"], extra["comp_bias_y_m_s2"] = float(self.bias[0]), float(self.bias[1])
         extra["comp_nonfinite_predictions"] = self.nonfinite_predictions
+        if self.kalman is not None:
+            extra["comp_kalman_rejected"] = self.kalman.n_rejected
         self.info = ControllerInfo(
             solve_time_s=inner_info.solve_time_s,
             status=inner_info.status,
