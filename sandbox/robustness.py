@@ -28,12 +28,13 @@ function, so a distributed sweep runner can take its place.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -346,6 +347,37 @@ def robustness(
     for cell in cells:
         judge(cell, refs.get((cell.scenario, cell.controller)))
     return Result(cells, kinds, levels, duration_s, seed, controller_settings)
+
+
+def from_json(data: dict[str, Any]) -> Result:
+    """The Result a `to_json` dict (robustness.json) holds."""
+    names = {f.name for f in fields(Cell)}
+    cells = [Cell(**{k: v for k, v in c.items() if k in names}) for c in data["cells"]]
+    kinds = list(dict.fromkeys(c.kind for c in cells if c.kind != REFERENCE))
+    return Result(
+        cells, kinds, list(data["levels"]), data["duration_s"], data["seed"], dict(data["controller_settings"])
+    )
+
+
+def join_delayed(base: Result, delayed: Result) -> Result:
+    """One matrix of two: the base's cells, and the delayed matrix's disturbed cells judged again
+    against the base's undisturbed run of their scenario and controller.
+
+    A controller told the plant's delay (`latency_steps` = k) cannot fly the undisturbed case of
+    its own matrix (it predicts a delay the plant does not have), so the cases with a delay are
+    flown in a second matrix and compared with the undisturbed run without the prediction.
+    """
+    refs = {(c.scenario, c.controller): c for c in base.cells if c.kind == REFERENCE}
+    extra = []
+    for cell in delayed.cells:
+        if cell.kind == REFERENCE:
+            continue
+        joined = dataclasses.replace(cell, reasons=[])
+        judge(joined, refs.get((cell.scenario, cell.controller)))
+        extra.append(joined)
+    kinds = list(dict.fromkeys([*base.kinds, *(c.kind for c in extra)]))
+    settings = {"base": base.controller_settings, "delayed": delayed.controller_settings}
+    return Result(base.cells + extra, kinds, base.levels, base.duration_s, base.seed, settings)
 
 
 # --- output ----------------------------------------------------------------------------------

@@ -113,6 +113,31 @@ def test_failed_cells_read_as_failures_in_table_json_and_figure():
     assert "2.00\ncontact, fall\ncascade, J" in [t.get_text() for t in fig.axes[0].texts]
 
 
+def test_a_delayed_matrix_is_judged_against_the_base_matrixs_undisturbed_run():
+    """join_delayed: the delayed matrix's own undisturbed run (a delay predicted, none flown) is
+    dropped, and its cells take their J ratio from the base's undisturbed J (1.0 here, not 4.0)."""
+    base_ref, wind = _cell(kind=rb.REFERENCE, J=1.0), _cell(kind="wind", J=1.1)
+    for cell in (base_ref, wind):
+        rb.judge(cell, base_ref)
+    bad_ref = _cell(kind=rb.REFERENCE, J=4.0, falls=["below the floor at 1 s"])
+    within, over = _cell(kind="delay", J=1.2), _cell(kind="all", J=1.3)
+    for cell in (bad_ref, within, over):
+        rb.judge(cell, bad_ref)
+    assert within.J_ratio == pytest.approx(0.3) and over.ok  # against its own (failed) reference
+    base = rb.Result([base_ref, wind], ["wind"], [1.0], 5.0, 0, {"c": {"compensation": {}}})
+    delayed = rb.Result([bad_ref, within, over], ["delay", "all"], [1.0], 5.0, 0)
+    joined = rb.join_delayed(base, delayed)
+    assert [c.case for c in joined.cells] == ["none", "wind@1", "delay@1", "all@1"]
+    assert joined.kinds == ["wind", "delay", "all"]
+    got = {c.kind: c for c in joined.cells}
+    assert got["delay"].ok and got["delay"].J_ratio == pytest.approx(1.2)
+    assert not got["all"].ok and got["all"].reasons == ["J 1.300 = 1.30 x undisturbed (> 1.25)"]
+    assert over.ok  # the delayed matrix's cells are not changed in place
+    # and a joined matrix survives its JSON
+    again = rb.from_json(json.loads(json.dumps(rb.to_json(joined))))
+    assert [(c.case, c.ok, c.J_ratio) for c in again.cells] == [(c.case, c.ok, c.J_ratio) for c in joined.cells]
+
+
 @pytest.mark.slow
 def test_the_matrix_is_flown_and_judged_against_the_undisturbed_run():
     result = rb.robustness(["conglomerate"], ["hover"], kinds=["mass+20", "noise"], duration_s=5.0)
