@@ -178,6 +178,19 @@ class CompensationSettings:
             )
 
     @classmethod
+    def measured(cls, latency_steps: int = 0) -> CompensationSettings:
+        """The configuration measured on the robustness matrices (docs/robustness.md, "Remedies,
+        third round"): the EKF with its default noise model, both bias estimates, a 0.05 m/s
+        speed back-off; latency_steps is the platform's measured delay in control periods."""
+        return cls(
+            latency_steps=latency_steps,
+            bias_observer=True,
+            horizontal_observer=True,
+            speed_backoff_m_s=0.05,
+            estimator="kalman",
+        )
+
+    @classmethod
     def from_dict(cls, table: dict[str, Any] | None) -> CompensationSettings:
         """Build from a TOML-like table; unknown keys raise ValueError listing the known ones."""
         from sandbox.options import check_known_keys

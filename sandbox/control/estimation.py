@@ -67,7 +67,11 @@ class KalmanSettings:
         and the attitude.
     bias_walk_m_s2_sqrt_s : float
         The bias's random walk (m/s^2 per sqrt(s)): its variance grows by this^2 x dt per period.
-        It sets the estimate's bandwidth against the velocity channel's noise.
+        It sets the estimate's bandwidth against the velocity channel's noise. The default is
+        the rate at which a drag bias c (w - v) / m changes: through the drone's own velocity,
+        c a / m = 0.94 m/s^3 at a manoeuvre's a = 4 m/s^2 (c = 0.3 N s/m, m = 1.28 kg), and
+        through the gusts, c sigma_w sqrt(2 / tau) / m = 0.23 (1 m/s, 2 s): sqrt(0.94^2 +
+        0.23^2) = 0.97, rounded to 1 (docs/robustness.md: the gusts alone, 0.3, was too slow).
     initial_bias_std_m_s2 : float
         The bias's prior std at the first observation (m/s^2; the prior mean is 0): large, so
         the first periods take nearly the whole measured bias.
@@ -79,7 +83,7 @@ class KalmanSettings:
     euler_rate_std_rad_s: float = 0.005
     acceleration_process_std_m_s2: float = 0.05
     angular_acceleration_process_std_rad_s2: float = 0.5
-    bias_walk_m_s2_sqrt_s: float = 0.3
+    bias_walk_m_s2_sqrt_s: float = 1.0
     initial_bias_std_m_s2: float = 2.0
 
     def __post_init__(self) -> None:
