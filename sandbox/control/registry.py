@@ -20,7 +20,10 @@ starts off the walls; docs/safety.md).
 Latency compensation (sandbox/control/compensation.py, docs/robustness.md) wraps any of these,
 the layered ones too, with the name prefix "comp-": `make_controller("comp-safe-nmpc",
 {"compensation": {"latency_steps": 1}, ...})`; the optional "compensation" entry holds
-CompensationSettings fields (the known delay k), the rest go to the wrapped controller.
+CompensationSettings fields (the known delay k, the bias estimates, `estimator = "kalman"` for
+the EKF of sandbox/control/estimation.py with its `kalman` table), the rest go to the wrapped
+controller. `CompensationSettings.measured(k)` is the configuration measured on the robustness
+matrices (docs/robustness.md, third round); the default controller does not use it.
 """
 
 from __future__ import annotations
