@@ -183,7 +183,8 @@ def test_scaling_table_says_which_configurations_miss_the_period():
     ]
     lines = format_scaling(rows).splitlines()
     assert lines[1].split()[-1] == "yes" and lines[2].split()[-1] == "NO" and lines[3].split()[-1] == "-"
-    assert lines[2].split()[7:9] == ["40.00", "0.50"] and lines[4].split()[7:9] == ["9.00", "-"]
+    assert lines[2].split()[8:10] == ["40.00", "0.50"] and lines[4].split()[8:10] == ["9.00", "-"]
+    assert lines[2].split()[4] == "100"  # no qp_heats in the row: every heat in the QP
     [period] = [s for s in lines if s.startswith("cannot run in real time")]
     assert "rti-hpipm-direct at 100 POIs, N = 30" in period and "ipopt at 100 POIs" in period
     assert "5 POIs" not in period

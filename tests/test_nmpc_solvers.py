@@ -44,7 +44,15 @@ TOL_COST = 0.02
 #: step a period (RTI) differs from IPOPT by up to 0.19 N m on the conglomerate and obstacle
 #: windows, where the undamped SQP iteration does not converge but cycles (docs/speed.md
 #: "Agreement per component"); what holds instead is test_damped_sqp_converges_to_ipopt
-TORQUE_GAP = ("rti-hpipm", "rti-hpipm-plain", "rti-hpipm-direct", "rti-hpipm-vm", "sqp2-hpipm", "rti-qp-heats-10")
+TORQUE_GAP = (
+    "rti-hpipm",
+    "rti-hpipm-plain",
+    "rti-hpipm-direct",
+    "rti-hpipm-vm",
+    "sqp2-hpipm",
+    "rti-qp-heats-10",
+    "rti-full-qp",
+)
 
 FAST = ("rti-hpipm", "rti-hpipm-plain", "rti-hpipm-direct", "ipopt-per-ms")
 #: rti-osqp and rti-qrqp are bench-only: they fail on this QP (docs/speed.md)

@@ -46,7 +46,11 @@ CONFIGS: dict[str, tuple[dict[str, Any], str]] = {
     ),
     "rti-qp-heats-10": (
         {"solver": "rti-hpipm-direct", "qp_heats": 10},
-        "the default with 10 heats in the QP (the nearest POIs), the others an affine cost (heat_condensing)",
+        "the default with 10 heat slots in the QP at any POI count, the others an affine cost (heat_condensing)",
+    ),
+    "rti-full-qp": (
+        {"solver": "rti-hpipm-direct", "qp_heats": 0},
+        "the default with every heat in the QP at any POI count (the exact RTI; the default's QP up to 10 POIs)",
     ),
     "rti-osqp": ({"solver": "rti-osqp"}, "RTI with OSQP (sparse ADMM) on the same QP"),
     "rti-qrqp": ({"solver": "rti-qrqp"}, "RTI with qrqp (CasADi's sparse active set) on the same QP"),
@@ -523,6 +527,8 @@ def scaling(
                     "nz": ctrl.layout.size,
                     "period_ms": 1e3 * ctrl.ocp.model.dt_s if ctrl.ocp is not None else math.nan,
                     "solver_used": ctrl.solver_used,
+                    # the heats kept as QP states (qp_heats; every heat for IPOPT and the full QP)
+                    "qp_heats": int(getattr(ctrl.backend, "K", n)),
                     "heat_form": "expanded" if ctrl.ocp is None or ctrl.ocp.model.linearisation is None else "mapped",
                     "build_cold_s": builds[0],
                     "build_cached_s": builds[1] if compiles else math.nan,

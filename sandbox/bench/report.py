@@ -7,13 +7,14 @@ from typing import Any
 
 
 def format_scaling(rows: list[dict[str, Any]]) -> str:
-    """The scaling table; `real time` says whether the median solve fits the control period
-    (the OCP's step), the builds are timed with an empty compile cache and from the cache; closing
-    lines list the configurations that do not fit their period and the issue's targets missed
-    (`measure.scaling_misses`)."""
+    """The scaling table; `QP heats` is how many heats the QP keeps as states (the default's
+    qp_heats = "auto": every heat up to 10 POIs, 10 beyond; IPOPT and the full QP: all); `real
+    time` says whether the median solve fits the control period (the OCP's step), the builds are
+    timed with an empty compile cache and from the cache; closing lines list the configurations
+    that do not fit their period and the issue's targets missed (`measure.scaling_misses`)."""
     from sandbox.bench.measure import scaling_misses
 
-    head = f"{'config':<17}{'POIs':>6}{'N':>5}{'nz':>5}{'median ms':>11}{'p95 ms':>9}{'fail':>6}"
+    head = f"{'config':<17}{'POIs':>6}{'N':>5}{'nz':>5}{'QP heats':>10}{'median ms':>11}{'p95 ms':>9}{'fail':>6}"
     lines = [head + f"{'build cold s':>14}{'cached s':>10}{'period ms':>11}{'real time':>11}"]
     missed = []
     for r in rows:
@@ -22,7 +23,8 @@ def format_scaling(rows: list[dict[str, Any]]) -> str:
         if fits is False:
             missed.append(f"{r['config']} at {r['n_pois']} POIs, N = {r['steps']}")
         lines.append(
-            f"{r['config']:<17}{r['n_pois']:>6}{r['steps']:>5}{r['nz']:>5}{r['median_ms']:>11.2f}"
+            f"{r['config']:<17}{r['n_pois']:>6}{r['steps']:>5}{r['nz']:>5}{r.get('qp_heats', r['n_pois']):>10}"
+            f"{r['median_ms']:>11.2f}"
             f"{r['p95_ms']:>9.2f}{r['failures']:>6}{_f(r.get('build_cold_s'), '14.2f')}"
             f"{_f(r.get('build_cached_s'), '10.2f')}"
             f"{_f(period, '11.0f')}{'-' if fits is None else 'yes' if fits else 'NO':>11}"

@@ -26,21 +26,116 @@ every pair of stages and has no place in a stage-wise QP. So:
   its curvature and its soft bounds (a far heat rises: its bounds are not in reach), and its plan
   is the linearised recursion along the QP's new drone plan, as the full QP's rows would give.
 
-With K >= n_POI this is the full RTI (the same QP). It is an approximation otherwise: a setting
-(NMPCSettings.qp_heats, 0 = every heat in the QP, the default), measured in docs/speed.md.
+With K >= n_POI this is the full RTI (the same QP). It is an approximation otherwise, measured in
+docs/speed.md ("Many POIs").
+
+Which POIs fill the K slots (`HeatReducedRTI.select`, every solve). The curvature a far heat
+loses is 2 s w q_i (its sensitivity to the drone's path)^2. That sensitivity is large only where
+the cooling well (7) can act: the well pulls a heat by |d h_dec / d l| ~ (K_dec + xi) l /
+sigma^2 exp(-l^2 / 2 sigma^2), the heating (6) by at most max_l |d h_inc / d l| ~ K_inc / l_max,
+which is an order of magnitude smaller and smooth. So a POI is *in reach* when the drone can bring
+it within the widest well's radius during the horizon: planar distance <= (planar speed bound) x
+(horizon) + `well_radius_m` (where the well's pull, at any heat up to the bound, falls below the
+heating's largest). A far heat whose plan comes within one control period's largest rise of its
+upper bound is *promoted*: its soft bound may be active in this QP. Promoted POIs take the slots
+first, then the others by distance; the slots the rule leaves free take the next nearest POIs
+(more of the QP exact, at no cost). When the rule asks for more POIs than there are slots, the
+solve still runs (the nearest in-reach POIs beyond the slots lose their curvature) and a
+`RealTimeWarning` says so once. A far heat whose plan breaks a soft bound adds that bound's exact
+penalty gradient (rho per unit of violation) to its adjoint, so no broken bound is ignored.
+
+`NMPCSettings.qp_heats = "auto"` (the default) keeps the full QP while the POIs fit in
+`AUTO_QP_HEATS` slots (every world with at most that many POIs flies the full QP, byte for byte)
+and takes that many slots beyond; an integer K >= 1 fixes the slots; 0 keeps every heat.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from sandbox.control.hpipm_solver import CFunction, DirectRTISolver
-from sandbox.control.solve import Guess, RealTimeMonitor, SolveResult
+from sandbox.control.solve import Guess, RealTimeMonitor, RealTimeWarning, SolveResult
+from sandbox.model import heat as heat_law
 from sandbox.model.layout import S, StageParamLayout
 from sandbox.model.ocp import OCP
+from sandbox.params import HeatParams
+
+#: qp_heats = "auto": the most heats the QP holds, the real-time cap. The QP's Riccati recursion
+#: costs about (12 + K)^3 a stage; with K = 10 the reduced step was 4.2 ms at 50 POIs and 8.6 ms
+#: at 100 (issue 16's budgets: 5 and 12 ms), with K = 20 14.5 ms at 50 (docs/speed.md, "Many
+#: POIs"), and the full QP of 10 heats takes about 1.9 ms. Worlds with at most this many POIs
+#: (the five paper scenarios have 5) keep the full QP.
+AUTO_QP_HEATS = 10
+
+
+def auto_qp_heats(n_poi: int) -> int:
+    """The QP's heat slots that qp_heats = "auto" gives a world of n_poi POIs: n_poi (the full QP)
+    while they fit in AUTO_QP_HEATS, else AUTO_QP_HEATS."""
+    return min(int(n_poi), AUTO_QP_HEATS)
+
+
+def _grid_l_m(l_max_m: np.ndarray, sigma_max_m: float) -> np.ndarray:
+    """Distances (m) on which the radii below are found: 0 to past both laws' features, 2 cm apart."""
+    top = max(float(np.max(l_max_m)) * 2.0, 8.0 * sigma_max_m)
+    return np.linspace(0.0, top, int(top / 0.02) + 1)
+
+
+def well_radius_m(
+    k_inc: np.ndarray, k_dec: np.ndarray, k_sigma: np.ndarray, l_max_m: np.ndarray, heat: HeatParams, xi_hi: float
+) -> np.ndarray:
+    """Per POI, the distance (m) beyond which the cooling well's pull on the heat, |d h_dec / d l|
+    at any heat in [0, xi_hi], is below the heating's largest pull max_l |d h_inc / d l|: beyond
+    it the heat's sensitivity to the drone is the small, smooth heating term's (module docstring).
+    From the model's own law (sandbox/model/heat.py), differentiated on a 2 cm grid."""
+    k_inc, k_dec, k_sigma, l_max_m = (np.asarray(v, float).reshape(-1, 1, 1) for v in (k_inc, k_dec, k_sigma, l_max_m))
+    ls = _grid_l_m(l_max_m, heat.sigma_max_m)
+    xis = np.linspace(0.0, xi_hi, 21).reshape(1, -1, 1)
+    dl = ls[1] - ls[0]
+    inc = np.abs(np.gradient(heat_law.h_inc(ls[None, None, :], k_inc, l_max_m), dl, axis=-1)).max(axis=(1, 2))
+    well = np.abs(np.gradient(heat_law.h_dec(ls[None, None, :], xis, k_dec, k_sigma, heat), dl, axis=-1)).max(axis=1)
+    over = well >= inc[:, None]  # (n, len(ls)): where the well's pull is the larger
+    last = np.where(over.any(axis=1), len(ls) - 1 - np.argmax(over[:, ::-1], axis=1), 0)
+    return ls[last]
+
+
+def heating_rise_per_s(k_inc: np.ndarray, l_max_m: np.ndarray, heat: HeatParams) -> np.ndarray:
+    """Per POI, the fastest a heat can rise, 1/s: rate factor x max_l h_inc (the well only cools)."""
+    k_inc, l_max_m = (np.asarray(v, float).reshape(-1, 1) for v in (k_inc, l_max_m))
+    ls = _grid_l_m(l_max_m, heat.sigma_max_m)[None, :]
+    return heat.rate_factor * heat_law.h_inc(ls, k_inc, l_max_m).max(axis=1)
+
+
+@dataclass
+class Selection:
+    """One solve's choice of the QP's POIs (`HeatReducedRTI.select`).
+
+    Attributes
+    ----------
+    sel : ndarray of int
+        The POIs in the QP's slots, in POI order.
+    in_reach : ndarray of bool (n,)
+        POIs the drone can bring within its widest cooling well during the horizon.
+    promoted : ndarray of bool (n,)
+        POIs whose planned heat comes within one period's largest rise of its upper bound.
+    reach_m : float
+        The reach used, m (planar speed bound x horizon + the widest well radius); inf without
+        the heat parameters (every POI in reach).
+    """
+
+    sel: np.ndarray
+    in_reach: np.ndarray
+    promoted: np.ndarray
+    reach_m: float
+
+    @property
+    def needed(self) -> int:
+        """How many POIs the rule asks to keep in the QP (in reach or promoted)."""
+        return int(np.count_nonzero(self.in_reach | self.promoted))
 
 
 def reduced_params(full: StageParamLayout, reduced: StageParamLayout, q: np.ndarray, sel: np.ndarray) -> np.ndarray:
@@ -95,6 +190,11 @@ class HeatReducedRTI:
         The same OCP on K POIs (`nmpc_ocp` with a ZetaLayout of K heats).
     compile_stage, cache, qp_tol, qp_iter_max, eliminate_d, sqp_iterations, cold_start_iterations, tol_comp
         As DirectRTISolver's.
+    heat : HeatParams or None
+        The heat law's parameters, for the reach and the promotion margin (`select`); None: every
+        POI is in reach (the K nearest fill the slots) and none is promoted.
+    what : str
+        How K was chosen, for the warning (e.g. 'qp_heats = "auto"').
     """
 
     def __init__(
@@ -109,6 +209,8 @@ class HeatReducedRTI:
         sqp_iterations: int = 1,
         cold_start_iterations: int = 30,
         tol_comp: float | None = None,
+        heat: HeatParams | None = None,
+        what: str = "",
     ):
         m, mr = full.model, reduced.model
         if m.xi_index is None or mr.xi_index is None:
@@ -137,6 +239,19 @@ class HeatReducedRTI:
         s, w = c.scale, c.stage_factor
         self._q2 = 2 * s * w * c.q[self.xi]  # d(stage cost)/dh = q2 h
         self._qf2 = 2 * s * c.qf[self.xi]
+        # the heats' soft bounds: bound, and the penalty's gradient 2 s w rho per unit of violation
+        soft = full.constraints.soft
+        on = (soft.index >= self.xi.start) & (soft.index < self.xi.stop)
+        pos = soft.index[on] - self.xi.start
+        self._xi_lo, self._xi_hi = np.full(self.n, -np.inf), np.full(self.n, np.inf)
+        self._rho = np.zeros(self.n)
+        self._xi_lo[pos], self._xi_hi[pos], self._rho[pos] = soft.lower[on], soft.upper[on], s * w * soft.weight[on]
+        hi = full.constraints.z_hi
+        self._speed_m_s = float(np.hypot(hi[S.VX], hi[S.VY]))  # the planar speed bound
+        self.heat, self.what = heat, what or f"qp_heats = {self.K}"
+        self._gains_key: bytes | None = None
+        self.last: Selection | None = None
+        self.capped_warned = False
         self.real_time = RealTimeMonitor(
             m.dt_s, f"HeatReducedRTI on {full.nz} states ({self.n} POIs, {self.K} in the QP), N = {full.N}"
         )
@@ -166,12 +281,50 @@ class HeatReducedRTI:
         self._rows_fn = fn
 
     # ---------------------------------------------------------------- each solve --------------
-    def select(self, zeta0: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """The K POIs nearest the drone (planar, to the POI positions in q), in POI order."""
+    def _gains(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per POI, the reach (m) and the promotion margin (one period's largest heat rise) of the
+        gains in q; recomputed only when the gains change."""
+        lay = self.full.model.params
+        gains = [q[lay.block(name)] for name in ("k_inc", "k_dec", "k_sigma", "l_max")]
+        key = np.concatenate(gains).tobytes()
+        if key != self._gains_key:
+            if self.heat is None:
+                self._reach, self._margin = np.full(self.n, np.inf), np.full(self.n, -np.inf)
+            else:
+                xi_hi = float(np.max(self._xi_hi[np.isfinite(self._xi_hi)], initial=1.0))
+                horizon_s = self.full.N * self.full.model.dt_s
+                k_inc, k_dec, k_sigma, l_max = gains
+                well = well_radius_m(k_inc, k_dec, k_sigma, l_max, self.heat, xi_hi)
+                self._reach = self._speed_m_s * horizon_s + well
+                self._margin = self.full.model.dt_s * heating_rise_per_s(gains[0], gains[3], self.heat)
+            self._gains_key = key
+        return self._reach, self._margin
+
+    def select(self, zeta0: np.ndarray, q: np.ndarray, plan_xi: np.ndarray | None = None) -> np.ndarray:
+        """The K POIs of the QP's slots, in POI order: the promoted ones first (plan_xi (n, N+1),
+        the planned heats: a heat within one period's largest rise of its upper bound), then by
+        planar distance to the drone (POI positions in q). `self.last` keeps the Selection."""
         lay = self.full.model.params
         xy = q[lay.xy].reshape(-1, 2, order="F")
-        d2 = np.sum((xy - zeta0[[S.X, S.Y]]) ** 2, axis=1)
-        return np.sort(np.argsort(d2, kind="stable")[: self.K])
+        dist = np.sqrt(np.sum((xy - zeta0[[S.X, S.Y]]) ** 2, axis=1))
+        reach, margin = self._gains(q)
+        promoted = np.zeros(self.n, bool)
+        if plan_xi is not None:
+            promoted = np.max(plan_xi[:, 1:], axis=1) >= self._xi_hi - margin
+        order = np.lexsort((dist, ~promoted))
+        sel = np.sort(order[: self.K])
+        self.last = Selection(sel, dist <= reach, promoted, float(np.min(reach)))
+        if self.heat is not None and self.last.needed > self.K and not self.capped_warned:
+            self.capped_warned = True
+            warnings.warn(
+                f"{self.real_time.what}: {self.last.needed} POIs are within reach of the horizon "
+                f"({self.last.reach_m:.1f} m) or near their heat bound, the QP holds {self.K} ({self.what}, "
+                f"the cap for real time): the other {self.last.needed - self.K} enter by their cost's gradient "
+                "without its curvature, an approximation (docs/speed.md, 'Many POIs'; qp_heats = 0 keeps every heat)",
+                RealTimeWarning,
+                stacklevel=3,
+            )
+        return sel
 
     def _rows(self, Z: np.ndarray, U: np.ndarray):
         N = self.full.N
@@ -198,8 +351,12 @@ class HeatReducedRTI:
         lam = np.empty((len(f), N))  # lam[:, k] = d cost / d h_k+1
         lam[:, N - 1] = self._qf2[f] * h[:, N]
         q2 = self._q2[f]
+        # a broken soft bound adds its exact penalty's gradient, rho per unit of violation
+        rho, lo, hi = self._rho[f, None], self._xi_lo[f, None], self._xi_hi[f, None]
+        pen = rho * ((h[:, 1:] > hi).astype(float) - (h[:, 1:] < lo))  # d penalty / d h_k+1
+        lam[:, N - 1] += pen[:, N - 1]
         for k in range(N - 1, 0, -1):
-            lam[:, k - 1] = q2 * h[:, k] + D[:, k] * lam[:, k]
+            lam[:, k - 1] = q2 * h[:, k] + pen[:, k - 1] + D[:, k] * lam[:, k]
         gx = np.einsum("jik,ik->jk", a, lam)
         gu = np.einsum("jik,ik->jk", b, lam)
         self._lin = (Z, U.copy(), hn, D, a, b, h)
@@ -223,7 +380,7 @@ class HeatReducedRTI:
 
         t0 = time.perf_counter()
         self._zeta0, self._q = zeta0, stage_params
-        sel = self._sel = self.select(zeta0, stage_params)
+        sel = self._sel = self.select(zeta0, stage_params, None if guess.cold else guess.Z[self.xi])
         self._far = np.setdiff1d(np.arange(self.n), sel)
         self._Z = guess.Z.copy()
         self._Z[:, 0] = zeta0
@@ -256,4 +413,12 @@ class HeatReducedRTI:
         return Z
 
 
-__all__ = ["HeatReducedRTI", "reduced_params"]
+__all__ = [
+    "AUTO_QP_HEATS",
+    "HeatReducedRTI",
+    "Selection",
+    "auto_qp_heats",
+    "heating_rise_per_s",
+    "reduced_params",
+    "well_radius_m",
+]

@@ -59,7 +59,7 @@ from sandbox.control.solve import Backend, Guess, SolveResult, SolveStatus
 from sandbox.model.layout import S, ZetaLayout, poi_vector
 from sandbox.model.ocp import D_BACKOFF_M, OCP, PAPER_STEP_S, SLACK_WEIGHT_IOTA
 from sandbox.model.quadrotor import QuadrotorModel
-from sandbox.options import check_choice
+from sandbox.options import check_choice, did_you_mean
 from sandbox.params import Params
 from sandbox.planning import GeodesicGuide
 from sandbox.scenario import Scenario, collision_radius_m
@@ -205,11 +205,12 @@ class NMPCSettings:
     rti_slacks: RTISlacks = "grouped"
     # with frozen rays, d leaves the QP's state (exact: d is rebuilt from the position)
     rti_eliminate_d: bool = True
-    # heats kept as states of rti-hpipm-direct's QP: 0 (default) every heat; K >= 1: the K POIs
-    # nearest the drone, every other heat an affine cost on the drone (its exact gradient, no
-    # curvature, no soft bounds): an approximation that cuts HPIPM's nx^3 at many POIs
-    # (sandbox/control/heat_condensing.py, measured in docs/speed.md "Many POIs")
-    qp_heats: int = 0
+    # heats kept as states of rti-hpipm-direct's QP: "auto" (default) every heat while the POIs
+    # fit in heat_condensing.AUTO_QP_HEATS (10) slots, that many slots beyond; K >= 1: K slots;
+    # 0: every heat. The slots hold the POIs near their heat bound, then the nearest; every other
+    # heat is an affine cost on the drone (its exact gradient, no curvature): an approximation that
+    # cuts HPIPM's nx^3 at many POIs (sandbox/control/heat_condensing.py, docs/speed.md "Many POIs")
+    qp_heats: int | Literal["auto"] = "auto"
     # compile the stage linearisation with the system C compiler (cached in cache_dir, default
     # $RECON_CACHE_DIR or ~/.cache/recon): "auto" when a compiler is found, True, False
     compile_stage: bool | Literal["auto"] = "auto"
@@ -242,6 +243,12 @@ class NMPCSettings:
                 for name in value:
                     check_choice(name, IotaName, what)
                 object.__setattr__(self, "soft_iota", tuple(value))
+        k = self.qp_heats
+        if not (k == "auto" and isinstance(k, str)) and (isinstance(k, bool) or not isinstance(k, int) or k < 0):
+            hint = did_you_mean(k, ["auto"]) if isinstance(k, str) else ""
+            raise ValueError(
+                f"NMPCSettings.qp_heats must be 'auto' or an integer >= 0 (0: every heat), got {k!r}{hint}"
+            )
         for name, low, strict in _NUMBER_RANGES:
             value = getattr(self, name)
             if value is None and name in _OPTIONAL_NUMBERS:
@@ -298,7 +305,6 @@ _NUMBER_RANGES = (
     ("rk4_substeps", 1, False),
     ("sqp_iterations", 1, False),
     ("cold_start_iterations", 1, False),
-    ("qp_heats", 0, False),
     ("qp_tol", 0.0, True),
     ("qp_tol_comp", 0.0, True),
     ("max_iter", 0, False),
@@ -307,7 +313,7 @@ _NUMBER_RANGES = (
     ("max_cpu_time_s", 0.0, True),
 )
 _OPTIONAL_NUMBERS = ("obstacle_clearance_m", "slack_weight_xi", "slack_weight_d", "max_cpu_time_s", "qp_tol_comp")
-_INTEGERS = ("obstacle_rows", "rk4_substeps", "sqp_iterations", "cold_start_iterations", "max_iter", "qp_heats")
+_INTEGERS = ("obstacle_rows", "rk4_substeps", "sqp_iterations", "cold_start_iterations", "max_iter")
 
 
 def choices_of(annotation: Any) -> tuple[Any, ...] | None:
@@ -528,14 +534,25 @@ class NMPC:
             "cold_start_iterations": st.cold_start_iterations,
         }
 
-        def make(compiled: bool) -> RTIBase:
-            if qp == "hpipm-direct" and 1 <= st.qp_heats < self.layout.n_xi:
-                from sandbox.control.heat_condensing import HeatReducedRTI
+        from sandbox.control.heat_condensing import HeatReducedRTI, auto_qp_heats
 
-                lay = ZetaLayout(n_d=self.layout.n_d, n_xi=st.qp_heats)
+        k_heats = auto_qp_heats(self.layout.n_xi) if st.qp_heats == "auto" else int(st.qp_heats)
+
+        def make(compiled: bool) -> RTIBase:
+            if qp == "hpipm-direct" and 1 <= k_heats < self.layout.n_xi:
+                lay = ZetaLayout(n_d=self.layout.n_d, n_xi=k_heats)
                 reduced = nmpc_ocp(self.params, lay, st)
                 return HeatReducedRTI(  # type: ignore[return-value]
-                    self.ocp, reduced, compiled, st.cache_dir, st.qp_tol, st.max_iter, tol_comp=st.qp_tol_comp, **common
+                    self.ocp,
+                    reduced,
+                    compiled,
+                    st.cache_dir,
+                    st.qp_tol,
+                    st.max_iter,
+                    tol_comp=st.qp_tol_comp,
+                    heat=self.params.heat,
+                    what=f"qp_heats = {st.qp_heats!r}",
+                    **common,
                 )
             if qp == "hpipm-direct":
                 return hpipm_solver.DirectRTISolver(
