@@ -217,8 +217,8 @@ class HeatReducedRTI:
             raise ValueError("HeatReducedRTI needs models that name their heats (OCPModel.xi_index)")
         self.full, self.reduced = full, reduced
         self.n, self.K = m.params.n_poi, mr.params.n_poi
-        if not 1 <= self.K < self.n:
-            raise ValueError(f"HeatReducedRTI: K = {self.K} heats in the QP must lie in 1..{self.n - 1}")
+        if not 1 <= self.K <= self.n:  # K = n: no far heat, the full RTI through this class (tests)
+            raise ValueError(f"HeatReducedRTI: K = {self.K} heats in the QP must lie in 1..{self.n}")
         self.xi, self.xi_r = m.xi_index, mr.xi_index
         self.inner = _FarCostRTI(
             reduced,
@@ -246,8 +246,7 @@ class HeatReducedRTI:
         self._xi_lo, self._xi_hi = np.full(self.n, -np.inf), np.full(self.n, np.inf)
         self._rho = np.zeros(self.n)
         self._xi_lo[pos], self._xi_hi[pos], self._rho[pos] = soft.lower[on], soft.upper[on], s * w * soft.weight[on]
-        hi = full.constraints.z_hi
-        self._speed_m_s = float(np.hypot(hi[S.VX], hi[S.VY]))  # the planar speed bound
+        self._speed_m_s = float(np.hypot(self._upper(full, S.VX), self._upper(full, S.VY)))  # planar speed bound
         self.heat, self.what = heat, what or f"qp_heats = {self.K}"
         self._gains_key: bytes | None = None
         self.last: Selection | None = None
@@ -255,6 +254,13 @@ class HeatReducedRTI:
         self.real_time = RealTimeMonitor(
             m.dt_s, f"HeatReducedRTI on {full.nz} states ({self.n} POIs, {self.K} in the QP), N = {full.N}"
         )
+
+    @staticmethod
+    def _upper(ocp: OCP, i: int) -> float:
+        """State i's upper bound, hard (z_hi) or soft (the speed bounds are soft by default)."""
+        c = ocp.constraints
+        soft = c.soft.upper[c.soft.index == i]
+        return float(min(c.z_hi[i], *soft)) if len(soft) else float(c.z_hi[i])
 
     # ---------------------------------------------------------------- construction -----------
     def _heat_rows(self, compile_stage: bool, cache) -> None:
