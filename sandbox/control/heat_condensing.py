@@ -52,13 +52,17 @@ and takes that many slots beyond; an integer K >= 1 fixes the slots; 0 keeps eve
 from __future__ import annotations
 
 import os
+import tempfile
+import threading
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from sandbox.control.hpipm_solver import CFunction, DirectRTISolver
+from sandbox.control.nmpc_solvers import compiled_source, native_flags
 from sandbox.control.solve import Guess, RealTimeMonitor, RealTimeWarning, SolveResult
 from sandbox.model import heat as heat_law
 from sandbox.model.layout import S, StageParamLayout
@@ -154,6 +158,37 @@ def reduced_params(full: StageParamLayout, reduced: StageParamLayout, q: np.ndar
     return out
 
 
+class _CompileJob:
+    """`fn` compiled into the cache in a thread (its C code generated here, in the caller's
+    thread: only gcc runs beside it); `result()` waits and returns (library, was_cached) or
+    raises the compiler's error, as `compiled_library` does."""
+
+    def __init__(self, fn: ca.Function, cache) -> None:
+        with tempfile.TemporaryDirectory() as tmp:
+            cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
+            cg.add(fn)
+            source = Path(cg.generate(tmp + os.sep)).read_bytes()
+        self._out: tuple[Path, bool] | None = None
+        self._err: BaseException | None = None
+        flags = native_flags()
+
+        def run() -> None:
+            try:
+                self._out = compiled_source(fn.name(), source, cache, flags)
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller by result()
+                self._err = exc
+
+        self._thread = threading.Thread(target=run, name=f"compile-{fn.name()}", daemon=True)
+        self._thread.start()
+
+    def result(self) -> tuple[Path, bool]:
+        self._thread.join()
+        if self._err is not None:
+            raise self._err
+        assert self._out is not None
+        return self._out
+
+
 class _FarCostRTI(DirectRTISolver):
     """The direct RTI on the K-POI OCP, with the far heats' gradient added to the QP's linear cost
     at every linearisation (`far` set by HeatReducedRTI before each solve)."""
@@ -220,6 +255,9 @@ class HeatReducedRTI:
         if not 1 <= self.K <= self.n:  # K = n: no far heat, the full RTI through this class (tests)
             raise ValueError(f"HeatReducedRTI: K = {self.K} heats in the QP must lie in 1..{self.n}")
         self.xi, self.xi_r = m.xi_index, mr.xi_index
+        # the heat rows' library compiles (gcc, a subprocess) while the K-POI RTI builds its own
+        self._rows_fn, self._rows_c = self._heat_rows(), None
+        job = _CompileJob(self._rows_fn, cache) if compile_stage else None
         self.inner = _FarCostRTI(
             reduced,
             compile_stage,
@@ -234,7 +272,10 @@ class HeatReducedRTI:
         self.sqp_iterations, self.cold_start_iterations = sqp_iterations, cold_start_iterations
         self.compiled, self.compile_cached = self.inner.compiled, self.inner.compile_cached
         self.compile_flags = self.inner.compile_flags
-        self._heat_rows(compile_stage, cache)
+        if job is not None:
+            lib, cached = job.result()
+            self._rows_c = CFunction(self._rows_fn, lib)
+            self.compile_cached = bool(self.compile_cached and cached)
         c = full.cost
         s, w = c.scale, c.stage_factor
         self._q2 = 2 * s * w * c.q[self.xi]  # d(stage cost)/dh = q2 h
@@ -263,7 +304,7 @@ class HeatReducedRTI:
         return float(min(c.z_hi[i], *soft)) if len(soft) else float(c.z_hi[i])
 
     # ---------------------------------------------------------------- construction -----------
-    def _heat_rows(self, compile_stage: bool, cache) -> None:
+    def _heat_rows(self) -> ca.Function:
         """(Z, U, q) -> (h_next (n, N), D (n, N), a (12 n, N), b (4 n, N)): every heat's row of the
         linearised dynamics at the N nodes (the drone's columns; d never drives a heat)."""
         m, N, nz, nu = self.full.model, self.full.N, self.full.nz, self.full.nu
@@ -278,13 +319,7 @@ class HeatReducedRTI:
         one = ca.Function("heat_rows", [zs, us, qs], [hn, D, ca.vec(ca.densify(a)), ca.vec(ca.densify(b))])
         zb, ub, qb = ca.MX.sym("Z", nz, N), ca.MX.sym("U", nu, N), ca.MX.sym("q", m.params.size)
         outs = one.map(N, "serial")(zb, ub, qb)
-        fn = ca.Function("heat_rows_all", [zb, ub, qb], [ca.densify(o) for o in outs])
-        self._rows_c = None
-        if compile_stage:
-            lib = self.inner.compile(fn)
-            if lib is not None:
-                self._rows_c = CFunction(fn, lib)
-        self._rows_fn = fn
+        return ca.Function("heat_rows_all", [zb, ub, qb], [ca.densify(o) for o in outs])
 
     # ---------------------------------------------------------------- each solve --------------
     def _gains(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
