@@ -1,6 +1,6 @@
-"""Fewer heat states in the real-time iteration's QP: the K heats nearest the drone stay QP states,
-every other heat enters the QP as an affine cost on the drone (issue 16, "Many POIs";
-docs/speed.md "Many POIs").
+"""Fewer heat states in the real-time iteration's QP: K heats (those near their bound, then the
+nearest) stay QP states, every other heat enters the QP as an affine cost on the drone (issue 16,
+"Many POIs"; docs/speed.md "Many POIs").
 
 Why. HPIPM's Riccati recursion costs about nx^3 per stage and every POI's heat is a state
 (nx = 12 + n_POI), so the QP dominates the step from a few tens of POIs on. Yet a heat never
@@ -18,13 +18,14 @@ exact and cheap by the adjoint recursion
 (s the objective scale), while its curvature, (the heat's sensitivity to the path)^2, couples
 every pair of stages and has no place in a stage-wise QP. So:
 
-- the K POIs nearest the drone (`qp_heats`; where the cooling well acts, the curvature is large
-  and the heat's soft bounds can be active) keep their heat as a QP state with its cost and
-  bounds: the RTI of the OCP with K POIs (`nmpc_ocp` on K POIs; which POIs fill the K slots is
-  chosen per solve through the stage parameters q);
+- K POIs (`qp_heats`; where the cooling well acts the curvature is large, and near its bound a
+  heat's soft bound can be active) keep their heat as a QP state with its cost and bounds: the
+  RTI of the OCP with K POIs (`nmpc_ocp` on K POIs; which POIs fill the K slots is chosen per
+  solve, below, through the stage parameters q);
 - every other heat adds its exact gradient to the QP's linear cost (HPIPM's q_k, r_k) and loses
-  its curvature and its soft bounds (a far heat rises: its bounds are not in reach), and its plan
-  is the linearised recursion along the QP's new drone plan, as the full QP's rows would give.
+  its curvature (its soft bounds enter by their penalty's gradient where the plan breaks them),
+  and its plan is the linearised recursion along the QP's new drone plan, as the full QP's rows
+  would give.
 
 With K >= n_POI this is the full RTI (the same QP). It is an approximation otherwise, measured in
 docs/speed.md ("Many POIs").
