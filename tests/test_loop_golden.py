@@ -232,30 +232,39 @@ def _rk4_of_heat_rates(xi, a, b, dt_s, pois, heat):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_heat_field_step_is_rk4_of_heat_rates_bit_for_bit(seed):
-    """`HeatField.step` reuses the distances and h_inc across RK4's stages; over a seeded family
-    of POI layouts, gains, heat settings and flown segments it gives exactly the heat of RK4
-    through `heat_rates` (the shared law), so the golden record cannot drift from the law."""
+    """`HeatField.step` reuses the distances and h_inc across RK4's stages and composes the law
+    from constants it computes once; over a seeded family of POI counts (1 to 130: NumPy's SIMD
+    loops and their tails), layouts, gains, heat settings (sigma range, xi_max, normalised or
+    not), initial heats outside [0, xi_max], steps and flown segments it gives exactly the heat
+    of RK4 through `heat_rates` (the shared law), so the golden record cannot drift from the law."""
     from sandbox.model.heat import POIGains
     from sandbox.params import HeatParams
     from sandbox.sim.heatfield import HeatField
 
     rng = np.random.default_rng(seed)
     for _ in range(50):
-        n = int(rng.integers(1, 25))
+        n = int(rng.integers(1, 131))
         pois = POIGains(
-            xy_m=rng.uniform(0, 10, (n, 2)),
+            xy_m=rng.uniform(0, 20, (n, 2)),
             k_inc=rng.uniform(0.1, 2, n),
             k_dec=rng.uniform(0.5, 5, n),
             k_sigma=rng.uniform(0.2, 2, n),
             l_max_m=rng.uniform(5, 15, n),
         )
-        heat = HeatParams(gaussian_normalised=bool(rng.integers(2)), rate_factor=float(rng.uniform(0.05, 1.0)))
-        field = HeatField(pois, heat, rng.uniform(0, heat.xi_max, n))
-        a = np.append(rng.uniform(0, 10, 2), 1.8)  # (x, y, z): the field uses x and y
+        heat = HeatParams(
+            sigma_min_m=float(rng.uniform(0.2, 1.0)),
+            sigma_max_m=float(rng.uniform(1.0, 3.0)),
+            xi_max=float(rng.uniform(0.5, 2.0)),
+            gaussian_normalised=bool(rng.integers(2)),
+            rate_factor=float(rng.uniform(0.01, 1.0)),
+        )
+        field = HeatField(pois, heat, rng.uniform(-0.2, 1.2 * heat.xi_max, n))
+        a = np.append(rng.uniform(0, 20, 2), 1.8)  # (x, y, z): the field uses x and y
         for _ in range(5):
-            b = a + np.append(rng.normal(0, 0.1, 2), 0.0)
-            want = _rk4_of_heat_rates(field.xi.copy(), a[:2], b[:2], 0.05, pois, heat)
-            assert field.step(a, b, 0.05).tobytes() == want.tobytes()
+            b = a + np.append(rng.normal(0, 0.3, 2), 0.0)
+            dt_s = float(rng.choice([0.05, rng.uniform(0.001, 1.0)]))
+            want = _rk4_of_heat_rates(field.xi.copy(), a[:2], b[:2], dt_s, pois, heat)
+            assert field.step(a, b, dt_s).tobytes() == want.tobytes()
             a = b
 
 

@@ -278,3 +278,83 @@ def test_errors_say_what_to_fix(tmp_path):
     broken.write_text("<robot><link></robot>")
     with pytest.raises(ValueError, match=r"could not load .*broken\.urdf"):
         Plant(PARAMS, obstacles=[Obstacle(urdf=broken)])
+
+
+# -- the written-out physics step against its straightforward form (issue 16) ---------------------
+def _reference_step(plant, u, n_steps):
+    """`Plant.step`'s undisturbed path as first written: the shared rotation, NumPy's products,
+    keyword arguments, the gate through `_near_static`. The fast path must give the same bits."""
+    from sandbox.model.rotations import rotation_rows_from_quaternion
+
+    cid, body = plant.client, plant.drone_id
+    u_applied, saturated = plant.mixer.apply_limits(np.asarray(u, dtype=float))
+    fz, tau = float(u_applied[U.FZ]), u_applied[1:]
+    contacts = []
+    for _ in range(n_steps):
+        pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+        rows = rotation_rows_from_quaternion(quat)
+        force_w = [fz * rows[0][2], fz * rows[1][2], fz * rows[2][2]]
+        torque_w = (np.array(rows) @ tau).tolist()
+        p.applyExternalForce(body, -1, force_w, pos, p.WORLD_FRAME, physicsClientId=cid)
+        p.applyExternalTorque(body, -1, torque_w, p.WORLD_FRAME, physicsClientId=cid)
+        p.stepSimulation(physicsClientId=cid)
+        plant.time_s += plant.dt_s
+        if plant._near_static(pos):
+            contacts += plant.contacts()
+    return u_applied, saturated, contacts
+
+
+def _reference_state(plant):
+    """`Plant.state` as first written, through the shared model's conversions."""
+    from sandbox.model.rotations import euler_from_rotation, euler_rates_from_body_rates, rotation_rows_from_quaternion
+
+    pos, quat = p.getBasePositionAndOrientation(plant.drone_id, physicsClientId=plant.client)
+    vel, omega_w = p.getBaseVelocity(plant.drone_id, physicsClientId=plant.client)
+    rows = rotation_rows_from_quaternion(quat)
+    eta = euler_from_rotation(rows)
+    x = np.empty(12)
+    x[POS], x[EULER], x[VEL] = pos, eta, vel
+    x[EULER_RATE] = euler_rates_from_body_rates(eta, np.array(rows).T @ np.asarray(omega_w))
+    return x
+
+
+def _raw_pose(plant):
+    cid = plant.client
+    return (
+        p.getBasePositionAndOrientation(plant.drone_id, physicsClientId=cid),
+        p.getBaseVelocity(plant.drone_id, physicsClientId=cid),
+    )
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_fast_step_and_state_are_the_straightforward_ones_bit_for_bit(seed):
+    """`Plant.step` (written out for speed: preallocated buffers, positional PyBullet arguments,
+    the rotation inline) and `Plant.state` (the LAPACK solve without NumPy's wrapper) against
+    their straightforward forms in a second, identical world: over a seeded family of starts
+    (tumbling ones too), inputs that saturate and not, and flights into the box and the floor,
+    Bullet's raw pose and velocity, the state, the report and the contacts are equal to the bit."""
+    rng = np.random.default_rng(100 + seed)
+    box = Obstacle(urdf=WORLDS_DIR / "box.urdf", position_m=(5.0, 5.0, 0.0), yaw_rad=float(rng.uniform(0, 1)))
+    kwargs = dict(obstacles=[box], floor_urdf=WORLDS_DIR / "floor_10x10.urdf")
+    touched = 0
+    with Plant(PARAMS, **kwargs) as fast, Plant(PARAMS, **kwargs) as ref:
+        for _ in range(6):
+            x0 = make_state(
+                pos_m=rng.uniform((2.5, 2.5, 0.4), (7.5, 7.5, 2.5)),
+                euler_rad=(*rng.uniform(-1.2, 1.2, 2), rng.uniform(-math.pi, math.pi)),
+                vel_m_s=rng.normal(0.0, 1.5, 3),
+                euler_rate_rad_s=rng.normal(0.0, 2.0, 3),
+            )
+            fast.reset(x0)
+            ref.reset(x0)
+            for _ in range(25):
+                u = make_input(MG * rng.uniform(0.0, 2.5), rng.normal(0.0, 0.05, 3))
+                n = int(rng.integers(1, 13))
+                report = fast.step(u, n)
+                u_ref, sat_ref, contacts_ref = _reference_step(ref, u, n)
+                assert _raw_pose(fast) == _raw_pose(ref)
+                assert fast.state().tobytes() == _reference_state(ref).tobytes()
+                assert report.u_applied.tobytes() == u_ref.tobytes() and report.saturated == sat_ref
+                assert report.contacts == contacts_ref and fast.time_s == ref.time_s
+                touched += bool(contacts_ref)
+    assert touched > 0  # the family does reach the contact path

@@ -16,7 +16,7 @@ import pytest
 from sandbox.model.layout import S, make_state
 from sandbox.params import SensorParams, paper
 from sandbox.scenario import WORLDS_DIR, Box, Obstacle
-from sandbox.sim.plant import Plant
+from sandbox.sim.plant import DRONE_COLLISION_GROUP, Plant
 from sandbox.sim.sensors import RaySensors
 
 PARAMS = paper()
@@ -198,3 +198,41 @@ def test_reading_from_a_given_state_is_reading_from_the_plant(seed):
             np.testing.assert_array_equal(a, b)
             readings.append(a)
     assert np.mean(np.array(readings) < MAX_RANGE_M) > 0.2  # the rays do hit the wall and the box
+
+
+def _reference_true_distances(sensors: RaySensors, x: np.ndarray) -> np.ndarray:
+    """`RaySensors.true_distances` as first written, the ray ends broadcast in NumPy."""
+    origin = x[:3] + np.array([0.0, 0.0, sensors.height_offset_m])
+    heading = sensors.angles_rad + x[S.PSI]
+    directions = np.empty((sensors.n_rays, 3))
+    directions[:, 0], directions[:, 1], directions[:, 2] = np.cos(heading), np.sin(heading), 0.0
+    ends = origin + sensors.max_range_m * directions
+    hits = p.rayTestBatch(
+        [origin.tolist()] * sensors.n_rays,
+        ends.tolist(),
+        collisionFilterMask=~DRONE_COLLISION_GROUP,
+        physicsClientId=sensors.plant.client,
+    )
+    return np.array([h[2] if h[0] >= 0 else 1.0 for h in hits]) * sensors.max_range_m
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_ray_ends_on_python_floats_are_the_numpy_ones_bit_for_bit(seed):
+    """The ray ends are built on Python floats (cheaper than NumPy's broadcast for a few rays);
+    over a seeded family of poses, ray counts and height offsets the readings equal the NumPy
+    form's to the bit, and the rays do hit things."""
+    rng = np.random.default_rng(seed)
+    with Plant(PARAMS, obstacles=[WALL, BOX], floor_urdf=FLOOR) as plant:
+        hits = 0
+        for _ in range(40):
+            angles = tuple(rng.uniform(0, 2 * math.pi, int(rng.integers(1, 20))))
+            sensors = RaySensors(plant, SensorParams(angles_rad=angles), height_offset_m=float(rng.choice([0.0, 0.07])))
+            x = make_state(
+                pos_m=rng.uniform((0.5, 0.5, 0.2), (9.5, 9.5, 2.8)),
+                euler_rad=(*rng.uniform(-0.4, 0.4, 2), rng.uniform(-4, 4)),
+            )
+            plant.reset(x)
+            got = sensors.true_distances(x)
+            assert got.tobytes() == _reference_true_distances(sensors, x).tobytes()
+            hits += int(np.sum(got < MAX_RANGE_M))
+        assert hits > 20

@@ -5,19 +5,27 @@ RK4 step over the period, the position taken on the straight segment a -> b at e
 then clips to [0, xi_max] (default 10 of docs/deviations.md). The law is `model.heat`'s,
 so the plant and every predictor share it.
 
-`step` evaluates the law's pieces that do not depend on the heat (the distances l_i and the
-heating term h_inc) once for the three points RK4 visits (start, midpoint twice, end) and the
-cooling term at each stage, composing them as `model.heat.xi_dot` does: the same operations on
-the same numbers as four `heat_rates` calls (tests/test_loop_golden.py holds them equal bit for
-bit), at about half the NumPy calls.
+`step` evaluates the law's pieces that do not depend on the heat (the distances l_i, -l_i^2 and
+the heating term h_inc) once for the three points RK4 visits (start, midpoint twice, end), and the
+cooling term at each stage from constants the field computes once (-K_dec, sigma_max - sigma_min,
+2 pi), composing them as `model.heat.xi_dot` does: the same IEEE operations on the same numbers,
+in the same order, as four `heat_rates` calls (tests/test_loop_golden.py holds them equal bit for
+bit over a seeded family of layouts and settings), at about a third of the NumPy calls. Why each
+rewrite keeps the bits: x**2 is NumPy's square x*x; -(a + b) is (-a) - b (round to nearest is
+symmetric); the transcendental functions (cosh, tanh, exp) stay NumPy's own ufuncs on arrays,
+because NumPy's SIMD versions and the C library's `math` ones may differ in the last bit; the
+clip is the `np.clip` ufunc without its Python wrapper.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from sandbox.model.heat import POIGains, h_dec, h_inc, heat_rates
+from sandbox.model.heat import POIGains, heat_rates
 from sandbox.params import HeatParams
+
+#: np.clip's ufunc (np.clip checks its arguments in Python first, at several times the cost).
+_clip = (getattr(np, "_core", None) or np.core).umath.clip
 
 
 class HeatField:
@@ -44,6 +52,15 @@ class HeatField:
             raise ValueError(f"HeatField: xi0 has {xi0.size} entries but there are {pois.n} POIs")
         self.pois, self.heat = pois, heat
         self.xi = np.clip(xi0, 0.0, heat.xi_max)
+        # the per-stage constants of (7) and the sigma law, as model.heat computes them
+        self._neg_k_dec = -np.asarray(pois.k_dec, dtype=float)
+        self._k_sigma = np.asarray(pois.k_sigma, dtype=float)
+        self._sigma_span_m = heat.sigma_max_m - heat.sigma_min_m
+        self._two_pi = 2.0 * np.pi
+        xy = np.asarray(pois.xy_m, dtype=float)
+        self._poi_x, self._poi_y = xy[:, 0].copy(), xy[:, 1].copy()
+        self._l_max_m = np.asarray(pois.l_max_m, dtype=float)
+        self._two_k_inc = np.asarray(pois.k_inc, dtype=float) * 2.0
 
     def rates(self, pos_xy_m, xi=None) -> np.ndarray:
         """xi_dot at a planar position (heat units per second, rate factor included)."""
@@ -51,21 +68,35 @@ class HeatField:
 
     def step(self, xy_from_m, xy_to_m, dt_s: float) -> np.ndarray:
         """Advance by dt_s while the drone flies from xy_from_m to xy_to_m; returns the new heat."""
-        a = np.asarray(xy_from_m, dtype=float)[:2]
-        b = np.asarray(xy_to_m, dtype=float)[:2]
-        mid = 0.5 * (a + b)
-        pois, heat = self.pois, self.heat
-        # rows: a, mid, b. l as model.heat.planar_distance computes it, for three points at once
-        l_m = np.linalg.norm(pois.xy_m - np.stack([a, mid, b])[:, None, :], axis=-1)
-        heating = h_inc(l_m, pois.k_inc, pois.l_max_m)
+        ax, ay = float(xy_from_m[0]), float(xy_from_m[1])
+        bx, by = float(xy_to_m[0]), float(xy_to_m[1])
+        heat = self.heat
+        # rows: a, mid = 0.5 (a + b), b; l as model.heat.planar_distance computes it (np.linalg.norm
+        # over (x, y): sqrt(dx*dx + dy*dy)), for the three points at once
+        dx = self._poi_x - np.array(((ax,), (0.5 * (ax + bx),), (bx,)))
+        dy = self._poi_y - np.array(((ay,), (0.5 * (ay + by),), (by,)))
+        l_m = np.sqrt(dx * dx + dy * dy)
+        r2 = l_m / self._l_max_m
+        r2 *= r2  # model.heat.h_inc's s = (l / l_max)**2
+        cosh_r2 = np.cosh(r2)
+        heating = self._two_k_inc * r2 / (cosh_r2 * cosh_r2)  # K_inc 2 s / cosh(s)**2
+        neg_l2 = -(l_m * l_m)  # h_dec_at_sigma's -(l_m**2), once per point
+        s_min, span, k_sigma, neg_k_dec = heat.sigma_min_m, self._sigma_span_m, self._k_sigma, self._neg_k_dec
+        c, normalised, two_pi = heat.rate_factor, heat.gaussian_normalised, self._two_pi
+        tanh, exp = np.tanh, np.exp
 
         def rates(row: int, xi: np.ndarray) -> np.ndarray:  # model.heat.xi_dot, h_inc reused
-            return heat.rate_factor * (heating[row] + h_dec(l_m[row], xi, pois.k_dec, pois.k_sigma, heat))
+            sig = s_min + tanh(k_sigma * xi) * span  # model.heat.sigma
+            sig2 = sig * sig
+            well = exp(neg_l2[row] / (2.0 * sig2))  # model.heat.h_dec_at_sigma
+            if normalised:
+                well = well / (two_pi * sig2)
+            return c * (heating[row] + (neg_k_dec - xi) * well)
 
         xi = self.xi
         k1 = rates(0, xi)
         k2 = rates(1, xi + dt_s / 2 * k1)
         k3 = rates(1, xi + dt_s / 2 * k2)
         k4 = rates(2, xi + dt_s * k3)
-        self.xi = np.clip(xi + dt_s / 6 * (k1 + 2 * k2 + 2 * k3 + k4), 0.0, heat.xi_max)
+        self.xi = _clip(xi + dt_s / 6 * (k1 + 2 * k2 + 2 * k3 + k4), 0.0, heat.xi_max)
         return self.xi.copy()

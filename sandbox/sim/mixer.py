@@ -39,6 +39,8 @@ YAW_SIGNS = np.array([-1.0, 1.0, -1.0, 1.0])
 
 #: Thrust below 0 or above the limit by less than this (N) is rounding, not saturation.
 _SATURATION_TOL_N = 1e-9
+#: np.clip's ufunc (np.clip checks its arguments in Python first, at several times the cost).
+_clip = (getattr(np, "_core", None) or np.core).umath.clip
 
 
 class Mixer:
@@ -66,7 +68,7 @@ class Mixer:
         f = self.allocation_inv @ u
         low, high = -_SATURATION_TOL_N, self.f_max_n + _SATURATION_TOL_N
         saturated = any(v < low or v > high for v in f.tolist())  # four floats: cheaper than np.any
-        return np.clip(f, 0.0, self.f_max_n), saturated
+        return _clip(f, 0.0, self.f_max_n), saturated
 
     def wrench(self, f) -> np.ndarray:
         """The body wrench u = A f (4,) [N, N m, N m, N m] of rotor thrusts f (4,) in N."""

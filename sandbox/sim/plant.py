@@ -34,6 +34,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -42,7 +43,6 @@ from sandbox.model.layout import EULER, EULER_RATE, N_INPUT, N_STATE, POS, TAU, 
 from sandbox.model.rotations import (
     body_rates_from_euler_rates,
     euler_from_rotation,
-    euler_rates_from_body_rates,
     quaternion_from_euler,
     rotation_rows_from_quaternion,
     rotation_zyx,
@@ -63,6 +63,14 @@ _PARKED_STATE = make_state(pos_m=(0.0, 0.0, 1.0))
 #: nothing to find: the query's answer is the empty list either way (tests/test_plant.py checks
 #: it against querying after every step).
 CONTACT_GATE_M = 0.5
+
+_solve1: Any
+try:  # the gufunc np.linalg.solve calls (the same LAPACK dgesv), without its Python checks
+    from numpy.linalg import _umath_linalg
+
+    _solve1 = _umath_linalg.solve1
+except (ImportError, AttributeError):  # pragma: no cover - a NumPy without it: the public call
+    _solve1 = None
 
 
 @dataclass(frozen=True)
@@ -144,6 +152,9 @@ class Plant:
         self.rotor_thrusts_n = np.full(4, params.drone.hover_thrust_n / 4.0)
         self.dt_s = params.sim.physics_dt_s
         self.time_s = 0.0
+        # step's buffers: the quaternion, R (and its flat view), R tau
+        self._q4, self._rot, self._torque_w = np.empty(4), np.empty((3, 3)), np.empty(3)
+        self._rot9 = self._rot.reshape(9)
         self.client = -1
         drone_urdf = _resolve(DRONE_URDF, "the quadrotor")
         floor_path = None if floor_urdf is None else _resolve(Path(floor_urdf), "floor_urdf")
@@ -235,13 +246,23 @@ class Plant:
     def state(self) -> np.ndarray:
         """The drone's 12-state (layout S): position, ZYX Euler, world velocity, Euler rates."""
         cid = self._cid()
-        pos, quat = p.getBasePositionAndOrientation(self.drone_id, physicsClientId=cid)
-        vel, omega_w = p.getBaseVelocity(self.drone_id, physicsClientId=cid)
+        pos, quat = p.getBasePositionAndOrientation(self.drone_id, cid)
+        vel, omega_w = p.getBaseVelocity(self.drone_id, cid)
         rows = rotation_rows_from_quaternion(quat)
-        eta = euler_from_rotation(rows)
-        x = np.empty(N_STATE)
-        x[POS], x[EULER], x[VEL] = pos, eta, vel
-        x[EULER_RATE] = euler_rates_from_body_rates(eta, np.array(rows).T @ np.asarray(omega_w))
+        phi, theta, psi = euler_from_rotation(rows).tolist()
+        # eta_dot = T(eta)^-1 R^T omega_w, as model.rotations.euler_rates_from_body_rates computes
+        # it: T from NumPy's cos and sin (euler_rate_matrix), the same BLAS product and LAPACK solve
+        cf, sf, ct, st = float(np.cos(phi)), float(np.sin(phi)), float(np.cos(theta)), float(np.sin(theta))
+        rate_matrix = np.array(((1.0, 0.0, -st), (0.0, cf, sf * ct), (0.0, -sf, cf * ct)))
+        omega_b = np.array(rows).T @ np.array(omega_w)
+        if _solve1 is None:
+            eta_dot = np.linalg.solve(rate_matrix, omega_b)
+        else:
+            eta_dot = _solve1(rate_matrix, omega_b, signature="dd->d")
+            if not math.isfinite(eta_dot.sum()):  # |theta| = pi/2: let the public call raise
+                eta_dot = np.linalg.solve(rate_matrix, omega_b)
+        x = np.array((*pos, phi, theta, psi, *vel, 0.0, 0.0, 0.0))
+        x[EULER_RATE] = eta_dot
         return x
 
     # -- stepping ----------------------------------------------------------------------------
@@ -288,21 +309,49 @@ class Plant:
         u_applied, saturated = self.mixer.apply_limits(u)
         contacts: list[Contact] = []
         fz, tau = float(u_applied[U.FZ]), u_applied[TAU]
-        body, dt = self.drone_id, self.dt_s
-        # The body of this loop runs 12 times a control period: plain floats where they give the
-        # same bits as the NumPy expressions (F_w = f_z R e3 is f_z times R's last column; R tau
-        # stays a NumPy product, whose BLAS rounding a Python sum would not reproduce).
+        body, dt, boxes = self.drone_id, self.dt_s, self._contact_boxes
+        get_pose, force, torque, step = (
+            p.getBasePositionAndOrientation,
+            p.applyExternalForce,
+            p.applyExternalTorque,
+            p.stepSimulation,
+        )
+        world, q4, rot, rot9, torque_w = p.WORLD_FRAME, self._q4, self._rot, self._rot9, self._torque_w
+        sqrt, matmul = math.sqrt, np.matmul
+        # The body of this loop runs 12 times a control period, so it is written out: the rotation
+        # is model.rotations.rotation_rows_from_quaternion's expressions on Python floats, its
+        # norm the same BLAS dot on the quaternion; F_w = f_z R e3 is f_z times R's last column;
+        # R tau stays NumPy's BLAS product (a Python sum would not reproduce its rounding), into a
+        # preallocated R and result; PyBullet's arguments are passed by position (cheaper to parse);
+        # the contact gate is _near_static's test inline. tests/test_plant.py holds it to the
+        # straightforward form bit for bit.
         for _ in range(int(n_steps)):
-            pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
-            rows = rotation_rows_from_quaternion(quat)
-            force_w = [fz * rows[0][2], fz * rows[1][2], fz * rows[2][2]]
-            torque_w = (np.array(rows) @ tau).tolist()
-            p.applyExternalForce(body, -1, force_w, pos, p.WORLD_FRAME, physicsClientId=cid)
-            p.applyExternalTorque(body, -1, torque_w, p.WORLD_FRAME, physicsClientId=cid)
-            p.stepSimulation(physicsClientId=cid)
+            pos, quat = get_pose(body, cid)
+            q4[:] = quat
+            n = sqrt(q4.dot(q4))
+            x, y, z, w = quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n
+            r02, r12, r22 = 2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)
+            rot9[:] = (
+                1 - 2 * (y * y + z * z),
+                2 * (x * y - z * w),
+                r02,
+                2 * (x * y + z * w),
+                1 - 2 * (x * x + z * z),
+                r12,
+                2 * (x * z - y * w),
+                2 * (y * z + x * w),
+                r22,
+            )
+            matmul(rot, tau, out=torque_w)
+            force(body, -1, [fz * r02, fz * r12, fz * r22], pos, world, cid)
+            torque(body, -1, torque_w.tolist(), world, cid)
+            step(cid)
             self.time_s += dt
-            if self._near_static(pos):
-                contacts += self.contacts()
+            px, py, pz = pos
+            for x0, y0, z0, x1, y1, z1 in boxes:
+                if x0 <= px <= x1 and y0 <= py <= y1 and z0 <= pz <= z1:
+                    contacts += self.contacts()
+                    break
         return StepReport(u_applied=u_applied, saturated=saturated, contacts=contacts, t_s=self.time_s)
 
     def _step_disturbed(self, u: np.ndarray, n_steps: int, wind_m_s, thrust_noise_n) -> StepReport:
@@ -430,6 +479,6 @@ def _as_vector(value, n: int, what: str, layout: str) -> np.ndarray:
     x = np.asarray(value, dtype=float).ravel()
     if x.size != n:
         raise ValueError(f"{what} needs {n} entries ({layout}), got {x.size}")
-    if not np.all(np.isfinite(x)):
+    if not np.isfinite(x).all():
         raise ValueError(f"{what} has non-finite entries: {x}")
     return x

@@ -23,12 +23,14 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
-from sandbox.model.layout import POS, S
+from sandbox.model.layout import S
 from sandbox.params import SensorParams
 from sandbox.sim.plant import DRONE_COLLISION_GROUP, Plant
 
 #: Every collision group except the drone's.
 _RAY_MASK = ~DRONE_COLLISION_GROUP
+#: np.clip's ufunc (np.clip checks its arguments in Python first, at several times the cost).
+_clip = (getattr(np, "_core", None) or np.core).umath.clip
 
 
 class RaySensors:
@@ -75,17 +77,22 @@ class RaySensors:
             `plant.state()`. Only its position and yaw are used.
         """
         x = self.plant.state() if state is None else state
-        origin = x[POS] + np.array([0.0, 0.0, self.height_offset_m])
-        heading = self.headings_rad(x[S.PSI])
-        directions = np.empty((self.n_rays, 3))
-        directions[:, 0], directions[:, 1], directions[:, 2] = np.cos(heading), np.sin(heading), 0.0
-        start = origin.tolist()
-        ends = origin + self.max_range_m * directions  # each row: start + r_max direction
+        # o = p + (0, 0, h) and each end o + r_max (cos, sin, 0), on Python floats: the same IEEE
+        # operations NumPy's broadcast did (x + 0.0 included), one list per ray for rayTestBatch
+        ox, oy, oz = float(x[0]) + 0.0, float(x[1]) + 0.0, float(x[2]) + self.height_offset_m
+        heading = self.angles_rad + x[S.PSI]
+        r_max = self.max_range_m
+        start = [ox, oy, oz]
+        oz_end = oz + r_max * 0.0
+        ends = [
+            [ox + r_max * c, oy + r_max * s, oz_end]
+            for c, s in zip(np.cos(heading).tolist(), np.sin(heading).tolist(), strict=True)
+        ]
         hits = p.rayTestBatch(
-            [start] * self.n_rays, ends.tolist(), collisionFilterMask=_RAY_MASK, physicsClientId=self.plant.client
+            [start] * self.n_rays, ends, collisionFilterMask=_RAY_MASK, physicsClientId=self.plant.client
         )
         fractions = np.array([h[2] if h[0] >= 0 else 1.0 for h in hits])
-        return fractions * self.max_range_m
+        return fractions * r_max
 
     def read(self, state: np.ndarray | None = None) -> np.ndarray:
         """Readings (N_d,) in m: true distances with the seeded noise and dropout of SensorParams.
@@ -96,5 +103,5 @@ class RaySensors:
         hit = d < self.max_range_m
         noise = self.rng.normal(0.0, 1.0, self.n_rays) * self.sensors.noise_std_m
         lost = self.rng.random(self.n_rays) < self.sensors.dropout_prob
-        d = np.clip(np.where(hit, d + noise, d), 0.0, self.max_range_m)
+        d = _clip(np.where(hit, d + noise, d), 0.0, self.max_range_m)
         return np.where(lost, self.max_range_m, d)

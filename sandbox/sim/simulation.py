@@ -267,7 +267,7 @@ class Simulation:
         before = self.observation
         assert self.sensors is not None and self.heat is not None  # set by reset, as observation is
         u = np.array(u, dtype=float).ravel()
-        if u.shape != (N_INPUT,) or not np.all(np.isfinite(u)):
+        if u.shape != (N_INPUT,) or not np.isfinite(u).all():
             raise ValueError(
                 f"Simulation.step: u must be {N_INPUT} finite numbers "
                 f"[f_z, tau_phi, tau_theta, tau_psi] in N and N m, got {u!r}"
