@@ -145,6 +145,16 @@ class RunData:
         return [ray_name(a) for a in angles]
 
 
+#: A row's scalars are kept as Python floats (`finish` stacks them as np.array of 0-d copies
+#: would be: the same float64 values); anything else is copied into a float array.
+_SCALAR_TYPES = (float, int, np.floating, np.integer, np.bool_)
+
+
+def _row_value(value: Any) -> float | np.ndarray:
+    """One field of a row as `RunRecorder` stores it: a float, or a float array copy."""
+    return float(value) if isinstance(value, _SCALAR_TYPES) else np.array(value, dtype=float, copy=True)
+
+
 class RunRecorder:
     """Collects one row per control instant; `finish()` returns the RunData."""
 
@@ -172,12 +182,12 @@ class RunRecorder:
     ) -> None:
         values = (t_s, state, u_cmd, u_applied, saturated, heat, distances_m, contact, solve_time_s, fallback, cost)
         for name, value in zip(RunData.ALL_ARRAYS, (*values, shield_mode, shield_time_s), strict=True):
-            self.rows[name].append(np.array(value, dtype=float, copy=True))
+            self.rows[name].append(_row_value(value))
 
     def record_extras(self, values: dict[str, Any]) -> None:
         """This row's optional arrays (RunData.extras), after `record`; the same names every row."""
         for name, value in values.items():
-            self.extra_rows.setdefault(name, []).append(np.array(value, dtype=float, copy=True))
+            self.extra_rows.setdefault(name, []).append(_row_value(value))
 
     def finish(self) -> RunData:
         # an interrupt between two appends of `record` leaves one row half written: drop it

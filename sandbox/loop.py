@@ -174,7 +174,7 @@ def run(
                 u = np.asarray(controller.act(obs), dtype=float)
                 solve_time = time.perf_counter() - t0
                 timing.controller_s += solve_time
-                if u.shape != (N_INPUT,) or not np.all(np.isfinite(u)):
+                if u.shape != (N_INPUT,) or not np.isfinite(u).all():
                     raise ValueError(
                         f"controller '{meta['controller']}' returned {u!r} at t = {k * dt:.2f} s; "
                         f"it must return {N_INPUT} finite numbers [f_z, tau_phi, tau_theta, tau_psi]"

@@ -330,16 +330,18 @@ class Plant:
             q4[:] = quat
             n = sqrt(q4.dot(q4))
             x, y, z, w = quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n
-            r02, r12, r22 = 2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)
+            # each product once (the expressions of rotation_rows_from_quaternion repeat them)
+            xx, yy, zz, xy, xz, yz, xw, yw, zw = x * x, y * y, z * z, x * y, x * z, y * z, x * w, y * w, z * w
+            r02, r12, r22 = 2 * (xz + yw), 2 * (yz - xw), 1 - 2 * (xx + yy)
             rot9[:] = (
-                1 - 2 * (y * y + z * z),
-                2 * (x * y - z * w),
+                1 - 2 * (yy + zz),
+                2 * (xy - zw),
                 r02,
-                2 * (x * y + z * w),
-                1 - 2 * (x * x + z * z),
+                2 * (xy + zw),
+                1 - 2 * (xx + zz),
                 r12,
-                2 * (x * z - y * w),
-                2 * (y * z + x * w),
+                2 * (xz - yw),
+                2 * (yz + xw),
                 r22,
             )
             matmul(rot, tau, out=torque_w)
