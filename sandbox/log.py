@@ -322,7 +322,10 @@ def save_run(run: RunData, out_dir: str | Path) -> Path:
     with open(out / "trajectory.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(csv_columns(run))
-        writer.writerows([[f"{v:.9g}" for v in row] for row in table])
+        # one %-format a row rather than a format call a value: the same text (Python's own
+        # float formatting, no quoting needed for a number) at a fifth of the time
+        row_format = ",".join(["%.9g"] * table.shape[1]) + writer.dialect.lineterminator
+        fh.writelines([row_format % tuple(row) for row in table.tolist()])
     (out / "meta.json").write_text(json.dumps(run.meta, indent=2, default=_json_default))
     return out
 

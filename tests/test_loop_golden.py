@@ -268,6 +268,28 @@ def test_heat_field_step_is_rk4_of_heat_rates_bit_for_bit(seed):
             a = b
 
 
+def test_run_log_csv_is_the_per_value_formatting(tmp_path):
+    """`save_run` formats the CSV a row at a time; the text is exactly what formatting every
+    value with f"{v:.9g}" through csv.writer gives (NaN rows, -0, inf, tiny and huge values)."""
+    import csv
+
+    from sandbox.control.registry import make_controller
+    from sandbox.log import csv_columns, save_run
+    from sandbox.loop import run
+    from sandbox.scenario import load_scenario
+
+    data = run(load_scenario("obstacle", NOISY_SENSORS), make_controller("baseline"), 2.0, seed=3)
+    data.state[5, 3], data.state[6, 4], data.cost[7], data.cost[8] = -0.0, np.inf, 1e-300, 123456789012.0
+    save_run(data, tmp_path)
+    table = np.column_stack([getattr(data, name) for name in data.ALL_ARRAYS])
+    with open(tmp_path / "want.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(csv_columns(data))
+        writer.writerows([[f"{v:.9g}" for v in row] for row in table])
+    got = (tmp_path / "trajectory.csv").read_text()
+    assert got == (tmp_path / "want.csv").read_text() and "nan" in got and "-0," in got
+
+
 def test_loop_timing_accounts_for_the_run():
     """`run(timing=...)` says where the wall time went: every part measured, the parts within
     the stepping, set-up plus stepping the whole, the simulated time the run's (no speed is
