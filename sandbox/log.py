@@ -247,9 +247,25 @@ def code_version() -> str:
     return f"{version} (git {commit[:12]}{'+dirty' if commit.endswith('+dirty') else ''})" if commit else version
 
 
+#: package_versions' answer, once per process (see there).
+_VERSIONS: dict[str, str] | None = None
+
+
 def package_versions() -> dict[str, str]:
     """Python's and every runtime package's version, recon-sandbox's first; "git_commit" when
-    the code runs from a git checkout."""
+    the code runs from a git checkout.
+
+    Looked up once per process (a copy is returned): the two git calls and eight metadata
+    look-ups cost 10-70 ms, paid by every run of a sweep otherwise, and a process runs the
+    code it imported, whatever is edited or committed later.
+    """
+    global _VERSIONS
+    if _VERSIONS is None:
+        _VERSIONS = _lookup_versions()
+    return dict(_VERSIONS)
+
+
+def _lookup_versions() -> dict[str, str]:
     versions = {"python": platform.python_version()}
     for pkg in (PACKAGE, "numpy", "scipy", "pybullet", "casadi", "cvxpy", "clarabel", "matplotlib"):
         try:
