@@ -52,11 +52,17 @@ class HeatField:
             raise ValueError(f"HeatField: xi0 has {xi0.size} entries but there are {pois.n} POIs")
         self.pois, self.heat = pois, heat
         self.xi = np.clip(xi0, 0.0, heat.xi_max)
-        # the per-stage constants of (7) and the sigma law, as model.heat computes them
+        # the per-stage constants of (7) and the sigma law, as model.heat computes them; the
+        # scalars as arrays of N equal entries (the same products and sums element by element,
+        # and an array operand is cheaper for NumPy than a Python float to convert every call)
+        n = pois.n
         self._neg_k_dec = -np.asarray(pois.k_dec, dtype=float)
         self._k_sigma = np.asarray(pois.k_sigma, dtype=float)
-        self._sigma_span_m = heat.sigma_max_m - heat.sigma_min_m
-        self._two_pi = 2.0 * np.pi
+        self._sigma_min_m = np.full(n, heat.sigma_min_m)
+        self._sigma_span_m = np.full(n, heat.sigma_max_m - heat.sigma_min_m)
+        self._two_pi = np.full(n, 2.0 * np.pi)
+        self._two = np.full(n, 2.0)
+        self._rate_factor = np.full(n, heat.rate_factor)
         xy = np.asarray(pois.xy_m, dtype=float)
         self._poi_x, self._poi_y = xy[:, 0].copy(), xy[:, 1].copy()
         self._l_max_m = np.asarray(pois.l_max_m, dtype=float)
@@ -81,14 +87,14 @@ class HeatField:
         cosh_r2 = np.cosh(r2)
         heating = self._two_k_inc * r2 / (cosh_r2 * cosh_r2)  # K_inc 2 s / cosh(s)**2
         neg_l2 = -(l_m * l_m)  # h_dec_at_sigma's -(l_m**2), once per point
-        s_min, span, k_sigma, neg_k_dec = heat.sigma_min_m, self._sigma_span_m, self._k_sigma, self._neg_k_dec
-        c, normalised, two_pi = heat.rate_factor, heat.gaussian_normalised, self._two_pi
+        s_min, span, k_sigma, neg_k_dec = self._sigma_min_m, self._sigma_span_m, self._k_sigma, self._neg_k_dec
+        c, normalised, two_pi, two = self._rate_factor, heat.gaussian_normalised, self._two_pi, self._two
         tanh, exp = np.tanh, np.exp
 
         def rates(row: int, xi: np.ndarray) -> np.ndarray:  # model.heat.xi_dot, h_inc reused
             sig = s_min + tanh(k_sigma * xi) * span  # model.heat.sigma
             sig2 = sig * sig
-            well = exp(neg_l2[row] / (2.0 * sig2))  # model.heat.h_dec_at_sigma
+            well = exp(neg_l2[row] / (two * sig2))  # model.heat.h_dec_at_sigma
             if normalised:
                 well = well / (two_pi * sig2)
             return c * (heating[row] + (neg_k_dec - xi) * well)
@@ -98,5 +104,5 @@ class HeatField:
         k2 = rates(1, xi + dt_s / 2 * k1)
         k3 = rates(1, xi + dt_s / 2 * k2)
         k4 = rates(2, xi + dt_s * k3)
-        self.xi = _clip(xi + dt_s / 6 * (k1 + 2 * k2 + 2 * k3 + k4), 0.0, heat.xi_max)
+        self.xi = _clip(xi + dt_s / 6 * (k1 + two * k2 + two * k3 + k4), 0.0, heat.xi_max)
         return self.xi.copy()
