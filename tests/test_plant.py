@@ -358,3 +358,83 @@ def test_fast_step_and_state_are_the_straightforward_ones_bit_for_bit(seed):
                 assert report.contacts == contacts_ref and fast.time_s == ref.time_s
                 touched += bool(contacts_ref)
     assert touched > 0  # the family does reach the contact path
+
+
+def _reference_disturbed_step(plant, u, n_steps, wind, noise):
+    """`Plant._step_disturbed` as first written (the rotor lag, the drag, a mismatched mixer)."""
+    from sandbox.model.rotations import rotation_rows_from_quaternion
+    from sandbox.sim.mixer import _SATURATION_TOL_N
+
+    cid, body = plant.client, plant.drone_id
+    f_cmd = plant.command_mixer.allocation_inv @ np.asarray(u, dtype=float)
+    if noise is not None:
+        f_cmd = f_cmd + np.asarray(noise, dtype=float)
+    f_max = plant.mixer.f_max_n
+    saturated = bool(np.any(f_cmd < -_SATURATION_TOL_N) or np.any(f_cmd > f_max + _SATURATION_TOL_N))
+    f_target = np.clip(f_cmd, 0.0, f_max)
+    alpha = 1.0 - math.exp(-plant.dt_s / plant.rotor_lag_s) if plant.rotor_lag_s > 0 else 1.0
+    wind = None if wind is None else np.asarray(wind, dtype=float)
+    drag_c = plant.params.drone.drag_coefficient_n_s_m
+    wrench_sum, drag_sum, contacts = np.zeros(4), np.zeros(3), []
+    for _ in range(n_steps):
+        plant.rotor_thrusts_n = plant.rotor_thrusts_n + alpha * (f_target - plant.rotor_thrusts_n)
+        wrench = plant.mixer.allocation @ plant.rotor_thrusts_n
+        pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+        rows = rotation_rows_from_quaternion(quat)
+        fz = float(wrench[U.FZ])
+        force_w = [fz * rows[0][2], fz * rows[1][2], fz * rows[2][2]]
+        if wind is not None:
+            vel = np.asarray(p.getBaseVelocity(body, physicsClientId=cid)[0])
+            drag = drag_c * (wind - vel)
+            force_w = (np.asarray(force_w) + drag).tolist()
+            drag_sum += drag
+        torque_w = (np.array(rows) @ wrench[1:]).tolist()
+        p.applyExternalForce(body, -1, force_w, pos, p.WORLD_FRAME, physicsClientId=cid)
+        p.applyExternalTorque(body, -1, torque_w, p.WORLD_FRAME, physicsClientId=cid)
+        p.stepSimulation(physicsClientId=cid)
+        plant.time_s += plant.dt_s
+        if plant._near_static(pos):
+            contacts += plant.contacts()
+        wrench_sum += wrench
+    return wrench_sum / n_steps, saturated, contacts, drag_sum / n_steps
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fast_disturbed_step_is_the_straightforward_one_bit_for_bit(seed):
+    """The disturbed path (rotor lag, wind drag, rotor noise, a mismatched mixer), written out like
+    `step`, against its first form in a second, identical world over a seeded family of flights
+    that also crash: raw pose, state, report, drag and contacts equal to the bit."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(200 + seed)
+    box = Obstacle(urdf=WORLDS_DIR / "box.urdf", position_m=(5.0, 5.0, 0.0), yaw_rad=float(rng.uniform(0, 1)))
+    kwargs = dict(
+        obstacles=[box],
+        floor_urdf=WORLDS_DIR / "floor_10x10.urdf",
+        command_drone=replace(DRONE, arm_m=DRONE.arm_m * float(rng.uniform(0.9, 1.1))) if seed != 1 else None,
+        rotor_lag_s=float(rng.uniform(0.0, 0.05)),
+    )
+    touched = 0
+    with Plant(PARAMS, **kwargs) as fast, Plant(PARAMS, **kwargs) as ref:
+        for _ in range(4):
+            x0 = make_state(
+                pos_m=rng.uniform((2.5, 2.5, 0.4), (7.5, 7.5, 2.5)),
+                euler_rad=(*rng.uniform(-1.0, 1.0, 2), rng.uniform(-math.pi, math.pi)),
+                vel_m_s=rng.normal(0.0, 1.5, 3),
+            )
+            fast.reset(x0)
+            ref.reset(x0)
+            for _ in range(25):
+                u = make_input(MG * rng.uniform(0.0, 2.5), rng.normal(0.0, 0.05, 3))
+                n = int(rng.integers(1, 13))
+                wind = tuple(rng.normal(0.0, 2.0, 3)) if rng.random() < 0.7 else None
+                noise = tuple(rng.normal(0.0, 0.1, 4)) if rng.random() < 0.7 else None
+                report = fast.step(u, n, wind_m_s=wind, thrust_noise_n=noise)
+                u_ref, sat_ref, contacts_ref, drag_ref = _reference_disturbed_step(ref, u, n, wind, noise)
+                assert _raw_pose(fast) == _raw_pose(ref)
+                assert fast.state().tobytes() == _reference_state(ref).tobytes()
+                assert report.u_applied.tobytes() == u_ref.tobytes() and report.saturated == sat_ref
+                assert report.wind_force_n.tobytes() == drag_ref.tobytes() and report.contacts == contacts_ref
+                assert fast.rotor_thrusts_n.tobytes() == ref.rotor_thrusts_n.tobytes()
+                touched += bool(contacts_ref)
+    assert touched > 0

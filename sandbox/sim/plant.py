@@ -371,26 +371,48 @@ class Plant:
         drag_c = self.params.drone.drag_coefficient_n_s_m
         wrench_sum, drag_sum = np.zeros(N_INPUT), np.zeros(3)
         contacts: list[Contact] = []
-        allocation, body = self.mixer.allocation, self.drone_id
+        allocation, body, boxes = self.mixer.allocation, self.drone_id, self._contact_boxes
+        q4, rot, rot9, torque_w = self._q4, self._rot, self._rot9, self._torque_w
+        world, sqrt, matmul = p.WORLD_FRAME, math.sqrt, np.matmul
+        # as in `step` (the same rotation, buffers and positional calls), with the lag, the drag
+        # and the averages; tests/test_plant.py holds it to its straightforward form bit for bit
         for _ in range(n_steps):
             self.rotor_thrusts_n = self.rotor_thrusts_n + alpha * (f_target - self.rotor_thrusts_n)
             wrench = allocation @ self.rotor_thrusts_n  # Mixer.wrench without its checks
-            pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
-            rows = rotation_rows_from_quaternion(quat)
+            pos, quat = p.getBasePositionAndOrientation(body, cid)
+            q4[:] = quat
+            n = sqrt(q4.dot(q4))
+            x, y, z, w = quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n
+            xx, yy, zz, xy, xz, yz, xw, yw, zw = x * x, y * y, z * z, x * y, x * z, y * z, x * w, y * w, z * w
+            r02, r12, r22 = 2 * (xz + yw), 2 * (yz - xw), 1 - 2 * (xx + yy)
+            rot9[:] = (
+                1 - 2 * (yy + zz),
+                2 * (xy - zw),
+                r02,
+                2 * (xy + zw),
+                1 - 2 * (xx + zz),
+                r12,
+                2 * (xz - yw),
+                2 * (yz + xw),
+                r22,
+            )
             fz = float(wrench[U.FZ])
-            force_w = [fz * rows[0][2], fz * rows[1][2], fz * rows[2][2]]
+            force_w = [fz * r02, fz * r12, fz * r22]
             if wind is not None:
-                vel = np.asarray(p.getBaseVelocity(body, physicsClientId=cid)[0])
+                vel = np.asarray(p.getBaseVelocity(body, cid)[0])
                 drag = drag_c * (wind - vel)
                 force_w = (np.asarray(force_w) + drag).tolist()
                 drag_sum += drag
-            torque_w = (np.array(rows) @ wrench[TAU]).tolist()
-            p.applyExternalForce(body, -1, force_w, pos, p.WORLD_FRAME, physicsClientId=cid)
-            p.applyExternalTorque(body, -1, torque_w, p.WORLD_FRAME, physicsClientId=cid)
-            p.stepSimulation(physicsClientId=cid)
+            matmul(rot, wrench[TAU], out=torque_w)
+            p.applyExternalForce(body, -1, force_w, pos, world, cid)
+            p.applyExternalTorque(body, -1, torque_w.tolist(), world, cid)
+            p.stepSimulation(cid)
             self.time_s += self.dt_s
-            if self._near_static(pos):
-                contacts += self.contacts()
+            px, py, pz = pos
+            for x0, y0, z0, x1, y1, z1 in boxes:
+                if x0 <= px <= x1 and y0 <= py <= y1 and z0 <= pz <= z1:
+                    contacts += self.contacts()
+                    break
             wrench_sum += wrench
         return StepReport(
             u_applied=wrench_sum / n_steps,
