@@ -145,6 +145,16 @@ class RunData:
         return [ray_name(a) for a in angles]
 
 
+#: A row's scalars are kept as Python floats (`finish` stacks them as np.array of 0-d copies
+#: would be: the same float64 values); anything else is copied into a float array.
+_SCALAR_TYPES = (float, int, np.floating, np.integer, np.bool_)
+
+
+def _row_value(value: Any) -> float | np.ndarray:
+    """One field of a row as `RunRecorder` stores it: a float, or a float array copy."""
+    return float(value) if isinstance(value, _SCALAR_TYPES) else np.array(value, dtype=float, copy=True)
+
+
 class RunRecorder:
     """Collects one row per control instant; `finish()` returns the RunData."""
 
@@ -172,12 +182,12 @@ class RunRecorder:
     ) -> None:
         values = (t_s, state, u_cmd, u_applied, saturated, heat, distances_m, contact, solve_time_s, fallback, cost)
         for name, value in zip(RunData.ALL_ARRAYS, (*values, shield_mode, shield_time_s), strict=True):
-            self.rows[name].append(np.array(value, dtype=float, copy=True))
+            self.rows[name].append(_row_value(value))
 
     def record_extras(self, values: dict[str, Any]) -> None:
         """This row's optional arrays (RunData.extras), after `record`; the same names every row."""
         for name, value in values.items():
-            self.extra_rows.setdefault(name, []).append(np.array(value, dtype=float, copy=True))
+            self.extra_rows.setdefault(name, []).append(_row_value(value))
 
     def finish(self) -> RunData:
         # an interrupt between two appends of `record` leaves one row half written: drop it
@@ -237,9 +247,25 @@ def code_version() -> str:
     return f"{version} (git {commit[:12]}{'+dirty' if commit.endswith('+dirty') else ''})" if commit else version
 
 
+#: package_versions' answer, once per process (see there).
+_VERSIONS: dict[str, str] | None = None
+
+
 def package_versions() -> dict[str, str]:
     """Python's and every runtime package's version, recon-sandbox's first; "git_commit" when
-    the code runs from a git checkout."""
+    the code runs from a git checkout.
+
+    Looked up once per process (a copy is returned): the two git calls and eight metadata
+    look-ups cost 10-70 ms, paid by every run of a sweep otherwise, and a process runs the
+    code it imported, whatever is edited or committed later.
+    """
+    global _VERSIONS
+    if _VERSIONS is None:
+        _VERSIONS = _lookup_versions()
+    return dict(_VERSIONS)
+
+
+def _lookup_versions() -> dict[str, str]:
     versions = {"python": platform.python_version()}
     for pkg in (PACKAGE, "numpy", "scipy", "pybullet", "casadi", "cvxpy", "clarabel", "matplotlib"):
         try:
@@ -312,7 +338,10 @@ def save_run(run: RunData, out_dir: str | Path) -> Path:
     with open(out / "trajectory.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(csv_columns(run))
-        writer.writerows([[f"{v:.9g}" for v in row] for row in table])
+        # one %-format a row rather than a format call a value: the same text (Python's own
+        # float formatting, no quoting needed for a number) at a fifth of the time
+        row_format = ",".join(["%.9g"] * table.shape[1]) + writer.dialect.lineterminator
+        fh.writelines([row_format % tuple(row) for row in table.tolist()])
     (out / "meta.json").write_text(json.dumps(run.meta, indent=2, default=_json_default))
     return out
 
