@@ -30,6 +30,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import ClassVar
 
 import numpy as np
 from scipy.sparse import coo_matrix, csr_matrix
@@ -362,6 +363,83 @@ def distance_field(grid: OccupancyGrid, goal_xy, snap_m: float | None = None) ->
     return DistanceField(grid, (float(goal[0]), float(goal[1])), dist.reshape(grid.shape), snap)
 
 
+#: `GeodesicGuide.virtual_goals` (and the paths behind `distances`) in C: the same operations in
+#: the same order as its numpy code, compiled without -march=native and with -ffp-contract=off (no
+#: fused multiply-adds), so the goals equal numpy's to the last bit; one call a solve instead of
+#: some forty numpy operations and a Python loop over the goals (docs/speed.md, "The limit per
+#: step"). V holds every goal's field (n, ny, nx) row-major; the probe points are p0 and
+#: p0 + offsets[j]; out (n, 2) the virtual goals, D (n) the geodesic distances, best (n) the best
+#: probe direction (-1: none finite).
+GUIDE_C = b"""
+#include <math.h>
+
+static void recon_cell(double p, double o, double cell, int n, long *i0, long *i1, double *t)
+{
+    double f = (p - o) / cell - 0.5;
+    double fl = floor(f);
+    long hi = n - 2 > 0 ? n - 2 : 0;
+    long i = isnan(fl) || fl < 0 ? 0 : (fl > (double)hi ? hi : (long)fl);
+    double u = f - (double)i;
+    u = u < 0.0 ? 0.0 : u;
+    u = u > 1.0 ? 1.0 : u;
+    *i0 = i;
+    *i1 = i + 1 < n - 1 ? i + 1 : n - 1;
+    *t = u;
+}
+
+void recon_guide(int n, int ny, int nx, const double *V, double ox, double oy, double cell, int m,
+                 const double *offsets, const double *dirs, double r, const double *p0,
+                 const double *goals, double tol_mul, double tol_add, double *out, double *D,
+                 int *best)
+{
+    long k00[m + 1], k01[m + 1], k10[m + 1], k11[m + 1];
+    double tx[m + 1], ty[m + 1], sx[m + 1], sy[m + 1];
+    for (int j = 0; j <= m; j++) {
+        double px = j ? p0[0] + offsets[2 * (j - 1)] : p0[0];
+        double py = j ? p0[1] + offsets[2 * (j - 1) + 1] : p0[1];
+        long ix0, ix1, iy0, iy1;
+        recon_cell(px, ox, cell, nx, &ix0, &ix1, &tx[j]);
+        recon_cell(py, oy, cell, ny, &iy0, &iy1, &ty[j]);
+        k00[j] = iy0 * nx + ix0;
+        k01[j] = iy0 * nx + ix1;
+        k10[j] = iy1 * nx + ix0;
+        k11[j] = iy1 * nx + ix1;
+        sx[j] = 1 - tx[j];
+        sy[j] = 1 - ty[j];
+    }
+    for (int g = 0; g < n; g++) {
+        const double *W = V + (long)g * ny * nx;
+        double at = 0.0, bestv = INFINITY;
+        int b = -1;
+        for (int j = 0; j <= m; j++) {
+            double v = W[k00[j]] * sx[j] * sy[j] + W[k01[j]] * tx[j] * sy[j] + W[k10[j]] * sx[j] * ty[j]
+                       + W[k11[j]] * tx[j] * ty[j];
+            if (j == 0)
+                at = v;
+            else if (isfinite(v) && (b < 0 || v < bestv)) {
+                b = j - 1;
+                bestv = v;
+            }
+        }
+        double through = b >= 0 ? bestv + r : INFINITY;
+        double d = isfinite(at) ? at : through;
+        D[g] = d;
+        best[g] = b;
+        out[2 * g] = goals[2 * g];
+        out[2 * g + 1] = goals[2 * g + 1];
+        if (b < 0)
+            continue;
+        double dx = goals[2 * g] - p0[0], dy = goals[2 * g + 1] - p0[1];
+        double straight = sqrt(dx * dx + dy * dy);
+        if (d <= straight * tol_mul + tol_add || !(bestv < d))
+            continue;
+        out[2 * g] = p0[0] + d * dirs[2 * b];
+        out[2 * g + 1] = p0[1] + d * dirs[2 * b + 1];
+    }
+}
+"""
+
+
 class GeodesicGuide:
     """A coarse global guide for a local planner: the geodesic distance fields of several goals
     and, at a point p0, each goal's *virtual goal* v = p0 + D(p0) t, with D the goal's geodesic
@@ -386,6 +464,10 @@ class GeodesicGuide:
         The grid's clearance from the footprints, m.
     cell_m : float
         Cell side, m.
+    compiled : bool or None
+        `virtual_goals` and `distances` through `GUIDE_C` (None: when a C compiler is found;
+        False: numpy only; True: raise RuntimeError without a compiler). Both give the same
+        numbers to the last bit (tests/test_planning.py).
     """
 
     #: relative excess of the field over the straight distance still read as "straight": the
@@ -393,13 +475,86 @@ class GeodesicGuide:
     STRAIGHT_REL = 0.04
 
     def __init__(
-        self, footprints: Iterable[Footprint], x_range_m, y_range_m, goals_xy, clearance_m: float, cell_m: float = 0.1
+        self,
+        footprints: Iterable[Footprint],
+        x_range_m,
+        y_range_m,
+        goals_xy,
+        clearance_m: float,
+        cell_m: float = 0.1,
+        compiled: bool | None = None,
     ):
-        self.goals = np.asarray(goals_xy, dtype=float).reshape(-1, 2)
+        self.goals = np.ascontiguousarray(np.asarray(goals_xy, dtype=float).reshape(-1, 2))
         self.grid = OccupancyGrid.build(list(footprints), tuple(x_range_m), tuple(y_range_m), clearance_m, cell_m)
         self.fields = [distance_field(self.grid, g) for g in self.goals]
         self.cell_m = float(cell_m)
-        self._values = np.stack([f.values_m for f in self.fields]) if self.fields else np.zeros((0, 1, 1))
+        self._values = np.ascontiguousarray(
+            np.stack([f.values_m for f in self.fields]) if self.fields else np.zeros((0, 1, 1))
+        )
+        self._fast = None if compiled is False or not len(self.goals) else self._compiled()
+        if compiled and len(self.goals) and self._fast is None:
+            raise RuntimeError("GeodesicGuide(compiled=True) needs a C compiler (CC or gcc on PATH)")
+        if self._fast is not None:
+            dirs, offsets = (np.ascontiguousarray(a) for a in self._probe_dirs)
+            ny, nx = self.grid.free.shape
+            ox, oy = self.grid.origin_xy
+            n = len(self.goals)
+            # p0 in, the virtual goals, D and the best probe out: buffers whose addresses are taken once
+            self._p0, self._out = np.zeros(2), np.zeros((n, 2))
+            self._D, self._best = np.zeros(n), np.zeros(n, dtype=np.intc)
+            self._fast_keep = (dirs, offsets)  # their addresses are in _fast_args
+            self._fast_args = (
+                len(self.goals),
+                ny,
+                nx,
+                self._values.ctypes.data,
+                float(ox),
+                float(oy),
+                self.grid.cell_m,
+                self.N_DIRECTIONS,
+                offsets.ctypes.data,
+                dirs.ctypes.data,
+                self.PROBE_CELLS * self.cell_m,
+                self._p0.ctypes.data,
+                self.goals.ctypes.data,
+                1 + self.STRAIGHT_REL,
+                self.cell_m * math.sqrt(2),
+                self._out.ctypes.data,
+                self._D.ctypes.data,
+                self._best.ctypes.data,
+            )
+
+    _LIB: ClassVar[list] = []  # [the compiled GUIDE_C's function, or None], filled on first use
+
+    @classmethod
+    def _compiled(cls):
+        """The compiled `GUIDE_C` (cached on disk with the NMPC's stage functions), or None without
+        a C compiler (numpy then)."""
+        if not cls._LIB:
+            import ctypes
+
+            from sandbox.control.nmpc_solvers import compiled_source, compiler_available
+
+            fn = None
+            if compiler_available():
+                try:
+                    path, _ = compiled_source("recon_geodesic_guide", GUIDE_C, None, ("-O2", "-ffp-contract=off"))
+                    fn = ctypes.CDLL(str(path)).recon_guide
+                    vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+                    fn.argtypes = [ci, ci, ci, vp, cd, cd, cd, ci, vp, vp, cd, vp, vp, cd, cd, vp, vp, vp]
+                    fn.restype = None
+                except (RuntimeError, OSError):
+                    fn = None
+            cls._LIB.append(fn)
+        return cls._LIB[0]
+
+    def _fast_path(self, p0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(virtual goals (n, 2), D (n,), best probe (n,)) from p0 (2,) through `GUIDE_C` (copies:
+        the buffers are overwritten by the next call)."""
+        assert self._fast is not None
+        self._p0[:] = p0
+        self._fast(*self._fast_args)
+        return self._out.copy(), self._D.copy(), self._best.copy()
 
     def field_at(self, points) -> np.ndarray:
         """Every goal's field at points (m, 2): (n_goals, m), bilinear between the four cell
@@ -457,7 +612,7 @@ class GeodesicGuide:
         best probe where p0 is on the edge of the free cells; inf where the goal is cut off. Within
         the straight-line tolerance of `virtual_goals` the straight distance (the goal in sight)."""
         p0 = np.asarray(p0, dtype=float).reshape(2)
-        D, _ = self._path(p0)
+        D = self._fast_path(p0)[1] if self._fast is not None else self._path(p0)[0]
         straight = np.linalg.norm(self.goals - p0, axis=1)
         return np.where(
             np.isfinite(D) & (D <= straight * (1 + self.STRAIGHT_REL) + self.cell_m * math.sqrt(2)), straight, D
@@ -472,14 +627,20 @@ class GeodesicGuide:
         difference quotient points straight into the obstacle; the discrete descent picks a side).
         """
         p0 = np.asarray(p0, dtype=float).reshape(2)
+        if self._fast is not None:
+            return self._fast_path(p0)[0]
         out = self.goals.copy()
         probe = self._probe(p0)
         dirs, _, around = probe
         D, best = self._path(p0, probe)
-        for i, goal in enumerate(self.goals):
+        d = self.goals - p0
+        # the straight distances as GUIDE_C computes them (np.linalg.norm of one vector can differ
+        # from it in the last bit: it sums through BLAS)
+        straights = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+        for i in range(len(self.goals)):
             if best[i] < 0:
                 continue  # cut off, or deep in the grown obstacles: the goal itself
-            straight = float(np.linalg.norm(goal - p0))
+            straight = float(straights[i])
             if D[i] <= straight * (1 + self.STRAIGHT_REL) + self.cell_m * math.sqrt(2) or not around[i, best[i]] < D[i]:
                 continue
             out[i] = p0 + D[i] * dirs[best[i]]

@@ -13,6 +13,7 @@ from scipy.sparse import coo_matrix
 
 from sandbox import worldgen
 from sandbox.control.nmpc import NMPC, NMPCSettings
+from sandbox.control.nmpc_solvers import compiler_available
 from sandbox.control.ocp import TRAVEL_SHARE_MAX, XI_FLOOR, NMPCParamLayout, travel_gains
 from sandbox.model.layout import N_STATE, S
 from sandbox.planning import GeodesicGuide, shortest_paths
@@ -48,6 +49,47 @@ def test_guide_distances_go_round_the_box_and_are_straight_in_sight(tmp_path):
     assert np.isclose(D[j], guide.fields[j].at(p0))
     seen = [i for i in range(len(D)) if not any(fp.crosses(p0, sc.poi_gains().xy_m[i], 0.5) for fp in sc.footprints())]
     assert seen and np.allclose(D[seen], straight[seen])  # in sight: the straight distance
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler: the guide stays in numpy")
+def test_compiled_guide_equals_numpy_to_the_last_bit():
+    """GeodesicGuide through its C port (planning.GUIDE_C) gives numpy's virtual goals and
+    geodesic distances to the last bit on a seeded family of worlds: 0-6 rotated boxes, goals
+    inside a box (cut off) and in the open, cells of 0.1-0.25 m, points in the open, inside the
+    grown boxes, on the grid's edge and off it; and the family exercises every branch (goal
+    itself, straight in sight, moved along the path)."""
+    from sandbox.geometry import Footprint
+
+    rng = np.random.default_rng(16)
+    moved = kept = cut = 0
+    for trial in range(30):
+        fps = [
+            Footprint(
+                (float(rng.uniform(1, 9)), float(rng.uniform(1, 9))),
+                (float(rng.uniform(0.1, 1.5)), float(rng.uniform(0.1, 1.5))),
+                float(rng.choice([0.0, rng.uniform(-3, 3)])),
+            )
+            for _ in range(int(rng.integers(0, 7)))
+        ]
+        goals = rng.uniform(0, 10, (int(rng.integers(1, 8)), 2))
+        if fps and trial % 3 == 0:
+            goals[0] = fps[0].center_xy  # inside a box: cut off
+        cell = float(rng.choice([0.1, 0.2, 0.25]))
+        fast = GeodesicGuide(fps, (0, 10), (0, 10), goals, 0.3, cell, compiled=True)
+        slow = GeodesicGuide(fps, (0, 10), (0, 10), goals, 0.3, cell, compiled=False)
+        points = rng.uniform(-0.5, 10.5, (40, 2))
+        points[:3] = [[0.0, 0.0], [10.0, 5.0], [5.0, 10.0]]  # on the grid's edges
+        if fps:
+            points[3] = fps[-1].center_xy  # deep in a grown box
+        for p in points:
+            v = fast.virtual_goals(p)
+            assert np.array_equal(v, slow.virtual_goals(p)), f"trial {trial}, p0 {p}: virtual goals differ"
+            assert np.array_equal(fast.distances(p), slow.distances(p)), f"trial {trial}, p0 {p}: distances differ"
+            same = np.all(v == goals, axis=1)
+            moved += int((~same).sum())
+            kept += int(same.sum())
+            cut += int(np.isinf(slow.distances(p)).sum())
+    assert moved > 100 and kept > 100 and cut > 10, (moved, kept, cut)
 
 
 def test_travel_gains_target_the_largest_heat_per_metre_with_the_derived_weight():
