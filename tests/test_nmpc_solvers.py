@@ -698,3 +698,45 @@ def test_compiled_halfspace_rows_equal_numpy():
         p[0] = fps[0].center_xy
         p[1] = (fps[0].center_xy[0] + fps[0].half_xy[0], fps[0].center_xy[1])  # on a side (yaw 0)
         assert np.array_equal(fast.rows(p), slow.rows(p)), f"trial {trial}: the compiled rows differ"
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler: the plan's slacks and cost stay in numpy")
+def test_compiled_plan_check_equals_numpy():
+    """The plan's slacks and cost through PLAN_C (nmpc_solvers.PlanCheck, what NMPC.solve uses
+    with a compiler), and NMPC's numpy path for them without one, equal OCPConstraints.violations
+    and OCPCost.plan_cost to the last bit on a seeded family of plans round each scenario's OCP:
+    states inside and outside their soft bounds (some on a bound), inputs about hover, half-space
+    rows active, inactive and violated."""
+    from sandbox.control.nmpc_solvers import PlanCheck
+
+    rng = np.random.default_rng(16)
+    for name in ("conglomerate", "obstacle", "wall"):
+        ctrl = NMPC()
+        ctrl.reset(load_scenario(name))
+        ocp = ctrl.ocp
+        check = PlanCheck.build(ocp)
+        assert check is not None
+        con, N = ocp.constraints, ocp.N
+        soft, hs = con.soft, con.halfspaces
+        rho = con.slack_weights()
+        for trial in range(40):
+            Z = rng.normal(0.0, 1.0, (ocp.nz, N + 1)) * rng.choice([0.01, 1.0, 5.0])
+            lo = np.where(np.isfinite(soft.lower), soft.lower, 0.0)
+            Z[soft.index[: len(soft) // 2], 1:3] = lo[: len(soft) // 2, None]  # on a bound
+            U = ctrl.u_hover[:, None] + rng.normal(0.0, 0.5, (ocp.nu, N))
+            rows = None
+            if hs is not None:
+                rows = hs.empty(N)
+                active = rng.random((N, hs.n_rows)) < 0.6
+                ang = rng.uniform(0, 2 * np.pi, (N, hs.n_rows))
+                rows[..., 0] = np.where(active, np.cos(ang), 0.0)
+                rows[..., 1] = np.where(active, np.sin(ang), 0.0)
+                rows[..., 2] = np.where(active, rng.normal(0.0, 2.0, (N, hs.n_rows)), rows[..., 2])
+            S, cost = check(Z, U, rows)
+            S_np = con.violations(Z, rows)
+            assert np.array_equal(S, S_np), f"{name} trial {trial}: the slacks differ"
+            assert cost == ocp.cost.plan_cost(Z, U, S_np, rho), f"{name} trial {trial}: the cost differs"
+            # and NMPC's numpy path without a compiler
+            assert np.array_equal(ctrl._violations(Z, rows), S_np)
+            assert ctrl._plan_cost(Z, U, S_np) == cost
+            assert (S > 0).any() and (S == 0).any()

@@ -553,6 +553,7 @@ class DirectRTISolver(RTIBase):
         self._hs_y = None if hs is None else self._kpos[hs.y_index]
         self._row_data: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # _prepare's buffers
         self._x0 = np.zeros(self.nx)  # x_0 = zeta_0 without d, HPIPM's box of stage 0
+        self._ray_trig: tuple[float, np.ndarray, np.ndarray] | None = None  # _prepare's (psi, cos, sin)
         self._one: OneCallSolve | bool | None = None  # _one_call(): None not built yet, False none
 
     # ---------------------------------------------------------------- construction -----------
@@ -678,8 +679,10 @@ class DirectRTISolver(RTIBase):
             r = self.rays
             assert r is not None  # nr counts the eliminated rays
             assert self._ray_angles is not None
-            h = self._ray_angles + float(q[-1])
+            psi = float(q[-1])
+            h = self._ray_angles + psi
             ch, sh = np.cos(h), np.sin(h)
+            self._ray_trig = (psi, ch[:, None], sh[:, None])  # for `distances` after the QP
             C[:nr, self._x_pos, :] = -ch[:, None]
             C[:nr, self._y_pos, :] = -sh[:, None]
             off = zeta0[self.elim] + ch * zeta0[r.x_index] + sh * zeta0[r.y_index]
@@ -697,6 +700,21 @@ class DirectRTISolver(RTIBase):
         hp.set_range("C", 1, N + 1, C.ctypes.data, n * nx)
         hp.set_range("lg", 1, N + 1, lg.ctypes.data, n)
         hp.set_range("ug", 1, N + 1, ug.ctypes.data, n)
+
+    def distances(self, zeta0: np.ndarray, psi_ray: float, Z: np.ndarray) -> np.ndarray:
+        """RTIBase.distances (sandbox.model.distance.distances_moved: the same operations) with the
+        rays' cos and sin of the heading computed once a solve (here or in `_prepare`)."""
+        r = self.rays
+        if r is None or self._ray_angles is None:
+            return super().distances(zeta0, psi_ray, Z)
+        trig = self._ray_trig
+        if trig is None or trig[0] != psi_ray:
+            h = self._ray_angles + psi_ray
+            trig = self._ray_trig = (psi_ray, np.cos(h)[:, None], np.sin(h)[:, None])
+        _, ch, sh = trig
+        dx = Z[r.x_index] - zeta0[r.x_index]
+        dy = Z[r.y_index] - zeta0[r.y_index]
+        return zeta0[self.elim][:, None] - ch * dx[None] - sh * dy[None]
 
     def _row_buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """C (rows, nx, N), lg, ug (rows, N), Fortran order: C[:, :, k-1] is node k's; only the

@@ -52,7 +52,7 @@ import numpy as np
 
 from sandbox.control.base import ControllerInfo, Observation
 from sandbox.control.ipopt_backend import IpoptBackend, IpoptOptions
-from sandbox.control.nmpc_solvers import RTIBase, RTISolver, compiler_available
+from sandbox.control.nmpc_solvers import PlanCheck, RTIBase, RTISolver, compiler_available
 from sandbox.control.obstacles import MapHalfSpaces
 from sandbox.control.ocp import NMPCParamLayout, nmpc_ocp, travel_gains, weights
 from sandbox.control.solve import Backend, Guess, SolveResult, SolveStatus
@@ -435,6 +435,18 @@ class NMPC:
         self._u_lo, self._u_hi = params.u_lower(), params.u_upper()
         self._plan_dt = self.dt * np.arange(self.N + 1)
         self._rho = self.ocp.constraints.slack_weights()
+        # the plan's cost and slacks (_plan_cost, _violations): the same numpy operations as
+        # OCPCost.plan_cost and OCPConstraints.violations, on columns and buffers made once
+        cost, con, N = self.ocp.cost, self.ocp.constraints, self.N
+        soft = con.soft
+        self._c_q, self._c_r, self._c_rho = cost.q[:, None], cost.r[:, None], self._rho[:, None]
+        self._c_uref = cost.u_ref[:, None]
+        self._soft_lo, self._soft_hi = soft.lower[:, None], soft.upper[:, None]
+        self._soft_index = np.asarray(soft.index, dtype=int)
+        self._n_soft = len(soft)
+        self._viol_work = np.empty((len(soft), N))
+        # both in one compiled call where there is a compiler (the same bits)
+        self._plan_check = PlanCheck.build(self.ocp) if self.settings.compile_stage is not False else None
 
     def drop_warm_start(self) -> None:
         """Forget the previous plan: the next solve is a cold start from a hover guess.
@@ -690,27 +702,51 @@ class NMPC:
             if self.settings.debug:
                 raise
             return SolveResult.from_exception(exc)
-        if res.ok and res.S is None:  # the RTI plan's per-bound slacks: its soft-bound violations
+        if res.S is None and res.ok:  # the RTI plan's per-bound slacks: its soft-bound violations
             assert res.Z is not None and res.U is not None  # an ok result carries its plan
-            res.S = self._violations(res.Z, rows)
-            cost = self.ocp.cost
-            res.objective = cost.scale * cost.plan_cost(res.Z, res.U, res.S, self._rho)
+            if self._plan_check is not None:
+                res.S, plan_cost = self._plan_check(res.Z, res.U, rows)
+            else:
+                res.S = self._violations(res.Z, rows)
+                plan_cost = self._plan_cost(res.Z, res.U, res.S)
+            res.objective = self.ocp.cost.scale * plan_cost
         return res
+
+    def _plan_cost(self, Z: np.ndarray, Uk: np.ndarray, Sl: np.ndarray) -> float:
+        """OCPCost.plan_cost(Z, U, S, rho) of a plan: the same operations on the same arrays (the
+        same bits), with the weights' columns made once and no reduction wrappers."""
+        cost, add = self.ocp.cost, np.add.reduce
+        Zs = Z[:, :-1]
+        t = Zs * Zs
+        t *= self._c_q
+        dU = Uk - self._c_uref
+        dU *= dU
+        dU *= self._c_r
+        stage = float(add(t, axis=None) + add(dU, axis=None))
+        w = self._c_rho * Sl
+        slack = float(add(w, axis=None))
+        zf = Z[:, -1]
+        return cost.stage_factor * (stage + slack) + float(add(cost.qf * (zf * zf), axis=None))
 
     def _violations(self, Z: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
         """OCPConstraints.violations(Z, rows) of a plan, written into one array (the rows of a
         solve are already checked)."""
         con = self.ocp.constraints
-        soft, hs = con.soft, con.halfspaces
-        n_soft = len(soft)
+        hs, n_soft = con.halfspaces, self._n_soft
         out = np.empty((con.n_slack, self.N))
-        Zs = Z[soft.index, 1:]
-        np.maximum(0.0, np.maximum(soft.lower[:, None] - Zs, Zs - soft.upper[:, None]), out=out[:n_soft])
+        Zs = Z[self._soft_index, 1:]
+        lo, hi = out[:n_soft], self._viol_work
+        np.subtract(self._soft_lo, Zs, out=lo)
+        np.subtract(Zs, self._soft_hi, out=hi)
+        np.maximum(lo, hi, out=lo)
+        np.maximum(0.0, lo, out=lo)
         if hs is not None:
             r = hs.empty(self.N) if rows is None else rows
             x, y = Z[hs.x_index, 1:], Z[hs.y_index, 1:]
-            lhs = r[:, :, 0] * x[:, None] + r[:, :, 1] * y[:, None]
-            out[n_soft:] = np.maximum(0.0, r[:, :, 2] - lhs).T
+            lhs = r[:, :, 0] * x[:, None]
+            lhs += r[:, :, 1] * y[:, None]
+            np.subtract(r[:, :, 2], lhs, out=lhs)
+            np.maximum(0.0, lhs.T, out=out[n_soft:])
         return out
 
     def _post_process(self, obs: Observation, zeta0: np.ndarray, res: SolveResult, solve_time: float) -> np.ndarray:

@@ -206,6 +206,185 @@ def cpu_signature() -> str:
 
 
 # ================================================================================================
+# The plan's slacks and cost in one compiled call
+# ================================================================================================
+#: `PlanCheck`'s C: a plan's per-bound slacks (OCPConstraints.violations) and its unscaled cost
+#: (OCPCost.plan_cost) in one call. The same elementwise operations as numpy's, in the same order,
+#: compiled without fused multiply-adds; the sums are numpy's own pairwise summation (add.reduce of
+#: a contiguous array: 0 + the pairwise sum, blocks of 8 below 128 elements), and numpy's maximum
+#: (NaN first, the second argument on a tie). `PlanCheck` checks once per process that this
+#: summation gives numpy's sums, and stays in numpy where it does not.
+PLAN_C = b"""
+#include <math.h>
+
+static double recon_pairwise(const double *a, long n)
+{
+    if (n < 8) {
+        double res = 0.;
+        for (long i = 0; i < n; i++)
+            res += a[i];
+        return res;
+    }
+    if (n <= 128) {
+        double r[8], res;
+        long i;
+        for (int j = 0; j < 8; j++)
+            r[j] = a[j];
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; j++)
+                r[j] += a[i + j];
+        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; i++)
+            res += a[i];
+        return res;
+    }
+    long n2 = n / 2;
+    n2 -= n2 % 8;
+    return recon_pairwise(a, n2) + recon_pairwise(a + n2, n - n2);
+}
+
+double recon_sum(const double *a, long n) { return 0. + recon_pairwise(a, n); }
+
+static double recon_max(double a, double b) { return isnan(a) ? a : (a > b ? a : b); }
+
+/* Z (nz, N+1), U (nu, N), rows (N, nh, 3), S (n_soft + nh, N): row-major. work: nz N doubles. */
+double recon_plan(int nz, int nu, int N, const double *Z, const double *U, int n_soft, const long *idx,
+                  const double *lo, const double *hi, int nh, long hx, long hy, const double *rows,
+                  const double *q, const double *r, const double *qf, const double *uref,
+                  const double *rho, double stage_factor, double *S, double *work)
+{
+    long M = N + 1;
+    for (int i = 0; i < n_soft; i++)
+        for (int k = 0; k < N; k++) {
+            double z = Z[idx[i] * M + k + 1];
+            S[(long)i * N + k] = recon_max(0.0, recon_max(lo[i] - z, z - hi[i]));
+        }
+    for (int k = 0; k < N; k++)
+        for (int j = 0; j < nh; j++) {
+            const double *row = rows + ((long)k * nh + j) * 3;
+            double lhs = row[0] * Z[hx * M + k + 1];
+            lhs += row[1] * Z[hy * M + k + 1];
+            S[(long)(n_soft + j) * N + k] = recon_max(0.0, row[2] - lhs);
+        }
+    for (int i = 0; i < nz; i++)
+        for (int k = 0; k < N; k++) {
+            double z = Z[i * M + k];
+            work[(long)i * N + k] = (z * z) * q[i];
+        }
+    double s1 = recon_sum(work, (long)nz * N);
+    for (int j = 0; j < nu; j++)
+        for (int k = 0; k < N; k++) {
+            double d = U[(long)j * N + k] - uref[j];
+            d *= d;
+            work[(long)j * N + k] = d * r[j];
+        }
+    double stage = s1 + recon_sum(work, (long)nu * N);
+    long ns = (long)(n_soft + nh) * N;
+    for (long i = 0; i < ns; i++)
+        work[i] = rho[i / N] * S[i];
+    double slack = recon_sum(work, ns);
+    for (int i = 0; i < nz; i++) {
+        double z = Z[i * M + N];
+        work[i] = qf[i] * (z * z);
+    }
+    return stage_factor * (stage + slack) + recon_sum(work, nz);
+}
+"""
+_PLAN_LIB: list = []  # [the compiled PLAN_C or None], filled on first use
+
+
+def _plan_lib():
+    """The compiled `PLAN_C`, or None without a compiler or where its sums are not numpy's."""
+    if not _PLAN_LIB:
+        import ctypes
+
+        fn = None
+        if compiler_available():
+            try:
+                path, _ = compiled_source("recon_plan_check", PLAN_C, None, ("-O2", "-ffp-contract=off"))
+                lib = ctypes.CDLL(str(path))
+                total = lib.recon_sum
+                total.argtypes, total.restype = [ctypes.c_void_p, ctypes.c_long], ctypes.c_double
+                rng = np.random.default_rng(0)  # numpy's summation, checked on sizes around its blocks
+                same = all(
+                    total(a.ctypes.data, n) == np.add.reduce(a, axis=None)
+                    for n in (1, 7, 8, 9, 100, 128, 129, 630, 1000)
+                    for a in [rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)]
+                )
+                if same:
+                    fn = lib.recon_plan
+                    vp, ci, cl, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_long, ctypes.c_double
+                    fn.argtypes = [ci, ci, ci, vp, vp, ci, vp, vp, vp, ci, cl, cl, vp, vp, vp, vp, vp, vp, cd, vp, vp]
+                    fn.restype = ctypes.c_double
+            except (RuntimeError, OSError):
+                fn = None
+        _PLAN_LIB.append(fn)
+    return _PLAN_LIB[0]
+
+
+class PlanCheck:
+    """A plan's per-bound slacks S (n_slack, N) (OCPConstraints.violations) and its unscaled cost
+    (OCPCost.plan_cost with the slacks' weights) in one compiled call (`PLAN_C`), equal to numpy's
+    to the last bit. `PlanCheck.build(ocp)` is None without a compiler (the caller uses numpy)."""
+
+    def __init__(self, ocp: OCP, fn):
+        import ctypes
+
+        con, cost = ocp.constraints, ocp.cost
+        soft, hs = con.soft, con.halfspaces
+        self.N, self.nz, self.nu = ocp.N, ocp.nz, ocp.nu
+        self.n_slack, self.nh = con.n_slack, 0 if hs is None else hs.n_rows
+        self._hs = hs
+        self._fn = fn
+        f64 = [np.ascontiguousarray(a, dtype=float) for a in (soft.lower, soft.upper, cost.q, cost.r, cost.qf)]
+        f64 += [np.ascontiguousarray(a, dtype=float) for a in (cost.u_ref, con.slack_weights())]
+        self._idx = np.ascontiguousarray(soft.index, dtype=np.int64)
+        self._work = np.zeros(max(self.nz, self.nu, self.n_slack) * self.N + 1)
+        self._keep = (*f64, self._idx, self._work)  # their addresses are taken below
+        lo, hi, q, r, qf, uref, rho = (a.ctypes.data for a in f64)
+        self._empty = None if hs is None else np.ascontiguousarray(hs.empty(self.N))
+        hx, hy = (0, 0) if hs is None else (hs.x_index, hs.y_index)
+        self._head = (self.nz, self.nu, self.N)
+        self._soft = (len(soft), self._idx.ctypes.data, lo, hi, self.nh, int(hx), int(hy))
+        self._tail = (q, r, qf, uref, rho, ctypes.c_double(cost.stage_factor))
+        self._work_addr = self._work.ctypes.data
+
+    @classmethod
+    def build(cls, ocp: OCP) -> PlanCheck | None:
+        fn = _plan_lib()
+        return None if fn is None else cls(ocp, fn)
+
+    def __call__(self, Z: np.ndarray, U: np.ndarray, rows: np.ndarray | None) -> tuple[np.ndarray, float]:
+        """(S (n_slack, N), unscaled cost) of the plan Z (nz, N+1), U (nu, N) under `rows`."""
+        Z = np.ascontiguousarray(Z, dtype=float)
+        U = np.ascontiguousarray(U, dtype=float)
+        rw = self._empty if rows is None else np.ascontiguousarray(rows, dtype=float)
+        S = np.empty((self.n_slack, self.N))
+        cost = self._fn(
+            *self._head,
+            Z.ctypes.data,
+            U.ctypes.data,
+            *self._soft,
+            None if rw is None else rw.ctypes.data,
+            *self._tail,
+            S.ctypes.data,
+            self._work_addr,
+        )
+        return S, float(cost)
+
+
+def _runs(index: np.ndarray) -> list[tuple[slice, slice]]:
+    """(rows of zeta, positions in `index`) of each run of consecutive entries of `index`."""
+    runs: list[tuple[slice, slice]] = []
+    start = 0
+    for p in range(1, len(index) + 1):
+        if p == len(index) or index[p] != index[p - 1] + 1:
+            runs.append((slice(int(index[start]), int(index[p - 1]) + 1), slice(start, p)))
+            start = p
+    return runs
+
+
+# ================================================================================================
 # What every RTI backend shares
 # ================================================================================================
 class RTIBase:
@@ -237,6 +416,10 @@ class RTIBase:
         self.keep = np.array([i for i in range(ocp.nz) if i not in set(self.elim.tolist())], dtype=int)
         self.nx = len(self.keep)
         self._kpos = {int(i): p for p, i in enumerate(self.keep)}  # zeta index -> QP state index
+        # the kept states' and the eliminated d's rows of zeta as runs of slices (zeta rows, QP rows):
+        # the plan is assembled by a few slice copies instead of fancy indexing
+        self._keep_runs = _runs(self.keep)
+        self._elim_runs = _runs(self.elim)
         self.compile_stage, self.cache = compile_stage, cache
         self.compiled, self.compile_cached = False, False
         self.compile_flags: tuple[str, ...] = ()
@@ -348,9 +531,12 @@ class RTIBase:
                 res.message = message
                 break
             Z = np.empty_like(Z)  # every row is written: the kept states, then the eliminated d
-            Z[self.keep] = X
+            for zs, xs in self._keep_runs:
+                Z[zs] = X[xs]
             if len(self.elim):
-                Z[self.elim] = self.distances(zeta0, float(q[-1]), Z)
+                D = self.distances(zeta0, float(q[-1]), Z)
+                for zs, xs in self._elim_runs:
+                    Z[zs] = D[xs]
             U = np.asarray(Un)
         res.Z, res.U = Z, U
         res.total_s = time.perf_counter() - t0
@@ -687,6 +873,8 @@ class RTISolver(RTIBase):
 
 
 __all__ = [
+    "PLAN_C",
+    "PlanCheck",
     "RTIBase",
     "RTISolver",
     "HPIPM_STATUS",
