@@ -434,6 +434,7 @@ class NMPC:
         self._w_q, _, self._w_r = weights(params, self.layout, self.settings.xy_pull)
         self._u_lo, self._u_hi = params.u_lower(), params.u_upper()
         self._plan_dt = self.dt * np.arange(self.N + 1)
+        self._parts = (self.layout.iota, self.layout.d, self.layout.xi)
         self._rho = self.ocp.constraints.slack_weights()
         # the plan's cost and slacks (_plan_cost, _violations): the same numpy operations as
         # OCPCost.plan_cost and OCPConstraints.violations, on columns and buffers made once
@@ -652,14 +653,11 @@ class NMPC:
         ||u - u_ref||_R^2 is reported beside it, not inside J (it depends on the command).
         """
         q, r = self._w_q, self._w_r  # weights(), cached by reset
-        lay = self.layout
         terms = q * zeta * zeta
-        out = {
-            "J_iota": float(terms[lay.iota].sum()),
-            "J_d": float(terms[lay.d].sum()),
-            "J_xi": float(terms[lay.xi].sum()),
-        }
-        out["J"] = out["J_iota"] + out["J_d"] + out["J_xi"]
+        add = np.add.reduce  # what ndarray.sum calls, without its wrappers
+        iota, d, xi = self._parts  # the layout's slices, cached by reset
+        j_iota, j_d, j_xi = float(add(terms[iota])), float(add(terms[d])), float(add(terms[xi]))
+        out = {"J_iota": j_iota, "J_d": j_d, "J_xi": j_xi, "J": j_iota + j_d + j_xi}
         if u is not None:
             du = np.asarray(u) - self.ocp.cost.u_ref
             out["J_u"] = float(np.dot(r * du, du))
@@ -770,7 +768,7 @@ class NMPC:
             "n_failures": self.n_failures,
             "n_solves": self.n_solves,
             "u_source": source,
-            "sum_heat": float(zeta0[lay.xi].sum()) if finite else math.nan,
+            "sum_heat": float(np.add.reduce(zeta0[lay.xi])) if finite else math.nan,
             "solver_message": res.message,
             "linearise_s": res.linearise_s,
             "qp_s": res.qp_s,

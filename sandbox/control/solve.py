@@ -43,6 +43,13 @@ class Guess:
     cold: bool = True
 
 
+def _finite(a: np.ndarray) -> bool:
+    """Every entry of `a` finite. A finite sum proves it (an inf or a NaN makes the sum inf or
+    NaN) in one reduction; only a sum that is not finite (an overflow or a real inf or NaN) is
+    checked entry by entry."""
+    return math.isfinite(np.add.reduce(a, axis=None)) or bool(np.isfinite(a).all())
+
+
 @dataclass
 class SolveResult:
     """The outcome of one solve.
@@ -85,13 +92,9 @@ class SolveResult:
     @property
     def ok(self) -> bool:
         """SOLVED with a finite plan."""
-        parts = [a for a in (self.Z, self.U, self.S) if a is not None]
-        return (
-            self.status is SolveStatus.SOLVED
-            and self.Z is not None
-            and self.U is not None
-            and all(bool(np.isfinite(a).all()) for a in parts)
-        )
+        if self.status is not SolveStatus.SOLVED or self.Z is None or self.U is None:
+            return False
+        return all(_finite(a) for a in (self.Z, self.U, self.S) if a is not None)
 
     @classmethod
     def from_exception(cls, exc: BaseException) -> SolveResult:
