@@ -340,15 +340,17 @@ class OneCallSolve:
         N, nx, nu = hp.N, hp.nx[0], hp.nu[0]
         self.Xg = np.zeros((nx, N + 1), order="F")  # the primal guess, filled by the caller
         self.Ug = np.zeros((nu, N), order="F")
+        self._X = np.zeros((nx, N + 1), order="F")  # the solution, overwritten by every call
+        self._U = np.zeros((nu, N), order="F")
         self._fixed = (self.Xg.ctypes.data, self.Ug.ctypes.data, self._out.ctypes.data)  # taken once
+        self._fixed_out = (self._X.ctypes.data, self._U.ctypes.data)
 
     def __call__(self) -> tuple[int, int, np.ndarray, np.ndarray]:
-        """(status, iterations, X (nx, N+1), U (nu, N)) of a solve from the guess Xg, Ug."""
+        """(status, iterations, X (nx, N+1), U (nu, N)) of a solve from the guess Xg, Ug; X is this
+        object's buffer (overwritten by the next call), U a copy."""
         hp = self.hp
         assert hp.glue is not None
         N, nx, nu = hp.N, hp.nx[0], hp.nu[0]
-        X = np.empty((nx, N + 1), order="F")
-        U = np.empty((nu, N), order="F")
         solve, status, it = self._fns
         hp.glue.solve(
             self._n,
@@ -370,11 +372,11 @@ class OneCallSolve:
             nx,
             self._fixed[0],
             self._fixed[1],
-            X.ctypes.data,
-            U.ctypes.data,
+            self._fixed_out[0],
+            self._fixed_out[1],
             self._fixed[2],
         )
-        return int(self._out[0]), int(self._out[1]), X, U
+        return int(self._out[0]), int(self._out[1]), self._X, self._U.copy()
 
 
 class CFunction:
@@ -425,6 +427,10 @@ class CFunction:
         for i, o in enumerate(self.out):
             self._res[i] = o.ctypes.data
         self._in_shapes = [fn.size_in(i) for i in range(fn.n_in())]
+        # fixed input buffers for `call_fixed` (the caller copies into them: no address look-up)
+        self.inp = [np.zeros(shape, order="F") for shape in self._in_shapes]
+        self._arg_fixed = (ctypes.c_void_p * n_arg)(*[a.ctypes.data for a in self.inp])
+        self._call_fixed = (self._arg_fixed, self._res, self._iw.ctypes.data, self._w.ctypes.data, self._mem)
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
         keep = []
@@ -435,6 +441,12 @@ class CFunction:
             keep.append(a)
             self._arg[i] = a.ctypes.data
         if self._f(self._arg, self._res, self._iw.ctypes.data, self._w.ctypes.data, self._mem) != 0:
+            raise RuntimeError("compiled stage function failed")
+        return self.out
+
+    def call_fixed(self) -> list[np.ndarray]:
+        """The function on the inputs copied into `inp`; the outputs as `__call__`'s."""
+        if self._f(*self._call_fixed) != 0:
             raise RuntimeError("compiled stage function failed")
         return self.out
 
@@ -748,8 +760,13 @@ class DirectRTISolver(RTIBase):
         the Fortran-order outputs); with the one-call solve, HPIPM reads them in `_solve_qp`."""
         hp, N, nx = self.hp, self.ocp.N, self.nx
         if self._one_call() is not None:
-            assert self._lin_c is not None
-            self._lin_c(Z[:, :N], U, q)  # into the buffers the one-call solve reads
+            lin = self._lin_c
+            assert lin is not None
+            z_in, u_in, q_in = lin.inp
+            np.copyto(z_in, Z[:, :N])
+            np.copyto(u_in, U)
+            q_in[:, 0] = q
+            lin.call_fixed()  # into the buffers the one-call solve reads
             return
         if self._lin_c is not None:
             c, A, B = self._lin_c(Z[:, :N], U, q)

@@ -43,7 +43,7 @@ class Guess:
     cold: bool = True
 
 
-def _finite(a: np.ndarray) -> bool:
+def all_finite(a: np.ndarray) -> bool:
     """Every entry of `a` finite. A finite sum proves it (an inf or a NaN makes the sum inf or
     NaN) in one reduction; only a sum that is not finite (an overflow or a real inf or NaN) is
     checked entry by entry."""
@@ -94,7 +94,7 @@ class SolveResult:
         """SOLVED with a finite plan."""
         if self.status is not SolveStatus.SOLVED or self.Z is None or self.U is None:
             return False
-        return all(_finite(a) for a in (self.Z, self.U, self.S) if a is not None)
+        return all(all_finite(a) for a in (self.Z, self.U, self.S) if a is not None)
 
     @classmethod
     def from_exception(cls, exc: BaseException) -> SolveResult:
@@ -180,4 +180,4 @@ class Backend(Protocol):
         ...
 
 
-__all__ = ["Backend", "Guess", "RealTimeMonitor", "RealTimeWarning", "SolveResult", "SolveStatus"]
+__all__ = ["Backend", "Guess", "RealTimeMonitor", "all_finite", "RealTimeWarning", "SolveResult", "SolveStatus"]
