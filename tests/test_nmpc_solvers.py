@@ -740,19 +740,3 @@ def test_compiled_plan_check_equals_numpy():
             assert np.array_equal(ctrl._violations(Z, rows), S_np)
             assert ctrl._plan_cost(Z, U, S_np) == cost
             assert (S > 0).any() and (S == 0).any()
-
-
-def test_all_finite_is_exact_where_the_sum_overflows_or_cancels():
-    """solve.all_finite (SolveResult.ok's check): one reduction, exact for every array: finite
-    entries whose sum overflows are finite, an inf, a NaN, or +inf and -inf together are not."""
-    from sandbox.control.solve import all_finite
-
-    assert all_finite(np.array([1e308, 1e308])) and all_finite(np.zeros((3, 0)))
-    for bad in ([1.0, np.nan], [np.inf, 1.0], [np.inf, -np.inf], [-np.inf]):
-        assert not all_finite(np.array(bad))
-    rng = np.random.default_rng(16)
-    for _ in range(200):
-        a = rng.normal(0, 1, (21, 31)) * 10.0 ** rng.integers(-300, 308)
-        if rng.random() < 0.5:
-            a[rng.integers(21), rng.integers(31)] = rng.choice([np.nan, np.inf, -np.inf])
-        assert all_finite(a) == bool(np.isfinite(a).all())

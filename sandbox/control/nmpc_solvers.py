@@ -50,7 +50,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from sandbox.control.solve import Guess, RealTimeMonitor, SolveResult, SolveStatus, all_finite
+from sandbox.control.solve import Guess, RealTimeMonitor, SolveResult, SolveStatus
 from sandbox.model.distance import distances_moved
 from sandbox.model.ocp import OCP
 
@@ -526,7 +526,7 @@ class RTIBase:
             res.linearise_s += t2 - t1
             res.qp_s += time.perf_counter() - t2
             res.iterations += it
-            if status is not SolveStatus.SOLVED or not (all_finite(X) and all_finite(Un)):
+            if status is not SolveStatus.SOLVED or not (np.isfinite(X).all() and np.isfinite(Un).all()):
                 res.status = SolveStatus.NUMERICAL if status is SolveStatus.SOLVED else status
                 res.message = message
                 break

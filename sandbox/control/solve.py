@@ -43,13 +43,6 @@ class Guess:
     cold: bool = True
 
 
-def all_finite(a: np.ndarray) -> bool:
-    """Every entry of `a` finite. A finite sum proves it (an inf or a NaN makes the sum inf or
-    NaN) in one reduction; only a sum that is not finite (an overflow or a real inf or NaN) is
-    checked entry by entry."""
-    return math.isfinite(np.add.reduce(a, axis=None)) or bool(np.isfinite(a).all())
-
-
 @dataclass
 class SolveResult:
     """The outcome of one solve.
@@ -94,7 +87,7 @@ class SolveResult:
         """SOLVED with a finite plan."""
         if self.status is not SolveStatus.SOLVED or self.Z is None or self.U is None:
             return False
-        return all(all_finite(a) for a in (self.Z, self.U, self.S) if a is not None)
+        return all(bool(np.isfinite(a).all()) for a in (self.Z, self.U, self.S) if a is not None)
 
     @classmethod
     def from_exception(cls, exc: BaseException) -> SolveResult:
@@ -180,4 +173,4 @@ class Backend(Protocol):
         ...
 
 
-__all__ = ["Backend", "Guess", "RealTimeMonitor", "all_finite", "RealTimeWarning", "SolveResult", "SolveStatus"]
+__all__ = ["Backend", "Guess", "RealTimeMonitor", "RealTimeWarning", "SolveResult", "SolveStatus"]
