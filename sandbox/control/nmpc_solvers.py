@@ -342,12 +342,37 @@ class PlanCheck:
         self._work = np.zeros(max(self.nz, self.nu, self.n_slack) * self.N + 1)
         self._keep = (*f64, self._idx, self._work)  # their addresses are taken below
         lo, hi, q, r, qf, uref, rho = (a.ctypes.data for a in f64)
-        self._empty = None if hs is None else np.ascontiguousarray(hs.empty(self.N))
         hx, hy = (0, 0) if hs is None else (hs.x_index, hs.y_index)
-        self._head = (self.nz, self.nu, self.N)
-        self._soft = (len(soft), self._idx.ctypes.data, lo, hi, self.nh, int(hx), int(hy))
-        self._tail = (q, r, qf, uref, rho, ctypes.c_double(cost.stage_factor))
-        self._work_addr = self._work.ctypes.data
+        # the plan in, the slacks out: buffers whose addresses are taken once (copies in and out)
+        N = self.N
+        self._Z, self._U = np.zeros((self.nz, N + 1)), np.zeros((self.nu, N))
+        self._rows = np.zeros((N, self.nh, 3))
+        self._S = np.zeros((self.n_slack, N))
+        self._empty = None if hs is None else hs.empty(N)
+        self._buffers = (self._Z, self._U, self._rows, self._S)
+        self._args = (
+            self.nz,
+            self.nu,
+            N,
+            self._Z.ctypes.data,
+            self._U.ctypes.data,
+            len(soft),
+            self._idx.ctypes.data,
+            lo,
+            hi,
+            self.nh,
+            int(hx),
+            int(hy),
+            self._rows.ctypes.data,
+            q,
+            r,
+            qf,
+            uref,
+            rho,
+            ctypes.c_double(cost.stage_factor),
+            self._S.ctypes.data,
+            self._work.ctypes.data,
+        )
 
     @classmethod
     def build(cls, ocp: OCP) -> PlanCheck | None:
@@ -356,21 +381,14 @@ class PlanCheck:
 
     def __call__(self, Z: np.ndarray, U: np.ndarray, rows: np.ndarray | None) -> tuple[np.ndarray, float]:
         """(S (n_slack, N), unscaled cost) of the plan Z (nz, N+1), U (nu, N) under `rows`."""
-        Z = np.ascontiguousarray(Z, dtype=float)
-        U = np.ascontiguousarray(U, dtype=float)
-        rw = self._empty if rows is None else np.ascontiguousarray(rows, dtype=float)
-        S = np.empty((self.n_slack, self.N))
-        cost = self._fn(
-            *self._head,
-            Z.ctypes.data,
-            U.ctypes.data,
-            *self._soft,
-            None if rw is None else rw.ctypes.data,
-            *self._tail,
-            S.ctypes.data,
-            self._work_addr,
-        )
-        return S, float(cost)
+        np.copyto(self._Z, Z)
+        np.copyto(self._U, U)
+        if self.nh:
+            src = self._empty if rows is None else rows
+            assert src is not None  # nh rows: the half-spaces exist
+            np.copyto(self._rows, src)
+        cost = self._fn(*self._args)
+        return self._S.copy(), float(cost)
 
 
 def _runs(index: np.ndarray) -> list[tuple[slice, slice]]:
