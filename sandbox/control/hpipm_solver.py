@@ -340,15 +340,17 @@ class OneCallSolve:
         N, nx, nu = hp.N, hp.nx[0], hp.nu[0]
         self.Xg = np.zeros((nx, N + 1), order="F")  # the primal guess, filled by the caller
         self.Ug = np.zeros((nu, N), order="F")
+        self._X = np.zeros((nx, N + 1), order="F")  # the solution, overwritten by every call
+        self._U = np.zeros((nu, N), order="F")
         self._fixed = (self.Xg.ctypes.data, self.Ug.ctypes.data, self._out.ctypes.data)  # taken once
+        self._fixed_out = (self._X.ctypes.data, self._U.ctypes.data)
 
     def __call__(self) -> tuple[int, int, np.ndarray, np.ndarray]:
-        """(status, iterations, X (nx, N+1), U (nu, N)) of a solve from the guess Xg, Ug."""
+        """(status, iterations, X (nx, N+1), U (nu, N)) of a solve from the guess Xg, Ug; X is this
+        object's buffer (overwritten by the next call), U a copy."""
         hp = self.hp
         assert hp.glue is not None
         N, nx, nu = hp.N, hp.nx[0], hp.nu[0]
-        X = np.empty((nx, N + 1), order="F")
-        U = np.empty((nu, N), order="F")
         solve, status, it = self._fns
         hp.glue.solve(
             self._n,
@@ -370,11 +372,11 @@ class OneCallSolve:
             nx,
             self._fixed[0],
             self._fixed[1],
-            X.ctypes.data,
-            U.ctypes.data,
+            self._fixed_out[0],
+            self._fixed_out[1],
             self._fixed[2],
         )
-        return int(self._out[0]), int(self._out[1]), X, U
+        return int(self._out[0]), int(self._out[1]), self._X, self._U.copy()
 
 
 class CFunction:
@@ -425,6 +427,10 @@ class CFunction:
         for i, o in enumerate(self.out):
             self._res[i] = o.ctypes.data
         self._in_shapes = [fn.size_in(i) for i in range(fn.n_in())]
+        # fixed input buffers for `call_fixed` (the caller copies into them: no address look-up)
+        self.inp = [np.zeros(shape, order="F") for shape in self._in_shapes]
+        self._arg_fixed = (ctypes.c_void_p * n_arg)(*[a.ctypes.data for a in self.inp])
+        self._call_fixed = (self._arg_fixed, self._res, self._iw.ctypes.data, self._w.ctypes.data, self._mem)
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
         keep = []
@@ -435,6 +441,12 @@ class CFunction:
             keep.append(a)
             self._arg[i] = a.ctypes.data
         if self._f(self._arg, self._res, self._iw.ctypes.data, self._w.ctypes.data, self._mem) != 0:
+            raise RuntimeError("compiled stage function failed")
+        return self.out
+
+    def call_fixed(self) -> list[np.ndarray]:
+        """The function on the inputs copied into `inp`; the outputs as `__call__`'s."""
+        if self._f(*self._call_fixed) != 0:
             raise RuntimeError("compiled stage function failed")
         return self.out
 
@@ -553,6 +565,7 @@ class DirectRTISolver(RTIBase):
         self._hs_y = None if hs is None else self._kpos[hs.y_index]
         self._row_data: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # _prepare's buffers
         self._x0 = np.zeros(self.nx)  # x_0 = zeta_0 without d, HPIPM's box of stage 0
+        self._ray_trig: tuple[float, np.ndarray, np.ndarray] | None = None  # _prepare's (psi, cos, sin)
         self._one: OneCallSolve | bool | None = None  # _one_call(): None not built yet, False none
 
     # ---------------------------------------------------------------- construction -----------
@@ -678,8 +691,10 @@ class DirectRTISolver(RTIBase):
             r = self.rays
             assert r is not None  # nr counts the eliminated rays
             assert self._ray_angles is not None
-            h = self._ray_angles + float(q[-1])
+            psi = float(q[-1])
+            h = self._ray_angles + psi
             ch, sh = np.cos(h), np.sin(h)
+            self._ray_trig = (psi, ch[:, None], sh[:, None])  # for `distances` after the QP
             C[:nr, self._x_pos, :] = -ch[:, None]
             C[:nr, self._y_pos, :] = -sh[:, None]
             off = zeta0[self.elim] + ch * zeta0[r.x_index] + sh * zeta0[r.y_index]
@@ -697,6 +712,21 @@ class DirectRTISolver(RTIBase):
         hp.set_range("C", 1, N + 1, C.ctypes.data, n * nx)
         hp.set_range("lg", 1, N + 1, lg.ctypes.data, n)
         hp.set_range("ug", 1, N + 1, ug.ctypes.data, n)
+
+    def distances(self, zeta0: np.ndarray, psi_ray: float, Z: np.ndarray) -> np.ndarray:
+        """RTIBase.distances (sandbox.model.distance.distances_moved: the same operations) with the
+        rays' cos and sin of the heading computed once a solve (here or in `_prepare`)."""
+        r = self.rays
+        if r is None or self._ray_angles is None:
+            return super().distances(zeta0, psi_ray, Z)
+        trig = self._ray_trig
+        if trig is None or trig[0] != psi_ray:
+            h = self._ray_angles + psi_ray
+            trig = self._ray_trig = (psi_ray, np.cos(h)[:, None], np.sin(h)[:, None])
+        _, ch, sh = trig
+        dx = Z[r.x_index] - zeta0[r.x_index]
+        dy = Z[r.y_index] - zeta0[r.y_index]
+        return zeta0[self.elim][:, None] - ch * dx[None] - sh * dy[None]
 
     def _row_buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """C (rows, nx, N), lg, ug (rows, N), Fortran order: C[:, :, k-1] is node k's; only the
@@ -730,8 +760,13 @@ class DirectRTISolver(RTIBase):
         the Fortran-order outputs); with the one-call solve, HPIPM reads them in `_solve_qp`."""
         hp, N, nx = self.hp, self.ocp.N, self.nx
         if self._one_call() is not None:
-            assert self._lin_c is not None
-            self._lin_c(Z[:, :N], U, q)  # into the buffers the one-call solve reads
+            lin = self._lin_c
+            assert lin is not None
+            z_in, u_in, q_in = lin.inp
+            np.copyto(z_in, Z[:, :N])
+            np.copyto(u_in, U)
+            q_in[:, 0] = q
+            lin.call_fixed()  # into the buffers the one-call solve reads
             return
         if self._lin_c is not None:
             c, A, B = self._lin_c(Z[:, :N], U, q)

@@ -85,13 +85,9 @@ class SolveResult:
     @property
     def ok(self) -> bool:
         """SOLVED with a finite plan."""
-        parts = [a for a in (self.Z, self.U, self.S) if a is not None]
-        return (
-            self.status is SolveStatus.SOLVED
-            and self.Z is not None
-            and self.U is not None
-            and all(bool(np.isfinite(a).all()) for a in parts)
-        )
+        if self.status is not SolveStatus.SOLVED or self.Z is None or self.U is None:
+            return False
+        return all(bool(np.isfinite(a).all()) for a in (self.Z, self.U, self.S) if a is not None)
 
     @classmethod
     def from_exception(cls, exc: BaseException) -> SolveResult:
