@@ -103,7 +103,9 @@ def test_acados_inputs_agree_with_the_default(tmp_path):
         pytest.skip(reason)
     segs = load_states()
     segs = [s for s in segs if s.name in ("conglomerate_0", "wall_1")]
-    tight = acados_peer.run_peer(segs, 4, cache_dir=str(tmp_path), changes={"qp_tol": 1e-9}, reference=False)
+    tight = acados_peer.run_peer(
+        segs, 4, cache_dir=str(tmp_path), changes={"qp_tol": 1e-9, "qp_tol_comp": None}, reference=False
+    )
     assert tight["failures"] == 0 and tight["n_steps"] == 2 * 3
     shifted = tight["variants"]["acados"]
     assert shifted["du0_default"]["max"] < 1e-3, shifted["du0_default"]

@@ -139,8 +139,8 @@ class RealTimeMonitor:
                     f"{self.what}: the median solve takes {1e3 * med:.1f} ms over {self.n_check} warm steps, "
                     f"more than the {1e3 * self.period_s:.0f} ms control period: it cannot run in real time on "
                     "this machine (fewer POIs, a shorter horizon mpc.steps, the rti-hpipm-direct solver, or with "
-                    "many POIs only the nearest in its QP: qp_heats = 10 in the scenario's [controller.nmpc] "
-                    "table; docs/speed.md has the scaling)",
+                    "many POIs fewer heat slots in its QP: qp_heats in the scenario's [controller.nmpc] table, "
+                    "'auto' by default; docs/speed.md has the scaling)",
                     RealTimeWarning,
                     stacklevel=4,
                 )
