@@ -135,7 +135,7 @@ def test_cost_to_go_setting_refuses_unknown_values():
     assert NMPCSettings().cost_to_go == "none"  # the default, by measurement (docs/safety.md)
     assert NMPCSettings.from_preset("paper-literal").cost_to_go == "none"
     # without it the stage parameters are the paper's: no travel block
-    assert NMPCParamLayout(3).size == NMPCParamLayout(3, cost_to_go=True).size - 3
+    assert NMPCParamLayout(3).size == NMPCParamLayout(3, cost_to_go=True).size - 5  # 3 gains, travel_from (2)
 
 
 @pytest.mark.slow

@@ -53,6 +53,7 @@ def reduced_params(full: StageParamLayout, reduced: StageParamLayout, q: np.ndar
     t_full, t_red = getattr(full, "travel", slice(0, 0)), getattr(reduced, "travel", slice(0, 0))
     if t_red.stop > t_red.start:
         out[t_red] = q[t_full][sel]
+        out[reduced.travel_from] = q[full.travel_from]  # type: ignore[attr-defined]
     a_full, a_red = getattr(full, "accel", slice(0, 0)), getattr(reduced, "accel", slice(0, 0))
     out[a_red] = q[a_full]  # the known acceleration (both or neither have it: the same settings)
     out[reduced.psi_ray] = q[full.psi_ray]

@@ -587,6 +587,7 @@ class NMPC:
             q[lay.xy] = self.guide.virtual_goals(xy).ravel("F")
         if isinstance(lay, NMPCParamLayout) and lay.cost_to_go:
             q[lay.travel] = self.travel_gains(zeta0) if self._travel is None else self._travel
+            q[lay.travel_from] = xy  # the travel term's directions are taken here (nmpc_dynamics)
         if isinstance(lay, NMPCParamLayout) and lay.known_acceleration:
             q[lay.accel] = self.known_acceleration_m_s2
         return q

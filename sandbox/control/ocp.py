@@ -62,7 +62,10 @@ class NMPCParamLayout(StageParamLayout):
     then psi_ray, last as in StageParamLayout (the RTI backends read the rays' heading as q[-1]).
 
         q = [x | y | K_inc | K_dec | K_sigma | l_max | travel (n, with cost_to_go)
-             | accel (3, with known_acceleration) | psi_ray]
+             | travel_from (2, with cost_to_go) | accel (3, with known_acceleration) | psi_ray]
+
+    travel_from is the measured position of the solve, where the travel term's directions are
+    taken (`nmpc_dynamics`: the term is linear in the state).
     """
 
     cost_to_go: bool = False
@@ -75,10 +78,16 @@ class NMPCParamLayout(StageParamLayout):
         return slice(start, start + (self.n_poi if self.cost_to_go else 0))
 
     @property
+    def travel_from(self) -> slice:
+        """The planar point (x, y, m) the travel term's directions are taken at: the measured
+        position of the solve (empty without cost_to_go)."""
+        return slice(self.travel.stop, self.travel.stop + (2 if self.cost_to_go else 0))
+
+    @property
     def accel(self) -> slice:
         """The known acceleration (x, y, z, m/s^2, world frame) added to the model's (empty
         without known_acceleration): the hook of a disturbance observer."""
-        return slice(self.travel.stop, self.travel.stop + (3 if self.known_acceleration else 0))
+        return slice(self.travel_from.stop, self.travel_from.stop + (3 if self.known_acceleration else 0))
 
     @property
     def psi_ray(self) -> int:
@@ -88,14 +97,21 @@ class NMPCParamLayout(StageParamLayout):
     def size(self) -> int:
         return self.accel.stop + 1
 
-    def pack(self, gains, psi_ray_rad: float, travel=None) -> np.ndarray:
-        """The whole q: the POI data of `gains`, the travel gains (None: 0) and psi_ray_rad."""
+    def pack(self, gains, psi_ray_rad: float, travel=None, travel_from_xy_m=None) -> np.ndarray:
+        """The whole q: the POI data of `gains`, the travel gains (None: 0), the point their
+        directions are taken at (None: the origin) and psi_ray_rad."""
         n_travel = self.travel.stop - self.travel.start
         a = np.zeros(n_travel) if travel is None else np.asarray(travel, float).ravel()
         if a.shape != (n_travel,):
             raise ValueError(f"NMPCParamLayout.pack: {a.size} travel gains, the layout expects {n_travel}")
+        n_from = self.travel_from.stop - self.travel_from.start
+        p = np.zeros(n_from) if travel_from_xy_m is None or not n_from else np.asarray(travel_from_xy_m, float).ravel()
+        if p.shape != (n_from,):
+            raise ValueError(
+                f"NMPCParamLayout.pack: travel_from_xy_m has {p.size} entries, the layout expects {n_from}"
+            )
         acc = np.zeros(self.accel.stop - self.accel.start)
-        return np.concatenate([self.pack_poi(gains), a, acc, [float(psi_ray_rad)]])
+        return np.concatenate([self.pack_poi(gains), a, p, acc, [float(psi_ray_rad)]])
 
 
 #: travel_gains: the smallest heat of the target a_j is divided by (bounds a_j near xi = 0)
@@ -224,26 +240,30 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
         peak = H_INC_PEAK * l_max
         return peak - ca.log1p(ca.exp(CAP_SHARPNESS_1_M * (peak - l))) / CAP_SHARPNESS_1_M
 
-    def rates(p, xi, poi_xy, k_inc, k_dec, k_sigma, l_max, a):
+    def rates(p, xi, poi_xy, k_inc, k_dec, k_sigma, l_max, a, p_from=None):
         """xi_dot of POIs at poi_xy (n, 2) for the drone at p = [x, y, vx, vy]; a: travel gains
-        (None without the cost-to-go). Elementwise in the POIs: one POI or all of them."""
+        (None without the cost-to-go), p_from (2,) the point their directions are taken at.
+        Elementwise in the POIs: one POI or all of them."""
         l = distance(ca.vertcat(p[0], p[1]), poi_xy, l_max)
         xi_dot = heat_law.xi_dot(l, xi, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
         if a is not None:
-            # the travel term a_i dl_i/dt (travel_gains): l_i the uncapped distance to the (virtual)
-            # POI, so that each metre along the geodesic path adds a_i of heat (exactly: the term
-            # integrates to a_i (l_i(p_k) - l_i(p_0)), whatever the path), l_i measured to the
-            # POI, smoothed within the widest cooling well (sqrt(l^2 + sigma_max^2): the pull
-            # fades where the heat law's own well pulls, and has no cone at the POI, where the
-            # direction of |p - v| flips and the plan chattered across it)
-            dx, dy = p[0] - poi_xy[:, 0], p[1] - poi_xy[:, 1]
-            dl_dt = (dx * p[2] + dy * p[3]) / ca.sqrt(dx**2 + dy**2 + heat.sigma_max_m**2)
-            xi_dot = xi_dot + a * dl_dt
+            # the travel term a_i t_i . (vx, vy) (travel_gains): t_i the gradient at p_from (the
+            # measured position) of l_i, the distance to the (virtual) POI smoothed within the
+            # widest cooling well, sqrt(l^2 + sigma_max^2) (|t_i| < 1: the pull fades where the
+            # heat law's own well pulls). The term is linear in the state (it integrates to
+            # a_i t_i . (p_k - p_0)): the RTI's Gauss-Newton QP takes it exactly. With t_i taken
+            # at each node's own position the QP lacked l's lateral curvature (1 / l), and its
+            # full step flipped the plan from one side of the path to the other every period
+            # (the roll rate at +-2 rad/s, `obstacle` lost at 52 s; docs/nmpc.md "Cost-to-go").
+            dx, dy = p_from[0] - poi_xy[:, 0], p_from[1] - poi_xy[:, 1]
+            smooth = ca.sqrt(dx**2 + dy**2 + heat.sigma_max_m**2)
+            xi_dot = xi_dot + a * (dx * p[2] + dy * p[3]) / smooth
         return xi_dot
 
     q_sx = ca.SX.sym("q", plo.size)
     poi_xy, k_inc, k_dec, k_sigma, l_max, _psi_ray = plo.unpack(q_sx)
     a_sx = q_sx[plo.travel] if isinstance(plo, NMPCParamLayout) and travel else None
+    from_sx = q_sx[plo.travel_from] if isinstance(plo, NMPCParamLayout) and travel else None
     # the drone's parameters in q: psi_ray, then (known_acceleration) the acceleration
     drone_q = [plo.psi_ray] + (list(range(plo.accel.start, plo.accel.stop)) if isinstance(plo, NMPCParamLayout) else [])
 
@@ -263,7 +283,7 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
     def f_zeta(z, u):
         iota = z[layout.iota]
         p = ca.vertcat(iota[S.X], iota[S.Y], iota[S.VX], iota[S.VY])
-        xi_dot = rates(p, z[layout.xi], poi_xy, k_inc, k_dec, k_sigma, l_max, a_sx)
+        xi_dot = rates(p, z[layout.xi], poi_xy, k_inc, k_dec, k_sigma, l_max, a_sx, from_sx)
         iota_dot, d_dot = drone_rates(iota, u, q_sx[drone_q])
         return ca.vertcat(iota_dot, d_dot, xi_dot)
 
@@ -373,7 +393,7 @@ def _mapped_stage(
     rays' RK4 w = [iota, d] -> w_next (expanded, its size independent of the POIs), which also
     returns the planar position and velocity P = [x, y, vx, vy] at each of RK4's evaluation
     points; then each heat's own RK4 driven by those points, one POI's function (P, xi_i, c_i)
-    -> xi_i_next, c_i = [x_i, y_i, K_inc, K_dec, K_sigma, l_max (, a_i)], mapped. The
+    -> xi_i_next, c_i = [x_i, y_i, K_inc, K_dec, K_sigma, l_max (, a_i, travel_from)], mapped. The
     linearisation follows the same split: the heats' rows of A and B are dxi_next/dP (each POI's
     gradient, mapped) times dP/d(w, u) (the drone's), and their diagonal dxi_next/dxi.
 
@@ -407,11 +427,13 @@ def _mapped_stage(
         F = ca.Function("F", [zm, um, qm], [wn], ["zeta", "u", "q"], ["zeta_next"])
         lin = ca.Function("F_lin", [zm, um, qm], [wn2, Jw[:, :n_w], Jw[:, n_w:]])
         return F, lin, None
-    n_c = len(plo.FIELDS) + int(travel)
+    n_c = len(plo.FIELDS) + 3 * int(travel)  # (, a_i, travel_from x, y)
     Pv, xi1, c1 = ca.SX.sym("P", P.numel()), ca.SX.sym("xi"), ca.SX.sym("c", n_c)
 
     def g(p, xi):
-        return rates(p, xi, c1[0:2].T, c1[2], c1[3], c1[4], c1[5], c1[6] if travel else None)
+        if not travel:
+            return rates(p, xi, c1[0:2].T, c1[2], c1[3], c1[4], c1[5], None)
+        return rates(p, xi, c1[0:2].T, c1[2], c1[3], c1[4], c1[5], c1[6], c1[7:9])
 
     x = xi1
     for s in range(substeps):
@@ -432,7 +454,7 @@ def _mapped_stage(
     # column i is POI i's
     C = ca.reshape(qm[plo.poi], n, len(plo.FIELDS)).T
     if isinstance(plo, NMPCParamLayout) and travel:
-        C = ca.vertcat(C, qm[plo.travel].T)
+        C = ca.vertcat(C, qm[plo.travel].T, ca.repmat(qm[plo.travel_from], 1, n))
     w, xi = zm[:n_w], zm[layout.xi].T
     wn, Pm = drone(w, um, psi_q)
     F = ca.Function("F", [zm, um, qm], [ca.vertcat(wn, poi(Pm, xi, C).T)], ["zeta", "u", "q"], ["zeta_next"])

@@ -155,6 +155,12 @@ class SafetySettings:
         divided by cos(phi) cos(theta) (faster, past the rate bound: docs/safety.md). The
         filter's own acceleration is always realised the "lqr" way: when the barrier asks for
         braking, it gets it at once.
+    filter_attitude : {"lqr", "rate-limited"}
+        How the filter's safe acceleration becomes an input. "lqr" (default): as the recovery's
+        "lqr", at once (past the rate bounds when the barrier asks for a hard turn). "rate-limited":
+        the reference governor of the rate-limited recovery while |vx| and |vy| are within their
+        bound (normal flight: the Euler rates stay within theirs), "lqr" beyond it (a drone
+        flying past its speed bound at a wall brakes at full authority).
     recovery_rate_rad_s : float or None
         The rate-limited recovery's bound on its Euler-rate set-points (rad/s). None:
         bounds.euler_rate_rad_s.
@@ -210,6 +216,7 @@ class SafetySettings:
     recovery_weights: LQRWeights | None = None
     recovery_bandwidth_rad_s: float = 2.0
     recovery_attitude: str = "lqr"
+    filter_attitude: str = "lqr"
     recovery_rate_rad_s: float | None = None
     attitude_bandwidth_rad_s: float = 8.0
     recovery_lead_s: float = 0.25
@@ -227,9 +234,17 @@ class SafetySettings:
         check_choice(self.qp_solver, QPSolver, "SafetySettings.qp_solver")
         check_choice(self.handback_reset, HandbackReset, "SafetySettings.handback_reset")
         check_choice(self.recovery_attitude, RecoveryAttitude, "SafetySettings.recovery_attitude")
+        check_choice(self.filter_attitude, RecoveryAttitude, "SafetySettings.filter_attitude")
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("filter", "qp_solver", "handback_reset", "recovery_weights", "recovery_attitude"):
+            if f.name in (
+                "filter",
+                "qp_solver",
+                "handback_reset",
+                "recovery_weights",
+                "recovery_attitude",
+                "filter_attitude",
+            ):
                 continue
             if value is None and f.name in ("d_safe_m", "accel_max_m_s2", "recovery_rate_rad_s"):
                 continue
@@ -721,7 +736,9 @@ class SafetyLayer:
             self.counts["qp_failures"] += 1
             worst = N[np.argmax(b - N @ a_des)]
             a_safe, slack = np.clip(worst * self.a_max, -self.a_max, self.a_max), math.nan
-        return self.realise(x, a_safe), True, qp_s, slack
+        in_bounds = max(abs(x[S.VX]), abs(x[S.VY])) <= self.bounds.vxy_m_s
+        governed = s.filter_attitude == "rate-limited" and in_bounds
+        return self.realise(x, a_safe, rate_limited=governed), True, qp_s, slack
 
     def recovery_command(self, x: np.ndarray) -> np.ndarray:
         """Hover at the recovery point: a planar PD (critically damped at recovery_bandwidth_rad_s,
