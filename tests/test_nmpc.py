@@ -67,7 +67,9 @@ def observation(sc, t=0.0, state=None, heat=None):
 @pytest.fixture(scope="module")
 def solved():
     sc = make_scenario()
-    ctrl = NMPC()
+    # the paper's predictor: the shared heat law, without the cost-to-go's travel term and the
+    # fading cooling of cold POIs (docs/nmpc.md "Cost-to-go")
+    ctrl = NMPC(cost_to_go="none", heat_cold="paper")
     ctrl.reset(sc)
     u = ctrl.act(observation(sc))
     return sc, ctrl, u

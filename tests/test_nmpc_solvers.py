@@ -403,7 +403,8 @@ def test_kinematic_ocp_shares_the_nmpc_description():
     from sandbox.model.kinematic import kinematic_ocp
 
     sc = load_scenario("conglomerate")
-    ctrl = NMPC(obstacles="paper-rays")  # the kinematic planner keeps the paper's ray bounds
+    # the kinematic planner keeps the paper's ray bounds and cost (no cost-to-go)
+    ctrl = NMPC(obstacles="paper-rays", cost_to_go="none")
     ctrl.reset(sc)
     kin, lay = kinematic_ocp(sc)
     full = ctrl.ocp

@@ -5,6 +5,7 @@ that model/ stands without control/."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import subprocess
 import sys
 
@@ -168,7 +169,7 @@ def _stage_inputs(rng, lay: ZetaLayout, plo, drone_hover_n: float):
     )
     psi = rng.uniform(-np.pi, np.pi)
     q = (
-        plo.pack(g, psi, rng.uniform(0, 0.2, lay.n_xi))
+        plo.pack(g, psi, rng.uniform(0, 0.2, lay.n_xi), iota[[S.X, S.Y]])  # directions taken at the state
         if hasattr(plo, "travel") and plo.cost_to_go
         else plo.pack(g, psi)
     )
@@ -180,13 +181,13 @@ def _stage_inputs(rng, lay: ZetaLayout, plo, drone_hover_n: float):
     "changes",
     [
         {},
-        {"cost_to_go": "geodesic"},
+        {"cost_to_go": "none"},
         {"ray_yaw": "state"},
         {"rk4_substeps": 2, "heat_far": "paper"},
+        {"known_acceleration": True, "cost_to_go": "none"},
         {"known_acceleration": True},
-        {"known_acceleration": True, "cost_to_go": "geodesic"},
     ],
-    ids=["default", "cost-to-go", "rays-in-state", "substeps-paper-far", "known-accel", "known-accel-cost-to-go"],
+    ids=["default", "no-cost-to-go", "rays-in-state", "substeps-paper-far", "known-accel", "known-accel-cost-to-go"],
 )
 def test_mapped_heats_linearise_like_the_expanded_ones(n, changes):
     """heat_form "mapped" (one POI's heat law mapped over the POIs, the linearisation from F's
@@ -235,3 +236,76 @@ def test_heat_form_auto_and_unknown_values():
     p = load_scenario("conglomerate").params
     with pytest.raises(ValueError, match=r"heat_form must be one of \('auto', 'expanded', 'mapped'\), got 'mapd'"):
         nmpc_ocp(p, ZetaLayout(len(p.sensors.angles_rad), 3), NMPCSettings(), heat_form="mapd")
+
+
+@pytest.mark.parametrize("form", ["expanded", "mapped"])
+def test_the_travel_term_is_linear_in_the_state(form):
+    """The cost-to-go's travel term a_i t . (vx, vy) (docs/nmpc.md "Cost-to-go"): one interval
+    raises heat i by a_i t . (p_next - p), t = (p_from - v_i) / sqrt(|p_from - v_i|^2 + sigma_max^2)
+    the smoothed distance's gradient at the measured position p_from (q's travel_from), whatever
+    the node's own position; and it adds no curvature in the position and
+    velocity, so that the RTI's Gauss-Newton QP takes it exactly (with the gradient at each node
+    the QP lacked a 1/l lateral curvature and the plan flipped sides every period)."""
+    p = load_scenario("conglomerate").params
+    lay = ZetaLayout(len(p.sensors.angles_rad), 3)
+    ocp = nmpc_ocp(p, lay, NMPCSettings(cost_to_go="geodesic"), heat_form=form)
+    plo = ocp.model.params
+    rng = np.random.default_rng(7)
+    z, u, _ = _stage_inputs(rng, lay, plo, p.drone.hover_thrust_n)
+    z[[S.VX, S.VY]] = [0.6, -0.4]
+    g = POIGains(
+        np.array([[2.0, 2.0], [8.0, 3.0], [5.0, 8.0]]), np.ones(3), np.full(3, 3.0), np.ones(3), np.full(3, 10.0)
+    )
+    a = np.array([0.0, 0.3, 0.1])
+    p_from = np.array([4.0, 5.0])
+    q_on, q_off = plo.pack(g, 0.2, a, p_from), plo.pack(g, 0.2)
+    nxt_on, nxt_off = (np.asarray(ocp.model.F(z, u, q)).ravel() for q in (q_on, q_off))
+    d = p_from - g.xy_m
+    t = d / np.sqrt((d**2).sum(axis=1) + p.heat.sigma_max_m**2)[:, None]
+    step = nxt_on[[S.X, S.Y]] - z[[S.X, S.Y]]
+    rise = nxt_on[lay.xi] - nxt_off[lay.xi]
+    # to the heat law's feedback of the raised heat within the interval (K_dec + xi): 0.1-0.2 %
+    np.testing.assert_allclose(rise, a * (t @ step), rtol=1e-2, atol=1e-12)
+    assert abs(rise[1]) > 1e-3  # the case is not trivial: the term moved the heat
+    # no curvature in (x, y, vx, vy): the Hessian of each heat is the heat law's alone
+    zs = ca.SX.sym("z", lay.size)
+    idx = [int(S.X), int(S.Y), int(S.VX), int(S.VY)]
+    hess = []
+    for q in (q_on, q_off):
+        xi_next = ocp.model.F(zs, u, q)[lay.xi.start + 1]
+        H = ca.Function("H", [zs], [ca.hessian(xi_next, zs)[0]])
+        hess.append(np.asarray(H(z))[np.ix_(idx, idx)])
+    # the travel term's own share: the heat law's feedback only, against the curvature a_i dt / l
+    # (l the smoothed distance at the node) a gradient taken at each node would have added
+    l_node = math.hypot(*(z[[S.X, S.Y]] - g.xy_m[1]), p.heat.sigma_max_m)
+    assert np.abs(hess[0] - hess[1]).max() < 0.01 * a[1] * ocp.model.dt_s / l_node
+
+
+@pytest.mark.parametrize("form", ["expanded", "mapped"])
+def test_the_predicted_heat_of_a_cold_poi_stays_at_or_above_zero(form):
+    """heat_cold "fading" (default): the predictor's cooling of POI i is the printed (7) times
+    xi_i / (xi_i + HEAT_COLD_SCALE xi_max). A POI at 0 with the drone above it keeps a predicted
+    heat >= 0 over a horizon (the printed law drives it below 0, where the heats' soft bound, an
+    exact penalty, charged the plan), and a warm one is cooled as printed to within that factor."""
+    from sandbox.control.ocp import HEAT_COLD_SCALE
+
+    p = load_scenario("conglomerate").params
+    lay = ZetaLayout(len(p.sensors.angles_rad), 2)
+    g = POIGains(np.array([[3.0, 3.0], [3.2, 3.0]]), np.ones(2), np.full(2, 3.0), np.ones(2), np.full(2, 10.0))
+    z = lay.pack(np.zeros(12), np.full(lay.n_d, 5.0), np.array([0.0, 0.5]))
+    z[[S.X, S.Y, S.Z]] = [3.0, 3.0, 1.5]
+    u = np.array([p.drone.hover_thrust_n, 0, 0, 0])
+    out = {}
+    for cold in ("fading", "paper"):
+        ocp = nmpc_ocp(p, lay, NMPCSettings(heat_cold=cold, cost_to_go="none"), heat_form=form)
+        q = ocp.model.params.pack(g, 0.0)
+        x = z.copy()
+        for _ in range(ocp.model.N):
+            x = np.asarray(ocp.model.F(x, u, q)).ravel()
+        out[cold] = x[lay.xi]
+    assert out["paper"][0] < -0.05  # the printed law cools a POI at 0 further
+    assert 0.0 <= out["fading"][0] < 0.01
+    # the warm POI: cooled by the printed law to within the fading factor at its final heat
+    drop_paper, drop_fading = 0.5 - out["paper"][1], 0.5 - out["fading"][1]
+    assert drop_paper > 0.05
+    assert drop_fading == pytest.approx(drop_paper, rel=2 * HEAT_COLD_SCALE / max(out["fading"][1], HEAT_COLD_SCALE))

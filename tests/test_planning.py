@@ -132,16 +132,16 @@ def test_cost_to_go_setting_refuses_unknown_values():
     assert NMPCParamLayout(3).size == 19  # no travel block: the paper's q, 6 per POI and psi_ray
     with pytest.raises(ValueError, match="cost_to_go_gain"):
         NMPCSettings(cost_to_go_gain=-1.0)
-    assert NMPCSettings().cost_to_go == "none"  # the default, by measurement (docs/safety.md)
+    assert NMPCSettings().cost_to_go == "geodesic"  # the default, by measurement (docs/safety.md)
     assert NMPCSettings.from_preset("paper-literal").cost_to_go == "none"
     # without it the stage parameters are the paper's: no travel block
-    assert NMPCParamLayout(3).size == NMPCParamLayout(3, cost_to_go=True).size - 5  # 3 gains, travel_from (2)
+    assert NMPCParamLayout(3).size == NMPCParamLayout(3, cost_to_go=True).size - 5  # 3 gains, travel_from
 
 
 @pytest.mark.slow
 def test_no_parking_in_an_l_pocket_world(tmp_path):
-    """l-shape-003 of the generated family (90 s, seeded): with cost_to_go "none" (the default)
-    the drone sat in the pocket of the L for 55 s (docs/safety.md); with "geodesic" it parks
+    """l-shape-003 of the generated family (90 s, seeded): with cost_to_go "none" the drone sat
+    in the pocket of the L for 55 s (docs/safety.md); with "geodesic" (the default) it parks
     nowhere, without contact, visiting every POI."""
     from sandbox.loop import run
     from sandbox.metrics import parks, patrol_metrics

@@ -122,6 +122,7 @@ STRING_OPTIONS = {
     "qp_solver": ("CLARABEL",),
     "handback_reset": ("auto", "reset", "none"),
     "recovery_attitude": ("rate-limited", "lqr"),
+    "filter_attitude": ("rate-limited", "lqr"),
 }
 
 
@@ -474,8 +475,10 @@ def test_the_blind_corner_of_four_rays_does_not_bring_the_drone_down():
     """`obstacle` with the paper's four rays: the NMPC flies diagonally into the box's corner,
     which no ray sees (docs/safety.md). The layer cannot see it either; it keeps the drone up."""
     scenario = load_scenario("obstacle", {"sensors.angles_rad": [0.0, math.pi / 2, math.pi, 3 * math.pi / 2]})
-    # the old default: the paper's ray bounds, the straight-line heat (docs/safety.md, NMPC section)
-    layer = make_controller("safe-nmpc", {"obstacles": "paper-rays", "heat_distance": "euclidean"})  # the figure
+    # the old default: the paper's ray bounds, the straight-line heat, no cost-to-go, the printed
+    # cooling (docs/safety.md, NMPC section)
+    old = {"obstacles": "paper-rays", "heat_distance": "euclidean", "cost_to_go": "none", "heat_cold": "paper"}
+    layer = make_controller("safe-nmpc", old)  # the figure
     data, modes = fly(scenario, layer, 25.0)
     assert data.state[:, S.Z].min() > scenario.params.bounds.z_m[0] - 0.15
     assert np.abs(data.state[:, [S.PHI, S.THETA]]).max() < 1.0

@@ -88,6 +88,7 @@ RTISlacks = Literal["grouped", "per-bound"]
 ObstacleModel = Literal["map", "paper-rays", "map+rays"]
 HeatDistance = Literal["geodesic", "euclidean"]
 HeatFar = Literal["capped", "paper"]
+HeatCold = Literal["fading", "paper"]
 CostToGo = Literal["none", "geodesic"]
 #: an entry of the drone state iota, by its name in `sandbox.model.layout.S`
 IotaName = Literal["X", "Y", "Z", "PHI", "THETA", "PSI", "VX", "VY", "VZ", "PHI_DOT", "THETA_DOT", "PSI_DOT"]
@@ -145,6 +146,12 @@ class NMPCSettings:
     # drone parked while the heats rose, docs/safety.md); "paper": the law as printed. The
     # plant's heat is always the printed law.
     heat_far: HeatFar = "capped"
+    # the predictor's cooling term (7) of a cold POI: "fading" (default) multiplies it by
+    # xi / (xi + HEAT_COLD_SCALE), so that a predicted heat never falls below 0 (the plant clips
+    # it at 0; the printed law keeps cooling a POI at 0, and the heats' soft lower bound, an
+    # exact penalty, then charged every plan passing a cold POI and flipped the RTI's plan
+    # between two sides of its kink every period: parks, docs/safety.md); "paper": as printed
+    heat_cold: HeatCold = "fading"
     # a cost-to-go beyond the horizon (docs/nmpc.md "Cost-to-go"), where the heat law's pull
     # (cooling wells of sigma <= 2 m) does not reach: "geodesic" prices each metre of geodesic
     # path to the POI with the largest heat per metre at 1/v s of the current heat cost, taken by
@@ -152,7 +159,7 @@ class NMPCSettings:
     # sandbox.control.ocp.travel_gains), given per solve as stage parameters; the default is
     # "none", the paper's cost alone, because with it the paper scenarios fare worse (measured:
     # docs/safety.md, "No parking")
-    cost_to_go: CostToGo = "none"
+    cost_to_go: CostToGo = "geodesic"
     cost_to_go_gain: float = 1.0  # multiplies the travel gains (1: the travel heat as derived)
     # the model adds a constant world-frame acceleration (m/s^2), NMPC.known_acceleration_m_s2,
     # given per solve in the stage parameters: the hook of a disturbance observer (the wind's
@@ -272,6 +279,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "obstacles": "paper-rays",
             "heat_distance": "euclidean",
             "heat_far": "paper",
+            "heat_cold": "paper",
             "cost_to_go": "none",
         },
         "params": {"heat.gaussian_normalised": True},

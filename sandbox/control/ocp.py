@@ -48,6 +48,9 @@ H_INC_PEAK = 0.7717**0.5
 #: sharpness of the smooth cap of the predictor's distance, 1/m: within 0.1 m of l below the peak
 #: for l <= peak - 0.5 m (log(1 + e^-2) / 4 = 0.03 m)
 CAP_SHARPNESS_1_M = 4.0
+#: heat_cold "fading": the predictor's cooling of POI i is multiplied by xi_i / (xi_i + this); at
+#: 1 % of xi_max (the paper's 1) a heat is cooled at half the printed rate, above 10 % at 91 % of it
+HEAT_COLD_SCALE = 0.01
 
 #: NMPCSettings.obstacles values whose OCP bounds the rays' distances / has the map's half-spaces
 RAY_BOUNDS = ("paper-rays", "map+rays")
@@ -240,12 +243,20 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
         peak = H_INC_PEAK * l_max
         return peak - ca.log1p(ca.exp(CAP_SHARPNESS_1_M * (peak - l))) / CAP_SHARPNESS_1_M
 
+    def predicted_xi_dot(l, xi, k_inc, k_dec, k_sigma, l_max):
+        """The predictor's heat law: (5), with the cooling of a cold POI fading (heat_cold)."""
+        if settings.heat_cold == "paper":
+            return heat_law.xi_dot(l, xi, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
+        warm = ca.fmax(xi, 0.0)  # an RK4 stage a little below 0 is not cooled further
+        cooling = heat_law.h_dec(l, xi, k_dec, k_sigma, heat, xp=ca) * warm / (warm + HEAT_COLD_SCALE * heat.xi_max)
+        return heat.rate_factor * (heat_law.h_inc(l, k_inc, l_max, xp=ca) + cooling)
+
     def rates(p, xi, poi_xy, k_inc, k_dec, k_sigma, l_max, a, p_from=None):
         """xi_dot of POIs at poi_xy (n, 2) for the drone at p = [x, y, vx, vy]; a: travel gains
         (None without the cost-to-go), p_from (2,) the point their directions are taken at.
         Elementwise in the POIs: one POI or all of them."""
         l = distance(ca.vertcat(p[0], p[1]), poi_xy, l_max)
-        xi_dot = heat_law.xi_dot(l, xi, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
+        xi_dot = predicted_xi_dot(l, xi, k_inc, k_dec, k_sigma, l_max)
         if a is not None:
             # the travel term a_i t_i . (vx, vy) (travel_gains): t_i the gradient at p_from (the
             # measured position) of l_i, the distance to the (virtual) POI smoothed within the
@@ -291,7 +302,7 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
     xi_dot_fn = ca.Function(
         "xi_dot",
         [xy_s, xi_s, q_sx],
-        [heat_law.xi_dot(distance(xy_s, poi_xy, l_max), xi_s, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)],
+        [predicted_xi_dot(distance(xy_s, poi_xy, l_max), xi_s, k_inc, k_dec, k_sigma, l_max)],
     )
     zs, us = ca.SX.sym("z", nz), ca.SX.sym("u", N_INPUT)
     h = dt / settings.rk4_substeps
