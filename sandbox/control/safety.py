@@ -736,24 +736,10 @@ class SafetyLayer:
             self.counts["qp_failures"] += 1
             worst = N[np.argmax(b - N @ a_des)]
             a_safe, slack = np.clip(worst * self.a_max, -self.a_max, self.a_max), math.nan
-        return self.realise(x, a_safe, rate_limited=self._governed(x), unwind_only=True), True, qp_s, slack
-
-    def _governed(self, x: np.ndarray) -> bool:
-        """Whether the filter's acceleration goes through the rate governor (filter_attitude
-        "rate-limited"): in normal flight (|vx|, |vy| within the recovery's trigger, bound +
-        speed_margin_m_s) and with room to turn, every point seen farther than d_safe plus the
-        distance flown while the governor tilts the drone to its bound (|v| tilt / rate bound)."""
-        s, b = self.settings, self.bounds
-        if s.filter_attitude != "rate-limited":
-            return False
-        v = x[[S.VX, S.VY]]
-        if max(abs(v[0]), abs(v[1])) > b.vxy_m_s + s.speed_margin_m_s:
-            return False
-        pts = self.memory.nearest(x[[S.X, S.Y]], 1, s.influence_m)
-        if not len(pts):
-            return True
-        room = float(np.linalg.norm(x[[S.X, S.Y]] - pts[0])) - self.d_safe
-        return room > float(np.linalg.norm(v)) * b.tilt_rad / self.rate_limit
+        # normal flight: the speeds within the recovery's trigger (bound + speed_margin_m_s)
+        in_flight = max(abs(x[S.VX]), abs(x[S.VY])) <= self.bounds.vxy_m_s + s.speed_margin_m_s
+        governed = s.filter_attitude == "rate-limited" and in_flight
+        return self.realise(x, a_safe, rate_limited=governed), True, qp_s, slack
 
     def recovery_command(self, x: np.ndarray) -> np.ndarray:
         """Hover at the recovery point: a planar PD (critically damped at recovery_bandwidth_rad_s,
@@ -813,7 +799,6 @@ class SafetyLayer:
         z_ref_m: float | None = None,
         psi_ref_rad: float | None = None,
         rate_limited: bool = False,
-        unwind_only: bool = False,
     ) -> np.ndarray:
         """The hover LQR's input that tilts the drone to planar acceleration a_xy (m/s^2, world).
 
@@ -823,10 +808,7 @@ class SafetyLayer:
         `rate_limited` (the recovery's "rate-limited" attitude, SafetySettings.recovery_attitude):
         the LQR gets the current attitude and an Euler-rate set-point towards that attitude,
         clipped to the rate limit, and the thrust is the desired acceleration projected on the
-        body z axis. `unwind_only` (with `rate_limited`): only the axes (roll, pitch) whose target
-        is nearer level on the same side are governed; an axis tilting further, or across level,
-        gets its target at once (as without `rate_limited`); with no axis governed, the input is
-        exactly the one without `rate_limited`.
+        body z axis.
         """
         b, s = self.bounds, self.settings
         psi = float(x[S.PSI]) if psi_ref_rad is None else psi_ref_rad
@@ -835,11 +817,7 @@ class SafetyLayer:
         phi = math.atan2(sn * a_xy[0] - c * a_xy[1], self.g)
         inset = min(s.altitude_inset_m, 0.25 * (b.z_m[1] - b.z_m[0]))
         z = float(np.clip(x[S.Z] if z_ref_m is None else z_ref_m, b.z_m[0] + inset, b.z_m[1] - inset))
-        target, now = np.array([phi, theta]), np.array([x[S.PHI], x[S.THETA]])
-        governed = np.full(2, rate_limited)
-        if rate_limited and unwind_only:
-            governed = (target * now >= 0.0) & (np.abs(target) < np.abs(now))
-        if not governed.any():
+        if not rate_limited:
             ref = make_state((x[S.X], x[S.Y], z), (phi, theta, psi), (x[S.VX], x[S.VY], 0.0))
             u = self.lqr_command(x, ref)
             # the hover LQR's thrust holds m g along body z; a tilted drone needs 1 / cos of it
@@ -847,11 +825,10 @@ class SafetyLayer:
             return u
         # a reference governor on the attitude: no attitude error, a rate set-point towards the
         # target attitude within the rate bound (the LQR's rate feedback tracks it)
-        error = target - now
+        error = np.array([phi - x[S.PHI], theta - x[S.THETA]])
         rate = np.clip(self.settings.attitude_bandwidth_rad_s * error, -self.rate_limit, self.rate_limit)
-        att = np.where(governed, now, target)  # a free axis: its target at once, no rate set-point
-        ref = make_state((x[S.X], x[S.Y], z), (att[0], att[1], psi), (x[S.VX], x[S.VY], 0.0))
-        ref[S.PHI_DOT], ref[S.THETA_DOT] = np.where(governed, rate, 0.0)
+        ref = make_state((x[S.X], x[S.Y], z), (x[S.PHI], x[S.THETA], psi), (x[S.VX], x[S.VY], 0.0))
+        ref[S.PHI_DOT], ref[S.THETA_DOT] = rate
         u = self.lqr_command(x, ref)
         # thrust: the desired acceleration (a_xy, and the LQR's vertical m a_z + m g) along body z;
         # at the target attitude it is the 1 / cos of the other branch, on the way it does not
