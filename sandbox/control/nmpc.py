@@ -153,12 +153,12 @@ class NMPCSettings:
     # between two sides of its kink every period: parks, docs/safety.md); "paper": as printed
     heat_cold: HeatCold = "fading"
     # a cost-to-go beyond the horizon (docs/nmpc.md "Cost-to-go"), where the heat law's pull
-    # (cooling wells of sigma <= 2 m) does not reach: "geodesic" prices each metre of geodesic
-    # path to the POI with the largest heat per metre at 1/v s of the current heat cost, taken by
-    # the OCP as a travel term a dl/dt on that POI's predicted heat (l along the path;
-    # sandbox.control.ocp.travel_gains), given per solve as stage parameters; the default is
-    # "none", the paper's cost alone, because with it the paper scenarios fare worse (measured:
-    # docs/safety.md, "No parking")
+    # (cooling wells of sigma <= 2 m) does not reach: "geodesic" (default) prices each metre of
+    # geodesic path to the POI with the largest heat per metre at 1/v s of the current heat
+    # cost, taken by the OCP as a travel term a t . v on that POI's predicted heat (t the path's
+    # direction at the measured position; sandbox.control.ocp.travel_gains), given per solve as
+    # stage parameters; without it the drone parked while the heats rose (docs/safety.md, "The
+    # parks round"); "none": the paper's cost alone
     cost_to_go: CostToGo = "geodesic"
     cost_to_go_gain: float = 1.0  # multiplies the travel gains (1: the travel heat as derived)
     # the model adds a constant world-frame acceleration (m/s^2), NMPC.known_acceleration_m_s2,

@@ -1,12 +1,13 @@
 """The NMPC's optimal control problem (2)-(7), built once as an `OCP` description from a
 scenario's parameters and validated `NMPCSettings` (sandbox/model/ocp.py has the types).
 
-    zeta = [iota (12), d (N_d), xi (N_xi)],   q = [POI data, psi_ray (, travel)] (NMPCParamLayout)
+    zeta = [iota (12), d (N_d), xi (N_xi)],   q = [POI data (, travel, travel_from), psi_ray] (NMPCParamLayout)
     zeta_dot = [f(iota, u) of (1), d_dot of (4), xi_dot of (5)-(7) (+ travel term)]
 
-The plant's own functions, plus, with `cost_to_go = "geodesic"`, the predictor's travel term
-a_i dl_i/dt (`travel_gains`, docs/nmpc.md "Cost-to-go"): a cost-to-go along the geodesic path to
-the POI with the largest heat per metre, which the 1.5 s horizon cannot see otherwise.
+The plant's own functions (the predictor's cooling of a cold POI fading with `heat_cold`), plus,
+with `cost_to_go = "geodesic"` (default), the predictor's travel term a_i t . (vx, vy)
+(`travel_gains`, docs/nmpc.md "Cost-to-go"): a cost-to-go along the geodesic path to the POI with
+the largest heat per metre, which the 1.5 s horizon cannot see otherwise.
 
 Each backend (IPOPT, RTI via CasADi's conic interface, RTI with HPIPM called directly) is built
 from the same description; see docs/nmpc.md.
@@ -144,9 +145,10 @@ def travel_gains(
     metre of path to it delays the patrol by 1/v s (v the speed bound), during which the heats
     cost what they cost now, so V(p) = g D_j(p) with g = sum_i w q_i xi_i^2 / (dt v) (the stage
     cost per second times the seconds per metre). The OCP takes V through the predictor's travel
-    term a_j dl_j/dt on the target's heat (l_j: the distance to its virtual POI, whose gradient
-    at the drone is the path's): moving the plan's nodes 1..N by delta along the path raises each
-    predicted xi_j by a_j delta and the cost by 2 a_j xi_j C delta, C = (N - 1) w q_j + q_f,j, so
+    term a_j t . (vx, vy) on the target's heat (t the gradient at the measured position of the
+    smoothed distance to its virtual POI, which is the path's): moving the plan's nodes 1..N by
+    delta along the path raises each predicted xi_j by a_j delta and the cost by 2 a_j xi_j C delta,
+    C = (N - 1) w q_j + q_f,j, so
     a_j = gain g / (2 max(xi_j, XI_FLOOR) C) makes that g delta; capped at TRAVEL_SHARE_MAX xi_j /
     (v N dt). Every other a_i is 0; all are 0 when no heat is above 0.
 
