@@ -119,10 +119,12 @@ BACKENDS = {
 @pytest.fixture(scope="module")
 def near_obstacle(tmp_path_factory):
     """A drone 0.62 m from a pillar face flying at it at 0.8 m/s, too fast to keep the 0.5 m
-    clearance (the soft rows' slacks are in play): IPOPT's tight plan, its rows."""
+    clearance (the soft rows' slacks are in play): IPOPT's tight plan, its rows. The paper's cost
+    (no cost-to-go): the case tests the rows; with the cost-to-go (the default) the pull follows
+    the geodesic path round the pillar, and the plan without rows goes 1.25x deeper, not 1.5x."""
     sc = worldgen.family(tmp_path_factory.mktemp("w"), seeds=[0], kinds=["pillars"])[0]
     fp = sc.footprints()[0]
-    ctrl = NMPC(compile_stage=False)
+    ctrl = NMPC(compile_stage=False, cost_to_go="none")
     ctrl.reset(sc)
     x = start_state(sc)
     x[S.X], x[S.Y] = fp.center_xy[0] - fp.half_xy[0] - 0.62, fp.center_xy[1] + 0.05
@@ -262,7 +264,8 @@ def test_capped_predictor_never_heats_slower_farther_away():
     g = sc.poi_gains()
     out = {}
     for far in ("capped", "paper"):
-        c = NMPC(heat_far=far, compile_stage=False)
+        # the heat law alone, as printed near the POI: no travel block in q, the printed cooling
+        c = NMPC(heat_far=far, compile_stage=False, cost_to_go="none", heat_cold="paper")
         c.reset(sc)
         q = np.concatenate([c._p_poi, [0.0]])
         xi = np.zeros(len(sc.pois))
