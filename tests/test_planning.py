@@ -174,23 +174,23 @@ def test_cost_to_go_setting_refuses_unknown_values():
     assert NMPCParamLayout(3).size == 19  # no travel block: the paper's q, 6 per POI and psi_ray
     with pytest.raises(ValueError, match="cost_to_go_gain"):
         NMPCSettings(cost_to_go_gain=-1.0)
-    assert NMPCSettings().cost_to_go == "none"  # the default, by measurement (docs/safety.md)
+    assert NMPCSettings().cost_to_go == "none"  # the default; the parks remedy is an option (docs/safety.md)
     assert NMPCSettings.from_preset("paper-literal").cost_to_go == "none"
     # without it the stage parameters are the paper's: no travel block
-    assert NMPCParamLayout(3).size == NMPCParamLayout(3, cost_to_go=True).size - 3
+    assert NMPCParamLayout(3).size == NMPCParamLayout(3, cost_to_go=True).size - 5  # 3 gains, travel_from
 
 
 @pytest.mark.slow
 def test_no_parking_in_an_l_pocket_world(tmp_path):
-    """l-shape-003 of the generated family (90 s, seeded): with cost_to_go "none" (the default)
-    the drone sat in the pocket of the L for 55 s (docs/safety.md); with "geodesic" it parks
-    nowhere, without contact, visiting every POI."""
+    """l-shape-003 of the generated family (90 s, seeded): with cost_to_go "none" the drone sat
+    in the pocket of the L for 55 s (docs/safety.md); with "geodesic" and heat_cold "fading" (the
+    parks remedy, an option) it parks nowhere, without contact, visiting every POI."""
     from sandbox.loop import run
     from sandbox.metrics import parks, patrol_metrics
     from sandbox.verdict import verdict
 
     sc = worldgen.generate("l-shape", 3, tmp_path)
-    data = run(sc, NMPC(cost_to_go="geodesic"), duration_s=90.0, seed=0)
+    data = run(sc, NMPC(cost_to_go="geodesic", heat_cold="fading"), duration_s=90.0, seed=0)
     m = patrol_metrics(data)
     assert verdict(data).ok and m["contact_steps"] == 0
     assert parks(data) == []

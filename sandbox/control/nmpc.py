@@ -88,6 +88,7 @@ RTISlacks = Literal["grouped", "per-bound"]
 ObstacleModel = Literal["map", "paper-rays", "map+rays"]
 HeatDistance = Literal["geodesic", "euclidean"]
 HeatFar = Literal["capped", "paper"]
+HeatCold = Literal["fading", "paper"]
 CostToGo = Literal["none", "geodesic"]
 #: an entry of the drone state iota, by its name in `sandbox.model.layout.S`
 IotaName = Literal["X", "Y", "Z", "PHI", "THETA", "PSI", "VX", "VY", "VZ", "PHI_DOT", "THETA_DOT", "PSI_DOT"]
@@ -145,13 +146,19 @@ class NMPCSettings:
     # drone parked while the heats rose, docs/safety.md); "paper": the law as printed. The
     # plant's heat is always the printed law.
     heat_far: HeatFar = "capped"
+    # the predictor's cooling term (7) of a cold POI: "fading" (default) multiplies it by
+    # xi / (xi + HEAT_COLD_SCALE), so that a predicted heat never falls below 0 (the plant clips
+    # it at 0; the printed law keeps cooling a POI at 0, and the heats' soft lower bound, an
+    # exact penalty, then charged every plan passing a cold POI and flipped the RTI's plan
+    # between two sides of its kink every period: parks, docs/safety.md); "paper": as printed
+    heat_cold: HeatCold = "paper"
     # a cost-to-go beyond the horizon (docs/nmpc.md "Cost-to-go"), where the heat law's pull
-    # (cooling wells of sigma <= 2 m) does not reach: "geodesic" prices each metre of geodesic
-    # path to the POI with the largest heat per metre at 1/v s of the current heat cost, taken by
-    # the OCP as a travel term a dl/dt on that POI's predicted heat (l along the path;
-    # sandbox.control.ocp.travel_gains), given per solve as stage parameters; the default is
-    # "none", the paper's cost alone, because with it the paper scenarios fare worse (measured:
-    # docs/safety.md, "No parking")
+    # (cooling wells of sigma <= 2 m) does not reach: "geodesic" (default) prices each metre of
+    # geodesic path to the POI with the largest heat per metre at 1/v s of the current heat
+    # cost, taken by the OCP as a travel term a t . v on that POI's predicted heat (t the path's
+    # direction at the measured position; sandbox.control.ocp.travel_gains), given per solve as
+    # stage parameters; without it the drone parked while the heats rose (docs/safety.md, "The
+    # parks round"); "none": the paper's cost alone
     cost_to_go: CostToGo = "none"
     cost_to_go_gain: float = 1.0  # multiplies the travel gains (1: the travel heat as derived)
     # the model adds a constant world-frame acceleration (m/s^2), NMPC.known_acceleration_m_s2,
@@ -279,6 +286,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "obstacles": "paper-rays",
             "heat_distance": "euclidean",
             "heat_far": "paper",
+            "heat_cold": "paper",
             "cost_to_go": "none",
         },
         "params": {"heat.gaussian_normalised": True},
@@ -617,6 +625,7 @@ class NMPC:
             q[lay.xy] = self.guide.virtual_goals(xy).ravel("F")
         if isinstance(lay, NMPCParamLayout) and lay.cost_to_go:
             q[lay.travel] = self.travel_gains(zeta0) if self._travel is None else self._travel
+            q[lay.travel_from] = xy  # the travel term's directions are taken here (nmpc_dynamics)
         if isinstance(lay, NMPCParamLayout) and lay.known_acceleration:
             q[lay.accel] = self.known_acceleration_m_s2
         return q

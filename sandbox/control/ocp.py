@@ -1,12 +1,13 @@
 """The NMPC's optimal control problem (2)-(7), built once as an `OCP` description from a
 scenario's parameters and validated `NMPCSettings` (sandbox/model/ocp.py has the types).
 
-    zeta = [iota (12), d (N_d), xi (N_xi)],   q = [POI data, psi_ray (, travel)] (NMPCParamLayout)
+    zeta = [iota (12), d (N_d), xi (N_xi)],   q = [POI data (, travel, travel_from), psi_ray] (NMPCParamLayout)
     zeta_dot = [f(iota, u) of (1), d_dot of (4), xi_dot of (5)-(7) (+ travel term)]
 
-The plant's own functions, plus, with `cost_to_go = "geodesic"`, the predictor's travel term
-a_i dl_i/dt (`travel_gains`, docs/nmpc.md "Cost-to-go"): a cost-to-go along the geodesic path to
-the POI with the largest heat per metre, which the 1.5 s horizon cannot see otherwise.
+The plant's own functions (the predictor's cooling of a cold POI fading with `heat_cold`), plus,
+with `cost_to_go = "geodesic"` (default), the predictor's travel term a_i t . (vx, vy)
+(`travel_gains`, docs/nmpc.md "Cost-to-go"): a cost-to-go along the geodesic path to the POI with
+the largest heat per metre, which the 1.5 s horizon cannot see otherwise.
 
 Each backend (IPOPT, RTI via CasADi's conic interface, RTI with HPIPM called directly) is built
 from the same description; see docs/nmpc.md.
@@ -48,6 +49,9 @@ H_INC_PEAK = 0.7717**0.5
 #: sharpness of the smooth cap of the predictor's distance, 1/m: within 0.1 m of l below the peak
 #: for l <= peak - 0.5 m (log(1 + e^-2) / 4 = 0.03 m)
 CAP_SHARPNESS_1_M = 4.0
+#: heat_cold "fading": the predictor's cooling of POI i is multiplied by xi_i / (xi_i + this); at
+#: 1 % of xi_max (the paper's 1) a heat is cooled at half the printed rate, above 10 % at 91 % of it
+HEAT_COLD_SCALE = 0.01
 
 #: NMPCSettings.obstacles values whose OCP bounds the rays' distances / has the map's half-spaces
 RAY_BOUNDS = ("paper-rays", "map+rays")
@@ -62,7 +66,10 @@ class NMPCParamLayout(StageParamLayout):
     then psi_ray, last as in StageParamLayout (the RTI backends read the rays' heading as q[-1]).
 
         q = [x | y | K_inc | K_dec | K_sigma | l_max | travel (n, with cost_to_go)
-             | accel (3, with known_acceleration) | psi_ray]
+             | travel_from (2, with cost_to_go) | accel (3, with known_acceleration) | psi_ray]
+
+    travel_from is the measured position of the solve, where the travel term's directions are
+    taken (`nmpc_dynamics`: the term is linear in the state).
     """
 
     cost_to_go: bool = False
@@ -75,10 +82,16 @@ class NMPCParamLayout(StageParamLayout):
         return slice(start, start + (self.n_poi if self.cost_to_go else 0))
 
     @property
+    def travel_from(self) -> slice:
+        """The planar point (x, y, m) the travel term's directions are taken at: the measured
+        position of the solve (empty without cost_to_go)."""
+        return slice(self.travel.stop, self.travel.stop + (2 if self.cost_to_go else 0))
+
+    @property
     def accel(self) -> slice:
         """The known acceleration (x, y, z, m/s^2, world frame) added to the model's (empty
         without known_acceleration): the hook of a disturbance observer."""
-        return slice(self.travel.stop, self.travel.stop + (3 if self.known_acceleration else 0))
+        return slice(self.travel_from.stop, self.travel_from.stop + (3 if self.known_acceleration else 0))
 
     @property
     def psi_ray(self) -> int:
@@ -88,14 +101,21 @@ class NMPCParamLayout(StageParamLayout):
     def size(self) -> int:
         return self.accel.stop + 1
 
-    def pack(self, gains, psi_ray_rad: float, travel=None) -> np.ndarray:
-        """The whole q: the POI data of `gains`, the travel gains (None: 0) and psi_ray_rad."""
+    def pack(self, gains, psi_ray_rad: float, travel=None, travel_from_xy_m=None) -> np.ndarray:
+        """The whole q: the POI data of `gains`, the travel gains (None: 0), the point their
+        directions are taken at (None: the origin) and psi_ray_rad."""
         n_travel = self.travel.stop - self.travel.start
         a = np.zeros(n_travel) if travel is None else np.asarray(travel, float).ravel()
         if a.shape != (n_travel,):
             raise ValueError(f"NMPCParamLayout.pack: {a.size} travel gains, the layout expects {n_travel}")
+        n_from = self.travel_from.stop - self.travel_from.start
+        p = np.zeros(n_from) if travel_from_xy_m is None or not n_from else np.asarray(travel_from_xy_m, float).ravel()
+        if p.shape != (n_from,):
+            raise ValueError(
+                f"NMPCParamLayout.pack: travel_from_xy_m has {p.size} entries, the layout expects {n_from}"
+            )
         acc = np.zeros(self.accel.stop - self.accel.start)
-        return np.concatenate([self.pack_poi(gains), a, acc, [float(psi_ray_rad)]])
+        return np.concatenate([self.pack_poi(gains), a, p, acc, [float(psi_ray_rad)]])
 
 
 #: travel_gains: the smallest heat of the target a_j is divided by (bounds a_j near xi = 0)
@@ -125,9 +145,10 @@ def travel_gains(
     metre of path to it delays the patrol by 1/v s (v the speed bound), during which the heats
     cost what they cost now, so V(p) = g D_j(p) with g = sum_i w q_i xi_i^2 / (dt v) (the stage
     cost per second times the seconds per metre). The OCP takes V through the predictor's travel
-    term a_j dl_j/dt on the target's heat (l_j: the distance to its virtual POI, whose gradient
-    at the drone is the path's): moving the plan's nodes 1..N by delta along the path raises each
-    predicted xi_j by a_j delta and the cost by 2 a_j xi_j C delta, C = (N - 1) w q_j + q_f,j, so
+    term a_j t . (vx, vy) on the target's heat (t the gradient at the measured position of the
+    smoothed distance to its virtual POI, which is the path's): moving the plan's nodes 1..N by
+    delta along the path raises each predicted xi_j by a_j delta and the cost by 2 a_j xi_j C delta,
+    C = (N - 1) w q_j + q_f,j, so
     a_j = gain g / (2 max(xi_j, XI_FLOOR) C) makes that g delta; capped at TRAVEL_SHARE_MAX xi_j /
     (v N dt). Every other a_i is 0; all are 0 when no heat is above 0.
 
@@ -224,26 +245,38 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
         peak = H_INC_PEAK * l_max
         return peak - ca.log1p(ca.exp(CAP_SHARPNESS_1_M * (peak - l))) / CAP_SHARPNESS_1_M
 
-    def rates(p, xi, poi_xy, k_inc, k_dec, k_sigma, l_max, a):
+    def predicted_xi_dot(l, xi, k_inc, k_dec, k_sigma, l_max):
+        """The predictor's heat law: (5), with the cooling of a cold POI fading (heat_cold)."""
+        if settings.heat_cold == "paper":
+            return heat_law.xi_dot(l, xi, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
+        warm = ca.fmax(xi, 0.0)  # an RK4 stage a little below 0 is not cooled further
+        cooling = heat_law.h_dec(l, xi, k_dec, k_sigma, heat, xp=ca) * warm / (warm + HEAT_COLD_SCALE * heat.xi_max)
+        return heat.rate_factor * (heat_law.h_inc(l, k_inc, l_max, xp=ca) + cooling)
+
+    def rates(p, xi, poi_xy, k_inc, k_dec, k_sigma, l_max, a, p_from=None):
         """xi_dot of POIs at poi_xy (n, 2) for the drone at p = [x, y, vx, vy]; a: travel gains
-        (None without the cost-to-go). Elementwise in the POIs: one POI or all of them."""
+        (None without the cost-to-go), p_from (2,) the point their directions are taken at.
+        Elementwise in the POIs: one POI or all of them."""
         l = distance(ca.vertcat(p[0], p[1]), poi_xy, l_max)
-        xi_dot = heat_law.xi_dot(l, xi, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)
+        xi_dot = predicted_xi_dot(l, xi, k_inc, k_dec, k_sigma, l_max)
         if a is not None:
-            # the travel term a_i dl_i/dt (travel_gains): l_i the uncapped distance to the (virtual)
-            # POI, so that each metre along the geodesic path adds a_i of heat (exactly: the term
-            # integrates to a_i (l_i(p_k) - l_i(p_0)), whatever the path), l_i measured to the
-            # POI, smoothed within the widest cooling well (sqrt(l^2 + sigma_max^2): the pull
-            # fades where the heat law's own well pulls, and has no cone at the POI, where the
-            # direction of |p - v| flips and the plan chattered across it)
-            dx, dy = p[0] - poi_xy[:, 0], p[1] - poi_xy[:, 1]
-            dl_dt = (dx * p[2] + dy * p[3]) / ca.sqrt(dx**2 + dy**2 + heat.sigma_max_m**2)
-            xi_dot = xi_dot + a * dl_dt
+            # the travel term a_i t_i . (vx, vy) (travel_gains): t_i the gradient at p_from (the
+            # measured position) of l_i, the distance to the (virtual) POI smoothed within the
+            # widest cooling well, sqrt(l^2 + sigma_max^2) (|t_i| < 1: the pull fades where the
+            # heat law's own well pulls). The term is linear in the state (it integrates to
+            # a_i t_i . (p_k - p_0)): the RTI's Gauss-Newton QP takes it exactly. With t_i taken
+            # at each node's own position the QP lacked l's lateral curvature (1 / l), and its
+            # full step flipped the plan from one side of the path to the other every period
+            # (the roll rate at +-2 rad/s, `obstacle` lost at 52 s; docs/nmpc.md "Cost-to-go").
+            dx, dy = p_from[0] - poi_xy[:, 0], p_from[1] - poi_xy[:, 1]
+            smooth = ca.sqrt(dx**2 + dy**2 + heat.sigma_max_m**2)
+            xi_dot = xi_dot + a * (dx * p[2] + dy * p[3]) / smooth
         return xi_dot
 
     q_sx = ca.SX.sym("q", plo.size)
     poi_xy, k_inc, k_dec, k_sigma, l_max, _psi_ray = plo.unpack(q_sx)
     a_sx = q_sx[plo.travel] if isinstance(plo, NMPCParamLayout) and travel else None
+    from_sx = q_sx[plo.travel_from] if isinstance(plo, NMPCParamLayout) and travel else None
     # the drone's parameters in q: psi_ray, then (known_acceleration) the acceleration
     drone_q = [plo.psi_ray] + (list(range(plo.accel.start, plo.accel.stop)) if isinstance(plo, NMPCParamLayout) else [])
 
@@ -263,7 +296,7 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
     def f_zeta(z, u):
         iota = z[layout.iota]
         p = ca.vertcat(iota[S.X], iota[S.Y], iota[S.VX], iota[S.VY])
-        xi_dot = rates(p, z[layout.xi], poi_xy, k_inc, k_dec, k_sigma, l_max, a_sx)
+        xi_dot = rates(p, z[layout.xi], poi_xy, k_inc, k_dec, k_sigma, l_max, a_sx, from_sx)
         iota_dot, d_dot = drone_rates(iota, u, q_sx[drone_q])
         return ca.vertcat(iota_dot, d_dot, xi_dot)
 
@@ -271,7 +304,7 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
     xi_dot_fn = ca.Function(
         "xi_dot",
         [xy_s, xi_s, q_sx],
-        [heat_law.xi_dot(distance(xy_s, poi_xy, l_max), xi_s, k_inc, k_dec, k_sigma, l_max, heat, xp=ca)],
+        [predicted_xi_dot(distance(xy_s, poi_xy, l_max), xi_s, k_inc, k_dec, k_sigma, l_max)],
     )
     zs, us = ca.SX.sym("z", nz), ca.SX.sym("u", N_INPUT)
     h = dt / settings.rk4_substeps
@@ -373,7 +406,7 @@ def _mapped_stage(
     rays' RK4 w = [iota, d] -> w_next (expanded, its size independent of the POIs), which also
     returns the planar position and velocity P = [x, y, vx, vy] at each of RK4's evaluation
     points; then each heat's own RK4 driven by those points, one POI's function (P, xi_i, c_i)
-    -> xi_i_next, c_i = [x_i, y_i, K_inc, K_dec, K_sigma, l_max (, a_i)], mapped. The
+    -> xi_i_next, c_i = [x_i, y_i, K_inc, K_dec, K_sigma, l_max (, a_i, travel_from)], mapped. The
     linearisation follows the same split: the heats' rows of A and B are dxi_next/dP (each POI's
     gradient, mapped) times dP/d(w, u) (the drone's), and their diagonal dxi_next/dxi.
 
@@ -407,11 +440,13 @@ def _mapped_stage(
         F = ca.Function("F", [zm, um, qm], [wn], ["zeta", "u", "q"], ["zeta_next"])
         lin = ca.Function("F_lin", [zm, um, qm], [wn2, Jw[:, :n_w], Jw[:, n_w:]])
         return F, lin, None
-    n_c = len(plo.FIELDS) + int(travel)
+    n_c = len(plo.FIELDS) + 3 * int(travel)  # (, a_i, travel_from x, y)
     Pv, xi1, c1 = ca.SX.sym("P", P.numel()), ca.SX.sym("xi"), ca.SX.sym("c", n_c)
 
     def g(p, xi):
-        return rates(p, xi, c1[0:2].T, c1[2], c1[3], c1[4], c1[5], c1[6] if travel else None)
+        if not travel:
+            return rates(p, xi, c1[0:2].T, c1[2], c1[3], c1[4], c1[5], None)
+        return rates(p, xi, c1[0:2].T, c1[2], c1[3], c1[4], c1[5], c1[6], c1[7:9])
 
     x = xi1
     for s in range(substeps):
@@ -432,7 +467,7 @@ def _mapped_stage(
     # column i is POI i's
     C = ca.reshape(qm[plo.poi], n, len(plo.FIELDS)).T
     if isinstance(plo, NMPCParamLayout) and travel:
-        C = ca.vertcat(C, qm[plo.travel].T)
+        C = ca.vertcat(C, qm[plo.travel].T, ca.repmat(qm[plo.travel_from], 1, n))
     w, xi = zm[:n_w], zm[layout.xi].T
     wn, Pm = drone(w, um, psi_q)
     F = ca.Function("F", [zm, um, qm], [ca.vertcat(wn, poi(Pm, xi, C).T)], ["zeta", "u", "q"], ["zeta_next"])
