@@ -308,6 +308,8 @@ class HitMemory:
         """Add this step's hits (those shorter than the max range); return them (k, 2)."""
         d = np.asarray(distances_m, dtype=float)
         hit = np.isfinite(d) & (d < self.max_range_m - 1e-6)
+        if not hit.any() and (not len(self.times) or self.times.min() >= t_s - self.s.memory_s):
+            return np.zeros((0, 2))  # nothing seen and nothing expires: the memory stays as it is
         heading = self.angles[hit] + state[S.PSI]
         rays = np.stack([np.cos(heading), np.sin(heading)], axis=1)
         new = state[[S.X, S.Y]] + d[hit, None] * rays
@@ -577,26 +579,27 @@ class SafetyLayer:
         anything with margins=False), or None."""
         b = self.bounds
         s = self.settings if margins else _NO_MARGINS
-        if not np.all(np.isfinite(x)):
+        v = np.asarray(x, dtype=float).tolist()  # Python floats: this runs every step (docs/speed.md)
+        if not all(math.isfinite(e) for e in v):
             return "nonfinite"
-        if max(abs(x[S.PHI]), abs(x[S.THETA])) > b.tilt_rad + s.tilt_margin_rad:
+        if max(abs(v[S.PHI]), abs(v[S.THETA])) > b.tilt_rad + s.tilt_margin_rad:
             return "tilt"
-        if np.max(np.abs(x[EULER_RATE])) > b.euler_rate_rad_s + s.rate_margin_rad_s:
+        if max(abs(v[S.PHI_DOT]), abs(v[S.THETA_DOT]), abs(v[S.PSI_DOT])) > b.euler_rate_rad_s + s.rate_margin_rad_s:
             return "rate"
         if (
-            max(abs(x[S.VX]), abs(x[S.VY])) > b.vxy_m_s + s.speed_margin_m_s
-            or abs(x[S.VZ]) > b.vz_m_s + s.vz_margin_m_s
+            max(abs(v[S.VX]), abs(v[S.VY])) > b.vxy_m_s + s.speed_margin_m_s
+            or abs(v[S.VZ]) > b.vz_m_s + s.vz_margin_m_s
         ):
             return "speed"
-        if not b.z_m[0] - s.altitude_margin_m <= x[S.Z] <= b.z_m[1] + s.altitude_margin_m:
+        if not b.z_m[0] - s.altitude_margin_m <= v[S.Z] <= b.z_m[1] + s.altitude_margin_m:
             return "altitude"
         if not (
-            b.x_m[0] - s.map_margin_m <= x[S.X] <= b.x_m[1] + s.map_margin_m
-            and b.y_m[0] - s.map_margin_m <= x[S.Y] <= b.y_m[1] + s.map_margin_m
+            b.x_m[0] - s.map_margin_m <= v[S.X] <= b.x_m[1] + s.map_margin_m
+            and b.y_m[0] - s.map_margin_m <= v[S.Y] <= b.y_m[1] + s.map_margin_m
         ):
             return "map"
-        d = np.asarray(d, dtype=float)
-        if d.size and np.nanmin(d) < self.d_min - s.distance_margin_m:
+        seen = [e for e in np.asarray(d, dtype=float).ravel().tolist() if e == e]  # the readings nanmin takes
+        if seen and min(seen) < self.d_min - s.distance_margin_m:
             return "distance"
         return None
 
@@ -714,6 +717,8 @@ class SafetyLayer:
         if self.settings.filter == "none" or not np.all(np.isfinite(x)):
             return u_nom, False, 0.0, 0.0
         s = self.settings
+        if not len(self.memory.nearest(x[[S.X, S.Y]], s.max_constraints, s.influence_m)):
+            return u_nom, False, 0.0, 0.0  # no remembered point within reach: cbf_rows gives no row
         R_now = rotation_zyx(x[S.PHI], x[S.THETA], x[S.PSI])
         a_now = (u_nom[U.FZ] / self.mass) * R_now[:2, 2]
         N, b = self.cbf_rows(x, a_now)
