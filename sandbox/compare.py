@@ -182,6 +182,8 @@ class Comparison:
     groups: list[Group]
     records: list[RunRecord]
     settings: dict[str, Any]
+    #: Where the runner's time went (sandbox.sweep.MapTiming; None for a runner without it)
+    timing: Any = None
 
     def runs(self, group: str, controller: str) -> list[RunRecord]:
         return [r for r in self.records if r.group == group and r.controller == controller]
@@ -367,6 +369,8 @@ def compare(
                     f"{scenario.name}/{name}",
                     fly_case,
                     (scenario, name, duration, seed, visit_radius_m, save_runs_dir is not None),
+                    kind=name,  # a controller's flights cost about the same per simulated second
+                    size=duration,
                 )
             )
 
@@ -424,7 +428,8 @@ def compare(
         "rearm_m": max(1.5, visit_radius_m),
         "runner": active.description,  # where the runs flew (the results do not depend on it)
     }
-    return Comparison(usable, unavailable, groups, records, settings)
+    timing = getattr(active, "last_timing", None)
+    return Comparison(usable, unavailable, groups, records, settings, timing)
 
 
 def fly_case(
@@ -677,6 +682,8 @@ def to_json(cmp: Comparison) -> dict[str, Any]:
                 for g in cmp.groups
             ],
             "runs": [{**dataclasses.asdict(r), "status": r.status} for r in cmp.records],
+            # wall-clock measures of the runner (sandbox.sweep.MapTiming), like the runs' wall_s
+            "timing": None if cmp.timing is None else cmp.timing.as_dict(),
         }
     )
 
@@ -782,6 +789,8 @@ def cmd_compare(args) -> int:
     cmp.settings["controllers_requested"] = names
     paths = write_outputs(cmp, out)
     print("\n".join(str(p) for p in paths))
+    if cmp.timing is not None and not args.quiet:
+        print(f"recon compare: {cmp.timing.line()}", file=sys.stderr)
     errors = [r for r in cmp.records if r.error]
     failed = [r for r in cmp.records if r.status == "failed"]
     if errors:

@@ -26,10 +26,12 @@ Dask (``pip install 'recon-sandbox[sweep]'``) is imported only by :class:`DaskRu
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
 import re
+import socket
 import sys
 import time
 import tomllib
@@ -57,12 +59,26 @@ class Case:
         Positional arguments of `fn` (picklable).
     kwargs : dict
         Keyword arguments of `fn` (picklable).
+    kind : str
+        Cases of one kind take a wall time about proportional to their `size` (e.g. the
+        controller's name: an NMPC flight costs several baseline flights). The Dask runner learns
+        each kind's time per unit of size from its finished cases and starts the longest
+        predicted case first, so that the sweep does not end on one long case while the other
+        workers idle; it never changes what a case computes.
+    size : float
+        The case's size in its kind's unit (e.g. the simulated seconds), > 0.
     """
 
     label: str
     fn: Callable[..., Any]
     args: tuple = ()
     kwargs: dict[str, Any] = field(default_factory=dict)
+    kind: str = ""
+    size: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.size, (int, float)) and math.isfinite(self.size) and self.size > 0):
+            raise ValueError(f"case '{self.label}': size must be a finite number > 0, got {self.size!r}")
 
 
 @dataclass
@@ -82,6 +98,13 @@ class CaseResult:
     warnings : list of (category, message)
         The warnings the call raised, each once, in order (a Dask worker's would otherwise stay in
         the worker's log); the runner warns them again in the calling process (`rewarn`).
+    cpu_s : float
+        CPU time of the thread that ran the call, s (what the case costs on an idle core: unlike
+        `wall_s` it does not grow when other processes share the core).
+    worker : str
+        Where it ran: ``host:pid``.
+    started_s : float
+        When the call started, s since the epoch (`time.time()` where it ran).
     """
 
     label: str
@@ -89,6 +112,9 @@ class CaseResult:
     error: str | None = None
     wall_s: float = 0.0
     warnings: list[tuple[type[Warning], str]] = field(default_factory=list)
+    cpu_s: float = 0.0
+    worker: str = ""
+    started_s: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -109,20 +135,39 @@ def run_case(case: Case) -> CaseResult:
     CaseResult
         Its value, or its error as ``"Type: message"``; the wall time either way.
     """
-    t0 = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
+    started, t0, c0 = time.time(), time.perf_counter(), time.thread_time()
+    with warnings.catch_warnings(record=True) as caught, one_blas_thread():
         warnings.simplefilter("always")
         try:
             value = case.fn(*case.args, **case.kwargs)
             error = None
         except Exception as exc:  # noqa: BLE001 - a failing case is that case's row, never the end of the sweep
             value, error = None, f"{type(exc).__name__}: {exc}"
+    wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
     seen: list[tuple[type[Warning], str]] = []
     for w in caught:
         item = (w.category, str(w.message))
         if item not in seen:
             seen.append(item)
-    return CaseResult(case.label, value, error, time.perf_counter() - t0, seen)
+    return CaseResult(case.label, value, error, wall, seen, cpu, f"{socket.gethostname()}:{os.getpid()}", started)
+
+
+def one_blas_thread() -> contextlib.AbstractContextManager:
+    """A context in which OpenBLAS, MKL and OpenMP run one thread (threadpoolctl), in the calling
+    process too.
+
+    A flight is single-threaded: its BLAS calls are small, and a BLAS pool of one thread per core
+    only spins beside it (measured in docs/sweeps.md: about 0.04 s of CPU per baseline flight of
+    60 s on another core). In a Dask worker the nanny already sets OMP, MKL and OpenBLAS to one
+    thread; this makes the serial run the same, so that a flight computes the same whatever runs
+    it and a serial run does not occupy a second core. Without threadpoolctl installed it does
+    nothing.
+    """
+    try:
+        from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1)
 
 
 def rewarn(result: CaseResult) -> None:
@@ -159,20 +204,116 @@ def _check_labels(cases: Sequence[Case]) -> None:
         seen.add(case.label)
 
 
+@dataclass
+class MapTiming:
+    """Where the time of one `Runner.map` went (printed by `recon compare` and `recon sweep`).
+
+    Attributes
+    ----------
+    runner : str
+        The runner's description.
+    slots : int
+        Cases that can run at once (worker threads; 1 for the serial runner).
+    startup_s : float
+        Wall time the runner took to start (the local cluster up and every worker's imports), s;
+        0 for the serial runner and an existing scheduler.
+    wall_s : float
+        Wall time of the `map` call, s.
+    cases : int
+        Cases run.
+    case_wall_s : float
+        Sum of the cases' wall times, s.
+    case_cpu_s : float
+        Sum of the cases' CPU times (the thread that ran each), s: what the cases cost on idle
+        cores.
+    first_start_s : float
+        From the call to the first case's start, s (sending it, a cold worker).
+    tail_s : float
+        From the first worker's last case's end to the last case's end, s: the time the sweep
+        ran on fewer workers than it has because no case was left.
+    """
+
+    runner: str
+    slots: int
+    startup_s: float
+    wall_s: float
+    cases: int
+    case_wall_s: float
+    case_cpu_s: float
+    first_start_s: float
+    tail_s: float
+
+    @property
+    def overhead_s(self) -> float:
+        """The map's wall time not explained by its cases spread over the slots: wall - case wall / slots, s."""
+        return self.wall_s - self.case_wall_s / max(self.slots, 1)
+
+    @property
+    def idle_cores_s(self) -> float:
+        """The map's wall time predicted on `slots` idle cores, s: the start-up, the first start, and
+        the cases' CPU with the tail's idle workers, (case CPU + (slots - 1) tail) / slots."""
+        n = max(self.slots, 1)
+        return self.startup_s + self.first_start_s + (self.case_cpu_s + (n - 1) * self.tail_s) / n
+
+    def line(self) -> str:
+        """One line: the cases' wall and CPU, the start-up, the tail and the idle-core prediction."""
+        cores = f"{self.slots} idle core" + ("s" if self.slots > 1 else "")
+        return (
+            f"runner: {self.runner}: {self.cases} cases in {self.wall_s:.1f} s (+ {self.startup_s:.1f} s start-up); "
+            f"cases' wall {self.case_wall_s:.1f} s, CPU {self.case_cpu_s:.1f} s; "
+            f"first start {self.first_start_s:.2f} s, tail {self.tail_s:.2f} s; "
+            f"on {cores}: about {self.idle_cores_s:.1f} s"
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        """The fields and the two derived figures (for the JSON outputs)."""
+        return {**dataclasses.asdict(self), "overhead_s": self.overhead_s, "idle_cores_s": self.idle_cores_s}
+
+
+def map_timing(
+    runner: str, slots: int, startup_s: float, t0_epoch: float, wall_s: float, results: Sequence[CaseResult]
+) -> MapTiming:
+    """The :class:`MapTiming` of results that a map started at `t0_epoch` (time.time()) returned
+    after `wall_s` (the workers' clocks are taken to agree with this one's: one machine, or NTP)."""
+    ran = [r for r in results if r.started_s > 0]
+    ends: dict[str, float] = {}
+    for r in ran:
+        ends[r.worker] = max(ends.get(r.worker, 0.0), r.started_s + r.wall_s)
+    first = min((r.started_s for r in ran), default=t0_epoch) - t0_epoch
+    tail = max(ends.values()) - min(ends.values()) if len(ends) == slots > 1 else 0.0
+    return MapTiming(
+        runner,
+        slots,
+        startup_s,
+        wall_s,
+        len(results),
+        sum(r.wall_s for r in results),
+        sum(r.cpu_s for r in results),
+        max(first, 0.0),
+        tail,
+    )
+
+
 class SerialRunner:
     """Run the cases one after another in this process (``--jobs 1``, no Dask)."""
 
     description = "serial"
 
+    def __init__(self) -> None:
+        #: The :class:`MapTiming` of the last `map` (None before the first).
+        self.last_timing: MapTiming | None = None
+
     def map(self, cases: Sequence[Case], progress: ProgressFn | None = None) -> list[CaseResult]:
         """Run every case in order; see :class:`Runner`."""
         _check_labels(cases)
+        t0, t0_epoch = time.perf_counter(), time.time()
         results = []
         for case in cases:
             results.append(run_case(case))
             rewarn(results[-1])
             if progress is not None:
                 progress(len(results), len(cases), results[-1])
+        self.last_timing = map_timing(self.description, 1, 0.0, t0_epoch, time.perf_counter() - t0, results)
         return results
 
     def close(self) -> None:
@@ -183,6 +324,112 @@ class SerialRunner:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class CostModel:
+    """Predicts how long a case will take from the finished cases of its kind (:class:`Case`
+    `kind`, `size`): the kind's mean wall time per unit of size times the case's size.
+
+    `order_key` ranks the cases still to start, the first to start first: one case of every
+    kind not started yet (to learn its time, in the cases' order), then the longest predicted. A
+    kind whose first cases are still running is predicted from the longest-running of them: at
+    least its time so far per unit of size (a lower bound, so that a long kind is recognised
+    before its first case ends).
+    """
+
+    def __init__(self) -> None:
+        self._sum: dict[str, float] = {}
+        self._n: dict[str, int] = {}
+        self._running: dict[str, dict[int, tuple[float, float]]] = {}  # kind -> {key: (sent at, size)}
+
+    def started(self, key: int, case: Case, now: float | None = None) -> None:
+        """Note that case `key` (unique among the running ones) was sent at `now` (perf_counter, s)."""
+        t = time.perf_counter() if now is None else now
+        self._running.setdefault(case.kind, {})[key] = (t, case.size)
+
+    def finished(self, key: int, case: Case, result: CaseResult) -> None:
+        """Learn from a finished case (a raising one tells nothing about its kind)."""
+        self._running.get(case.kind, {}).pop(key, None)
+        if result.ok and result.wall_s > 0:
+            self._sum[case.kind] = self._sum.get(case.kind, 0.0) + result.wall_s / case.size
+            self._n[case.kind] = self._n.get(case.kind, 0) + 1
+
+    def rate(self, kind: str) -> float | None:
+        """Wall time per unit of size of the kind, s (None before one of its cases finished)."""
+        n = self._n.get(kind)
+        return self._sum[kind] / n if n else None
+
+    def predict(self, case: Case, now: float | None = None) -> float:
+        """The case's predicted wall time, s (inf for a kind never started)."""
+        rate = self.rate(case.kind)
+        if rate is None:
+            running = self._running.get(case.kind)
+            if case.kind not in self._running:
+                return math.inf
+            t = time.perf_counter() if now is None else now
+            rate = max(((t - sent) / size for sent, size in (running or {}).values()), default=0.0)
+        return rate * case.size
+
+    def order_key(self, index: int, case: Case, now: float | None = None) -> tuple[float, int]:
+        """Sort key of a case to start (smaller first): the longest predicted, then the cases' order."""
+        return (-self.predict(case, now), index)
+
+
+#: Dask settings of the local cluster for CPU-bound cases of one thread each, whose cores the
+#: cluster's own housekeeping would otherwise share (figures in docs/sweeps.md): the worker's
+#: statistical profiler walks the running thread's stack every 10 ms (CPU and the GIL taken from
+#: the flight, for a dashboard nobody reads here); every server's event-loop watchdog ticks every
+#: 20 ms, its system monitor every 0.5 s and the worker's memory monitor every 0.1 s (together
+#: 0.05 of a core while the cases run; 0.02 with these intervals). worker-saturation 1.0: a worker
+#: is sent a case when its thread is free, the others wait at the scheduler in the order `map`
+#: chose. The nanny's environment of a new worker keeps OMP, MKL and OpenBLAS at one thread but
+#: drops Dask's MALLOC_TRIM_THRESHOLD_=65536: setting it turns off glibc's adaptive mmap threshold,
+#: so that every array above 128 KiB is mapped and unmapped anew (page faults: the flights' system
+#: time in the workers was 8 times the serial run's).
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.nanny.pre-spawn-environ": {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1},
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.scheduler.worker-saturation": 1.0,
+}
+
+
+def warm_worker(modules: Sequence[str]) -> float:
+    """Import `modules` in this (worker) process, PyBullet first without its banner; the wall time, s.
+
+    Run on every worker when a :class:`DaskRunner` starts, so that the first case of each worker
+    does not pay the imports (a module that cannot be imported is left to the case, whose error
+    then says why).
+    """
+    import importlib
+
+    t0 = time.perf_counter()
+    with contextlib.suppress(ImportError):
+        from sandbox.cli.common import import_pybullet_quietly
+
+        import_pybullet_quietly()
+    for name in modules:
+        with contextlib.suppress(ImportError):
+            importlib.import_module(name)
+    return time.perf_counter() - t0
+
+
+#: What a worker imports when the runner starts (`warm_worker`): the modules a flight of
+#: sandbox.compare.fly_case loads (the controllers', CasADi's and the planner's SciPy parts among
+#: them: 0.3-0.5 s of CPU in a worker's first case otherwise).
+WARM_MODULES = (
+    "sandbox.compare",
+    "sandbox.loop",
+    "sandbox.verdict",
+    "sandbox.cli.plugins",
+    "sandbox.planning",
+    "sandbox.control.registry",
+    "sandbox.control.baselines",
+    "sandbox.control.nmpc",
+    "sandbox.control.hpipm_solver",
+)
 
 
 class DaskRunner:
@@ -198,16 +445,31 @@ class DaskRunner:
         package installed. The runner connects to it and leaves it running when closed.
     timeout_s : float
         How long to wait for the scheduler (or the local cluster) to answer, s.
+    warm : sequence of str
+        Modules every worker imports when the runner starts (`warm_worker`); () for none.
 
     Raises
     ------
     RuntimeError
         When Dask is not installed (install the ``sweep`` extra) or the scheduler cannot be
         reached.
+
+    Notes
+    -----
+    `map` keeps one case more than the cluster has threads in Dask's hands and sends the next
+    when one finishes, chosen by a :class:`CostModel` (the longest predicted first), so the
+    sweep's last minutes are short cases on every worker, not one long case on one.
     """
 
-    def __init__(self, n_workers: int | None = None, scheduler: str | None = None, timeout_s: float = 30.0):
+    def __init__(
+        self,
+        n_workers: int | None = None,
+        scheduler: str | None = None,
+        timeout_s: float = 30.0,
+        warm: Sequence[str] = WARM_MODULES,
+    ):
         try:
+            import dask
             from distributed import Client, LocalCluster
         except ImportError as exc:
             raise RuntimeError(
@@ -216,7 +478,10 @@ class DaskRunner:
             ) from exc
         if n_workers is not None and not (isinstance(n_workers, int) and n_workers >= 1):
             raise ValueError(f"n_workers must be a positive integer, got {n_workers!r}")
+        t0 = time.perf_counter()
         self._cluster = None
+        #: The :class:`MapTiming` of the last `map` (None before the first).
+        self.last_timing: MapTiming | None = None
         if scheduler is not None:
             try:
                 self.client = Client(scheduler, timeout=timeout_s)
@@ -227,47 +492,81 @@ class DaskRunner:
         else:
             n = n_workers or os.cpu_count() or 1
             # processes, one thread each: PyBullet's client and the solvers' compiled code keep state
-            # per process, and one thread per flight is what a serial run uses (no oversubscription)
-            self._cluster = LocalCluster(
-                n_workers=n,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",  # one machine: the scheduler and workers listen on loopback only
-                dashboard_address=":0",  # a free port (the scheduler's HTTP server always runs)
-                silence_logs=40,  # logging.ERROR: the cluster's chatter stays out of the command's output
-            )
-            self.client = Client(self._cluster, timeout=timeout_s)
+            # per process, and one thread per flight is what a serial run uses (no oversubscription);
+            # the nanny passes the configuration to the workers it spawns
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                self._cluster = LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",  # one machine: the scheduler and workers listen on loopback only
+                    dashboard_address=":0",  # a free port (the scheduler's HTTP server always runs)
+                    silence_logs=40,  # logging.ERROR: the cluster's chatter stays out of the command's output
+                )
+                self.client = Client(self._cluster, timeout=timeout_s)
             self.description = f"dask LocalCluster, {n} worker processes"
+        if warm:
+            self.client.run(warm_worker, tuple(warm))
+        #: Wall time of the start (the cluster up, the workers' imports), s; 0 on an existing scheduler.
+        self.startup_s = time.perf_counter() - t0 if self._cluster is not None else 0.0
+        self._maps = 0
+
+    def slots(self) -> int:
+        """Threads of the cluster's workers now (at least 1)."""
+        return max(sum(self.client.nthreads().values()), 1)
 
     def map(self, cases: Sequence[Case], progress: ProgressFn | None = None) -> list[CaseResult]:
-        """Submit every case, collect the results in the cases' order; see :class:`Runner`.
+        """Run every case, the longest predicted first; the results in the cases' order (see
+        :class:`Runner` and the class's notes).
 
         A case whose worker died (Dask retries it elsewhere first) gets the error Dask gives.
         """
         from distributed import as_completed
 
         _check_labels(cases)
+        t0, t0_epoch = time.perf_counter(), time.time()
         # pure=False: two equal cases are still two flights (Dask would otherwise share the key)
         batch = uuid.uuid4().hex[:12]
-        futures = [
-            self.client.submit(run_case, case, pure=False, key=f"recon-{batch}-{i}") for i, case in enumerate(cases)
-        ]
-        index = {f.key: i for i, f in enumerate(futures)}
+        model = CostModel()
+        pending = list(range(len(cases)))
         results: list[CaseResult | None] = [None] * len(cases)
+        slots = self.slots()
+        running = as_completed()
+        index: dict[Any, int] = {}  # future key -> case index
+
+        def send() -> None:
+            # one case more than there are threads: a worker that finishes finds its next case at
+            # the scheduler, not after a round trip through this process
+            while pending and running.count() < slots + 1:
+                now = time.perf_counter()
+                pending.sort(key=lambda i: model.order_key(i, cases[i], now))
+                i = pending.pop(0)
+                model.started(i, cases[i], now)
+                future = self.client.submit(run_case, cases[i], pure=False, key=f"recon-{batch}-{i}")
+                index[future.key] = i
+                running.add(future)
+
+        send()
         done = 0
-        for future in as_completed(futures):
-            i = index[future.key]
+        for future in running:
+            i = index.pop(future.key)
             try:
                 result = future.result()
             except Exception as exc:  # noqa: BLE001 - the worker died or the result could not travel: its row
                 result = CaseResult(cases[i].label, None, f"{type(exc).__name__}: {exc}", 0.0)
+            model.finished(i, cases[i], result)
+            future.release()
+            send()
             rewarn(result)
             results[i] = result
             done += 1
             if progress is not None:
                 progress(done, len(cases), result)
-            future.release()
-        return [r for r in results if r is not None]
+        out = [r for r in results if r is not None]
+        startup = self.startup_s if self._maps == 0 else 0.0  # the first map pays the start
+        self._maps += 1
+        self.last_timing = map_timing(self.description, slots, startup, t0_epoch, time.perf_counter() - t0, out)
+        return out
 
     def close(self) -> None:
         """Close the client; shut the local cluster down (a remote scheduler is left running)."""
@@ -646,6 +945,8 @@ class Sweep:
     axes: list[Axis]
     rows: list[SweepRow]
     settings: dict[str, Any]
+    #: Where the runner's time went (:class:`MapTiming`; None for a runner without it)
+    timing: MapTiming | None = None
 
     def markdown(self, metric: str = "J") -> str:
         """The table: one row per case (its keys, status, the metric, wall time)."""
@@ -702,6 +1003,8 @@ class Sweep:
                     }
                     for r in self.rows
                 ],
+                # wall-clock measures of the runner, like the rows' wall_s
+                "timing": None if self.timing is None else self.timing.as_dict(),
             }
         )
 
@@ -814,7 +1117,13 @@ def run_sweep(
                 f"the duration must hold one control period ({sc.params.sim.control_period_s:g} s), got {d:g}"
             )
     cases = [
-        Case(f"case {i:0{len(str(len(points)))}d}", fly_case, (sc, name, d, seed, visit_radius_m, False))
+        Case(
+            f"case {i:0{len(str(len(points)))}d}",
+            fly_case,
+            (sc, name, d, seed, visit_radius_m, False),
+            kind=name,  # a controller's flights cost about the same per simulated second
+            size=d,
+        )
         for i, (sc, name, d) in enumerate(zip(scenarios, names, durations, strict=True))
     ]
     rows = [
@@ -869,7 +1178,7 @@ def run_sweep(
         "visit_radius_m": visit_radius_m,
         "runner": active.description,
     }
-    return Sweep(axes, rows, settings)
+    return Sweep(axes, rows, settings, getattr(active, "last_timing", None))
 
 
 __all__ = [

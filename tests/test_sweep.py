@@ -121,6 +121,18 @@ def test_jobs_1_needs_no_dask():
     assert isinstance(runner, SerialRunner) and runner.description == "serial"
 
 
+def _worker_settings() -> tuple:
+    import dask
+
+    return (
+        dask.config.get("distributed.worker.profile.enabled"),
+        os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+        os.environ.get("OPENBLAS_NUM_THREADS"),
+        os.environ.get("OMP_NUM_THREADS"),
+        f"{dask.utils.parse_timedelta(dask.config.get('distributed.admin.tick.interval')):.1f}s",
+    )
+
+
 @pytest.mark.slow
 def test_a_local_dask_cluster_gives_the_serial_sweep_exactly():
     """Two worker processes, one thread each: the flights are seeded, so every metric (solve
@@ -141,6 +153,9 @@ def test_a_local_dask_cluster_gives_the_serial_sweep_exactly():
         assert len(runner.client.scheduler_info()["workers"]) == 2
         pids = set(runner.client.run(os.getpid).values())
         assert len(pids) == 2 and os.getpid() not in pids  # processes, not threads of this one
+        # the CPU-bound configuration reached the workers (sweep.LOCAL_CLUSTER_CONFIG)
+        seen = set(runner.client.run(_worker_settings).values())
+        assert seen == {(False, None, "1", "1", "1.0s")}
         parallel = run_sweep(**spec, runner=runner)
         raising = runner.map([Case("ok", _square, (3.0,)), Case("bad", _boom, (1.0,))])
         with warnings.catch_warnings(record=True) as caught:  # a worker's warnings, warned here
@@ -159,6 +174,31 @@ def test_a_local_dask_cluster_gives_the_serial_sweep_exactly():
 
 
 @pytest.mark.slow
+def test_the_cluster_learns_which_cases_are_long_and_starts_them_first():
+    """Cases of two kinds, interleaved, one 10 times longer per unit of size: after one of each
+    (and the case sent with them before anything finished), every long case starts before the
+    short ones left, and the results come back in the cases' order with their timing."""
+    pytest.importorskip("distributed")
+    from sandbox.sweep import DaskRunner
+
+    cases = [
+        Case(f"{kind}{i}", _nap, (rate * 2.0,), kind=kind, size=2.0)
+        for i in range(6)
+        for kind, rate in (("short", 0.01), ("long", 0.1))
+    ]
+    with DaskRunner(n_workers=2, warm=()) as runner:
+        results = runner.map(cases)
+        timing = runner.last_timing
+    assert [r.label for r in results] == [c.label for c in cases] and all(r.ok for r in results)
+    by_start = [r.label for r in sorted(results, key=lambda r: r.started_s)]
+    later = by_start[3:]
+    assert later == sorted(later, key=lambda label: not label.startswith("long"))
+    assert timing is not None and timing.cases == 12 and timing.slots == 2
+    assert len({r.worker for r in results}) == 2 and timing.case_wall_s >= 6 * 0.2 + 6 * 0.02
+    assert timing.startup_s > 0 and timing.tail_s >= 0
+
+
+@pytest.mark.slow
 def test_worlds_fly_on_the_cluster_gives_the_serial_rows(tmp_path):
     """`recon worlds fly --jobs 2` (worldgen.fly_family) on the sweep runner: the same rows, in
     the same order, as --jobs 1 (timing aside)."""
@@ -174,6 +214,99 @@ def test_worlds_fly_on_the_cluster_gives_the_serial_rows(tmp_path):
     serial = rows(1)
     assert [r["controller"] for r in serial] == ["tsp", "hover"] and all(np.isfinite(r["J"]) for r in serial)
     assert rows(2) == serial
+
+
+# --- scheduling and accounting (the parallel run's figures: docs/sweeps.md) ---------------------
+
+
+def _nap(s: float) -> float:
+    import time
+
+    time.sleep(s)
+    return s
+
+
+def test_the_cost_model_starts_one_case_of_each_new_kind_then_the_longest_predicted():
+    """One case of every kind not started yet goes first (in the cases' order), to learn its time;
+    then the longest predicted (the kind's wall time per unit of size times the case's size), ties
+    in the cases' order; a kind still running its first case is at least its time so far; a
+    raising case teaches nothing."""
+    from sandbox.sweep import CaseResult, CostModel
+
+    rng = np.random.default_rng(4)
+    kinds = [str(k) for k in rng.choice(["nmpc", "tsp", "hover"], 30)]
+    sizes = [float(x) for x in rng.uniform(10.0, 60.0, 30)]
+    cases = [Case(f"c{i}", _square, (1.0,), kind=k, size=x) for i, (k, x) in enumerate(zip(kinds, sizes, strict=True))]
+    rate = {"nmpc": 0.06, "tsp": 0.015, "hover": 0.012}  # wall time per simulated second, s
+    model = CostModel()
+    pending, started = list(range(30)), []
+    while pending:  # one worker: each case finishes before the next starts
+        pending.sort(key=lambda i: model.order_key(i, cases[i], 0.0))
+        i = pending.pop(0)
+        model.started(i, cases[i], 0.0)
+        started.append(i)
+        model.finished(i, cases[i], CaseResult(cases[i].label, wall_s=rate[kinds[i]] * sizes[i]))
+    first = [kinds.index(k) for k in ("nmpc", "tsp", "hover")]
+    assert started[:3] == sorted(first)
+    rest = [rate[kinds[i]] * sizes[i] for i in started[3:]]
+    assert rest == sorted(rest, reverse=True)
+    assert model.rate("nmpc") == pytest.approx(0.06) and model.rate("unseen") is None
+    model.finished(0, cases[0], CaseResult("c0", error="ValueError: x", wall_s=100.0))
+    assert model.rate(kinds[0]) == pytest.approx(rate[kinds[0]])
+
+    running = CostModel()  # a kind whose first case runs since t = 0 s, size 20: at t = 3 s, >= 0.15 s/unit
+    a, b = Case("a", _square, kind="slow", size=20.0), Case("b", _square, kind="slow", size=40.0)
+    running.started(0, a, 0.0)
+    assert (
+        running.predict(b, 3.0) == pytest.approx(6.0) and running.predict(Case("c", _square, kind="new"), 3.0) == np.inf
+    )
+
+
+@pytest.mark.parametrize("size", [0.0, -1.0, float("nan"), float("inf"), "10"])
+def test_a_case_refuses_a_size_that_is_not_a_positive_number(size):
+    with pytest.raises(ValueError, match=re.escape(f"case 'x': size must be a finite number > 0, got {size!r}")):
+        Case("x", _square, (1.0,), size=size)
+
+
+def test_the_timing_accounts_for_the_cases_the_first_start_and_the_tail():
+    """Two workers: a starts at 0.5 s and ends at 4 s, b ends at 6 s: the tail is 2 s; the
+    prediction on idle cores is startup + first start + (case CPU + tail) / 2."""
+    from sandbox.sweep import CaseResult, map_timing
+
+    t0 = 1000.0
+    results = [
+        CaseResult("1", 1, wall_s=1.5, cpu_s=1.0, worker="h:a", started_s=t0 + 0.5),
+        CaseResult("2", 1, wall_s=2.0, cpu_s=2.0, worker="h:a", started_s=t0 + 2.0),
+        CaseResult("3", 1, wall_s=5.0, cpu_s=4.0, worker="h:b", started_s=t0 + 1.0),
+    ]
+    t = map_timing("test", 2, 1.5, t0, 6.5, results)
+    assert (t.cases, t.case_wall_s, t.case_cpu_s) == (3, 8.5, 7.0)
+    assert t.first_start_s == pytest.approx(0.5) and t.tail_s == pytest.approx(2.0)
+    assert t.idle_cores_s == pytest.approx(1.5 + 0.5 + (7.0 + 2.0) / 2)
+    assert t.overhead_s == pytest.approx(6.5 - 8.5 / 2)
+    assert set(t.as_dict()) >= {"case_cpu_s", "tail_s", "idle_cores_s", "overhead_s"}
+    assert "3 cases in 6.5 s (+ 1.5 s start-up)" in t.line() and "about 6.5 s" in t.line()
+    serial = map_timing("serial", 1, 0.0, t0, 8.6, results)
+    assert serial.tail_s == 0.0 and serial.idle_cores_s == pytest.approx(0.5 + 7.0)
+
+
+def _blas_threads() -> list[int]:
+    from threadpoolctl import threadpool_info
+
+    return [lib["num_threads"] for lib in threadpool_info() if lib["internal_api"] in ("openblas", "mkl")]
+
+
+def test_a_case_runs_with_one_blas_thread_in_the_serial_runner_too():
+    """The serial run's flights are single-threaded like the workers' (no BLAS pool spinning on the
+    other core); the process's setting is restored after the case."""
+    pytest.importorskip("threadpoolctl")
+    import numpy  # noqa: F401 - its BLAS is what threadpoolctl finds
+
+    outside = _blas_threads()
+    [inside] = SerialRunner().map([Case("blas", _blas_threads)])
+    assert inside.value and set(inside.value) == {1}
+    assert _blas_threads() == outside
+    assert inside.cpu_s >= 0.0 and inside.worker.endswith(f":{os.getpid()}") and inside.started_s > 0
 
 
 # --- the grid and random specs -----------------------------------------------------------------

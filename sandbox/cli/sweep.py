@@ -66,6 +66,8 @@ def cmd_sweep(args) -> int:
     paths = [md, js, *save_figure(sweep_figure(result, metric), out / "sweep")]
     print(result.markdown(metric))
     print("\n".join(str(p) for p in paths))
+    if result.timing is not None and not args.quiet:
+        print(f"recon sweep: {result.timing.line()}", file=sys.stderr)
     errors = sum(r.record.status == "error" for r in result.rows)
     failed = sum(r.record.status == "failed" for r in result.rows)
     if errors or failed:
