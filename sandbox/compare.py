@@ -50,7 +50,7 @@ import numpy as np
 from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, check_writable, parse_set
 from sandbox.metrics import METRICS, format_value, jsonable, patrol_metrics
 from sandbox.scenario import Scenario
-from sandbox.sweep import Case, CaseProgress, CaseResult, Runner, SerialRunner, make_runner
+from sandbox.sweep import Case, CaseProgress, CaseResult, Runner, RunnerError, SerialRunner, make_runner
 
 DEFAULT_CONTROLLERS = ("nmpc", "tsp", "greedy", "greedy-arrival", "hover")
 DEFAULT_DURATION_S = 120.0
@@ -736,7 +736,8 @@ def start_runner(args) -> Runner:
     """The runner of --jobs / --scheduler, its failure to start as one line (CLIError): Dask
     missing, a scheduler that does not answer, a bad address."""
     try:
-        return make_runner(args.jobs, args.scheduler)
+        # a local cluster starts while the command loads its scenarios (RunnerError at the first map)
+        return make_runner(args.jobs, args.scheduler, background=True)
     except (ValueError, RuntimeError, OSError) as exc:
         raise CLIError(str(exc)) from exc
 
@@ -781,7 +782,7 @@ def cmd_compare(args) -> int:
                 runner=runner,
                 force=args.force,
             )
-    except RunDirError as exc:  # a run folder holds a run (no --force) or another writer holds it
+    except (RunDirError, RunnerError) as exc:  # a run folder is refused, or the local cluster did not start
         raise CLIError(str(exc)) from exc
     except (ScenarioError, KeyError, TypeError, ValueError) as exc:  # a KeyError's message without its quotes
         raise CLIError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from exc

@@ -33,6 +33,7 @@ import os
 import re
 import socket
 import sys
+import threading
 import time
 import tomllib
 import uuid
@@ -177,6 +178,10 @@ def rewarn(result: CaseResult) -> None:
         warnings.warn(message, category, stacklevel=2)
 
 
+class RunnerError(RuntimeError):
+    """A runner could not run the cases (a local cluster that did not start); its message says why."""
+
+
 class Runner(Protocol):
     """What runs a sweep: `map` the cases to results, in the cases' order."""
 
@@ -215,8 +220,10 @@ class MapTiming:
     slots : int
         Cases that can run at once (worker threads; 1 for the serial runner).
     startup_s : float
-        Wall time the runner took to start (the local cluster up and every worker's imports), s;
-        0 for the serial runner and an existing scheduler.
+        Wall time of the runner's start (the local cluster up and every worker's imports) that the
+        caller waited for, s: all of it, or for a cluster started in the background what was left
+        when the first `map` was called; 0 for the serial runner, an existing scheduler and later
+        maps.
     wall_s : float
         Wall time of the `map` call, s.
     cases : int
@@ -446,7 +453,12 @@ class DaskRunner:
     timeout_s : float
         How long to wait for the scheduler (or the local cluster) to answer, s.
     warm : sequence of str
-        Modules every worker imports when the runner starts (`warm_worker`); () for none.
+        Modules every worker of the local cluster imports when it starts (`warm_worker`); () for
+        none.
+    background : bool
+        Start the local cluster in a thread and return at once, so that the workers start while
+        the caller prepares its cases; `map`, `client` and `close` wait for it, and a cluster that
+        did not start raises :class:`RunnerError` there.
 
     Raises
     ------
@@ -467,10 +479,11 @@ class DaskRunner:
         scheduler: str | None = None,
         timeout_s: float = 30.0,
         warm: Sequence[str] = WARM_MODULES,
+        background: bool = False,
     ):
         try:
-            import dask
-            from distributed import Client, LocalCluster
+            import dask  # noqa: F401 - checked here, so that a missing Dask is said at once
+            import distributed  # noqa: F401
         except ImportError as exc:
             raise RuntimeError(
                 "parallel sweeps need Dask: pip install 'recon-sandbox[sweep]' (or dask[distributed]); "
@@ -478,19 +491,45 @@ class DaskRunner:
             ) from exc
         if n_workers is not None and not (isinstance(n_workers, int) and n_workers >= 1):
             raise ValueError(f"n_workers must be a positive integer, got {n_workers!r}")
-        t0 = time.perf_counter()
-        self._cluster = None
+        self._cluster: Any = None
+        self._background = background
+        self._client: Any = None
+        self._error: BaseException | None = None
+        self._starter: threading.Thread | None = None
         #: The :class:`MapTiming` of the last `map` (None before the first).
         self.last_timing: MapTiming | None = None
+        #: Wall time of the start (the cluster up, the workers' imports), s; 0 on an existing scheduler.
+        self.startup_s = 0.0
+        self._maps = 0
         if scheduler is not None:
+            from distributed import Client
+
             try:
-                self.client = Client(scheduler, timeout=timeout_s)
+                self._client = Client(scheduler, timeout=timeout_s)
             except (OSError, TimeoutError) as exc:
                 raise RuntimeError(f"cannot reach the Dask scheduler at '{scheduler}': {exc}") from exc
-            workers = len(self.client.scheduler_info().get("workers", {}))
+            workers = len(self._client.scheduler_info().get("workers", {}))
+            # its workers are not warmed: they outlive the command, and need not import this package
+            # to be reached (a case that cannot be unpickled there is that case's error)
             self.description = f"dask scheduler {scheduler}, {workers} workers"
+            return
+        n = n_workers or os.cpu_count() or 1
+        self.description = f"dask LocalCluster, {n} worker processes"
+        if background:
+            # the workers start (spawn, import Dask and the package) while this process prepares the
+            # cases; `map`, `client` and `close` wait for them
+            self._starter = threading.Thread(target=self._start_local, args=(n, timeout_s, tuple(warm)), daemon=True)
+            self._starter.start()
         else:
-            n = n_workers or os.cpu_count() or 1
+            self._start_local(n, timeout_s, tuple(warm))
+            self._raise_start_error()
+
+    def _start_local(self, n: int, timeout_s: float, warm: tuple[str, ...]) -> None:
+        import dask
+        from distributed import Client, LocalCluster
+
+        t0 = time.perf_counter()
+        try:
             # processes, one thread each: PyBullet's client and the solvers' compiled code keep state
             # per process, and one thread per flight is what a serial run uses (no oversubscription);
             # the nanny passes the configuration to the workers it spawns
@@ -503,13 +542,27 @@ class DaskRunner:
                     dashboard_address=":0",  # a free port (the scheduler's HTTP server always runs)
                     silence_logs=40,  # logging.ERROR: the cluster's chatter stays out of the command's output
                 )
-                self.client = Client(self._cluster, timeout=timeout_s)
-            self.description = f"dask LocalCluster, {n} worker processes"
-        if warm:
-            self.client.run(warm_worker, tuple(warm))
-        #: Wall time of the start (the cluster up, the workers' imports), s; 0 on an existing scheduler.
-        self.startup_s = time.perf_counter() - t0 if self._cluster is not None else 0.0
-        self._maps = 0
+                self._client = Client(self._cluster, timeout=timeout_s)
+            if warm:
+                self._client.run(warm_worker, warm)
+        except Exception as exc:  # noqa: BLE001 - said by the first call that needs the cluster
+            self._error = exc
+        self.startup_s = time.perf_counter() - t0
+
+    def _raise_start_error(self) -> None:
+        if self._starter is not None:
+            self._starter.join()
+            self._starter = None
+        if self._error is not None:
+            raise RunnerError(
+                f"the local Dask cluster did not start: {type(self._error).__name__}: {self._error}"
+            ) from self._error
+
+    @property
+    def client(self) -> Any:
+        """The Dask client (waits for a local cluster started in the background)."""
+        self._raise_start_error()
+        return self._client
 
     def slots(self) -> int:
         """Threads of the cluster's workers now (at least 1)."""
@@ -524,6 +577,9 @@ class DaskRunner:
         from distributed import as_completed
 
         _check_labels(cases)
+        w0 = time.perf_counter()
+        self._raise_start_error()  # a cluster started in the background: wait for it here
+        waited = time.perf_counter() - w0
         t0, t0_epoch = time.perf_counter(), time.time()
         # pure=False: two equal cases are still two flights (Dask would otherwise share the key)
         batch = uuid.uuid4().hex[:12]
@@ -563,14 +619,19 @@ class DaskRunner:
             if progress is not None:
                 progress(done, len(cases), result)
         out = [r for r in results if r is not None]
-        startup = self.startup_s if self._maps == 0 else 0.0  # the first map pays the start
+        # the first map pays the start: all of it, or what was left of it when the cases were ready
+        startup = 0.0 if self._maps else waited if self._background else self.startup_s
         self._maps += 1
         self.last_timing = map_timing(self.description, slots, startup, t0_epoch, time.perf_counter() - t0, out)
         return out
 
     def close(self) -> None:
         """Close the client; shut the local cluster down (a remote scheduler is left running)."""
-        self.client.close()
+        if self._starter is not None:
+            self._starter.join()
+            self._starter = None
+        if self._client is not None:
+            self._client.close()
         if self._cluster is not None:
             self._cluster.close()
             self._cluster = None
@@ -582,7 +643,7 @@ class DaskRunner:
         self.close()
 
 
-def make_runner(jobs: int = 1, scheduler: str | None = None) -> SerialRunner | DaskRunner:
+def make_runner(jobs: int = 1, scheduler: str | None = None, background: bool = False) -> SerialRunner | DaskRunner:
     """The runner the command line asks for.
 
     Parameters
@@ -591,6 +652,8 @@ def make_runner(jobs: int = 1, scheduler: str | None = None) -> SerialRunner | D
         1 (default): serial, no Dask; N > 1: a local Dask cluster of N worker processes.
     scheduler : str, optional
         An existing Dask scheduler's address (``tcp://host:port``); then `jobs` is ignored.
+    background : bool
+        Start a local cluster in the background (:class:`DaskRunner`).
 
     Returns
     -------
@@ -608,7 +671,7 @@ def make_runner(jobs: int = 1, scheduler: str | None = None) -> SerialRunner | D
         if "://" not in scheduler or not scheduler.split("://", 1)[1]:
             raise ValueError(f"--scheduler needs an address like tcp://host:8786, got '{scheduler}'")
         return DaskRunner(scheduler=scheduler)
-    return SerialRunner() if jobs == 1 else DaskRunner(n_workers=jobs)
+    return SerialRunner() if jobs == 1 else DaskRunner(n_workers=jobs, background=background)
 
 
 class CaseProgress:
@@ -1186,6 +1249,11 @@ __all__ = [
     "CaseResult",
     "run_case",
     "Runner",
+    "RunnerError",
+    "MapTiming",
+    "map_timing",
+    "CostModel",
+    "one_blas_thread",
     "SerialRunner",
     "DaskRunner",
     "make_runner",

@@ -685,3 +685,45 @@ def test_recon_sweep_turns_a_bad_spec_into_one_line_and_status_2(argv, message, 
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("recon: error: ") and message in err
     assert not (tmp_path / "sw" / "sweep.json").exists()
+
+
+def test_a_local_cluster_that_does_not_start_in_the_background_is_one_line_and_status_2(tmp_path, capsys, monkeypatch):
+    """`--jobs N` starts the cluster while the command loads its cases: a cluster that cannot
+    start is said when the cases are ready, as one line (RunnerError), never a traceback."""
+    distributed = pytest.importorskip("distributed")
+    from sandbox.cli import main
+    from sandbox.sweep import DaskRunner, RunnerError
+
+    def no_cluster(**kwargs):
+        raise OSError("no free port on 127.0.0.1")
+
+    monkeypatch.setattr(distributed, "LocalCluster", no_cluster)
+    runner = DaskRunner(n_workers=2, background=True)
+    with pytest.raises(
+        RunnerError, match=r"^the local Dask cluster did not start: OSError: no free port on 127\.0\.0\.1$"
+    ):
+        runner.map([Case("a", _square, (1.0,))])
+    runner.close()
+    for argv in (
+        ["compare", "wall", "--controllers", "hover", "--duration", "1", "--jobs", "2"],
+        [
+            "sweep",
+            "wall",
+            "--controller",
+            "hover",
+            "--grid",
+            "heat.rate_factor=0.1,0.2",
+            "--duration",
+            "1",
+            "--jobs",
+            "2",
+        ],
+    ):
+        assert main([*argv, "--out", str(tmp_path / argv[0])]) == 2
+        err = capsys.readouterr().err  # after the world check's warnings about wall's POIs, if any
+        assert "Traceback" not in err
+        assert (
+            err.splitlines()[-1]
+            == "recon: error: the local Dask cluster did not start: OSError: no free port on 127.0.0.1"
+        )
+        assert err.count("recon: error") == 1

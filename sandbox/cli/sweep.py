@@ -28,7 +28,7 @@ def cmd_sweep(args) -> int:
     from sandbox.plots import save_figure
     from sandbox.plots.sweep import sweep_figure
     from sandbox.scenario import ScenarioError
-    from sandbox.sweep import CaseProgress, check_metric, run_sweep
+    from sandbox.sweep import CaseProgress, RunnerError, check_metric, run_sweep
 
     out = Path(args.out)
     try:
@@ -58,6 +58,8 @@ def cmd_sweep(args) -> int:
                 runner,
                 None if args.quiet else progress,
             )
+    except RunnerError as exc:  # the local cluster did not start
+        raise CLIError(str(exc)) from exc
     except (ScenarioError, KeyError, TypeError, ValueError) as exc:
         raise CLIError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from exc
     md, js = out / "sweep.md", out / "sweep.json"
