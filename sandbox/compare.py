@@ -146,6 +146,7 @@ class RunRecord:
     wall_s: float = 0.0
     error: str | None = None
     verdict: dict[str, Any] | None = None  # sandbox.verdict.Verdict.as_dict()
+    cpu_s: float = 0.0  # CPU time of the flight's thread, s (sandbox.sweep.CaseResult.cpu_s)
     no_patrol: str | None = None  # why the controller did not patrol (sandbox.verdict.no_patrol_reason)
 
     @property
@@ -376,7 +377,7 @@ def compare(
 
     def fill(i: int, result: CaseResult) -> RunRecord:
         rec = records[i]
-        rec.wall_s = result.wall_s
+        rec.wall_s, rec.cpu_s = result.wall_s, result.cpu_s
         if result.error is not None:
             rec.error = result.error
         else:

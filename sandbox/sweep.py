@@ -481,14 +481,15 @@ class DaskRunner:
         warm: Sequence[str] = WARM_MODULES,
         background: bool = False,
     ):
-        try:
-            import dask  # noqa: F401 - checked here, so that a missing Dask is said at once
-            import distributed  # noqa: F401
-        except ImportError as exc:
+        import importlib.util
+
+        # found here, so that a missing Dask is said at once; imported where the cluster starts (in
+        # the background thread: importing distributed takes 0.2 s of CPU)
+        if any(importlib.util.find_spec(m) is None for m in ("dask", "distributed")):
             raise RuntimeError(
                 "parallel sweeps need Dask: pip install 'recon-sandbox[sweep]' (or dask[distributed]); "
                 "--jobs 1 runs serially without it"
-            ) from exc
+            )
         if n_workers is not None and not (isinstance(n_workers, int) and n_workers >= 1):
             raise ValueError(f"n_workers must be a positive integer, got {n_workers!r}")
         self._cluster: Any = None
@@ -1063,6 +1064,7 @@ class Sweep:
                         "no_patrol": r.record.no_patrol,
                         "error": r.record.error,
                         "wall_s": r.record.wall_s,
+                        "cpu_s": r.record.cpu_s,
                     }
                     for r in self.rows
                 ],
@@ -1206,7 +1208,7 @@ def run_sweep(
 
     def fill(result: CaseResult) -> SweepRow:
         row = rows[order[result.label]]
-        row.record.wall_s = result.wall_s
+        row.record.wall_s, row.record.cpu_s = result.wall_s, result.cpu_s
         if result.error is not None:
             row.record.error = result.error
         else:
