@@ -49,6 +49,12 @@ def test_compare_tables_on_short_runs(tmp_path):
     js = to_json(cmp)
     s = js["groups"][1]["summary"]["tsp"]["J"]
     assert s["q1"] <= s["median"] <= s["q3"] and s["n"] == 2
+    # the runner's accounting: every run's CPU (never more than its wall time: one thread) and the sums
+    assert all(0 < r.cpu_s <= r.wall_s + 0.05 for r in cmp.records)
+    t = js["timing"]
+    assert t["runner"] == "serial" and t["cases"] == 6 and t["slots"] == 1
+    assert t["case_cpu_s"] == pytest.approx(sum(r.cpu_s for r in cmp.records))
+    assert t["case_wall_s"] == pytest.approx(sum(r.wall_s for r in cmp.records)) and t["case_wall_s"] <= t["wall_s"]
     paths = write_outputs(cmp, tmp_path)
     assert {p.name for p in paths} == {"compare.md", "compare.json", "compare.png", "compare.svg"}
     json.loads((tmp_path / "compare.json").read_text())  # strict JSON: no NaN
