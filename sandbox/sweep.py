@@ -592,6 +592,9 @@ class DaskRunner:
         index: dict[Any, int] = {}  # future key -> case index
 
         def send() -> None:
+            nonlocal slots
+            if self._cluster is None:  # an existing scheduler's workers may come and go
+                slots = self.slots()
             # one case more than there are threads: a worker that finishes finds its next case at
             # the scheduler, not after a round trip through this process
             while pending and running.count() < slots + 1:

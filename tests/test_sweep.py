@@ -727,3 +727,27 @@ def test_a_local_cluster_that_does_not_start_in_the_background_is_one_line_and_s
             == "recon: error: the local Dask cluster did not start: OSError: no free port on 127.0.0.1"
         )
         assert err.count("recon: error") == 1
+
+
+def test_an_existing_scheduler_runs_the_cases_in_order_and_is_left_running():
+    """`--scheduler ADDR`: the runner connects as a client, sends the cases as its workers free up
+    (their number asked again as cases finish), returns them in order and leaves the cluster."""
+    pytest.importorskip("distributed")
+    from distributed import Client, LocalCluster
+
+    from sandbox.sweep import DaskRunner
+
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, protocol="tcp://", host="127.0.0.1", dashboard_address=":0"
+    ) as cl:
+        runner = DaskRunner(scheduler=cl.scheduler_address)
+        assert runner.description == f"dask scheduler {cl.scheduler_address}, 2 workers"
+        cases = [Case(f"c{i}", _boom if i == 3 else _square, (float(i),), kind="sq") for i in range(7)]
+        results = runner.map(cases)
+        runner.close()
+        assert [r.label for r in results] == [c.label for c in cases]
+        assert [r.value for r in results] == [0.0, 1.0, 4.0, None, 16.0, 25.0, 36.0]
+        assert results[3].error == "ValueError: case 3.0 cannot be flown"
+        assert runner.last_timing is not None and runner.last_timing.startup_s == 0.0
+        with Client(cl) as still:  # the cluster outlives the runner
+            assert len(still.scheduler_info()["workers"]) == 2
