@@ -50,7 +50,7 @@ import numpy as np
 from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, check_writable, parse_set
 from sandbox.metrics import METRICS, format_value, jsonable, patrol_metrics
 from sandbox.scenario import Scenario
-from sandbox.sweep import Case, CaseProgress, CaseResult, Runner, SerialRunner, make_runner
+from sandbox.sweep import Case, CaseProgress, CaseResult, Runner, RunnerError, SerialRunner, make_runner
 
 DEFAULT_CONTROLLERS = ("nmpc", "tsp", "greedy", "greedy-arrival", "hover")
 DEFAULT_DURATION_S = 120.0
@@ -146,6 +146,7 @@ class RunRecord:
     wall_s: float = 0.0
     error: str | None = None
     verdict: dict[str, Any] | None = None  # sandbox.verdict.Verdict.as_dict()
+    cpu_s: float = 0.0  # CPU time of the flight's thread, s (sandbox.sweep.CaseResult.cpu_s)
     no_patrol: str | None = None  # why the controller did not patrol (sandbox.verdict.no_patrol_reason)
 
     @property
@@ -182,6 +183,8 @@ class Comparison:
     groups: list[Group]
     records: list[RunRecord]
     settings: dict[str, Any]
+    #: Where the runner's time went (sandbox.sweep.MapTiming; None for a runner without it)
+    timing: Any = None
 
     def runs(self, group: str, controller: str) -> list[RunRecord]:
         return [r for r in self.records if r.group == group and r.controller == controller]
@@ -367,12 +370,14 @@ def compare(
                     f"{scenario.name}/{name}",
                     fly_case,
                     (scenario, name, duration, seed, visit_radius_m, save_runs_dir is not None),
+                    kind=name,  # a controller's flights cost about the same per simulated second
+                    size=duration,
                 )
             )
 
     def fill(i: int, result: CaseResult) -> RunRecord:
         rec = records[i]
-        rec.wall_s = result.wall_s
+        rec.wall_s, rec.cpu_s = result.wall_s, result.cpu_s
         if result.error is not None:
             rec.error = result.error
         else:
@@ -424,7 +429,8 @@ def compare(
         "rearm_m": max(1.5, visit_radius_m),
         "runner": active.description,  # where the runs flew (the results do not depend on it)
     }
-    return Comparison(usable, unavailable, groups, records, settings)
+    timing = getattr(active, "last_timing", None)
+    return Comparison(usable, unavailable, groups, records, settings, timing)
 
 
 def fly_case(
@@ -677,6 +683,8 @@ def to_json(cmp: Comparison) -> dict[str, Any]:
                 for g in cmp.groups
             ],
             "runs": [{**dataclasses.asdict(r), "status": r.status} for r in cmp.records],
+            # wall-clock measures of the runner (sandbox.sweep.MapTiming), like the runs' wall_s
+            "timing": None if cmp.timing is None else cmp.timing.as_dict(),
         }
     )
 
@@ -729,7 +737,8 @@ def start_runner(args) -> Runner:
     """The runner of --jobs / --scheduler, its failure to start as one line (CLIError): Dask
     missing, a scheduler that does not answer, a bad address."""
     try:
-        return make_runner(args.jobs, args.scheduler)
+        # a local cluster starts while the command loads its scenarios (RunnerError at the first map)
+        return make_runner(args.jobs, args.scheduler, background=True)
     except (ValueError, RuntimeError, OSError) as exc:
         raise CLIError(str(exc)) from exc
 
@@ -774,7 +783,7 @@ def cmd_compare(args) -> int:
                 runner=runner,
                 force=args.force,
             )
-    except RunDirError as exc:  # a run folder holds a run (no --force) or another writer holds it
+    except (RunDirError, RunnerError) as exc:  # a run folder is refused, or the local cluster did not start
         raise CLIError(str(exc)) from exc
     except (ScenarioError, KeyError, TypeError, ValueError) as exc:  # a KeyError's message without its quotes
         raise CLIError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from exc
@@ -782,6 +791,8 @@ def cmd_compare(args) -> int:
     cmp.settings["controllers_requested"] = names
     paths = write_outputs(cmp, out)
     print("\n".join(str(p) for p in paths))
+    if cmp.timing is not None and not args.quiet:
+        print(f"recon compare: {cmp.timing.line()}", file=sys.stderr)
     errors = [r for r in cmp.records if r.error]
     failed = [r for r in cmp.records if r.status == "failed"]
     if errors:
