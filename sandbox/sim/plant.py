@@ -100,6 +100,31 @@ class StepReport:
         return bool(self.contacts)
 
 
+def _rotation_into(quat, q4: np.ndarray, rot9: np.ndarray) -> tuple[float, float, float]:
+    """R of a PyBullet quaternion (x, y, z, w) written into rot9 (R's nine entries, row-major; the
+    Plant's preallocated buffer), and R's last column returned: the expressions of
+    `rotation_rows_from_quaternion` on Python floats, each product once, the norm the same BLAS
+    dot on the quaternion (q4, a buffer), so that the bits are those of the straightforward form
+    (tests/test_plant.py)."""
+    q4[:] = quat
+    n = math.sqrt(q4.dot(q4))
+    x, y, z, w = quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n
+    xx, yy, zz, xy, xz, yz, xw, yw, zw = x * x, y * y, z * z, x * y, x * z, y * z, x * w, y * w, z * w
+    r02, r12, r22 = 2 * (xz + yw), 2 * (yz - xw), 1 - 2 * (xx + yy)
+    rot9[:] = (
+        1 - 2 * (yy + zz),
+        2 * (xy - zw),
+        r02,
+        2 * (xy + zw),
+        1 - 2 * (xx + zz),
+        r12,
+        2 * (xz - yw),
+        2 * (yz + xw),
+        r22,
+    )
+    return r02, r12, r22
+
+
 class Plant:
     """A PyBullet world with the quadrotor, an optional floor and static obstacles.
 
@@ -317,33 +342,17 @@ class Plant:
             p.stepSimulation,
         )
         world, q4, rot, rot9, torque_w = p.WORLD_FRAME, self._q4, self._rot, self._rot9, self._torque_w
-        sqrt, matmul = math.sqrt, np.matmul
+        matmul = np.matmul
         # The body of this loop runs 12 times a control period, so it is written out: the rotation
-        # is model.rotations.rotation_rows_from_quaternion's expressions on Python floats, its
-        # norm the same BLAS dot on the quaternion; F_w = f_z R e3 is f_z times R's last column;
+        # is _rotation_into (rotation_rows_from_quaternion's expressions on Python floats, its
+        # norm the same BLAS dot on the quaternion); F_w = f_z R e3 is f_z times R's last column;
         # R tau stays NumPy's BLAS product (a Python sum would not reproduce its rounding), into a
         # preallocated R and result; PyBullet's arguments are passed by position (cheaper to parse);
         # the contact gate is _near_static's test inline. tests/test_plant.py holds it to the
         # straightforward form bit for bit.
         for _ in range(int(n_steps)):
             pos, quat = get_pose(body, cid)
-            q4[:] = quat
-            n = sqrt(q4.dot(q4))
-            x, y, z, w = quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n
-            # each product once (the expressions of rotation_rows_from_quaternion repeat them)
-            xx, yy, zz, xy, xz, yz, xw, yw, zw = x * x, y * y, z * z, x * y, x * z, y * z, x * w, y * w, z * w
-            r02, r12, r22 = 2 * (xz + yw), 2 * (yz - xw), 1 - 2 * (xx + yy)
-            rot9[:] = (
-                1 - 2 * (yy + zz),
-                2 * (xy - zw),
-                r02,
-                2 * (xy + zw),
-                1 - 2 * (xx + zz),
-                r12,
-                2 * (xz - yw),
-                2 * (yz + xw),
-                r22,
-            )
+            r02, r12, r22 = _rotation_into(quat, q4, rot9)
             matmul(rot, tau, out=torque_w)
             force(body, -1, [fz * r02, fz * r12, fz * r22], pos, world, cid)
             torque(body, -1, torque_w.tolist(), world, cid)
@@ -373,29 +382,14 @@ class Plant:
         contacts: list[Contact] = []
         allocation, body, boxes = self.mixer.allocation, self.drone_id, self._contact_boxes
         q4, rot, rot9, torque_w = self._q4, self._rot, self._rot9, self._torque_w
-        world, sqrt, matmul = p.WORLD_FRAME, math.sqrt, np.matmul
+        world, matmul = p.WORLD_FRAME, np.matmul
         # as in `step` (the same rotation, buffers and positional calls), with the lag, the drag
         # and the averages; tests/test_plant.py holds it to its straightforward form bit for bit
         for _ in range(n_steps):
             self.rotor_thrusts_n = self.rotor_thrusts_n + alpha * (f_target - self.rotor_thrusts_n)
             wrench = allocation @ self.rotor_thrusts_n  # Mixer.wrench without its checks
             pos, quat = p.getBasePositionAndOrientation(body, cid)
-            q4[:] = quat
-            n = sqrt(q4.dot(q4))
-            x, y, z, w = quat[0] / n, quat[1] / n, quat[2] / n, quat[3] / n
-            xx, yy, zz, xy, xz, yz, xw, yw, zw = x * x, y * y, z * z, x * y, x * z, y * z, x * w, y * w, z * w
-            r02, r12, r22 = 2 * (xz + yw), 2 * (yz - xw), 1 - 2 * (xx + yy)
-            rot9[:] = (
-                1 - 2 * (yy + zz),
-                2 * (xy - zw),
-                r02,
-                2 * (xy + zw),
-                1 - 2 * (xx + zz),
-                r12,
-                2 * (xz - yw),
-                2 * (yz + xw),
-                r22,
-            )
+            r02, r12, r22 = _rotation_into(quat, q4, rot9)
             fz = float(wrench[U.FZ])
             force_w = [fz * r02, fz * r12, fz * r22]
             if wind is not None:
