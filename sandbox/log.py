@@ -256,7 +256,7 @@ def package_versions() -> dict[str, str]:
     the code runs from a git checkout.
 
     Looked up once per process (a copy is returned): the two git calls and eight metadata
-    look-ups cost 10-70 ms, paid by every run of a sweep otherwise, and a process runs the
+    look-ups would otherwise be paid by every run of a sweep (docs/speed.md), and a process runs the
     code it imported, whatever is edited or committed later.
     """
     global _VERSIONS

@@ -383,16 +383,15 @@ class CostModel:
 
 
 #: Dask settings of the local cluster for CPU-bound cases of one thread each, whose cores the
-#: cluster's own housekeeping would otherwise share (figures in docs/sweeps.md): the worker's
-#: statistical profiler walks the running thread's stack every 10 ms (CPU and the GIL taken from
-#: the flight, for a dashboard nobody reads here); every server's event-loop watchdog ticks every
-#: 20 ms, its system monitor every 0.5 s and the worker's memory monitor every 0.1 s (together
-#: 0.05 of a core while the cases run; 0.02 with these intervals). worker-saturation 1.0: a worker
+#: cluster's own housekeeping would otherwise share (the measured costs are in docs/sweeps.md,
+#: "Where the parallel run lost"): the worker's statistical profiler walks the running thread's
+#: stack (CPU and the GIL taken from the flight, for a dashboard nobody reads here), and every
+#: server's event-loop watchdog, system monitor and memory monitor tick at intervals set longer
+#: here. worker-saturation 1.0: a worker
 #: is sent a case when its thread is free, the others wait at the scheduler in the order `map`
 #: chose. The nanny's environment of a new worker keeps OMP, MKL and OpenBLAS at one thread but
 #: drops Dask's MALLOC_TRIM_THRESHOLD_=65536: setting it turns off glibc's adaptive mmap threshold,
-#: so that every array above 128 KiB is mapped and unmapped anew (page faults: the flights' system
-#: time in the workers was 8 times the serial run's).
+#: so that every array above 128 KiB is mapped and unmapped anew (page faults in every flight).
 LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
     "distributed.nanny.pre-spawn-environ": {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1},
     "distributed.worker.profile.enabled": False,
@@ -425,7 +424,7 @@ def warm_worker(modules: Sequence[str]) -> float:
 
 #: What a worker imports when the runner starts (`warm_worker`): the modules a flight of
 #: sandbox.compare.fly_case loads (the controllers', CasADi's and the planner's SciPy parts among
-#: them: 0.3-0.5 s of CPU in a worker's first case otherwise).
+#: them), so that a worker's first case does not pay for them.
 WARM_MODULES = (
     "sandbox.compare",
     "sandbox.loop",
@@ -484,7 +483,7 @@ class DaskRunner:
         import importlib.util
 
         # found here, so that a missing Dask is said at once; imported where the cluster starts (in
-        # the background thread: importing distributed takes 0.2 s of CPU)
+        # the background thread, beside the command's own set-up)
         if any(importlib.util.find_spec(m) is None for m in ("dask", "distributed")):
             raise RuntimeError(
                 "parallel sweeps need Dask: pip install 'recon-sandbox[sweep]' (or dask[distributed]); "

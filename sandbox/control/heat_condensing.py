@@ -71,10 +71,9 @@ from sandbox.model.ocp import OCP
 from sandbox.params import HeatParams
 
 #: qp_heats = "auto": the most heats the QP holds, the real-time cap. The QP's Riccati recursion
-#: costs about (12 + K)^3 a stage; with K = 10 the reduced step was 4.2 ms at 50 POIs and 8.6 ms
-#: at 100 (issue 16's budgets: 5 and 12 ms), with K = 20 14.5 ms at 50 (docs/speed.md, "Many
-#: POIs"), and the full QP of 10 heats takes about 1.9 ms. Worlds with at most this many POIs
-#: (the five paper scenarios have 5) keep the full QP.
+#: costs about (12 + K)^3 a stage, so K is chosen by the measured step times at 50 and 100 POIs
+#: against issue 16's budgets (docs/speed.md, "Many POIs": K = 10 meets them, K = 20 does not).
+#: Worlds with at most this many POIs (the five paper scenarios have 5) keep the full QP.
 AUTO_QP_HEATS = 10
 
 

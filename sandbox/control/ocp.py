@@ -267,7 +267,7 @@ def nmpc_dynamics(params: Params, layout: ZetaLayout, settings: NMPCSettings, he
             # a_i t_i . (p_k - p_0)): the RTI's Gauss-Newton QP takes it exactly. With t_i taken
             # at each node's own position the QP lacked l's lateral curvature (1 / l), and its
             # full step flipped the plan from one side of the path to the other every period
-            # (the roll rate at +-2 rad/s, `obstacle` lost at 52 s; docs/nmpc.md "Cost-to-go").
+            # (the attitude lost in `obstacle`: docs/safety.md "The parks round" has the log).
             dx, dy = p_from[0] - poi_xy[:, 0], p_from[1] - poi_xy[:, 1]
             smooth = ca.sqrt(dx**2 + dy**2 + heat.sigma_max_m**2)
             xi_dot = xi_dot + a * (dx * p[2] + dy * p[3]) / smooth

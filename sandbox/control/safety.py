@@ -158,7 +158,7 @@ class SafetySettings:
         How the filter's safe acceleration becomes an input. "rate-limited" (default): the
         reference governor of the rate-limited recovery while |vx| and |vy| are within their
         bound plus speed_margin_m_s (normal flight: the Euler rates stay within theirs; at full
-        authority the filter's turns broke the roll-rate bound by 3-15 %, docs/safety.md),
+        authority the filter's turns broke the roll-rate bound in generated worlds, docs/safety.md),
         "lqr" beyond it (a drone flying past its speed bound at a wall brakes at once). "lqr":
         always as the recovery's "lqr", at once.
     recovery_rate_rad_s : float or None
