@@ -223,6 +223,12 @@ def register(sub) -> None:
         action="store_true",
         help="replace the runs already in OUT (otherwise refused, as `recon run` does; the folders are locked)",
     )
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="parameter override (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a parameter for every scenario (heat.rate_factor=0.1) or a controller's setting (controller.safe-nmpc.cost_to_go='\"geodesic\"'); repeatable",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_reproduce)

@@ -446,12 +446,14 @@ def _build(raw: dict[str, Any], source: Path, overrides: dict[str, Any]) -> Scen
     prefix = f"{DISTURBANCES}."
     disturbance_overrides = {k[len(prefix) :]: v for k, v in overrides.items() if k.startswith(prefix)}
     overrides = {k: v for k, v in overrides.items() if not k.startswith(prefix)}
+    controller_overrides = {k: v for k, v in overrides.items() if k.startswith(f"{CONTROLLER}.")}
+    overrides = {k: v for k, v in overrides.items() if k not in controller_overrides}
     params = _params(top, size, overrides)
     disturbances = _disturbances(top, disturbance_overrides)
     pois = _pois(top, size, params)
     obstacles = _obstacles(top, folder)
     start_xyz, start_yaw = _start(top, size, params)
-    controller = _controller(top)
+    controller = _controller(top, controller_overrides)
     return Scenario(
         name=top.get("name", _name, source.stem),
         description=top.get("description", _one_line, ""),
@@ -661,10 +663,15 @@ def _start(top: _Table, size: tuple[float, float], params: Params) -> tuple[tupl
     return xyz, yaw
 
 
-def _controller(top: _Table) -> dict[str, Any]:
+CONTROLLER = "controller"
+
+
+def _controller(top: _Table, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """[controller] name = "..." plus free-form settings tables [controller.<name>], kept as dicts
-    (each controller checks its own settings)."""
-    section = top.table("controller")
+    (each controller checks its own settings when it is built), then the caller's overrides:
+    'controller.name' and 'controller.<name>.<field>[.<field>...]' (the CLI's --set), so that
+    `recon run` and `recon reproduce` reach a controller's settings as a scenario file does."""
+    section = top.table(CONTROLLER)
     controller: dict[str, Any] = {"name": section.get("name", _name, DEFAULT_CONTROLLER)}
     for key, value in section.data.items():
         if key == "name":
@@ -676,6 +683,26 @@ def _controller(top: _Table) -> dict[str, Any]:
                 f"{_describe(value)}; the only plain key in [controller] is 'name'",
             )
         controller[key] = value
+    for key, value in (overrides or {}).items():
+        where = f"override '{key}'"
+        path = key.split(".")[1:]
+        if path == ["name"]:
+            controller["name"] = _name(value, where)
+            continue
+        if len(path) < 2 or not all(path):
+            raise _Invalid(
+                where,
+                "a controller override is 'controller.name=NAME' or 'controller.<name>.<field>=VALUE' "
+                '(e.g. controller.safe-nmpc.cost_to_go="geodesic")',
+            )
+        table = controller
+        for part in path[:-1]:
+            inner = table.get(part, {})
+            if not isinstance(inner, dict):
+                raise _Invalid(where, f"'{part}' is a value, not a settings table, in the scenario's [controller]")
+            table[part] = dict(inner)  # a copy: the file's tables (shared by other loads) stay as read
+            table = table[part]
+        table[path[-1]] = value
     return controller
 
 

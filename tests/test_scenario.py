@@ -184,6 +184,46 @@ def test_override_of_wrong_type_is_named():
         load_scenario("arena", {"heat.rate_factor": "fast"})
 
 
+def test_controller_overrides_reach_the_controller_tables(world):
+    """--set controller.<name>.<field>=value sets what a [controller.<name>] table would, nested
+    tables included, and leaves the file's own tables as read (a second load sees the file)."""
+    path = world(
+        toml(
+            extra='[controller]\nname = "nmpc"\n[controller.nmpc]\nd_backoff_m = 0.2\n[controller.nmpc.extra]\na = 1\n'
+        )
+    )
+    sc = load_scenario(
+        path,
+        {
+            "controller.name": "safe-nmpc",
+            "controller.nmpc.horizon_steps": 20,
+            "controller.nmpc.extra.b": 2,
+            "controller.safe-nmpc.safety.filter_attitude": "rate-limited",
+        },
+    )
+    assert sc.controller["name"] == "safe-nmpc"
+    assert sc.controller["nmpc"] == {"d_backoff_m": 0.2, "horizon_steps": 20, "extra": {"a": 1, "b": 2}}
+    assert sc.controller["safe-nmpc"] == {"safety": {"filter_attitude": "rate-limited"}}
+    plain = load_scenario(path)
+    assert plain.controller["nmpc"] == {"d_backoff_m": 0.2, "extra": {"a": 1}}
+    assert plain.controller["name"] != "safe-nmpc" and "safe-nmpc" not in plain.controller
+
+
+@pytest.mark.parametrize(
+    "key, value, match",
+    [
+        ("controller.nmpc", 1, r"override 'controller\.nmpc'.*controller\.<name>\.<field>=VALUE"),
+        ("controller.", 1, r"override 'controller\.'"),
+        ("controller.nmpc..x", 1, r"override 'controller\.nmpc\.\.x'"),
+        ("controller.name", "", r"override 'controller\.name'.*must not be empty"),
+        ("controller.name.x", 1, r"'name' is a value, not a settings table"),
+    ],
+)
+def test_bad_controller_overrides_are_named(key, value, match):
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario("obstacle", {key: value})
+
+
 def test_unknown_scenario_name_lists_the_available_ones():
     with pytest.raises(ScenarioError) as err:
         load_scenario("wal")
