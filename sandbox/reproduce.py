@@ -174,8 +174,10 @@ def cmd_reproduce(args) -> int:
         )
     except RunDirError as exc:  # a run folder holds a run (no --force) or another writer holds it
         raise CLIError(str(exc)) from exc
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CLIError(str(exc).strip("'\"")) from exc
+    except KeyError as exc:  # str(KeyError) quotes its message
+        raise CLIError(str(exc.args[0]) if exc.args else repr(exc)) from exc
+    except (TypeError, ValueError) as exc:
+        raise CLIError(str(exc)) from exc
     print(claims_markdown(claims))
     rows = [c for c in claims if c.holds is not None]
     for kind, title in TABLES.items():
