@@ -174,7 +174,7 @@ def test_cost_to_go_setting_refuses_unknown_values():
     assert NMPCParamLayout(3).size == 19  # no travel block: the paper's q, 6 per POI and psi_ray
     with pytest.raises(ValueError, match="cost_to_go_gain"):
         NMPCSettings(cost_to_go_gain=-1.0)
-    assert NMPCSettings().cost_to_go == "none"  # the default; the parks remedy is an option (docs/safety.md)
+    assert NMPCSettings().cost_to_go == "geodesic"  # the default: the parks remedy (docs/safety.md)
     assert NMPCSettings.from_preset("paper-literal").cost_to_go == "none"
     # without it the stage parameters are the paper's: no travel block
     assert NMPCParamLayout(3).size == NMPCParamLayout(3, cost_to_go=True).size - 5  # 3 gains, travel_from

@@ -151,7 +151,7 @@ class NMPCSettings:
     # it at 0; the printed law keeps cooling a POI at 0, and the heats' soft lower bound, an
     # exact penalty, then charged every plan passing a cold POI and flipped the RTI's plan
     # between two sides of its kink every period: parks, docs/safety.md); "paper": as printed
-    heat_cold: HeatCold = "paper"
+    heat_cold: HeatCold = "fading"
     # a cost-to-go beyond the horizon (docs/nmpc.md "Cost-to-go"), where the heat law's pull
     # (cooling wells of sigma <= 2 m) does not reach: "geodesic" (default) prices each metre of
     # geodesic path to the POI with the largest heat per metre at 1/v s of the current heat
@@ -159,7 +159,7 @@ class NMPCSettings:
     # direction at the measured position; sandbox.control.ocp.travel_gains), given per solve as
     # stage parameters; without it the drone parked while the heats rose (docs/safety.md, "The
     # parks round"); "none": the paper's cost alone
-    cost_to_go: CostToGo = "none"
+    cost_to_go: CostToGo = "geodesic"
     cost_to_go_gain: float = 1.0  # multiplies the travel gains (1: the travel heat as derived)
     # the model adds a constant world-frame acceleration (m/s^2), NMPC.known_acceleration_m_s2,
     # given per solve in the stage parameters: the hook of a disturbance observer (the wind's
@@ -636,14 +636,18 @@ class NMPC:
         plan and assumes q changes little between solves; a switch of target is a step in q (a
         new direction and size), and one step on it swung the attitude past its rate bounds
         (mix-002 of the generated family, docs/safety.md). Over a horizon the old target's pull
-        fades and the new one's grows. A cold start takes the new gains at once."""
+        fades and the new one's grows. When the plan is forgotten (reset, or a supervisor's
+        `drop_warm_start` after it flew the drone) the gains start again from 0: the first
+        solves are the paper's cost, and the travel term grows over a horizon. At full gain from
+        the first solve the drone launched at the rate bounds towards the target while a
+        compensation's bias observer was still converging (a plant 20 % heavier: vz -0.667 m/s
+        at 0.45 s, docs/safety.md "Defaults")."""
         lay = self._ocp.model.params if self._ocp is not None else None
         if not (isinstance(lay, NMPCParamLayout) and lay.cost_to_go):
             return
         target = self.travel_gains(zeta0)
-        if self._travel is None or self._warm is None:
-            self._travel = target
-            return
+        if self._travel is None:
+            self._travel = np.zeros_like(target)
         alpha = min(1.0, self.params.sim.control_period_s / self.params.mpc.horizon_s)
         self._travel = self._travel + alpha * (target - self._travel)
 

@@ -159,8 +159,10 @@ class SafetySettings:
         reference governor of the rate-limited recovery while |vx| and |vy| are within their
         bound plus speed_margin_m_s (normal flight: the Euler rates stay within theirs; at full
         authority the filter's turns broke the roll-rate bound in generated worlds, docs/safety.md),
-        "lqr" beyond it (a drone flying past its speed bound at a wall brakes at once). "lqr":
-        always as the recovery's "lqr", at once.
+        "lqr" beyond it (a drone flying past its speed bound at a wall brakes at once), and while
+        the recovery flies (the filter's acceleration is then realised as the recovery's own,
+        `recovery_attitude`: a bound is already broken and the governor delayed the escape from
+        an unseen corner, docs/safety.md). "lqr": always as the recovery's "lqr", at once.
     recovery_rate_rad_s : float or None
         The rate-limited recovery's bound on its Euler-rate set-points (rad/s). None:
         bounds.euler_rate_rad_s.
@@ -216,7 +218,7 @@ class SafetySettings:
     recovery_weights: LQRWeights | None = None
     recovery_bandwidth_rad_s: float = 2.0
     recovery_attitude: str = "lqr"
-    filter_attitude: str = "lqr"
+    filter_attitude: str = "rate-limited"
     recovery_rate_rad_s: float | None = None
     attitude_bandwidth_rad_s: float = 8.0
     recovery_lead_s: float = 0.25
@@ -741,9 +743,15 @@ class SafetyLayer:
             self.counts["qp_failures"] += 1
             worst = N[np.argmax(b - N @ a_des)]
             a_safe, slack = np.clip(worst * self.a_max, -self.a_max, self.a_max), math.nan
-        # normal flight: the speeds within the recovery's trigger (bound + speed_margin_m_s)
+        # normal flight: the speeds within the recovery's trigger (bound + speed_margin_m_s), and
+        # not the recovery's command being filtered (that one is realised as the recovery realises
+        # its own: a bound is broken already, and governing its escape from an unseen corner kept
+        # the drone in contact longer, docs/safety.md)
         in_flight = max(abs(x[S.VX]), abs(x[S.VY])) <= self.bounds.vxy_m_s + s.speed_margin_m_s
-        governed = s.filter_attitude == "rate-limited" and in_flight
+        if self.mode == "recovery":
+            governed = s.recovery_attitude == "rate-limited" and not self._tumbled
+        else:
+            governed = s.filter_attitude == "rate-limited" and in_flight
         return self.realise(x, a_safe, rate_limited=governed), True, qp_s, slack
 
     def recovery_command(self, x: np.ndarray) -> np.ndarray:
