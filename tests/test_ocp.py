@@ -309,3 +309,40 @@ def test_the_predicted_heat_of_a_cold_poi_stays_at_or_above_zero(form):
     drop_paper, drop_fading = 0.5 - out["paper"][1], 0.5 - out["fading"][1]
     assert drop_paper > 0.05
     assert drop_fading == pytest.approx(drop_paper, rel=2 * HEAT_COLD_SCALE / max(out["fading"][1], HEAT_COLD_SCALE))
+
+
+@pytest.mark.slow
+def test_the_rti_follows_ipopt_with_the_travel_term_grown():
+    """The one-step RTI against IPOPT with the cost-to-go's travel term at most of its size, on
+    states of IPOPT's own flight: from the recorded state of `distributed` at 20 s (where the
+    target's gain is at its cap and the plan turns the drone round at the rate bounds), the
+    states are IPOPT's predicted node 1 of each solve, so the closed loop has no gap between the
+    plan and the next state. The first thrusts agree to the bound of tests/test_nmpc_solvers.py
+    (0.1 N) once the gains have grown past 60 % of their target (the committed recorded states
+    come from flights without the cost-to-go, 1.7 rad/s in rate from its plan: docs/safety.md
+    "The remedy as the default")."""
+    from sandbox.bench import load_states
+    from sandbox.control.base import Observation
+    from sandbox.control.nmpc import NMPC
+
+    seg = next(s for s in load_states() if s.name == "distributed_1")
+    sc = load_scenario(seg.scenario)
+    ipopt, rti = NMPC(solver="ipopt"), NMPC()
+    ipopt.reset(sc)
+    rti.reset(sc)
+    obs, lay = seg.observations(1)[0], ipopt.layout
+    steps, share, d_thrust = 40, [], []
+    for k in range(steps):
+        u_ref = ipopt.act(obs)
+        u = rti.act(obs)
+        assert not ipopt.info.fallback and not rti.info.fallback
+        zeta0 = np.concatenate([obs.state, obs.distances_m, obs.heat])
+        target = rti.travel_gains(zeta0)
+        j = int(np.argmax(target))
+        share.append(rti._travel[j] / target[j])
+        d_thrust.append(abs(u[0] - u_ref[0]))
+        z = ipopt.predicted()["zeta"][1]
+        obs = Observation(obs.t_s + ipopt.dt, z[lay.iota], z[lay.d], np.maximum(z[lay.xi], 0.0))
+    late = np.asarray(share) > 0.6
+    assert late.sum() >= 10, f"the travel gains reached only {max(share):.0%} of their target"
+    assert max(np.asarray(d_thrust)[late]) <= 0.1, f"first thrusts differ by {max(np.asarray(d_thrust)[late]):.3g} N"
