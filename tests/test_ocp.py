@@ -332,7 +332,7 @@ def test_the_rti_follows_ipopt_with_the_travel_term_grown():
     rti.reset(sc)
     obs, lay = seg.observations(1)[0], ipopt.layout
     steps, share, d_thrust = 40, [], []
-    for k in range(steps):
+    for _ in range(steps):
         u_ref = ipopt.act(obs)
         u = rti.act(obs)
         assert not ipopt.info.fallback and not rti.info.fallback
