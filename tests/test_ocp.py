@@ -346,3 +346,31 @@ def test_the_rti_follows_ipopt_with_the_travel_term_grown():
     late = np.asarray(share) > 0.6
     assert late.sum() >= 10, f"the travel gains reached only {max(share):.0%} of their target"
     assert max(np.asarray(d_thrust)[late]) <= 0.1, f"first thrusts differ by {max(np.asarray(d_thrust)[late]):.3g} N"
+
+
+def test_the_travel_gains_grow_from_zero_after_the_plan_is_forgotten():
+    """NMPC._update_travel: at a reset, and after a supervisor's drop_warm_start, the filtered
+    travel gains start from 0 and approach the target's at the rate control period / horizon (a
+    start is a step in q as a target switch is; docs/nmpc.md "Starts")."""
+    from sandbox.bench import load_states
+    from sandbox.control.nmpc import NMPC
+
+    seg = next(s for s in load_states() if s.name == "distributed_1")
+    ctrl = NMPC()
+    ctrl.reset(load_scenario(seg.scenario))
+    lay = ctrl.ocp.model.params
+    alpha = ctrl.params.sim.control_period_s / ctrl.params.mpc.horizon_s
+    obs = seg.observations(3)
+
+    def gains_after(o):
+        ctrl.act(o)
+        zeta0 = np.concatenate([o.state, o.distances_m, o.heat])
+        return ctrl.stage_params(zeta0)[lay.travel], ctrl.travel_gains(zeta0)
+
+    a1, target1 = gains_after(obs[0])
+    assert target1.max() > 0 and np.allclose(a1, alpha * target1)
+    a2, target2 = gains_after(obs[1])
+    assert np.allclose(a2, a1 + alpha * (target2 - a1))
+    ctrl.drop_warm_start()
+    a3, target3 = gains_after(obs[2])
+    assert np.allclose(a3, alpha * target3)

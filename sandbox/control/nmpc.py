@@ -640,8 +640,8 @@ class NMPC:
         `drop_warm_start` after it flew the drone) the gains start again from 0: the first
         solves are the paper's cost, and the travel term grows over a horizon. At full gain from
         the first solve the drone launched at the rate bounds towards the target while a
-        compensation's bias observer was still converging (a plant 20 % heavier: vz -0.667 m/s
-        at 0.45 s, docs/safety.md "Defaults")."""
+        compensation's bias observer was still converging, and a heavier plant dove past the
+        vz bound (docs/safety.md, "The remedy as the default")."""
         lay = self._ocp.model.params if self._ocp is not None else None
         if not (isinstance(lay, NMPCParamLayout) and lay.cost_to_go):
             return
