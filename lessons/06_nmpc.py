@@ -187,7 +187,11 @@ else:
 # blocks must match to 1e-6. The distance block may not: how the rays' heading evolves over the horizon is a
 # modelling choice of the controller (at the time of writing the NMPC's owner is trying a
 # heading frozen at the measured yaw, `NMPCSettings.ray_yaw`), while your (4) uses
-# $\alpha_i + \psi_k$; the lesson prints that block's defect without asserting it.
+# $\alpha_i + \psi_k$; the lesson prints that block's defect without asserting it. The checker
+# predicts the heats with the printed law (5)-(7) alone (`cost_to_go = "none"`,
+# `heat_cold = "paper"`): the default's predictor adds a cost-to-go's travel term and fades the
+# cooling of a cold POI (docs/nmpc.md "Cost-to-go", docs/deviations.md 15c and 15d), which your
+# $f_\zeta$ is not asked to write.
 
 # %%
 model = QuadrotorModel(world.params.drone)
@@ -195,7 +199,8 @@ pois = world.poi_gains()
 angles = world.params.sensors.angles_rad
 nz = N_STATE + len(angles) + pois.n
 z_s, u_s = ca.SX.sym("z", nz), ca.SX.sym("u", 4)
-checker = NMPC(NMPCSettings.from_preset("default", solver="ipopt", tol=1e-8, max_iter=500))
+checker = NMPC(NMPCSettings.from_preset("default", solver="ipopt", tol=1e-8, max_iter=500,
+                                         cost_to_go="none", heat_cold="paper"))
 checker.reset(world)
 checker.act(Observation(t_s=float(default_run.t_s[-1]), state=default_run.state[-1],
                         distances_m=default_run.distances_m[-1], heat=default_run.heat[-1]))
