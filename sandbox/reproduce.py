@@ -230,7 +230,8 @@ def register(sub) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a parameter for every scenario (heat.rate_factor=0.1) or a controller's setting (controller.safe-nmpc.cost_to_go='\"geodesic\"'); repeatable",
+        help="override a parameter for every scenario (heat.rate_factor=0.1) or a controller's setting "
+        "(controller.safe-nmpc.cost_to_go='\"geodesic\"'); repeatable",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_reproduce)

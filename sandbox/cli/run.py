@@ -317,7 +317,8 @@ def register(sub) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a parameter, e.g. --set heat.rate_factor=0.1, or a controller's setting as a [controller.NAME] table would, e.g. --set controller.safe-nmpc.cost_to_go='\"geodesic\"' (repeatable)",
+        help="override a parameter, e.g. --set heat.rate_factor=0.1, or a controller's setting as a "
+        "[controller.NAME] table would, e.g. --set controller.safe-nmpc.cost_to_go='\"geodesic\"' (repeatable)",
     )
     p.add_argument("--gui", action="store_true", help="open the PyBullet GUI (needs a display; or xvfb-run)")
     p.add_argument("--record", metavar="FILE", help="write a top-view animation, FILE.gif or FILE.mp4")
