@@ -285,3 +285,23 @@ def test_reachable_pois_leave_out_those_the_world_check_cannot_reach():
     reach = worldgen.reachable_pois(wall)
     warned = [k for k in range(len(wall.pois)) if any(w.startswith(f"pois[{k}]") for w in wall.warnings)]
     assert warned == [3, 4] and reach == [0, 1, 2]
+
+
+@pytest.mark.slow
+def test_the_default_controller_meets_issue_10s_targets_on_the_generated_family(tmp_path):
+    """Issue 10's acceptance, flown as `recon worlds fly --count 4 --duration 90 --jobs 2` does:
+    the 36 generated worlds (4 seeds x 9 kinds), 90 s each, the default controller and the tsp
+    tour. Every world: a verdict OK (no fall, tumble or bound broken), 0 contact steps, every
+    reachable POI visited, no park; and the median J(default) / J(tsp) at most 1."""
+    rows = worldgen.fly_family(tmp_path, seeds=SEEDS, duration_s=90.0, jobs=2)
+    s = worldgen.fly_summary(rows)
+    assert s["worlds"] == len(SEEDS) * len(worldgen.KINDS) >= 30
+    bad = [
+        (r["world"], r["verdict"], r["contact_steps"], f"{r['visited']}/{r['reachable']}", r["parks"])
+        for r in rows
+        if r["controller"] == s["controller"]
+        and not (r["ok"] and r["contact_steps"] == 0 and r["visited"] == r["reachable"] and r["parks"] == 0)
+    ]
+    assert not bad, f"worlds missing a target (world, verdict, contact steps, visited, parks): {bad}"
+    assert s["median_heat_ratio"] <= 1.0, f"median J / J_tsp {s['median_heat_ratio']:.3f} > 1"
+    assert s["targets_met"]
