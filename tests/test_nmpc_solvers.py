@@ -749,3 +749,51 @@ def test_compiled_plan_check_equals_numpy():
             assert np.array_equal(ctrl._violations(Z, rows), S_np)
             assert ctrl._plan_cost(Z, U, S_np) == cost
             assert (S > 0).any() and (S == 0).any()
+
+
+@pytest.mark.parametrize(
+    "scenario, changes",
+    [
+        ("conglomerate", {}),
+        ("wall", {"rk4_substeps": 2}),
+        ("obstacle", {"known_acceleration": True, "cost_to_go": "geodesic", "heat_cold": "fading"}),
+        ("conglomerate", {"rti_eliminate_d": False, "heat_far": "paper"}),
+    ],
+)
+def test_chain_rule_linearisation_is_casadis_jacobian(scenario, changes):
+    """The stage linearisation by the chain rule through RK4's stages (rk4_chain_rule) gives F's
+    value to the last bit and CasADi's Jacobian of F to rounding, at seeded points around the
+    recorded states (every shape of F: substeps, the travel term, the known acceleration, the rays
+    kept as states); a stage function that is not RK4 of f is left to CasADi."""
+    import dataclasses
+
+    import casadi as ca
+
+    from sandbox.control.nmpc_solvers import RTIBase, rk4_chain_rule
+
+    ctrl = NMPC(solver="rti-hpipm", compile_stage=False, **changes)
+    ctrl.reset(load_scenario(scenario))
+    ocp = ctrl.ocp
+    assert ocp.model.linearisation is None  # the expanded F (the mapped one has its own)
+    rti = RTIBase(ocp, compile_stage=False, eliminate_d=ctrl.settings.rti_eliminate_d)
+    keep = rti.keep.tolist()
+    zs, us, qs = ca.SX.sym("z", ocp.nz), ca.SX.sym("u", ocp.nu), ca.SX.sym("q", ocp.model.params.size)
+    chain = rk4_chain_rule(ocp, rti.keep, zs, us, qs)
+    assert chain is not None
+    zn_f = ocp.model.F(zs, us, qs)[keep]
+    ref = ca.Function("ref", [zs, us, qs], [zn_f, ca.jacobian(zn_f, zs)[:, keep], ca.jacobian(zn_f, us)])
+    new = ca.Function("new", [zs, us, qs], list(chain))
+    rng = np.random.default_rng(16)
+    seg = next(s for s in load_states() if s.scenario == scenario)
+    for obs in seg.observations(6):
+        zeta = np.concatenate([obs.state, obs.distances_m, obs.heat])
+        zeta = zeta + rng.normal(0.0, 0.05, zeta.size)
+        u = ctrl.u_hover + rng.normal(0.0, 0.3, ocp.nu)
+        q = ctrl.stage_params(zeta)
+        (x0, A0, B0), (x1, A1, B1) = ([np.asarray(v) for v in f(zeta, u, q)] for f in (ref, new))
+        assert np.array_equal(x1, x0), "F's value to the last bit"
+        for got, want in ((A1, A0), (B1, B0)):
+            assert np.abs(got - want).max() <= 1e-13 * max(1.0, np.abs(want).max())
+    euler = ca.Function("F", [zs, us, qs], [zs + ocp.model.dt_s * ocp.model.f(zs, us, qs)])
+    other = dataclasses.replace(ocp, model=dataclasses.replace(ocp.model, F=euler))
+    assert rk4_chain_rule(other, rti.keep, zs, us, qs) is None, "an Euler step is not RK4"

@@ -403,6 +403,92 @@ def _runs(index: np.ndarray) -> list[tuple[slice, slice]]:
 
 
 # ================================================================================================
+# The stage linearisation by the chain rule through RK4's stages
+# ================================================================================================
+#: RK4 steps per interval tried when matching F to RK4 of the model's f (`rk4_chain_rule`)
+RK4_SUBSTEPS_TRIED = (1, 2, 3, 4)
+
+
+def _rk4_lin(f_lin, x, dx, h: float):
+    """One step of sandbox.model.quadrotor.rk4 on x (the same operations in the same order) with
+    the derivative dx = d x / d(z_0[keep], u) of the kept rows carried along; f_lin(x, dx) ->
+    (f(x), J_f dx) (dx None: the value alone)."""
+    k1, d1 = f_lin(x, dx)
+    k2, d2 = f_lin(x + h / 2 * k1, None if dx is None else dx + h / 2 * d1)
+    k3, d3 = f_lin(x + h / 2 * k2, None if dx is None else dx + h / 2 * d2)
+    k4, d4 = f_lin(x + h * k3, None if dx is None else dx + h * d3)
+    x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x_next, None if dx is None else dx + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
+
+
+def _same_values(fa: ca.Function, fb: ca.Function, ocp: OCP, n_points: int = 4) -> bool:
+    """fa and fb give the same bits at seeded points around hover (finite outputs only)."""
+    rng = np.random.default_rng(16)
+    for _ in range(n_points):
+        z = rng.normal(0.0, 0.3, ocp.nz)
+        u = 1.0 + rng.normal(0.0, 0.2, ocp.nu)
+        q = rng.uniform(0.5, 1.5, ocp.model.params.size)
+        a, b = np.asarray(fa(z, u, q)), np.asarray(fb(z, u, q))
+        if not (np.isfinite(a).all() and np.array_equal(a, b)):
+            return False
+    return True
+
+
+def rk4_chain_rule(ocp: OCP, keep: np.ndarray, zs, us, qs) -> tuple[ca.SX, ca.SX, ca.SX] | None:
+    """(F(z, u, q)[keep], A, B), A = dF[keep]/dz[keep] and B = dF[keep]/du by the chain rule
+    through RK4's stages (SX in zs, us, qs), or None where F is not RK4 of `ocp.model.f`.
+
+    CasADi's Jacobian of F carries each of the drone's 16 directions through every RK4 stage's
+    whole expression (the attitude dynamics and every POI's heat law). Here each stage evaluates
+    f's Jacobian J_f once and multiplies the carried derivative by it, which only touches J_f's
+    structural non-zeros (the heats depend on the position and their own value, the position's
+    rate is the velocity): about 40 % fewer instructions (docs/speed.md, "fourth pass"). The
+    value is F's own operations in F's order (the same bits, checked below); A and B equal
+    CasADi's to rounding (the same sums in another order).
+
+    F is matched at seeded points against RK4 of f with 1-4 steps an interval, bit for bit;
+    no match, or an eliminated state (a ray distance) that drives a kept one: None (the caller
+    differentiates F itself).
+    """
+    model = ocp.model
+    f = model.f
+    if f is None:
+        return None
+    nz, nu = model.nz, model.nu
+    keep_l = [int(i) for i in keep]
+    kept = set(keep_l)
+    elim = [i for i in range(nz) if i not in kept]
+    fz = f(zs, us, qs)
+    Jf = ca.jacobian(fz, ca.vertcat(zs, us))
+    if elim and Jf[keep_l, elim].nnz():
+        return None
+    nk = len(keep_l)
+    f_jac = ca.Function("rk4_stage_jac", [zs, us, qs], [fz, Jf[keep_l, keep_l + list(range(nz, nz + nu))]])
+    du = ca.horzcat(ca.SX(nu, nk), ca.SX.eye(nu))  # d u / d(z_0[keep], u): u is held over the step
+
+    def f_lin(x, dx):
+        if dx is None:
+            return f(x, us, qs), None
+        k, J = f_jac(x, us, qs)
+        return k, J @ ca.vertcat(dx, du)
+
+    F_keep = ca.Function("F_keep", [zs, us, qs], [model.F(zs, us, qs)[keep_l]])
+    for substeps in RK4_SUBSTEPS_TRIED:
+        h = model.dt_s / substeps
+        x = zs
+        for _ in range(substeps):
+            x, _ = _rk4_lin(f_lin, x, None, h)
+        if _same_values(ca.Function("rk4_keep", [zs, us, qs], [x[keep_l]]), F_keep, ocp):
+            break
+    else:
+        return None
+    x, dx = zs, ca.horzcat(ca.SX.eye(nk), ca.SX(nk, nu))
+    for _ in range(substeps):
+        x, dx = _rk4_lin(f_lin, x, dx, h)
+    return x[keep_l], dx[:, :nk], dx[:, nk:]
+
+
+# ================================================================================================
 # What every RTI backend shares
 # ================================================================================================
 class RTIBase:
@@ -427,8 +513,10 @@ class RTIBase:
         eliminate_d: bool = True,
         sqp_iterations: int = 1,
         cold_start_iterations: int = 30,
+        chain_rule: bool = True,
     ):
         self.ocp = ocp
+        self.chain_rule = chain_rule  # stage_linearisation by rk4_chain_rule where F allows it
         self.rays = ocp.model.rays if eliminate_d else None
         self.elim = np.array([], dtype=int) if self.rays is None else np.asarray(self.rays.index, dtype=int)
         self.keep = np.array([i for i in range(ocp.nz) if i not in set(self.elim.tolist())], dtype=int)
@@ -460,9 +548,13 @@ class RTIBase:
             zn_m, A_m, B_m = zn_m[keep], A_m[keep, keep], B_m[keep, :]
             return ca.Function(name, [zm, um, qm], [zn_m - A_m @ zm[keep] - B_m @ um, ca.densify(A_m), ca.densify(B_m)])
         zs, us, qs = ca.SX.sym("z", ocp.nz), ca.SX.sym("u", ocp.nu), ca.SX.sym("q", ocp.model.params.size)
-        zn = ocp.model.F(zs, us, qs)[keep]
-        A = ca.jacobian(zn, zs)[:, keep]
-        B = ca.jacobian(zn, us)
+        chain = rk4_chain_rule(ocp, self.keep, zs, us, qs) if self.chain_rule else None
+        if chain is not None:  # F is RK4 of ocp.model.f: A, B by the chain rule through its stages
+            zn, A, B = chain
+        else:  # any other F: CasADi's own Jacobian of it
+            zn = ocp.model.F(zs, us, qs)[keep]
+            A = ca.jacobian(zn, zs)[:, keep]
+            B = ca.jacobian(zn, us)
         return ca.Function(name, [zs, us, qs], [zn - A @ zs[keep] - B @ us, ca.densify(A), ca.densify(B)])
 
     def mapped_linearisation(self, name: str):

@@ -12,6 +12,14 @@ Euler's equation I omega_dot + omega x I omega = tau by T^T gives the same line.
 tests/test_quadrotor.py checks it against a Newton-Euler integration on SO(3); the printed
 form is kept as `torque_map="paper_printed"` to show that it is wrong once the drone tilts.
 
+How the Euler-Lagrange line is written out: with M = T^T I T, M^-1 = T^-1 I^-1 T^-T, so
+
+    eta_ddot = M^-1 (T^T tau - C eta_dot) = T^-1 ( I^-1 (tau - omega x I omega) - T_dot eta_dot )
+
+(Euler's equation in body rates, mapped back by T^-1 in closed form). The same equation as the
+solve of M, with less than half its operations (and of its derivatives: the NMPC's
+linearisation, docs/speed.md); the printed map keeps the solve.
+
 `QuadrotorModel(params.drone)` gives:
 - `f(x, u)` continuous dynamics (NumPy in, NumPy out) and `f_sym` the casadi.Function;
 - `step_rk4(x, u, dt)` one RK4 step, `rk4_sym(dt)` the casadi.Function of it;
@@ -32,6 +40,18 @@ from sandbox.params import DroneParams
 TORQUE_MAPS = ("euler_lagrange", "paper_printed")
 
 
+def _euler_rate_matrix_inverse(phi, theta):
+    """T(eta)^-1 in closed form (casadi): eta_dot = T^-1 omega_b (singular at theta = +-pi/2, as T)."""
+    cf, sf = ca.cos(phi), ca.sin(phi)
+    ct, st = ca.cos(theta), ca.sin(theta)
+    tt = st / ct
+    return ca.vertcat(
+        ca.horzcat(1.0, sf * tt, cf * tt),
+        ca.horzcat(0.0, cf, -sf),
+        ca.horzcat(0.0, sf / ct, cf / ct),
+    )
+
+
 def dynamics_expr(x, u, drone: DroneParams, torque_map: str = "euler_lagrange"):
     """Symbolic right-hand side x_dot = f(x, u) of equation (1) (x, u: casadi SX or MX)."""
     if torque_map not in TORQUE_MAPS:
@@ -43,16 +63,22 @@ def dynamics_expr(x, u, drone: DroneParams, torque_map: str = "euler_lagrange"):
     R = rotation_zyx(phi, theta, psi, ca)
     T = euler_rate_matrix(phi, theta, ca)
     T_dot = euler_rate_matrix_dot(phi, theta, eta_dot[0], eta_dot[1], ca)
-    inertia = ca.DM(drone.inertia_matrix)
     omega = T @ eta_dot
 
     e3 = ca.DM([0.0, 0.0, 1.0])
     p_ddot = -drone.gravity_m_s2 * e3 + (fz / drone.mass_kg) * (R @ e3)
 
-    M = T.T @ inertia @ T
-    C = T.T @ skew(omega, ca) @ inertia @ T + T.T @ inertia @ T_dot
-    generalised_torque = T.T @ tau if torque_map == "euler_lagrange" else T @ tau
-    eta_ddot = ca.solve(M, -C @ eta_dot + generalised_torque)
+    if torque_map == "euler_lagrange":  # T^-1 (I^-1 (tau - omega x I omega) - T_dot eta_dot)
+        j = drone.inertia_kg_m2  # the principal inertias (DroneParams.inertia_matrix is diagonal)
+        i_omega = ca.vertcat(j[0] * omega[0], j[1] * omega[1], j[2] * omega[2])
+        gyro = ca.cross(omega, i_omega)
+        v = ca.vertcat(*[(tau[i] - gyro[i]) / j[i] for i in range(3)]) - T_dot @ eta_dot
+        eta_ddot = _euler_rate_matrix_inverse(phi, theta) @ v
+    else:
+        inertia = ca.DM(drone.inertia_matrix)
+        M = T.T @ inertia @ T
+        C = T.T @ skew(omega, ca) @ inertia @ T + T.T @ inertia @ T_dot
+        eta_ddot = ca.solve(M, -C @ eta_dot + T @ tau)
 
     return ca.vertcat(x[VEL], eta_dot, p_ddot, eta_ddot)
 
