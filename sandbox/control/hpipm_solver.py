@@ -248,12 +248,15 @@ class HpipmQP:
         """The address of HPIPM's function `name` (for the compiled glue)."""
         return int(ctypes.cast(getattr(self.lib, name), ctypes.c_void_p).value or 0)
 
-    def one_call(self, ranges: list[tuple[str, int, int, np.ndarray, int]]) -> OneCallSolve | None:
+    def one_call(
+        self, ranges: list[tuple[str, int, int, np.ndarray, int]], plan: PlanLayout | None = None
+    ) -> OneCallSolve | None:
         """A `OneCallSolve` setting `ranges` (field, k0, k1, buffer, stride in doubles) before each
-        solve, or None without the compiled glue or the solution's numpy views."""
+        solve (and assembling the plan with `plan`), or None without the compiled glue or the
+        solution's numpy views."""
         if self.glue is None or self._ux_ptrs is None:
             return None
-        return OneCallSolve(self, ranges)
+        return OneCallSolve(self, ranges, plan)
 
     def setter(self, field: str):
         """d_ocp_qp_set_<field>, typed (stage, address of the column-major data, qp)."""
@@ -319,13 +322,58 @@ class HpipmQP:
         return X, U
 
 
+_vp, _ci = ctypes.c_void_p, ctypes.c_int
+
+
+class _Problem(ctypes.Structure):
+    """`recon_problem` of GLUE_C, field for field (pointers as void *)."""
+
+    _fields_ = [
+        (name, kind)
+        for names, kind in (
+            (("n_set",), _ci),
+            (("f", "k0", "k1", "data", "stride", "qp", "sol", "arg", "ws", "solve", "status", "iter"), _vp),
+            (("N",), _ci),
+            (("ux",), _vp),
+            (("nu", "nx"), _ci),
+            (("Xg", "Ug", "Xo", "Uo", "out"), _vp),
+            (("nz",), _ci),
+            (("keep",), _vp),
+            (("nr",), _ci),
+            (("elim",), _vp),
+            (("x_pos", "y_pos", "x_row", "y_row"), _ci),
+            (("z0", "ch", "sh", "Zo"), _vp),
+        )
+        for name in names
+    ]
+
+
+class PlanLayout:
+    """How `OneCallSolve` assembles the plan Z (nz, N+1) from the QP's solution: the QP's state p is
+    zeta row keep[p]; the eliminated ray distances (zeta rows elim) are rebuilt from the position
+    (QP rows x_pos, y_pos; zeta rows x_row, y_row) with the rays' cos and sin in ch, sh and the
+    measured zeta in z0, buffers the caller fills before each solve."""
+
+    def __init__(self, nz: int, keep: np.ndarray, elim: np.ndarray, pos: tuple[int, int, int, int], N: int):
+        self.nz = nz
+        self.keep = np.ascontiguousarray(keep, dtype=np.intc)
+        self.elim = np.ascontiguousarray(elim, dtype=np.intc)
+        self.pos = pos  # x_pos, y_pos, x_row, y_row
+        self.z0 = np.zeros(nz)
+        self.ch = np.zeros(max(len(elim), 1))
+        self.sh = np.zeros(max(len(elim), 1))
+        self.Zo = np.zeros((nz, N + 1))  # numpy's C order, as RTIBase's plans
+
+
 class OneCallSolve:
     """One QP solve as one compiled call (`recon_solve` of `GLUE_C`): the per-stage setters of the
     fixed buffers given at construction (their addresses are taken once: the buffers must be
     filled in place), the primal guess, HPIPM's interior point, its status and iterations, and
     the solution, instead of some fourteen ctypes calls a solve (docs/speed.md)."""
 
-    def __init__(self, hp: HpipmQP, ranges: list[tuple[str, int, int, np.ndarray, int]]):
+    def __init__(
+        self, hp: HpipmQP, ranges: list[tuple[str, int, int, np.ndarray, int]], plan: PlanLayout | None = None
+    ):
         assert hp.glue is not None and hp._ux_ptrs is not None
         self.hp, n = hp, len(ranges)
         self._buffers = [b for _, _, _, b, _ in ranges]  # kept alive: their addresses are in _data
@@ -336,7 +384,7 @@ class OneCallSolve:
         self._stride = (ctypes.c_long * n)(*[st for *_, st in ranges])
         self._n = n
         self._fns = [hp.function_address(f"d_ocp_qp_ipm_{f}") for f in ("solve", "get_status", "get_iter")]
-        self._out = np.zeros(2, dtype=np.intc)
+        self._out = np.zeros(3, dtype=np.intc)  # status, iterations, the solution finite (with a plan)
         N, nx, nu = hp.N, hp.nx[0], hp.nu[0]
         self.Xg = np.zeros((nx, N + 1), order="F")  # the primal guess, filled by the caller
         self.Ug = np.zeros((nu, N), order="F")
@@ -344,6 +392,33 @@ class OneCallSolve:
         self._U = np.zeros((nu, N), order="F")
         self._fixed = (self.Xg.ctypes.data, self.Ug.ctypes.data, self._out.ctypes.data)  # taken once
         self._fixed_out = (self._X.ctypes.data, self._U.ctypes.data)
+        # with a plan layout: every argument in one struct, one pointer a call (recon_solve_plan),
+        # and the plan Z assembled in C
+        self.plan = plan
+        self.X_out, self.U_out = self._X, self._U  # solve_plan's solution (U_out a copy a call)
+        self._problem: _Problem | None = None
+        if plan is not None:
+            x_pos, y_pos, x_row, y_row = plan.pos
+            self._problem = _Problem(
+                n, *(ctypes.cast(a, _vp) for a in (self._f, self._k0, self._k1, self._data, self._stride)),
+                hp.qp, hp.sol, hp.arg, hp.ws, *self._fns, N, ctypes.cast(hp._ux_ptrs, _vp), nu, nx,
+                self.Xg.ctypes.data, self.Ug.ctypes.data, self._X.ctypes.data, self._U.ctypes.data,
+                self._out.ctypes.data, plan.nz, plan.keep.ctypes.data, len(plan.elim), plan.elim.ctypes.data,
+                x_pos, y_pos, x_row, y_row, plan.z0.ctypes.data, plan.ch.ctypes.data, plan.sh.ctypes.data,
+                plan.Zo.ctypes.data,
+            )  # fmt: skip
+            self._problem_address = ctypes.addressof(self._problem)
+
+    def solve_plan(self) -> tuple[int, int, bool, np.ndarray]:
+        """(status, iterations, finite, Z) of a solve from the guess Xg, Ug with the plan layout:
+        Z (nz, N+1) the plan (a new array), `finite` whether every entry of the solution is; the
+        solution's U is `U_out` (a copy)."""
+        hp = self.hp
+        assert hp.glue is not None and self.plan is not None
+        hp.glue.solve_plan(self._problem_address)
+        out = self._out
+        self.X_out, self.U_out = self._X, self._U.copy()
+        return int(out[0]), int(out[1]), bool(out[2]), self.plan.Zo.copy()
 
     def __call__(self) -> tuple[int, int, np.ndarray, np.ndarray]:
         """(status, iterations, X (nx, N+1), U (nu, N)) of a solve from the guess Xg, Ug; X is this
@@ -455,6 +530,8 @@ class CFunction:
 #: every stage in a range, one copies the primal guess in or the solution out. The setters are
 #: HPIPM's own (passed as function pointers, so the same glue serves either HPIPM of hpipm_lib).
 GLUE_C = b"""
+#include <math.h>
+
 typedef void (*recon_setter)(int, double *, void *);
 
 void recon_set_stages(recon_setter f, void *qp, int k0, int k1, double *data, long stride)
@@ -498,6 +575,41 @@ void recon_solve(int n_set, recon_setter *f, int *k0, int *k1, double **data, lo
     iter(ws, out + 1);
     recon_ux(N, ux, nu, nx, Xo, Uo, 0);
 }
+
+/* recon_solve's arguments, and the plan it assembles (`OneCallSolve`: built once, one pointer a
+   call). Zo (nz, N+1), numpy's C order: the QP's state p is zeta row keep[p]; the eliminated ray
+   distance j (zeta row elim[j]) is (d0_j - ch_j dx) - sh_j dy with dx, dy the plan's position
+   minus z0's, numpy's operations in numpy's order (compiled without contraction: the same bits
+   as RTIBase.distances). out[2] = 1 when every entry of Xo and Uo is finite. */
+typedef struct {
+    int n_set; recon_setter *f; int *k0; int *k1; double **data; long *stride;
+    void *qp; void *sol; void *arg; void *ws; recon_ipm solve; recon_get status; recon_get iter;
+    int N; double **ux; int nu; int nx; double *Xg; double *Ug; double *Xo; double *Uo; int *out;
+    int nz; int *keep; int nr; int *elim; int x_pos; int y_pos; int x_row; int y_row;
+    double *z0; double *ch; double *sh; double *Zo;
+} recon_problem;
+
+void recon_solve_plan(recon_problem *p)
+{
+    int N = p->N, nx = p->nx, nu = p->nu, nz = p->nz, finite = 1;
+    recon_solve(p->n_set, p->f, p->k0, p->k1, p->data, p->stride, p->qp, p->sol, p->arg, p->ws,
+                p->solve, p->status, p->iter, N, p->ux, nu, nx, p->Xg, p->Ug, p->Xo, p->Uo, p->out);
+    for (long i = 0; i < (long)nx * (N + 1); i++)
+        if (!isfinite(p->Xo[i])) finite = 0;
+    for (long i = 0; i < (long)nu * N; i++)
+        if (!isfinite(p->Uo[i])) finite = 0;
+    p->out[2] = finite;
+    for (int k = 0; k <= N; k++) {
+        const double *x = p->Xo + (long)k * nx;
+        for (int i = 0; i < nx; i++)
+            p->Zo[(long)p->keep[i] * (N + 1) + k] = x[i];
+        if (p->nr) {
+            double dx = x[p->x_pos] - p->z0[p->x_row], dy = x[p->y_pos] - p->z0[p->y_row];
+            for (int j = 0; j < p->nr; j++)
+                p->Zo[(long)p->elim[j] * (N + 1) + k] = (p->z0[p->elim[j]] - p->ch[j] * dx) - p->sh[j] * dy;
+        }
+    }
+}
 """
 
 
@@ -507,7 +619,7 @@ class Glue:
     def __init__(self, cache=None):
         from sandbox.control.nmpc_solvers import compiled_source
 
-        path, _ = compiled_source("recon_hpipm_glue", GLUE_C, cache, ("-O2",))
+        path, _ = compiled_source("recon_hpipm_glue", GLUE_C, cache, ("-O2", "-ffp-contract=off"))
         lib = ctypes.CDLL(str(path))
         vp, ci, cl = ctypes.c_void_p, ctypes.c_int, ctypes.c_long
         self.set_stages = lib.recon_set_stages
@@ -519,6 +631,9 @@ class Glue:
         self.solve = lib.recon_solve
         self.solve.argtypes = [ci] + [vp] * 9 + [vp, vp, vp, ci, vp, ci, ci, vp, vp, vp, vp, vp]
         self.solve.restype = None
+        self.solve_plan = lib.recon_solve_plan
+        self.solve_plan.argtypes = [vp]
+        self.solve_plan.restype = None
         self.lib = lib
 
 
@@ -567,6 +682,9 @@ class DirectRTISolver(RTIBase):
         self._x0 = np.zeros(self.nx)  # x_0 = zeta_0 without d, HPIPM's box of stage 0
         self._ray_trig: tuple[float, np.ndarray, np.ndarray] | None = None  # _prepare's (psi, cos, sin)
         self._one: OneCallSolve | bool | None = None  # _one_call(): None not built yet, False none
+        pos = (self._x_pos or 0, self._y_pos or 0, 0 if r is None else r.x_index, 0 if r is None else r.y_index)
+        self._plan_layout = PlanLayout(self.ocp.nz, self.keep, self.elim, pos, self.ocp.N)
+        self._finite, self._Z = False, np.zeros((0, 0))  # the last one-call solve's (`_plan`)
 
     # ---------------------------------------------------------------- construction -----------
     def _linearisation(self) -> None:
@@ -681,6 +799,13 @@ class DirectRTISolver(RTIBase):
         if one is None:
             hp.set("lbx", 0, self._x0)
             hp.set("ubx", 0, self._x0)
+        if self._ray_angles is not None:  # the rays' cos and sin of this solve's heading
+            lay = self._plan_layout  # the plan's rays in C read them and zeta_0 there
+            psi = float(q[-1])
+            h = self._ray_angles + psi
+            ch, sh = np.cos(h, out=lay.ch), np.sin(h, out=lay.sh)
+            self._ray_trig = (psi, ch[:, None], sh[:, None])  # for `distances` after the QP
+            np.copyto(lay.z0, zeta0)
         nr, nh = len(self.d_rows), self.n_hs
         if not nr + nh:
             return
@@ -690,11 +815,9 @@ class DirectRTISolver(RTIBase):
         if nr:
             r = self.rays
             assert r is not None  # nr counts the eliminated rays
-            assert self._ray_angles is not None
-            psi = float(q[-1])
-            h = self._ray_angles + psi
-            ch, sh = np.cos(h), np.sin(h)
-            self._ray_trig = (psi, ch[:, None], sh[:, None])  # for `distances` after the QP
+            assert self._ray_trig is not None  # set above: the rows exist with the rays
+            _, ch, sh = self._ray_trig
+            ch, sh = ch[:, 0], sh[:, 0]
             C[:nr, self._x_pos, :] = -ch[:, None]
             C[:nr, self._y_pos, :] = -sh[:, None]
             off = zeta0[self.elim] + ch * zeta0[r.x_index] + sh * zeta0[r.y_index]
@@ -752,7 +875,7 @@ class DirectRTISolver(RTIBase):
                 C, lg, ug = self._row_data
                 ranges += [("C", 1, N + 1, C, n * nx), ("lg", 1, N + 1, lg, n), ("ug", 1, N + 1, ug, n)]
             ranges += [("A", 0, N, A, nx * nx), ("B", 0, N, B, nx * nu), ("b", 0, N, c, nx)]
-            self._one = self.hp.one_call(ranges) or False
+            self._one = self.hp.one_call(ranges, self._plan_layout) or False
         return self._one if isinstance(self._one, OneCallSolve) else None
 
     def _linearise(self, zeta0, q, Z, U) -> None:
@@ -778,12 +901,23 @@ class DirectRTISolver(RTIBase):
         hp.set_range("b", 0, N, c.ctypes.data, nx)
         self._lin_data = (c, A, B)
 
+    def _plan_finite(self, X: np.ndarray, Un: np.ndarray) -> bool:
+        if self._one_call() is not None:
+            return self._finite
+        return super()._plan_finite(X, Un)
+
+    def _plan(self, zeta0: np.ndarray, q: np.ndarray, X: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        if self._one_call() is not None:
+            return self._Z
+        return super()._plan(zeta0, q, X, shape)
+
     def _solve_qp(self, zeta0, Z, U):
         one = self._one_call()
-        if one is not None:
+        if one is not None:  # the plan assembled in C (`_plan`), its finiteness checked there
             np.take(Z, self.keep, axis=0, out=one.Xg)
             one.Ug[:] = U
-            status, it, X, Un = one()
+            status, it, self._finite, self._Z = one.solve_plan()
+            X, Un = one.X_out, one.U_out
         else:
             self.hp.set_guess(Z[self.keep], U)
             status, it = self.hp.solve()
@@ -800,6 +934,7 @@ class DirectRTISolver(RTIBase):
 __all__ = [
     "Glue",
     "OneCallSolve",
+    "PlanLayout",
     "fallback_message",
     "DirectRTISolver",
     "HpipmQP",

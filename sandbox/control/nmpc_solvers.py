@@ -636,21 +636,31 @@ class RTIBase:
             res.linearise_s += t2 - t1
             res.qp_s += time.perf_counter() - t2
             res.iterations += it
-            if status is not SolveStatus.SOLVED or not (np.isfinite(X).all() and np.isfinite(Un).all()):
+            if status is not SolveStatus.SOLVED or not self._plan_finite(X, Un):
                 res.status = SolveStatus.NUMERICAL if status is SolveStatus.SOLVED else status
                 res.message = message
                 break
-            Z = np.empty_like(Z)  # every row is written: the kept states, then the eliminated d
-            for zs, xs in self._keep_runs:
-                Z[zs] = X[xs]
-            if len(self.elim):
-                D = self.distances(zeta0, float(q[-1]), Z)
-                for zs, xs in self._elim_runs:
-                    Z[zs] = D[xs]
+            Z = self._plan(zeta0, q, X, Z.shape)
             U = np.asarray(Un)
         res.Z, res.U = Z, U
         res.total_s = time.perf_counter() - t0
         return res
+
+    def _plan_finite(self, X: np.ndarray, Un: np.ndarray) -> bool:
+        """Whether the QP's solution X (nx, N+1), U (nu, N) is finite."""
+        return bool(np.isfinite(X).all() and np.isfinite(Un).all())
+
+    def _plan(self, zeta0: np.ndarray, q: np.ndarray, X: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """The plan Z (nz, N+1) of the QP's states X: the kept rows, then the eliminated d rebuilt
+        from the position (`distances`)."""
+        Z = np.empty(shape)  # every row is written: the kept states, then the eliminated d
+        for zs, xs in self._keep_runs:
+            Z[zs] = X[xs]
+        if len(self.elim):
+            D = self.distances(zeta0, float(q[-1]), Z)
+            for zs, xs in self._elim_runs:
+                Z[zs] = D[xs]
+        return Z
 
     def _prepare(self, zeta0: np.ndarray, q: np.ndarray) -> None:
         """Per-solve data that depends on zeta0 and q only."""
