@@ -797,3 +797,36 @@ def test_chain_rule_linearisation_is_casadis_jacobian(scenario, changes):
     euler = ca.Function("F", [zs, us, qs], [zs + ocp.model.dt_s * ocp.model.f(zs, us, qs)])
     other = dataclasses.replace(ocp, model=dataclasses.replace(ocp.model, F=euler))
     assert rk4_chain_rule(other, rti.keep, zs, us, qs) is None, "an Euler step is not RK4"
+
+
+@needs_direct_hpipm
+def test_direct_rti_checks_the_whole_plan_it_assembles():
+    """The compiled call assembles the plan (the kept states and the rebuilt ray distances) and
+    checks every entry of it: a plan is ok and marked checked on a recorded state, a measured ray
+    distance that is not finite (the QP never sees it) makes the plan's rows non-finite and the
+    solve a NUMERICAL failure, and a result marked checked still fails on non-finite slacks."""
+    from sandbox.control.solve import Guess, SolveResult
+
+    ctrl = NMPC()
+    ctrl.reset(load_scenario("conglomerate"))
+    obs = load_states()[0].observations(3)
+    for o in obs:
+        ctrl.act(o)
+    assert ctrl.info.status == "solved"
+    res = ctrl._warm
+    assert res.plan_finite is True and res.ok
+    zeta0 = res.Z[:, 1].copy()
+    q = ctrl.stage_params(zeta0)
+    guess = ctrl._initial_guess(zeta0)
+    bad = zeta0.copy()
+    bad[ctrl.layout.d.start] = np.nan
+    out = ctrl.backend.solve(bad, q, guess, ctrl.halfspace_rows(guess))
+    assert out.status is SolveStatus.NUMERICAL and not out.ok
+    good = ctrl.backend.solve(zeta0, q, guess, ctrl.halfspace_rows(guess))
+    assert good.ok and np.isfinite(good.Z).all()
+    S = np.zeros((ctrl.ocp.constraints.n_slack, ctrl.N))
+    S[0, 0] = np.inf
+    checked = SolveResult(SolveStatus.SOLVED, Z=good.Z, U=good.U, S=S, plan_finite=True)
+    assert not checked.ok
+    assert not SolveResult(SolveStatus.SOLVED, Z=good.Z, U=good.U, plan_finite=False).ok
+    assert ctrl.rti._plan_checked() and isinstance(guess, Guess)

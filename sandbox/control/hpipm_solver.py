@@ -580,7 +580,7 @@ void recon_solve(int n_set, recon_setter *f, int *k0, int *k1, double **data, lo
    call). Zo (nz, N+1), numpy's C order: the QP's state p is zeta row keep[p]; the eliminated ray
    distance j (zeta row elim[j]) is (d0_j - ch_j dx) - sh_j dy with dx, dy the plan's position
    minus z0's, numpy's operations in numpy's order (compiled without contraction: the same bits
-   as RTIBase.distances). out[2] = 1 when every entry of Xo and Uo is finite. */
+   as RTIBase.distances). out[2] = 1 when every entry of the plan Zo and of Uo is finite. */
 typedef struct {
     int n_set; recon_setter *f; int *k0; int *k1; double **data; long *stride;
     void *qp; void *sol; void *arg; void *ws; recon_ipm solve; recon_get status; recon_get iter;
@@ -594,11 +594,6 @@ void recon_solve_plan(recon_problem *p)
     int N = p->N, nx = p->nx, nu = p->nu, nz = p->nz, finite = 1;
     recon_solve(p->n_set, p->f, p->k0, p->k1, p->data, p->stride, p->qp, p->sol, p->arg, p->ws,
                 p->solve, p->status, p->iter, N, p->ux, nu, nx, p->Xg, p->Ug, p->Xo, p->Uo, p->out);
-    for (long i = 0; i < (long)nx * (N + 1); i++)
-        if (!isfinite(p->Xo[i])) finite = 0;
-    for (long i = 0; i < (long)nu * N; i++)
-        if (!isfinite(p->Uo[i])) finite = 0;
-    p->out[2] = finite;
     for (int k = 0; k <= N; k++) {
         const double *x = p->Xo + (long)k * nx;
         for (int i = 0; i < nx; i++)
@@ -609,6 +604,11 @@ void recon_solve_plan(recon_problem *p)
                 p->Zo[(long)p->elim[j] * (N + 1) + k] = (p->z0[p->elim[j]] - p->ch[j] * dx) - p->sh[j] * dy;
         }
     }
+    for (long i = 0; i < (long)nz * (N + 1); i++)
+        if (!isfinite(p->Zo[i])) finite = 0;
+    for (long i = 0; i < (long)nu * N; i++)
+        if (!isfinite(p->Uo[i])) finite = 0;
+    p->out[2] = finite;
 }
 """
 
@@ -902,9 +902,12 @@ class DirectRTISolver(RTIBase):
         self._lin_data = (c, A, B)
 
     def _plan_finite(self, X: np.ndarray, Un: np.ndarray) -> bool:
-        if self._one_call() is not None:
+        if self._one_call() is not None:  # the whole plan Z and U, checked in the compiled call
             return self._finite
         return super()._plan_finite(X, Un)
+
+    def _plan_checked(self) -> bool:
+        return self._one_call() is not None
 
     def _plan(self, zeta0: np.ndarray, q: np.ndarray, X: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         if self._one_call() is not None:

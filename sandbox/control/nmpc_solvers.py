@@ -642,6 +642,8 @@ class RTIBase:
                 break
             Z = self._plan(zeta0, q, X, Z.shape)
             U = np.asarray(Un)
+        else:  # every SQP step solved: the plan's finiteness is known where the backend checked it all
+            res.plan_finite = True if self._plan_checked() else None
         res.Z, res.U = Z, U
         res.total_s = time.perf_counter() - t0
         return res
@@ -649,6 +651,11 @@ class RTIBase:
     def _plan_finite(self, X: np.ndarray, Un: np.ndarray) -> bool:
         """Whether the QP's solution X (nx, N+1), U (nu, N) is finite."""
         return bool(np.isfinite(X).all() and np.isfinite(Un).all())
+
+    def _plan_checked(self) -> bool:
+        """True when `_plan_finite` covered every entry of the plan `_plan` assembles (here the
+        rebuilt distances are not checked: SolveResult.ok checks the whole plan)."""
+        return False
 
     def _plan(self, zeta0: np.ndarray, q: np.ndarray, X: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """The plan Z (nz, N+1) of the QP's states X: the kept rows, then the eliminated d rebuilt
