@@ -342,7 +342,9 @@ class _Problem(ctypes.Structure):
             (("nr",), _ci),
             (("elim",), _vp),
             (("x_pos", "y_pos", "x_row", "y_row"), _ci),
-            (("z0", "ch", "sh", "Zo"), _vp),
+            (("z0", "ch", "sh", "Zo", "x0"), _vp),
+            (("ng", "g0", "nh", "hs_x", "hs_y"), _ci),
+            (("rows", "Cg", "lg"), _vp),
         )
         for name in names
     ]
@@ -355,6 +357,8 @@ class PlanLayout:
     measured zeta in z0, buffers the caller fills before each solve."""
 
     def __init__(self, nz: int, keep: np.ndarray, elim: np.ndarray, pos: tuple[int, int, int, int], N: int):
+        #: with `stage_data`: x_0 and the half-space rows written by the compiled call (`recon_stage_data`)
+        self.stage: tuple[np.ndarray, int, int, int, int, int, np.ndarray, np.ndarray] | None = None
         self.nz = nz
         self.keep = np.ascontiguousarray(keep, dtype=np.intc)
         self.elim = np.ascontiguousarray(elim, dtype=np.intc)
@@ -363,6 +367,11 @@ class PlanLayout:
         self.ch = np.zeros(max(len(elim), 1))
         self.sh = np.zeros(max(len(elim), 1))
         self.Zo = np.zeros((nz, N + 1))  # numpy's C order, as RTIBase's plans
+
+    def stage_data(self, x0: np.ndarray, ng: int, g0: int, nh: int, hs: tuple[int, int], C, lg) -> None:
+        """x_0's buffer, and the half-space rows' place: nh rows from general row g0 of the ng
+        rows of every stage, on the QP states hs = (x, y), in the buffers C (ng, nx, N), lg (ng, N)."""
+        self.stage = (x0, ng, g0, nh, hs[0], hs[1], C, lg)
 
 
 class OneCallSolve:
@@ -407,7 +416,18 @@ class OneCallSolve:
                 x_pos, y_pos, x_row, y_row, plan.z0.ctypes.data, plan.ch.ctypes.data, plan.sh.ctypes.data,
                 plan.Zo.ctypes.data,
             )  # fmt: skip
+            if plan.stage is not None:
+                x0, ng, g0, nh, hs_x, hs_y, C, lg = plan.stage
+                pr = self._problem
+                pr.x0, pr.ng, pr.g0, pr.nh, pr.hs_x, pr.hs_y = x0.ctypes.data, ng, g0, nh, hs_x, hs_y
+                pr.Cg, pr.lg = C.ctypes.data, lg.ctypes.data
             self._problem_address = ctypes.addressof(self._problem)
+
+    def set_rows(self, rows: np.ndarray) -> None:
+        """The half-space rows (N, nh, 3), C-contiguous, of the next `solve_plan` (with stage data;
+        the caller keeps `rows` alive until then)."""
+        assert self._problem is not None
+        self._problem.rows = rows.ctypes.data
 
     def solve_plan(self) -> tuple[int, int, bool, np.ndarray]:
         """(status, iterations, finite, Z) of a solve from the guess Xg, Ug with the plan layout:
@@ -587,11 +607,33 @@ typedef struct {
     int N; double **ux; int nu; int nx; double *Xg; double *Ug; double *Xo; double *Uo; int *out;
     int nz; int *keep; int nr; int *elim; int x_pos; int y_pos; int x_row; int y_row;
     double *z0; double *ch; double *sh; double *Zo;
+    double *x0; int ng; int g0; int nh; int hs_x; int hs_y; double *rows; double *Cg; double *lg;
 } recon_problem;
+
+/* Before the setters: x_0 = z0[keep] (stage 0's box) and node k+1's half-space rows j (rows[k][j]
+   = [n_x, n_y, b], numpy's C order) into the general rows g0 + j of the stage's C (ng, nx) and
+   lg (Fortran order, as DirectRTISolver._row_buffers): copies, as `_prepare`'s numpy. */
+static void recon_stage_data(recon_problem *p)
+{
+    int nx = p->nx, ng = p->ng;
+    for (int i = 0; i < nx; i++)
+        p->x0[i] = p->z0[p->keep[i]];
+    if (!p->nh || !p->rows)
+        return;
+    for (int k = 0; k < p->N; k++)
+        for (int j = 0; j < p->nh; j++) {
+            const double *r = p->rows + 3 * ((long)k * p->nh + j);
+            long g = p->g0 + j;
+            p->Cg[g + (long)ng * p->hs_x + (long)ng * nx * k] = r[0];
+            p->Cg[g + (long)ng * p->hs_y + (long)ng * nx * k] = r[1];
+            p->lg[g + (long)ng * k] = r[2];
+        }
+}
 
 void recon_solve_plan(recon_problem *p)
 {
     int N = p->N, nx = p->nx, nu = p->nu, nz = p->nz, finite = 1;
+    recon_stage_data(p);
     recon_solve(p->n_set, p->f, p->k0, p->k1, p->data, p->stride, p->qp, p->sol, p->arg, p->ws,
                 p->solve, p->status, p->iter, N, p->ux, nu, nx, p->Xg, p->Ug, p->Xo, p->Uo, p->out);
     for (int k = 0; k <= N; k++) {
@@ -685,6 +727,7 @@ class DirectRTISolver(RTIBase):
         pos = (self._x_pos or 0, self._y_pos or 0, 0 if r is None else r.x_index, 0 if r is None else r.y_index)
         self._plan_layout = PlanLayout(self.ocp.nz, self.keep, self.elim, pos, self.ocp.N)
         self._finite, self._Z = False, np.zeros((0, 0))  # the last one-call solve's (`_plan`)
+        self._rows_c = np.zeros((0, 0, 3))  # the half-space rows the one-call solve reads
 
     # ---------------------------------------------------------------- construction -----------
     def _linearisation(self) -> None:
@@ -794,18 +837,19 @@ class DirectRTISolver(RTIBase):
         """x_0 = zeta_0; the rays' rows d_i = d_i0 - [cos h, sin h] . (p - p0) >= lg at every node,
         then node k's half-spaces n_x x + n_y y >= b."""
         hp, N, nx = self.hp, self.ocp.N, self.nx
-        one = self._one_call()  # it sets every field below in its own call
-        np.take(zeta0, self.keep, out=self._x0)
+        one = self._one_call()  # it sets every field below in its own call (x_0 and the half-spaces
+        lay = self._plan_layout  # written there, from zeta_0 and the rows: `recon_stage_data`)
         if one is None:
+            np.take(zeta0, self.keep, out=self._x0)
             hp.set("lbx", 0, self._x0)
             hp.set("ubx", 0, self._x0)
+        else:
+            np.copyto(lay.z0, zeta0)
         if self._ray_angles is not None:  # the rays' cos and sin of this solve's heading
-            lay = self._plan_layout  # the plan's rays in C read them and zeta_0 there
             psi = float(q[-1])
             h = self._ray_angles + psi
-            ch, sh = np.cos(h, out=lay.ch), np.sin(h, out=lay.sh)
+            ch, sh = np.cos(h, out=lay.ch), np.sin(h, out=lay.sh)  # the plan's rays in C read them
             self._ray_trig = (psi, ch[:, None], sh[:, None])  # for `distances` after the QP
-            np.copyto(lay.z0, zeta0)
         nr, nh = len(self.d_rows), self.n_hs
         if not nr + nh:
             return
@@ -826,9 +870,13 @@ class DirectRTISolver(RTIBase):
         if nh:
             rows = self.rows
             assert rows is not None  # nh counts their rows
-            C[nr:, self._hs_x, :] = rows[:, :, 0].T
-            C[nr:, self._hs_y, :] = rows[:, :, 1].T
-            lg[nr:] = rows[:, :, 2].T
+            if one is not None:
+                self._rows_c = np.ascontiguousarray(rows)  # kept until the solve reads it
+                one.set_rows(self._rows_c)
+            else:
+                C[nr:, self._hs_x, :] = rows[:, :, 0].T
+                C[nr:, self._hs_y, :] = rows[:, :, 1].T
+                lg[nr:] = rows[:, :, 2].T
         if one is not None:
             return
         n = nr + nh
@@ -869,11 +917,15 @@ class DirectRTISolver(RTIBase):
                 ("ubx", 0, 1, self._x0, nx),
             ]
             n = len(self.d_rows) + self.n_hs
+            hs = (self._hs_x or 0, self._hs_y or 0)
             if n:
                 if self._row_data is None:
                     self._row_data = self._row_buffers()
                 C, lg, ug = self._row_data
                 ranges += [("C", 1, N + 1, C, n * nx), ("lg", 1, N + 1, lg, n), ("ug", 1, N + 1, ug, n)]
+                self._plan_layout.stage_data(self._x0, n, len(self.d_rows), self.n_hs, hs, C, lg)
+            else:
+                self._plan_layout.stage_data(self._x0, 0, 0, 0, hs, self._x0, self._x0)
             ranges += [("A", 0, N, A, nx * nx), ("B", 0, N, B, nx * nu), ("b", 0, N, c, nx)]
             self._one = self.hp.one_call(ranges, self._plan_layout) or False
         return self._one if isinstance(self._one, OneCallSolve) else None
