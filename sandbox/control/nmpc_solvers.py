@@ -289,6 +289,20 @@ double recon_plan(int nz, int nu, int N, const double *Z, const double *U, int n
     }
     return stage_factor * (stage + slack) + recon_sum(work, nz);
 }
+
+/* recon_plan's arguments in one struct (PlanCheck: built once, one pointer a call) */
+typedef struct {
+    int nz; int nu; int N; const double *Z; const double *U; int n_soft; const long *idx;
+    const double *lo; const double *hi; int nh; long hx; long hy; const double *rows;
+    const double *q; const double *r; const double *qf; const double *uref; const double *rho;
+    double stage_factor; double *S; double *work; double cost;
+} recon_plan_args;
+
+void recon_plan_packed(recon_plan_args *a)
+{
+    a->cost = recon_plan(a->nz, a->nu, a->N, a->Z, a->U, a->n_soft, a->idx, a->lo, a->hi, a->nh, a->hx,
+                         a->hy, a->rows, a->q, a->r, a->qf, a->uref, a->rho, a->stage_factor, a->S, a->work);
+}
 """
 _PLAN_LIB: list = []  # [the compiled PLAN_C or None], filled on first use
 
@@ -312,14 +326,24 @@ def _plan_lib():
                     for a in [rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)]
                 )
                 if same:
-                    fn = lib.recon_plan
-                    vp, ci, cl, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_long, ctypes.c_double
-                    fn.argtypes = [ci, ci, ci, vp, vp, ci, vp, vp, vp, ci, cl, cl, vp, vp, vp, vp, vp, vp, cd, vp, vp]
-                    fn.restype = ctypes.c_double
+                    fn = lib.recon_plan_packed
+                    fn.argtypes, fn.restype = [ctypes.c_void_p], None
             except (RuntimeError, OSError):
                 fn = None
         _PLAN_LIB.append(fn)
     return _PLAN_LIB[0]
+
+
+def _plan_args_type():
+    """The ctypes mirror of PLAN_C's `recon_plan_args`."""
+    import ctypes
+
+    ci, cl, cd, vp = ctypes.c_int, ctypes.c_long, ctypes.c_double, ctypes.c_void_p
+    fields = [("nz", ci), ("nu", ci), ("N", ci), ("Z", vp), ("U", vp), ("n_soft", ci), ("idx", vp)]
+    fields += [("lo", vp), ("hi", vp), ("nh", ci), ("hx", cl), ("hy", cl), ("rows", vp)]
+    fields += [(n, vp) for n in ("q", "r", "qf", "uref", "rho")]
+    fields += [("stage_factor", cd), ("S", vp), ("work", vp), ("cost", cd)]
+    return type("recon_plan_args", (ctypes.Structure,), {"_fields_": fields})
 
 
 class PlanCheck:
@@ -350,7 +374,7 @@ class PlanCheck:
         self._S = np.zeros((self.n_slack, N))
         self._empty = None if hs is None else hs.empty(N)
         self._buffers = (self._Z, self._U, self._rows, self._S)
-        self._args = (
+        self._struct = _plan_args_type()(
             self.nz,
             self.nu,
             N,
@@ -369,10 +393,12 @@ class PlanCheck:
             qf,
             uref,
             rho,
-            ctypes.c_double(cost.stage_factor),
+            float(cost.stage_factor),
             self._S.ctypes.data,
             self._work.ctypes.data,
+            0.0,
         )
+        self._address = ctypes.addressof(self._struct)
 
     @classmethod
     def build(cls, ocp: OCP) -> PlanCheck | None:
@@ -387,8 +413,8 @@ class PlanCheck:
             src = self._empty if rows is None else rows
             assert src is not None  # nh rows: the half-spaces exist
             np.copyto(self._rows, src)
-        cost = self._fn(*self._args)
-        return self._S.copy(), float(cost)
+        self._fn(self._address)
+        return self._S.copy(), float(self._struct.cost)
 
 
 def _runs(index: np.ndarray) -> list[tuple[slice, slice]]:
