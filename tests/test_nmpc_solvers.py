@@ -804,7 +804,8 @@ def test_direct_rti_checks_the_whole_plan_it_assembles():
     """The compiled call assembles the plan (the kept states and the rebuilt ray distances) and
     checks every entry of it: a plan is ok and marked checked on a recorded state, a measured ray
     distance that is not finite (the QP never sees it) makes the plan's rows non-finite and the
-    solve a NUMERICAL failure, and a result marked checked still fails on non-finite slacks."""
+    solve a NUMERICAL failure, and a result marked checked still fails on non-finite slacks or on
+    a plan put in its Z afterwards (as HeatReducedRTI does with the far heats)."""
     from sandbox.control.solve import Guess, SolveResult
 
     ctrl = NMPC()
@@ -814,7 +815,7 @@ def test_direct_rti_checks_the_whole_plan_it_assembles():
         ctrl.act(o)
     assert ctrl.info.status == "solved"
     res = ctrl._warm
-    assert res.plan_finite is True and res.ok
+    assert res.finite_plan is not None and res.finite_plan[0] is res.Z and res.ok
     zeta0 = res.Z[:, 1].copy()
     q = ctrl.stage_params(zeta0)
     guess = ctrl._initial_guess(zeta0)
@@ -826,7 +827,10 @@ def test_direct_rti_checks_the_whole_plan_it_assembles():
     assert good.ok and np.isfinite(good.Z).all()
     S = np.zeros((ctrl.ocp.constraints.n_slack, ctrl.N))
     S[0, 0] = np.inf
-    checked = SolveResult(SolveStatus.SOLVED, Z=good.Z, U=good.U, S=S, plan_finite=True)
-    assert not checked.ok
-    assert not SolveResult(SolveStatus.SOLVED, Z=good.Z, U=good.U, plan_finite=False).ok
+    checked = SolveResult(SolveStatus.SOLVED, Z=good.Z, U=good.U, S=S, finite_plan=(good.Z, good.U))
+    assert not checked.ok, "the slacks are still checked"
+    Z_bad = good.Z.copy()
+    Z_bad[0, 3] = np.nan
+    replaced = SolveResult(SolveStatus.SOLVED, Z=Z_bad, U=good.U, finite_plan=(good.Z, good.U))
+    assert not replaced.ok, "a plan put in Z after the backend's check is checked again"
     assert ctrl.rti._plan_checked() and isinstance(guess, Guess)

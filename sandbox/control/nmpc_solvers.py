@@ -669,7 +669,8 @@ class RTIBase:
             Z = self._plan(zeta0, q, X, Z.shape)
             U = np.asarray(Un)
         else:  # every SQP step solved: the plan's finiteness is known where the backend checked it all
-            res.plan_finite = True if self._plan_checked() else None
+            if self._plan_checked():
+                res.finite_plan = (Z, U)
         res.Z, res.U = Z, U
         res.total_s = time.perf_counter() - t0
         return res

@@ -66,9 +66,10 @@ class SolveResult:
         The solver's own words (IPOPT's return status, HPIPM's status, ...).
     traceback : str or None
         The formatted traceback of an unexpected exception.
-    plan_finite : bool or None
-        Set by a backend that checked every entry of Z and U itself (the direct RTI, in its
-        compiled call): `ok` then checks only S. None: `ok` checks them all.
+    finite_plan : (Z, U) or None
+        The very arrays Z and U a backend found finite itself (the direct RTI, in its compiled
+        call): while they are still this result's Z and U, `ok` checks only S. None, or another
+        array put in Z or U since: `ok` checks them all.
     """
 
     status: SolveStatus
@@ -84,15 +85,16 @@ class SolveResult:
     total_s: float = 0.0
     message: str = ""
     traceback: str | None = None
-    plan_finite: bool | None = None
+    finite_plan: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def ok(self) -> bool:
         """SOLVED with a finite plan."""
         if self.status is not SolveStatus.SOLVED or self.Z is None or self.U is None:
             return False
-        if self.plan_finite is not None:  # Z and U checked by the backend
-            return self.plan_finite and (self.S is None or bool(np.isfinite(self.S).all()))
+        checked = self.finite_plan
+        if checked is not None and checked[0] is self.Z and checked[1] is self.U:  # the backend checked them
+            return self.S is None or bool(np.isfinite(self.S).all())
         return all(bool(np.isfinite(a).all()) for a in (self.Z, self.U, self.S) if a is not None)
 
     @classmethod
