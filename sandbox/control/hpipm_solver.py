@@ -616,6 +616,8 @@ typedef struct {
 static void recon_stage_data(recon_problem *p)
 {
     int nx = p->nx, ng = p->ng;
+    if (!p->x0)  /* no stage data (PlanLayout.stage_data not given): the caller set them */
+        return;
     for (int i = 0; i < nx; i++)
         p->x0[i] = p->z0[p->keep[i]];
     if (!p->nh || !p->rows)
