@@ -749,3 +749,88 @@ def test_compiled_plan_check_equals_numpy():
             assert np.array_equal(ctrl._violations(Z, rows), S_np)
             assert ctrl._plan_cost(Z, U, S_np) == cost
             assert (S > 0).any() and (S == 0).any()
+
+
+@pytest.mark.parametrize(
+    "scenario, changes",
+    [
+        ("conglomerate", {}),
+        ("wall", {"rk4_substeps": 2}),
+        ("obstacle", {"known_acceleration": True, "cost_to_go": "geodesic", "heat_cold": "fading"}),
+        ("conglomerate", {"rti_eliminate_d": False, "heat_far": "paper"}),
+    ],
+)
+def test_chain_rule_linearisation_is_casadis_jacobian(scenario, changes):
+    """The stage linearisation by the chain rule through RK4's stages (rk4_chain_rule) gives F's
+    value to the last bit and CasADi's Jacobian of F to rounding, at seeded points around the
+    recorded states (every shape of F: substeps, the travel term, the known acceleration, the rays
+    kept as states); a stage function that is not RK4 of f is left to CasADi."""
+    import dataclasses
+
+    import casadi as ca
+
+    from sandbox.control.nmpc_solvers import RTIBase, rk4_chain_rule
+
+    ctrl = NMPC(solver="rti-hpipm", compile_stage=False, **changes)
+    ctrl.reset(load_scenario(scenario))
+    ocp = ctrl.ocp
+    assert ocp.model.linearisation is None  # the expanded F (the mapped one has its own)
+    rti = RTIBase(ocp, compile_stage=False, eliminate_d=ctrl.settings.rti_eliminate_d)
+    keep = rti.keep.tolist()
+    zs, us, qs = ca.SX.sym("z", ocp.nz), ca.SX.sym("u", ocp.nu), ca.SX.sym("q", ocp.model.params.size)
+    chain = rk4_chain_rule(ocp, rti.keep, zs, us, qs)
+    assert chain is not None
+    zn_f = ocp.model.F(zs, us, qs)[keep]
+    ref = ca.Function("ref", [zs, us, qs], [zn_f, ca.jacobian(zn_f, zs)[:, keep], ca.jacobian(zn_f, us)])
+    new = ca.Function("new", [zs, us, qs], list(chain))
+    rng = np.random.default_rng(16)
+    seg = next(s for s in load_states() if s.scenario == scenario)
+    for obs in seg.observations(6):
+        zeta = np.concatenate([obs.state, obs.distances_m, obs.heat])
+        zeta = zeta + rng.normal(0.0, 0.05, zeta.size)
+        u = ctrl.u_hover + rng.normal(0.0, 0.3, ocp.nu)
+        q = ctrl.stage_params(zeta)
+        (x0, A0, B0), (x1, A1, B1) = ([np.asarray(v) for v in f(zeta, u, q)] for f in (ref, new))
+        assert np.array_equal(x1, x0), "F's value to the last bit"
+        for got, want in ((A1, A0), (B1, B0)):
+            assert np.abs(got - want).max() <= 1e-13 * max(1.0, np.abs(want).max())
+    euler = ca.Function("F", [zs, us, qs], [zs + ocp.model.dt_s * ocp.model.f(zs, us, qs)])
+    other = dataclasses.replace(ocp, model=dataclasses.replace(ocp.model, F=euler))
+    assert rk4_chain_rule(other, rti.keep, zs, us, qs) is None, "an Euler step is not RK4"
+
+
+@needs_direct_hpipm
+def test_direct_rti_checks_the_whole_plan_it_assembles():
+    """The compiled call assembles the plan (the kept states and the rebuilt ray distances) and
+    checks every entry of it: a plan is ok and marked checked on a recorded state, a measured ray
+    distance that is not finite (the QP never sees it) makes the plan's rows non-finite and the
+    solve a NUMERICAL failure, and a result marked checked still fails on non-finite slacks or on
+    a plan put in its Z afterwards (as HeatReducedRTI does with the far heats)."""
+    from sandbox.control.solve import Guess, SolveResult
+
+    ctrl = NMPC()
+    ctrl.reset(load_scenario("conglomerate"))
+    obs = load_states()[0].observations(3)
+    for o in obs:
+        ctrl.act(o)
+    assert ctrl.info.status == "solved"
+    res = ctrl._warm
+    assert res.finite_plan is not None and res.finite_plan[0] is res.Z and res.ok
+    zeta0 = res.Z[:, 1].copy()
+    q = ctrl.stage_params(zeta0)
+    guess = ctrl._initial_guess(zeta0)
+    bad = zeta0.copy()
+    bad[ctrl.layout.d.start] = np.nan
+    out = ctrl.backend.solve(bad, q, guess, ctrl.halfspace_rows(guess))
+    assert out.status is SolveStatus.NUMERICAL and not out.ok
+    good = ctrl.backend.solve(zeta0, q, guess, ctrl.halfspace_rows(guess))
+    assert good.ok and np.isfinite(good.Z).all()
+    S = np.zeros((ctrl.ocp.constraints.n_slack, ctrl.N))
+    S[0, 0] = np.inf
+    checked = SolveResult(SolveStatus.SOLVED, Z=good.Z, U=good.U, S=S, finite_plan=(good.Z, good.U))
+    assert not checked.ok, "the slacks are still checked"
+    Z_bad = good.Z.copy()
+    Z_bad[0, 3] = np.nan
+    replaced = SolveResult(SolveStatus.SOLVED, Z=Z_bad, U=good.U, finite_plan=(good.Z, good.U))
+    assert not replaced.ok, "a plan put in Z after the backend's check is checked again"
+    assert ctrl.rti._plan_checked() and isinstance(guess, Guess)

@@ -289,6 +289,20 @@ double recon_plan(int nz, int nu, int N, const double *Z, const double *U, int n
     }
     return stage_factor * (stage + slack) + recon_sum(work, nz);
 }
+
+/* recon_plan's arguments in one struct (PlanCheck: built once, one pointer a call) */
+typedef struct {
+    int nz; int nu; int N; const double *Z; const double *U; int n_soft; const long *idx;
+    const double *lo; const double *hi; int nh; long hx; long hy; const double *rows;
+    const double *q; const double *r; const double *qf; const double *uref; const double *rho;
+    double stage_factor; double *S; double *work; double cost;
+} recon_plan_args;
+
+void recon_plan_packed(recon_plan_args *a)
+{
+    a->cost = recon_plan(a->nz, a->nu, a->N, a->Z, a->U, a->n_soft, a->idx, a->lo, a->hi, a->nh, a->hx,
+                         a->hy, a->rows, a->q, a->r, a->qf, a->uref, a->rho, a->stage_factor, a->S, a->work);
+}
 """
 _PLAN_LIB: list = []  # [the compiled PLAN_C or None], filled on first use
 
@@ -312,14 +326,24 @@ def _plan_lib():
                     for a in [rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)]
                 )
                 if same:
-                    fn = lib.recon_plan
-                    vp, ci, cl, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_long, ctypes.c_double
-                    fn.argtypes = [ci, ci, ci, vp, vp, ci, vp, vp, vp, ci, cl, cl, vp, vp, vp, vp, vp, vp, cd, vp, vp]
-                    fn.restype = ctypes.c_double
+                    fn = lib.recon_plan_packed
+                    fn.argtypes, fn.restype = [ctypes.c_void_p], None
             except (RuntimeError, OSError):
                 fn = None
         _PLAN_LIB.append(fn)
     return _PLAN_LIB[0]
+
+
+def _plan_args_type():
+    """The ctypes mirror of PLAN_C's `recon_plan_args`."""
+    import ctypes
+
+    ci, cl, cd, vp = ctypes.c_int, ctypes.c_long, ctypes.c_double, ctypes.c_void_p
+    fields = [("nz", ci), ("nu", ci), ("N", ci), ("Z", vp), ("U", vp), ("n_soft", ci), ("idx", vp)]
+    fields += [("lo", vp), ("hi", vp), ("nh", ci), ("hx", cl), ("hy", cl), ("rows", vp)]
+    fields += [(n, vp) for n in ("q", "r", "qf", "uref", "rho")]
+    fields += [("stage_factor", cd), ("S", vp), ("work", vp), ("cost", cd)]
+    return type("recon_plan_args", (ctypes.Structure,), {"_fields_": fields})
 
 
 class PlanCheck:
@@ -350,7 +374,7 @@ class PlanCheck:
         self._S = np.zeros((self.n_slack, N))
         self._empty = None if hs is None else hs.empty(N)
         self._buffers = (self._Z, self._U, self._rows, self._S)
-        self._args = (
+        self._struct = _plan_args_type()(
             self.nz,
             self.nu,
             N,
@@ -369,10 +393,12 @@ class PlanCheck:
             qf,
             uref,
             rho,
-            ctypes.c_double(cost.stage_factor),
+            float(cost.stage_factor),
             self._S.ctypes.data,
             self._work.ctypes.data,
+            0.0,
         )
+        self._address = ctypes.addressof(self._struct)
 
     @classmethod
     def build(cls, ocp: OCP) -> PlanCheck | None:
@@ -387,8 +413,8 @@ class PlanCheck:
             src = self._empty if rows is None else rows
             assert src is not None  # nh rows: the half-spaces exist
             np.copyto(self._rows, src)
-        cost = self._fn(*self._args)
-        return self._S.copy(), float(cost)
+        self._fn(self._address)
+        return self._S.copy(), float(self._struct.cost)
 
 
 def _runs(index: np.ndarray) -> list[tuple[slice, slice]]:
@@ -400,6 +426,92 @@ def _runs(index: np.ndarray) -> list[tuple[slice, slice]]:
             runs.append((slice(int(index[start]), int(index[p - 1]) + 1), slice(start, p)))
             start = p
     return runs
+
+
+# ================================================================================================
+# The stage linearisation by the chain rule through RK4's stages
+# ================================================================================================
+#: RK4 steps per interval tried when matching F to RK4 of the model's f (`rk4_chain_rule`)
+RK4_SUBSTEPS_TRIED = (1, 2, 3, 4)
+
+
+def _rk4_lin(f_lin, x, dx, h: float):
+    """One step of sandbox.model.quadrotor.rk4 on x (the same operations in the same order) with
+    the derivative dx = d x / d(z_0[keep], u) of the kept rows carried along; f_lin(x, dx) ->
+    (f(x), J_f dx) (dx None: the value alone)."""
+    k1, d1 = f_lin(x, dx)
+    k2, d2 = f_lin(x + h / 2 * k1, None if dx is None else dx + h / 2 * d1)
+    k3, d3 = f_lin(x + h / 2 * k2, None if dx is None else dx + h / 2 * d2)
+    k4, d4 = f_lin(x + h * k3, None if dx is None else dx + h * d3)
+    x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x_next, None if dx is None else dx + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
+
+
+def _same_values(fa: ca.Function, fb: ca.Function, ocp: OCP, n_points: int = 4) -> bool:
+    """fa and fb give the same bits at seeded points around hover (finite outputs only)."""
+    rng = np.random.default_rng(16)
+    for _ in range(n_points):
+        z = rng.normal(0.0, 0.3, ocp.nz)
+        u = 1.0 + rng.normal(0.0, 0.2, ocp.nu)
+        q = rng.uniform(0.5, 1.5, ocp.model.params.size)
+        a, b = np.asarray(fa(z, u, q)), np.asarray(fb(z, u, q))
+        if not (np.isfinite(a).all() and np.array_equal(a, b)):
+            return False
+    return True
+
+
+def rk4_chain_rule(ocp: OCP, keep: np.ndarray, zs, us, qs) -> tuple[ca.SX, ca.SX, ca.SX] | None:
+    """(F(z, u, q)[keep], A, B), A = dF[keep]/dz[keep] and B = dF[keep]/du by the chain rule
+    through RK4's stages (SX in zs, us, qs), or None where F is not RK4 of `ocp.model.f`.
+
+    CasADi's Jacobian of F carries each of the drone's 16 directions through every RK4 stage's
+    whole expression (the attitude dynamics and every POI's heat law). Here each stage evaluates
+    f's Jacobian J_f once and multiplies the carried derivative by it, which only touches J_f's
+    structural non-zeros (the heats depend on the position and their own value, the position's
+    rate is the velocity): about 40 % fewer instructions (docs/speed.md, "fourth pass"). The
+    value is F's own operations in F's order (the same bits, checked below); A and B equal
+    CasADi's to rounding (the same sums in another order).
+
+    F is matched at seeded points against RK4 of f with 1-4 steps an interval, bit for bit;
+    no match, or an eliminated state (a ray distance) that drives a kept one: None (the caller
+    differentiates F itself).
+    """
+    model = ocp.model
+    f = model.f
+    if f is None:
+        return None
+    nz, nu = model.nz, model.nu
+    keep_l = [int(i) for i in keep]
+    kept = set(keep_l)
+    elim = [i for i in range(nz) if i not in kept]
+    fz = f(zs, us, qs)
+    Jf = ca.jacobian(fz, ca.vertcat(zs, us))
+    if elim and Jf[keep_l, elim].nnz():
+        return None
+    nk = len(keep_l)
+    f_jac = ca.Function("rk4_stage_jac", [zs, us, qs], [fz, Jf[keep_l, keep_l + list(range(nz, nz + nu))]])
+    du = ca.horzcat(ca.SX(nu, nk), ca.SX.eye(nu))  # d u / d(z_0[keep], u): u is held over the step
+
+    def f_lin(x, dx):
+        if dx is None:
+            return f(x, us, qs), None
+        k, J = f_jac(x, us, qs)
+        return k, J @ ca.vertcat(dx, du)
+
+    F_keep = ca.Function("F_keep", [zs, us, qs], [model.F(zs, us, qs)[keep_l]])
+    for substeps in RK4_SUBSTEPS_TRIED:
+        h = model.dt_s / substeps
+        x = zs
+        for _ in range(substeps):
+            x, _ = _rk4_lin(f_lin, x, None, h)
+        if _same_values(ca.Function("rk4_keep", [zs, us, qs], [x[keep_l]]), F_keep, ocp):
+            break
+    else:
+        return None
+    x, dx = zs, ca.horzcat(ca.SX.eye(nk), ca.SX(nk, nu))
+    for _ in range(substeps):
+        x, dx = _rk4_lin(f_lin, x, dx, h)
+    return x[keep_l], dx[:, :nk], dx[:, nk:]
 
 
 # ================================================================================================
@@ -427,8 +539,10 @@ class RTIBase:
         eliminate_d: bool = True,
         sqp_iterations: int = 1,
         cold_start_iterations: int = 30,
+        chain_rule: bool = True,
     ):
         self.ocp = ocp
+        self.chain_rule = chain_rule  # stage_linearisation by rk4_chain_rule where F allows it
         self.rays = ocp.model.rays if eliminate_d else None
         self.elim = np.array([], dtype=int) if self.rays is None else np.asarray(self.rays.index, dtype=int)
         self.keep = np.array([i for i in range(ocp.nz) if i not in set(self.elim.tolist())], dtype=int)
@@ -460,9 +574,13 @@ class RTIBase:
             zn_m, A_m, B_m = zn_m[keep], A_m[keep, keep], B_m[keep, :]
             return ca.Function(name, [zm, um, qm], [zn_m - A_m @ zm[keep] - B_m @ um, ca.densify(A_m), ca.densify(B_m)])
         zs, us, qs = ca.SX.sym("z", ocp.nz), ca.SX.sym("u", ocp.nu), ca.SX.sym("q", ocp.model.params.size)
-        zn = ocp.model.F(zs, us, qs)[keep]
-        A = ca.jacobian(zn, zs)[:, keep]
-        B = ca.jacobian(zn, us)
+        chain = rk4_chain_rule(ocp, self.keep, zs, us, qs) if self.chain_rule else None
+        if chain is not None:  # F is RK4 of ocp.model.f: A, B by the chain rule through its stages
+            zn, A, B = chain
+        else:  # any other F: CasADi's own Jacobian of it
+            zn = ocp.model.F(zs, us, qs)[keep]
+            A = ca.jacobian(zn, zs)[:, keep]
+            B = ca.jacobian(zn, us)
         return ca.Function(name, [zs, us, qs], [zn - A @ zs[keep] - B @ us, ca.densify(A), ca.densify(B)])
 
     def mapped_linearisation(self, name: str):
@@ -544,21 +662,39 @@ class RTIBase:
             res.linearise_s += t2 - t1
             res.qp_s += time.perf_counter() - t2
             res.iterations += it
-            if status is not SolveStatus.SOLVED or not (np.isfinite(X).all() and np.isfinite(Un).all()):
+            if status is not SolveStatus.SOLVED or not self._plan_finite(X, Un):
                 res.status = SolveStatus.NUMERICAL if status is SolveStatus.SOLVED else status
                 res.message = message
                 break
-            Z = np.empty_like(Z)  # every row is written: the kept states, then the eliminated d
-            for zs, xs in self._keep_runs:
-                Z[zs] = X[xs]
-            if len(self.elim):
-                D = self.distances(zeta0, float(q[-1]), Z)
-                for zs, xs in self._elim_runs:
-                    Z[zs] = D[xs]
+            Z = self._plan(zeta0, q, X, Z.shape)
             U = np.asarray(Un)
+        else:  # every SQP step solved: the plan's finiteness is known where the backend checked it all
+            if self._plan_checked():
+                res.finite_plan = (Z, U)
         res.Z, res.U = Z, U
         res.total_s = time.perf_counter() - t0
         return res
+
+    def _plan_finite(self, X: np.ndarray, Un: np.ndarray) -> bool:
+        """Whether the QP's solution X (nx, N+1), U (nu, N) is finite."""
+        return bool(np.isfinite(X).all() and np.isfinite(Un).all())
+
+    def _plan_checked(self) -> bool:
+        """True when `_plan_finite` covered every entry of the plan `_plan` assembles (here the
+        rebuilt distances are not checked: SolveResult.ok checks the whole plan)."""
+        return False
+
+    def _plan(self, zeta0: np.ndarray, q: np.ndarray, X: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """The plan Z (nz, N+1) of the QP's states X: the kept rows, then the eliminated d rebuilt
+        from the position (`distances`)."""
+        Z = np.empty(shape)  # every row is written: the kept states, then the eliminated d
+        for zs, xs in self._keep_runs:
+            Z[zs] = X[xs]
+        if len(self.elim):
+            D = self.distances(zeta0, float(q[-1]), Z)
+            for zs, xs in self._elim_runs:
+                Z[zs] = D[xs]
+        return Z
 
     def _prepare(self, zeta0: np.ndarray, q: np.ndarray) -> None:
         """Per-solve data that depends on zeta0 and q only."""
