@@ -197,6 +197,25 @@ def test_scaling_table_says_which_configurations_miss_the_period():
     assert not any(s.startswith("misses the targets") for s in format_scaling(rows).splitlines())
 
 
+def test_scaling_writes_where_out_says(tmp_path, monkeypatch, capsys):
+    """`--scaling --out FILE` writes FILE (it wrote scaling.json beside FILE) and the figure
+    beside it with FILE's stem; the measurement itself is replaced by two fixed rows here."""
+    from sandbox.bench import command
+
+    rows = [
+        {"config": "rti-hpipm-direct", "n_pois": n, "steps": 30, "nz": 16 + n, "median_ms": 1.0 * n, "p95_ms": 2.0 * n}
+        | {"failures": 0, "build_cold_s": 1.0, "build_cached_s": 0.1, "period_ms": 50.0}
+        for n in (5, 10)
+    ]
+    monkeypatch.setattr(command, "scaling", lambda configs, cache_dir=None, progress=None: rows)
+    out = tmp_path / "sub" / "my_scaling.json"
+    out.parent.mkdir()
+    assert main(["bench", "--scaling", "--configs", "rti-hpipm-direct", "--quiet", "--out", str(out)]) == 0
+    assert json.loads(out.read_text()) == rows
+    assert sorted(p.name for p in out.parent.iterdir()) == ["my_scaling.json", "my_scaling.png", "my_scaling.svg"]
+    assert f"json: {out}" in capsys.readouterr().out
+
+
 def test_bench_progress_writes_plain_lines_when_not_a_terminal():
     """Into a file or a CI log the bench's bar is a line when the work starts and one per tenth of
     it, never a \\r redraw."""

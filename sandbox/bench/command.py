@@ -17,6 +17,9 @@ from sandbox.bench.report import format_scaling, format_table, scaling_figure
 from sandbox.bench.states import STATES_PATH, ProgressFn, load_states, record_states
 from sandbox.cli.common import EXIT_RUN_FAILED, CLIError, check_writable
 
+BENCH_OUT = "runs/bench/bench.json"
+SCALING_OUT = "runs/bench/scaling.json"
+
 
 def cmd_bench(args) -> int:
     peer = _peer(args)
@@ -28,7 +31,7 @@ def cmd_bench(args) -> int:
         except (ValueError, OSError) as exc:
             raise CLIError(f"--loop: {exc}") from exc
     if args.scaling:
-        out = Path(args.out).with_name("scaling.json")
+        out = Path(args.out or SCALING_OUT)  # the JSON; the figure beside it, named after it
         check_writable(out.parent)
         configs = [c.strip() for c in (args.configs or f"ipopt,rti-hpipm-direct,{KINEMATIC}").split(",") if c.strip()]
         unknown = [c for c in configs if c not in CONFIGS and c != KINEMATIC]
@@ -38,7 +41,7 @@ def cmd_bench(args) -> int:
         out.write_text(json.dumps(rows, indent=2))
         from sandbox.plots import save_figure
 
-        paths = save_figure(scaling_figure(rows), out.with_name("scaling"))
+        paths = save_figure(scaling_figure(rows), out.with_suffix(""))
         print(format_scaling(rows))
         print(f"json: {out}; figure: {', '.join(str(p) for p in paths)}")
         return 0
@@ -61,7 +64,7 @@ def cmd_bench(args) -> int:
         raise CLIError(f"--steps must be at least 2 (one cold and one warm step per window), got {args.steps}")
     if args.duration is not None and args.duration <= 0:
         raise CLIError(f"--duration must be positive, got {args.duration}")
-    out = Path(args.out)
+    out = Path(args.out or BENCH_OUT)
     check_writable(out.parent)
     duration = args.duration if args.duration is not None else (10.0 if args.quick else 120.0)
     steps = args.steps if args.steps is not None else (6 if args.quick else None)
@@ -166,7 +169,10 @@ def register(subparsers) -> None:
     p.add_argument(
         "--cache-dir", help="folder of compiled stage functions (default $RECON_CACHE_DIR or ~/.cache/recon)"
     )
-    p.add_argument("--out", default="runs/bench/bench.json", help="JSON output (default runs/bench/bench.json)")
+    p.add_argument(
+        "--out",
+        help=f"JSON output (default {BENCH_OUT}; with --scaling {SCALING_OUT}, its figure beside it, same stem)",
+    )
     p.add_argument(
         "--record-states",
         metavar="PATH",
