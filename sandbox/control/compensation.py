@@ -79,8 +79,13 @@ from typing import Any, Literal
 import numpy as np
 
 from sandbox.control.base import ControllerInfo, Observation
-from sandbox.control.estimation import KalmanEstimator, KalmanSettings
-from sandbox.model.layout import N_INPUT, POS, VEL, S, U
+from sandbox.control.estimation import (
+    KalmanEstimator,
+    KalmanSettings,
+    LatencyIdentificationSettings,
+    LatencyIdentifier,
+)
+from sandbox.model.layout import EULER, N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.scenario import Scenario
 
@@ -91,9 +96,12 @@ class CompensationSettings:
 
     Attributes
     ----------
-    latency_steps : int
+    latency_steps : int or "auto"
         k, the delay in control periods between the controller returning an input and the
-        plant applying it (>= 0; 0, the default, passes the state through unpredicted).
+        plant applying it (>= 0; 0, the default, passes the state through unpredicted), told by
+        the user; or "auto": identified from the flight, starting at 0 (LatencyIdentifier of
+        sandbox/control/estimation.py, settings `latency_identification`; needs the Kalman
+        estimator, whose rate innovation it weighs).
     substeps : int
         RK4 steps per control period of the prediction (>= 1).
     bias_observer : bool
@@ -126,9 +134,11 @@ class CompensationSettings:
         controller sees its estimate; the bias comes from it).
     kalman : KalmanSettings
         The EKF's noise model (a table of KalmanSettings' fields in from_dict).
+    latency_identification : LatencyIdentificationSettings
+        The candidates and the switching test of latency_steps = "auto" (a table in from_dict).
     """
 
-    latency_steps: int = 0
+    latency_steps: int | Literal["auto"] = 0
     substeps: int = 4
     bias_observer: bool = False
     bias_gain: float = 0.3
@@ -140,12 +150,26 @@ class CompensationSettings:
     tilt_backoff_rad: float = 0.0
     estimator: Literal["observer", "kalman"] = "observer"
     kalman: KalmanSettings = field(default_factory=KalmanSettings)
+    latency_identification: LatencyIdentificationSettings = field(default_factory=LatencyIdentificationSettings)
 
     def __post_init__(self) -> None:
         for name, low in (("latency_steps", 0), ("substeps", 1)):
             value = getattr(self, name)
+            if name == "latency_steps" and value == "auto":
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"CompensationSettings.{name} must be an integer >= {low}, got {value!r}")
+                extra = ' or "auto"' if name == "latency_steps" else ""
+                raise ValueError(f"CompensationSettings.{name} must be an integer >= {low}{extra}, got {value!r}")
+        if self.latency_steps == "auto" and self.estimator != "kalman":
+            raise ValueError(
+                'CompensationSettings.latency_steps = "auto" weighs the Kalman filter\'s rate innovation: '
+                'set estimator = "kalman" (or tell the delay as an integer)'
+            )
+        if not isinstance(self.latency_identification, LatencyIdentificationSettings):
+            raise ValueError(
+                "CompensationSettings.latency_identification must be a LatencyIdentificationSettings, "
+                f"got {self.latency_identification!r}"
+            )
         for name in ("bias_observer", "horizontal_observer"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"CompensationSettings.{name} must be true or false, got {getattr(self, name)!r}")
@@ -178,10 +202,11 @@ class CompensationSettings:
             )
 
     @classmethod
-    def measured(cls, latency_steps: int = 0) -> CompensationSettings:
+    def measured(cls, latency_steps: int | Literal["auto"] = 0) -> CompensationSettings:
         """The configuration measured on the robustness matrices (docs/robustness.md, "Remedies,
-        third round"): the EKF with its default noise model, both bias estimates, a 0.05 m/s
-        speed back-off; latency_steps is the platform's measured delay in control periods."""
+        third round" and "Fourth round"): the EKF with its default noise model, both bias
+        estimates, a 0.05 m/s speed back-off; latency_steps is the platform's measured delay in
+        control periods, or "auto" to identify it from the flight."""
         return cls(
             latency_steps=latency_steps,
             bias_observer=True,
@@ -198,6 +223,9 @@ class CompensationSettings:
         table = check_known_keys(table, (f.name for f in fields(cls)), "compensation setting")
         if "kalman" in table and not isinstance(table["kalman"], KalmanSettings):
             table["kalman"] = KalmanSettings.from_dict(table["kalman"])
+        key = "latency_identification"
+        if key in table and not isinstance(table[key], LatencyIdentificationSettings):
+            table[key] = LatencyIdentificationSettings.from_dict(table[key])
         return cls(**table)
 
 
@@ -219,6 +247,11 @@ class DelayPredictor:
     def __init__(self, model: QuadrotorModel, dt_s: float, latency_steps: int, substeps: int = 4):
         self.model, self.dt_s, self.k, self.substeps = model, float(dt_s), int(latency_steps), int(substeps)
         self.pending: deque[np.ndarray] = deque([model.hover_input()] * self.k, maxlen=max(self.k, 1))
+
+    def set_pending(self, inputs: list[np.ndarray]) -> None:
+        """A new delay: k = len(inputs), the inputs sent but not yet applied (oldest first)."""
+        self.k = len(inputs)
+        self.pending = deque((np.array(u, dtype=float) for u in inputs), maxlen=max(self.k, 1))
 
     def predict(self, x: np.ndarray, bias_m_s2: Any = 0.0) -> np.ndarray:
         """The state k periods after x under the pending inputs (oldest first), with a constant
@@ -283,11 +316,22 @@ class LatencyCompensation:
             if not self.hook.settings.known_acceleration:
                 self.hook.settings = dataclasses.replace(self.hook.settings, known_acceleration=True)
         self.inner.reset(self._backed_off(scenario))
+        auto = s.latency_steps == "auto"
         self.predictor = DelayPredictor(
             QuadrotorModel(params.drone),
             params.sim.control_period_s,
-            self.settings.latency_steps,
+            0 if auto else int(s.latency_steps),
             self.settings.substeps,
+        )
+        self.identifier = (
+            LatencyIdentifier(
+                s.latency_identification,
+                params.sim.control_period_s,
+                params.drone.inertia_kg_m2,
+                self.predictor.model.hover_input(),
+            )
+            if auto
+            else None
         )
         self.mass_kg = params.drone.mass_kg
         self.fz_bounds = (float(params.u_lower()[U.FZ]), float(params.u_upper()[U.FZ]))
@@ -371,6 +415,16 @@ class LatencyCompensation:
         axes = np.array([s.horizontal_observer, s.horizontal_observer, s.bias_observer])
         if self.kalman is not None:
             x_est = self.kalman.update(x, None if self._last is None else self._last[1])
+            if self.identifier is not None and self._last is not None and self.kalman.rate_innovation is not None:
+                assert self.kalman.z is not None and self.kalman.rate_innovation_cov is not None
+                if self.identifier.update(
+                    self.kalman.rate_innovation, self.kalman.rate_innovation_cov, self.kalman.z[EULER]
+                ):
+                    # the filter's past predictions used the inputs of the wrong delay: restart it
+                    # from this observation (keeping its bias), and queue the inputs still to land
+                    self.kalman.initialise(x, self.kalman.bias_m_s2)
+                    x_est = self.kalman.state
+                    self.predictor.set_pending(self.identifier.pending())
             model_bias = self.kalman.bias_m_s2  # what the plant will do: every axis, used or not
             self.bias = np.where(axes, model_bias, 0.0)
         else:
@@ -379,7 +433,8 @@ class LatencyCompensation:
             x_est, model_bias = x, self.bias
         if self.hook is not None:
             self.hook.known_acceleration_m_s2 = np.array([self.bias[0], self.bias[1], 0.0])
-        x_hat = self.predictor.predict(x_est, model_bias) if s.latency_steps > 0 else x_est
+        k = self.predictor.k
+        x_hat = self.predictor.predict(x_est, model_bias) if k > 0 else x_est
         if not np.all(np.isfinite(x_hat)):  # a tumbling drone overflows the RK4: give the observed state
             self.nonfinite_predictions += 1
             x_hat = x_est
@@ -398,11 +453,15 @@ class LatencyCompensation:
         else:
             sent = u
         # the input the plant flies in the coming period: the oldest pending one (k > 0), or this one
-        self._last = (x, self.predictor.landing if s.latency_steps > 0 else sent)
+        self._last = (x, self.predictor.landing if k > 0 else sent)
         self.predictor.sent(sent)
+        if self.identifier is not None:
+            self.identifier.sent(sent)
         inner_info = getattr(self.inner, "info", ControllerInfo())
         extra = dict(inner_info.extra)
-        extra["comp_latency_steps"] = s.latency_steps
+        extra["comp_latency_steps"] = k  # told, or identified so far (auto)
+        if self.identifier is not None:
+            extra["comp_latency_switches"] = len(self.identifier.switches)
         extra["comp_shift_m"] = float(np.linalg.norm(x_hat[POS] - x[POS]))
         extra["comp_bias_m_s2"] = self.bias_m_s2
         extra["comp_bias_x_m_s2"], extra["comp_bias_y_m_s2"] = float(self.bias[0]), float(self.bias[1])

@@ -31,18 +31,25 @@ attitude over many periods.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
 
-from sandbox.model.layout import EULER, EULER_RATE, N_INPUT, N_STATE, POS, VEL, S
+from sandbox.model.layout import EULER, EULER_RATE, N_INPUT, N_STATE, POS, TAU, VEL, S
 from sandbox.model.quadrotor import QuadrotorModel
 
 #: The augmented state: iota (layout S), then the bias d (x, y, z), m/s^2.
 BIAS = slice(N_STATE, N_STATE + 3)
 N_AUGMENTED = N_STATE + 3
+#: KalmanSettings.gain's choices.
+GAINS = ("scheduled", "full")
+#: The world-frame (x, y) pairs of the augmented state a rotation about z turns: position,
+#: velocity, bias. The hover linearisation is invariant under a yaw rotation of these (module
+#: docstring), which is what lets one gain computed at yaw 0 serve every yaw.
+_YAW_PAIRS: tuple[tuple[int, int], ...] = ((int(S.X), int(S.Y)), (int(S.VX), int(S.VY)), (N_STATE, N_STATE + 1))
 
 
 @dataclass(frozen=True)
@@ -75,6 +82,13 @@ class KalmanSettings:
     initial_bias_std_m_s2 : float
         The bias's prior std at the first observation (m/s^2; the prior mean is 0): large, so
         the first periods take nearly the whole measured bias.
+    gain : {"scheduled", "full"}
+        "full": the EKF, the covariance propagated through the Jacobian at the estimate every
+        period (0.3-0.7 ms an update); "scheduled": the gains the same recursion gives at the
+        hover linearisation, computed once (the sequence from the first observation's covariance
+        to the steady state) and rotated to the estimate's yaw, so an update is one evaluation of
+        the period's model and a 15 x 12 product (module docstring; docs/robustness.md, "Fourth
+        round").
     """
 
     position_std_m: float = 0.02
@@ -85,9 +99,15 @@ class KalmanSettings:
     angular_acceleration_process_std_rad_s2: float = 0.5
     bias_walk_m_s2_sqrt_s: float = 1.0
     initial_bias_std_m_s2: float = 2.0
+    gain: Literal["scheduled", "full"] = "scheduled"
 
     def __post_init__(self) -> None:
+        from sandbox.options import check_choice
+
+        check_choice(self.gain, GAINS, "KalmanSettings.gain")
         for f in fields(self):
+            if f.name == "gain":
+                continue
             value = getattr(self, f.name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 < value < math.inf):
                 raise ValueError(f"KalmanSettings.{f.name} must be a finite number > 0, got {value!r}")
@@ -123,6 +143,50 @@ class KalmanSettings:
         return q
 
 
+#: The scheduled gains, by (drone, torque map, period, substeps, settings): computed once a process.
+_SCHEDULES: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = {}
+#: The schedule's length bound (periods); the default noise model converges in far fewer.
+_SCHEDULE_MAX = 5000
+
+
+class _Evaluator:
+    """A casadi Function called through fixed numpy buffers (casadi's FunctionBuffer): the same
+    arithmetic as `f(x, u)`, without converting the arguments and results to DM and back (which
+    is most of a small Function's call: 41 -> 8 us for the period's RK4, docs/robustness.md).
+    The outputs are views of the buffers, overwritten by the next call: copy what is kept."""
+
+    def __init__(self, f: ca.Function):
+        self.f = f
+        self._buffers: tuple[Any, Any, list[np.ndarray], list[np.ndarray]] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:  # a FunctionBuffer does not pickle: rebuilt on use
+        return {"f": self.f, "_buffers": None}
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        if self._buffers is None:
+            buf, evaluate = self.f.buffer()
+            ins = [np.zeros(self.f.nnz_in(i)) for i in range(self.f.n_in())]
+            outs = [np.zeros(self.f.nnz_out(i)) for i in range(self.f.n_out())]
+            for i, a in enumerate(ins):
+                buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]  # the stub wants a size
+            for i, a in enumerate(outs):
+                buf.set_res(i, memoryview(a))  # type: ignore[call-arg, arg-type]
+            self._buffers = (buf, evaluate, ins, outs)
+            self._shaped = [
+                o.reshape(self.f.size_out(i), order="F") if self.f.size2_out(i) > 1 else o for i, o in enumerate(outs)
+            ]
+        _, evaluate, ins, _ = self._buffers
+        for a, value in zip(ins, args, strict=True):
+            a[:] = value
+        evaluate()
+        return self._shaped
+
+
+def _finite(a: np.ndarray) -> bool:
+    """All entries finite (a sum is not finite when any entry is not; cheaper than np.all)."""
+    return math.isfinite(float(a.sum()))
+
+
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -137,7 +201,7 @@ class KalmanEstimator:
     dt_s : float
         The control period, s.
     settings : KalmanSettings, optional
-        The noise model.
+        The noise model, and the gain ("scheduled" or "full").
     substeps : int
         RK4 steps per period of the prediction.
     bias_max_m_s2 : float
@@ -163,10 +227,47 @@ class KalmanEstimator:
         x_next = x_sym
         for _ in range(self.substeps):
             x_next = model.rk4_sym(self.dt_s / self.substeps)(x_next, u_sym)
-        self._period = ca.Function("ekf_period", [x_sym, u_sym], [x_next, ca.jacobian(x_next, x_sym)])
+        self._period = _Evaluator(
+            ca.Function("ekf_period", [x_sym, u_sym], [x_next, ca.densify(ca.jacobian(x_next, x_sym))])
+        )
+        # the period alone (the scheduled gain needs no Jacobian): a tenth of the instructions
+        self._period_state = _Evaluator(ca.Function("ekf_period_state", [x_sym, u_sym], [x_next], {"cse": True}))
+        self.gains: np.ndarray | None = None  # the schedule, (n, N_AUGMENTED, N_STATE)
+        self.rate_covariances: np.ndarray | None = None  # the rates' innovation covariance, (n, 3, 3)
+        if self.settings.gain == "scheduled":
+            self.gains, self.rate_covariances = self._schedule()
         self.z: np.ndarray | None = None  # the estimate, layout BIAS appended to S
         self.P = np.zeros((N_AUGMENTED, N_AUGMENTED))
         self.n_rejected = 0  # observations or predictions that were not finite (skipped)
+        self.n_corrections = 0  # corrections since the last initialisation (the schedule's index)
+        #: The last correction's innovation of the Euler-angle rates (rad/s, observed - predicted)
+        #: and the covariance the filter gives it (P's rate block + R's): what the latency
+        #: identification (LatencyIdentifier) weighs its hypotheses with.
+        self.rate_innovation: np.ndarray | None = None
+        self.rate_innovation_cov: np.ndarray | None = None
+
+    def _schedule(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gains of the recursion at the hover linearisation (yaw 0), from the first
+        observation's covariance until they change by less than 1e-9 of their size, and the rates'
+        innovation covariances (cached per model, period and settings)."""
+        key = (self.model.drone, self.model.torque_map, self.dt_s, self.substeps, self.settings)
+        if key not in _SCHEDULES:
+            F = self.transition_jacobian(self.model.hover_state((0.0, 0.0, 0.0)), self.model.hover_input())
+            P = self._initial_covariance()
+            gains, covs = [], []
+            for _ in range(_SCHEDULE_MAX):
+                P = F @ P @ F.T + self.Q
+                S_cov = P[:N_STATE, :N_STATE] + self.R
+                K = np.linalg.solve(S_cov, P[:N_STATE, :]).T
+                gains.append(K)
+                covs.append(S_cov[EULER_RATE, EULER_RATE].copy())
+                IKH = np.eye(N_AUGMENTED)
+                IKH[:, :N_STATE] -= K
+                P = IKH @ P @ IKH.T + K @ self.R @ K.T
+                if len(gains) > 1 and np.abs(K - gains[-2]).max() <= 1e-9 * np.abs(K).max():
+                    break
+            _SCHEDULES[key] = (np.array(gains), np.array(covs))
+        return _SCHEDULES[key]
 
     @property
     def state(self) -> np.ndarray:
@@ -182,7 +283,7 @@ class KalmanEstimator:
 
     def step_model(self, x: np.ndarray, u: np.ndarray, bias_m_s2: np.ndarray) -> np.ndarray:
         """One control period of the model under u held, plus the bias."""
-        x = np.asarray(self._period(x, u)[0]).ravel()
+        x = self._period(x, u)[0].copy()
         x[POS] += 0.5 * bias_m_s2 * self.dt_s**2
         x[VEL] += bias_m_s2 * self.dt_s
         return x
@@ -190,58 +291,85 @@ class KalmanEstimator:
     def transition_jacobian(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """F = d z_next / d z at (x, u): the Jacobian of the period's RK4 map and the bias's columns."""
         F = np.eye(N_AUGMENTED)
-        F[:N_STATE, :N_STATE] = np.asarray(self._period(x, u)[1])
+        F[:N_STATE, :N_STATE] = self._period(x, u)[1]
         F[POS, BIAS] = np.eye(3) * 0.5 * self.dt_s**2
         F[VEL, BIAS] = np.eye(3) * self.dt_s
         return F
 
     def reset(self) -> None:
-        self.z, self.n_rejected = None, 0
+        self.z, self.n_rejected, self.n_corrections = None, 0, 0
+        self.rate_innovation = self.rate_innovation_cov = None
 
-    def initialise(self, y: np.ndarray) -> None:
+    def _initial_covariance(self) -> np.ndarray:
+        P = np.zeros((N_AUGMENTED, N_AUGMENTED))
+        P[:N_STATE, :N_STATE] = self.R
+        P[BIAS, BIAS] = np.eye(3) * self.settings.initial_bias_std_m_s2**2
+        return P
+
+    def initialise(self, y: np.ndarray, bias_m_s2: np.ndarray | None = None) -> None:
         """The first observation: the estimate is it, with the observation's covariance; d = 0
-        with the prior std."""
-        self.z = np.concatenate([np.asarray(y, dtype=float), np.zeros(3)])
-        self.P = np.zeros((N_AUGMENTED, N_AUGMENTED))
-        self.P[:N_STATE, :N_STATE] = self.R
-        self.P[BIAS, BIAS] = np.eye(3) * self.settings.initial_bias_std_m_s2**2
+        (or bias_m_s2, kept across a restart) with the prior std."""
+        d = np.zeros(3) if bias_m_s2 is None else np.asarray(bias_m_s2, dtype=float)
+        self.z = np.concatenate([np.asarray(y, dtype=float), d])
+        self.P = self._initial_covariance()
+        self.n_corrections = 0
 
     def predict(self, u_applied: np.ndarray) -> None:
         """Propagate the estimate over the period in which the plant flew u_applied."""
         assert self.z is not None
         x, d = self.z[:N_STATE], self.z[BIAS]
-        x_next, jac = self._period(x, np.asarray(u_applied, dtype=float))
-        x_next = np.asarray(x_next).ravel()
+        jac: np.ndarray | None = None
+        if self.gains is not None:  # scheduled: the state alone (the covariance is the schedule's)
+            x_next = self._period_state(x, u_applied)[0].copy()
+        else:
+            x_next, jac = (a.copy() for a in self._period(x, u_applied))
         x_next[POS] += 0.5 * d * self.dt_s**2
         x_next[VEL] += d * self.dt_s
-        if not np.all(np.isfinite(x_next)):
+        if not _finite(x_next):
             self.n_rejected += 1
             return
-        F = np.eye(N_AUGMENTED)
-        F[:N_STATE, :N_STATE] = np.asarray(jac)
-        F[POS, BIAS] = np.eye(3) * 0.5 * self.dt_s**2
-        F[VEL, BIAS] = np.eye(3) * self.dt_s
         self.z = np.concatenate([x_next, d])
-        self.P = F @ self.P @ F.T + self.Q
+        if jac is not None:
+            F = np.eye(N_AUGMENTED)
+            F[:N_STATE, :N_STATE] = jac
+            F[POS, BIAS] = np.eye(3) * 0.5 * self.dt_s**2
+            F[VEL, BIAS] = np.eye(3) * self.dt_s
+            self.P = F @ self.P @ F.T + self.Q
 
     def correct(self, y: np.ndarray) -> None:
         """The measurement update with the observed state y (layout S)."""
         assert self.z is not None
         y = np.asarray(y, dtype=float)
-        if not np.all(np.isfinite(y)):
+        if not _finite(y):
             self.n_rejected += 1
             return
         r = y - self.z[:N_STATE]
         r[S.PSI] = _wrap(r[S.PSI])
-        P = self.P
-        innovation_cov = P[:N_STATE, :N_STATE] + self.R
-        K = np.linalg.solve(innovation_cov, P[:N_STATE, :]).T  # P H' S^-1, H = [I 0]
-        self.z = self.z + K @ r
+        self.rate_innovation = r[EULER_RATE].copy()
+        if self.gains is not None:
+            assert self.rate_covariances is not None
+            n = min(self.n_corrections, len(self.gains) - 1)
+            self.rate_innovation_cov = self.rate_covariances[n]
+            # the gain at yaw psi is T K0 T' with T turning the world (x, y) pairs by psi
+            c, s = math.cos(self.z[S.PSI]), math.sin(self.z[S.PSI])
+            for i, j in _YAW_PAIRS[:2]:
+                r[i], r[j] = c * r[i] + s * r[j], -s * r[i] + c * r[j]
+            dz = self.gains[n] @ r
+            for i, j in _YAW_PAIRS:
+                dz[i], dz[j] = c * dz[i] - s * dz[j], s * dz[i] + c * dz[j]
+            self.z = self.z + dz
+        else:
+            P = self.P
+            innovation_cov = P[:N_STATE, :N_STATE] + self.R
+            self.rate_innovation_cov = innovation_cov[EULER_RATE, EULER_RATE].copy()
+            K = np.linalg.solve(innovation_cov, P[:N_STATE, :]).T  # P H' S^-1, H = [I 0]
+            self.z = self.z + K @ r
+            IKH = np.eye(N_AUGMENTED)
+            IKH[:, :N_STATE] -= K
+            self.P = IKH @ P @ IKH.T + K @ self.R @ K.T
         self.z[S.PSI] = _wrap(self.z[S.PSI])
         self.z[BIAS] = np.clip(self.z[BIAS], -self.bias_max_m_s2, self.bias_max_m_s2)
-        IKH = np.eye(N_AUGMENTED)
-        IKH[:, :N_STATE] -= K
-        self.P = IKH @ P @ IKH.T + K @ self.R @ K.T
+        self.n_corrections += 1
 
     def update(self, y: np.ndarray, u_applied: np.ndarray | None) -> np.ndarray:
         """One period: predict with the input the plant flew since the last observation (None at
@@ -251,7 +379,7 @@ class KalmanEstimator:
         else:
             self.predict(u_applied)
             self.correct(y)
-            if not (np.all(np.isfinite(self.z)) and np.all(np.isfinite(self.P))) and np.all(np.isfinite(y)):
+            if not (_finite(self.z) and (self.gains is not None or _finite(self.P))) and _finite(y):
                 # a tumbling drone's linearisation overflows the covariance: start again from y
                 self.n_rejected += 1
                 self.initialise(y)
@@ -272,4 +400,177 @@ class KalmanEstimator:
         return K, P
 
 
-__all__ = ["BIAS", "N_AUGMENTED", "KalmanEstimator", "KalmanSettings"]
+@dataclass(frozen=True)
+class LatencyIdentificationSettings:
+    """How `LatencyIdentifier` decides the plant's input delay (whole control periods) from the
+    flight; every field is checked when the object is built.
+
+    Attributes
+    ----------
+    max_steps : int
+        The candidates are 0 .. max_steps periods (>= 1).
+    false_alarm_per_period : float
+        The probability, per period and candidate, that the evidence test passes for a wrong
+        candidate when the filter's noise model holds (in (0, 0.5)): the evidence threshold is
+        z^2 with z its normal quantile (z = 6.0, 36, at 1e-9; class docstring).
+    margin : float
+        A candidate replaces the current delay only when its residual energy is below this
+        fraction of the current one's (in (0, 1)): 0.25, half the rms. The smallest candidate
+        whose energy is within 1 / margin of the best is the one chosen, so an input that lies
+        between two delays (a rotor lag) keeps the smaller.
+    memory_s : float
+        The time constant of the residual energies' forgetting, s (> 0).
+    persistence : int
+        Periods in a row the test must pass, for the same candidate, before the switch (>= 1):
+        one outlying period (a contact, a saturated mixer) cannot switch.
+    """
+
+    max_steps: int = 3
+    false_alarm_per_period: float = 1e-9
+    margin: float = 0.25
+    memory_s: float = 1.0
+    persistence: int = 1
+
+    def __post_init__(self) -> None:
+        for name, low in (("max_steps", 1), ("persistence", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"LatencyIdentificationSettings.{name} must be an integer >= {low}, got {value!r}")
+        for name, lo, hi in (("false_alarm_per_period", 0.0, 0.5), ("margin", 0.0, 1.0)):
+            number = getattr(self, name)
+            if isinstance(number, bool) or not (isinstance(number, (int, float)) and lo < number < hi):
+                raise ValueError(
+                    f"LatencyIdentificationSettings.{name} must be a number in ({lo:g}, {hi:g}), got {number!r}"
+                )
+        value = self.memory_s
+        if isinstance(value, bool) or not (isinstance(value, (int, float)) and 0 < value < math.inf):
+            raise ValueError(f"LatencyIdentificationSettings.memory_s must be a finite number > 0, got {value!r}")
+
+    @classmethod
+    def from_dict(cls, table: dict[str, Any] | None) -> LatencyIdentificationSettings:
+        """Build from a TOML-like table; unknown keys raise ValueError listing the known ones."""
+        from sandbox.options import check_known_keys
+
+        table = check_known_keys(table, (f.name for f in fields(cls)), "latency identification setting")
+        return cls(**table)
+
+    @property
+    def evidence_threshold(self) -> float:
+        """z^2, z the standard normal quantile of 1 - false_alarm_per_period (class docstring)."""
+        from statistics import NormalDist
+
+        return NormalDist().inv_cdf(1.0 - self.false_alarm_per_period) ** 2
+
+
+class LatencyIdentifier:
+    """The plant's input delay k (control periods), identified from the flight, starting at 0.
+
+    Each period the filter reports the innovation r of the Euler-angle rates (observed - predicted
+    with the input the current k says the plant flew) and its covariance S. The rates respond to
+    the torque within the period: under candidate j the prediction differs by G (tau_j - tau_k),
+    G = dt W(phi, theta) J^-1 (W maps body rates to Euler-angle rates, J the inertia: the rates'
+    response to a torque held for dt, to first order), tau_j the torque sent j + 1 periods ago
+    (the controller's own past commands; the hover input before the first). So every candidate's
+    residual r_j = r - G (tau_j - tau_k) costs three products, and its energy
+
+        E_j <- lambda E_j + r_j' S^-1 r_j,     lambda = exp(-dt / memory_s),
+
+    is the candidate's negative log-likelihood (times 2) with forgetting.
+
+    The switch, from k to the smallest j whose energy is within 1 / margin of the lowest, needs
+    two things for `persistence` periods in a row:
+
+    - evidence, E_k - E_j > z^2. Under the true k with S right, r is white N(0, S), and with
+      delta_n the whitened difference of the predictions, E_k - E_j = sum lambda^n (2 r.delta -
+      |delta|^2) is normal with mean -D and variance at most 4 D (D = sum lambda^n |delta_n|^2);
+      its probability of exceeding z^2 is Phi(-(z^2 + D) / (2 sqrt D)) <= Phi(-z) for every D
+      (the bound's minimum is at D = z^2). So z is set from the false-alarm probability per
+      period, whatever the excitation; with no excitation (a hover) the candidates coincide and
+      nothing accumulates;
+    - a margin, E_j < margin E_k: the candidate must explain the rates decisively better, not
+      only by more than the noise. Where S understates the real residual (a model mismatch
+      common to every candidate) the energies grow together and their ratio stays near 1; an
+      input between two delays (a blend a u_{t-k-1} + (1 - a) u_{t-k}, e.g. a rotor lag) moves
+      to the older one only when ((1 - a) / a)^2 < margin, i.e. a > 2/3 at margin 1/4.
+
+    Parameters
+    ----------
+    settings : LatencyIdentificationSettings
+    dt_s : float
+        The control period, s.
+    inertia_kg_m2 : sequence of 3 floats
+        The model's diagonal inertia.
+    hover_input : numpy.ndarray
+        What the flight computer applies before the first command (layout U).
+    """
+
+    def __init__(
+        self, settings: LatencyIdentificationSettings, dt_s: float, inertia_kg_m2: Any, hover_input: np.ndarray
+    ):
+        self.settings = settings
+        self.dt_s = float(dt_s)
+        self.inverse_inertia = 1.0 / np.asarray(inertia_kg_m2, dtype=float)
+        n = settings.max_steps + 1
+        self.history: deque[np.ndarray] = deque([np.array(hover_input, dtype=float)] * n, maxlen=n)
+        self.k = 0
+        self.energy = np.zeros(n)
+        self.forgetting = math.exp(-self.dt_s / settings.memory_s)
+        self.threshold = settings.evidence_threshold
+        self._candidate: int | None = None
+        self._streak = 0
+        self.n_periods = 0
+        #: The switches made: (period index, from k, to k).
+        self.switches: list[tuple[int, int, int]] = []
+
+    def flown(self, j: int | None = None) -> np.ndarray:
+        """The input the plant flew in the last period if its delay is j (default: the current k)."""
+        return self.history[-1 - (self.k if j is None else j)]
+
+    def pending(self, k: int | None = None) -> list[np.ndarray]:
+        """The inputs sent but, with delay k (default: the current), not yet applied: oldest first."""
+        k = self.k if k is None else k
+        return [self.history[-k + i] for i in range(k)] if k > 0 else []
+
+    def sent(self, u: np.ndarray) -> None:
+        """Record the input just returned to the plant."""
+        self.history.append(np.array(u, dtype=float))
+
+    def update(self, rate_innovation: np.ndarray, covariance: np.ndarray, attitude_rad: np.ndarray) -> bool:
+        """One period's evidence (the filter's rate innovation under the current k, its covariance,
+        the predicted attitude phi, theta, psi); True when k changed."""
+        self.n_periods += 1
+        if not (_finite(rate_innovation) and _finite(covariance)):
+            return False
+        phi, theta = float(attitude_rad[0]), float(attitude_rad[1])
+        if abs(math.cos(theta)) < 0.1:  # W is singular at theta = +-90 deg: no evidence while tumbling
+            return False
+        sf, cf, tt, ct = math.sin(phi), math.cos(phi), math.tan(theta), math.cos(theta)
+        W = np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])
+        G = self.dt_s * W * self.inverse_inertia  # W J^-1 (columns scaled)
+        torques = np.array([u[TAU] for u in self.history])[::-1]  # row j: sent j + 1 periods ago
+        residuals = rate_innovation - (torques - torques[self.k]) @ G.T
+        whitened = np.linalg.solve(np.linalg.cholesky(covariance), residuals.T)
+        self.energy = self.forgetting * self.energy + np.sum(whitened**2, axis=0)
+        best = float(self.energy.min())
+        j = int(np.flatnonzero(self.energy <= best / self.settings.margin)[0])
+        e_k, e_j = float(self.energy[self.k]), float(self.energy[j])
+        if j != self.k and e_k - e_j > self.threshold and e_j < self.settings.margin * e_k:
+            self._streak = self._streak + 1 if self._candidate == j else 1
+            self._candidate = j
+        else:
+            self._streak, self._candidate = 0, None
+        if self._candidate is not None and self._streak >= self.settings.persistence:
+            self.switches.append((self.n_periods, self.k, j))
+            self.k, self._streak, self._candidate = j, 0, None
+            return True
+        return False
+
+
+__all__ = [
+    "BIAS",
+    "N_AUGMENTED",
+    "KalmanEstimator",
+    "KalmanSettings",
+    "LatencyIdentificationSettings",
+    "LatencyIdentifier",
+]
