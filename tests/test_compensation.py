@@ -476,3 +476,133 @@ def test_the_first_innovation_removes_the_heavier_drones_start_up_sink():
     assert data.state[:, S.VZ].min() < -1.03 * bound
     data, _, _ = fly_case("comp-safe-nmpc", over, {"compensation": {"bias_observer": True}}, 2.0)
     assert data.state[:, S.VZ].min() >= -bound
+
+
+# -- latency_steps = "auto": the delay identified from the flight ----------------------------------
+
+
+class TiltTracker:
+    """An attitude PD tracking a seeded tilt target (roll, pitch within +-0.25 rad, a new one
+    every 0.5 s from the start, as a tour's waypoints change) and holding the height: the torque
+    steps are the excitation the identification needs."""
+
+    name = "tilt-tracker"
+
+    def __init__(self, seed: int):
+        self.targets = np.random.default_rng(seed).uniform(-0.25, 0.25, (200, 2))
+        self.info = ControllerInfo()
+
+    def reset(self, scenario) -> None:
+        pass
+
+    def act(self, obs: Observation) -> np.ndarray:
+        x, t = obs.state, obs.t_s
+        target = self.targets[int(t / 0.5)]
+        inertia = np.array(PARAMS.drone.inertia_kg_m2)
+        e = np.array([target[0] - x[S.PHI], target[1] - x[S.THETA], -x[S.PSI]])
+        tau = inertia * (12.0 * e - 5.0 * x[EULER_RATE])
+        tilt = max(np.cos(x[S.PHI]) * np.cos(x[S.THETA]), 0.5)
+        fz = PARAMS.drone.mass_kg * (9.81 + 2.0 * (2.0 - x[S.Z]) - 2.0 * x[S.VZ]) / tilt
+        return np.array([fz, *tau])
+
+
+def fly_delayed_model(comp, k: int, seed: int, periods: int, mass_scale: float = 1.0, lag_s: float = 0.0):
+    """The shared model as the plant (mass x mass_scale), the input applied k periods late (hover
+    until then) through a first-order rotor lag of lag_s (per 1/4-period substep), observed with
+    the matrix's noise (2 cm, 1 deg; seeded). Returns the identified k after each period."""
+    rng = np.random.default_rng(100 + seed)
+    plant = QuadrotorModel(dataclasses.replace(PARAMS.drone, mass_kg=PARAMS.drone.mass_kg * mass_scale))
+    x = MODEL.hover_state((5.0, 5.0, 2.0))
+    queue = [MODEL.hover_input()] * k
+    applied = MODEL.hover_input()
+    alpha = 1.0 - np.exp(-DT / 4 / lag_s) if lag_s > 0 else 1.0
+    std = np.zeros(12)
+    std[:3], std[3:6] = 0.02, np.radians(1.0)
+    ks = []
+    for step in range(periods):
+        y = x + std * rng.standard_normal(12)
+        queue.append(comp.act(Observation(step * DT, y, np.zeros(4), np.zeros(1))))
+        command = queue.pop(0)
+        for _ in range(4):
+            applied = applied + alpha * (command - applied)
+            x = plant.step_rk4(x, applied, DT / 4)
+        ks.append(comp.predictor.k)
+    return np.array(ks)
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 3])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_auto_latency_finds_the_plants_delay_and_never_leaves_it(k, seed):
+    """The shared model with a k-period delay, mass +20%, the matrix's observation noise and a
+    10 ms rotor lag, flown by the tilt-tracking PD through the wrapper with latency_steps = "auto"
+    (seeded targets): the identified k equals the true k from period 11 + k to the end of 30 s,
+    without a switch once there; on the undelayed plant it never switches. (Period 11 + k is the
+    one after the second target's torque lands, at 0.5 s + k dt: the first target's torque step
+    alone can fall short of the evidence threshold, |G delta tau| / sigma < z = 6 in one period,
+    and the next periods add little, since the tracking error changes little while the delayed
+    input lands.)"""
+    comp = LatencyCompensation(TiltTracker(seed), CompensationSettings(latency_steps="auto", estimator="kalman"))
+    comp.reset(load_scenario("conglomerate"))
+    ks = fly_delayed_model(comp, k, seed, periods=600, mass_scale=1.2, lag_s=0.01)
+    assert np.all(ks[11 + k :] == k), (np.flatnonzero(ks != k)[-5:], comp.identifier.switches)
+    switches = comp.identifier.switches
+    assert (switches[-1][2] if switches else 0) == k and all(to != k for _, _, to in switches[:-1])
+    assert all(frm < to for _, frm, to in switches)  # only up: never back down through a wrong k
+
+
+def test_auto_latency_keeps_zero_for_an_input_between_two_delays():
+    """A first-order rotor lag of 30 ms on the undelayed plant gives an input about halfway
+    between u_t and u_{t-1} (the period-mean of the lag's step response is 0.51 of the step):
+    neither candidate explains the rates decisively better, so the margin keeps k = 0 (seeds 0-2,
+    30 s); the residual energy ratio stays above the margin."""
+    for seed in range(3):
+        comp = LatencyCompensation(TiltTracker(seed), CompensationSettings(latency_steps="auto", estimator="kalman"))
+        comp.reset(load_scenario("conglomerate"))
+        ks = fly_delayed_model(comp, 0, seed, periods=600, lag_s=0.03)
+        assert np.all(ks == 0), comp.identifier.switches
+        assert comp.identifier.energy[1] > comp.identifier.settings.margin * comp.identifier.energy[0]
+
+
+def test_auto_latency_never_switches_without_excitation():
+    """A hover with the matrix's noise (the candidates' inputs coincide): no evidence accrues."""
+    comp = LatencyCompensation(Constant(), CompensationSettings(latency_steps="auto", estimator="kalman"))
+    comp.reset(load_scenario("conglomerate"))
+    ks = fly_delayed_model(comp, 1, 0, periods=400)
+    assert np.all(ks == 0) and np.abs(np.diff(comp.identifier.energy)).max() < 1e-9
+
+
+def test_the_evidence_threshold_is_the_normal_quantile_squared():
+    """z^2 with z = Phi^-1(1 - p): 36.0 at p = 1e-9 (z = 6.0), 9.0 at p = 1.35e-3 (z = 3)."""
+    from sandbox.control.estimation import LatencyIdentificationSettings
+
+    assert LatencyIdentificationSettings().evidence_threshold == pytest.approx(35.9, abs=0.1)
+    assert LatencyIdentificationSettings(false_alarm_per_period=1.3499e-3).evidence_threshold == pytest.approx(
+        9.0, rel=1e-3
+    )
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"latency_steps": "automatic"}, r'latency_steps must be an integer >= 0 or "auto"'),
+        ({"latency_steps": "auto"}, r'latency_steps = "auto" weighs the Kalman filter'),
+        ({"latency_identification": {"max_step": 2}}, r"unknown latency identification setting 'max_step'"),
+        ({"latency_identification": {"max_steps": 0}}, r"max_steps must be an integer >= 1"),
+        ({"latency_identification": {"margin": 1.0}}, r"margin must be a number in \(0, 1\)"),
+        ({"latency_identification": {"false_alarm_per_period": 0.0}}, r"false_alarm_per_period must be a number"),
+        ({"latency_identification": {"memory_s": -1}}, r"memory_s must be a finite number > 0"),
+        ({"latency_identification": {"persistence": True}}, r"persistence must be an integer >= 1"),
+    ],
+)
+def test_auto_latency_settings_refuse_bad_values_naming_the_field(table, message):
+    with pytest.raises(ValueError, match=message):
+        CompensationSettings.from_dict(table)
+
+
+def test_every_latency_identification_setting_refuses_a_string():
+    """python-control's meta-test: each field refuses a string."""
+    from sandbox.control.estimation import LatencyIdentificationSettings
+
+    for f in dataclasses.fields(LatencyIdentificationSettings):
+        with pytest.raises(ValueError, match=f"LatencyIdentificationSettings.{f.name}"):
+            LatencyIdentificationSettings(**{f.name: "1"})

@@ -89,6 +89,9 @@ from sandbox.model.layout import EULER, N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.scenario import Scenario
 
+#: latency_steps = "auto": how many of the last observations are filtered again under a new k (2 s).
+_REPLAY_PERIODS = 40
+
 
 @dataclass(frozen=True)
 class CompensationSettings:
@@ -346,6 +349,13 @@ class LatencyCompensation:
         self.n_updates = 0
         self.nonfinite_predictions = 0
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (observed state, input it flew)
+        # auto: the last observations and the inputs sent, to filter them again under a new k
+        n_replay = _REPLAY_PERIODS
+        self._observed: deque[np.ndarray] = deque(maxlen=n_replay)
+        k_max = s.latency_identification.max_steps
+        self._sent_log: deque[np.ndarray] = deque(
+            [self.predictor.model.hover_input()] * (k_max + 1), maxlen=n_replay + k_max + 1
+        )
         self.info = ControllerInfo()
 
     @property
@@ -409,9 +419,24 @@ class LatencyCompensation:
         self.bias = np.where(axes, np.clip(self.bias + gain * innovation, -s.bias_max_m_s2, s.bias_max_m_s2), 0.0)
         self.n_updates += 1
 
+    def _refilter(self, x: np.ndarray) -> np.ndarray:
+        """The filter's estimate had its predictions made with the inputs of the wrong delay: filter
+        the last observations again (up to _REPLAY_PERIODS, from the first when the flight is that
+        young: then exactly what the filter would have given had it known k) with the inputs of
+        the new k; returns the estimate at x, the newest."""
+        assert self.kalman is not None and self.identifier is not None
+        observed, k = list(self._observed), self.identifier.k
+        m = len(observed)
+        self.kalman.initialise(observed[0])
+        for i in range(1, m):
+            self.kalman.update(observed[i], self._sent_log[-(m - i + k)])
+        return self.kalman.state
+
     def act(self, obs: Observation) -> np.ndarray:
         s = self.settings
         x = np.asarray(obs.state, dtype=float)
+        if self.identifier is not None:
+            self._observed.append(x)
         axes = np.array([s.horizontal_observer, s.horizontal_observer, s.bias_observer])
         if self.kalman is not None:
             x_est = self.kalman.update(x, None if self._last is None else self._last[1])
@@ -420,10 +445,7 @@ class LatencyCompensation:
                 if self.identifier.update(
                     self.kalman.rate_innovation, self.kalman.rate_innovation_cov, self.kalman.z[EULER]
                 ):
-                    # the filter's past predictions used the inputs of the wrong delay: restart it
-                    # from this observation (keeping its bias), and queue the inputs still to land
-                    self.kalman.initialise(x, self.kalman.bias_m_s2)
-                    x_est = self.kalman.state
+                    x_est = self._refilter(x)
                     self.predictor.set_pending(self.identifier.pending())
             model_bias = self.kalman.bias_m_s2  # what the plant will do: every axis, used or not
             self.bias = np.where(axes, model_bias, 0.0)
@@ -457,6 +479,7 @@ class LatencyCompensation:
         self.predictor.sent(sent)
         if self.identifier is not None:
             self.identifier.sent(sent)
+            self._sent_log.append(np.array(sent, dtype=float))
         inner_info = getattr(self.inner, "info", ControllerInfo())
         extra = dict(inner_info.extra)
         extra["comp_latency_steps"] = k  # told, or identified so far (auto)
