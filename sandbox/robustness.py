@@ -542,9 +542,9 @@ def register(subparsers) -> None:
     p.add_argument("scenario", nargs="+", help="scenario names or TOML paths")
     p.add_argument(
         "--controllers",
-        default="safe-nmpc",
-        help="comma-separated controller names (default safe-nmpc: the scenarios' default, the NMPC behind "
-        "the safety layer)",
+        default="comp-safe-nmpc",
+        help="comma-separated controller names (default comp-safe-nmpc: the scenarios' default, the NMPC behind "
+        "the safety layer inside the measured compensation, the delay identified from the flight)",
     )
     p.add_argument(
         "--kinds", default=",".join(KINDS), help=f"comma-separated disturbance kinds (default all: {','.join(KINDS)})"

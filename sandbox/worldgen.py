@@ -687,9 +687,10 @@ def family(
 # The acceptance runner (issue 10)
 # ================================================================================================
 #: The controllers `fly_family` compares: the default controller (the NMPC behind the safety
-#: layer, what `recon run` flies when no controller is named) and the bare `tsp` tour (the heat
-#: reference, flown as before so the ratio keeps its meaning)
-FLY_CONTROLLERS = ("safe-nmpc", "tsp")
+#: layer inside the measured compensation, what `recon run` flies when no controller is named;
+#: sandbox/control/registry.py) and the bare `tsp` tour (the heat reference, flown as before so
+#: the ratio keeps its meaning)
+FLY_CONTROLLERS = ("comp-safe-nmpc", "tsp")
 FLY_DURATION_S = 90.0
 
 
@@ -1012,13 +1013,13 @@ def register(subparsers) -> None:
     k.set_defaults(func=cmd_list_kinds)
     f = sub.add_parser(
         "fly",
-        help="fly the default controller (safe-nmpc) and the tsp tour on a generated family (issue 10's "
+        help="fly the default controller (comp-safe-nmpc) and the tsp tour on a generated family (issue 10's "
         "acceptance); exit 3 when a target is not met",
     )
     f.add_argument(
         "--controller",
         default=FLY_CONTROLLERS[0],
-        help=f"the controller judged (default {FLY_CONTROLLERS[0]}, the NMPC behind the safety layer, as "
+        help=f"the controller judged (default {FLY_CONTROLLERS[0]}, the layered NMPC in the compensation, as "
         "`recon run` flies it; nmpc flies it bare); tsp is always flown as the heat reference",
     )
     f.add_argument(

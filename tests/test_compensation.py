@@ -21,6 +21,9 @@ PARAMS = paper()
 DT = PARAMS.sim.control_period_s
 MODEL = QuadrotorModel(PARAMS.drone)
 MG = PARAMS.drone.hover_thrust_n
+#: CompensationSettings' own defaults as a table: "comp-safe-nmpc" by name starts from the
+#: measured configuration (the registry), so the tests of one remedy start from none
+PLAIN = dataclasses.asdict(CompensationSettings())
 
 
 def random_case(rng: np.random.Generator, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -164,7 +167,7 @@ def test_compensation_keeps_the_delayed_nmpc_within_its_rate_bounds():
     rate, _, _ = max_rate_and_events("safe-nmpc", 1, 3.0)
     assert rate > 1.5 * bound
     rate_c, contact_c, fallbacks_c = max_rate_and_events(
-        "comp-safe-nmpc", 1, 3.0, {"compensation": {"latency_steps": 1}}
+        "comp-safe-nmpc", 1, 3.0, {"compensation": {**PLAIN, "latency_steps": 1}}
     )
     assert rate_c <= 1.01 * bound
     assert contact_c == 0 and fallbacks_c == 0
@@ -244,7 +247,7 @@ def test_bias_observer_keeps_the_lighter_drone_within_its_speed_bound():
 
     speed, _, _, bound = fly("safe-nmpc", {})
     assert speed > 1.03 * bound
-    speed_c, fallbacks_c, controller, _ = fly("comp-safe-nmpc", {"compensation": {"bias_observer": True}})
+    speed_c, fallbacks_c, controller, _ = fly("comp-safe-nmpc", {"compensation": {**PLAIN, "bias_observer": True}})
     assert speed_c <= 1.01 * bound and fallbacks_c == 0
     assert controller.bias_m_s2 == pytest.approx(PARAMS.drone.gravity_m_s2 * 0.2, rel=0.01)
 
@@ -457,7 +460,9 @@ def test_the_horizontal_estimate_and_back_off_hold_the_speed_bound_in_the_wind()
     data, _, b = fly_case("safe-nmpc", case_overrides("wind"), {}, 8.0)
     # broken as the verdict counts it: by more than 1% of the bound's span, 2 vxy
     assert np.abs(data.state[:, [S.VX, S.VY]]).max() > 1.02 * b.vxy_m_s
-    data, controller, b = fly_case("comp-safe-nmpc", case_overrides("wind"), {"compensation": REMEDIES}, 8.0)
+    data, controller, b = fly_case(
+        "comp-safe-nmpc", case_overrides("wind"), {"compensation": {**PLAIN, **REMEDIES}}, 8.0
+    )
     assert np.abs(data.state[:, [S.VX, S.VY]]).max() <= b.vxy_m_s
     assert int(data.contact.sum()) == 0 and int(data.fallback.sum()) == 0
     last = data.t_s[:-1] >= 7.75
@@ -472,9 +477,11 @@ def test_the_first_innovation_removes_the_heavier_drones_start_up_sink():
     0.5 m/s bound; starting from the first measured bias it stays within the bound."""
     over = {"disturbances.mismatch.mass_scale": 1.2}
     bound = PARAMS.bounds.vz_m_s
-    data, _, _ = fly_case("comp-safe-nmpc", over, {"compensation": {"bias_observer": True, "bias_init": "zero"}}, 2.0)
+    data, _, _ = fly_case(
+        "comp-safe-nmpc", over, {"compensation": {**PLAIN, "bias_observer": True, "bias_init": "zero"}}, 2.0
+    )
     assert data.state[:, S.VZ].min() < -1.03 * bound
-    data, _, _ = fly_case("comp-safe-nmpc", over, {"compensation": {"bias_observer": True}}, 2.0)
+    data, _, _ = fly_case("comp-safe-nmpc", over, {"compensation": {**PLAIN, "bias_observer": True}}, 2.0)
     assert data.state[:, S.VZ].min() >= -bound
 
 
@@ -606,3 +613,58 @@ def test_every_latency_identification_setting_refuses_a_string():
     for f in dataclasses.fields(LatencyIdentificationSettings):
         with pytest.raises(ValueError, match=f"LatencyIdentificationSettings.{f.name}"):
             LatencyIdentificationSettings(**{f.name: "1"})
+
+
+def _k_by_period(switches: list[tuple[int, int, int]], periods: int) -> np.ndarray:
+    """The identified k after each period from the identifier's (period, from, to) switches."""
+    ks = np.zeros(periods, dtype=int)
+    for period, _, to in switches:
+        ks[period - 1 :] = to
+    return ks
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("world", ["conglomerate", "wall", "arena", "corridor-1", "pillars-2"])
+def test_auto_latency_on_the_plant_finds_the_delay_with_the_other_disturbances_on(world, tmp_path):
+    """The default controller (comp-safe-nmpc, latency_steps = "auto") on the PyBullet plant with
+    the matrix's wind (2 m/s + 1 m/s gusts), mass +20%, observation noise (2 cm, 1 deg) and a
+    10 ms rotor lag, and a delay of k = 0, 1, 2 periods, 6 s, seeds 0 and 1, on three paper
+    scenarios and two generated worlds: the identified k equals k from period k on (the NMPC's
+    first torques are evidence enough, docs/robustness.md), and on the undelayed plant it never
+    switches."""
+    from sandbox import worldgen
+    from sandbox.robustness import case_overrides
+
+    if "-" in world:
+        kind, seed = world.split("-")
+        world = str(worldgen.write_world(worldgen.layout(kind, int(seed), "conglomerate"), tmp_path))
+    for k in (0, 1, 2):
+        overrides = {
+            **case_overrides("all"),
+            "disturbances.latency.periods": k,
+            "disturbances.actuators.rotor_lag_s": 0.01,
+        }
+        for seed in (0, 1):
+            scenario = load_scenario(world, overrides)
+            name = "comp-safe-nmpc"
+            controller = make_controller(name, scenario_settings(scenario.controller, name))
+            data = run(scenario, controller, duration_s=6.0, seed=seed)
+            ks = _k_by_period(controller.identifier.switches, len(data.t_s) - 1)
+            assert np.all(ks[k:] == k), (world, k, seed, controller.identifier.switches)
+
+
+def test_the_default_controller_is_the_measured_compensation_with_the_delay_identified():
+    """A scenario naming the NMPC flies comp-safe-nmpc, built as CompensationSettings.measured("auto")
+    around the layered NMPC; a table's keys override it one by one; other comp- names start from
+    CompensationSettings' own defaults (their controllers have no known-acceleration hook)."""
+    from sandbox.control.registry import default_controller_name
+    from sandbox.control.safety import SafetyLayer
+
+    name = default_controller_name(load_scenario("conglomerate").controller)
+    assert name == "comp-safe-nmpc"
+    c = make_controller(name)
+    assert c.settings == CompensationSettings.measured("auto") and isinstance(c.inner, SafetyLayer)
+    told = make_controller(name, {"compensation": {"latency_steps": 1}}).settings
+    assert told == dataclasses.replace(CompensationSettings.measured("auto"), latency_steps=1)
+    assert make_controller("comp-baseline").settings == CompensationSettings()
+    assert default_controller_name({"name": "baseline"}) == "safe-baseline"

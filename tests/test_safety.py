@@ -592,12 +592,13 @@ def test_the_shield_figure_draws_when_the_layer_acted(wall):
 def test_the_scenarios_default_controller_is_behind_the_layer():
     from sandbox.control.registry import default_controller_name
 
-    assert default_controller_name({"name": "nmpc"}) == "safe-nmpc"
+    assert default_controller_name({"name": "nmpc"}) == "comp-safe-nmpc"  # the NMPC: also compensated
     assert default_controller_name({"name": "safe-tsp"}) == "safe-tsp"  # not twice
     assert default_controller_name({"name": "my_pkg.ctrl:Mine"}) == "my_pkg.ctrl:Mine"  # a spec: as given
     assert default_controller_name({}) == "safe-baseline"
     for name in load_scenario("wall").controller["name"], load_scenario("obstacle").controller["name"]:
-        assert isinstance(make_controller(default_controller_name({"name": name})), SafetyLayer)
+        controller = make_controller(default_controller_name({"name": name}))
+        assert isinstance(getattr(controller, "inner", controller), SafetyLayer)
 
 
 def test_recon_run_flies_the_default_behind_the_layer_and_a_named_controller_bare(tmp_path, capsys):

@@ -247,7 +247,7 @@ def test_recon_worlds_fly_judges_the_default_controller_and_refuses_bad_choices(
     parser = argparse.ArgumentParser(prog="recon")
     worldgen.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["worlds", "fly", "--out", str(tmp_path)])
-    assert args.controller == "safe-nmpc" and args.controller_set == []
+    assert args.controller == worldgen.FLY_CONTROLLERS[0] and args.controller_set == []
     for argv, message in (
         (["--controller", "tsp"], "other than the tsp reference"),
         (["--controller", "nmpcx"], "registered controller"),

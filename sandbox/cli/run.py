@@ -51,7 +51,7 @@ def _controller(name: str, scenario, solver: str | None):
     label = spec_label(name)
     settings = scenario_settings(scenario.controller, label if is_spec(name) else name)
     if solver is not None:
-        if name not in ("nmpc", SAFE_PREFIX + "nmpc"):
+        if name not in ("nmpc", SAFE_PREFIX + "nmpc", "comp-" + SAFE_PREFIX + "nmpc", "comp-nmpc"):
             raise CLIError(f"--solver applies to the nmpc controller only (or {SAFE_PREFIX}nmpc), not '{name}'")
         from sandbox.control.nmpc import SOLVERS
 

@@ -84,6 +84,7 @@ from sandbox.control.estimation import (
     KalmanSettings,
     LatencyIdentificationSettings,
     LatencyIdentifier,
+    _finite,
 )
 from sandbox.model.layout import EULER, N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
@@ -337,6 +338,7 @@ class LatencyCompensation:
             else None
         )
         self.mass_kg = params.drone.mass_kg
+        self._axes = np.array([s.horizontal_observer, s.horizontal_observer, s.bias_observer])  # x, y, z estimated
         self.fz_bounds = (float(params.u_lower()[U.FZ]), float(params.u_upper()[U.FZ]))
         self.bias = np.zeros(3)  # the estimate d_hat (x, y, z), m/s^2, world frame (the axes in use)
         self.kalman = (
@@ -437,14 +439,12 @@ class LatencyCompensation:
         x = np.asarray(obs.state, dtype=float)
         if self.identifier is not None:
             self._observed.append(x)
-        axes = np.array([s.horizontal_observer, s.horizontal_observer, s.bias_observer])
+        axes = self._axes
         if self.kalman is not None:
             x_est = self.kalman.update(x, None if self._last is None else self._last[1])
             if self.identifier is not None and self._last is not None and self.kalman.rate_innovation is not None:
-                assert self.kalman.z is not None and self.kalman.rate_innovation_cov is not None
-                if self.identifier.update(
-                    self.kalman.rate_innovation, self.kalman.rate_innovation_cov, self.kalman.z[EULER]
-                ):
+                assert self.kalman.z is not None and self.kalman.rate_whitener is not None
+                if self.identifier.update(self.kalman.rate_innovation, self.kalman.rate_whitener, self.kalman.z[EULER]):
                     x_est = self._refilter(x)
                     self.predictor.set_pending(self.identifier.pending())
             model_bias = self.kalman.bias_m_s2  # what the plant will do: every axis, used or not
@@ -457,7 +457,7 @@ class LatencyCompensation:
             self.hook.known_acceleration_m_s2 = np.array([self.bias[0], self.bias[1], 0.0])
         k = self.predictor.k
         x_hat = self.predictor.predict(x_est, model_bias) if k > 0 else x_est
-        if not np.all(np.isfinite(x_hat)):  # a tumbling drone overflows the RK4: give the observed state
+        if not _finite(x_hat):  # a tumbling drone overflows the RK4: give the observed state
             self.nonfinite_predictions += 1
             x_hat = x_est
         inner_obs = Observation(t_s=obs.t_s, state=x_hat, distances_m=obs.distances_m, heat=obs.heat)
@@ -466,10 +466,12 @@ class LatencyCompensation:
             raise ValueError(
                 f"{self.name}: the inner controller returned an input of shape {u.shape}, not ({N_INPUT},)"
             )
-        if s.bias_observer and np.all(np.isfinite(u)):
+        finite = _finite(u)
+        if s.bias_observer and finite:
             tilt_cos = max(math.cos(x_hat[S.PHI]) * math.cos(x_hat[S.THETA]), 0.5)  # 60 deg: no blow-up
-            u[U.FZ] = float(np.clip(u[U.FZ] - self.mass_kg * self.bias_m_s2 / tilt_cos, *self.fz_bounds))
-        if not np.all(np.isfinite(u)):  # the plant will not fly a non-finite input: assume hover lands
+            low, high = self.fz_bounds
+            u[U.FZ] = min(max(float(u[U.FZ]) - self.mass_kg * self.bias_m_s2 / tilt_cos, low), high)
+        if not finite:  # the plant will not fly a non-finite input: assume hover lands
             sent = np.zeros(N_INPUT)
             sent[U.FZ] = self.predictor.model.drone.hover_thrust_n
         else:
@@ -485,7 +487,8 @@ class LatencyCompensation:
         extra["comp_latency_steps"] = k  # told, or identified so far (auto)
         if self.identifier is not None:
             extra["comp_latency_switches"] = len(self.identifier.switches)
-        extra["comp_shift_m"] = float(np.linalg.norm(x_hat[POS] - x[POS]))
+        shift = x_hat[POS] - x[POS]
+        extra["comp_shift_m"] = math.sqrt(float(shift @ shift))
         extra["comp_bias_m_s2"] = self.bias_m_s2
         extra["comp_bias_x_m_s2"], extra["comp_bias_y_m_s2"] = float(self.bias[0]), float(self.bias[1])
         extra["comp_nonfinite_predictions"] = self.nonfinite_predictions

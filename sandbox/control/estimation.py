@@ -144,7 +144,7 @@ class KalmanSettings:
 
 
 #: The scheduled gains, by (drone, torque map, period, substeps, settings): computed once a process.
-_SCHEDULES: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = {}
+_SCHEDULES: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 #: The schedule's length bound (periods); the default noise model converges in far fewer.
 _SCHEDULE_MAX = 5000
 
@@ -180,6 +180,11 @@ class _Evaluator:
             a[:] = value
         evaluate()
         return self._shaped
+
+
+def _whitener(covariance: np.ndarray) -> np.ndarray:
+    """L^-1 with L L' = covariance (Cholesky): L^-1 r has the identity covariance."""
+    return np.linalg.inv(np.linalg.cholesky(covariance))
 
 
 def _finite(a: np.ndarray) -> bool:
@@ -245,6 +250,8 @@ class KalmanEstimator:
         #: identification (LatencyIdentifier) weighs its hypotheses with.
         self.rate_innovation: np.ndarray | None = None
         self.rate_innovation_cov: np.ndarray | None = None
+        #: L^-1 with L L' = rate_innovation_cov (L^-1 r is the whitened innovation).
+        self.rate_whitener: np.ndarray | None = None
 
     def _schedule(self) -> tuple[np.ndarray, np.ndarray]:
         """The gains of the recursion at the hover linearisation (yaw 0), from the first
@@ -266,8 +273,9 @@ class KalmanEstimator:
                 P = IKH @ P @ IKH.T + K @ self.R @ K.T
                 if len(gains) > 1 and np.abs(K - gains[-2]).max() <= 1e-9 * np.abs(K).max():
                     break
-            _SCHEDULES[key] = (np.array(gains), np.array(covs))
-        return _SCHEDULES[key]
+            _SCHEDULES[key] = (np.array(gains), np.array(covs), np.array([_whitener(c) for c in covs]))
+        gains_, covs_, self._rate_whiteners = _SCHEDULES[key]
+        return gains_, covs_
 
     @property
     def state(self) -> np.ndarray:
@@ -298,7 +306,7 @@ class KalmanEstimator:
 
     def reset(self) -> None:
         self.z, self.n_rejected, self.n_corrections = None, 0, 0
-        self.rate_innovation = self.rate_innovation_cov = None
+        self.rate_innovation = self.rate_innovation_cov = self.rate_whitener = None
 
     def _initial_covariance(self) -> np.ndarray:
         P = np.zeros((N_AUGMENTED, N_AUGMENTED))
@@ -350,6 +358,7 @@ class KalmanEstimator:
             assert self.rate_covariances is not None
             n = min(self.n_corrections, len(self.gains) - 1)
             self.rate_innovation_cov = self.rate_covariances[n]
+            self.rate_whitener = self._rate_whiteners[n]
             # the gain at yaw psi is T K0 T' with T turning the world (x, y) pairs by psi
             c, s = math.cos(self.z[S.PSI]), math.sin(self.z[S.PSI])
             for i, j in _YAW_PAIRS[:2]:
@@ -362,6 +371,7 @@ class KalmanEstimator:
             P = self.P
             innovation_cov = P[:N_STATE, :N_STATE] + self.R
             self.rate_innovation_cov = innovation_cov[EULER_RATE, EULER_RATE].copy()
+            self.rate_whitener = _whitener(self.rate_innovation_cov)
             K = np.linalg.solve(innovation_cov, P[:N_STATE, :]).T  # P H' S^-1, H = [I 0]
             self.z = self.z + K @ r
             IKH = np.eye(N_AUGMENTED)
@@ -513,6 +523,7 @@ class LatencyIdentifier:
         n = settings.max_steps + 1
         self.history: deque[np.ndarray] = deque([np.array(hover_input, dtype=float)] * n, maxlen=n)
         self.k = 0
+        self._torques = np.array([u[TAU] for u in self.history])[::-1]  # row j: sent j + 1 periods ago
         self.energy = np.zeros(n)
         self.forgetting = math.exp(-self.dt_s / settings.memory_s)
         self.threshold = settings.evidence_threshold
@@ -534,12 +545,15 @@ class LatencyIdentifier:
     def sent(self, u: np.ndarray) -> None:
         """Record the input just returned to the plant."""
         self.history.append(np.array(u, dtype=float))
+        self._torques[1:] = self._torques[:-1].copy()
+        self._torques[0] = u[TAU]
 
-    def update(self, rate_innovation: np.ndarray, covariance: np.ndarray, attitude_rad: np.ndarray) -> bool:
-        """One period's evidence (the filter's rate innovation under the current k, its covariance,
-        the predicted attitude phi, theta, psi); True when k changed."""
+    def update(self, rate_innovation: np.ndarray, whitener: np.ndarray, attitude_rad: np.ndarray) -> bool:
+        """One period's evidence (the filter's rate innovation under the current k, the whitener
+        L^-1 of its covariance S = L L', the predicted attitude phi, theta, psi); True when k
+        changed."""
         self.n_periods += 1
-        if not (_finite(rate_innovation) and _finite(covariance)):
+        if not (_finite(rate_innovation) and _finite(whitener)):
             return False
         phi, theta = float(attitude_rad[0]), float(attitude_rad[1])
         if abs(math.cos(theta)) < 0.1:  # W is singular at theta = +-90 deg: no evidence while tumbling
@@ -547,12 +561,12 @@ class LatencyIdentifier:
         sf, cf, tt, ct = math.sin(phi), math.cos(phi), math.tan(theta), math.cos(theta)
         W = np.array([[1.0, sf * tt, cf * tt], [0.0, cf, -sf], [0.0, sf / ct, cf / ct]])
         G = self.dt_s * W * self.inverse_inertia  # W J^-1 (columns scaled)
-        torques = np.array([u[TAU] for u in self.history])[::-1]  # row j: sent j + 1 periods ago
+        torques = self._torques  # row j: sent j + 1 periods ago
         residuals = rate_innovation - (torques - torques[self.k]) @ G.T
-        whitened = np.linalg.solve(np.linalg.cholesky(covariance), residuals.T)
-        self.energy = self.forgetting * self.energy + np.sum(whitened**2, axis=0)
-        best = float(self.energy.min())
-        j = int(np.flatnonzero(self.energy <= best / self.settings.margin)[0])
+        whitened = residuals @ whitener.T
+        self.energy = self.forgetting * self.energy + (whitened * whitened).sum(axis=1)
+        best = float(self.energy.min()) / self.settings.margin
+        j = next(i for i, e in enumerate(self.energy) if e <= best)
         e_k, e_j = float(self.energy[self.k]), float(self.energy[j])
         if j != self.k and e_k - e_j > self.threshold and e_j < self.settings.margin * e_k:
             self._streak = self._streak + 1 if self._candidate == j else 1

@@ -20,10 +20,18 @@ starts off the walls; docs/safety.md).
 Latency compensation (sandbox/control/compensation.py, docs/robustness.md) wraps any of these,
 the layered ones too, with the name prefix "comp-": `make_controller("comp-safe-nmpc",
 {"compensation": {"latency_steps": 1}, ...})`; the optional "compensation" entry holds
-CompensationSettings fields (the known delay k, the bias estimates, `estimator = "kalman"` for
-the EKF of sandbox/control/estimation.py with its `kalman` table), the rest go to the wrapped
-controller. `CompensationSettings.measured(k)` is the configuration measured on the robustness
-matrices (docs/robustness.md, third round); the default controller does not use it.
+CompensationSettings fields (the known delay k or "auto", the bias estimates, `estimator =
+"kalman"` for the EKF of sandbox/control/estimation.py with its `kalman` table), the rest go to
+the wrapped controller. "comp-safe-nmpc" and "comp-nmpc" built by name start from
+`CompensationSettings.measured("auto")`, the configuration measured on the robustness matrices
+(docs/robustness.md, fourth round: the EKF, both bias estimates, the 0.05 m/s back-off, the delay
+identified from the flight), which a "compensation" table overrides key by key; any other
+"comp-X" starts from CompensationSettings' own defaults (no estimate, k = 0: the estimates need
+the NMPC's known-acceleration hook). A scenario's default controller, when the scenario names
+the NMPC, is "comp-safe-nmpc" (`DEFAULT_COMPENSATED`): the measured compensation around the
+layered NMPC, which needs no delay told (docs/robustness.md, "Fourth round": the matrices with
+the delay identified meet the targets as with it told, the undisturbed runs and `recon
+reproduce`'s claims unchanged).
 """
 
 from __future__ import annotations
@@ -124,6 +132,27 @@ DEFAULT_BEHIND_LAYER = True
 COMP_PREFIX = "comp-"
 
 
+#: A scenario that names the NMPC flies "comp-safe-nmpc" by default (the measured compensation
+#: around the layered NMPC); False: "safe-nmpc", as before issue 17's fourth round.
+DEFAULT_COMPENSATED = True
+
+#: The names whose "compensation" table starts from CompensationSettings.measured("auto").
+MEASURED_COMPENSATION = ("comp-safe-nmpc", "comp-nmpc")
+
+
+def _compensation_table(name: str, table: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The compensation table a controller built by `name` gets: the measured configuration under
+    the given keys for the names of MEASURED_COMPENSATION, the given table alone otherwise."""
+    if name not in MEASURED_COMPENSATION:
+        return table
+    import dataclasses
+
+    from sandbox.control.compensation import CompensationSettings
+
+    base = dataclasses.asdict(CompensationSettings.measured("auto"))
+    return {**base, **(table or {})}
+
+
 def _strip_comp(name: str) -> str | None:
     """The wrapped name of "comp-X" when X is registered, else None."""
     if name.startswith(COMP_PREFIX) and is_registered(name[len(COMP_PREFIX) :]):
@@ -133,11 +162,16 @@ def _strip_comp(name: str) -> str | None:
 
 def default_controller_name(controller_table: dict[str, Any], fallback: str = "baseline") -> str:
     """The controller a run flies when none is named: the scenario's `[controller] name`
-    (`fallback` when it has none) behind the safety layer ("nmpc" -> "safe-nmpc"). A name that
-    already has the prefix, and a module:Class spec, are returned as they are."""
+    (`fallback` when it has none) behind the safety layer ("baseline" -> "safe-baseline"), and
+    the NMPC also inside the measured compensation ("nmpc" -> "comp-safe-nmpc", with
+    DEFAULT_COMPENSATED). A name that already has a prefix, and a module:Class spec, are
+    returned as they are."""
     name = str(controller_table.get("name", fallback))
     if DEFAULT_BEHIND_LAYER and name in CONTROLLERS:
-        return SAFE_PREFIX + name
+        layered = SAFE_PREFIX + name
+        if DEFAULT_COMPENSATED and COMP_PREFIX + layered in MEASURED_COMPENSATION:
+            return COMP_PREFIX + layered
+        return layered
     return name
 
 
@@ -197,7 +231,7 @@ def make_controller(name: str, settings: dict[str, Any] | None = None, safety: A
     if wrapped is not None:
         from sandbox.control.compensation import CompensationSettings, LatencyCompensation
 
-        comp = CompensationSettings.from_dict(settings.pop("compensation", None))
+        comp = CompensationSettings.from_dict(_compensation_table(name, settings.pop("compensation", None)))
         return LatencyCompensation(make_controller(wrapped, settings, safety), comp)
     if name.startswith(SAFE_PREFIX) and name[len(SAFE_PREFIX) :] in CONTROLLERS:
         name = name[len(SAFE_PREFIX) :]
