@@ -233,3 +233,71 @@ def test_the_measured_configuration_is_the_matrices_set_values():
     assert CompensationSettings.measured() == CompensationSettings.from_dict(table)
     assert CompensationSettings.measured(1) == CompensationSettings.from_dict({**table, "latency_steps": 1})
     assert CompensationSettings.measured().kalman == KalmanSettings()
+
+
+def manoeuvring_flight(rng: np.random.Generator, periods: int, bias: np.ndarray):
+    """The shared model flown by an attitude PD through seeded roll/pitch sweeps (up to 0.4 rad,
+    near the 0.52 rad bound), a yaw sweep of +-1.5 rad from a seeded yaw, a height hold, and a
+    constant acceleration bias (m/s^2) added to the plant: states and the inputs flown."""
+    inertia, m, g = np.array(PARAMS.drone.inertia_kg_m2), PARAMS.drone.mass_kg, PARAMS.drone.gravity_m_s2
+    w, phase = rng.uniform(0.4, 1.2, 2), rng.uniform(0, 2 * math.pi, 3)
+    x = MODEL.hover_state((5.0, 5.0, 2.0), psi_rad=float(rng.uniform(-3, 3)))
+    psi0 = x[S.PSI]
+    states, inputs = [x], []
+    for n in range(periods):
+        t = n * DT
+        target = np.array([0.4 * math.sin(w[0] * t + phase[0]), 0.4 * math.sin(w[1] * t + phase[1]), 0.0])
+        target[2] = psi0 + 1.5 * math.sin(0.2 * t + phase[2])
+        e = target - x[EULER]
+        e[2] = (e[2] + math.pi) % (2 * math.pi) - math.pi
+        tau = inertia * (25.0 * e - 8.0 * x[S.PHI_DOT : S.PSI_DOT + 1])
+        tilt = max(math.cos(x[S.PHI]) * math.cos(x[S.THETA]), 0.5)
+        u = np.array([m * (g - bias[2] + 2 * (2 - x[S.Z]) - 2 * x[S.VZ]) / tilt, *tau])
+        for _ in range(4):
+            x = MODEL.step_rk4(x, u, DT / 4)
+        x = x.copy()
+        x[POS] += 0.5 * bias * DT**2
+        x[VEL] += bias * DT
+        states.append(x)
+        inputs.append(u)
+    return states, inputs
+
+
+def test_the_scheduled_gain_estimates_as_the_full_ekf_on_a_manoeuvring_flight():
+    """The scheduled gain (the hover linearisation's Riccati gains, rotated to the yaw) against the
+    full EKF on the same observations of seeded manoeuvring flights (tilts to 0.4 rad, yaw swept,
+    a constant bias, the matrix's noise; 1200 periods, 4 seeds): after 1 s the rms difference of
+    the two estimates is below 0.2 of the full EKF's own rms error in every group (measured, the
+    largest of the 4 seeds: position 7e-4 of it, attitude 0.023, velocity 0.16, rates 0.004, bias
+    0.078; docs/robustness.md), and the scheduled filter's rms error is the full one's within 3%."""
+    std = np.zeros(N_STATE)
+    std[POS], std[EULER] = 0.02, math.radians(1.0)
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        bias = rng.uniform(-1.0, 1.0, 3)
+        states, inputs = manoeuvring_flight(rng, 1200, bias)
+        scheduled, full = KalmanEstimator(MODEL, DT), KalmanEstimator(MODEL, DT, KalmanSettings(gain="full"))
+        y = states[0] + std * rng.standard_normal(N_STATE)
+        scheduled.update(y, None), full.update(y, None)
+        diff, err_full, err_sched = [], [], []
+        for x, u in zip(states[1:], inputs, strict=True):
+            y = x + std * rng.standard_normal(N_STATE)
+            a, b = scheduled.update(y, u), full.update(y, u)
+            diff.append(np.concatenate([a - b, scheduled.bias_m_s2 - full.bias_m_s2]))
+            err_full.append(np.concatenate([b - x, full.bias_m_s2 - bias]))
+            err_sched.append(np.concatenate([a - x, scheduled.bias_m_s2 - bias]))
+        d, ef, es = (np.array(v)[20:] for v in (diff, err_full, err_sched))
+        assert max(abs(s[S.PHI]) for s in states) > 0.39  # it did manoeuvre
+        for group in (POS, EULER, VEL, slice(S.PHI_DOT, S.PSI_DOT + 1), BIAS):
+            rms_d, rms_f = float(np.sqrt(np.mean(d[:, group] ** 2))), float(np.sqrt(np.mean(ef[:, group] ** 2)))
+            assert rms_d < 0.2 * rms_f, (seed, group, rms_d, rms_f)
+            assert float(np.sqrt(np.mean(es[:, group] ** 2))) == pytest.approx(rms_f, rel=0.03)
+
+
+def test_the_schedule_ends_at_the_steady_gain():
+    """The schedule's last gain is the steady-state gain of the hover linearisation (1e-6)."""
+    kf = KalmanEstimator(MODEL, DT)
+    K, _ = kf.steady_gain(MODEL.hover_state((0.0, 0.0, 0.0)), MODEL.hover_input(), iterations=4000)
+    assert kf.gains is not None and 50 < len(kf.gains) < 5000
+    np.testing.assert_allclose(kf.gains[-1], K, rtol=0, atol=1e-6)
+    assert np.abs(kf.gains[0] - K).max() > 0.1  # the first periods' gains are not the steady one
