@@ -139,6 +139,9 @@ class Cell:
     ok: bool = False
     reasons: list[str] = field(default_factory=list)
     error: str | None = None
+    #: A controller that identifies its delay (latency_steps = "auto"): its switches, [period, from
+    #: k, to k]; None for the others.
+    latency_switches: list[list[int]] | None = None
 
     @property
     def case(self) -> str:
@@ -166,6 +169,7 @@ def fly_case(job: Job) -> Cell:
         )  # fmt: skip
     v = verdict(data, BOUND_REL_TOL)
     by_code = list(zip(v.codes, v.reasons, strict=True))
+    identifier = getattr(controller, "identifier", None)
     return Cell(
         scenario=scenario.name,
         controller=job.controller,
@@ -179,6 +183,7 @@ def fly_case(job: Job) -> Cell:
         J=mean_summed_heat(data),
         verdict=v.label,
         wall_s=time.perf_counter() - t0,
+        latency_switches=None if identifier is None else [list(s) for s in identifier.switches],
     )
 
 

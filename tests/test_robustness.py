@@ -247,3 +247,15 @@ def test_map_runs_warns_a_workers_warnings_in_the_caller_once_per_run():
         (RuntimeWarning, "job 1 warns"),
         (RuntimeWarning, "job 2 warns"),
     ]
+
+
+def test_a_cell_records_the_identified_delays_switches():
+    """The default controller identifies the matrix's one period of delay at the first period, and
+    the cell (and its JSON) says so; a controller told nothing has no record."""
+    from sandbox.robustness import Job, fly_case, from_json, robustness, to_json
+
+    cell = fly_case(Job("conglomerate", "comp-safe-nmpc", "delay", 1.0, 0.5, 0, "{}"))
+    assert cell.error is None and cell.latency_switches == [[1, 0, 1]]
+    result = robustness(["conglomerate"], ["safe-nmpc"], ["delay"], duration_s=0.2)
+    assert all(c.latency_switches is None for c in result.cells)
+    assert from_json(to_json(result)).cells[0].latency_switches is None
