@@ -17,7 +17,13 @@ predictor (Smith-predictor-like) for a pure input delay: exact when the model is
 
 k is a setting of the controller (the designer measured the latency), never read from the
 scenario's `[disturbances]` table: `make_controller("comp-safe-nmpc", {"compensation":
-{"latency_steps": 1}})`, or `--set controller.comp-safe-nmpc.compensation.latency_steps=1`.
+{"latency_steps": 1}})`, or `--set controller.comp-safe-nmpc.compensation.latency_steps=1`; or
+`latency_steps = "auto"`: k starts at 0 and is identified from the flight by comparing, each
+period, the filter's innovation of the Euler-angle rates with what each candidate delay's input
+would have given (sandbox/control/estimation.py, LatencyIdentifier: a switch needs evidence
+beyond the noise model and a margin). On a switch the predictor queues the inputs the new k says
+are still to land, and the filter runs again over the last 2 s of observations with the inputs
+the new k says were flown.
 Until k inputs have been sent, the queue holds the nominal hover input [m g, 0, 0, 0], which is
 what the flight computer applies before the first command arrives (sandbox/sim/disturbances.py).
 
