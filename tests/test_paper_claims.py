@@ -39,16 +39,16 @@ CLAIMS = [
     for words in ("bound of Section IV", "never fails", "run verdict OK")
 ]
 
-#: Claims this reproduction does not meet: (scenario, words) -> what was measured (2026-12-14,
-#: default NMPC; docs/paper-behaviour.md explains why). xfail(strict=True): reported, never
+#: Claims this reproduction does not meet: (scenario, words) -> what was measured (2026-12-15,
+#: the default controller, comp-safe-nmpc; docs/paper-behaviour.md explains why). xfail(strict=True): reported, never
 #: silently dropped, and a failure the day one starts to hold.
 NOT_MET: dict[tuple[str, str], str] = {
     ("conglomerate", "visited at least 2 times"): "1 round before P2 (P1 2x, P3 2x, P5 1x)",
-    ("conglomerate", "first reached within 100-130 s"): "P2 first reached at 23.6 s",
-    ("conglomerate", "heat when the drone leaves the basin"): "0.37 at 15.6 s (on arrival 0.39)",
-    ("conglomerate", "turns down at P2"): "J 2282 at 3.6 s, 1981 at P2 (23.6 s): falling before P2 too",
-    ("distributed", "comes before 45 s"): "minimum 5855 at 28.9 s, but J after 45 s averages 0.78 of the drop above it",
-    ("obstacle", "later than with the same POIs and no box"): "52.8 s with the box, 48.5 s without: ratio 1.09",
+    ("conglomerate", "first reached within 100-130 s"): "P2 first reached at 24.0 s",
+    ("conglomerate", "heat when the drone leaves the basin"): "0.37 at 15.8 s (on arrival 0.39)",
+    ("conglomerate", "turns down at P2"): "J 2242 at 4.0 s, 1988 at P2 (24.0 s): falling before P2 too",
+    ("distributed", "comes before 45 s"): "minimum 5876 at 29.0 s, but J after 45 s averages 0.82 of the drop above it",
+    ("obstacle", "later than with the same POIs and no box"): "53.8 s with the box, 49.1 s without: ratio 1.09",
 }
 
 
