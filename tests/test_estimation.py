@@ -301,3 +301,18 @@ def test_the_schedule_ends_at_the_steady_gain():
     assert kf.gains is not None and 50 < len(kf.gains) < 5000
     np.testing.assert_allclose(kf.gains[-1], K, rtol=0, atol=1e-6)
     assert np.abs(kf.gains[0] - K).max() > 0.1  # the first periods' gains are not the steady one
+
+
+def test_the_buffered_casadi_calls_give_the_functions_own_results_bit_for_bit():
+    """The FunctionBuffer path (fixed numpy buffers) is the same arithmetic as calling the casadi
+    Function: the period's state and Jacobian, and the period alone, equal to the last bit on a
+    seeded family of states and inputs (so the "full" gain is the third round's EKF unchanged)."""
+    rng = np.random.default_rng(21)
+    kf = KalmanEstimator(MODEL, DT, KalmanSettings(gain="full"))
+    for _ in range(20):
+        x, (u,) = random_case(rng, 1)
+        state, jac = (a.copy() for a in kf._period(x, u))
+        direct_state, direct_jac = kf._period.f(x, u)
+        np.testing.assert_array_equal(state, np.asarray(direct_state).ravel())
+        np.testing.assert_array_equal(jac, np.asarray(direct_jac))
+        np.testing.assert_array_equal(kf._period_state(x, u)[0], np.asarray(kf._period_state.f(x, u)).ravel())

@@ -90,7 +90,7 @@ from sandbox.control.estimation import (
     KalmanSettings,
     LatencyIdentificationSettings,
     LatencyIdentifier,
-    _finite,
+    all_finite,
 )
 from sandbox.model.layout import EULER, N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
@@ -463,7 +463,7 @@ class LatencyCompensation:
             self.hook.known_acceleration_m_s2 = np.array([self.bias[0], self.bias[1], 0.0])
         k = self.predictor.k
         x_hat = self.predictor.predict(x_est, model_bias) if k > 0 else x_est
-        if not _finite(x_hat):  # a tumbling drone overflows the RK4: give the observed state
+        if not all_finite(x_hat):  # a tumbling drone overflows the RK4: give the observed state
             self.nonfinite_predictions += 1
             x_hat = x_est
         inner_obs = Observation(t_s=obs.t_s, state=x_hat, distances_m=obs.distances_m, heat=obs.heat)
@@ -472,7 +472,7 @@ class LatencyCompensation:
             raise ValueError(
                 f"{self.name}: the inner controller returned an input of shape {u.shape}, not ({N_INPUT},)"
             )
-        finite = _finite(u)
+        finite = all_finite(u)
         if s.bias_observer and finite:
             tilt_cos = max(math.cos(x_hat[S.PHI]) * math.cos(x_hat[S.THETA]), 0.5)  # 60 deg: no blow-up
             low, high = self.fz_bounds

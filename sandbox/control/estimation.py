@@ -202,7 +202,7 @@ def _whitener(covariance: np.ndarray) -> np.ndarray:
     return np.linalg.inv(np.linalg.cholesky(covariance))
 
 
-def _finite(a: np.ndarray) -> bool:
+def all_finite(a: np.ndarray) -> bool:
     """All entries finite (a sum is not finite when any entry is not; cheaper than np.all)."""
     return math.isfinite(float(a.sum()))
 
@@ -348,7 +348,7 @@ class KalmanEstimator:
             x_next, jac = (a.copy() for a in self._period(x, u_applied))
         x_next[POS] += 0.5 * d * self.dt_s**2
         x_next[VEL] += d * self.dt_s
-        if not _finite(x_next):
+        if not all_finite(x_next):
             self.n_rejected += 1
             return
         self.z = np.concatenate([x_next, d])
@@ -363,7 +363,7 @@ class KalmanEstimator:
         """The measurement update with the observed state y (layout S)."""
         assert self.z is not None
         y = np.asarray(y, dtype=float)
-        if not _finite(y):
+        if not all_finite(y):
             self.n_rejected += 1
             return
         r = y - self.z[:N_STATE]
@@ -404,7 +404,7 @@ class KalmanEstimator:
         else:
             self.predict(u_applied)
             self.correct(y)
-            if not (_finite(self.z) and (self.gains is not None or _finite(self.P))) and _finite(y):
+            if not (all_finite(self.z) and (self.gains is not None or all_finite(self.P))) and all_finite(y):
                 # a tumbling drone's linearisation overflows the covariance: start again from y
                 self.n_rejected += 1
                 self.initialise(y)
@@ -568,7 +568,7 @@ class LatencyIdentifier:
         L^-1 of its covariance S = L L', the predicted attitude phi, theta, psi); True when k
         changed."""
         self.n_periods += 1
-        if not (_finite(rate_innovation) and _finite(whitener)):
+        if not (all_finite(rate_innovation) and all_finite(whitener)):
             return False
         phi, theta = float(attitude_rad[0]), float(attitude_rad[1])
         if abs(math.cos(theta)) < 0.1:  # W is singular at theta = +-90 deg: no evidence while tumbling
