@@ -446,8 +446,10 @@ class LatencyIdentificationSettings:
     memory_s : float
         The time constant of the residual energies' forgetting, s (> 0).
     persistence : int
-        Periods in a row the test must pass, for the same candidate, before the switch (>= 1):
-        one outlying period (a contact, a saturated mixer) cannot switch.
+        Periods in a row the test must pass, for the same candidate, before the switch (>= 1).
+        1: the delayed NMPC's first commands break its rate bound unless the switch comes at
+        the first period (docs/robustness.md, "Fourth round"); an outlying period then switches
+        only if it beats the last second's accumulated energies by z^2 and by the margin.
     """
 
     max_steps: int = 3
