@@ -223,7 +223,10 @@ def test_fly_runner_reports_the_targets_per_world(tmp_path):
     """The acceptance runner on one pillar world (20 s): one row per controller with the run's own
     figures, the default NMPC without contact, and a summary that says whether the targets hold."""
     rows = worldgen.fly_family(tmp_path, seeds=[0], kinds=["pillars"], duration_s=20.0)
-    assert [(r["world"], r["controller"]) for r in rows] == [("pillars-000", "safe-nmpc"), ("pillars-000", "tsp")]
+    assert [(r["world"], r["controller"]) for r in rows] == [
+        ("pillars-000", worldgen.FLY_CONTROLLERS[0]),
+        ("pillars-000", "tsp"),
+    ]
     nmpc = rows[0]
     assert nmpc["ok"] and nmpc["contact_steps"] == 0 and nmpc["bounds_broken"] == []
     assert nmpc["shield"] is not None and rows[1]["shield"] is None  # behind the layer; the reference bare
