@@ -21,6 +21,9 @@ PARAMS = paper()
 DT = PARAMS.sim.control_period_s
 MODEL = QuadrotorModel(PARAMS.drone)
 MG = PARAMS.drone.hover_thrust_n
+#: CompensationSettings' own defaults as a table: "comp-safe-nmpc" by name starts from the
+#: measured configuration (the registry), so the tests of one remedy start from none
+PLAIN = dataclasses.asdict(CompensationSettings())
 
 
 def random_case(rng: np.random.Generator, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -164,7 +167,7 @@ def test_compensation_keeps_the_delayed_nmpc_within_its_rate_bounds():
     rate, _, _ = max_rate_and_events("safe-nmpc", 1, 3.0)
     assert rate > 1.5 * bound
     rate_c, contact_c, fallbacks_c = max_rate_and_events(
-        "comp-safe-nmpc", 1, 3.0, {"compensation": {"latency_steps": 1}}
+        "comp-safe-nmpc", 1, 3.0, {"compensation": {**PLAIN, "latency_steps": 1}}
     )
     assert rate_c <= 1.01 * bound
     assert contact_c == 0 and fallbacks_c == 0
@@ -244,7 +247,7 @@ def test_bias_observer_keeps_the_lighter_drone_within_its_speed_bound():
 
     speed, _, _, bound = fly("safe-nmpc", {})
     assert speed > 1.03 * bound
-    speed_c, fallbacks_c, controller, _ = fly("comp-safe-nmpc", {"compensation": {"bias_observer": True}})
+    speed_c, fallbacks_c, controller, _ = fly("comp-safe-nmpc", {"compensation": {**PLAIN, "bias_observer": True}})
     assert speed_c <= 1.01 * bound and fallbacks_c == 0
     assert controller.bias_m_s2 == pytest.approx(PARAMS.drone.gravity_m_s2 * 0.2, rel=0.01)
 
@@ -457,7 +460,9 @@ def test_the_horizontal_estimate_and_back_off_hold_the_speed_bound_in_the_wind()
     data, _, b = fly_case("safe-nmpc", case_overrides("wind"), {}, 8.0)
     # broken as the verdict counts it: by more than 1% of the bound's span, 2 vxy
     assert np.abs(data.state[:, [S.VX, S.VY]]).max() > 1.02 * b.vxy_m_s
-    data, controller, b = fly_case("comp-safe-nmpc", case_overrides("wind"), {"compensation": REMEDIES}, 8.0)
+    data, controller, b = fly_case(
+        "comp-safe-nmpc", case_overrides("wind"), {"compensation": {**PLAIN, **REMEDIES}}, 8.0
+    )
     assert np.abs(data.state[:, [S.VX, S.VY]]).max() <= b.vxy_m_s
     assert int(data.contact.sum()) == 0 and int(data.fallback.sum()) == 0
     last = data.t_s[:-1] >= 7.75
@@ -472,7 +477,194 @@ def test_the_first_innovation_removes_the_heavier_drones_start_up_sink():
     0.5 m/s bound; starting from the first measured bias it stays within the bound."""
     over = {"disturbances.mismatch.mass_scale": 1.2}
     bound = PARAMS.bounds.vz_m_s
-    data, _, _ = fly_case("comp-safe-nmpc", over, {"compensation": {"bias_observer": True, "bias_init": "zero"}}, 2.0)
+    data, _, _ = fly_case(
+        "comp-safe-nmpc", over, {"compensation": {**PLAIN, "bias_observer": True, "bias_init": "zero"}}, 2.0
+    )
     assert data.state[:, S.VZ].min() < -1.03 * bound
-    data, _, _ = fly_case("comp-safe-nmpc", over, {"compensation": {"bias_observer": True}}, 2.0)
+    data, _, _ = fly_case("comp-safe-nmpc", over, {"compensation": {**PLAIN, "bias_observer": True}}, 2.0)
     assert data.state[:, S.VZ].min() >= -bound
+
+
+# -- latency_steps = "auto": the delay identified from the flight ----------------------------------
+
+
+class TiltTracker:
+    """An attitude PD tracking a seeded tilt target (roll, pitch within +-0.25 rad, a new one
+    every 0.5 s from the start, as a tour's waypoints change) and holding the height: the torque
+    steps are the excitation the identification needs."""
+
+    name = "tilt-tracker"
+
+    def __init__(self, seed: int):
+        self.targets = np.random.default_rng(seed).uniform(-0.25, 0.25, (200, 2))
+        self.info = ControllerInfo()
+
+    def reset(self, scenario) -> None:
+        pass
+
+    def act(self, obs: Observation) -> np.ndarray:
+        x, t = obs.state, obs.t_s
+        target = self.targets[int(t / 0.5)]
+        inertia = np.array(PARAMS.drone.inertia_kg_m2)
+        e = np.array([target[0] - x[S.PHI], target[1] - x[S.THETA], -x[S.PSI]])
+        tau = inertia * (12.0 * e - 5.0 * x[EULER_RATE])
+        tilt = max(np.cos(x[S.PHI]) * np.cos(x[S.THETA]), 0.5)
+        fz = PARAMS.drone.mass_kg * (9.81 + 2.0 * (2.0 - x[S.Z]) - 2.0 * x[S.VZ]) / tilt
+        return np.array([fz, *tau])
+
+
+def fly_delayed_model(comp, k: int, seed: int, periods: int, mass_scale: float = 1.0, lag_s: float = 0.0):
+    """The shared model as the plant (mass x mass_scale), the input applied k periods late (hover
+    until then) through a first-order rotor lag of lag_s (per 1/4-period substep), observed with
+    the matrix's noise (2 cm, 1 deg; seeded). Returns the identified k after each period."""
+    rng = np.random.default_rng(100 + seed)
+    plant = QuadrotorModel(dataclasses.replace(PARAMS.drone, mass_kg=PARAMS.drone.mass_kg * mass_scale))
+    x = MODEL.hover_state((5.0, 5.0, 2.0))
+    queue = [MODEL.hover_input()] * k
+    applied = MODEL.hover_input()
+    alpha = 1.0 - np.exp(-DT / 4 / lag_s) if lag_s > 0 else 1.0
+    std = np.zeros(12)
+    std[:3], std[3:6] = 0.02, np.radians(1.0)
+    ks = []
+    for step in range(periods):
+        y = x + std * rng.standard_normal(12)
+        queue.append(comp.act(Observation(step * DT, y, np.zeros(4), np.zeros(1))))
+        command = queue.pop(0)
+        for _ in range(4):
+            applied = applied + alpha * (command - applied)
+            x = plant.step_rk4(x, applied, DT / 4)
+        ks.append(comp.predictor.k)
+    return np.array(ks)
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 3])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_auto_latency_finds_the_plants_delay_and_never_leaves_it(k, seed):
+    """The shared model with a k-period delay, mass +20%, the matrix's observation noise and a
+    10 ms rotor lag, flown by the tilt-tracking PD through the wrapper with latency_steps = "auto"
+    (seeded targets): the identified k equals the true k from period 11 + k to the end of 30 s,
+    without a switch once there; on the undelayed plant it never switches. (Period 11 + k is the
+    one after the second target's torque lands, at 0.5 s + k dt: the first target's torque step
+    alone can fall short of the evidence threshold, |G delta tau| / sigma < z = 6 in one period,
+    and the next periods add little, since the tracking error changes little while the delayed
+    input lands.)"""
+    comp = LatencyCompensation(TiltTracker(seed), CompensationSettings(latency_steps="auto", estimator="kalman"))
+    comp.reset(load_scenario("conglomerate"))
+    ks = fly_delayed_model(comp, k, seed, periods=600, mass_scale=1.2, lag_s=0.01)
+    assert np.all(ks[11 + k :] == k), (np.flatnonzero(ks != k)[-5:], comp.identifier.switches)
+    switches = comp.identifier.switches
+    assert (switches[-1][2] if switches else 0) == k and all(to != k for _, _, to in switches[:-1])
+    assert all(frm < to for _, frm, to in switches)  # only up: never back down through a wrong k
+
+
+def test_auto_latency_keeps_zero_for_an_input_between_two_delays():
+    """A first-order rotor lag of 30 ms on the undelayed plant gives an input about halfway
+    between u_t and u_{t-1} (the period-mean of the lag's step response is 0.51 of the step):
+    neither candidate explains the rates decisively better, so the margin keeps k = 0 (seeds 0-2,
+    30 s); the residual energy ratio stays above the margin."""
+    for seed in range(3):
+        comp = LatencyCompensation(TiltTracker(seed), CompensationSettings(latency_steps="auto", estimator="kalman"))
+        comp.reset(load_scenario("conglomerate"))
+        ks = fly_delayed_model(comp, 0, seed, periods=600, lag_s=0.03)
+        assert np.all(ks == 0), comp.identifier.switches
+        assert comp.identifier.energy[1] > comp.identifier.settings.margin * comp.identifier.energy[0]
+
+
+def test_auto_latency_never_switches_without_excitation():
+    """A hover with the matrix's noise (the candidates' inputs coincide): no evidence accrues."""
+    comp = LatencyCompensation(Constant(), CompensationSettings(latency_steps="auto", estimator="kalman"))
+    comp.reset(load_scenario("conglomerate"))
+    ks = fly_delayed_model(comp, 1, 0, periods=400)
+    assert np.all(ks == 0) and np.abs(np.diff(comp.identifier.energy)).max() < 1e-9
+
+
+def test_the_evidence_threshold_is_the_normal_quantile_squared():
+    """z^2 with z = Phi^-1(1 - p): 36.0 at p = 1e-9 (z = 6.0), 9.0 at p = 1.35e-3 (z = 3)."""
+    from sandbox.control.estimation import LatencyIdentificationSettings
+
+    assert LatencyIdentificationSettings().evidence_threshold == pytest.approx(35.9, abs=0.1)
+    assert LatencyIdentificationSettings(false_alarm_per_period=1.3499e-3).evidence_threshold == pytest.approx(
+        9.0, rel=1e-3
+    )
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"latency_steps": "automatic"}, r'latency_steps must be an integer >= 0 or "auto"'),
+        ({"latency_steps": "auto"}, r'latency_steps = "auto" weighs the Kalman filter'),
+        ({"latency_identification": {"max_step": 2}}, r"unknown latency identification setting 'max_step'"),
+        ({"latency_identification": {"max_steps": 0}}, r"max_steps must be an integer >= 1"),
+        ({"latency_identification": {"margin": 1.0}}, r"margin must be a number in \(0, 1\)"),
+        ({"latency_identification": {"false_alarm_per_period": 0.0}}, r"false_alarm_per_period must be a number"),
+        ({"latency_identification": {"memory_s": -1}}, r"memory_s must be a finite number > 0"),
+        ({"latency_identification": {"persistence": True}}, r"persistence must be an integer >= 1"),
+    ],
+)
+def test_auto_latency_settings_refuse_bad_values_naming_the_field(table, message):
+    with pytest.raises(ValueError, match=message):
+        CompensationSettings.from_dict(table)
+
+
+def test_every_latency_identification_setting_refuses_a_string():
+    """python-control's meta-test: each field refuses a string."""
+    from sandbox.control.estimation import LatencyIdentificationSettings
+
+    for f in dataclasses.fields(LatencyIdentificationSettings):
+        with pytest.raises(ValueError, match=f"LatencyIdentificationSettings.{f.name}"):
+            LatencyIdentificationSettings(**{f.name: "1"})
+
+
+def _k_by_period(switches: list[tuple[int, int, int]], periods: int) -> np.ndarray:
+    """The identified k after each period from the identifier's (period, from, to) switches."""
+    ks = np.zeros(periods, dtype=int)
+    for period, _, to in switches:
+        ks[period - 1 :] = to
+    return ks
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("world", ["conglomerate", "wall", "arena", "corridor-1", "pillars-2"])
+def test_auto_latency_on_the_plant_finds_the_delay_with_the_other_disturbances_on(world, tmp_path):
+    """The default controller (comp-safe-nmpc, latency_steps = "auto") on the PyBullet plant with
+    the matrix's wind (2 m/s + 1 m/s gusts), mass +20%, observation noise (2 cm, 1 deg) and a
+    10 ms rotor lag, and a delay of k = 0, 1, 2 periods, 6 s, seeds 0 and 1, on three paper
+    scenarios and two generated worlds: the identified k equals k from period k on (the NMPC's
+    first torques are evidence enough, docs/robustness.md), and on the undelayed plant it never
+    switches."""
+    from sandbox import worldgen
+    from sandbox.robustness import case_overrides
+
+    if "-" in world:
+        kind, seed = world.split("-")
+        world = str(worldgen.write_world(worldgen.layout(kind, int(seed), "conglomerate"), tmp_path))
+    for k in (0, 1, 2):
+        overrides = {
+            **case_overrides("all"),
+            "disturbances.latency.periods": k,
+            "disturbances.actuators.rotor_lag_s": 0.01,
+        }
+        for seed in (0, 1):
+            scenario = load_scenario(world, overrides)
+            name = "comp-safe-nmpc"
+            controller = make_controller(name, scenario_settings(scenario.controller, name))
+            data = run(scenario, controller, duration_s=6.0, seed=seed)
+            ks = _k_by_period(controller.identifier.switches, len(data.t_s) - 1)
+            assert np.all(ks[k:] == k), (world, k, seed, controller.identifier.switches)
+
+
+def test_the_default_controller_is_the_measured_compensation_with_the_delay_identified():
+    """A scenario naming the NMPC flies comp-safe-nmpc, built as CompensationSettings.measured("auto")
+    around the layered NMPC; a table's keys override it one by one; other comp- names start from
+    CompensationSettings' own defaults (their controllers have no known-acceleration hook)."""
+    from sandbox.control.registry import default_controller_name
+    from sandbox.control.safety import SafetyLayer
+
+    name = default_controller_name(load_scenario("conglomerate").controller)
+    assert name == "comp-safe-nmpc"
+    c = make_controller(name)
+    assert c.settings == CompensationSettings.measured("auto") and isinstance(c.inner, SafetyLayer)
+    told = make_controller(name, {"compensation": {"latency_steps": 1}}).settings
+    assert told == dataclasses.replace(CompensationSettings.measured("auto"), latency_steps=1)
+    assert make_controller("comp-baseline").settings == CompensationSettings()
+    assert default_controller_name({"name": "baseline"}) == "safe-baseline"

@@ -223,7 +223,10 @@ def test_fly_runner_reports_the_targets_per_world(tmp_path):
     """The acceptance runner on one pillar world (20 s): one row per controller with the run's own
     figures, the default NMPC without contact, and a summary that says whether the targets hold."""
     rows = worldgen.fly_family(tmp_path, seeds=[0], kinds=["pillars"], duration_s=20.0)
-    assert [(r["world"], r["controller"]) for r in rows] == [("pillars-000", "safe-nmpc"), ("pillars-000", "tsp")]
+    assert [(r["world"], r["controller"]) for r in rows] == [
+        ("pillars-000", worldgen.FLY_CONTROLLERS[0]),
+        ("pillars-000", "tsp"),
+    ]
     nmpc = rows[0]
     assert nmpc["ok"] and nmpc["contact_steps"] == 0 and nmpc["bounds_broken"] == []
     assert nmpc["shield"] is not None and rows[1]["shield"] is None  # behind the layer; the reference bare
@@ -247,7 +250,7 @@ def test_recon_worlds_fly_judges_the_default_controller_and_refuses_bad_choices(
     parser = argparse.ArgumentParser(prog="recon")
     worldgen.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["worlds", "fly", "--out", str(tmp_path)])
-    assert args.controller == "safe-nmpc" and args.controller_set == []
+    assert args.controller == worldgen.FLY_CONTROLLERS[0] and args.controller_set == []
     for argv, message in (
         (["--controller", "tsp"], "other than the tsp reference"),
         (["--controller", "nmpcx"], "registered controller"),

@@ -17,7 +17,13 @@ predictor (Smith-predictor-like) for a pure input delay: exact when the model is
 
 k is a setting of the controller (the designer measured the latency), never read from the
 scenario's `[disturbances]` table: `make_controller("comp-safe-nmpc", {"compensation":
-{"latency_steps": 1}})`, or `--set controller.comp-safe-nmpc.compensation.latency_steps=1`.
+{"latency_steps": 1}})`, or `--set controller.comp-safe-nmpc.compensation.latency_steps=1`; or
+`latency_steps = "auto"`: k starts at 0 and is identified from the flight by comparing, each
+period, the filter's innovation of the Euler-angle rates with what each candidate delay's input
+would have given (sandbox/control/estimation.py, LatencyIdentifier: a switch needs evidence
+beyond the noise model and a margin). On a switch the predictor queues the inputs the new k says
+are still to land, and the filter runs again over the last 2 s of observations with the inputs
+the new k says were flown.
 Until k inputs have been sent, the queue holds the nominal hover input [m g, 0, 0, 0], which is
 what the flight computer applies before the first command arrives (sandbox/sim/disturbances.py).
 
@@ -79,10 +85,19 @@ from typing import Any, Literal
 import numpy as np
 
 from sandbox.control.base import ControllerInfo, Observation
-from sandbox.control.estimation import KalmanEstimator, KalmanSettings
-from sandbox.model.layout import N_INPUT, POS, VEL, S, U
+from sandbox.control.estimation import (
+    KalmanEstimator,
+    KalmanSettings,
+    LatencyIdentificationSettings,
+    LatencyIdentifier,
+    all_finite,
+)
+from sandbox.model.layout import EULER, N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.scenario import Scenario
+
+#: latency_steps = "auto": how many of the last observations are filtered again under a new k (2 s).
+_REPLAY_PERIODS = 40
 
 
 @dataclass(frozen=True)
@@ -91,9 +106,12 @@ class CompensationSettings:
 
     Attributes
     ----------
-    latency_steps : int
+    latency_steps : int or "auto"
         k, the delay in control periods between the controller returning an input and the
-        plant applying it (>= 0; 0, the default, passes the state through unpredicted).
+        plant applying it (>= 0; 0, the default, passes the state through unpredicted), told by
+        the user; or "auto": identified from the flight, starting at 0 (LatencyIdentifier of
+        sandbox/control/estimation.py, settings `latency_identification`; needs the Kalman
+        estimator, whose rate innovation it weighs).
     substeps : int
         RK4 steps per control period of the prediction (>= 1).
     bias_observer : bool
@@ -126,9 +144,11 @@ class CompensationSettings:
         controller sees its estimate; the bias comes from it).
     kalman : KalmanSettings
         The EKF's noise model (a table of KalmanSettings' fields in from_dict).
+    latency_identification : LatencyIdentificationSettings
+        The candidates and the switching test of latency_steps = "auto" (a table in from_dict).
     """
 
-    latency_steps: int = 0
+    latency_steps: int | Literal["auto"] = 0
     substeps: int = 4
     bias_observer: bool = False
     bias_gain: float = 0.3
@@ -140,12 +160,26 @@ class CompensationSettings:
     tilt_backoff_rad: float = 0.0
     estimator: Literal["observer", "kalman"] = "observer"
     kalman: KalmanSettings = field(default_factory=KalmanSettings)
+    latency_identification: LatencyIdentificationSettings = field(default_factory=LatencyIdentificationSettings)
 
     def __post_init__(self) -> None:
         for name, low in (("latency_steps", 0), ("substeps", 1)):
             value = getattr(self, name)
+            if name == "latency_steps" and value == "auto":
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"CompensationSettings.{name} must be an integer >= {low}, got {value!r}")
+                extra = ' or "auto"' if name == "latency_steps" else ""
+                raise ValueError(f"CompensationSettings.{name} must be an integer >= {low}{extra}, got {value!r}")
+        if self.latency_steps == "auto" and self.estimator != "kalman":
+            raise ValueError(
+                'CompensationSettings.latency_steps = "auto" weighs the Kalman filter\'s rate innovation: '
+                'set estimator = "kalman" (or tell the delay as an integer)'
+            )
+        if not isinstance(self.latency_identification, LatencyIdentificationSettings):
+            raise ValueError(
+                "CompensationSettings.latency_identification must be a LatencyIdentificationSettings, "
+                f"got {self.latency_identification!r}"
+            )
         for name in ("bias_observer", "horizontal_observer"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"CompensationSettings.{name} must be true or false, got {getattr(self, name)!r}")
@@ -178,10 +212,11 @@ class CompensationSettings:
             )
 
     @classmethod
-    def measured(cls, latency_steps: int = 0) -> CompensationSettings:
+    def measured(cls, latency_steps: int | Literal["auto"] = 0) -> CompensationSettings:
         """The configuration measured on the robustness matrices (docs/robustness.md, "Remedies,
-        third round"): the EKF with its default noise model, both bias estimates, a 0.05 m/s
-        speed back-off; latency_steps is the platform's measured delay in control periods."""
+        third round" and "Fourth round"): the EKF with its default noise model, both bias
+        estimates, a 0.05 m/s speed back-off; latency_steps is the platform's measured delay in
+        control periods, or "auto" to identify it from the flight."""
         return cls(
             latency_steps=latency_steps,
             bias_observer=True,
@@ -198,6 +233,9 @@ class CompensationSettings:
         table = check_known_keys(table, (f.name for f in fields(cls)), "compensation setting")
         if "kalman" in table and not isinstance(table["kalman"], KalmanSettings):
             table["kalman"] = KalmanSettings.from_dict(table["kalman"])
+        key = "latency_identification"
+        if key in table and not isinstance(table[key], LatencyIdentificationSettings):
+            table[key] = LatencyIdentificationSettings.from_dict(table[key])
         return cls(**table)
 
 
@@ -219,6 +257,11 @@ class DelayPredictor:
     def __init__(self, model: QuadrotorModel, dt_s: float, latency_steps: int, substeps: int = 4):
         self.model, self.dt_s, self.k, self.substeps = model, float(dt_s), int(latency_steps), int(substeps)
         self.pending: deque[np.ndarray] = deque([model.hover_input()] * self.k, maxlen=max(self.k, 1))
+
+    def set_pending(self, inputs: list[np.ndarray]) -> None:
+        """A new delay: k = len(inputs), the inputs sent but not yet applied (oldest first)."""
+        self.k = len(inputs)
+        self.pending = deque((np.array(u, dtype=float) for u in inputs), maxlen=max(self.k, 1))
 
     def predict(self, x: np.ndarray, bias_m_s2: Any = 0.0) -> np.ndarray:
         """The state k periods after x under the pending inputs (oldest first), with a constant
@@ -283,13 +326,25 @@ class LatencyCompensation:
             if not self.hook.settings.known_acceleration:
                 self.hook.settings = dataclasses.replace(self.hook.settings, known_acceleration=True)
         self.inner.reset(self._backed_off(scenario))
+        auto = s.latency_steps == "auto"
         self.predictor = DelayPredictor(
             QuadrotorModel(params.drone),
             params.sim.control_period_s,
-            self.settings.latency_steps,
+            0 if auto else int(s.latency_steps),
             self.settings.substeps,
         )
+        self.identifier = (
+            LatencyIdentifier(
+                s.latency_identification,
+                params.sim.control_period_s,
+                params.drone.inertia_kg_m2,
+                self.predictor.model.hover_input(),
+            )
+            if auto
+            else None
+        )
         self.mass_kg = params.drone.mass_kg
+        self._axes = np.array([s.horizontal_observer, s.horizontal_observer, s.bias_observer])  # x, y, z estimated
         self.fz_bounds = (float(params.u_lower()[U.FZ]), float(params.u_upper()[U.FZ]))
         self.bias = np.zeros(3)  # the estimate d_hat (x, y, z), m/s^2, world frame (the axes in use)
         self.kalman = (
@@ -302,6 +357,13 @@ class LatencyCompensation:
         self.n_updates = 0
         self.nonfinite_predictions = 0
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (observed state, input it flew)
+        # auto: the last observations and the inputs sent, to filter them again under a new k
+        n_replay = _REPLAY_PERIODS
+        self._observed: deque[np.ndarray] = deque(maxlen=n_replay)
+        k_max = s.latency_identification.max_steps
+        self._sent_log: deque[np.ndarray] = deque(
+            [self.predictor.model.hover_input()] * (k_max + 1), maxlen=n_replay + k_max + 1
+        )
         self.info = ControllerInfo()
 
     @property
@@ -365,12 +427,32 @@ class LatencyCompensation:
         self.bias = np.where(axes, np.clip(self.bias + gain * innovation, -s.bias_max_m_s2, s.bias_max_m_s2), 0.0)
         self.n_updates += 1
 
+    def _refilter(self, x: np.ndarray) -> np.ndarray:
+        """The filter's estimate had its predictions made with the inputs of the wrong delay: filter
+        the last observations again (up to _REPLAY_PERIODS, from the first when the flight is that
+        young: then exactly what the filter would have given had it known k) with the inputs of
+        the new k; returns the estimate at x, the newest."""
+        assert self.kalman is not None and self.identifier is not None
+        observed, k = list(self._observed), self.identifier.k
+        m = len(observed)
+        self.kalman.initialise(observed[0])
+        for i in range(1, m):
+            self.kalman.update(observed[i], self._sent_log[-(m - i + k)])
+        return self.kalman.state
+
     def act(self, obs: Observation) -> np.ndarray:
         s = self.settings
         x = np.asarray(obs.state, dtype=float)
-        axes = np.array([s.horizontal_observer, s.horizontal_observer, s.bias_observer])
+        if self.identifier is not None:
+            self._observed.append(x)
+        axes = self._axes
         if self.kalman is not None:
             x_est = self.kalman.update(x, None if self._last is None else self._last[1])
+            if self.identifier is not None and self._last is not None and self.kalman.rate_innovation is not None:
+                assert self.kalman.z is not None and self.kalman.rate_whitener is not None
+                if self.identifier.update(self.kalman.rate_innovation, self.kalman.rate_whitener, self.kalman.z[EULER]):
+                    x_est = self._refilter(x)
+                    self.predictor.set_pending(self.identifier.pending())
             model_bias = self.kalman.bias_m_s2  # what the plant will do: every axis, used or not
             self.bias = np.where(axes, model_bias, 0.0)
         else:
@@ -379,8 +461,9 @@ class LatencyCompensation:
             x_est, model_bias = x, self.bias
         if self.hook is not None:
             self.hook.known_acceleration_m_s2 = np.array([self.bias[0], self.bias[1], 0.0])
-        x_hat = self.predictor.predict(x_est, model_bias) if s.latency_steps > 0 else x_est
-        if not np.all(np.isfinite(x_hat)):  # a tumbling drone overflows the RK4: give the observed state
+        k = self.predictor.k
+        x_hat = self.predictor.predict(x_est, model_bias) if k > 0 else x_est
+        if not all_finite(x_hat):  # a tumbling drone overflows the RK4: give the observed state
             self.nonfinite_predictions += 1
             x_hat = x_est
         inner_obs = Observation(t_s=obs.t_s, state=x_hat, distances_m=obs.distances_m, heat=obs.heat)
@@ -389,21 +472,29 @@ class LatencyCompensation:
             raise ValueError(
                 f"{self.name}: the inner controller returned an input of shape {u.shape}, not ({N_INPUT},)"
             )
-        if s.bias_observer and np.all(np.isfinite(u)):
+        finite = all_finite(u)
+        if s.bias_observer and finite:
             tilt_cos = max(math.cos(x_hat[S.PHI]) * math.cos(x_hat[S.THETA]), 0.5)  # 60 deg: no blow-up
-            u[U.FZ] = float(np.clip(u[U.FZ] - self.mass_kg * self.bias_m_s2 / tilt_cos, *self.fz_bounds))
-        if not np.all(np.isfinite(u)):  # the plant will not fly a non-finite input: assume hover lands
+            low, high = self.fz_bounds
+            u[U.FZ] = min(max(float(u[U.FZ]) - self.mass_kg * self.bias_m_s2 / tilt_cos, low), high)
+        if not finite:  # the plant will not fly a non-finite input: assume hover lands
             sent = np.zeros(N_INPUT)
             sent[U.FZ] = self.predictor.model.drone.hover_thrust_n
         else:
             sent = u
         # the input the plant flies in the coming period: the oldest pending one (k > 0), or this one
-        self._last = (x, self.predictor.landing if s.latency_steps > 0 else sent)
+        self._last = (x, self.predictor.landing if k > 0 else sent)
         self.predictor.sent(sent)
+        if self.identifier is not None:
+            self.identifier.sent(sent)
+            self._sent_log.append(np.array(sent, dtype=float))
         inner_info = getattr(self.inner, "info", ControllerInfo())
         extra = dict(inner_info.extra)
-        extra["comp_latency_steps"] = s.latency_steps
-        extra["comp_shift_m"] = float(np.linalg.norm(x_hat[POS] - x[POS]))
+        extra["comp_latency_steps"] = k  # told, or identified so far (auto)
+        if self.identifier is not None:
+            extra["comp_latency_switches"] = len(self.identifier.switches)
+        shift = x_hat[POS] - x[POS]
+        extra["comp_shift_m"] = math.sqrt(float(shift @ shift))
         extra["comp_bias_m_s2"] = self.bias_m_s2
         extra["comp_bias_x_m_s2"], extra["comp_bias_y_m_s2"] = float(self.bias[0]), float(self.bias[1])
         extra["comp_nonfinite_predictions"] = self.nonfinite_predictions
