@@ -226,6 +226,31 @@ def test_qp_keeps_a_safe_acceleration_and_changes_nothing_else():
     assert a[0] == pytest.approx(-5.0, abs=1e-4) and s == pytest.approx(4.0, abs=1e-3)
 
 
+@pytest.mark.parametrize(
+    "bad", ["a_des nan", "a_des inf", "row nan", "rhs inf", "a_max inf"], ids=lambda b: b.replace(" ", "-")
+)
+def test_qp_reports_failure_on_data_that_are_not_finite(bad):
+    """A tumbling drone's state can overflow the rows; CVXPY refuses a non-finite parameter with
+    a ValueError (seen once in a robustness run, which then ended with an error): the QP says it
+    failed instead, so the layer takes its own failure path (brake along the worst normal)."""
+    qp = CBFQP(4, 1e4, "CLARABEL")
+    N, b, a_des, a_max = np.array([[-1.0, 0.0]]), np.array([1.0]), np.array([0.5, 2.0]), 5.0
+    what, value = bad.split()
+    v = {"nan": np.nan, "inf": np.inf}[value]
+    if what == "a_des":
+        a_des = np.array([v, 2.0])
+    elif what == "row":
+        N = np.array([[v, 0.0]])
+    elif what == "rhs":
+        b = np.array([v])
+    else:
+        a_max = v
+    a, s = qp.solve(N, b, a_des, a_max)
+    assert a is None and math.isnan(s)
+    a, s = qp.solve(np.array([[-1.0, 0.0]]), np.array([1.0]), np.array([0.5, 2.0]), 5.0)  # and it still solves
+    assert a == pytest.approx([-1.0, 2.0], abs=1e-5)
+
+
 def test_without_obstacles_or_trouble_the_inner_input_goes_through_bit_for_bit(wall):
     inner = Fixed(u=[12.0, 0.01, -0.02, 0.0])
     layer = SafetyLayer(inner)

@@ -364,7 +364,13 @@ class CBFQP:
         self.n_rows = n_rows
 
     def solve(self, N: np.ndarray, b: np.ndarray, a_des: np.ndarray, a_max: float) -> tuple[np.ndarray | None, float]:
-        """The filtered acceleration and the slack; (None, nan) when the solver fails."""
+        """The filtered acceleration and the slack; (None, nan) when the solver fails or the data
+        are not finite (a tumbling drone's state overflows them; CVXPY refuses such a parameter
+        with a ValueError, which would end the run instead of the filter's own failure path)."""
+        if not (np.all(np.isfinite(N)) and np.all(np.isfinite(b)) and np.all(np.isfinite(a_des))):
+            return None, math.nan
+        if not math.isfinite(a_max):
+            return None, math.nan
         rows = np.zeros((self.n_rows, 2))
         rhs = np.full(self.n_rows, -1.0)  # padding rows 0 . a >= -1: always satisfied
         rows[: len(N)], rhs[: len(b)] = N, b
@@ -741,7 +747,8 @@ class SafetyLayer:
         qp_s = time.perf_counter() - t0
         if a_safe is None:  # the solver failed: brake along the violated normals at a_max
             self.counts["qp_failures"] += 1
-            worst = N[np.argmax(b - N @ a_des)]
+            gap = np.nan_to_num(b - N @ a_des, nan=np.inf)  # a non-finite row counts as the worst
+            worst = np.nan_to_num(N[np.argmax(gap)])
             a_safe, slack = np.clip(worst * self.a_max, -self.a_max, self.a_max), math.nan
         # normal flight: the speeds within the recovery's trigger (bound + speed_margin_m_s), and
         # not the recovery's command being filtered (that one is realised as the recovery realises
