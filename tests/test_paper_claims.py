@@ -40,15 +40,19 @@ CLAIMS = [
 ]
 
 #: Claims this reproduction does not meet: (scenario, words) -> what was measured (2026-12-15,
-#: the default controller, comp-safe-nmpc; docs/paper-behaviour.md explains why). xfail(strict=True): reported, never
-#: silently dropped, and a failure the day one starts to hold.
+#: the default controller, comp-safe-nmpc with the cost-to-go; docs/paper-behaviour.md explains
+#: why). xfail(strict=True): reported, never silently dropped, and a failure the day one starts
+#: to hold.
 NOT_MET: dict[tuple[str, str], str] = {
-    ("conglomerate", "visited at least 2 times"): "1 round before P2 (P1 2x, P3 2x, P5 1x)",
-    ("conglomerate", "first reached within 100-130 s"): "P2 first reached at 24.0 s",
-    ("conglomerate", "heat when the drone leaves the basin"): "0.37 at 15.8 s (on arrival 0.39)",
-    ("conglomerate", "turns down at P2"): "J 2242 at 4.0 s, 1988 at P2 (24.0 s): falling before P2 too",
-    ("distributed", "comes before 45 s"): "minimum 5876 at 29.0 s, but J after 45 s averages 0.82 of the drop above it",
-    ("obstacle", "later than with the same POIs and no box"): "53.8 s with the box, 49.1 s without: ratio 1.09",
+    ("conglomerate", "visited at least 2 times"): "1 round before P2 (P1 2x, P3 1x, P5 2x)",
+    ("conglomerate", "first reached within 100-130 s"): "P2 first reached at 16.1 s",
+    ("conglomerate", "heat when the drone leaves the basin"): "0.28 at 10.8 s (on arrival 0.29)",
+    (
+        "conglomerate",
+        "turns down at P2",
+    ): "not measurable: P2 first reached at 16.1 s, under the 20 s the check looks back",
+    ("distributed", "comes before 45 s"): "minimum 5921 at 22.5 s, but J after 45 s averages 0.89 of the drop above it",
+    ("obstacle", "later than with the same POIs and no box"): "53.6 s with the box, 44.5 s without: ratio 1.20",
 }
 
 
