@@ -11,7 +11,7 @@ import pytest
 
 from sandbox.control.base import ControllerInfo, Observation
 from sandbox.control.lqr import HoverLQR
-from sandbox.control.registry import CONTROLLERS, make_controller
+from sandbox.control.registry import CONTROLLERS, default_controller_name, make_controller, scenario_settings
 from sandbox.control.safety import CBFQP, HitMemory, SafetyLayer, SafetySettings
 from sandbox.loop import run
 from sandbox.model.layout import S, make_state
@@ -409,9 +409,13 @@ def extreme_starts(seed: int, n: int):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("which", ["safe-nmpc", "default"])
 @pytest.mark.parametrize("label, x0", extreme_starts(seed=10, n=2))
-def test_extreme_starts_recover_to_a_hover_without_contact_then_the_patrol_resumes(wall, label, x0):
-    layer = make_controller("safe-nmpc", dict(wall.controller.get("nmpc", {})))
+def test_extreme_starts_recover_to_a_hover_without_contact_then_the_patrol_resumes(wall, label, x0, which):
+    """The layer alone and the scenario's default controller (the layer inside the compensation
+    and its Kalman filter, what `recon run wall` flies)."""
+    name = default_controller_name(wall.controller) if which == "default" else which
+    layer = make_controller(name, scenario_settings(wall.controller, name))
     data, modes = fly(wall, layer, 20.0, initial_state=x0)
     assert data.contact.sum() == 0, f"{label}: {data.contact.sum()} contact steps"
     assert data.state[:, S.Z].min() > wall.params.bounds.z_m[0] - 0.15
