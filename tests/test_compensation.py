@@ -668,3 +668,79 @@ def test_the_default_controller_is_the_measured_compensation_with_the_delay_iden
     assert told == dataclasses.replace(CompensationSettings.measured("auto"), latency_steps=1)
     assert make_controller("comp-baseline").settings == CompensationSettings()
     assert default_controller_name({"name": "baseline"}) == "safe-baseline"
+
+
+@dataclasses.dataclass(frozen=True)
+class _HookSettings:
+    known_acceleration: bool = False
+
+
+class ModelHover:
+    """An inner controller with the NMPC's known-acceleration hook: it returns the thrust that
+    holds its own model (the nominal drone plus the known acceleration a) level, m (g - a_z),
+    as an NMPC asked to hover plans it."""
+
+    name = "model-hover"
+
+    def __init__(self):
+        self.settings = _HookSettings()
+        self.known_acceleration_m_s2 = np.zeros(3)
+        self.info = ControllerInfo()
+
+    def reset(self, scenario) -> None:
+        self.known_acceleration_m_s2 = np.zeros(3)
+
+    def act(self, obs: Observation) -> np.ndarray:
+        g = PARAMS.drone.gravity_m_s2
+        return np.array([PARAMS.drone.mass_kg * (g - self.known_acceleration_m_s2[2]), 0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("estimator", ["observer", "kalman"])
+@pytest.mark.parametrize("scale", [0.8, 1.2])
+@pytest.mark.parametrize("k", [0, 1])
+def test_vertical_bias_in_the_model_makes_the_planned_hover_thrust_s_times_m_g(scale, k, estimator):
+    """vertical_bias = "model": the plant is the shared model with mass x s (and a k-period
+    delay); the estimate goes to the inner controller's model, which then plans the hover thrust
+    the plant needs, s m g (within 0.5%), and the wrapper sends it unchanged (no offset): the plant
+    stops sinking. With "thrust" the inner controller keeps planning m g and the offset adds the
+    rest, so the sent thrust is the same s m g (the two are the same at hover)."""
+    plant = QuadrotorModel(dataclasses.replace(PARAMS.drone, mass_kg=PARAMS.drone.mass_kg * scale))
+    sent_by_mode = {}
+    for mode in ("model", "thrust"):
+        inner = ModelHover()
+        settings = CompensationSettings(latency_steps=k, bias_observer=True, vertical_bias=mode, estimator=estimator)
+        comp = LatencyCompensation(inner, settings)
+        comp.reset(load_scenario("conglomerate"))
+        x = MODEL.hover_state((5.0, 5.0, 2.0))
+        queue = [MODEL.hover_input()] * k
+        vz, planned = [], []
+        for step in range(100):  # 5 s
+            u = comp.act(Observation(step * DT, x, np.zeros(4), np.zeros(1)))
+            planned.append(inner.act(Observation(step * DT, x, np.zeros(4), np.zeros(1)))[0])
+            queue.append(u)
+            for _ in range(4):
+                x = plant.step_rk4(x, queue[0], DT / 4)
+            queue.pop(0)
+            vz.append(x[S.VZ])
+        assert abs(vz[-1] - vz[-21]) < 0.005  # no vertical acceleration left over the last second
+        sent_by_mode[mode] = u[0]
+        if mode == "model":
+            assert planned[-1] == pytest.approx(scale * MG, rel=0.005)
+            assert u[0] == planned[-1]  # no thrust offset
+        else:
+            assert planned[-1] == pytest.approx(MG, rel=1e-9)  # the hook's z stays 0
+    assert sent_by_mode["model"] == pytest.approx(sent_by_mode["thrust"], rel=0.005)
+    assert sent_by_mode["model"] == pytest.approx(scale * MG, rel=0.005)
+
+
+def test_vertical_bias_refuses_unknown_values_listing_the_allowed_ones():
+    with pytest.raises(ValueError, match=r"vertical_bias.*'thrust'.*'model'"):
+        CompensationSettings.from_dict({"vertical_bias": "input"})
+    with pytest.raises(ValueError, match=r"vertical_bias"):
+        CompensationSettings.from_dict({"vertical_bias": True})
+
+
+def test_vertical_bias_in_the_model_needs_the_hook():
+    comp = LatencyCompensation(Constant(), CompensationSettings(bias_observer=True, vertical_bias="model"))
+    with pytest.raises(ValueError, match='vertical_bias = "model" needs a controller with a known-acceleration hook'):
+        comp.reset(load_scenario("conglomerate"))

@@ -129,6 +129,14 @@ class CompensationSettings:
     horizontal_gain : float or None
         The gain of the planar axes, in (0, 1]; None: bias_gain. (The planar innovation carries
         the observed attitude's noise times g, 0.17 m/s^2 per degree.)
+    vertical_bias : {"thrust", "model"}
+        Where the vertical estimate is used (with bias_observer): "thrust": the thrust command
+        the inner controller returns is offset by -m d_z / (cos phi cos theta), clipped to the
+        thrust bounds (the inner controller plans with the nominal drone's whole thrust
+        authority, part of which the offset then spends); "model": d_z is handed to the inner
+        controller's known-acceleration hook with the planar estimate (the NMPC then plans the
+        thrust the heavier or lighter plant needs, within its own bounds; no offset). "model"
+        needs the hook in the inner chain (module docstring).
     bias_init : {"first", "zero"}
         "first": the first update takes the whole innovation; "zero": the estimate starts at 0
         and every update takes bias_gain of it.
@@ -155,6 +163,7 @@ class CompensationSettings:
     bias_max_m_s2: float = 4.0
     horizontal_observer: bool = False
     horizontal_gain: float | None = None
+    vertical_bias: Literal["thrust", "model"] = "thrust"
     bias_init: Literal["first", "zero"] = "first"
     speed_backoff_m_s: float = 0.0
     tilt_backoff_rad: float = 0.0
@@ -193,6 +202,7 @@ class CompensationSettings:
         from sandbox.options import check_choice
 
         check_choice(self.bias_init, ("first", "zero"), "CompensationSettings.bias_init")
+        check_choice(self.vertical_bias, ("thrust", "model"), "CompensationSettings.vertical_bias")
         check_choice(self.estimator, ("observer", "kalman"), "CompensationSettings.estimator")
         if not isinstance(self.kalman, KalmanSettings):
             raise ValueError(f"CompensationSettings.kalman must be a KalmanSettings, got {self.kalman!r}")
@@ -321,7 +331,7 @@ class LatencyCompensation:
         params = scenario.params
         s = self.settings
         self.hook = None
-        if s.horizontal_observer:
+        if s.horizontal_observer or self._vertical_in_model:
             self.hook = self._acceleration_hook()
             if not self.hook.settings.known_acceleration:
                 self.hook.settings = dataclasses.replace(self.hook.settings, known_acceleration=True)
@@ -367,6 +377,11 @@ class LatencyCompensation:
         self.info = ControllerInfo()
 
     @property
+    def _vertical_in_model(self) -> bool:
+        """The vertical estimate goes to the inner controller's model (not to the thrust)."""
+        return self.settings.bias_observer and self.settings.vertical_bias == "model"
+
+    @property
     def bias_m_s2(self) -> float:
         """The vertical estimate, m/s^2 (world z)."""
         return float(self.bias[2])
@@ -384,9 +399,13 @@ class LatencyCompensation:
             if hasattr(c, "known_acceleration_m_s2") and hasattr(getattr(c, "settings", None), "known_acceleration"):
                 return c
             c = getattr(c, "inner", None)
+        if self.settings.horizontal_observer:
+            asking, fix = "horizontal_observer needs", "compensation.horizontal_observer = false"
+        else:
+            asking, fix = 'vertical_bias = "model" needs', 'compensation.vertical_bias = "thrust"'
         raise ValueError(
-            f"{self.name}: horizontal_observer needs a controller with a known-acceleration hook (the NMPC) "
-            f"in its chain ({' -> '.join(chain)} has none): set compensation.horizontal_observer = false"
+            f"{self.name}: {asking} a controller with a known-acceleration hook (the NMPC) "
+            f"in its chain ({' -> '.join(chain)} has none): set {fix}"
         )
 
     def _backed_off(self, scenario: Scenario) -> Scenario:
@@ -460,7 +479,8 @@ class LatencyCompensation:
                 self._update_bias(x)
             x_est, model_bias = x, self.bias
         if self.hook is not None:
-            self.hook.known_acceleration_m_s2 = np.array([self.bias[0], self.bias[1], 0.0])
+            b_z = self.bias[2] if self._vertical_in_model else 0.0
+            self.hook.known_acceleration_m_s2 = np.array([self.bias[0], self.bias[1], b_z])
         k = self.predictor.k
         x_hat = self.predictor.predict(x_est, model_bias) if k > 0 else x_est
         if not all_finite(x_hat):  # a tumbling drone overflows the RK4: give the observed state
@@ -473,7 +493,7 @@ class LatencyCompensation:
                 f"{self.name}: the inner controller returned an input of shape {u.shape}, not ({N_INPUT},)"
             )
         finite = all_finite(u)
-        if s.bias_observer and finite:
+        if s.bias_observer and s.vertical_bias == "thrust" and finite:
             tilt_cos = max(math.cos(x_hat[S.PHI]) * math.cos(x_hat[S.THETA]), 0.5)  # 60 deg: no blow-up
             low, high = self.fz_bounds
             u[U.FZ] = min(max(float(u[U.FZ]) - self.mass_kg * self.bias_m_s2 / tilt_cos, low), high)
