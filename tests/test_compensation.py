@@ -733,8 +733,41 @@ def test_vertical_bias_in_the_model_makes_the_planned_hover_thrust_s_times_m_g(s
     assert sent_by_mode["model"] == pytest.approx(scale * MG, rel=0.005)
 
 
+@pytest.mark.parametrize("estimator", ["observer", "kalman"])
+@pytest.mark.parametrize("scale", [0.8, 1.2])
+@pytest.mark.parametrize("k", [0, 1])
+def test_vertical_bias_as_a_mass_scale_scales_the_thrust_by_s(scale, k, estimator):
+    """vertical_bias = "mass": the plant is the shared model with mass x s (and a k-period delay).
+    The bias d_z measured with the thrust f flown is f_z (1/s - 1) / m, so s_hat = f_z / (f_z +
+    m d_z) converges to s (within 0.5%); the inner controller keeps planning the nominal m g (the
+    hook's z is 0, and so are its x, y: at level hover the mass error has no planar part) and the
+    plant gets s_hat m g, which holds it."""
+    plant = QuadrotorModel(dataclasses.replace(PARAMS.drone, mass_kg=PARAMS.drone.mass_kg * scale))
+    inner = ModelHover()
+    settings = CompensationSettings(
+        latency_steps=k, bias_observer=True, horizontal_observer=True, vertical_bias="mass", estimator=estimator
+    )
+    comp = LatencyCompensation(inner, settings)
+    comp.reset(load_scenario("conglomerate"))
+    x = MODEL.hover_state((5.0, 5.0, 2.0))
+    queue = [MODEL.hover_input()] * k
+    vz = []
+    for step in range(100):  # 5 s
+        u = comp.act(Observation(step * DT, x, np.zeros(4), np.zeros(1)))
+        queue.append(u)
+        for _ in range(4):
+            x = plant.step_rk4(x, queue[0], DT / 4)
+        queue.pop(0)
+        vz.append(x[S.VZ])
+    assert abs(vz[-1] - vz[-21]) < 0.005
+    assert comp.thrust_scale == pytest.approx(scale, rel=0.005)
+    assert comp.info.extra["comp_thrust_scale"] == comp.thrust_scale
+    np.testing.assert_allclose(inner.known_acceleration_m_s2, 0.0, atol=0.01 * 9.81)
+    assert u[0] == pytest.approx(scale * MG, rel=0.005)
+
+
 def test_vertical_bias_refuses_unknown_values_listing_the_allowed_ones():
-    with pytest.raises(ValueError, match=r"vertical_bias.*'thrust'.*'model'"):
+    with pytest.raises(ValueError, match=r"vertical_bias.*'thrust'.*'model'.*'mass'"):
         CompensationSettings.from_dict({"vertical_bias": "input"})
     with pytest.raises(ValueError, match=r"vertical_bias"):
         CompensationSettings.from_dict({"vertical_bias": True})

@@ -94,6 +94,7 @@ from sandbox.control.estimation import (
 )
 from sandbox.model.layout import EULER, N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
+from sandbox.model.rotations import rotation_zyx
 from sandbox.scenario import Scenario
 
 #: latency_steps = "auto": how many of the last observations are filtered again under a new k (2 s).
@@ -163,7 +164,7 @@ class CompensationSettings:
     bias_max_m_s2: float = 4.0
     horizontal_observer: bool = False
     horizontal_gain: float | None = None
-    vertical_bias: Literal["thrust", "model"] = "thrust"
+    vertical_bias: Literal["thrust", "model", "mass"] = "thrust"
     bias_init: Literal["first", "zero"] = "first"
     speed_backoff_m_s: float = 0.0
     tilt_backoff_rad: float = 0.0
@@ -202,7 +203,7 @@ class CompensationSettings:
         from sandbox.options import check_choice
 
         check_choice(self.bias_init, ("first", "zero"), "CompensationSettings.bias_init")
-        check_choice(self.vertical_bias, ("thrust", "model"), "CompensationSettings.vertical_bias")
+        check_choice(self.vertical_bias, ("thrust", "model", "mass"), "CompensationSettings.vertical_bias")
         check_choice(self.estimator, ("observer", "kalman"), "CompensationSettings.estimator")
         if not isinstance(self.kalman, KalmanSettings):
             raise ValueError(f"CompensationSettings.kalman must be a KalmanSettings, got {self.kalman!r}")
@@ -365,6 +366,7 @@ class LatencyCompensation:
             else None
         )
         self.n_updates = 0
+        self.thrust_scale = 1.0  # vertical_bias = "mass": s_hat, the factor on the inner controller's thrust
         self.nonfinite_predictions = 0
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (observed state, input it flew)
         # auto: the last observations and the inputs sent, to filter them again under a new k
@@ -427,6 +429,20 @@ class LatencyCompensation:
         )
         return dataclasses.replace(scenario, params=dataclasses.replace(scenario.params, bounds=tight))
 
+    def _thrust_scale(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """vertical_bias = "mass": the vertical estimate read as a mass scale s_hat. The bias was
+        measured with the thrust f the plant flew: d_z = f_z (1 / s - 1) / m (f_z = f cos phi cos
+        theta, its world-z part), so s_hat = f_z / (f_z + m d_z), exact at any thrust. Returns
+        s_hat (clipped to [0.5, 2]) and the acceleration the mass error gives at that input,
+        f R e3 (1 / s_hat - 1) / m (world, m/s^2): the part of the bias estimate the scaled
+        thrust removes."""
+        f = float(self._last[1][U.FZ]) if self._last is not None else self.predictor.model.drone.hover_thrust_n
+        R = rotation_zyx(float(x[S.PHI]), float(x[S.THETA]), float(x[S.PSI]))
+        f_z = max(f * R[2, 2], 0.25 * self.predictor.model.drone.hover_thrust_n)
+        denominator = f_z + self.mass_kg * self.bias_m_s2
+        scale = min(max(f_z / denominator, 0.5), 2.0) if denominator > 0 else 2.0
+        return scale, f * R[:, 2] * (1.0 / scale - 1.0) / self.mass_kg
+
     def _update_bias(self, x: np.ndarray) -> None:
         """The disturbance observer's step: the innovation of the last period's velocity prediction
         on the estimated axes (z with bias_observer, x and y with horizontal_observer)."""
@@ -478,9 +494,14 @@ class LatencyCompensation:
             if s.bias_observer or s.horizontal_observer:
                 self._update_bias(x)
             x_est, model_bias = x, self.bias
+        thrust_scale = self._thrust_scale(x_est) if (s.bias_observer and s.vertical_bias == "mass") else None
+        self.thrust_scale = 1.0 if thrust_scale is None else thrust_scale[0]
         if self.hook is not None:
-            b_z = self.bias[2] if self._vertical_in_model else 0.0
-            self.hook.known_acceleration_m_s2 = np.array([self.bias[0], self.bias[1], b_z])
+            known = np.array([self.bias[0], self.bias[1], self.bias[2] if self._vertical_in_model else 0.0])
+            if thrust_scale is not None:
+                known -= np.where(self._axes, thrust_scale[1], 0.0)
+                known[2] = 0.0
+            self.hook.known_acceleration_m_s2 = known
         k = self.predictor.k
         x_hat = self.predictor.predict(x_est, model_bias) if k > 0 else x_est
         if not all_finite(x_hat):  # a tumbling drone overflows the RK4: give the observed state
@@ -493,6 +514,9 @@ class LatencyCompensation:
                 f"{self.name}: the inner controller returned an input of shape {u.shape}, not ({N_INPUT},)"
             )
         finite = all_finite(u)
+        if thrust_scale is not None and finite:
+            low, high = self.fz_bounds
+            u[U.FZ] = min(max(thrust_scale[0] * float(u[U.FZ]), low), high)
         if s.bias_observer and s.vertical_bias == "thrust" and finite:
             tilt_cos = max(math.cos(x_hat[S.PHI]) * math.cos(x_hat[S.THETA]), 0.5)  # 60 deg: no blow-up
             low, high = self.fz_bounds
@@ -516,6 +540,7 @@ class LatencyCompensation:
         shift = x_hat[POS] - x[POS]
         extra["comp_shift_m"] = math.sqrt(float(shift @ shift))
         extra["comp_bias_m_s2"] = self.bias_m_s2
+        extra["comp_thrust_scale"] = self.thrust_scale
         extra["comp_bias_x_m_s2"], extra["comp_bias_y_m_s2"] = float(self.bias[0]), float(self.bias[1])
         extra["comp_nonfinite_predictions"] = self.nonfinite_predictions
         if self.kalman is not None:
