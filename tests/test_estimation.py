@@ -229,7 +229,13 @@ def test_a_non_finite_observation_is_skipped():
 
 def test_the_measured_configuration_is_the_matrices_set_values():
     """CompensationSettings.measured(k) is what the docs' matrices pass with --set."""
-    table = {"bias_observer": True, "horizontal_observer": True, "speed_backoff_m_s": 0.05, "estimator": "kalman"}
+    table = {
+        "bias_observer": True,
+        "horizontal_observer": True,
+        "vertical_bias": "mass",
+        "speed_backoff_m_s": 0.05,
+        "estimator": "kalman",
+    }
     assert CompensationSettings.measured() == CompensationSettings.from_dict(table)
     assert CompensationSettings.measured(1) == CompensationSettings.from_dict({**table, "latency_steps": 1})
     assert CompensationSettings.measured().kalman == KalmanSettings()

@@ -225,13 +225,15 @@ class CompensationSettings:
     @classmethod
     def measured(cls, latency_steps: int | Literal["auto"] = 0) -> CompensationSettings:
         """The configuration measured on the robustness matrices (docs/robustness.md, "Remedies,
-        third round" and "Fourth round"): the EKF with its default noise model, both bias
-        estimates, a 0.05 m/s speed back-off; latency_steps is the platform's measured delay in
-        control periods, or "auto" to identify it from the flight."""
+        third round", "Fourth round" and "Fifth round"): the EKF with its default noise model,
+        both bias estimates, the vertical one read as a mass scale (vertical_bias = "mass"), a
+        0.05 m/s speed back-off; latency_steps is the platform's measured delay in control
+        periods, or "auto" to identify it from the flight."""
         return cls(
             latency_steps=latency_steps,
             bias_observer=True,
             horizontal_observer=True,
+            vertical_bias="mass",
             speed_backoff_m_s=0.05,
             estimator="kalman",
         )
