@@ -45,6 +45,16 @@ do not feed back into anything), and the thrust command is offset by -m d_hat / 
 at the predicted attitude, so the plant responds to the inner controller's thrust as its model
 does. For a mass scale s the plant's bias at hover is g (1 - s) (+1.96 m/s^2 at s = 0.8).
 
+Where the vertical estimate goes (`vertical_bias`): "thrust", the offset above; "model", the
+NMPC's known-acceleration hook (z with x, y; no offset); "mass" (the measured configuration), a
+mass scale s_hat = f_z / (f_z + m d_z) from the thrust f the plant flew (f_z its world-z part:
+for a plant of mass s m the model's bias is f_z (1/s - 1) / m at any thrust, so s_hat = s), the
+inner controller's thrust multiplied by s_hat and the mass error's planar part f R e3 (1/s_hat -
+1) / m taken out of the planar known acceleration, so that the plant responds to the inner
+controller as its nominal model does in every direction (docs/robustness.md, "Remedies, fifth
+round": the offset leaves a 1/s gain on the thrust's changes, the hook a s x error on the tilt's
+planar effect and a loop through the filter).
+
 Horizontal force (`horizontal_observer = true`). The same observer on vx and vy estimates a
 planar acceleration bias (a wind's drag / m, world frame). A horizontal bias cannot be undone
 by offsetting the input (the thrust points along the body axis, which the attitude, a state,
