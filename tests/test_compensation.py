@@ -777,3 +777,28 @@ def test_vertical_bias_in_the_model_needs_the_hook():
     comp = LatencyCompensation(Constant(), CompensationSettings(bias_observer=True, vertical_bias="model"))
     with pytest.raises(ValueError, match='vertical_bias = "model" needs a controller with a known-acceleration hook'):
         comp.reset(load_scenario("conglomerate"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scale", [0.8, 1.2])
+def test_the_default_reads_the_plants_mass_scale_in_flight(scale):
+    """The default controller (the measured configuration, vertical_bias = "mass") flying its tour
+    on conglomerate with the plant's mass x s, 4 s: from 1 s on, while the NMPC's thrust and tilt
+    change, s_hat stays within 0.5% of s (measured: within 0.14%), as f_z / (f_z + m d_z) is exact
+    for a mass error at any thrust; the start holds the vertical speed bound."""
+    scenario = load_scenario("conglomerate", {"disturbances.mismatch.mass_scale": scale})
+    controller = make_controller("comp-safe-nmpc", scenario_settings(scenario.controller, "comp-safe-nmpc"))
+    assert controller.settings.vertical_bias == "mass"
+    scales: list[float] = []
+    act = controller.act
+
+    def recording_act(obs):
+        u = act(obs)
+        scales.append(controller.thrust_scale)
+        return u
+
+    controller.act = recording_act
+    data = run(scenario, controller, duration_s=4.0)
+    after_1_s = np.array(scales[int(1.0 / DT) :])
+    np.testing.assert_allclose(after_1_s, scale, rtol=0.005)
+    assert np.abs(data.state[:, S.VZ]).max() <= 1.01 * PARAMS.bounds.vz_m_s
