@@ -45,6 +45,16 @@ do not feed back into anything), and the thrust command is offset by -m d_hat / 
 at the predicted attitude, so the plant responds to the inner controller's thrust as its model
 does. For a mass scale s the plant's bias at hover is g (1 - s) (+1.96 m/s^2 at s = 0.8).
 
+Where the vertical estimate goes (`vertical_bias`): "thrust", the offset above; "model", the
+NMPC's known-acceleration hook (z with x, y; no offset); "mass" (the measured configuration), a
+mass scale s_hat = f_z / (f_z + m d_z) from the thrust f the plant flew (f_z its world-z part:
+for a plant of mass s m the model's bias is f_z (1/s - 1) / m at any thrust, so s_hat = s), the
+inner controller's thrust multiplied by s_hat and the mass error's planar part f R e3 (1/s_hat -
+1) / m taken out of the planar known acceleration, so that the plant responds to the inner
+controller as its nominal model does in every direction (docs/robustness.md, "Remedies, fifth
+round": the offset leaves a 1/s gain on the thrust's changes, the hook a s x error on the tilt's
+planar effect and a loop through the filter).
+
 Horizontal force (`horizontal_observer = true`). The same observer on vx and vy estimates a
 planar acceleration bias (a wind's drag / m, world frame). A horizontal bias cannot be undone
 by offsetting the input (the thrust points along the body axis, which the attitude, a state,
@@ -94,6 +104,7 @@ from sandbox.control.estimation import (
 )
 from sandbox.model.layout import EULER, N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
+from sandbox.model.rotations import rotation_zyx
 from sandbox.scenario import Scenario
 
 #: latency_steps = "auto": how many of the last observations are filtered again under a new k (2 s).
@@ -129,6 +140,14 @@ class CompensationSettings:
     horizontal_gain : float or None
         The gain of the planar axes, in (0, 1]; None: bias_gain. (The planar innovation carries
         the observed attitude's noise times g, 0.17 m/s^2 per degree.)
+    vertical_bias : {"thrust", "model"}
+        Where the vertical estimate is used (with bias_observer): "thrust": the thrust command
+        the inner controller returns is offset by -m d_z / (cos phi cos theta), clipped to the
+        thrust bounds (the inner controller plans with the nominal drone's whole thrust
+        authority, part of which the offset then spends); "model": d_z is handed to the inner
+        controller's known-acceleration hook with the planar estimate (the NMPC then plans the
+        thrust the heavier or lighter plant needs, within its own bounds; no offset). "model"
+        needs the hook in the inner chain (module docstring).
     bias_init : {"first", "zero"}
         "first": the first update takes the whole innovation; "zero": the estimate starts at 0
         and every update takes bias_gain of it.
@@ -155,6 +174,7 @@ class CompensationSettings:
     bias_max_m_s2: float = 4.0
     horizontal_observer: bool = False
     horizontal_gain: float | None = None
+    vertical_bias: Literal["thrust", "model", "mass"] = "thrust"
     bias_init: Literal["first", "zero"] = "first"
     speed_backoff_m_s: float = 0.0
     tilt_backoff_rad: float = 0.0
@@ -193,6 +213,7 @@ class CompensationSettings:
         from sandbox.options import check_choice
 
         check_choice(self.bias_init, ("first", "zero"), "CompensationSettings.bias_init")
+        check_choice(self.vertical_bias, ("thrust", "model", "mass"), "CompensationSettings.vertical_bias")
         check_choice(self.estimator, ("observer", "kalman"), "CompensationSettings.estimator")
         if not isinstance(self.kalman, KalmanSettings):
             raise ValueError(f"CompensationSettings.kalman must be a KalmanSettings, got {self.kalman!r}")
@@ -214,13 +235,15 @@ class CompensationSettings:
     @classmethod
     def measured(cls, latency_steps: int | Literal["auto"] = 0) -> CompensationSettings:
         """The configuration measured on the robustness matrices (docs/robustness.md, "Remedies,
-        third round" and "Fourth round"): the EKF with its default noise model, both bias
-        estimates, a 0.05 m/s speed back-off; latency_steps is the platform's measured delay in
-        control periods, or "auto" to identify it from the flight."""
+        third round", "Fourth round" and "Fifth round"): the EKF with its default noise model,
+        both bias estimates, the vertical one read as a mass scale (vertical_bias = "mass"), a
+        0.05 m/s speed back-off; latency_steps is the platform's measured delay in control
+        periods, or "auto" to identify it from the flight."""
         return cls(
             latency_steps=latency_steps,
             bias_observer=True,
             horizontal_observer=True,
+            vertical_bias="mass",
             speed_backoff_m_s=0.05,
             estimator="kalman",
         )
@@ -321,7 +344,7 @@ class LatencyCompensation:
         params = scenario.params
         s = self.settings
         self.hook = None
-        if s.horizontal_observer:
+        if s.horizontal_observer or self._vertical_in_model:
             self.hook = self._acceleration_hook()
             if not self.hook.settings.known_acceleration:
                 self.hook.settings = dataclasses.replace(self.hook.settings, known_acceleration=True)
@@ -355,6 +378,7 @@ class LatencyCompensation:
             else None
         )
         self.n_updates = 0
+        self.thrust_scale = 1.0  # vertical_bias = "mass": s_hat, the factor on the inner controller's thrust
         self.nonfinite_predictions = 0
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (observed state, input it flew)
         # auto: the last observations and the inputs sent, to filter them again under a new k
@@ -365,6 +389,11 @@ class LatencyCompensation:
             [self.predictor.model.hover_input()] * (k_max + 1), maxlen=n_replay + k_max + 1
         )
         self.info = ControllerInfo()
+
+    @property
+    def _vertical_in_model(self) -> bool:
+        """The vertical estimate goes to the inner controller's model (not to the thrust)."""
+        return self.settings.bias_observer and self.settings.vertical_bias == "model"
 
     @property
     def bias_m_s2(self) -> float:
@@ -384,9 +413,13 @@ class LatencyCompensation:
             if hasattr(c, "known_acceleration_m_s2") and hasattr(getattr(c, "settings", None), "known_acceleration"):
                 return c
             c = getattr(c, "inner", None)
+        if self.settings.horizontal_observer:
+            asking, fix = "horizontal_observer needs", "compensation.horizontal_observer = false"
+        else:
+            asking, fix = 'vertical_bias = "model" needs', 'compensation.vertical_bias = "thrust"'
         raise ValueError(
-            f"{self.name}: horizontal_observer needs a controller with a known-acceleration hook (the NMPC) "
-            f"in its chain ({' -> '.join(chain)} has none): set compensation.horizontal_observer = false"
+            f"{self.name}: {asking} a controller with a known-acceleration hook (the NMPC) "
+            f"in its chain ({' -> '.join(chain)} has none): set {fix}"
         )
 
     def _backed_off(self, scenario: Scenario) -> Scenario:
@@ -407,6 +440,20 @@ class LatencyCompensation:
             b, vxy_m_s=b.vxy_m_s - s.speed_backoff_m_s, tilt_rad=b.tilt_rad - s.tilt_backoff_rad
         )
         return dataclasses.replace(scenario, params=dataclasses.replace(scenario.params, bounds=tight))
+
+    def _thrust_scale(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """vertical_bias = "mass": the vertical estimate read as a mass scale s_hat. The bias was
+        measured with the thrust f the plant flew: d_z = f_z (1 / s - 1) / m (f_z = f cos phi cos
+        theta, its world-z part), so s_hat = f_z / (f_z + m d_z), exact at any thrust. Returns
+        s_hat (clipped to [0.5, 2]) and the acceleration the mass error gives at that input,
+        f R e3 (1 / s_hat - 1) / m (world, m/s^2): the part of the bias estimate the scaled
+        thrust removes."""
+        f = float(self._last[1][U.FZ]) if self._last is not None else self.predictor.model.drone.hover_thrust_n
+        R = rotation_zyx(float(x[S.PHI]), float(x[S.THETA]), float(x[S.PSI]))
+        f_z = max(f * R[2, 2], 0.25 * self.predictor.model.drone.hover_thrust_n)
+        denominator = f_z + self.mass_kg * self.bias_m_s2
+        scale = min(max(f_z / denominator, 0.5), 2.0) if denominator > 0 else 2.0
+        return scale, f * R[:, 2] * (1.0 / scale - 1.0) / self.mass_kg
 
     def _update_bias(self, x: np.ndarray) -> None:
         """The disturbance observer's step: the innovation of the last period's velocity prediction
@@ -459,8 +506,14 @@ class LatencyCompensation:
             if s.bias_observer or s.horizontal_observer:
                 self._update_bias(x)
             x_est, model_bias = x, self.bias
+        thrust_scale = self._thrust_scale(x_est) if (s.bias_observer and s.vertical_bias == "mass") else None
+        self.thrust_scale = 1.0 if thrust_scale is None else thrust_scale[0]
         if self.hook is not None:
-            self.hook.known_acceleration_m_s2 = np.array([self.bias[0], self.bias[1], 0.0])
+            known = np.array([self.bias[0], self.bias[1], self.bias[2] if self._vertical_in_model else 0.0])
+            if thrust_scale is not None:
+                known -= np.where(self._axes, thrust_scale[1], 0.0)
+                known[2] = 0.0
+            self.hook.known_acceleration_m_s2 = known
         k = self.predictor.k
         x_hat = self.predictor.predict(x_est, model_bias) if k > 0 else x_est
         if not all_finite(x_hat):  # a tumbling drone overflows the RK4: give the observed state
@@ -473,7 +526,10 @@ class LatencyCompensation:
                 f"{self.name}: the inner controller returned an input of shape {u.shape}, not ({N_INPUT},)"
             )
         finite = all_finite(u)
-        if s.bias_observer and finite:
+        if thrust_scale is not None and finite:
+            low, high = self.fz_bounds
+            u[U.FZ] = min(max(thrust_scale[0] * float(u[U.FZ]), low), high)
+        if s.bias_observer and s.vertical_bias == "thrust" and finite:
             tilt_cos = max(math.cos(x_hat[S.PHI]) * math.cos(x_hat[S.THETA]), 0.5)  # 60 deg: no blow-up
             low, high = self.fz_bounds
             u[U.FZ] = min(max(float(u[U.FZ]) - self.mass_kg * self.bias_m_s2 / tilt_cos, low), high)
@@ -496,6 +552,7 @@ class LatencyCompensation:
         shift = x_hat[POS] - x[POS]
         extra["comp_shift_m"] = math.sqrt(float(shift @ shift))
         extra["comp_bias_m_s2"] = self.bias_m_s2
+        extra["comp_thrust_scale"] = self.thrust_scale
         extra["comp_bias_x_m_s2"], extra["comp_bias_y_m_s2"] = float(self.bias[0]), float(self.bias[1])
         extra["comp_nonfinite_predictions"] = self.nonfinite_predictions
         if self.kalman is not None:
