@@ -140,14 +140,16 @@ class CompensationSettings:
     horizontal_gain : float or None
         The gain of the planar axes, in (0, 1]; None: bias_gain. (The planar innovation carries
         the observed attitude's noise times g, 0.17 m/s^2 per degree.)
-    vertical_bias : {"thrust", "model"}
+    vertical_bias : {"thrust", "model", "mass"}
         Where the vertical estimate is used (with bias_observer): "thrust": the thrust command
         the inner controller returns is offset by -m d_z / (cos phi cos theta), clipped to the
         thrust bounds (the inner controller plans with the nominal drone's whole thrust
         authority, part of which the offset then spends); "model": d_z is handed to the inner
         controller's known-acceleration hook with the planar estimate (the NMPC then plans the
-        thrust the heavier or lighter plant needs, within its own bounds; no offset). "model"
-        needs the hook in the inner chain (module docstring).
+        thrust the heavier or lighter plant needs, within its own bounds; no offset; needs the
+        hook in the inner chain); "mass" (the measured configuration): d_z read as a mass scale
+        s_hat that multiplies the inner controller's thrust, its planar part taken out of the
+        hook's estimate (module docstring).
     bias_init : {"first", "zero"}
         "first": the first update takes the whole innovation; "zero": the estimate starts at 0
         and every update takes bias_gain of it.

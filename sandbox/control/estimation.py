@@ -17,12 +17,12 @@ control period:
   wrapped to (-pi, pi], the Joseph form for P.
 
 The gain (`KalmanSettings.gain`). "full" is the EKF above, the covariance carried through the
-Jacobian at the estimate each period (0.25-0.4 ms an update, the Jacobian's casadi call most of
-it). "scheduled", the default, uses the gains the same recursion gives at the hover
+Jacobian at the estimate each period (the Jacobian's casadi call is most of an update).
+"scheduled", the default, uses the gains the same recursion gives at the hover
 linearisation: computed once (from the first observation's covariance until they settle, a few
 hundred periods; cached per process), so an update is one casadi call of the period's model
-(through fixed numpy buffers) and a 15 x 12 product, about 30 us. The hover linearisation is
-invariant under a rotation of the world (x, y) pairs (position, velocity, bias) about z with the
+(through fixed numpy buffers) and a 15 x 12 product (the cost of each: docs/robustness.md,
+"Fourth round"). The hover linearisation is invariant under a rotation of the world (x, y) pairs (position, velocity, bias) about z with the
 yaw, and so is the noise model (the same std on x and y), so the gain at yaw psi is the one at 0
 turned by psi: exact at hover for every yaw. Away from hover (tilted, thrust off m g) the full
 filter's gain differs; on manoeuvring flights to 0.4 rad of tilt the two estimates differ by
@@ -99,7 +99,7 @@ class KalmanSettings:
         the first periods take nearly the whole measured bias.
     gain : {"scheduled", "full"}
         "full": the EKF, the covariance propagated through the Jacobian at the estimate every
-        period (0.3-0.7 ms an update); "scheduled": the gains the same recursion gives at the
+        period; "scheduled": the gains the same recursion gives at the
         hover linearisation, computed once (the sequence from the first observation's covariance
         to the steady state) and rotated to the estimate's yaw, so an update is one evaluation of
         the period's model and a 15 x 12 product (module docstring; docs/robustness.md, "Fourth
@@ -167,7 +167,7 @@ _SCHEDULE_MAX = 5000
 class _Evaluator:
     """A casadi Function called through fixed numpy buffers (casadi's FunctionBuffer): the same
     arithmetic as `f(x, u)`, without converting the arguments and results to DM and back (which
-    is most of a small Function's call: 41 -> 8 us for the period's RK4, docs/robustness.md).
+    is most of a small Function's call: docs/robustness.md has the figures).
     The outputs are views of the buffers, overwritten by the next call: copy what is kept."""
 
     def __init__(self, f: ca.Function):
@@ -203,8 +203,9 @@ def _whitener(covariance: np.ndarray) -> np.ndarray:
 
 
 def all_finite(a: np.ndarray) -> bool:
-    """All entries finite (a sum is not finite when any entry is not; cheaper than np.all)."""
-    return math.isfinite(float(a.sum()))
+    """All entries finite. (Not the one-reduction sum: a sum of large finite entries overflows to
+    inf and reads as not finite, and inf - inf warns, docs/speed.md.)"""
+    return bool(np.isfinite(a).all())
 
 
 def _wrap(angle: float) -> float:

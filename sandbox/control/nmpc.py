@@ -462,9 +462,6 @@ class NMPC:
         self._viol_work = np.empty((len(soft), N))
         # both in one compiled call where there is a compiler (the same bits)
         self._plan_check = PlanCheck.build(self.ocp) if self.settings.compile_stage is not False else None
-        # what `solve` checked, for `_post_process` on the same objects: (zeta0, finite), (result, ok)
-        self._checked: tuple[np.ndarray | None, bool] = (None, False)
-        self._checked_ok: tuple[SolveResult | None, bool] = (None, False)
 
     def drop_warm_start(self) -> None:
         """Forget the previous plan: the next solve is a cold start from a hover guess.
@@ -719,9 +716,7 @@ class NMPC:
     def solve(self, zeta0: np.ndarray) -> SolveResult:
         """One solve from zeta0. A failed solve is a status; an unexpected exception (a bug) is
         recorded with its traceback (status EXCEPTION), or re-raised with settings.debug."""
-        finite = bool(np.isfinite(zeta0).all())
-        self._checked = (zeta0, finite)  # for _post_process: the same zeta0 is not checked twice
-        if not finite:
+        if not np.isfinite(zeta0).all():
             return SolveResult(SolveStatus.INVALID_INPUT, message="the measured zeta has non-finite entries")
         if self.backend is None:
             raise RuntimeError("NMPC.solve called before reset(scenario)")
@@ -735,8 +730,7 @@ class NMPC:
             if self.settings.debug:
                 raise
             return SolveResult.from_exception(exc)
-        ok = res.ok
-        if res.S is None and ok:  # the RTI plan's per-bound slacks: its soft-bound violations
+        if res.S is None and res.ok:  # the RTI plan's per-bound slacks: its soft-bound violations
             assert res.Z is not None and res.U is not None  # an ok result carries its plan
             if self._plan_check is not None:
                 res.S, plan_cost = self._plan_check(res.Z, res.U, rows)
@@ -744,9 +738,6 @@ class NMPC:
                 res.S = self._violations(res.Z, rows)
                 plan_cost = self._plan_cost(res.Z, res.U, res.S)
             res.objective = self.ocp.cost.scale * plan_cost
-        # the violations of a finite plan under finite rows are finite (max(0, bound - z), the
-        # bounds finite or +-inf), so the result stays ok: _post_process does not check it again
-        self._checked_ok = (res, ok)
         return res
 
     def _plan_cost(self, Z: np.ndarray, Uk: np.ndarray, Sl: np.ndarray) -> float:
@@ -788,8 +779,7 @@ class NMPC:
 
     def _post_process(self, obs: Observation, zeta0: np.ndarray, res: SolveResult, solve_time: float) -> np.ndarray:
         lay = self.layout
-        checked = self._checked_ok
-        ok = checked[1] if checked[0] is res else res.ok
+        ok = res.ok
         if ok:
             assert res.Z is not None and res.U is not None  # an ok result carries its plan
             self._warm = res
@@ -802,8 +792,7 @@ class NMPC:
             self._plan_age += 1
 
         u = np.minimum(np.maximum(u, self._u_lo), self._u_hi)  # np.clip, without its wrapper's cost
-        checked_z = self._checked
-        finite = checked_z[1] if checked_z[0] is zeta0 else bool(np.isfinite(zeta0).all())
+        finite = bool(np.isfinite(zeta0).all())
         extra: dict[str, Any] = {
             "iterations": res.iterations,
             "n_failures": self.n_failures,

@@ -367,9 +367,7 @@ class CBFQP:
         """The filtered acceleration and the slack; (None, nan) when the solver fails or the data
         are not finite (a tumbling drone's state overflows them; CVXPY refuses such a parameter
         with a ValueError, which would end the run instead of the filter's own failure path)."""
-        if not (np.all(np.isfinite(N)) and np.all(np.isfinite(b)) and np.all(np.isfinite(a_des))):
-            return None, math.nan
-        if not math.isfinite(a_max):
+        if not (np.isfinite(N).all() and np.isfinite(b).all() and np.isfinite(a_des).all() and math.isfinite(a_max)):
             return None, math.nan
         rows = np.zeros((self.n_rows, 2))
         rhs = np.full(self.n_rows, -1.0)  # padding rows 0 . a >= -1: always satisfied
