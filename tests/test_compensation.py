@@ -188,6 +188,26 @@ class Constant:
         return MODEL.hover_input()
 
 
+def hover_on_a_scaled_mass(settings: CompensationSettings, scale: float, seconds: float = 3.0):
+    """The wrapper around a controller commanding the nominal hover, flying the shared model with
+    mass x scale and the wrapper's k-period delay from a hover at (5, 5, 2): (wrapper, vz per
+    period)."""
+    k = int(settings.latency_steps)
+    plant = QuadrotorModel(dataclasses.replace(PARAMS.drone, mass_kg=PARAMS.drone.mass_kg * scale))
+    comp = LatencyCompensation(Constant(), settings)
+    comp.reset(load_scenario("conglomerate"))
+    x = MODEL.hover_state((5.0, 5.0, 2.0))
+    queue = [MODEL.hover_input()] * k
+    vz = []
+    for step in range(round(seconds / DT)):
+        queue.append(comp.act(Observation(step * DT, x, np.zeros(4), np.zeros(1))))
+        for _ in range(4):
+            x = plant.step_rk4(x, queue[0], DT / 4)
+        queue.pop(0)
+        vz.append(x[S.VZ])
+    return comp, vz
+
+
 @pytest.mark.parametrize("scale", [0.8, 0.9, 1.2])
 @pytest.mark.parametrize("k", [0, 1])
 def test_bias_observer_converges_to_the_mass_mismatch_bias_and_the_plant_hovers(scale, k):
@@ -195,18 +215,7 @@ def test_bias_observer_converges_to_the_mass_mismatch_bias_and_the_plant_hovers(
     commands the nominal hover thrust m g; at the observer's fixed point the offset thrust
     m (g - d) holds the plant, which needs m s g: d = g (1 - s), and the plant stops sinking."""
     g = PARAMS.drone.gravity_m_s2
-    plant = QuadrotorModel(dataclasses.replace(PARAMS.drone, mass_kg=PARAMS.drone.mass_kg * scale))
-    comp = LatencyCompensation(Constant(), CompensationSettings(latency_steps=k, bias_observer=True))
-    comp.reset(load_scenario("conglomerate"))
-    x = MODEL.hover_state((5.0, 5.0, 2.0))
-    queue = [MODEL.hover_input()] * k
-    vz = []
-    for step in range(60):  # 3 s
-        queue.append(comp.act(Observation(step * DT, x, np.zeros(4), np.zeros(1))))
-        for _ in range(4):
-            x = plant.step_rk4(x, queue[0], DT / 4)
-        queue.pop(0)
-        vz.append(x[S.VZ])
+    comp, vz = hover_on_a_scaled_mass(CompensationSettings(latency_steps=k, bias_observer=True), scale)
     expected = g * (1.0 - scale)
     assert comp.bias_m_s2 == pytest.approx(expected, rel=0.005)
     # the plant's vertical acceleration is gone: over the last second vz changes by < 5 mm/s

@@ -18,7 +18,15 @@ from sandbox.control.estimation import BIAS, N_AUGMENTED, KalmanEstimator, Kalma
 from sandbox.control.registry import make_controller
 from sandbox.model.layout import EULER, N_STATE, POS, VEL, S
 from sandbox.scenario import load_scenario
-from tests.test_compensation import DT, MODEL, PARAMS, Constant, HookedHover, fly_in_drag, random_case
+from tests.test_compensation import (
+    DT,
+    MODEL,
+    PARAMS,
+    HookedHover,
+    fly_in_drag,
+    hover_on_a_scaled_mass,
+    random_case,
+)
 
 
 def test_the_filter_is_exact_on_an_exact_model_without_noise():
@@ -63,22 +71,8 @@ def test_the_vertical_bias_converges_to_the_mass_mismatch_and_the_plant_hovers(s
     """The shared model with mass x scale (and a k-period delay) under the nominal hover thrust
     (offset by the estimate): d = g (1 - s) within 0.5%, and the plant stops sinking."""
     g = PARAMS.drone.gravity_m_s2
-    plant = dataclasses.replace(PARAMS.drone, mass_kg=PARAMS.drone.mass_kg * scale)
-    from sandbox.model.quadrotor import QuadrotorModel
-
-    plant_model = QuadrotorModel(plant)
     settings = CompensationSettings(latency_steps=k, bias_observer=True, estimator="kalman")
-    comp = LatencyCompensation(Constant(), settings)
-    comp.reset(load_scenario("conglomerate"))
-    x = MODEL.hover_state((5.0, 5.0, 2.0))
-    queue = [MODEL.hover_input()] * k
-    vz = []
-    for step in range(60):  # 3 s
-        queue.append(comp.act(Observation(step * DT, x, np.zeros(4), np.zeros(1))))
-        for _ in range(4):
-            x = plant_model.step_rk4(x, queue[0], DT / 4)
-        queue.pop(0)
-        vz.append(x[S.VZ])
+    comp, vz = hover_on_a_scaled_mass(settings, scale)
     assert comp.bias_m_s2 == pytest.approx(g * (1.0 - scale), rel=0.005)
     assert abs(vz[-1] - vz[-21]) < 0.005  # over the last second (without: 1.6-2.5 m/s)
 
