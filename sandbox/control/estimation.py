@@ -22,8 +22,8 @@ Jacobian at the estimate each period (the Jacobian's casadi call is most of an u
 linearisation: computed once (from the first observation's covariance until they settle, a few
 hundred periods; cached per process), so an update is one casadi call of the period's model
 (through fixed numpy buffers) and a 15 x 12 product (the cost of each: docs/robustness.md,
-"Fourth round"). The hover linearisation is invariant under a rotation of the world (x, y) pairs (position, velocity, bias) about z with the
-yaw, and so is the noise model (the same std on x and y), so the gain at yaw psi is the one at 0
+"Fourth round"). The hover linearisation is invariant under a rotation of the world (x, y)
+pairs (position, velocity, bias) about z with the yaw, and so is the noise model (the same std on x and y), so the gain at yaw psi is the one at 0
 turned by psi: exact at hover for every yaw. Away from hover (tilted, thrust off m g) the full
 filter's gain differs; on manoeuvring flights to 0.4 rad of tilt the two estimates differ by
 less than a fifth of the full filter's own error (tests/test_estimation.py, docs/robustness.md).
