@@ -18,15 +18,16 @@ control period:
 
 The gain (`KalmanSettings.gain`). "full" is the EKF above, the covariance carried through the
 Jacobian at the estimate each period (the Jacobian's casadi call is most of an update).
-"scheduled", the default, uses the gains the same recursion gives at the hover
-linearisation: computed once (from the first observation's covariance until they settle, a few
-hundred periods; cached per process), so an update is one casadi call of the period's model
-(through fixed numpy buffers) and a 15 x 12 product (the cost of each: docs/robustness.md,
-"Fourth round"). The hover linearisation is invariant under a rotation of the world (x, y)
-pairs (position, velocity, bias) about z with the yaw, and so is the noise model (the same std on x and y), so the gain at yaw psi is the one at 0
-turned by psi: exact at hover for every yaw. Away from hover (tilted, thrust off m g) the full
-filter's gain differs; on manoeuvring flights to 0.4 rad of tilt the two estimates differ by
-less than a fifth of the full filter's own error (tests/test_estimation.py, docs/robustness.md).
+"scheduled", the default, uses the gains the same recursion gives at the hover linearisation:
+computed once (from the first observation's covariance until they settle, a few hundred periods;
+cached per process), so an update is one casadi call of the period's model (through fixed numpy
+buffers) and a 15 x 12 product (the cost of each: docs/robustness.md, "Fourth round"). The hover
+linearisation is invariant under a rotation of the world (x, y) pairs (position, velocity, bias)
+about z with the yaw, and so is the noise model (the same std on x and y), so the gain at yaw
+psi is the one at 0 turned by psi: exact at hover for every yaw. Away from hover (tilted, thrust
+off m g) the full filter's gain differs; on manoeuvring flights to 0.4 rad of tilt the two
+estimates differ by less than a fifth of the full filter's own error (tests/test_estimation.py,
+docs/robustness.md).
 
 `LatencyIdentifier` (below) weighs the filter's rate innovation to identify the plant's input
 delay from the flight (the compensation's latency_steps = "auto").
