@@ -635,9 +635,11 @@ def _platform_key() -> str:
 def default_steps() -> dict[str, np.ndarray]:
     """The default NMPC on every third recorded window, 8 steps each (a cold start, then warm
     ones): first inputs, objectives, plans (flattened) and QP iterations. With HPIPM's exit
-    tolerance of the recording (qp_tol_comp = None: qp_tol), which a documented setting changed
-    since (NMPCSettings.qp_tol_comp; its agreement with IPOPT is what the tests above check)."""
-    ctrl = NMPC(qp_tol_comp=None)
+    tolerance and x_0 form of the recording (qp_tol_comp = None: qp_tol; qp_x0 = "box"), which
+    documented settings changed since (NMPCSettings.qp_tol_comp, qp_x0; the default's agreement
+    with IPOPT is what the tests above check, the x_0 forms' with each other
+    `test_embedded_x0_solves_the_boxed_qp`)."""
+    ctrl = NMPC(qp_tol_comp=None, qp_x0="box")
     u, obj, plans, its = [], [], [], []
     for seg in load_states()[::3]:
         ctrl.reset(load_scenario(seg.scenario))
@@ -653,6 +655,27 @@ def default_steps() -> dict[str, np.ndarray]:
         "iterations": np.array(its),
         "platform": np.array(_platform_key()),
     }
+
+
+@needs_direct_hpipm
+def test_embedded_x0_solves_the_boxed_qp():
+    """x_0 embedded in stage 0 (b_0 = c_0 + A_0 x_0, no state there) is the QP with x_0 pinned by
+    the box lbx_0 = ubx_0 = x_0, written without 2 nx inequalities: solved tightly (HPIPM's
+    tolerances 1e-8), both forms give the same first inputs on windows with rays only and with
+    the map's half-spaces, and every solve succeeds; at the default tolerance they differ by
+    the interior point's own stopping error, measured in docs/speed.md ("x_0 embedded")."""
+    tight = {"qp_tol": 1e-8, "qp_tol_comp": 1e-8, "max_iter": 300}
+    for seg in (load_states()[0], load_states()[6]):
+        us, its = [], []
+        for form in ("embedded", "box"):
+            ctrl = NMPC(qp_x0=form, **tight)
+            ctrl.reset(load_scenario(seg.scenario))
+            us.append([ctrl.act(o) for o in seg.observations(10)])
+            assert ctrl.n_failures == 0, f"{seg.name}, x_0 {form}: {ctrl.n_failures} failed solves"
+            its.append(ctrl.info.extra["iterations"])
+        du = np.abs(np.array(us[0]) - np.array(us[1])).max(axis=0)
+        assert du[U.FZ] <= 5e-3, f"{seg.name}: first thrusts differ by {du[U.FZ]:.3g} N"
+        assert du[TAU].max() <= 5e-4, f"{seg.name}: first torques differ by {du[TAU].max():.3g} N m"
 
 
 @needs_direct_hpipm

@@ -224,7 +224,8 @@ class HpipmQP:
         """Use the compiled glue for the per-stage setters and the primal copies (see `GLUE_C`)."""
         self.glue = glue
         self._fp: dict[str, int] = {}
-        same = len(set(self.nx)) == 1 and len(set(self.nu[: self.N])) == 1
+        # the same blocks at every stage, but stage 0 may have no state (x_0 embedded)
+        same = len(set(self.nx[1:])) == 1 and self.nx[0] in (0, self.nx[1]) and len(set(self.nu[: self.N])) == 1
         self._ux_ptrs = None
         if self._ux is not None and same:
             self._ux_ptrs = (ctypes.c_void_p * (self.N + 1))(*[v.ctypes.data for v in self._ux])
@@ -277,19 +278,20 @@ class HpipmQP:
         """The primal starting point (X (nx, N+1), U (nu, N)) for warm_start = 1."""
         if self._ux_ptrs is not None and self.glue is not None:
             X, U = np.asfortranarray(X, dtype=float), np.asfortranarray(U, dtype=float)
-            self.glue.ux(self.N, self._ux_ptrs, self.nu[0], self.nx[0], X.ctypes.data, U.ctypes.data, 1)
+            self.glue.ux(self.N, self._ux_ptrs, self.nu[0], self.nx[-1], self.nx[0], X.ctypes.data, U.ctypes.data, 1)
             return
         if self._ux is not None:
             for k, v in enumerate(self._ux):
-                nu = self.nu[k]
+                nu, nx = self.nu[k], self.nx[k]
                 if nu:
                     v[:nu] = U[:, k]
-                v[nu : nu + self.nx[k]] = X[:, k]
+                v[nu : nu + nx] = X[:nx, k]
             return
         lib = self.lib
         X, U = np.asfortranarray(X, dtype=float), np.asfortranarray(U, dtype=float)
         for k in range(self.N + 1):
-            lib.d_ocp_qp_sol_set_x(k, _ptr(X[:, k]), self.sol)
+            if self.nx[k]:
+                lib.d_ocp_qp_sol_set_x(k, _ptr(X[:, k]), self.sol)
             if k < self.N:
                 lib.d_ocp_qp_sol_set_u(k, _ptr(U[:, k]), self.sol)
 
@@ -302,21 +304,24 @@ class HpipmQP:
         return self._status.value, self._iter.value
 
     def solution(self) -> tuple[np.ndarray, np.ndarray]:
+        """X (nx, N+1), U (nu, N) of the last solve; with x_0 embedded (no state at stage 0)
+        X's column 0 is zero: the caller knows x_0."""
         lib = self.lib
-        X = np.zeros((self.nx[0], self.N + 1), order="F")
+        X = np.zeros((self.nx[-1], self.N + 1), order="F")
         U = np.zeros((self.nu[0], self.N), order="F")
         if self._ux_ptrs is not None and self.glue is not None:
-            self.glue.ux(self.N, self._ux_ptrs, self.nu[0], self.nx[0], X.ctypes.data, U.ctypes.data, 0)
+            self.glue.ux(self.N, self._ux_ptrs, self.nu[0], self.nx[-1], self.nx[0], X.ctypes.data, U.ctypes.data, 0)
             return X, U
         if self._ux is not None:
             for k, v in enumerate(self._ux):
-                nu = self.nu[k]
+                nu, nx = self.nu[k], self.nx[k]
                 if nu:
                     U[:, k] = v[:nu]
-                X[:, k] = v[nu : nu + self.nx[k]]
+                X[:nx, k] = v[nu : nu + nx]
             return X, U
         for k in range(self.N + 1):
-            lib.d_ocp_qp_sol_get_x(k, self.sol, _ptr(X[:, k]))
+            if self.nx[k]:
+                lib.d_ocp_qp_sol_get_x(k, self.sol, _ptr(X[:, k]))
             if k < self.N:
                 lib.d_ocp_qp_sol_get_u(k, self.sol, _ptr(U[:, k]))
         return X, U
@@ -345,6 +350,8 @@ class _Problem(ctypes.Structure):
             (("z0", "ch", "sh", "Zo", "x0"), _vp),
             (("ng", "g0", "nh", "hs_x", "hs_y"), _ci),
             (("rows", "Cg", "lg"), _vp),
+            (("nx0",), _ci),
+            (("A0", "c0", "b0"), _vp),
         )
         for name in names
     ]
@@ -367,11 +374,19 @@ class PlanLayout:
         self.ch = np.zeros(max(len(elim), 1))
         self.sh = np.zeros(max(len(elim), 1))
         self.Zo = np.zeros((nz, N + 1))  # numpy's C order, as RTIBase's plans
+        #: with `embed`: (A_0, c_0, b_0) of a QP whose x_0 is embedded (b_0 = c_0 + A_0 x_0)
+        self.embedded: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def stage_data(self, x0: np.ndarray, ng: int, g0: int, nh: int, hs: tuple[int, int], C, lg) -> None:
         """x_0's buffer, and the half-space rows' place: nh rows from general row g0 of the ng
         rows of every stage, on the QP states hs = (x, y), in the buffers C (ng, nx, N), lg (ng, N)."""
         self.stage = (x0, ng, g0, nh, hs[0], hs[1], C, lg)
+
+    def embed(self, A0: np.ndarray, c0: np.ndarray, b0: np.ndarray) -> None:
+        """x_0 embedded in stage 0 (no state there): the compiled call writes b_0 = c_0 + A_0 x_0
+        into b0 before the setters, from A0 (nx, nx, column-major) and c0 (nx,), the
+        linearisation's buffers (views: they must stay where they are)."""
+        self.embedded = (A0, c0, b0)
 
 
 class OneCallSolve:
@@ -394,7 +409,7 @@ class OneCallSolve:
         self._n = n
         self._fns = [hp.function_address(f"d_ocp_qp_ipm_{f}") for f in ("solve", "get_status", "get_iter")]
         self._out = np.zeros(3, dtype=np.intc)  # status, iterations, the solution finite (with a plan)
-        N, nx, nu = hp.N, hp.nx[0], hp.nu[0]
+        N, nx, nu = hp.N, hp.nx[-1], hp.nu[0]
         self.Xg = np.zeros((nx, N + 1), order="F")  # the primal guess, filled by the caller
         self.Ug = np.zeros((nu, N), order="F")
         self._X = np.zeros((nx, N + 1), order="F")  # the solution, overwritten by every call
@@ -416,11 +431,17 @@ class OneCallSolve:
                 x_pos, y_pos, x_row, y_row, plan.z0.ctypes.data, plan.ch.ctypes.data, plan.sh.ctypes.data,
                 plan.Zo.ctypes.data,
             )  # fmt: skip
+            pr = self._problem
+            pr.nx0 = hp.nx[0]
             if plan.stage is not None:
                 x0, ng, g0, nh, hs_x, hs_y, C, lg = plan.stage
-                pr = self._problem
                 pr.x0, pr.ng, pr.g0, pr.nh, pr.hs_x, pr.hs_y = x0.ctypes.data, ng, g0, nh, hs_x, hs_y
                 pr.Cg, pr.lg = C.ctypes.data, lg.ctypes.data
+            if plan.embedded is not None:  # x_0 embedded: b_0 = c_0 + A_0 x_0 written in C
+                A0, c0, b0 = plan.embedded
+                pr.A0, pr.c0, pr.b0 = A0.ctypes.data, c0.ctypes.data, b0.ctypes.data
+            elif not hp.nx[0]:
+                raise ValueError("OneCallSolve: a QP with x_0 embedded needs PlanLayout.embed(A_0, c_0, b_0)")
             self._problem_address = ctypes.addressof(self._problem)
 
     def set_rows(self, rows: np.ndarray) -> None:
@@ -445,7 +466,7 @@ class OneCallSolve:
         object's buffer (overwritten by the next call), U a copy."""
         hp = self.hp
         assert hp.glue is not None
-        N, nx, nu = hp.N, hp.nx[0], hp.nu[0]
+        N, nx, nu = hp.N, hp.nx[-1], hp.nu[0]
         solve, status, it = self._fns
         hp.glue.solve(
             self._n,
@@ -465,6 +486,7 @@ class OneCallSolve:
             hp._ux_ptrs,
             nu,
             nx,
+            hp.nx[0],
             self._fixed[0],
             self._fixed[1],
             self._fixed_out[0],
@@ -560,17 +582,18 @@ void recon_set_stages(recon_setter f, void *qp, int k0, int k1, double *data, lo
         f(k, data + (long)(k - k0) * stride, qp);
 }
 
-/* ux[k] = [u_k (nu, none at k = N), x_k (nx), slacks]; X (nx, N+1), U (nu, N) column-major.
-   into = 1: X, U -> ux (the primal guess); into = 0: ux -> X, U (the solution). */
-void recon_ux(int N, double **ux, int nu, int nx, double *X, double *U, int into)
+/* ux[k] = [u_k (nu, none at k = N), x_k (nx; nx0 at k = 0: 0 with x_0 embedded), slacks];
+   X (nx, N+1), U (nu, N) column-major. into = 1: X, U -> ux (the primal guess); into = 0: ux ->
+   X, U (the solution; X's column 0 is left alone when nx0 = 0). */
+void recon_ux(int N, double **ux, int nu, int nx, int nx0, double *X, double *U, int into)
 {
     for (int k = 0; k <= N; k++) {
         double *v = ux[k];
-        int m = k < N ? nu : 0;
+        int m = k < N ? nu : 0, n = k ? nx : nx0;
         for (int i = 0; i < m; i++) {
             if (into) v[i] = U[(long)k * nu + i]; else U[(long)k * nu + i] = v[i];
         }
-        for (int i = 0; i < nx; i++) {
+        for (int i = 0; i < n; i++) {
             if (into) v[m + i] = X[(long)k * nx + i]; else X[(long)k * nx + i] = v[m + i];
         }
     }
@@ -584,16 +607,16 @@ typedef void (*recon_get)(void *, int *);
    iterations (out[0], out[1]) and the solution Xo, Uo. */
 void recon_solve(int n_set, recon_setter *f, int *k0, int *k1, double **data, long *stride,
                  void *qp, void *sol, void *arg, void *ws, recon_ipm solve, recon_get status,
-                 recon_get iter, int N, double **ux, int nu, int nx, double *Xg, double *Ug,
+                 recon_get iter, int N, double **ux, int nu, int nx, int nx0, double *Xg, double *Ug,
                  double *Xo, double *Uo, int *out)
 {
     for (int i = 0; i < n_set; i++)
         recon_set_stages(f[i], qp, k0[i], k1[i], data[i], stride[i]);
-    recon_ux(N, ux, nu, nx, Xg, Ug, 1);
+    recon_ux(N, ux, nu, nx, nx0, Xg, Ug, 1);
     solve(qp, sol, arg, ws);
     status(ws, out);
     iter(ws, out + 1);
-    recon_ux(N, ux, nu, nx, Xo, Uo, 0);
+    recon_ux(N, ux, nu, nx, nx0, Xo, Uo, 0);
 }
 
 /* recon_solve's arguments, and the plan it assembles (`OneCallSolve`: built once, one pointer a
@@ -608,6 +631,7 @@ typedef struct {
     int nz; int *keep; int nr; int *elim; int x_pos; int y_pos; int x_row; int y_row;
     double *z0; double *ch; double *sh; double *Zo;
     double *x0; int ng; int g0; int nh; int hs_x; int hs_y; double *rows; double *Cg; double *lg;
+    int nx0; double *A0; double *c0; double *b0;
 } recon_problem;
 
 /* Before the setters: x_0 = z0[keep] (stage 0's box) and node k+1's half-space rows j (rows[k][j]
@@ -620,6 +644,13 @@ static void recon_stage_data(recon_problem *p)
         return;
     for (int i = 0; i < nx; i++)
         p->x0[i] = p->z0[p->keep[i]];
+    if (p->b0)  /* x_0 embedded: b_0 = c_0 + A_0 x_0 (A_0 column-major) */
+        for (int i = 0; i < nx; i++) {
+            double b = p->c0[i];
+            for (int j = 0; j < nx; j++)
+                b += p->A0[i + (long)nx * j] * p->x0[j];
+            p->b0[i] = b;
+        }
     if (!p->nh || !p->rows)
         return;
     for (int k = 0; k < p->N; k++)
@@ -637,7 +668,10 @@ void recon_solve_plan(recon_problem *p)
     int N = p->N, nx = p->nx, nu = p->nu, nz = p->nz, finite = 1;
     recon_stage_data(p);
     recon_solve(p->n_set, p->f, p->k0, p->k1, p->data, p->stride, p->qp, p->sol, p->arg, p->ws,
-                p->solve, p->status, p->iter, N, p->ux, nu, nx, p->Xg, p->Ug, p->Xo, p->Uo, p->out);
+                p->solve, p->status, p->iter, N, p->ux, nu, nx, p->nx0, p->Xg, p->Ug, p->Xo, p->Uo, p->out);
+    if (!p->nx0)  /* x_0 embedded: not a QP variable, the plan's node 0 is the measured x_0 */
+        for (int i = 0; i < nx; i++)
+            p->Xo[i] = p->x0[i];
     for (int k = 0; k <= N; k++) {
         const double *x = p->Xo + (long)k * nx;
         for (int i = 0; i < nx; i++)
@@ -670,10 +704,10 @@ class Glue:
         self.set_stages.argtypes = [vp, vp, ci, ci, vp, cl]
         self.set_stages.restype = None
         self.ux = lib.recon_ux
-        self.ux.argtypes = [ci, vp, ci, ci, vp, vp, ci]
+        self.ux.argtypes = [ci, vp, ci, ci, ci, vp, vp, ci]
         self.ux.restype = None
         self.solve = lib.recon_solve
-        self.solve.argtypes = [ci] + [vp] * 9 + [vp, vp, vp, ci, vp, ci, ci, vp, vp, vp, vp, vp]
+        self.solve.argtypes = [ci] + [vp] * 9 + [vp, vp, vp, ci, vp, ci, ci, ci, vp, vp, vp, vp, vp]
         self.solve.restype = None
         self.solve_plan = lib.recon_solve_plan
         self.solve_plan.argtypes = [vp]
@@ -701,11 +735,15 @@ class DirectRTISolver(RTIBase):
         sqp_iterations: int = 1,
         cold_start_iterations: int = 30,
         tol_comp: float | None = None,
+        embed_x0: bool = False,
     ):
         super().__init__(
             ocp, compile_stage, cache, qp_tol, qp_iter_max, eliminate_d, sqp_iterations, cold_start_iterations
         )
         self.tol_comp = tol_comp  # HPIPM's exit test in speed_abs mode (None: qp_tol)
+        # x_0 embedded (NMPCSettings.qp_x0 "embedded"): stage 0 has no state, b_0 = c_0 + A_0 x_0
+        self.embed_x0 = bool(embed_x0)
+        self._b0 = np.zeros(self.nx)
         self._linearisation()
         self._boxes()
         self._hpipm()
@@ -780,7 +818,8 @@ class DirectRTISolver(RTIBase):
         """HPIPM's QP: x_0 fixed by its box, boxes on u and x_1..N, rows for the rays, soft
         constraints indexed into [bu, bx, g] of each stage (stage N has no bu)."""
         nx, nu, N, nd = self.nx, self.ocp.nu, self.ocp.N, len(self.d_rows) + self.n_hs
-        idxbx = [np.arange(nx)] + [self.idxbx] * N
+        nx0 = 0 if self.embed_x0 else nx  # embedded: x_0 is data (in b_0), not a variable pinned by a box
+        idxbx = [np.arange(nx0)] + [self.idxbx] * N
         idxbu = [np.arange(nu)] * N + [np.array([], dtype=int)]
         idxs = [np.array([], dtype=int)]
         for k in range(1, N + 1):
@@ -794,7 +833,7 @@ class DirectRTISolver(RTIBase):
         # interior-point iterations on the recorded states (docs/speed.md has the comparison)
         self.hp = HpipmQP(
             N,
-            [nx] * (N + 1),
+            [nx0] + [nx] * N,
             [nu] * N + [0],
             idxbx,
             idxbu,
@@ -816,12 +855,15 @@ class DirectRTISolver(RTIBase):
         z_soft = sc * w * self._rho_soft
         Zs = np.full(len(z_soft), 1e-9)  # keeps the slacks' block regular; the penalty stays exact
         for k in range(N + 1):
-            hp.set("Q", k, np.diag(2 * sc * (w * cost.q if k < N else cost.qf)[keep]))
-            hp.set("q", k, np.zeros(nx))
+            has_x = k > 0 or not self.embed_x0  # x_0 embedded: its cost is a constant (S = 0)
+            if has_x:
+                hp.set("Q", k, np.diag(2 * sc * (w * cost.q if k < N else cost.qf)[keep]))
+                hp.set("q", k, np.zeros(nx))
             if k < N:
                 hp.set("R", k, np.diag(2 * sc * w * cost.r))
                 hp.set("r", k, -2 * sc * w * cost.r * cost.u_ref)
-                hp.set("S", k, np.zeros((nu, nx)))
+                if has_x:
+                    hp.set("S", k, np.zeros((nu, nx)))
                 hp.set("lbu", k, c.u_lo)
                 hp.set("ubu", k, c.u_hi)
             if k >= 1:
@@ -843,8 +885,9 @@ class DirectRTISolver(RTIBase):
         lay = self._plan_layout  # written there, from zeta_0 and the rows: `recon_stage_data`)
         if one is None:
             np.take(zeta0, self.keep, out=self._x0)
-            hp.set("lbx", 0, self._x0)
-            hp.set("ubx", 0, self._x0)
+            if not self.embed_x0:  # embedded: x_0 goes into b_0 (`_linearise`)
+                hp.set("lbx", 0, self._x0)
+                hp.set("ubx", 0, self._x0)
         else:
             np.copyto(lay.z0, zeta0)
         if self._ray_angles is not None:  # the rays' cos and sin of this solve's heading
@@ -914,10 +957,9 @@ class DirectRTISolver(RTIBase):
         if self._one is None and self._lin_c is not None:
             N, nx, nu = self.ocp.N, self.nx, self.ocp.nu
             c, A, B = self._lin_c.out
-            ranges: list[tuple[str, int, int, np.ndarray, int]] = [
-                ("lbx", 0, 1, self._x0, nx),
-                ("ubx", 0, 1, self._x0, nx),
-            ]
+            ranges: list[tuple[str, int, int, np.ndarray, int]] = []
+            if not self.embed_x0:
+                ranges += [("lbx", 0, 1, self._x0, nx), ("ubx", 0, 1, self._x0, nx)]
             n = len(self.d_rows) + self.n_hs
             hs = (self._hs_x or 0, self._hs_y or 0)
             if n:
@@ -928,7 +970,12 @@ class DirectRTISolver(RTIBase):
                 self._plan_layout.stage_data(self._x0, n, len(self.d_rows), self.n_hs, hs, C, lg)
             else:
                 self._plan_layout.stage_data(self._x0, 0, 0, 0, hs, self._x0, self._x0)
-            ranges += [("A", 0, N, A, nx * nx), ("B", 0, N, B, nx * nu), ("b", 0, N, c, nx)]
+            if self.embed_x0:  # stage 0: B_0 and b_0 = c_0 + A_0 x_0 (written by the compiled call)
+                self._plan_layout.embed(A[:, :nx], c[:, 0], self._b0)
+                ranges += [("A", 1, N, A[:, nx:], nx * nx), ("B", 0, N, B, nx * nu)]
+                ranges += [("b", 0, 1, self._b0, nx), ("b", 1, N, c[:, 1:], nx)]
+            else:
+                ranges += [("A", 0, N, A, nx * nx), ("B", 0, N, B, nx * nu), ("b", 0, N, c, nx)]
             self._one = self.hp.one_call(ranges, self._plan_layout) or False
         return self._one if isinstance(self._one, OneCallSolve) else None
 
@@ -950,9 +997,18 @@ class DirectRTISolver(RTIBase):
         else:
             c, A, B = (np.asfortranarray(np.asarray(m)) for m in self.lin(Z[:, :N], U, q))
         c, A, B = (np.asfortranarray(m, dtype=float) for m in (c, A, B))
-        hp.set_range("A", 0, N, A.ctypes.data, nx * nx)
         hp.set_range("B", 0, N, B.ctypes.data, nx * self.ocp.nu)
-        hp.set_range("b", 0, N, c.ctypes.data, nx)
+        if self.embed_x0:  # stage 0 has no state: b_0 = c_0 + A_0 x_0
+            b0, A0, x0 = self._b0, A[:, :nx], self._x0
+            b0[:] = c[:, 0]
+            for j in range(nx):  # GLUE_C's order of operations (recon_stage_data): the same bits
+                b0 += A0[:, j] * x0[j]
+            hp.set_range("A", 1, N, A[:, nx:].ctypes.data, nx * nx)
+            hp.set_range("b", 0, 1, self._b0.ctypes.data, nx)
+            hp.set_range("b", 1, N, c[:, 1:].ctypes.data, nx)
+        else:
+            hp.set_range("A", 0, N, A.ctypes.data, nx * nx)
+            hp.set_range("b", 0, N, c.ctypes.data, nx)
         self._lin_data = (c, A, B)
 
     def _plan_finite(self, X: np.ndarray, Un: np.ndarray) -> bool:
@@ -979,6 +1035,8 @@ class DirectRTISolver(RTIBase):
             self.hp.set_guess(Z[self.keep], U)
             status, it = self.hp.solve()
             X, Un = self.hp.solution()
+            if self.embed_x0:  # not a QP variable: the plan's node 0 is the measured x_0
+                X[:, 0] = self._x0
         return (
             HPIPM_STATUS.get(status, SolveStatus.NUMERICAL),
             "" if status == 0 else f"hpipm failed: status {status}",

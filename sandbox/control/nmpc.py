@@ -90,6 +90,7 @@ HeatDistance = Literal["geodesic", "euclidean"]
 HeatFar = Literal["capped", "paper"]
 HeatCold = Literal["fading", "paper"]
 CostToGo = Literal["none", "geodesic"]
+QPX0 = Literal["embedded", "box"]
 #: an entry of the drone state iota, by its name in `sandbox.model.layout.S`
 IotaName = Literal["X", "Y", "Z", "PHI", "THETA", "PSI", "VX", "VY", "VZ", "PHI_DOT", "THETA_DOT", "PSI_DOT"]
 
@@ -205,6 +206,11 @@ class NMPCSettings:
     # below it (its other residuals are not tested in that mode); None: qp_tol. The default is the
     # largest that kept the first inputs' agreement with IPOPT (docs/speed.md, "The limit per step")
     qp_tol_comp: float | None = 3e-6
+    # how rti-hpipm-direct's QP holds the measured x_0: "embedded" (default) stage 0 has no state
+    # and x_0 enters its dynamics' constant, b_0 = c_0 + A_0 x_0 (HPIPM's x0-embedded form: the
+    # same QP with 2 nx fewer inequalities, none of them pinned at zero width); "box": x_0 as a
+    # state pinned by lbx_0 = ubx_0 = x_0 (before 2026-12-15). docs/speed.md, "x_0 embedded".
+    qp_x0: QPX0 = "embedded"
     # the QP's slacks: "grouped" one per group of soft bounds and node (position, velocity, rays,
     # heats; the same OCP while no soft bound is broken, smaller Riccati blocks) or "per-bound"
     # (one per soft bound, as the NLP). rti-hpipm-direct always uses HPIPM's own soft
@@ -434,6 +440,13 @@ class NMPC:
             self._shape_key = key
         self._p_poi = self.poi_vector(scenario)
         self._step_constants(params)
+        # the travel gains' constants (travel_gains): the POIs' positions and their heats' weights
+        cost, xi = self.ocp.cost, self.layout.xi
+        self._travel_consts = (
+            scenario.poi_gains().xy_m,
+            cost.stage_factor * cost.q[xi],
+            cost.qf[xi],
+        )
         self.obstacle_rows = self._obstacle_rows(scenario)
         self.guide = self._guide(scenario)
         self.drop_warm_start()
@@ -577,7 +590,14 @@ class NMPC:
                 )
             if qp == "hpipm-direct":
                 return hpipm_solver.DirectRTISolver(
-                    self.ocp, compiled, st.cache_dir, st.qp_tol, st.max_iter, tol_comp=st.qp_tol_comp, **common
+                    self.ocp,
+                    compiled,
+                    st.cache_dir,
+                    st.qp_tol,
+                    st.max_iter,
+                    tol_comp=st.qp_tol_comp,
+                    embed_x0=st.qp_x0 == "embedded",
+                    **common,
                 )
             return RTISolver(
                 self.ocp,
@@ -656,21 +676,20 @@ class NMPC:
         (sandbox.control.ocp.travel_gains): the path lengths are the guide's geodesic distances
         (straight ones in a world without obstacles), the speed the planar speed bound."""
         assert self.ocp is not None and self.scenario is not None, "NMPC.travel_gains before reset(scenario)"
-        xy = zeta0[[S.X, S.Y]]
-        gains = self.scenario.poi_gains()
+        poi_xy, q_stage, q_final = self._travel_consts  # reset's
         if self.guide is not None:
-            path = self.guide.distances(xy)
-        else:
-            path = np.linalg.norm(gains.xy_m - xy, axis=1)
-        cost, lay = self.ocp.cost, self.layout
+            path = self.guide.distances(zeta0[[S.X, S.Y]])
+        else:  # the straight distances: np.linalg.norm(poi_xy - xy, axis=1)'s operations
+            dx, dy = poi_xy[:, 0] - zeta0[S.X], poi_xy[:, 1] - zeta0[S.Y]
+            path = np.sqrt(dx * dx + dy * dy)
         return travel_gains(
-            zeta0[lay.xi],
+            zeta0[self.layout.xi],
             path,
             self.params.bounds.vxy_m_s,
             self.dt,
             self.N,
-            cost.stage_factor * cost.q[lay.xi],
-            cost.qf[lay.xi],
+            q_stage,
+            q_final,
             self.params.heat.sigma_max_m,
             self.settings.cost_to_go_gain,
         )

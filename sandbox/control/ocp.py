@@ -15,6 +15,7 @@ from the same description; see docs/nmpc.md.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -176,18 +177,31 @@ def travel_gains(
             f"travel_gains: speed_m_s, dt_s > 0 and n_nodes >= 1 needed, got {speed_m_s}, {dt_s}, {n_nodes}"
         )
     xi = np.asarray(xi, float).ravel()
-    D = np.asarray(path_m, float).ravel()
-    q_stage, q_final = np.broadcast_to(q_stage, xi.shape), np.broadcast_to(q_final, xi.shape)
     a = np.zeros(len(xi))
-    score = np.where(np.isfinite(D) & (xi > 0), xi / np.maximum(D, floor_m), -1.0)
-    if not len(xi) or score.max() <= 0:
+    if not len(xi):
+        return a
+    # The target's choice on Python floats (it runs every control period on a few POIs, where
+    # numpy's per-call overhead was most of its time): the same IEEE operations as the array form
+    # score = where(isfinite(D) & (xi > 0), xi / maximum(D, floor_m), -1), hence the same bits.
+    xs = xi.tolist()
+    score = [
+        x / (d if d > floor_m else floor_m) if x > 0 and math.isfinite(d) else -1.0
+        for x, d in zip(xs, np.asarray(path_m, float).ravel().tolist(), strict=True)
+    ]
+    best = max(score)
+    if best <= 0:
         return a
     # the first of the (near-)best: a tie (two POIs at the same path length) must not flip on a
     # rounding of the measured position
-    j = int(np.flatnonzero(score >= score.max() * (1 - 1e-9))[0])
-    g = float(np.sum(q_stage * xi**2)) / (dt_s * speed_m_s)
+    j = next(i for i, v in enumerate(score) if v >= best * (1 - 1e-9))
+    q_stage, q_final = np.asarray(q_stage, float), np.asarray(q_final, float)
+    if q_stage.shape != xi.shape:
+        q_stage = np.broadcast_to(q_stage, xi.shape)
+    if q_final.shape != xi.shape:
+        q_final = np.broadcast_to(q_final, xi.shape)
+    g = float(np.add.reduce(q_stage * xi**2)) / (dt_s * speed_m_s)
     C = (n_nodes - 1) * float(q_stage[j]) + float(q_final[j])
-    a[j] = min(gain * g / (2 * max(xi[j], XI_FLOOR) * C), TRAVEL_SHARE_MAX * xi[j] / (speed_m_s * n_nodes * dt_s))
+    a[j] = min(gain * g / (2 * max(xs[j], XI_FLOOR) * C), TRAVEL_SHARE_MAX * xs[j] / (speed_m_s * n_nodes * dt_s))
     return a
 
 
