@@ -48,6 +48,7 @@ TORQUE_GAP = (
     "rti-hpipm",
     "rti-hpipm-plain",
     "rti-hpipm-direct",
+    "rti-hpipm-x0box",
     "rti-hpipm-vm",
     "sqp2-hpipm",
     "rti-qp-heats-10",

@@ -44,6 +44,10 @@ CONFIGS: dict[str, tuple[dict[str, Any], str]] = {
         {"solver": "rti-hpipm-direct"},
         "default: RTI, HPIPM called directly (ctypes), native soft constraints, d eliminated",
     ),
+    "rti-hpipm-x0box": (
+        {"solver": "rti-hpipm-direct", "qp_x0": "box"},
+        "the default with x_0 a QP state pinned by a box (lbx_0 = ubx_0 = x_0), the form before x_0 was embedded",
+    ),
     "rti-qp-heats-10": (
         {"solver": "rti-hpipm-direct", "qp_heats": 10},
         "the default with 10 heat slots in the QP at any POI count, the others an affine cost (heat_condensing)",

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -76,29 +77,32 @@ class NMPCParamLayout(StageParamLayout):
     cost_to_go: bool = False
     known_acceleration: bool = False
 
-    @property
+    # the slices are read several times a control period (NMPC.stage_params): cached on the
+    # (frozen) layout, computed once
+
+    @cached_property
     def travel(self) -> slice:
         """The travel gains a (empty without cost_to_go)."""
         start = len(self.FIELDS) * self.n_poi
         return slice(start, start + (self.n_poi if self.cost_to_go else 0))
 
-    @property
+    @cached_property
     def travel_from(self) -> slice:
         """The planar point (x, y, m) the travel term's directions are taken at: the measured
         position of the solve (empty without cost_to_go)."""
         return slice(self.travel.stop, self.travel.stop + (2 if self.cost_to_go else 0))
 
-    @property
+    @cached_property
     def accel(self) -> slice:
         """The known acceleration (x, y, z, m/s^2, world frame) added to the model's (empty
         without known_acceleration): the hook of a disturbance observer."""
         return slice(self.travel_from.stop, self.travel_from.stop + (3 if self.known_acceleration else 0))
 
-    @property
+    @cached_property
     def psi_ray(self) -> int:
         return self.accel.stop
 
-    @property
+    @cached_property
     def size(self) -> int:
         return self.accel.stop + 1
 
