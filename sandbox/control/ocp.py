@@ -15,7 +15,9 @@ from the same description; see docs/nmpc.md.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -75,29 +77,32 @@ class NMPCParamLayout(StageParamLayout):
     cost_to_go: bool = False
     known_acceleration: bool = False
 
-    @property
+    # the slices are read several times a control period (NMPC.stage_params): cached on the
+    # (frozen) layout, computed once
+
+    @cached_property
     def travel(self) -> slice:
         """The travel gains a (empty without cost_to_go)."""
         start = len(self.FIELDS) * self.n_poi
         return slice(start, start + (self.n_poi if self.cost_to_go else 0))
 
-    @property
+    @cached_property
     def travel_from(self) -> slice:
         """The planar point (x, y, m) the travel term's directions are taken at: the measured
         position of the solve (empty without cost_to_go)."""
         return slice(self.travel.stop, self.travel.stop + (2 if self.cost_to_go else 0))
 
-    @property
+    @cached_property
     def accel(self) -> slice:
         """The known acceleration (x, y, z, m/s^2, world frame) added to the model's (empty
         without known_acceleration): the hook of a disturbance observer."""
         return slice(self.travel_from.stop, self.travel_from.stop + (3 if self.known_acceleration else 0))
 
-    @property
+    @cached_property
     def psi_ray(self) -> int:
         return self.accel.stop
 
-    @property
+    @cached_property
     def size(self) -> int:
         return self.accel.stop + 1
 
@@ -176,18 +181,31 @@ def travel_gains(
             f"travel_gains: speed_m_s, dt_s > 0 and n_nodes >= 1 needed, got {speed_m_s}, {dt_s}, {n_nodes}"
         )
     xi = np.asarray(xi, float).ravel()
-    D = np.asarray(path_m, float).ravel()
-    q_stage, q_final = np.broadcast_to(q_stage, xi.shape), np.broadcast_to(q_final, xi.shape)
     a = np.zeros(len(xi))
-    score = np.where(np.isfinite(D) & (xi > 0), xi / np.maximum(D, floor_m), -1.0)
-    if not len(xi) or score.max() <= 0:
+    if not len(xi):
+        return a
+    # The target's choice on Python floats (it runs every control period on a few POIs, where
+    # numpy's per-call overhead was most of its time): the same IEEE operations as the array form
+    # score = where(isfinite(D) & (xi > 0), xi / maximum(D, floor_m), -1), hence the same bits.
+    xs = xi.tolist()
+    score = [
+        x / (d if d > floor_m else floor_m) if x > 0 and math.isfinite(d) else -1.0
+        for x, d in zip(xs, np.asarray(path_m, float).ravel().tolist(), strict=True)
+    ]
+    best = max(score)
+    if best <= 0:
         return a
     # the first of the (near-)best: a tie (two POIs at the same path length) must not flip on a
     # rounding of the measured position
-    j = int(np.flatnonzero(score >= score.max() * (1 - 1e-9))[0])
-    g = float(np.sum(q_stage * xi**2)) / (dt_s * speed_m_s)
+    j = next(i for i, v in enumerate(score) if v >= best * (1 - 1e-9))
+    q_stage, q_final = np.asarray(q_stage, float), np.asarray(q_final, float)
+    if q_stage.shape != xi.shape:
+        q_stage = np.broadcast_to(q_stage, xi.shape)
+    if q_final.shape != xi.shape:
+        q_final = np.broadcast_to(q_final, xi.shape)
+    g = float(np.add.reduce(q_stage * xi**2)) / (dt_s * speed_m_s)
     C = (n_nodes - 1) * float(q_stage[j]) + float(q_final[j])
-    a[j] = min(gain * g / (2 * max(xi[j], XI_FLOOR) * C), TRAVEL_SHARE_MAX * xi[j] / (speed_m_s * n_nodes * dt_s))
+    a[j] = min(gain * g / (2 * max(xs[j], XI_FLOOR) * C), TRAVEL_SHARE_MAX * xs[j] / (speed_m_s * n_nodes * dt_s))
     return a
 
 
