@@ -340,6 +340,7 @@ def test_reduced_rti_with_every_heat_in_its_slots_is_the_full_rti():
             st.rti_eliminate_d,
             tol_comp=st.qp_tol_comp,
             heat=c.params.heat,
+            embed_x0=st.qp_x0 == "embedded",  # the same QP form as the full RTI it is compared with
         )
 
     ctrls, u = _recorded_inputs(8, [{"qp_heats": 0}, {"qp_heats": 0}], 6, swap)

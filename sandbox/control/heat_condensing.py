@@ -224,7 +224,7 @@ class HeatReducedRTI:
         The NMPC's OCP with every POI (its model must have the mapped linearisation or any F).
     reduced : OCP
         The same OCP on K POIs (`nmpc_ocp` with a ZetaLayout of K heats).
-    compile_stage, cache, qp_tol, qp_iter_max, eliminate_d, sqp_iterations, cold_start_iterations, tol_comp
+    compile_stage, cache, qp_tol, qp_iter_max, eliminate_d, sqp_iterations, cold_start_iterations, tol_comp, embed_x0
         As DirectRTISolver's.
     heat : HeatParams or None
         The heat law's parameters, for the reach and the promotion margin (`select`); None: every
@@ -247,6 +247,7 @@ class HeatReducedRTI:
         tol_comp: float | None = None,
         heat: HeatParams | None = None,
         what: str = "",
+        embed_x0: bool = False,
     ):
         m, mr = full.model, reduced.model
         if m.xi_index is None or mr.xi_index is None:
@@ -269,6 +270,7 @@ class HeatReducedRTI:
             sqp_iterations=sqp_iterations,
             cold_start_iterations=cold_start_iterations,
             tol_comp=tol_comp,
+            embed_x0=embed_x0,
         )
         self.sqp_iterations, self.cold_start_iterations = sqp_iterations, cold_start_iterations
         self.compiled, self.compile_cached = self.inner.compiled, self.inner.compile_cached

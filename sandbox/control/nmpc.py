@@ -206,10 +206,11 @@ class NMPCSettings:
     # below it (its other residuals are not tested in that mode); None: qp_tol. The default is the
     # largest that kept the first inputs' agreement with IPOPT (docs/speed.md, "The limit per step")
     qp_tol_comp: float | None = 3e-6
-    # how rti-hpipm-direct's QP holds the measured x_0: "embedded" (default) stage 0 has no state
-    # and x_0 enters its dynamics' constant, b_0 = c_0 + A_0 x_0 (HPIPM's x0-embedded form: the
-    # same QP with 2 nx fewer inequalities, none of them pinned at zero width); "box": x_0 as a
-    # state pinned by lbx_0 = ubx_0 = x_0 (before 2026-12-15). docs/speed.md, "x_0 embedded".
+    # how rti-hpipm-direct's QP (and qp_heats' reduced one) holds the measured x_0: "embedded"
+    # (default) stage 0 has no state and x_0 enters its dynamics' constant, b_0 = c_0 + A_0 x_0
+    # (HPIPM's x0-embedded form: the same QP with 2 nx fewer inequalities, none of them pinned at
+    # zero width); "box": x_0 a state pinned by lbx_0 = ubx_0 = x_0 (the form before 2026-12-15).
+    # docs/speed.md, "x_0 embedded".
     qp_x0: QPX0 = "embedded"
     # the QP's slacks: "grouped" one per group of soft bounds and node (position, velocity, rays,
     # heats; the same OCP while no soft bound is broken, smaller Riccati blocks) or "per-bound"
@@ -586,6 +587,7 @@ class NMPC:
                     tol_comp=st.qp_tol_comp,
                     heat=self.params.heat,
                     what=f"qp_heats = {st.qp_heats!r}",
+                    embed_x0=st.qp_x0 == "embedded",
                     **common,
                 )
             if qp == "hpipm-direct":
