@@ -819,7 +819,26 @@ def fly_family(
     if not duration_s > 0:
         raise ValueError(f"the duration must be positive, got {duration_s!r} s")
     worlds = family(out_dir, seeds, kinds)
-    todo = [(str(sc.source), c, float(duration_s), dict(settings or {})) for sc in worlds for c in controllers]
+    return fly_worlds(worlds, duration_s, controllers, jobs, progress, settings)
+
+
+def fly_worlds(
+    worlds,
+    duration_s: float = FLY_DURATION_S,
+    controllers=FLY_CONTROLLERS,
+    jobs: int = 1,
+    progress: Callable[[dict], None] | None = None,
+    settings: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Fly every controller on every world (scenarios loaded from files, or TOML paths): the
+    runner of `fly_family`, for any list of worlds (e.g. `sandbox.userworlds.user_family`).
+    The other arguments and the rows are `fly_family`'s."""
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
+    if not duration_s > 0:
+        raise ValueError(f"the duration must be positive, got {duration_s!r} s")
+    paths = [str(w.source) if isinstance(w, Scenario) else str(w) for w in worlds]
+    todo = [(path, c, float(duration_s), dict(settings or {})) for path in paths for c in controllers]
     rows: list[dict[str, Any]] = []
     if jobs == 1:
         for job in todo:
@@ -940,6 +959,16 @@ def cmd_fly(args) -> int:
     from sandbox.cli.common import CLIError, parse_set
     from sandbox.control.registry import is_registered, make_controller
 
+    user = getattr(args, "family", "generated") == "user"
+    if user:
+        from sandbox.userworlds import KINDS as USER_KINDS
+
+        if args.kind not in (*USER_KINDS, "all"):
+            raise CLIError(
+                f"--kind with --family user must be one of {', '.join(USER_KINDS)} or all, got '{args.kind}'"
+            )
+    elif args.kind not in (*KINDS, "all"):
+        raise CLIError(f"--kind must be one of {', '.join(KINDS)} or all, got '{args.kind}'")
     kinds = None if args.kind == "all" else (args.kind,)
     if args.count < 1:
         raise CLIError(f"--count must be at least 1, got {args.count}")
@@ -958,7 +987,7 @@ def cmd_fly(args) -> int:
 
     def show(row: dict[str, Any]) -> None:
         print(
-            f"{row['world']:<18} {row['controller']:<9} {row['verdict']:<22} contact {row['contact_steps']:>4}  "
+            f"{row['world']:<26} {row['controller']:<9} {row['verdict']:<22} contact {row['contact_steps']:>4}  "
             f"visited {row['visited']}/{row['reachable']}  parks {row['parks']}  J {row['J']:.3f}  "
             f"({row['wall_s']:.0f} s)",
             file=sys.stderr,
@@ -966,10 +995,15 @@ def cmd_fly(args) -> int:
         )
 
     try:
-        rows = fly_family(
-            args.out,
-            range(args.seed, args.seed + args.count),
-            kinds,
+        seeds = range(args.seed, args.seed + args.count)
+        if user:
+            from sandbox.userworlds import user_family
+
+            worlds = user_family(args.out, seeds, kinds)
+        else:
+            worlds = family(args.out, seeds, kinds)
+        rows = fly_worlds(
+            worlds,
             args.duration,
             controllers=controllers,
             jobs=args.jobs,
@@ -1031,7 +1065,13 @@ def register(subparsers) -> None:
         "for safe-X the settings of X)",
     )
     f.add_argument("--out", required=True, help="folder for the worlds and fly.md (the table)")
-    f.add_argument("--kind", default="all", choices=(*KINDS, "all"), help="one kind, or all of them (default)")
+    f.add_argument(
+        "--family",
+        default="generated",
+        choices=("generated", "user"),
+        help="generated (this module's kinds, default) or user (sandbox.userworlds: user-style worlds)",
+    )
+    f.add_argument("--kind", default="all", help="one kind of the family, or all of them (default)")
     f.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     f.add_argument("--count", type=int, default=4, help="seeds per kind (default 4: 36 worlds)")
     f.add_argument(

@@ -40,6 +40,16 @@ condition, the inner input goes through untouched; otherwise the QP
 (CVXPY, Clarabel) gives the closest safe acceleration, which the hover LQR realises (attitude
 feed-forward theta = a_x / g, phi = -a_y / g in the heading frame, altitude held).
 
+Actuator limits (`actuator_limits = "yaw-last"`). Whatever goes to the plant last (the inner
+input, the filter's or the recovery's) is made one the four rotors can deliver: when a rotor
+would leave [0, f_max], the roll and pitch torques are kept (the thrust gives way by the least
+that fits them; they are scaled only when they alone exceed the rotors' spread), then the yaw
+torque is scaled by the largest factor that fits with them (`desaturate`). The plant's own per-rotor clip otherwise turns a large yaw
+torque into lost roll and pitch authority: a start heading 1.5 rad away from the NMPC's yaw
+reference asked for 0.5 N m of yaw (the rotors give about 0.2 N m at hover thrust), the plant
+flew zero roll and pitch torque and the drone turned over in 1.2 s (docs/safety.md, "User-style
+worlds"). An input within the rotors' limits goes through unchanged.
+
 Everything the layer does is counted in `info.extra` ("shield_mode": "inner" | "filter" |
 "recovery", and the "shield_*" counters); it never prints.
 """
@@ -60,11 +70,13 @@ from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.model.rotations import euler_rate_matrix, rotation_zyx
 from sandbox.options import check_choice
 from sandbox.scenario import Scenario
+from sandbox.sim.mixer import N_ROTORS, Mixer
 
 FilterKind = Literal["cbf-qp", "none"]
 RecoveryAttitude = Literal["rate-limited", "lqr"]
 HandbackReset = Literal["auto", "reset", "none"]
 QPSolver = Literal["CLARABEL"]
+ActuatorLimits = Literal["yaw-last", "none"]
 #: SafetySettings fields that must be > 0 (the other numbers, but distance_margin_m, are >= 0).
 _POSITIVE_FIELDS = (
     "cbf_rate_1_s",
@@ -193,6 +205,12 @@ class SafetySettings:
         when it has one (nothing otherwise); "reset" calls `reset(scenario)` (today the NMPC's
         only public way to drop its warm start; for the baselines it restarts the tour, for the
         CVXPY MPCs it rebuilds the problem); "none" tells it nothing.
+    actuator_limits : {"yaw-last", "none"}
+        "yaw-last" (default): an input (the inner controller's, the filter's or the recovery's)
+        that would take a rotor outside [0, f_max] is replaced by the one `desaturate` gives
+        (roll and pitch torques first, the thrust giving way, the yaw torque last); an input within
+        the limits goes through unchanged. "none": the input goes to the plant as it is, and the
+        plant clips each rotor (a large yaw torque then costs the roll and pitch torques).
     """
 
     filter: str = "cbf-qp"
@@ -230,6 +248,7 @@ class SafetySettings:
     handback_hold_s: float = 0.5
     min_recovery_s: float = 0.5
     handback_reset: str = "auto"
+    actuator_limits: str = "yaw-last"
 
     def __post_init__(self):
         check_choice(self.filter, FilterKind, "SafetySettings.filter")
@@ -237,6 +256,7 @@ class SafetySettings:
         check_choice(self.handback_reset, HandbackReset, "SafetySettings.handback_reset")
         check_choice(self.recovery_attitude, RecoveryAttitude, "SafetySettings.recovery_attitude")
         check_choice(self.filter_attitude, RecoveryAttitude, "SafetySettings.filter_attitude")
+        check_choice(self.actuator_limits, ActuatorLimits, "SafetySettings.actuator_limits")
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name in (
@@ -246,6 +266,7 @@ class SafetySettings:
                 "recovery_weights",
                 "recovery_attitude",
                 "filter_attitude",
+                "actuator_limits",
             ):
                 continue
             if value is None and f.name in ("d_safe_m", "accel_max_m_s2", "recovery_rate_rad_s"):
@@ -457,6 +478,7 @@ class SafetyLayer:
         )
         self.rate_limit = b.euler_rate_rad_s if s.recovery_rate_rad_s is None else s.recovery_rate_rad_s
         self.memory = HitMemory(s, params.sensors.angles_rad, params.sensors.max_range_m)
+        self.mixer = Mixer(params.drone)
         if s.filter == "cbf-qp" and (self._qp is None or self._qp.n_rows != s.max_constraints):
             self._qp = CBFQP(s.max_constraints, s.slack_weight, s.qp_solver)
         self.mode = "inner"
@@ -474,6 +496,7 @@ class SafetyLayer:
             "nonfinite": 0,
             "exceptions": 0,
             "qp_failures": 0,
+            "desaturated_steps": 0,
         }
         self.trigger_counts = dict.fromkeys(TRIGGERS, 0)
         self.trigger = ""
@@ -507,6 +530,11 @@ class SafetyLayer:
             assert u_inner is not None  # the inner controller's None comes with a reason: recovery
             u_nom = u_inner
         u, filtered, qp_s, slack = self._filter(x, u_nom, obs.t_s)
+        if self.settings.actuator_limits == "yaw-last":
+            feasible = desaturate(u, self.mixer)
+            if feasible is not u:
+                self.counts["desaturated_steps"] += 1
+                u = feasible
         if filtered and self.mode != "recovery":
             self.mode = "filter"
             self.counts["filter_steps"] += 1
@@ -857,4 +885,55 @@ class SafetyLayer:
         return u
 
 
-__all__ = ["SafetyLayer", "SafetySettings", "HitMemory", "CBFQP", "MODES", "TRIGGERS"]
+def _largest_fraction(base_n: np.ndarray, step_n: np.ndarray, f_max_n: float) -> float:
+    """The largest s in [0, 1] with 0 <= base + s step <= f_max for every rotor (base within)."""
+    s = 1.0
+    for b, g in zip(base_n.tolist(), step_n.tolist(), strict=True):
+        if g > 1e-12:
+            s = min(s, (f_max_n - b) / g)
+        elif g < -1e-12:
+            s = min(s, -b / g)
+    return max(s, 0.0)
+
+
+def desaturate(u: np.ndarray, mixer: Mixer) -> np.ndarray:
+    """An input the rotors can deliver: roll and pitch first, then the thrust, the yaw last.
+
+    Parameters
+    ----------
+    u : array (4,)
+        [f_z (N), tau_phi, tau_theta, tau_psi (N m)].
+    mixer : sandbox.sim.mixer.Mixer
+        The allocation and the rotor limit f_max (N) of the drone.
+
+    Returns
+    -------
+    array (4,)
+        `u` itself (the same object) when every rotor thrust A^-1 u lies in [0, f_max]. Else,
+        with g the rotor thrusts of the roll and pitch torques alone (A^-1 [0, tau_phi,
+        tau_theta, 0]): when their spread max g - min g fits in f_max, the torques are kept and
+        the collective f_z / 4 is moved the least that puts every rotor inside (the thrust gives
+        way, by as little as it can); otherwise the torques are scaled to spread over exactly
+        [0, f_max]. The yaw torque is then scaled by the largest factor in [0, 1] that keeps
+        every rotor inside. Roll and pitch keep the drone upright; the yaw torque is the rotors'
+        weakest axis (a drag moment) and goes last, as in the mixers of flight stacks (PX4's
+        yaw-last desaturation).
+    """
+    inv, f_max = mixer.allocation_inv, mixer.f_max_n
+    f = inv @ u
+    if float(f.min()) >= -1e-9 and float(f.max()) <= f_max + 1e-9:
+        return u
+    g = inv[:, U.TAU_PHI] * u[U.TAU_PHI] + inv[:, U.TAU_THETA] * u[U.TAU_THETA]
+    lo, hi = float(g.min()), float(g.max())
+    if hi - lo <= f_max:
+        a = 1.0
+        collective = min(max(float(u[U.FZ]) / N_ROTORS, -lo), f_max - hi)
+    else:
+        a = f_max / (hi - lo)
+        collective = -a * lo
+    base = collective + a * g
+    b = _largest_fraction(base, inv[:, U.TAU_PSI] * u[U.TAU_PSI], f_max)
+    return np.array([N_ROTORS * collective, a * u[U.TAU_PHI], a * u[U.TAU_THETA], b * u[U.TAU_PSI]])
+
+
+__all__ = ["SafetyLayer", "SafetySettings", "HitMemory", "CBFQP", "MODES", "TRIGGERS", "desaturate"]
