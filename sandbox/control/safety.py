@@ -44,11 +44,16 @@ Actuator limits (`actuator_limits = "yaw-last"`). Whatever goes to the plant las
 input, the filter's or the recovery's) is made one the four rotors can deliver: when a rotor
 would leave [0, f_max], the roll and pitch torques are kept (the thrust gives way by the least
 that fits them; they are scaled only when they alone exceed the rotors' spread), then the yaw
-torque is scaled by the largest factor that fits with them (`desaturate`). The plant's own per-rotor clip otherwise turns a large yaw
-torque into lost roll and pitch authority: a start heading 1.5 rad away from the NMPC's yaw
-reference asked for 0.5 N m of yaw (the rotors give about 0.2 N m at hover thrust), the plant
-flew zero roll and pitch torque and the drone turned over in 1.2 s (docs/safety.md, "User-style
-worlds"). An input within the rotors' limits goes through unchanged.
+torque is scaled by the largest factor that fits with them (`desaturate`). The plant's own
+per-rotor clip otherwise turns a large yaw torque into lost roll and pitch authority: a start
+heading 1.5 rad away from the NMPC's yaw reference asked for 0.5 N m of yaw (the rotors give
+about 0.2 N m at hover thrust), the plant flew zero roll and pitch torque and the drone turned
+over in 1.2 s (docs/safety.md, "User-style worlds"). An input within the limits goes through
+unchanged.
+
+Rate guard (`rate_guard = "one-step"`). Outside the recovery, torques the model says take an
+Euler rate past bounds.euler_rate_rad_s within one control period are changed by the least that
+keeps it on the bound (`guard_rates`): the bound is the verdict's, whichever controller flies.
 
 Everything the layer does is counted in `info.extra` ("shield_mode": "inner" | "filter" |
 "recovery", and the "shield_*" counters); it never prints.
@@ -67,7 +72,7 @@ from sandbox.control.base import ControllerInfo, Observation
 from sandbox.control.lqr import HoverLQR, LQRWeights
 from sandbox.model.layout import EULER_RATE, N_INPUT, S, U, make_state
 from sandbox.model.quadrotor import QuadrotorModel
-from sandbox.model.rotations import euler_rate_matrix, rotation_zyx
+from sandbox.model.rotations import euler_rate_matrix, euler_rate_matrix_dot, rotation_zyx
 from sandbox.options import check_choice
 from sandbox.scenario import Scenario
 from sandbox.sim.mixer import N_ROTORS, Mixer
@@ -77,6 +82,7 @@ RecoveryAttitude = Literal["rate-limited", "lqr"]
 HandbackReset = Literal["auto", "reset", "none"]
 QPSolver = Literal["CLARABEL"]
 ActuatorLimits = Literal["yaw-last", "none"]
+RateGuard = Literal["one-step", "none"]
 #: SafetySettings fields that must be > 0 (the other numbers, but distance_margin_m, are >= 0).
 _POSITIVE_FIELDS = (
     "cbf_rate_1_s",
@@ -205,6 +211,12 @@ class SafetySettings:
         when it has one (nothing otherwise); "reset" calls `reset(scenario)` (today the NMPC's
         only public way to drop its warm start; for the baselines it restarts the tour, for the
         CVXPY MPCs it rebuilds the problem); "none" tells it nothing.
+    rate_guard : {"one-step", "none"}
+        "one-step" (default): outside the recovery, torques that the model says take an Euler
+        rate past bounds.euler_rate_rad_s by the end of the control period are changed by the
+        least that keeps it at the bound (`guard_rates`; an input that keeps every rate inside
+        goes through unchanged). The recovery is exempt (it may have to break a rate bound to
+        stop short of a wall: docs/safety.md). "none": no guard.
     actuator_limits : {"yaw-last", "none"}
         "yaw-last" (default): an input (the inner controller's, the filter's or the recovery's)
         that would take a rotor outside [0, f_max] is replaced by the one `desaturate` gives
@@ -248,6 +260,7 @@ class SafetySettings:
     handback_hold_s: float = 0.5
     min_recovery_s: float = 0.5
     handback_reset: str = "auto"
+    rate_guard: str = "one-step"
     actuator_limits: str = "yaw-last"
 
     def __post_init__(self):
@@ -257,6 +270,7 @@ class SafetySettings:
         check_choice(self.recovery_attitude, RecoveryAttitude, "SafetySettings.recovery_attitude")
         check_choice(self.filter_attitude, RecoveryAttitude, "SafetySettings.filter_attitude")
         check_choice(self.actuator_limits, ActuatorLimits, "SafetySettings.actuator_limits")
+        check_choice(self.rate_guard, RateGuard, "SafetySettings.rate_guard")
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name in (
@@ -267,6 +281,7 @@ class SafetySettings:
                 "recovery_attitude",
                 "filter_attitude",
                 "actuator_limits",
+                "rate_guard",
             ):
                 continue
             if value is None and f.name in ("d_safe_m", "accel_max_m_s2", "recovery_rate_rad_s"):
@@ -497,6 +512,7 @@ class SafetyLayer:
             "exceptions": 0,
             "qp_failures": 0,
             "desaturated_steps": 0,
+            "rate_guard_steps": 0,
         }
         self.trigger_counts = dict.fromkeys(TRIGGERS, 0)
         self.trigger = ""
@@ -530,11 +546,7 @@ class SafetyLayer:
             assert u_inner is not None  # the inner controller's None comes with a reason: recovery
             u_nom = u_inner
         u, filtered, qp_s, slack = self._filter(x, u_nom, obs.t_s)
-        if self.settings.actuator_limits == "yaw-last":
-            feasible = desaturate(u, self.mixer)
-            if feasible is not u:
-                self.counts["desaturated_steps"] += 1
-                u = feasible
+        u = self._limit(x, u)
         if filtered and self.mode != "recovery":
             self.mode = "filter"
             self.counts["filter_steps"] += 1
@@ -563,6 +575,28 @@ class SafetyLayer:
             fallback=bool(in_recovery or inner_fallback),
             extra=extra,
         )
+        return u
+
+    def _limit(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The actuator limits and the rate guard on the input about to go to the plant.
+
+        Order: the rotors' limits first (what the plant will fly), the rate guard on that, and
+        the limits again if the guard's torques leave them: the guard judged the NMPC's yaw
+        torque, the desaturation then cut it, and the Euler-rate coupling of the yaw torque at a
+        roll of 0.25 rad took theta_dot to 2.04 rad/s (docs/safety.md, "User-style worlds")."""
+        s = self.settings
+        desaturated = guarded = False
+        if s.actuator_limits == "yaw-last":
+            feasible = desaturate(u, self.mixer)
+            desaturated, u = feasible is not u, feasible
+        if s.rate_guard == "one-step" and self.mode != "recovery" and np.all(np.isfinite(x)):
+            safe = guard_rates(x, u, self.params.drone.inertia_kg_m2, self.bounds.euler_rate_rad_s, self.dt)
+            guarded, u = safe is not u, safe
+            if guarded and s.actuator_limits == "yaw-last":
+                feasible = desaturate(u, self.mixer)
+                desaturated, u = desaturated or feasible is not u, feasible
+        self.counts["desaturated_steps"] += int(desaturated)
+        self.counts["rate_guard_steps"] += int(guarded)
         return u
 
     # -------------------------------------------------------------------------------------------
@@ -885,6 +919,57 @@ class SafetyLayer:
         return u
 
 
+def _euler_accel(eta: np.ndarray, rates: np.ndarray, tau: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(eta_ddot, T) of the shared model's Euler-Lagrange attitude dynamics (sandbox/model/quadrotor.py):
+    eta_ddot = T^-1 (J^-1 (tau - omega x J omega) - T_dot eta_dot), omega = T eta_dot."""
+    T = euler_rate_matrix(eta[0], eta[1])
+    T_dot = euler_rate_matrix_dot(eta[0], eta[1], rates[0], rates[1])
+    omega = T @ rates
+    return np.linalg.solve(T, (tau - np.cross(omega, J * omega)) / J - T_dot @ rates), T
+
+
+def guard_rates(x: np.ndarray, u: np.ndarray, inertia_kg_m2, bound_rad_s: float, dt_s: float) -> np.ndarray:
+    """Torques changed by the least that keeps the Euler rates within +-bound after one period.
+
+    The Euler rates one control period ahead under u held (a midpoint step of the shared model's
+    attitude dynamics, `_euler_accel`); an entry past the bound is brought back to it through
+    d eta_dot / d tau = dt T^-1 J^-1 at the midpoint (the rates are affine in the torques).
+
+    Parameters
+    ----------
+    x : array (12,)
+        The state.
+    u : array (4,)
+        [f_z (N), tau_phi, tau_theta, tau_psi (N m)].
+    inertia_kg_m2 : (float, float, float)
+        The principal inertias J.
+    bound_rad_s : float
+        bounds.euler_rate_rad_s.
+    dt_s : float
+        The control period, s.
+
+    Returns
+    -------
+    array (4,)
+        `u` itself (the same object) when every predicted rate lies within the bound; else u with
+        its torques changed (the thrust unchanged).
+    """
+    eta = np.array([x[S.PHI], x[S.THETA], x[S.PSI]], dtype=float)
+    rates = np.asarray(x[EULER_RATE], dtype=float)
+    J = np.asarray(inertia_kg_m2, dtype=float)
+    tau = np.asarray(u[U.TAU_PHI : U.TAU_PSI + 1], dtype=float)
+    k1, _ = _euler_accel(eta, rates, tau, J)
+    k2, T_mid = _euler_accel(eta + 0.5 * dt_s * rates, rates + 0.5 * dt_s * k1, tau, J)
+    ahead = rates + dt_s * k2
+    if float(np.max(np.abs(ahead))) <= bound_rad_s:
+        return u
+    # tau' = tau + J T (target - ahead) / dt puts the one-step rates on the target
+    change = J * (T_mid @ (np.clip(ahead, -bound_rad_s, bound_rad_s) - ahead)) / dt_s
+    out = np.array(u, dtype=float)
+    out[U.TAU_PHI : U.TAU_PSI + 1] = tau + change
+    return out
+
+
 def _largest_fraction(base_n: np.ndarray, step_n: np.ndarray, f_max_n: float) -> float:
     """The largest s in [0, 1] with 0 <= base + s step <= f_max for every rotor (base within)."""
     s = 1.0
@@ -936,4 +1021,4 @@ def desaturate(u: np.ndarray, mixer: Mixer) -> np.ndarray:
     return np.array([N_ROTORS * collective, a * u[U.TAU_PHI], a * u[U.TAU_THETA], b * u[U.TAU_PSI]])
 
 
-__all__ = ["SafetyLayer", "SafetySettings", "HitMemory", "CBFQP", "MODES", "TRIGGERS", "desaturate"]
+__all__ = ["SafetyLayer", "SafetySettings", "HitMemory", "CBFQP", "MODES", "TRIGGERS", "desaturate", "guard_rates"]
