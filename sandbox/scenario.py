@@ -753,11 +753,15 @@ def _check_world(scenario: Scenario) -> tuple[str, ...]:
     warnings: list[str] = []
 
     def nearest(xy) -> tuple[float, str]:
+        """(signed distance to the nearest box, m: negative inside it; its label)."""
         if not labelled:
             return math.inf, ""
-        d = [float(fp.distance(xy)) for _, fp in labelled]
+        d = [float(fp.signed_distance(xy)) for _, fp in labelled]
         k = int(np.argmin(d))
         return d[k], labelled[k][0]
+
+    def where(d: float) -> str:
+        return f"{-d:.3f} m inside the box" if d < 0 else f"{d:.3f} m from the box"
 
     d, which = nearest(start)
     path = "start.xyz_m"
@@ -766,7 +770,7 @@ def _check_world(scenario: Scenario) -> tuple[str, ...]:
             path,
             f"the start ({start[0]:g}, {start[1]:g}) is inside {which} grown by the drone's "
             f"collision radius {r:.3f} m (drone.arm_m + drone.rotor_radius_m): its centre is "
-            f"{d:.3f} m from the box; move the start at least {r - d:.3f} m further from it",
+            f"{where(d)}; move the start at least {r - d:.3f} m further from it",
         )
     if d < d_min:
         warnings.append(
@@ -777,10 +781,12 @@ def _check_world(scenario: Scenario) -> tuple[str, ...]:
         d, which = nearest(poi.xy_m)
         path = f"pois[{k}].xy_m"
         if d < r:
-            where = "inside" if d == 0.0 else f"{d:.3f} m from"
+            at = "inside" if d <= 0.0 else f"{d:.3f} m from"
             raise _Invalid(
                 path,
-                f"POI '{poi.name}' at ({poi.xy_m[0]:g}, {poi.xy_m[1]:g}) is {where} {which}, "
+                f"POI '{poi.name}' at ({poi.xy_m[0]:g}, {poi.xy_m[1]:g}) is {at} {which}"
+                + (f" ({-d:.3f} m deep)" if d < 0 else "")
+                + ", "
                 f"closer than the drone's collision radius {r:.3f} m (drone.arm_m + drone.rotor_radius_m), "
                 f"so the drone cannot reach it; move the POI at least {r - d:.3f} m further out, "
                 "or move the obstacle",
@@ -790,8 +796,35 @@ def _check_world(scenario: Scenario) -> tuple[str, ...]:
                 f"{path}: POI '{poi.name}' is {d:.3f} m from {which}, closer than bounds.d_min_m = "
                 f"{d_min:g} m: the drone's centre cannot get onto it"
             )
+    warnings += _off_the_map(scenario)
     warnings += _reachability(scenario, labelled)
     return tuple(warnings)
+
+
+def _off_the_map(scenario: Scenario) -> list[str]:
+    """Warnings for the obstacles none of whose boxes meets the map: a user's misplaced position
+    (centimetres for metres, a sign) leaves the world without the obstacle they meant."""
+    w, h = scenario.map_size_m
+    board = Footprint((w / 2, h / 2), (w / 2, h / 2))
+    edges = [(a, b) for a, b in zip(board.corners(), np.roll(board.corners(), -1, axis=0), strict=True)]
+
+    def meets(fp: Footprint) -> bool:
+        return bool(
+            np.any(board.distance(fp.corners()) == 0.0)
+            or np.any(fp.contains(board.corners()))
+            or any(bool(fp.crosses(a, b)) for a, b in edges)
+        )
+
+    out = []
+    for i, obstacle in enumerate(scenario.obstacles):
+        if obstacle.boxes and not any(meets(box.footprint()) for box in obstacle.boxes):
+            x, y = obstacle.position_m[:2]
+            out.append(
+                f"obstacles[{i}].position_m: obstacles[{i}] ({obstacle.urdf.name}) placed at ({x:g}, {y:g}) "
+                f"lies wholly outside the map [0, {w:g}] x [0, {h:g}] m, so it plays no part in the run; "
+                "check its position_m (metres, in the map's frame)"
+            )
+    return out
 
 
 def _reachability(scenario: Scenario, labelled: list[tuple[str, Footprint]]) -> list[str]:

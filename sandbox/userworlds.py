@@ -658,3 +658,197 @@ def user_family(out_dir: str | Path, seeds=range(2), kinds=None) -> list[Scenari
     return [
         user_world(kind, int(seed), Path(out_dir) / f"user-{kind}-{int(seed):03d}") for kind in kinds for seed in seeds
     ]
+
+
+# ================================================================================================
+# Worlds a user gets wrong
+# ================================================================================================
+@dataclass(frozen=True)
+class BadWorld:
+    """A world with one mistake: the TOML to load, and what the loader must say about it.
+
+    refused: True when `load_scenario` must raise ScenarioError; False when it loads with a
+    warning. fragments: pieces of the message (the key path first), all of which it must hold.
+    """
+
+    kind: str
+    seed: int
+    path: Path
+    refused: bool
+    fragments: tuple[str, ...]
+
+
+def _clean(seed: int, kind: str) -> tuple[_Draft, np.random.Generator]:
+    """A plain valid world (2-3 boxes, 3 POIs) to put one mistake into."""
+    rng = np.random.default_rng([int(seed), 104729, list(BAD_KINDS).index(kind)])
+    for _ in range(DEFAULT_TRIES):
+        d = _Draft(rng, _rect(rng))
+        try:
+            for _ in range(int(rng.integers(2, 4))):
+                d.place("box", [_box(rng.uniform(0.8, 2.0, 2))], margin=1.5, gap_m=1.5)
+            d.random_start(clearance_m=1.0)
+            d.random_pois(3)
+        except _Retry:
+            continue
+        return d, rng
+    raise UserWorldError(f"could not draw a clean world for the bad kind '{kind}' from seed {seed}")
+
+
+def _xy(v) -> tuple[float, float]:
+    return (_r(v[0]), _r(v[1]))
+
+
+def _inside(d: _Draft, thing: Thing, depth: tuple[float, float]) -> np.ndarray:
+    """A point of thing's first link's footprint, at a local offset scaled by depth in [-1, 1]."""
+    c, h, yaw, _ = thing.world_links()[0]
+    return np.asarray(c) + _rot(yaw, (depth[0] * h[0], depth[1] * h[1]))
+
+
+def _bad(kind: str, seed: int, out_dir: Path) -> BadWorld:
+    d, rng = _clean(seed, kind)
+    k = int(rng.integers(len(d.things)))
+    thing = d.things[k]
+    p = int(rng.integers(len(d.pois)))
+    # (file, old, new): one text replacement in the written TOML ("toml") or the thing's URDF ("urdf")
+    edit: tuple[str, str, str] | None = None
+    refused, fragments = True, ()  # type: tuple[bool, tuple[str, ...]]
+    name = f"P{p + 1}"
+    if kind == "poi-inside":
+        d.pois[p] = _xy(_inside(d, thing, tuple(rng.uniform(-0.8, 0.8, 2))))
+        fragments = (
+            f"pois[{p}].xy_m",
+            f"POI '{name}'",
+            "is inside",
+            f"obstacles[{k}] ({thing.name}.urdf)",
+            "move the POI",
+        )
+    elif kind == "poi-too-close":
+        c, h, yaw, _ = thing.world_links()[0]
+        gap = float(rng.uniform(0.05, 0.3))
+        d.pois[p] = _xy(np.asarray(c) + _rot(yaw, (h[0] + gap, 0.0)))
+        fragments = (f"pois[{p}].xy_m", "closer than the drone's collision radius 0.375 m", "move the POI at least")
+    elif kind == "start-inside":
+        d.start = _xy(_inside(d, thing, tuple(rng.uniform(-0.8, 0.8, 2))))
+        fragments = ("start.xyz_m", "is inside", f"obstacles[{k}] ({thing.name}.urdf)", "move the start at least")
+    elif kind == "urdf-missing":
+        missing = thing.name
+        edit = ("toml", f'urdf = "{missing}.urdf"', f'urdf = "{missing}_typo.urdf"')
+        fragments = (f"obstacles[{k}].urdf", "URDF file not found", f"{missing}_typo.urdf")
+    elif kind == "zero-size":
+        axis = int(rng.integers(3))
+        size = list(thing.links[0].size_m)
+        size[axis] = 0.0
+        d.things[k] = Thing(thing.name, thing.position_xy, thing.yaw_rad, (_box(size[:2], size[2]),))
+        fragments = (f"obstacles[{k}].urdf", "<box size> must be positive")
+    elif kind == "nan-position":
+        axis = int(rng.integers(2))
+        pos = thing.position_xy
+        edit = (
+            "toml",
+            f"position_m = [{_f(pos[0])}, {_f(pos[1])}, 0]",
+            f"position_m = [{'nan' if axis == 0 else _f(pos[0])}, {'nan' if axis == 1 else _f(pos[1])}, 0]",
+        )
+        fragments = (f"obstacles[{k}].position_m[{axis}]", "must be a finite number")
+    elif kind == "nan-poi":
+        xy = d.pois[p]
+        edit = ("toml", f"xy_m = [{_f(xy[0])}, {_f(xy[1])}]", f"xy_m = [{_f(xy[0])}, nan]")
+        fragments = (f"pois[{p}].xy_m[1]", "must be a finite number")
+    elif kind == "nan-urdf":
+        edit = ("urdf", '<box size="', '<box size="nan ')
+        fragments = (f"obstacles[{k}].urdf", "<box size> must hold 3 numbers")
+    elif kind == "cylinder":
+        edit = ("urdf", '<geometry><box size="', '<geometry><cylinder radius="0.4" length="3" x="')
+        fragments = (f"obstacles[{k}].urdf", "<cylinder> collision geometry", "only <box> is supported")
+    elif kind == "rolled-box":
+        edit = ("urdf", 'rpy="0 0 ', 'rpy="0.2 0 ')
+        fragments = (f"obstacles[{k}].urdf", "has roll 0.2", "only yaw rotations are supported")
+    elif kind == "start-altitude":
+        d.z = _r(float(rng.choice([rng.uniform(0.3, 1.4), rng.uniform(2.9, 4.0)])))
+        fragments = ("start.xyz_m", f"start z = {_f(d.z)} m is outside bounds.z_m [1.5, 2.8]")
+    elif kind == "poi-off-map":
+        d.pois[p] = (_r(d.size[0] + rng.uniform(0.2, 3.0)), d.pois[p][1])
+        fragments = (f"pois[{p}].xy_m", "lies outside the map", "enlarge map.size_m")
+    elif kind == "one-unreachable":
+        # a closed ring of four walls around POI p
+        cx, cy = d.pois[p]
+        half, t = float(rng.uniform(0.6, 1.0)), 0.2
+        ring = [
+            _box((2 * half + 2 * t, t), xy=(0.0, half + t / 2)),
+            _box((2 * half + 2 * t, t), xy=(0.0, -half - t / 2)),
+            _box((t, 2 * half), xy=(half + t / 2, 0.0)),
+            _box((t, 2 * half), xy=(-half - t / 2, 0.0)),
+        ]
+        ring_thing = d.add("ring", (cx, cy), float(rng.uniform(-math.pi, math.pi)), ring, force=True)
+        assert ring_thing is not None
+        if d.clearance(d.start) < 0.6 or any(d.clearance(q) < 0.6 for q in d.pois):
+            return _bad(kind, seed + 1000, out_dir)  # the ring came too close to the rest: another draw
+        refused = False
+        fragments = (f"pois[{p}].xy_m", f"POI '{name}'", "cannot be reached", f"({ring_thing.name}.urdf)", "open a gap")
+    elif kind == "all-unreachable":
+        # a closed ring of four walls around the start
+        cx, cy = d.start  # type: ignore[misc]
+        half, t = float(rng.uniform(0.7, 1.0)), 0.2
+        ring = [
+            _box((2 * half + 2 * t, t), xy=(0.0, half + t / 2)),
+            _box((2 * half + 2 * t, t), xy=(0.0, -half - t / 2)),
+            _box((t, 2 * half), xy=(half + t / 2, 0.0)),
+            _box((t, 2 * half), xy=(-half - t / 2, 0.0)),
+        ]
+        d.add("pen", (cx, cy), float(rng.uniform(-math.pi, math.pi)), ring, force=True)
+        if any(d.clearance(q) < 0.6 for q in d.pois):
+            return _bad(kind, seed + 1000, out_dir)
+        refused = False  # a world with no POI to reach is warned, not refused (its run says it did not patrol)
+        fragments = tuple(f"pois[{i}].xy_m: POI 'P{i + 1}' at" for i in range(len(d.pois))) + ("cannot be reached",)
+    elif kind == "obstacle-off-map":
+        far = (_r(d.size[0] + rng.uniform(5.0, 50.0)), _r(rng.uniform(0.0, d.size[1])))
+        d.things[k] = Thing(thing.name, far, thing.yaw_rad, thing.links)
+        refused = False
+        fragments = (f"obstacles[{k}].position_m", "lies wholly outside the map", "plays no part")
+    else:  # pragma: no cover - BAD_KINDS lists the kinds above
+        raise AssertionError(kind)
+    assert d.start is not None
+    world = UserWorld(
+        kind,
+        int(seed),
+        f"bad-{kind}-{int(seed):03d}",
+        d.size,
+        (d.start[0], d.start[1], d.z),
+        d.yaw,
+        tuple(d.things),
+        tuple(PoiSpec(f"P{i + 1}", xy, 1.0, 3.0, 1.0, 10.0, 0.2) for i, xy in enumerate(d.pois)),
+    )
+    path = write_user_world(world, out_dir)
+    if edit is not None:
+        target = path if edit[0] == "toml" else path.parent / f"{thing.name}.urdf"
+        text = target.read_text()
+        assert edit[1] in text, f"bad world '{kind}': the text to replace is not in {target.name}"
+        target.write_text(text.replace(edit[1], edit[2], 1))
+    return BadWorld(kind, int(seed), path, refused, fragments)
+
+
+#: kind -> what the mistake is (BadWorld says what the loader must answer).
+BAD_KINDS: dict[str, str] = {
+    "poi-inside": "a POI inside a box",
+    "poi-too-close": "a POI 0.05-0.3 m from a box (inside the drone's collision radius)",
+    "start-inside": "the start inside a box",
+    "urdf-missing": "an [[obstacles]] entry naming a URDF that is not there",
+    "zero-size": "a box of zero size along one axis",
+    "nan-position": "nan in an obstacle's position_m",
+    "nan-poi": "nan in a POI's xy_m",
+    "nan-urdf": "nan in a URDF's <box size>",
+    "cylinder": "a <cylinder> collision (only boxes are supported)",
+    "rolled-box": "a collision box rolled 0.2 rad",
+    "start-altitude": "the start below or above bounds.z_m",
+    "poi-off-map": "a POI outside the map",
+    "one-unreachable": "a POI inside a closed ring of walls (warned: never visited)",
+    "all-unreachable": "the start inside a closed ring of walls: no POI reachable (warned for each)",
+    "obstacle-off-map": "an obstacle placed wholly outside the map (warned)",
+}
+
+
+def bad_world(kind: str, seed: int, out_dir: str | Path) -> BadWorld:
+    """Write a world with the mistake `kind` (see BAD_KINDS) drawn from `seed` into out_dir."""
+    check_choice(kind, tuple(BAD_KINDS), "bad world kind")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    return _bad(kind, int(seed), Path(out_dir))

@@ -88,8 +88,24 @@ class HoverLQR:
         self.info = ControllerInfo()
 
     def command(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
-        """u = u* - K (x - x_ref) with the position error clipped and u clipped to its bounds."""
-        err = np.asarray(x, dtype=float) - x_ref
+        """u = u* - K (x - x_ref) with the position error clipped and u clipped to its bounds.
+
+        K is designed at yaw 0, where a pitch moves the drone along x; the error is taken in the
+        frame turned by the reference's yaw (positions, velocities and yaw; the dynamics are
+        invariant under a rotation about z), so the gain is right at any heading. Fed the world
+        frame, a tour started at yaw 1.5 rad pushed sideways and fell (docs/safety.md,
+        "User-style worlds"); at reference yaw 0 the frame is the world's."""
+        x, x_ref = np.asarray(x, dtype=float), np.asarray(x_ref, dtype=float)
+        psi0 = float(x_ref[S.PSI])
+        if psi0 != 0.0:
+            c, sn = np.cos(psi0), np.sin(psi0)
+            turn = np.array([[c, sn], [-sn, c]])  # world -> heading frame
+            x, x_ref = x.copy(), x_ref.copy()
+            for v in (x, x_ref):
+                v[[S.X, S.Y]] = turn @ v[[S.X, S.Y]]
+                v[[S.VX, S.VY]] = turn @ v[[S.VX, S.VY]]
+                v[S.PSI] -= psi0
+        err = x - x_ref
         norm = np.linalg.norm(err[POS])
         if norm > self.max_pos_error_m:
             err[POS] *= self.max_pos_error_m / norm
