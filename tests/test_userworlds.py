@@ -320,3 +320,20 @@ def test_the_default_controller_flies_a_slice_of_the_user_family_safely(tmp_path
     ]
     assert not bad, bad
     assert all(r["visited"] == r["reachable"] for r in rows), [(r["world"], r["visited"], r["reachable"]) for r in rows]
+
+
+def test_the_guards_attitude_dynamics_are_the_shared_models():
+    from sandbox.control.safety import _euler_accel
+
+    params = paper()
+    model = QuadrotorModel(params.drone)
+    rng = np.random.default_rng(8)
+    for _ in range(50):
+        x = make_state(
+            (1, 2, 2),
+            tuple(rng.uniform(-1.0, 1.0, 2)) + (rng.uniform(-3, 3),),
+            euler_rate_rad_s=tuple(rng.uniform(-3, 3, 3)),
+        )
+        u = np.array([rng.uniform(5, 20), *rng.uniform(-1, 1, 3)])
+        got = _euler_accel(x[S.PHI], x[S.THETA], tuple(x[EULER_RATE]), tuple(u[1:]), params.drone.inertia_kg_m2)
+        np.testing.assert_allclose(got, model.f(x, u)[EULER_RATE], rtol=1e-9, atol=1e-9)

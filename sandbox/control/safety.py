@@ -72,7 +72,7 @@ from sandbox.control.base import ControllerInfo, Observation
 from sandbox.control.lqr import HoverLQR, LQRWeights
 from sandbox.model.layout import EULER_RATE, N_INPUT, S, U, make_state
 from sandbox.model.quadrotor import QuadrotorModel
-from sandbox.model.rotations import euler_rate_matrix, euler_rate_matrix_dot, rotation_zyx
+from sandbox.model.rotations import euler_rate_matrix, rotation_zyx
 from sandbox.options import check_choice
 from sandbox.scenario import Scenario
 from sandbox.sim.mixer import N_ROTORS, Mixer
@@ -919,13 +919,28 @@ class SafetyLayer:
         return u
 
 
-def _euler_accel(eta: np.ndarray, rates: np.ndarray, tau: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(eta_ddot, T) of the shared model's Euler-Lagrange attitude dynamics (sandbox/model/quadrotor.py):
-    eta_ddot = T^-1 (J^-1 (tau - omega x J omega) - T_dot eta_dot), omega = T eta_dot."""
-    T = euler_rate_matrix(eta[0], eta[1])
-    T_dot = euler_rate_matrix_dot(eta[0], eta[1], rates[0], rates[1])
-    omega = T @ rates
-    return np.linalg.solve(T, (tau - np.cross(omega, J * omega)) / J - T_dot @ rates), T
+def _euler_accel(
+    phi: float, theta: float, rates: tuple[float, float, float], tau: tuple[float, float, float], J
+) -> tuple[float, float, float]:
+    """eta_ddot of the shared model's Euler-Lagrange attitude dynamics (sandbox/model/quadrotor.py),
+    T^-1 (J^-1 (tau - omega x J omega) - T_dot eta_dot) with omega = T eta_dot, T the Euler-rate
+    matrix of sandbox/model/rotations.py; in Python floats (it runs every step: numpy's 3 x 3
+    calls cost about ten times as much)."""
+    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+    r0, r1, r2 = rates
+    w0, w1, w2 = r0 - st * r2, cf * r1 + sf * ct * r2, -sf * r1 + cf * ct * r2
+    j0, j1, j2 = J
+    # J^-1 (tau - omega x J omega)
+    a0 = (tau[0] - (j2 - j1) * w1 * w2) / j0
+    a1 = (tau[1] - (j0 - j2) * w2 * w0) / j1
+    a2 = (tau[2] - (j1 - j0) * w0 * w1) / j2
+    # minus T_dot eta_dot (rotations.euler_rate_matrix_dot)
+    v0 = a0 + ct * r1 * r2
+    v1 = a1 + sf * r0 * r1 - (cf * ct * r0 - sf * st * r1) * r2
+    v2 = a2 + cf * r0 * r1 + (sf * ct * r0 + cf * st * r1) * r2
+    # T^-1 = [[1, sf tan(theta), cf tan(theta)], [0, cf, -sf], [0, sf / ct, cf / ct]]
+    tt = st / ct
+    return v0 + sf * tt * v1 + cf * tt * v2, cf * v1 - sf * v2, (sf * v1 + cf * v2) / ct
 
 
 def guard_rates(x: np.ndarray, u: np.ndarray, inertia_kg_m2, bound_rad_s: float, dt_s: float) -> np.ndarray:
@@ -954,19 +969,22 @@ def guard_rates(x: np.ndarray, u: np.ndarray, inertia_kg_m2, bound_rad_s: float,
         `u` itself (the same object) when every predicted rate lies within the bound; else u with
         its torques changed (the thrust unchanged).
     """
-    eta = np.array([x[S.PHI], x[S.THETA], x[S.PSI]], dtype=float)
-    rates = np.asarray(x[EULER_RATE], dtype=float)
-    J = np.asarray(inertia_kg_m2, dtype=float)
-    tau = np.asarray(u[U.TAU_PHI : U.TAU_PSI + 1], dtype=float)
-    k1, _ = _euler_accel(eta, rates, tau, J)
-    k2, T_mid = _euler_accel(eta + 0.5 * dt_s * rates, rates + 0.5 * dt_s * k1, tau, J)
-    ahead = rates + dt_s * k2
-    if float(np.max(np.abs(ahead))) <= bound_rad_s:
+    v = np.asarray(x, dtype=float).tolist()
+    phi, theta, rates = v[S.PHI], v[S.THETA], (v[S.PHI_DOT], v[S.THETA_DOT], v[S.PSI_DOT])
+    tau = (float(u[U.TAU_PHI]), float(u[U.TAU_THETA]), float(u[U.TAU_PSI]))
+    J = tuple(float(j) for j in inertia_kg_m2)
+    h = 0.5 * dt_s
+    k1 = _euler_accel(phi, theta, rates, tau, J)
+    mid = tuple(r + h * k for r, k in zip(rates, k1, strict=True))
+    k2 = _euler_accel(phi + h * rates[0], theta + h * rates[1], mid, tau, J)
+    ahead = [r + dt_s * k for r, k in zip(rates, k2, strict=True)]
+    if max(abs(a) for a in ahead) <= bound_rad_s:
         return u
-    # tau' = tau + J T (target - ahead) / dt puts the one-step rates on the target
-    change = J * (T_mid @ (np.clip(ahead, -bound_rad_s, bound_rad_s) - ahead)) / dt_s
+    # tau' = tau + J T_mid (target - ahead) / dt puts the one-step rates on the target
+    d = np.clip(ahead, -bound_rad_s, bound_rad_s) - np.asarray(ahead)
+    T_mid = euler_rate_matrix(phi + h * rates[0], theta + h * rates[1])
     out = np.array(u, dtype=float)
-    out[U.TAU_PHI : U.TAU_PSI + 1] = tau + change
+    out[U.TAU_PHI : U.TAU_PSI + 1] = np.asarray(tau) + np.asarray(J) * (T_mid @ d) / dt_s
     return out
 
 
