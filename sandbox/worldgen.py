@@ -861,11 +861,18 @@ def fly_worlds(
 def fly_summary(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], reference: str = "tsp") -> dict[str, Any]:
     """The targets of issue 10 over the rows of `judged`: worlds, worlds with contact, contact
     steps, failed verdicts, worlds with a reachable POI unvisited, parks, and the median over
-    worlds of J(judged) / J(reference)."""
+    worlds of J(judged) / J(reference), taken only over the worlds where the reference's run is
+    OK (a tour that fell is no reference: its J is the heat of a drone on the floor);
+    `reference_failed` counts the others."""
     mine = [r for r in rows if r["controller"] == judged]
     ref = {r["world"]: r for r in rows if r["controller"] == reference}
-    ratios = [r["J"] / ref[r["world"]]["J"] for r in mine if r["world"] in ref and ref[r["world"]]["J"] > 0]
+    ratios = [
+        r["J"] / ref[r["world"]]["J"]
+        for r in mine
+        if r["world"] in ref and ref[r["world"]]["ok"] and ref[r["world"]]["J"] > 0
+    ]
     return {
+        "reference_failed": sum(r["world"] in ref and not ref[r["world"]]["ok"] for r in mine),
         "controller": judged,
         "worlds": len(mine),
         "worlds_with_contact": sum(r["contact_steps"] != 0 for r in mine),
@@ -902,7 +909,7 @@ def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], refe
     for r in (r for r in rows if r["controller"] == judged):
         t = ref.get(r["world"])
         j_ref = t["J"] if t else math.nan
-        ratio = r["J"] / j_ref if t and j_ref > 0 else math.nan
+        ratio = r["J"] / j_ref if t and t["ok"] and j_ref > 0 else math.nan  # no ratio to a failed tour
         out.append(
             f"| {r['world']} | {r['verdict']} | {r['contact_steps']} | {len(r['bounds_broken'])} | "
             f"{r['visited']}/{r['reachable']} | {r['parks']} ({r['park_s']:.0f}) | {r['J']:.3f} | {j_ref:.3f} | "
@@ -914,7 +921,13 @@ def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], refe
         f"{judged}: {s['worlds']} worlds, {s['failed']} FAILED, {s['worlds_with_contact']} with contact "
         f"({s['contact_steps']} steps), {s['unvisited_worlds']} with a reachable POI unvisited, "
         f"{s['parks']} parks "
-        f"({s['park_s']:.0f} s); median J {judged} / J {reference} = {s['median_heat_ratio']:.3f}; "
+        f"({s['park_s']:.0f} s); median J {judged} / J {reference} = {s['median_heat_ratio']:.3f}"
+        + (
+            f" (over the {s['worlds'] - s['reference_failed']} worlds where {reference} is OK)"
+            if s["reference_failed"]
+            else ""
+        )
+        + "; "
         f"targets {'met' if s['targets_met'] else 'NOT met'}"
     )
     return out

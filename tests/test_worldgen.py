@@ -308,3 +308,38 @@ def test_the_default_controller_meets_issue_10s_targets_on_the_generated_family(
     assert not bad, f"worlds missing a target (world, verdict, contact steps, visited, parks): {bad}"
     assert s["median_heat_ratio"] <= 1.0, f"median J / J_tsp {s['median_heat_ratio']:.3f} > 1"
     assert s["targets_met"]
+
+
+def test_the_heat_ratio_leaves_out_worlds_where_the_reference_failed():
+    """A tsp tour that fell has the J of a drone on the floor: no ratio against it."""
+
+    def row(world, controller, ok, J):
+        return {
+            "world": world,
+            "controller": controller,
+            "ok": ok,
+            "verdict": "OK" if ok else "FAILED (below-floor)",
+            "contact_steps": 0,
+            "bounds_broken": [],
+            "visited": 5,
+            "reachable": 5,
+            "parks": 0,
+            "park_s": 0.0,
+            "J": J,
+            "shield": None,
+        }
+
+    judged = worldgen.FLY_CONTROLLERS[0]
+    rows = [
+        row("a", judged, True, 1.0),
+        row("a", "tsp", True, 2.0),
+        row("b", judged, True, 3.0),
+        row("b", "tsp", False, 1.0),
+    ]
+    s = worldgen.fly_summary(rows)
+    assert s["median_heat_ratio"] == pytest.approx(0.5) and s["reference_failed"] == 1 and s["targets_met"]
+    table = worldgen.fly_table(rows)
+    assert "| b | OK |" in table[3] and "| nan |" in table[3]
+    assert "(over the 1 worlds where tsp is OK)" in table[-1]
+    rows[1]["ok"] = False
+    assert math.isnan(worldgen.fly_summary(rows)["median_heat_ratio"]) and not worldgen.fly_summary(rows)["targets_met"]
