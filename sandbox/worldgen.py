@@ -28,6 +28,8 @@ fly`, the acceptance runner of issue 10: `fly_family` flies the default NMPC and
 every world of a family and `fly_table` reports, per world, contact steps, the verdict (falls,
 bounds, fallback cascades), the reachable POIs visited, parks and the time-averaged summed heat
 of both, with the median NMPC / tsp heat ratio (docs/safety.md has the measured table).
+`fly_worlds` is the same runner for any list of worlds; `recon worlds fly --family user` flies
+the user-style family of `sandbox.userworlds` with it (docs/safety.md, "User-style worlds").
 """
 
 from __future__ import annotations
