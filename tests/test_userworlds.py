@@ -337,3 +337,23 @@ def test_the_guards_attitude_dynamics_are_the_shared_models():
         u = np.array([rng.uniform(5, 20), *rng.uniform(-1, 1, 3)])
         got = _euler_accel(x[S.PHI], x[S.THETA], tuple(x[EULER_RATE]), tuple(u[1:]), params.drone.inertia_kg_m2)
         np.testing.assert_allclose(got, model.f(x, u)[EULER_RATE], rtol=1e-9, atol=1e-9)
+
+
+def test_recon_worlds_fly_takes_the_user_family_and_refuses_a_kind_of_the_other(tmp_path):
+    import argparse
+
+    from sandbox import worldgen
+    from sandbox.cli import CLIError
+
+    parser = argparse.ArgumentParser(prog="recon")
+    worldgen.register(parser.add_subparsers(dest="command"))
+    for argv, message in (
+        (["--family", "user", "--kind", "corridor"], "with --family user must be one of round-pillars"),
+        (["--kind", "pocket"], "--kind must be one of boxes"),
+    ):
+        args = parser.parse_args(["worlds", "fly", "--out", str(tmp_path / "w"), "--count", "1", *argv])
+        with pytest.raises(CLIError, match=message):
+            args.func(args)
+    assert not (tmp_path / "w").exists()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["worlds", "fly", "--out", str(tmp_path), "--family", "users"])
