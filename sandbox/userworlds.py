@@ -494,13 +494,17 @@ KINDS: dict[
 def draw(kind: str, seed: int, max_tries: int = DEFAULT_TRIES) -> UserWorld:
     """Draw a user-style world of `kind` (see KINDS) from `seed` (geometry only, not yet checked
     by the loader: `user_world` writes and checks it)."""
+    _check(kind, seed, KINDS)
     return _draw(kind, seed, np.random.default_rng([int(seed), 7919, list(KINDS).index(kind)]), max_tries)
 
 
-def _draw(kind: str, seed: int, rng: np.random.Generator, max_tries: int) -> UserWorld:
-    check_choice(kind, tuple(KINDS), "user world kind")
+def _check(kind: str, seed: int, kinds) -> None:
+    check_choice(kind, tuple(kinds), "user world kind" if kinds is KINDS else "bad world kind")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+
+
+def _draw(kind: str, seed: int, rng: np.random.Generator, max_tries: int) -> UserWorld:
     _, size_of, build, n_pois = KINDS[kind]
     problem = ""
     for attempt in range(1, max_tries + 1):
@@ -630,7 +634,7 @@ def write_user_world(world: UserWorld, out_dir: str | Path) -> Path:
 def user_world(kind: str, seed: int, out_dir: str | Path, max_tries: int = DEFAULT_TRIES) -> Scenario:
     """Draw a world of `kind` from `seed`, write it into out_dir and load it: the first draw the
     loader accepts with no warning (raises UserWorldError naming the last problem otherwise)."""
-    check_choice(kind, tuple(KINDS), "user world kind")
+    _check(kind, seed, KINDS)
     rng = np.random.default_rng([int(seed), 7919, list(KINDS).index(kind)])
     problem = ""
     for _ in range(max_tries):
@@ -848,7 +852,5 @@ BAD_KINDS: dict[str, str] = {
 
 def bad_world(kind: str, seed: int, out_dir: str | Path) -> BadWorld:
     """Write a world with the mistake `kind` (see BAD_KINDS) drawn from `seed` into out_dir."""
-    check_choice(kind, tuple(BAD_KINDS), "bad world kind")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    _check(kind, seed, BAD_KINDS)
     return _bad(kind, int(seed), Path(out_dir))

@@ -184,6 +184,8 @@ def test_bad_choices_are_refused_with_the_known_ones(tmp_path):
         uw.bad_world("poi_inside", 0, tmp_path)
     with pytest.raises(ValueError, match="non-negative integer"):
         uw.bad_world("poi-inside", -1, tmp_path)
+    with pytest.raises(ValueError, match="non-negative integer"):
+        uw.user_world("pocket", -1, tmp_path)
 
 
 # --- the fixes the family called for --------------------------------------------------------------
