@@ -28,6 +28,8 @@ fly`, the acceptance runner of issue 10: `fly_family` flies the default NMPC and
 every world of a family and `fly_table` reports, per world, contact steps, the verdict (falls,
 bounds, fallback cascades), the reachable POIs visited, parks and the time-averaged summed heat
 of both, with the median NMPC / tsp heat ratio (docs/safety.md has the measured table).
+`fly_worlds` is the same runner for any list of worlds; `recon worlds fly --family user` flies
+the user-style family of `sandbox.userworlds` with it (docs/safety.md, "User-style worlds").
 """
 
 from __future__ import annotations
@@ -819,7 +821,26 @@ def fly_family(
     if not duration_s > 0:
         raise ValueError(f"the duration must be positive, got {duration_s!r} s")
     worlds = family(out_dir, seeds, kinds)
-    todo = [(str(sc.source), c, float(duration_s), dict(settings or {})) for sc in worlds for c in controllers]
+    return fly_worlds(worlds, duration_s, controllers, jobs, progress, settings)
+
+
+def fly_worlds(
+    worlds,
+    duration_s: float = FLY_DURATION_S,
+    controllers=FLY_CONTROLLERS,
+    jobs: int = 1,
+    progress: Callable[[dict], None] | None = None,
+    settings: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Fly every controller on every world (scenarios loaded from files, or TOML paths): the
+    runner of `fly_family`, for any list of worlds (e.g. `sandbox.userworlds.user_family`).
+    The other arguments and the rows are `fly_family`'s."""
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
+    if not duration_s > 0:
+        raise ValueError(f"the duration must be positive, got {duration_s!r} s")
+    paths = [str(w.source) if isinstance(w, Scenario) else str(w) for w in worlds]
+    todo = [(path, c, float(duration_s), dict(settings or {})) for path in paths for c in controllers]
     rows: list[dict[str, Any]] = []
     if jobs == 1:
         for job in todo:
@@ -842,11 +863,18 @@ def fly_family(
 def fly_summary(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], reference: str = "tsp") -> dict[str, Any]:
     """The targets of issue 10 over the rows of `judged`: worlds, worlds with contact, contact
     steps, failed verdicts, worlds with a reachable POI unvisited, parks, and the median over
-    worlds of J(judged) / J(reference)."""
+    worlds of J(judged) / J(reference), taken only over the worlds where the reference's run is
+    OK (a tour that fell is no reference: its J is the heat of a drone on the floor);
+    `reference_failed` counts the others."""
     mine = [r for r in rows if r["controller"] == judged]
     ref = {r["world"]: r for r in rows if r["controller"] == reference}
-    ratios = [r["J"] / ref[r["world"]]["J"] for r in mine if r["world"] in ref and ref[r["world"]]["J"] > 0]
+    ratios = [
+        r["J"] / ref[r["world"]]["J"]
+        for r in mine
+        if r["world"] in ref and ref[r["world"]]["ok"] and ref[r["world"]]["J"] > 0
+    ]
     return {
+        "reference_failed": sum(r["world"] in ref and not ref[r["world"]]["ok"] for r in mine),
         "controller": judged,
         "worlds": len(mine),
         "worlds_with_contact": sum(r["contact_steps"] != 0 for r in mine),
@@ -883,7 +911,7 @@ def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], refe
     for r in (r for r in rows if r["controller"] == judged):
         t = ref.get(r["world"])
         j_ref = t["J"] if t else math.nan
-        ratio = r["J"] / j_ref if t and j_ref > 0 else math.nan
+        ratio = r["J"] / j_ref if t and t["ok"] and j_ref > 0 else math.nan  # no ratio to a failed tour
         out.append(
             f"| {r['world']} | {r['verdict']} | {r['contact_steps']} | {len(r['bounds_broken'])} | "
             f"{r['visited']}/{r['reachable']} | {r['parks']} ({r['park_s']:.0f}) | {r['J']:.3f} | {j_ref:.3f} | "
@@ -895,7 +923,13 @@ def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], refe
         f"{judged}: {s['worlds']} worlds, {s['failed']} FAILED, {s['worlds_with_contact']} with contact "
         f"({s['contact_steps']} steps), {s['unvisited_worlds']} with a reachable POI unvisited, "
         f"{s['parks']} parks "
-        f"({s['park_s']:.0f} s); median J {judged} / J {reference} = {s['median_heat_ratio']:.3f}; "
+        f"({s['park_s']:.0f} s); median J {judged} / J {reference} = {s['median_heat_ratio']:.3f}"
+        + (
+            f" (over the {s['worlds'] - s['reference_failed']} worlds where {reference} is OK)"
+            if s["reference_failed"]
+            else ""
+        )
+        + "; "
         f"targets {'met' if s['targets_met'] else 'NOT met'}"
     )
     return out
@@ -940,6 +974,16 @@ def cmd_fly(args) -> int:
     from sandbox.cli.common import CLIError, parse_set
     from sandbox.control.registry import is_registered, make_controller
 
+    user = getattr(args, "family", "generated") == "user"
+    if user:
+        from sandbox.userworlds import KINDS as USER_KINDS
+
+        if args.kind not in (*USER_KINDS, "all"):
+            raise CLIError(
+                f"--kind with --family user must be one of {', '.join(USER_KINDS)} or all, got '{args.kind}'"
+            )
+    elif args.kind not in (*KINDS, "all"):
+        raise CLIError(f"--kind must be one of {', '.join(KINDS)} or all, got '{args.kind}'")
     kinds = None if args.kind == "all" else (args.kind,)
     if args.count < 1:
         raise CLIError(f"--count must be at least 1, got {args.count}")
@@ -958,7 +1002,7 @@ def cmd_fly(args) -> int:
 
     def show(row: dict[str, Any]) -> None:
         print(
-            f"{row['world']:<18} {row['controller']:<9} {row['verdict']:<22} contact {row['contact_steps']:>4}  "
+            f"{row['world']:<26} {row['controller']:<9} {row['verdict']:<22} contact {row['contact_steps']:>4}  "
             f"visited {row['visited']}/{row['reachable']}  parks {row['parks']}  J {row['J']:.3f}  "
             f"({row['wall_s']:.0f} s)",
             file=sys.stderr,
@@ -966,10 +1010,15 @@ def cmd_fly(args) -> int:
         )
 
     try:
-        rows = fly_family(
-            args.out,
-            range(args.seed, args.seed + args.count),
-            kinds,
+        seeds = range(args.seed, args.seed + args.count)
+        if user:
+            from sandbox.userworlds import user_family
+
+            worlds = user_family(args.out, seeds, kinds)
+        else:
+            worlds = family(args.out, seeds, kinds)
+        rows = fly_worlds(
+            worlds,
             args.duration,
             controllers=controllers,
             jobs=args.jobs,
@@ -1031,7 +1080,13 @@ def register(subparsers) -> None:
         "for safe-X the settings of X)",
     )
     f.add_argument("--out", required=True, help="folder for the worlds and fly.md (the table)")
-    f.add_argument("--kind", default="all", choices=(*KINDS, "all"), help="one kind, or all of them (default)")
+    f.add_argument(
+        "--family",
+        default="generated",
+        choices=("generated", "user"),
+        help="generated (this module's kinds, default) or user (sandbox.userworlds: user-style worlds)",
+    )
+    f.add_argument("--kind", default="all", help="one kind of the family, or all of them (default)")
     f.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     f.add_argument("--count", type=int, default=4, help="seeds per kind (default 4: 36 worlds)")
     f.add_argument(

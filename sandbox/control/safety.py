@@ -40,6 +40,21 @@ condition, the inner input goes through untouched; otherwise the QP
 (CVXPY, Clarabel) gives the closest safe acceleration, which the hover LQR realises (attitude
 feed-forward theta = a_x / g, phi = -a_y / g in the heading frame, altitude held).
 
+Actuator limits (`actuator_limits = "yaw-last"`). Whatever goes to the plant last (the inner
+input, the filter's or the recovery's) is made one the four rotors can deliver: when a rotor
+would leave [0, f_max], the roll and pitch torques are kept (the thrust gives way by the least
+that fits them; they are scaled only when they alone exceed the rotors' spread), then the yaw
+torque is scaled by the largest factor that fits with them (`desaturate`). The plant's own
+per-rotor clip otherwise turns a large yaw torque into lost roll and pitch authority: a start
+heading 1.5 rad away from the NMPC's yaw reference asked for 0.5 N m of yaw (the rotors give
+about 0.2 N m at hover thrust), the plant flew zero roll and pitch torque and the drone turned
+over in 1.2 s (docs/safety.md, "User-style worlds"). An input within the limits goes through
+unchanged.
+
+Rate guard (`rate_guard = "one-step"`). Outside the recovery, torques the model says take an
+Euler rate past bounds.euler_rate_rad_s within one control period are changed by the least that
+keeps it on the bound (`guard_rates`): the bound is the verdict's, whichever controller flies.
+
 Everything the layer does is counted in `info.extra` ("shield_mode": "inner" | "filter" |
 "recovery", and the "shield_*" counters); it never prints.
 """
@@ -60,11 +75,14 @@ from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.model.rotations import euler_rate_matrix, rotation_zyx
 from sandbox.options import check_choice
 from sandbox.scenario import Scenario
+from sandbox.sim.mixer import N_ROTORS, Mixer
 
 FilterKind = Literal["cbf-qp", "none"]
 RecoveryAttitude = Literal["rate-limited", "lqr"]
 HandbackReset = Literal["auto", "reset", "none"]
 QPSolver = Literal["CLARABEL"]
+ActuatorLimits = Literal["yaw-last", "none"]
+RateGuard = Literal["one-step", "none"]
 #: SafetySettings fields that must be > 0 (the other numbers, but distance_margin_m, are >= 0).
 _POSITIVE_FIELDS = (
     "cbf_rate_1_s",
@@ -193,6 +211,18 @@ class SafetySettings:
         when it has one (nothing otherwise); "reset" calls `reset(scenario)` (today the NMPC's
         only public way to drop its warm start; for the baselines it restarts the tour, for the
         CVXPY MPCs it rebuilds the problem); "none" tells it nothing.
+    rate_guard : {"one-step", "none"}
+        "one-step" (default): outside the recovery, torques that the model says take an Euler
+        rate past bounds.euler_rate_rad_s by the end of the control period are changed by the
+        least that keeps it at the bound (`guard_rates`; an input that keeps every rate inside
+        goes through unchanged). The recovery is exempt (it may have to break a rate bound to
+        stop short of a wall: docs/safety.md). "none": no guard.
+    actuator_limits : {"yaw-last", "none"}
+        "yaw-last" (default): an input (the inner controller's, the filter's or the recovery's)
+        that would take a rotor outside [0, f_max] is replaced by the one `desaturate` gives
+        (roll and pitch torques first, the thrust giving way, the yaw torque last); an input within
+        the limits goes through unchanged. "none": the input goes to the plant as it is, and the
+        plant clips each rotor (a large yaw torque then costs the roll and pitch torques).
     """
 
     filter: str = "cbf-qp"
@@ -230,6 +260,8 @@ class SafetySettings:
     handback_hold_s: float = 0.5
     min_recovery_s: float = 0.5
     handback_reset: str = "auto"
+    rate_guard: str = "one-step"
+    actuator_limits: str = "yaw-last"
 
     def __post_init__(self):
         check_choice(self.filter, FilterKind, "SafetySettings.filter")
@@ -237,6 +269,8 @@ class SafetySettings:
         check_choice(self.handback_reset, HandbackReset, "SafetySettings.handback_reset")
         check_choice(self.recovery_attitude, RecoveryAttitude, "SafetySettings.recovery_attitude")
         check_choice(self.filter_attitude, RecoveryAttitude, "SafetySettings.filter_attitude")
+        check_choice(self.actuator_limits, ActuatorLimits, "SafetySettings.actuator_limits")
+        check_choice(self.rate_guard, RateGuard, "SafetySettings.rate_guard")
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name in (
@@ -246,6 +280,8 @@ class SafetySettings:
                 "recovery_weights",
                 "recovery_attitude",
                 "filter_attitude",
+                "actuator_limits",
+                "rate_guard",
             ):
                 continue
             if value is None and f.name in ("d_safe_m", "accel_max_m_s2", "recovery_rate_rad_s"):
@@ -457,6 +493,7 @@ class SafetyLayer:
         )
         self.rate_limit = b.euler_rate_rad_s if s.recovery_rate_rad_s is None else s.recovery_rate_rad_s
         self.memory = HitMemory(s, params.sensors.angles_rad, params.sensors.max_range_m)
+        self.mixer = Mixer(params.drone)
         if s.filter == "cbf-qp" and (self._qp is None or self._qp.n_rows != s.max_constraints):
             self._qp = CBFQP(s.max_constraints, s.slack_weight, s.qp_solver)
         self.mode = "inner"
@@ -474,6 +511,8 @@ class SafetyLayer:
             "nonfinite": 0,
             "exceptions": 0,
             "qp_failures": 0,
+            "desaturated_steps": 0,
+            "rate_guard_steps": 0,
         }
         self.trigger_counts = dict.fromkeys(TRIGGERS, 0)
         self.trigger = ""
@@ -507,6 +546,7 @@ class SafetyLayer:
             assert u_inner is not None  # the inner controller's None comes with a reason: recovery
             u_nom = u_inner
         u, filtered, qp_s, slack = self._filter(x, u_nom, obs.t_s)
+        u = self._limit(x, u)
         if filtered and self.mode != "recovery":
             self.mode = "filter"
             self.counts["filter_steps"] += 1
@@ -535,6 +575,28 @@ class SafetyLayer:
             fallback=bool(in_recovery or inner_fallback),
             extra=extra,
         )
+        return u
+
+    def _limit(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The actuator limits and the rate guard on the input about to go to the plant.
+
+        Order: the rotors' limits first (what the plant will fly), the rate guard on that, and
+        the limits again if the guard's torques leave them: the guard judged the NMPC's yaw
+        torque, the desaturation then cut it, and the Euler-rate coupling of the yaw torque at a
+        roll of 0.25 rad took theta_dot to 2.04 rad/s (docs/safety.md, "User-style worlds")."""
+        s = self.settings
+        desaturated = guarded = False
+        if s.actuator_limits == "yaw-last":
+            feasible = desaturate(u, self.mixer)
+            desaturated, u = feasible is not u, feasible
+        if s.rate_guard == "one-step" and self.mode != "recovery" and np.all(np.isfinite(x)):
+            safe = guard_rates(x, u, self.params.drone.inertia_kg_m2, self.bounds.euler_rate_rad_s, self.dt)
+            guarded, u = safe is not u, safe
+            if guarded and s.actuator_limits == "yaw-last":
+                feasible = desaturate(u, self.mixer)
+                desaturated, u = desaturated or feasible is not u, feasible
+        self.counts["desaturated_steps"] += int(desaturated)
+        self.counts["rate_guard_steps"] += int(guarded)
         return u
 
     # -------------------------------------------------------------------------------------------
@@ -857,4 +919,124 @@ class SafetyLayer:
         return u
 
 
-__all__ = ["SafetyLayer", "SafetySettings", "HitMemory", "CBFQP", "MODES", "TRIGGERS"]
+def _euler_accel(
+    phi: float, theta: float, rates: tuple[float, float, float], tau: tuple[float, float, float], J
+) -> tuple[float, float, float]:
+    """eta_ddot of the shared model's Euler-Lagrange attitude dynamics (sandbox/model/quadrotor.py),
+    T^-1 (J^-1 (tau - omega x J omega) - T_dot eta_dot) with omega = T eta_dot, T the Euler-rate
+    matrix of sandbox/model/rotations.py; in Python floats (it runs every step: numpy's 3 x 3
+    calls cost about ten times as much)."""
+    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+    r0, r1, r2 = rates
+    w0, w1, w2 = r0 - st * r2, cf * r1 + sf * ct * r2, -sf * r1 + cf * ct * r2
+    j0, j1, j2 = J
+    # J^-1 (tau - omega x J omega)
+    a0 = (tau[0] - (j2 - j1) * w1 * w2) / j0
+    a1 = (tau[1] - (j0 - j2) * w2 * w0) / j1
+    a2 = (tau[2] - (j1 - j0) * w0 * w1) / j2
+    # minus T_dot eta_dot (rotations.euler_rate_matrix_dot)
+    v0 = a0 + ct * r1 * r2
+    v1 = a1 + sf * r0 * r1 - (cf * ct * r0 - sf * st * r1) * r2
+    v2 = a2 + cf * r0 * r1 + (sf * ct * r0 + cf * st * r1) * r2
+    # T^-1 = [[1, sf tan(theta), cf tan(theta)], [0, cf, -sf], [0, sf / ct, cf / ct]]
+    tt = st / ct
+    return v0 + sf * tt * v1 + cf * tt * v2, cf * v1 - sf * v2, (sf * v1 + cf * v2) / ct
+
+
+def guard_rates(x: np.ndarray, u: np.ndarray, inertia_kg_m2, bound_rad_s: float, dt_s: float) -> np.ndarray:
+    """Torques changed by the least that keeps the Euler rates within +-bound after one period.
+
+    The Euler rates one control period ahead under u held (a midpoint step of the shared model's
+    attitude dynamics, `_euler_accel`); an entry past the bound is brought back to it through
+    d eta_dot / d tau = dt T^-1 J^-1 at the midpoint (the rates are affine in the torques).
+
+    Parameters
+    ----------
+    x : array (12,)
+        The state.
+    u : array (4,)
+        [f_z (N), tau_phi, tau_theta, tau_psi (N m)].
+    inertia_kg_m2 : (float, float, float)
+        The principal inertias J.
+    bound_rad_s : float
+        bounds.euler_rate_rad_s.
+    dt_s : float
+        The control period, s.
+
+    Returns
+    -------
+    array (4,)
+        `u` itself (the same object) when every predicted rate lies within the bound; else u with
+        its torques changed (the thrust unchanged).
+    """
+    v = np.asarray(x, dtype=float).tolist()
+    phi, theta, rates = v[S.PHI], v[S.THETA], (v[S.PHI_DOT], v[S.THETA_DOT], v[S.PSI_DOT])
+    tau = (float(u[U.TAU_PHI]), float(u[U.TAU_THETA]), float(u[U.TAU_PSI]))
+    J = tuple(float(j) for j in inertia_kg_m2)
+    h = 0.5 * dt_s
+    k1 = _euler_accel(phi, theta, rates, tau, J)
+    mid = tuple(r + h * k for r, k in zip(rates, k1, strict=True))
+    k2 = _euler_accel(phi + h * rates[0], theta + h * rates[1], mid, tau, J)
+    ahead = [r + dt_s * k for r, k in zip(rates, k2, strict=True)]
+    if max(abs(a) for a in ahead) <= bound_rad_s:
+        return u
+    # tau' = tau + J T_mid (target - ahead) / dt puts the one-step rates on the target
+    d = np.clip(ahead, -bound_rad_s, bound_rad_s) - np.asarray(ahead)
+    T_mid = euler_rate_matrix(phi + h * rates[0], theta + h * rates[1])
+    out = np.array(u, dtype=float)
+    out[U.TAU_PHI : U.TAU_PSI + 1] = np.asarray(tau) + np.asarray(J) * (T_mid @ d) / dt_s
+    return out
+
+
+def _largest_fraction(base_n: np.ndarray, step_n: np.ndarray, f_max_n: float) -> float:
+    """The largest s in [0, 1] with 0 <= base + s step <= f_max for every rotor (base within)."""
+    s = 1.0
+    for b, g in zip(base_n.tolist(), step_n.tolist(), strict=True):
+        if g > 1e-12:
+            s = min(s, (f_max_n - b) / g)
+        elif g < -1e-12:
+            s = min(s, -b / g)
+    return max(s, 0.0)
+
+
+def desaturate(u: np.ndarray, mixer: Mixer) -> np.ndarray:
+    """An input the rotors can deliver: roll and pitch first, then the thrust, the yaw last.
+
+    Parameters
+    ----------
+    u : array (4,)
+        [f_z (N), tau_phi, tau_theta, tau_psi (N m)].
+    mixer : sandbox.sim.mixer.Mixer
+        The allocation and the rotor limit f_max (N) of the drone.
+
+    Returns
+    -------
+    array (4,)
+        `u` itself (the same object) when every rotor thrust A^-1 u lies in [0, f_max]. Else,
+        with g the rotor thrusts of the roll and pitch torques alone (A^-1 [0, tau_phi,
+        tau_theta, 0]): when their spread max g - min g fits in f_max, the torques are kept and
+        the collective f_z / 4 is moved the least that puts every rotor inside (the thrust gives
+        way, by as little as it can); otherwise the torques are scaled to spread over exactly
+        [0, f_max]. The yaw torque is then scaled by the largest factor in [0, 1] that keeps
+        every rotor inside. Roll and pitch keep the drone upright; the yaw torque is the rotors'
+        weakest axis (a drag moment) and goes last, as in the mixers of flight stacks (PX4's
+        yaw-last desaturation).
+    """
+    inv, f_max = mixer.allocation_inv, mixer.f_max_n
+    f = inv @ u
+    if float(f.min()) >= -1e-9 and float(f.max()) <= f_max + 1e-9:
+        return u
+    g = inv[:, U.TAU_PHI] * u[U.TAU_PHI] + inv[:, U.TAU_THETA] * u[U.TAU_THETA]
+    lo, hi = float(g.min()), float(g.max())
+    if hi - lo <= f_max:
+        a = 1.0
+        collective = min(max(float(u[U.FZ]) / N_ROTORS, -lo), f_max - hi)
+    else:
+        a = f_max / (hi - lo)
+        collective = -a * lo
+    base = collective + a * g
+    b = _largest_fraction(base, inv[:, U.TAU_PSI] * u[U.TAU_PSI], f_max)
+    return np.array([N_ROTORS * collective, a * u[U.TAU_PHI], a * u[U.TAU_THETA], b * u[U.TAU_PSI]])
+
+
+__all__ = ["SafetyLayer", "SafetySettings", "HitMemory", "CBFQP", "MODES", "TRIGGERS", "desaturate", "guard_rates"]
