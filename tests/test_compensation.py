@@ -318,6 +318,27 @@ def test_a_non_finite_prediction_gives_the_inner_controller_the_observed_state()
     assert comp.info.extra["comp_nonfinite_predictions"] == 1
 
 
+@pytest.mark.parametrize("k", [0, 1])
+def test_a_non_finite_inner_input_is_a_hover_fallback_not_a_nan(k):
+    """An inner controller (a safety layer after a tumble) that returns NaN torques: the wrapper
+    returns the hover input it assumes lands (finite, so the run goes on), flags that period as
+    a fallback (a run of them is the verdict's fallback cascade) and counts it; the next finite
+    input passes through again, unflagged."""
+    bad = np.array([21.9, np.nan, np.nan, np.nan])
+    inner = Recorder(np.array([[MG, 0.0, 0.0, 0.0], bad, [MG, 0.01, 0.0, 0.0]]))
+    comp = LatencyCompensation(inner, CompensationSettings(latency_steps=k))
+    comp.reset(load_scenario("conglomerate"))
+    x = make_state(pos_m=(5, 5, 2))
+    flags, counts, out = [], [], []
+    for i in range(3):
+        out.append(comp.act(Observation(0.05 * i, x, np.full(4, 3.0), np.zeros(5))))
+        flags.append(comp.info.fallback)
+        counts.append(comp.info.extra["comp_nonfinite_inputs"])
+    np.testing.assert_array_equal(out[1], [comp.predictor.model.drone.hover_thrust_n, 0.0, 0.0, 0.0])
+    assert flags == [False, True, False] and counts == [0, 1, 1]
+    np.testing.assert_array_equal(out[2], [MG, 0.01, 0.0, 0.0])
+
+
 # --- the horizontal force estimate (horizontal_observer) ------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class HookSettings:

@@ -382,6 +382,7 @@ class LatencyCompensation:
         self.n_updates = 0
         self.thrust_scale = 1.0  # vertical_bias = "mass": s_hat, the factor on the inner controller's thrust
         self.nonfinite_predictions = 0
+        self.nonfinite_inputs = 0  # periods whose inner input was not finite (hover sent, a fallback)
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (observed state, input it flew)
         # auto: the last observations and the inputs sent, to filter them again under a new k
         n_replay = _REPLAY_PERIODS
@@ -535,9 +536,12 @@ class LatencyCompensation:
             tilt_cos = max(math.cos(x_hat[S.PHI]) * math.cos(x_hat[S.THETA]), 0.5)  # 60 deg: no blow-up
             low, high = self.fz_bounds
             u[U.FZ] = min(max(float(u[U.FZ]) - self.mass_kg * self.bias_m_s2 / tilt_cos, low), high)
-        if not finite:  # the plant will not fly a non-finite input: assume hover lands
+        if not finite:  # the plant cannot fly a non-finite input: hover thrust, level torques, flagged
+            # as a fallback below (a run of them is the verdict's fallback cascade, never a success)
+            self.nonfinite_inputs += 1
             sent = np.zeros(N_INPUT)
             sent[U.FZ] = self.predictor.model.drone.hover_thrust_n
+            u = sent.copy()
         else:
             sent = u
         # the input the plant flies in the coming period: the oldest pending one (k > 0), or this one
@@ -557,12 +561,13 @@ class LatencyCompensation:
         extra["comp_thrust_scale"] = self.thrust_scale
         extra["comp_bias_x_m_s2"], extra["comp_bias_y_m_s2"] = float(self.bias[0]), float(self.bias[1])
         extra["comp_nonfinite_predictions"] = self.nonfinite_predictions
+        extra["comp_nonfinite_inputs"] = self.nonfinite_inputs
         if self.kalman is not None:
             extra["comp_kalman_rejected"] = self.kalman.n_rejected
         self.info = ControllerInfo(
             solve_time_s=inner_info.solve_time_s,
             status=inner_info.status,
-            fallback=inner_info.fallback,
+            fallback=inner_info.fallback or not finite,
             extra=extra,
         )
         return u
