@@ -73,6 +73,7 @@ from sandbox.control.lqr import WaypointTracker
 from sandbox.geometry import Footprint
 from sandbox.model import heat as heat_law
 from sandbox.model.layout import POS
+from sandbox.options import check_choice, check_range
 from sandbox.planning import shortest_paths
 from sandbox.scenario import Scenario
 
@@ -440,6 +441,16 @@ def plan_tour(
     return plan, road
 
 
+def _check_tracker_numbers(
+    owner: str, inflation_m: float, accel_m_s2: float, speed_m_s: float | None, tolerance_m: float
+) -> None:
+    """The numbers every baseline tour shares: ValueError naming the one out of range."""
+    check_range(inflation_m, f"{owner}.inflation_m", 0.0)
+    check_range(accel_m_s2, f"{owner}.accel_m_s2", 0.0, strict=True)
+    check_range(speed_m_s, f"{owner}.speed_m_s", 0.0, strict=True, optional=True)
+    check_range(tolerance_m, f"{owner}.tolerance_m", 0.0, strict=True)
+
+
 class TSPTour(WaypointTracker):
     """The shortest-period cyclic tour over the reachable POIs, flown at the speed bound.
 
@@ -460,10 +471,9 @@ class TSPTour(WaypointTracker):
         tolerance_m: float = 0.15,
     ):
         super().__init__(speed_m_s=speed_m_s, tolerance_m=tolerance_m, loop=True, accel_m_s2=accel_m_s2)
-        if entry not in ("simulate", "nearest"):
-            raise ValueError(f"entry must be 'simulate' or 'nearest', got {entry!r}")
-        if inflation_m < 0 or accel_m_s2 <= 0 or (speed_m_s is not None and speed_m_s <= 0):
-            raise ValueError("inflation_m >= 0, accel_m_s2 > 0 and speed_m_s > 0 are required")
+        check_choice(entry, ("simulate", "nearest"), "TSPTour.entry")
+        _check_tracker_numbers("TSPTour", inflation_m, accel_m_s2, speed_m_s, tolerance_m)
+        check_range(horizon_s, "TSPTour.horizon_s", 0.0, strict=True, optional=True)
         self.inflation_m, self.entry, self.horizon_s = inflation_m, entry, horizon_s
         self._speed_setting = speed_m_s
         self.plan: TourPlan | None = None
@@ -519,8 +529,9 @@ class Greedy(WaypointTracker):
         tolerance_m: float = 0.15,
     ):
         super().__init__(speed_m_s=speed_m_s, tolerance_m=tolerance_m, loop=False, accel_m_s2=accel_m_s2)
-        if hysteresis < 0 or check_period_s <= 0 or inflation_m < 0 or accel_m_s2 <= 0:
-            raise ValueError("hysteresis >= 0, check_period_s > 0, inflation_m >= 0 and accel_m_s2 > 0 are required")
+        check_range(hysteresis, f"{type(self).__name__}.hysteresis", 0.0)
+        check_range(check_period_s, f"{type(self).__name__}.check_period_s", 0.0, strict=True)
+        _check_tracker_numbers(type(self).__name__, inflation_m, accel_m_s2, speed_m_s, tolerance_m)
         self.hysteresis, self.check_period_s, self.inflation_m = hysteresis, check_period_s, inflation_m
         self._speed_setting = speed_m_s
         self.decisions: list[Decision] = []
@@ -612,10 +623,8 @@ class GreedyArrival(Greedy):
 
     def __init__(self, time_weight_per_s: float | None = None, prediction_dt_s: float = 0.1, **settings: Any):
         super().__init__(**settings)
-        if time_weight_per_s is not None and time_weight_per_s < 0:
-            raise ValueError(f"time_weight_per_s must be >= 0, got {time_weight_per_s}")
-        if prediction_dt_s <= 0:
-            raise ValueError(f"prediction_dt_s must be positive, got {prediction_dt_s}")
+        check_range(time_weight_per_s, "GreedyArrival.time_weight_per_s", 0.0, optional=True)
+        check_range(prediction_dt_s, "GreedyArrival.prediction_dt_s", 0.0, strict=True)
         self._time_weight_arg, self.prediction_dt_s = time_weight_per_s, prediction_dt_s
 
     def reset(self, scenario: Scenario) -> None:

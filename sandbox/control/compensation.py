@@ -105,12 +105,14 @@ from sandbox.control.estimation import (
 from sandbox.model.layout import EULER, N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.model.rotations import rotation_zyx
+from sandbox.options import settings_class
 from sandbox.scenario import Scenario
 
 #: latency_steps = "auto": how many of the last observations are filtered again under a new k (2 s).
 _REPLAY_PERIODS = 40
 
 
+@settings_class
 @dataclass(frozen=True)
 class CompensationSettings:
     """Settings of the latency compensation; every field is checked when the object is built.

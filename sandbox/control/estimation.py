@@ -56,6 +56,7 @@ import numpy as np
 
 from sandbox.model.layout import EULER, EULER_RATE, N_INPUT, N_STATE, POS, TAU, VEL, S
 from sandbox.model.quadrotor import QuadrotorModel
+from sandbox.options import settings_class
 
 #: The augmented state: iota (layout S), then the bias d (x, y, z), m/s^2.
 BIAS = slice(N_STATE, N_STATE + 3)
@@ -68,6 +69,7 @@ GAINS = ("scheduled", "full")
 _YAW_PAIRS: tuple[tuple[int, int], ...] = ((int(S.X), int(S.Y)), (int(S.VX), int(S.VY)), (N_STATE, N_STATE + 1))
 
 
+@settings_class
 @dataclass(frozen=True)
 class KalmanSettings:
     """The EKF's noise model (standard deviations); every field is checked when the object is built.
@@ -427,6 +429,7 @@ class KalmanEstimator:
         return K, P
 
 
+@settings_class
 @dataclass(frozen=True)
 class LatencyIdentificationSettings:
     """How `LatencyIdentifier` decides the plant's input delay (whole control periods) from the

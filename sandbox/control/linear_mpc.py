@@ -54,6 +54,7 @@ import scipy.linalg
 from sandbox.control.base import ControllerInfo, Observation
 from sandbox.model.layout import N_INPUT, N_STATE, POS, S, make_state
 from sandbox.model.quadrotor import QuadrotorModel
+from sandbox.options import as_points, check_choice, did_you_mean, settings_class
 from sandbox.params import Params
 from sandbox.scenario import Scenario
 
@@ -69,6 +70,7 @@ CostFn = Callable[..., cp.Expression]
 # ================================================================================================
 # Settings
 # ================================================================================================
+@settings_class
 @dataclass(frozen=True)
 class LinearMPCSettings:
     """Choices of the linear MPC (everything else comes from the scenario's Params).
@@ -88,11 +90,23 @@ class LinearMPCSettings:
     solver: str = "CLARABEL"  # any CVXPY QP solver: "CLARABEL", "OSQP", ...
     solver_options: dict = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        self.validate()
+
     def validate(self) -> LinearMPCSettings:
+        """Raise ValueError naming the field and what it takes; return self when all are valid."""
         if self.steps < 1:
             raise ValueError(f"LinearMPCSettings.steps must be at least 1, got {self.steps}")
-        if self.terminal not in ("dare", "q"):
-            raise ValueError(f"LinearMPCSettings.terminal must be 'dare' or 'q', got {self.terminal!r}")
+        check_choice(self.terminal, ("dare", "q"), "LinearMPCSettings.terminal")
+        for name in ("slack_weight", "slack_weight_quad"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"LinearMPCSettings.{name} must be >= 0, got {getattr(self, name)}")
+        installed = cp.installed_solvers()
+        if self.solver.upper() not in installed:
+            raise ValueError(
+                f"LinearMPCSettings.solver must be a CVXPY solver installed here, one of {', '.join(installed)}, "
+                f"got {self.solver!r}{did_you_mean(self.solver.upper(), installed)}"
+            )
         if self.q_iota is not None and len(self.q_iota) != N_STATE:
             raise ValueError(f"LinearMPCSettings.q_iota needs {N_STATE} weights, got {len(self.q_iota)}")
         if self.r_u is not None and len(self.r_u) != N_INPUT:
@@ -419,7 +433,7 @@ class LinearMPC:
     ):
         base = settings or LinearMPCSettings()
         self.settings = LinearMPCSettings(**{**base.__dict__, **changes}).validate()
-        self._waypoints_arg = None if waypoints_m is None else np.asarray(waypoints_m, dtype=float).reshape(-1, 3)
+        self._waypoints_arg = None if waypoints_m is None else as_points(waypoints_m, 3, "LinearMPC.waypoints_m")
         self.tolerance_m, self.loop = tolerance_m, loop
         self._dynamics, self._cost, self._augment = dynamics, cost, augment
         self.record = record  # keep every MPCSolution in self.history (lessons, tests)

@@ -35,10 +35,12 @@ import scipy.linalg
 from sandbox.control.base import ControllerInfo, Observation
 from sandbox.model.layout import N_STATE, POS, S, make_state
 from sandbox.model.quadrotor import QuadrotorModel
+from sandbox.options import as_points, settings_class
 from sandbox.params import Params
 from sandbox.scenario import Scenario
 
 
+@settings_class
 @dataclass(frozen=True)
 class LQRWeights:
     """Diagonal weights of the discrete LQR (units: per squared state / input unit)."""
@@ -116,7 +118,7 @@ class WaypointTracker:
         accel_m_s2: float = 0.5,
         loop_start: int = 0,
     ):
-        self._waypoints_arg = None if waypoints_m is None else np.asarray(waypoints_m, dtype=float).reshape(-1, 3)
+        self._waypoints_arg = None if waypoints_m is None else as_points(waypoints_m, 3, "waypoints_m")
         self._speed_arg = speed_m_s
         self.tolerance_m = tolerance_m
         self.loop = loop

@@ -59,7 +59,7 @@ from sandbox.control.solve import Backend, Guess, SolveResult, SolveStatus
 from sandbox.model.layout import S, ZetaLayout, poi_vector
 from sandbox.model.ocp import D_BACKOFF_M, OCP, PAPER_STEP_S, SLACK_WEIGHT_IOTA
 from sandbox.model.quadrotor import QuadrotorModel
-from sandbox.options import check_choice, did_you_mean
+from sandbox.options import check_choice, did_you_mean, settings_class
 from sandbox.params import Params
 from sandbox.planning import GeodesicGuide
 from sandbox.scenario import Scenario, collision_radius_m
@@ -94,6 +94,7 @@ CostToGo = Literal["none", "geodesic"]
 IotaName = Literal["X", "Y", "Z", "PHI", "THETA", "PSI", "VX", "VY", "VZ", "PHI_DOT", "THETA_DOT", "PSI_DOT"]
 
 
+@settings_class
 @dataclass(frozen=True)
 class NMPCSettings:
     """Formulation choices that belong to the NMPC alone, checked when the object is built.

@@ -45,42 +45,55 @@ class ControllerNotAvailable(ValueError):
     """The controller is registered but its module or class does not exist (yet)."""
 
 
+def _build(cls: type, name: str, settings: dict[str, Any], fields_of: type | None = None):
+    """cls(**settings), after refusing a keyword cls does not take and a value of the wrong type
+    (sandbox.options.check_keywords: the name, the closest and every known one). `fields_of`: the
+    settings dataclass cls's ``**changes`` feed, whose fields are keywords too."""
+    from sandbox.options import check_keywords
+
+    check_keywords(cls, settings, "", fields_of)  # make_controller names the controller
+    return cls(**settings)
+
+
 def _baseline(settings: dict[str, Any]):
     from sandbox.control.lqr import WaypointTracker
 
-    return WaypointTracker(**settings)
+    return _build(WaypointTracker, "baseline", settings)
 
 
 def _hover(settings: dict[str, Any]):
     from sandbox.control.lqr import HoldPosition
 
-    return HoldPosition(**settings)
+    return _build(HoldPosition, "hover", settings)
 
 
 def _tsp(settings: dict[str, Any]):
     from sandbox.control.baselines import TSPTour
 
-    return TSPTour(**settings)
+    return _build(TSPTour, "tsp", settings)
 
 
 def _greedy(settings: dict[str, Any]):
     from sandbox.control.baselines import Greedy
 
-    return Greedy(**settings)
+    return _build(Greedy, "greedy", settings)
 
 
 def _greedy_arrival(settings: dict[str, Any]):
     from sandbox.control.baselines import GreedyArrival
 
-    return GreedyArrival(**settings)
+    return _build(GreedyArrival, "greedy-arrival", settings)
 
 
-def _optional(name: str, module: str, cls: str) -> Callable[[dict[str, Any]], Any]:
-    """A factory importing module.cls when called; ControllerNotAvailable if either is missing."""
+def _optional(name: str, module: str, cls: str, fields_of: str | None = None) -> Callable[[dict[str, Any]], Any]:
+    """A factory importing module.cls when called; ControllerNotAvailable if either is missing.
+    `fields_of`: the name, in the same module, of the settings class cls's ``**changes`` feed."""
 
     def factory(settings: dict[str, Any]):
         try:
-            found = getattr(importlib.import_module(module), cls)
+            imported = importlib.import_module(module)
+            found = getattr(imported, cls)
+            settings_cls = getattr(imported, fields_of) if fields_of else None
         except ModuleNotFoundError as exc:
             if exc.name != module:  # the module exists but one of its imports does not
                 raise ControllerNotAvailable(
@@ -93,15 +106,15 @@ def _optional(name: str, module: str, cls: str) -> Callable[[dict[str, Any]], An
             raise ControllerNotAvailable(
                 f"controller '{name}' is not available yet ({module.replace('.', '/')}.py has no class {cls})"
             ) from exc
-        return found(**settings)
+        return _build(found, name, settings, settings_cls)
 
     return factory
 
 
 def _linear_mpc(settings: dict[str, Any]):
-    from sandbox.control.linear_mpc import LinearMPC
+    from sandbox.control.linear_mpc import LinearMPC, LinearMPCSettings
 
-    return LinearMPC(**settings)
+    return _build(LinearMPC, "linear_mpc", settings, LinearMPCSettings)
 
 
 CONTROLLERS: dict[str, tuple[Callable[[dict[str, Any]], Any], str]] = {
@@ -111,9 +124,9 @@ CONTROLLERS: dict[str, tuple[Callable[[dict[str, Any]], Any], str]] = {
     "tsp": (_tsp, "shortest-period cyclic tour over the reachable POIs (obstacle-aware), at the speed bound"),
     "greedy": (_greedy, "fly to the hottest POI, re-target on arrival, dwell with hysteresis"),
     "greedy-arrival": (_greedy_arrival, "greedy on the heat expected on arrival minus the flight time"),
-    "nmpc": (_optional("nmpc", "sandbox.control.nmpc", "NMPC"), "the paper's NMPC (CasADi/IPOPT)"),
+    "nmpc": (_optional("nmpc", "sandbox.control.nmpc", "NMPC", "NMPCSettings"), "the paper's NMPC (CasADi/IPOPT)"),
     "scp_mpc": (
-        _optional("scp_mpc", "sandbox.control.scp_mpc", "SCPHeatMPC"),
+        _optional("scp_mpc", "sandbox.control.scp_mpc", "SCPHeatMPC", "SCPSettings"),
         "heat MPC by sequential convex programming (CVXPY QP per step, linearised heat, trust region)",
     ),
 }
@@ -252,7 +265,7 @@ def make_controller(name: str, settings: dict[str, Any] | None = None, safety: A
         controller = factory(settings)
     except ControllerNotAvailable:
         raise
-    except TypeError as exc:
+    except TypeError as exc:  # a SettingError too (sandbox/options.py): its message names the setting
         raise ValueError(f"bad settings for controller '{name}': {exc}") from exc
     if safety is None or safety is False:
         return controller

@@ -58,7 +58,7 @@ from sandbox.control.lqr import HoverLQR, LQRWeights
 from sandbox.model.layout import EULER_RATE, N_INPUT, S, U, make_state
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.model.rotations import euler_rate_matrix, rotation_zyx
-from sandbox.options import check_choice
+from sandbox.options import check_choice, settings_class
 from sandbox.scenario import Scenario
 
 FilterKind = Literal["cbf-qp", "none"]
@@ -93,6 +93,7 @@ TRIGGERS = ("nonfinite", "exception", "fallback", "tilt", "rate", "speed", "alti
 # ================================================================================================
 # Settings
 # ================================================================================================
+@settings_class
 @dataclass(frozen=True)
 class SafetySettings:
     """Settings of the safety layer; every field is checked when the object is built.

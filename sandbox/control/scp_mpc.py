@@ -54,6 +54,7 @@ from sandbox.control.base import ControllerInfo, Observation
 from sandbox.control.linear_mpc import USABLE_STATUSES, LinearModel, is_dpp
 from sandbox.model.heat import POIGains
 from sandbox.model.layout import N_INPUT, N_STATE, S, make_state
+from sandbox.options import settings_class
 from sandbox.params import HeatParams, Params
 from sandbox.scenario import Scenario
 
@@ -64,6 +65,7 @@ HeatJacobianFn = Callable[[np.ndarray, np.ndarray, POIGains, HeatParams], tuple]
 # ================================================================================================
 # Settings
 # ================================================================================================
+@settings_class
 @dataclass(frozen=True)
 class SCPSettings:
     """Choices of the SCP heat MPC (the drone, bounds and heat law come from the scenario)."""

@@ -56,7 +56,7 @@ from gymnasium import spaces
 from sandbox.control.base import Observation
 from sandbox.log import RunData, RunRecorder, package_versions
 from sandbox.model.layout import N_INPUT, N_STATE, POS, S, ZetaLayout, make_state
-from sandbox.options import check_choice
+from sandbox.options import check_choice, settings_class
 from sandbox.scenario import Scenario, load_scenario
 from sandbox.sim.plant import StepReport
 from sandbox.sim.simulation import Simulation
@@ -70,6 +70,7 @@ TerminalCost = Literal["worst-heat", "none"]
 FAILURE_CODES = ("non-finite", "below-floor", "left-map", "contact")
 
 
+@settings_class
 @dataclass(frozen=True)
 class EnvSettings:
     """The choices an environment makes on top of its scenario (each checked when built).

@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from sandbox.model.layout import EULER, EULER_RATE, N_INPUT, N_STATE, POS, VEL, S, U
+from sandbox.options import settings_class
 from sandbox.params import InvalidParameter, Params, replace_fields
 
 #: SeedSequence stream of each random disturbance (never renumber: it would change the draws).
@@ -73,6 +74,7 @@ def _check_positive(section: str, obj: Any, names: tuple[str, ...]) -> None:
             raise InvalidParameter(f"disturbances.{section}.{name} must be positive, got {value}")
 
 
+@settings_class
 @dataclass(frozen=True)
 class WindSettings:
     """Mean wind plus Gauss-Markov gusts, applied as linear drag on the body."""
@@ -90,6 +92,7 @@ class WindSettings:
         _check_positive("wind", self, ("gust_time_constant_s",))
 
 
+@settings_class
 @dataclass(frozen=True)
 class MismatchSettings:
     """Plant parameters as multiples of the nominal ones the controllers assume (1 = nominal)."""
@@ -107,6 +110,7 @@ class MismatchSettings:
         _check_positive("mismatch", self, tuple(f.name for f in dataclasses.fields(self)))
 
 
+@settings_class
 @dataclass(frozen=True)
 class ActuatorSettings:
     """Rotor dynamics the controllers do not model."""
@@ -122,6 +126,7 @@ class ActuatorSettings:
         _check_nonnegative("actuators", self, ("rotor_lag_s", "thrust_noise_std_n"))
 
 
+@settings_class
 @dataclass(frozen=True)
 class EstimationSettings:
     """Noise and bias on the state the controller observes (layout S groups)."""
@@ -162,6 +167,7 @@ class EstimationSettings:
         _check_nonnegative("estimation", self, self.STD_FIELDS)
 
 
+@settings_class
 @dataclass(frozen=True)
 class LatencySettings:
     """Delay between the controller's command and the plant."""
@@ -178,6 +184,7 @@ class LatencySettings:
             raise InvalidParameter(f"disturbances.latency.periods must be >= 0, got {self.periods}")
 
 
+@settings_class
 @dataclass(frozen=True)
 class DisturbanceSettings:
     """Every disturbance of a run, by kind (`[disturbances.<kind>]` tables); all off by default."""
