@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, check_writable, parse_set
+from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, check_controller_sets, output_folder, parse_set
 from sandbox.metrics import METRICS, format_value, jsonable, patrol_metrics
 from sandbox.scenario import Scenario
 from sandbox.sweep import Case, CaseProgress, CaseResult, Runner, RunnerError, SerialRunner, make_runner
@@ -744,14 +744,23 @@ def start_runner(args) -> Runner:
 
 
 def cmd_compare(args) -> int:
-    from sandbox.log import RunDirError
-    from sandbox.scenario import ScenarioError
 
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     if not names:
         raise CLIError("--controllers needs at least one name, e.g. --controllers tsp,greedy,hover")
-    out = Path(args.out)
-    check_writable(out)
+    with output_folder(Path(args.out)) as out:  # removed again if a bad input is found below
+        return _compare(args, names, out)
+
+
+def _compare(args, names: list[str], out: Path) -> int:
+    from sandbox.log import RunDirError
+    from sandbox.scenario import ScenarioError, load_scenario
+
+    try:
+        overrides = parse_set(args.set)
+        check_controller_sets(overrides, [load_scenario(s, overrides) for s in args.scenarios])
+    except (ScenarioError, KeyError, TypeError, ValueError) as exc:
+        raise CLIError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from exc
     try:
         usable, unavailable = check_controllers(names)
     except ValueError as exc:

@@ -24,7 +24,15 @@ import sys
 from pathlib import Path
 
 from sandbox.claims import TABLES, Claim, check_run, claims_markdown, free_space_scenario
-from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, Progress, check_writable, parse_set
+from sandbox.cli.common import (
+    EXIT_OK,
+    EXIT_RUN_FAILED,
+    CLIError,
+    Progress,
+    check_controller_sets,
+    output_folder,
+    parse_set,
+)
 
 SCENARIOS = ("conglomerate", "distributed", "wall", "obstacle", "arena")
 
@@ -61,8 +69,15 @@ def reproduce(
     from sandbox.verdict import attach_verdict
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     loaded = [(name, load_scenario(name, overrides or {})) for name in scenarios]
+
+    def build(scenario):
+        ctrl_name = controller or default_controller_name(scenario.controller)  # behind the safety layer
+        return make_controller(ctrl_name, scenario_settings(scenario.controller, ctrl_name))
+
+    for _, scenario in loaded:  # a bad controller name or setting is refused before anything is written
+        build(scenario)
+    out.mkdir(parents=True, exist_ok=True)
     # the obstacle scenario's claim compares with the same POIs in free space
     labels = [label for name, sc in loaded for label in (name, *((f"{name}-free",) if _with_free(name, sc) else ()))]
     claims: list[Claim] = []
@@ -73,8 +88,7 @@ def reproduce(
             save_figure(make(), out / stem)
 
         def fly(scenario, label):
-            ctrl_name = controller or default_controller_name(scenario.controller)  # behind the safety layer
-            ctrl = make_controller(ctrl_name, scenario_settings(scenario.controller, ctrl_name))
+            ctrl = build(scenario)
             progress = progress_factory(label) if progress_factory else None
             data = run(scenario, ctrl, duration_s, seed=seed, progress=progress)
             verdict = attach_verdict(data)
@@ -151,10 +165,20 @@ def gallery_markdown(claims: list[Claim], run_dirs: dict[str, Path], out: Path) 
 
 
 def cmd_reproduce(args) -> int:
-    out = Path(args.out)
-    check_writable(out)
     if args.duration is not None and args.duration <= 0:
         raise CLIError(f"--duration must be positive, got {args.duration}")
+    with output_folder(Path(args.out)) as out:  # removed again if a bad input is found below
+        return _reproduce(args, out)
+
+
+def _reproduce(args, out: Path) -> int:
+    from sandbox.scenario import ScenarioError, load_scenario
+
+    try:  # a --set for a controller no scenario flies is checked too
+        overrides = parse_set(args.set)
+        check_controller_sets(overrides, [load_scenario(name, overrides) for name in SCENARIOS])
+    except (ScenarioError, KeyError) as exc:
+        raise CLIError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from exc
 
     def progress_factory(name):
         print(f"{name}:", file=sys.stderr)

@@ -28,6 +28,7 @@ function, so a distributed sweep runner can take its place.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -474,13 +475,13 @@ def _floats(text: str) -> list[float]:
 
 
 def cmd_robustness(args) -> int:
-    from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, parse_set
+    from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, output_folder, parse_set
     from sandbox.control.registry import CONTROLLERS, SAFE_PREFIX, is_registered
     from sandbox.options import did_you_mean
     from sandbox.scenario import ScenarioError, load_scenario
 
-    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
+    controllers = list(dict.fromkeys(c.strip() for c in args.controllers.split(",") if c.strip()))  # once each
+    kinds = list(dict.fromkeys(k.strip() for k in args.kinds.split(",") if k.strip()))
     if not controllers or not kinds:
         raise CLIError("--controllers and --kinds need at least one name each")
     for name in controllers:
@@ -521,13 +522,15 @@ def cmd_robustness(args) -> int:
             table = table.setdefault(part, {})
         table[leaf] = value
     t0 = time.perf_counter()
-    try:
-        result = robustness(
-            scenarios, controllers, kinds, levels, args.duration, args.seed, args.jobs, None if args.quiet else show,
-            controller_settings,
-        )  # fmt: skip
-    except ValueError as exc:
-        raise CLIError(str(exc)) from exc
+    # an unwritable --out is refused now, not after the matrix is flown (and removed on an error)
+    with output_folder(Path(args.out)) if args.out else contextlib.nullcontext():
+        try:
+            result = robustness(
+                scenarios, controllers, kinds, levels, args.duration, args.seed, args.jobs,
+                None if args.quiet else show, controller_settings,
+            )  # fmt: skip
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
     text = "\n".join(table_lines(result))
     print(text)  # noqa: T201
     print(f"\n{len(result.cells)} runs in {time.perf_counter() - t0:.0f} s wall")  # noqa: T201

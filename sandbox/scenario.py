@@ -261,6 +261,8 @@ def _resolve(name_or_path: str | Path) -> Path:
     is_path = isinstance(name_or_path, Path) or text.endswith(".toml") or "/" in text or "\\" in text
     if is_path:
         path = Path(name_or_path).expanduser().resolve()
+        if path.is_dir():
+            raise ScenarioError(f"{path}: is a folder; give a scenario .toml file (or a name from `recon list`)")
         if not path.is_file():
             raise ScenarioError(f"{path}: scenario file not found")
         return path
@@ -280,6 +282,10 @@ def _read_toml(path: Path) -> dict[str, Any]:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{path}: TOML syntax error: {err}") from None
+    except UnicodeDecodeError as err:  # a binary file: TOML is UTF-8 text
+        raise ScenarioError(
+            f"{path}: not a TOML text file (byte 0x{err.object[err.start]:02x} at offset {err.start} is not UTF-8)"
+        ) from None
     except OSError as err:
         raise ScenarioError(f"{path}: cannot read the file: {err.strerror}") from None
 

@@ -654,7 +654,8 @@ def make_runner(jobs: int = 1, scheduler: str | None = None, background: bool = 
     jobs : int
         1 (default): serial, no Dask; N > 1: a local Dask cluster of N worker processes.
     scheduler : str, optional
-        An existing Dask scheduler's address (``tcp://host:port``); then `jobs` is ignored.
+        An existing Dask scheduler's address (``tcp://host:port``); then `jobs` must be 1 (its
+        workers fly the runs).
     background : bool
         Start a local cluster in the background (:class:`DaskRunner`).
 
@@ -666,10 +667,16 @@ def make_runner(jobs: int = 1, scheduler: str | None = None, background: bool = 
     Raises
     ------
     ValueError
-        For `jobs` < 1 or a scheduler address without a scheme (``tcp://``, ``tls://``, ...).
+        For `jobs` < 1, `jobs` > 1 with a scheduler, or a scheduler address without a scheme
+        (``tcp://``, ``tls://``, ...).
     """
     if not (isinstance(jobs, int) and jobs >= 1):
         raise ValueError(f"--jobs must be a positive whole number, got {jobs!r}")
+    if scheduler is not None and jobs != 1:
+        raise ValueError(
+            f"--jobs {jobs} and --scheduler {scheduler} exclude each other: --jobs starts a local cluster, "
+            "--scheduler uses the workers of an existing one; give one of them"
+        )
     if scheduler is not None:
         if "://" not in scheduler or not scheduler.split("://", 1)[1]:
             raise ValueError(f"--scheduler needs an address like tcp://host:8786, got '{scheduler}'")

@@ -83,10 +83,25 @@ def load_states(path: str | Path = STATES_PATH) -> list[Segment]:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no bench states at {path}; record them with `recon bench --record-states {path}`")
-    with np.load(path) as z:
-        return [
-            Segment(
-                str(name), str(scen), z[f"{name}/t_s"], z[f"{name}/state"], z[f"{name}/distances_m"], z[f"{name}/heat"]
-            )
-            for name, scen in zip(z["segments"], z["scenarios"], strict=True)
-        ]
+    what = f"{path}: not a bench states file (an .npz that `recon bench --record-states` writes)"
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:  # empty, binary, text, a folder
+        raise ValueError(f"{what}: {getattr(exc, 'strerror', None) or exc}") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise ValueError(f"{what}: it holds one array, not the segments")
+    with z:
+        try:
+            return [
+                Segment(
+                    str(name),
+                    str(scen),
+                    z[f"{name}/t_s"],
+                    z[f"{name}/state"],
+                    z[f"{name}/distances_m"],
+                    z[f"{name}/heat"],
+                )
+                for name, scen in zip(z["segments"], z["scenarios"], strict=True)
+            ]
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"{what}: {exc}") from None

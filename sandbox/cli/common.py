@@ -116,6 +116,13 @@ class Parser(argparse.ArgumentParser):
             kwargs["type"] = NUMERIC_FLAGS.get(dest, Number(integer=kind is int))
         return super().add_argument(*args, **kwargs)
 
+    def _get_values(self, action, arg_strings):
+        # Python 3.11's argparse drops a lone '--' value ("--duration=--") and hands the flag an
+        # empty list instead of an error: refuse it as a missing value
+        if action.nargs is None and action.option_strings and arg_strings == ["--"]:
+            self.error(f"argument {'/'.join(action.option_strings)}: expected a value, got '--'")
+        return super()._get_values(action, arg_strings)
+
     def error(self, message: str):  # argparse's usage block + message, made one line
         message = re.sub(r"^argument ([^:]+): ", r"\1 ", one_line(message))  # "--duration must be positive"
         self.exit(EXIT_USER_ERROR, f"recon: error: {message} (see {self.prog} --help)\n")
@@ -267,6 +274,47 @@ def check_writable(out: Path) -> None:
         raise CLIError(str(exc)) from exc
 
 
+@contextlib.contextmanager
+def output_folder(out: Path):
+    """`check_writable(out)` at once (an unwritable --out is refused before any work), and when the
+    block raises (a bad input found later, Ctrl-C), the folders this created removed again while
+    still empty: a refused command leaves nothing behind."""
+    out = Path(out)
+    missing = [p for p in (out, *out.parents) if not p.exists()]  # deepest first
+    check_writable(out)
+    try:
+        yield out
+    except BaseException:
+        for folder in missing:
+            try:
+                folder.rmdir()
+            except OSError:  # not empty (something was written), or gone: keep the rest
+                break
+        raise
+
+
+def check_controller_sets(overrides: dict[str, Any], scenarios: Sequence[Any]) -> None:
+    """Build every registered controller a `controller.NAME.KEY=VALUE` override names, with each
+    scenario's settings for it, so that a misspelt key or a bad value is refused before anything
+    flies: a controller checks its settings when it is built, and one that is not flown would
+    otherwise ignore them. CLIError naming the override."""
+    named = sorted({k.split(".")[1] for k in overrides if k.startswith("controller.") and k.count(".") >= 2})
+    if not named:
+        return
+    from sandbox.control.registry import ControllerNotAvailable, is_registered, make_controller, scenario_settings
+
+    for name in named:
+        if not is_registered(name):  # a user's class (module:Class) reads its own table
+            continue
+        for scenario in scenarios:
+            try:
+                make_controller(name, scenario_settings(scenario.controller, name))
+            except ControllerNotAvailable:
+                continue
+            except (ValueError, TypeError) as exc:
+                raise CLIError(f"--set controller.{name}.*: {one_line(exc)}") from exc
+
+
 def summary_text(run, visit_radius_m: float = 1.0) -> str:
     """The run summary `recon run` prints: solve time, heat, visits, patrol metrics, bounds, and
     last the verdict line (run.meta["verdict"] if recorded, else computed; sandbox/verdict.py)."""
@@ -362,6 +410,8 @@ __all__ = [
     "parse_set",
     "Progress",
     "check_writable",
+    "check_controller_sets",
+    "output_folder",
     "summary_text",
     "write_figures",
 ]

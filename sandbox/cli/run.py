@@ -14,6 +14,7 @@ from sandbox.cli.common import (
     EXIT_USER_ERROR,
     CLIError,
     Progress,
+    check_controller_sets,
     check_duration,
     note_warning_shown,
     parse_set,
@@ -137,6 +138,7 @@ def cmd_run(args) -> int:
     from sandbox.log import claim_run_dir
 
     scenario = _load(args.scenario, args.set)
+    check_controller_sets(parse_set(args.set), [scenario])  # a --set for a controller not flown too
     from sandbox.control.registry import default_controller_name
 
     name = args.controller or default_controller_name(scenario.controller)  # the default: behind the layer

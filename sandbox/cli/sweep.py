@@ -20,22 +20,27 @@ import json
 import sys
 from pathlib import Path
 
-from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, check_writable, parse_set
+from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, check_controller_sets, output_folder, parse_set
 
 
 def cmd_sweep(args) -> int:
-    from sandbox.compare import heat_law_overrides, record_text, start_runner
-    from sandbox.plots import save_figure
-    from sandbox.plots.sweep import sweep_figure
-    from sandbox.scenario import ScenarioError
-    from sandbox.sweep import CaseProgress, RunnerError, check_metric, run_sweep
+    from sandbox.sweep import check_metric
 
-    out = Path(args.out)
     try:
         metric = check_metric(args.metric)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
-    check_writable(out)
+    with output_folder(Path(args.out)) as out:  # removed again if a bad input is found below
+        return _sweep(args, metric, out)
+
+
+def _sweep(args, metric: str, out: Path) -> int:
+    from sandbox.compare import heat_law_overrides, record_text, start_runner
+    from sandbox.plots import save_figure
+    from sandbox.plots.sweep import sweep_figure
+    from sandbox.scenario import ScenarioError, load_scenario
+    from sandbox.sweep import CaseProgress, RunnerError, run_sweep
+
     bar = CaseProgress()
 
     def progress(done: int, total: int, row) -> None:
@@ -44,6 +49,7 @@ def cmd_sweep(args) -> int:
 
     try:
         overrides = {**heat_law_overrides(args.heat_law), **parse_set(args.set)}
+        check_controller_sets(overrides, [load_scenario(args.scenario, overrides)])
         with start_runner(args) as runner:
             result = run_sweep(
                 args.scenario,
