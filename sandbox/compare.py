@@ -740,7 +740,10 @@ def start_runner(args) -> Runner:
         # a local cluster starts while the command loads its scenarios (RunnerError at the first map)
         return make_runner(args.jobs, args.scheduler, background=True)
     except (ValueError, RuntimeError, OSError) as exc:
-        raise CLIError(str(exc)) from exc
+        text = str(exc)
+        if args.scheduler and "--scheduler" not in text:  # Dask's own message does not say which flag
+            text = f"--scheduler '{args.scheduler}': {text}"
+        raise CLIError(text) from exc
 
 
 def cmd_compare(args) -> int:

@@ -340,6 +340,21 @@ def _name(value: Any, path: str) -> str:
     return text
 
 
+def _controller_name(value: Any, path: str) -> str:
+    """[controller] name: a registered controller (sandbox/control/registry.py, with its safe- and
+    comp- prefixes) or a user's module:Class / path.py:Class."""
+    text = _name(value, path)
+    from sandbox.control.registry import CONTROLLERS, is_registered
+
+    if ":" not in text and not is_registered(text):
+        raise _Invalid(
+            path,
+            f"unknown controller '{text}'{_did_you_mean(text, CONTROLLERS)}; choose one of: "
+            f"{', '.join(CONTROLLERS)} (with the prefixes safe- and comp- too), or module:Class",
+        )
+    return text
+
+
 def _one_line(value: Any, path: str) -> str:
     text = _string(value, path)
     if "\n" in text.strip():
@@ -678,7 +693,7 @@ def _controller(top: _Table, overrides: dict[str, Any] | None = None) -> dict[st
     'controller.name' and 'controller.<name>.<field>[.<field>...]' (the CLI's --set), so that
     `recon run` and `recon reproduce` reach a controller's settings as a scenario file does."""
     section = top.table(CONTROLLER)
-    controller: dict[str, Any] = {"name": section.get("name", _name, DEFAULT_CONTROLLER)}
+    controller: dict[str, Any] = {"name": section.get("name", _controller_name, DEFAULT_CONTROLLER)}
     for key, value in section.data.items():
         if key == "name":
             continue
@@ -693,7 +708,7 @@ def _controller(top: _Table, overrides: dict[str, Any] | None = None) -> dict[st
         where = f"override '{key}'"
         path = key.split(".")[1:]
         if path == ["name"]:
-            controller["name"] = _name(value, where)
+            controller["name"] = _controller_name(value, where)
             continue
         if len(path) < 2 or not all(path):
             raise _Invalid(

@@ -259,7 +259,7 @@ def f_run_toml(rng, ctx):
         return text.replace(old, new, 1)
 
     # a [controller.X] table is read when X flies: fly the controller the mutation names
-    flown = re.search(r"\[controller\.([\w-]+)\]", new)
+    flown = re.search(r"\[controller\.([\w-]+)[].]", new)
     argv = ["run", ctx.scenario(edit), *RUN, *_out(ctx)]
     if flown:
         argv[3] = flown.group(1)
@@ -591,22 +591,33 @@ def weird(rng: random.Random) -> str:
 
 
 def f_weird(rng, ctx):
-    w = weird(rng)
-    argv, needle = rng.choice(
-        [
-            (["run", w, *RUN, *_out(ctx)], "scenario"),
-            (["run", "wall", *RUN, "--out", w], "--out"),
-            (["run", "wall", "--controller", w, "--duration", "1", *_out(ctx)], "controller"),
-            (["run", "wall", *RUN, *_out(ctx), "--set", f"{w}=1"], "parameter"),
-            (["run", "wall", *RUN, *_out(ctx), "--record", w], "--record"),
-            (["figures", w], w.strip()[:20] or "run"),
-            (["compare", w, "--controllers", "hover", "--duration", "1", *_out(ctx)], "scenario"),
-            (["sweep", "wall", "--grid", f"{w}=1,2", "--duration", "1", *_out(ctx)], "--grid"),
-            (["grade", w], "submission"),
-            (["worlds", "generate", "--kind", "boxes", "--out", w], "--out"),
-        ]
-    )
-    return Case(argv, (needle, w.strip()[:20] or needle, "folder", "file"))
+    """A weird string as a name (scenario, controller, key, submission) or as an output path (where
+    only a NUL byte or a name too long are wrong: a folder may be called '  ' or 'wäll')."""
+    where = rng.choice(["name", "path"])
+    w = weird(rng) if where == "name" else rng.choice(["a\x00b", "x" * 5000, "é" * 300])
+    if where == "name":
+        argv, needle = rng.choice(
+            [
+                (["run", w, *RUN, *_out(ctx)], "scenario"),
+                (["run", "wall", "--controller", w, "--duration", "1", *_out(ctx)], "controller"),
+                (["run", "wall", *RUN, *_out(ctx), "--set", f"{w}=1"], ("parameter", "--set")),
+                (["figures", w], "run"),
+                (["compare", w, "--controllers", "hover", "--duration", "1", *_out(ctx)], "scenario"),
+                (["sweep", "wall", "--grid", f"{w}=1,2", "--duration", "1", *_out(ctx)], "--grid"),
+                (["grade", w], "submission"),
+            ]
+        )
+    else:
+        argv, needle = rng.choice(
+            [
+                (["run", "wall", *RUN, "--out", w], "--out"),
+                (["run", "wall", *RUN, *_out(ctx), "--record", w + ".gif"], "--record"),
+                (["worlds", "generate", "--kind", "boxes", "--out", w], "--out"),
+                (["sweep", "wall", "--grid", "heat.rate_factor=0.01", "--duration", "1", "--out", w], "--out"),
+            ]
+        )
+    needles = (needle,) if isinstance(needle, str) else needle
+    return Case(argv, (*needles, w.strip()[:20] or needles[0], "folder", "file", "name", "NUL byte"))
 
 
 def f_set_values(rng, ctx):
@@ -750,9 +761,9 @@ def test_every_command_has_a_family(tmp_path):
 
 def test_the_draw_is_seeded(tmp_path):
     """The same seed and index draw the same case (a failure's test id replays it)."""
-    (tmp_path / "a").mkdir()
-    (tmp_path / "b").mkdir()
     for index in range(CASES_PER_SEED):
-        fa, a = draw(3, index, tmp_path / "a")
-        fb, b = draw(3, index, tmp_path / "b")
-        assert fa == fb and [x.replace(str(tmp_path / "b"), str(tmp_path / "a")) for x in b.argv] == a.argv
+        roots = [tmp_path / f"a{index}", tmp_path / f"b{index}"]
+        for root in roots:
+            root.mkdir()
+        (fa, a), (fb, b) = (draw(3, index, root) for root in roots)
+        assert fa == fb and [x.replace(str(roots[1]), str(roots[0])) for x in b.argv] == a.argv

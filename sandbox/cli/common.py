@@ -268,10 +268,29 @@ def check_writable(out: Path) -> None:
     """Create the output folder `out` if needed; CLIError (one line) if nothing can be written there."""
     from sandbox.log import ensure_writable_dir
 
+    check_path_text(out, "--out")
     try:
         ensure_writable_dir(out)
     except OSError as exc:
         raise CLIError(str(exc)) from exc
+
+
+def check_path_text(path: str | Path, flag: str) -> None:
+    """CLIError for a path no file system takes: a NUL byte, or a name longer than the system's
+    limit (os.pathconf NAME_MAX, 255 bytes on Linux) or a path longer than PATH_MAX."""
+    text = os.fspath(path)
+    if "\x00" in text:
+        raise CLIError(f"{flag} {text!r}: a path cannot hold a NUL byte")
+    try:
+        name_max, path_max = os.pathconf("/", "PC_NAME_MAX"), os.pathconf("/", "PC_PATH_MAX")
+    except (OSError, ValueError, AttributeError):  # not POSIX: the usual limits
+        name_max, path_max = 255, 4096
+    long_part = next((p for p in Path(text).parts if len(os.fsencode(p)) > name_max), None)
+    if long_part is not None or len(os.fsencode(text)) >= path_max:
+        what = f"a name of {len(os.fsencode(long_part))} bytes" if long_part else f"{len(os.fsencode(text))} bytes"
+        raise CLIError(
+            f"{flag} '{text[:40]}...': {what}, past the system's limit ({name_max} per name, {path_max} in all)"
+        )
 
 
 @contextlib.contextmanager
@@ -410,6 +429,7 @@ __all__ = [
     "parse_set",
     "Progress",
     "check_writable",
+    "check_path_text",
     "check_controller_sets",
     "output_folder",
     "summary_text",

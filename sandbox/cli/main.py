@@ -84,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    nul = next((a for a in (sys.argv[1:] if argv is None else argv) if "\x00" in a), None)
+    if nul is not None:  # no path, name or value can hold one (the OS refuses it deep inside)
+        print(f"recon: error: the argument {nul!r} holds a NUL byte; remove it", file=sys.stderr)
+        return EXIT_USER_ERROR
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # a usage error (one line printed, status 2), --help or --version (0)

@@ -16,6 +16,7 @@ from sandbox.cli.common import (
     Progress,
     check_controller_sets,
     check_duration,
+    check_path_text,
     note_warning_shown,
     parse_set,
     sigterm_as_interrupt,
@@ -108,6 +109,7 @@ def check_gui() -> None:
 def check_record(record: str) -> Path:
     """The --record file, checked before flying: .gif or .mp4, its folder writable, and for .mp4
     an ffmpeg executable (sandbox/plots/animate.py looks for the same one)."""
+    check_path_text(record, "--record")
     path = Path(record)
     suffix = path.suffix.lower()
     if suffix not in (".gif", ".mp4"):
@@ -149,6 +151,7 @@ def cmd_run(args) -> int:
         check_gui()
     record = check_record(args.record) if args.record else None
     out = Path(args.out) if args.out else Path("runs") / f"{safe_component(scenario.name)}_{safe_component(label)}"
+    check_path_text(out, "--out")
     claimed = claim_run_dir(out, force=args.force)
     try:
         out = claimed.__enter__()
