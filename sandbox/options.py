@@ -248,7 +248,7 @@ def settings_class(cls: C) -> C:
             init(self, *args, **kwargs)
         except SettingError:
             raise
-        except TypeError as exc:  # e.g. "'<' not supported between 'str' and 'int'": say which field
+        except (TypeError, AttributeError) as exc:  # "'<' not supported between 'str' and 'int'": which field
             check_fields(cls, given)
             raise SettingError(f"{cls.__name__}: {exc}") from exc
         check_fields(cls, given)  # what the class's own checks let through
