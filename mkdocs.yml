@@ -63,6 +63,7 @@ markdown_extensions:
 
 nav:
   - Home: index.md
+  - The command line: cli.md
   - The paper:
       - The paper, as this project reads it: paper.md
       - Where the sandbox departs from it: deviations.md

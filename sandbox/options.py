@@ -303,8 +303,9 @@ def check_keywords(
     params, open_ended = keyword_parameters(func)
     fields = {f.name: f.default for f in dataclasses.fields(settings) if f.init} if settings is not None else {}
     if settings is not None or not open_ended:
-        known = list(dict.fromkeys([*params, *fields]))
-        unknown = sorted(set(kwargs) - set(known))
+        # the settings object itself (NMPC(settings=...)) is no key a table can give: not listed
+        known = list(dict.fromkeys([*(p for p in params if settings is None or p != "settings"), *fields]))
+        unknown = sorted(set(kwargs) - set(known) - set(params))
         if unknown:
             raise SettingError(
                 f"unknown {subject}'{unknown[0]}'{did_you_mean(unknown[0], known)}; known: {', '.join(known)}"

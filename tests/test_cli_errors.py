@@ -211,6 +211,55 @@ CASES = [
     ("bench-steps-zero", ["bench", "--steps", "0"], r"--steps must be >= 1, got 0"),
     ("unknown-flag", ["run", "wall", "--fly-fast"], r"unrecognized arguments: --fly-fast"),
     ("grade-missing-file", ["grade", "{tmp}/07_nothing.py"], r"submission not found: .*07_nothing\.py"),
+    (
+        "set-nmpc-unknown-field",
+        ["run", "wall", "--set", 'controller.nmpc.cost_to_goo="none"'],
+        (
+            r"--set controller\.nmpc\.cost_to_goo: bad settings for controller 'nmpc': unknown setting 'cost_to_goo' "
+            r"\(did you mean 'cost_to_go'\?\); known: preset, xy_pull, .*, cost_to_go, "
+        ),
+    ),
+    (
+        "toml-nmpc-unknown-field",
+        ["run", '{scenario:ctg.toml:[controller]\n=>[controller.nmpc]\ncost_to_goo = "none"\n\n[controller]\n}'],
+        r"bad settings for controller 'nmpc': unknown setting 'cost_to_goo' \(did you mean 'cost_to_go'\?\); known: ",
+    ),
+    (
+        "toml-nmpc-wrong-type",
+        ["run", '{scenario:mi.toml:[controller]\n=>[controller.nmpc]\nmax_iter = "many"\n\n[controller]\n}'],
+        r"NMPCSettings\.max_iter must be an integer >= 0, got 'many'",
+    ),
+    (
+        "set-controller-not-flown",
+        ["run", "wall", "--controller", "hover", "--set", 'controller.tsp.entri="nearest"'],
+        (
+            r"--set controller\.tsp\.entri: bad settings for controller 'tsp': unknown setting 'entri' "
+            r"\(did you mean 'entry'\?\); known: speed_m_s, accel_m_s2, inflation_m, entry, horizon_s, tolerance_m$"
+        ),
+    ),
+    (
+        "set-baseline-wrong-type",
+        ["run", "wall", "--controller", "tsp", "--set", 'controller.tsp.accel_m_s2="fast"'],
+        r"bad settings for controller 'tsp': setting 'accel_m_s2' must be a finite number, got 'fast'$",
+    ),
+    (
+        "toml-controller-name",
+        ["run", '{scenario:cn.toml:name = "nmpc"=>name = "nmcp"}'],
+        r"unknown controller 'nmcp' \(did you mean 'nmpc'\?\); choose one of: ",
+    ),
+    ("toml-folder", ["run", "{tmp}"], r"is a folder; give a scenario \.toml file"),
+    ("duration-dash-dash", ["run", "wall", "--duration=--"], r"--duration expected a value, got '--'"),
+    ("nul-byte", ["run", "wall\x00"], r"the argument 'wall\\x00' holds a NUL byte"),
+    (
+        "compare-jobs-and-scheduler",
+        ["compare", "wall", "--jobs", "2", "--scheduler", "tcp://127.0.0.1:1", "--out", "{tmp}/c"],
+        r"--jobs 2 and --scheduler tcp://127\.0\.0\.1:1 exclude each other",
+    ),
+    (
+        "reproduce-bad-controller-writes-nothing",
+        ["reproduce", "--controller", "tsq", "--out", "{tmp}/r"],
+        r"unknown controller 'tsq'",
+    ),
 ]
 
 
@@ -255,6 +304,7 @@ def test_bad_input_is_one_line_and_exit_2(argv, pattern, run_dir, tmp_path, caps
     assert lines[0].startswith("recon: error: ") and "Traceback" not in captured.err
     assert re.search(pattern, lines[0]), lines[0]
     assert not (tmp_path / "runs").exists()  # refused before anything was written
+    assert not (tmp_path / "c").exists() and not (tmp_path / "r").exists()  # no --out folder left behind
 
 
 def test_the_table_is_long_enough():

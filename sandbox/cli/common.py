@@ -331,7 +331,8 @@ def check_controller_sets(overrides: dict[str, Any], scenarios: Sequence[Any]) -
             except ControllerNotAvailable:
                 continue
             except (ValueError, TypeError) as exc:
-                raise CLIError(f"--set controller.{name}.*: {one_line(exc)}") from exc
+                keys = ", ".join(k for k in overrides if k.split(".")[1] == name)
+                raise CLIError(f"--set {keys}: {one_line(exc)}") from exc
 
 
 def summary_text(run, visit_radius_m: float = 1.0) -> str:
