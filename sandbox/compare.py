@@ -270,11 +270,10 @@ def check_controllers(names: Sequence[str]) -> tuple[list[str], dict[str, str]]:
     """(usable names, {unavailable name: reason}); ValueError for a name nobody registered."""
     from sandbox.cli.plugins import is_spec, load_class
     from sandbox.control.registry import (
-        CONTROLLERS,
-        SAFE_PREFIX,
         ControllerNotAvailable,
         is_registered,
         make_controller,
+        unknown_controller,
     )
 
     usable, unavailable = [], {}
@@ -288,10 +287,7 @@ def check_controllers(names: Sequence[str]) -> tuple[list[str], dict[str, str]]:
                 usable.append(name)
             continue
         if not is_registered(name):
-            raise ValueError(
-                f"unknown controller '{name}'; choose among: {', '.join(CONTROLLERS)} "
-                f"(any of them behind the safety layer with the prefix '{SAFE_PREFIX}')"
-            )
+            raise ValueError(unknown_controller(name, own=True))
         if name in usable or name in unavailable:
             continue
         try:

@@ -67,6 +67,8 @@ def check_known_keys(table: Any, known: Iterable[str], what: str) -> dict[str, A
     ``unknown safety setting 'd_saf' (did you mean 'd_safe_m'?); known: ...``, `what` being
     "safety setting" there.
     """
+    if table is not None and not isinstance(table, Mapping):
+        raise SettingError(f"{what}s must be given as a table (key = value), got {table!r}")
     table = dict(table or {})
     known = set(known)
     unknown = sorted(set(table) - known)
@@ -337,6 +339,19 @@ def check_range(value: Any, what: str, low: float | None = None, strict: bool = 
     return value
 
 
+def check_cvxpy_solver(name: Any, what: str) -> str:
+    """`name` if it is a CVXPY solver installed here (any case); else ValueError listing them."""
+    import cvxpy as cp
+
+    installed = cp.installed_solvers()
+    if not isinstance(name, str) or name.upper() not in installed:
+        hint = did_you_mean(name.upper(), installed) if isinstance(name, str) else ""
+        raise ValueError(
+            f"{what} must be a CVXPY solver installed here, one of {', '.join(installed)}, got {name!r}{hint}"
+        )
+    return name
+
+
 def as_points(value: Any, width: int, what: str) -> Any:
     """`value` as a float array of shape (K, width), K >= 1, every entry finite: e.g. waypoints
     (K, 3) in metres. SettingError naming `what` otherwise."""
@@ -358,6 +373,7 @@ __all__ = [
     "SettingError",
     "as_points",
     "check_choice",
+    "check_cvxpy_solver",
     "check_fields",
     "check_keywords",
     "check_known_keys",

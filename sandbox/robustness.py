@@ -476,8 +476,7 @@ def _floats(text: str) -> list[float]:
 
 def cmd_robustness(args) -> int:
     from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, output_folder, parse_set
-    from sandbox.control.registry import CONTROLLERS, SAFE_PREFIX, is_registered
-    from sandbox.options import did_you_mean
+    from sandbox.control.registry import is_registered, unknown_controller
     from sandbox.scenario import ScenarioError, load_scenario
 
     controllers = list(dict.fromkeys(c.strip() for c in args.controllers.split(",") if c.strip()))  # once each
@@ -486,10 +485,7 @@ def cmd_robustness(args) -> int:
         raise CLIError("--controllers and --kinds need at least one name each")
     for name in controllers:
         if not is_registered(name):
-            raise CLIError(
-                f"unknown controller '{name}'{did_you_mean(name, CONTROLLERS)}; choose among: "
-                f"{', '.join(CONTROLLERS)} (or any behind the safety layer with the prefix '{SAFE_PREFIX}')"
-            )
+            raise CLIError(unknown_controller(name))
     try:
         scenarios = [str(load_scenario(s).source) for s in args.scenario]
         levels = _floats(args.levels)

@@ -344,14 +344,10 @@ def _controller_name(value: Any, path: str) -> str:
     """[controller] name: a registered controller (sandbox/control/registry.py, with its safe- and
     comp- prefixes) or a user's module:Class / path.py:Class."""
     text = _name(value, path)
-    from sandbox.control.registry import CONTROLLERS, is_registered
+    from sandbox.control.registry import is_registered, unknown_controller
 
     if ":" not in text and not is_registered(text):
-        raise _Invalid(
-            path,
-            f"unknown controller '{text}'{_did_you_mean(text, CONTROLLERS)}; choose one of: "
-            f"{', '.join(CONTROLLERS)} (with the prefixes safe- and comp- too), or module:Class",
-        )
+        raise _Invalid(path, unknown_controller(text, own=True))
     return text
 
 

@@ -48,7 +48,13 @@ def _load(scenario_arg: str, sets: list[str]):
 def _controller(name: str, scenario, solver: str | None):
     """(controller, label) for a registered name or a module:Class / path.py:Class spec."""
     from sandbox.cli.plugins import is_spec, make_from_spec, spec_label
-    from sandbox.control.registry import CONTROLLERS, SAFE_PREFIX, is_registered, make_controller, scenario_settings
+    from sandbox.control.registry import (
+        SAFE_PREFIX,
+        is_registered,
+        make_controller,
+        scenario_settings,
+        unknown_controller,
+    )
 
     label = spec_label(name)
     settings = scenario_settings(scenario.controller, label if is_spec(name) else name)
@@ -63,11 +69,7 @@ def _controller(name: str, scenario, solver: str | None):
     if is_spec(name):
         return make_from_spec(name, settings), label
     if not is_registered(name):
-        raise CLIError(
-            f"unknown controller '{name}'; choose one of: {', '.join(CONTROLLERS)} (any of them behind "
-            f"the safety layer with the prefix '{SAFE_PREFIX}'), "
-            "or give your own as module:Class or path/to/file.py:Class"
-        )
+        raise CLIError(unknown_controller(name, own=True))
     try:
         return make_controller(name, settings), label
     except ValueError as exc:

@@ -54,7 +54,7 @@ import scipy.linalg
 from sandbox.control.base import ControllerInfo, Observation
 from sandbox.model.layout import N_INPUT, N_STATE, POS, S, make_state
 from sandbox.model.quadrotor import QuadrotorModel
-from sandbox.options import as_points, check_choice, did_you_mean, settings_class
+from sandbox.options import as_points, check_choice, check_cvxpy_solver, settings_class
 from sandbox.params import Params
 from sandbox.scenario import Scenario
 
@@ -101,12 +101,7 @@ class LinearMPCSettings:
         for name in ("slack_weight", "slack_weight_quad"):
             if getattr(self, name) < 0:
                 raise ValueError(f"LinearMPCSettings.{name} must be >= 0, got {getattr(self, name)}")
-        installed = cp.installed_solvers()
-        if self.solver.upper() not in installed:
-            raise ValueError(
-                f"LinearMPCSettings.solver must be a CVXPY solver installed here, one of {', '.join(installed)}, "
-                f"got {self.solver!r}{did_you_mean(self.solver.upper(), installed)}"
-            )
+        check_cvxpy_solver(self.solver, "LinearMPCSettings.solver")
         if self.q_iota is not None and len(self.q_iota) != N_STATE:
             raise ValueError(f"LinearMPCSettings.q_iota needs {N_STATE} weights, got {len(self.q_iota)}")
         if self.r_u is not None and len(self.r_u) != N_INPUT:

@@ -167,8 +167,10 @@ def _compensation_table(name: str, table: dict[str, Any] | None) -> dict[str, An
 
 
 def _strip_comp(name: str) -> str | None:
-    """The wrapped name of "comp-X" when X is registered, else None."""
-    if name.startswith(COMP_PREFIX) and is_registered(name[len(COMP_PREFIX) :]):
+    """The wrapped name of "comp-X" when X is registered and not itself "comp-..." (one
+    compensation: a second would predict the same delay twice), else None."""
+    inner = name[len(COMP_PREFIX) :]
+    if name.startswith(COMP_PREFIX) and not inner.startswith(COMP_PREFIX) and is_registered(inner):
         return name[len(COMP_PREFIX) :]
     return None
 
@@ -225,6 +227,20 @@ def scenario_settings(controller_tables: dict[str, Any], name: str) -> dict[str,
     return table(name)
 
 
+def unknown_controller(name: str, own: bool = False) -> str:
+    """The message for a controller name nobody registered: the closest name (prefixes included)
+    and every one; `own`: a user's module:Class is possible there too."""
+    from sandbox.options import did_you_mean
+
+    every = [p + n for p in ("", SAFE_PREFIX, COMP_PREFIX, COMP_PREFIX + SAFE_PREFIX) for n in CONTROLLERS]
+    return (
+        f"unknown controller '{name}'{did_you_mean(name, every)}; choose one of: {', '.join(CONTROLLERS)} "
+        f"(or behind the safety layer: {', '.join(SAFE_PREFIX + n for n in CONTROLLERS)}; in the latency "
+        f"compensation: {COMP_PREFIX}NAME, {COMP_PREFIX}{SAFE_PREFIX}NAME)"
+        + (", or your own as module:Class or path/to/file.py:Class" if own else "")
+    )
+
+
 def make_controller(name: str, settings: dict[str, Any] | None = None, safety: Any = None):
     """Build controller `name`; unknown names and settings raise ValueError saying what is valid.
 
@@ -256,10 +272,7 @@ def make_controller(name: str, settings: dict[str, Any] | None = None, safety: A
             )
         safety = table if table is not None else {}
     if name not in CONTROLLERS:
-        safe = ", ".join(SAFE_PREFIX + n for n in CONTROLLERS)
-        raise ValueError(
-            f"unknown controller '{name}'; choose one of: {', '.join(CONTROLLERS)} (or behind the safety layer: {safe})"
-        )
+        raise ValueError(unknown_controller(name))
     factory, _ = CONTROLLERS[name]
     try:
         controller = factory(settings)

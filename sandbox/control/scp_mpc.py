@@ -54,7 +54,7 @@ from sandbox.control.base import ControllerInfo, Observation
 from sandbox.control.linear_mpc import USABLE_STATUSES, LinearModel, is_dpp
 from sandbox.model.heat import POIGains
 from sandbox.model.layout import N_INPUT, N_STATE, S, make_state
-from sandbox.options import settings_class
+from sandbox.options import check_cvxpy_solver, settings_class
 from sandbox.params import HeatParams, Params
 from sandbox.scenario import Scenario
 
@@ -91,6 +91,7 @@ class SCPSettings:
             raise ValueError(
                 "SCPSettings: steps >= 1, dt_s > 0, trust_region_m > 0, iterations >= 1 and solve_every >= 1"
             )
+        check_cvxpy_solver(self.solver, "SCPSettings.solver")
         for name, n in (("q_iota", N_STATE), ("qf_iota", N_STATE), ("r_u", N_INPUT)):
             value = getattr(self, name)
             if value is not None and len(value) != n:
