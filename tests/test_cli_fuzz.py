@@ -20,6 +20,7 @@ this file now guards (docs/cli.md, "Errors").
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import random
 import re
@@ -767,3 +768,101 @@ def test_the_draw_is_seeded(tmp_path):
             root.mkdir()
         (fa, a), (fb, b) = (draw(3, index, root) for root in roots)
         assert fa == fb and [x.replace(str(roots[1]), str(roots[0])) for x in b.argv] == a.argv
+
+
+# --- the settings tables, through the registry -------------------------------------------------
+def _settings_schema() -> dict[str, dict[str, object]]:
+    """{controller name: {key: annotation}}: the keys a scenario's [controller.NAME] table may
+    hold, from the constructors' signatures and the settings classes, as the registry checks them."""
+    import typing
+
+    from sandbox.control.baselines import Greedy, GreedyArrival, TSPTour
+    from sandbox.control.compensation import CompensationSettings
+    from sandbox.control.linear_mpc import LinearMPC, LinearMPCSettings
+    from sandbox.control.lqr import HoldPosition, WaypointTracker
+    from sandbox.control.nmpc import NMPCSettings
+    from sandbox.control.safety import SafetySettings
+    from sandbox.control.scp_mpc import SCPSettings
+    from sandbox.options import keyword_parameters
+
+    def of(cls) -> dict[str, object]:
+        if dataclasses.is_dataclass(cls):
+            hints = typing.get_type_hints(cls)
+            return {f.name: hints[f.name] for f in dataclasses.fields(cls) if f.init}
+        params, _ = keyword_parameters(cls)
+        hints = {}
+        for klass in reversed(cls.__mro__[:-1]):
+            if "__init__" in vars(klass):
+                hints.update(typing.get_type_hints(klass.__init__))
+        return {name: hints.get(name) for name in params}
+
+    schema = {
+        "nmpc": of(NMPCSettings),
+        "linear_mpc": {**of(LinearMPCSettings), **{k: v for k, v in of(LinearMPC).items() if k == "tolerance_m"}},
+        "scp_mpc": of(SCPSettings),
+        "baseline": of(WaypointTracker),
+        "hover": of(HoldPosition),
+        "tsp": of(TSPTour),
+        "greedy": of(Greedy),
+        "greedy-arrival": of(GreedyArrival),
+    }
+    schema["safe-tsp"] = {**schema["tsp"], **{f"safety.{k}": v for k, v in of(SafetySettings).items()}}
+    schema["comp-hover"] = {**schema["hover"], **{f"compensation.{k}": v for k, v in of(CompensationSettings).items()}}
+    return schema
+
+
+def _wrong_value(annotation: object):
+    """A value of the wrong type for `annotation` (None: cannot tell, skip the key)."""
+    import typing
+
+    if annotation is None:
+        return None
+    parts = set(typing.get_args(annotation)) | {annotation}
+    origin = typing.get_origin(annotation)
+    if parts & {float, int} and bool not in parts:
+        return "1.0"  # a quoted number
+    if bool in parts:
+        return "yes"
+    if origin is typing.Literal or str in parts:
+        return 12345
+    if origin is tuple or tuple in parts or any(typing.get_origin(p) is tuple for p in parts):
+        return "x"
+    if any(isinstance(p, type) and dataclasses.is_dataclass(p) for p in parts):
+        return 7  # not a table
+    return None
+
+
+@pytest.mark.parametrize("seed", FUZZ_SEEDS)
+def test_a_bad_settings_table_is_refused_naming_its_key(seed):
+    """make_controller(name, table) with one key misspelt, of the wrong type, or a table given as a
+    number: ValueError naming the key, for every registered controller (and safe-/comp- layers)."""
+    from sandbox.control.registry import make_controller
+
+    schema = _settings_schema()
+    rng = random.Random(seed)
+    checked = 0
+    for name, keys in sorted(schema.items()):
+        for _ in range(4):
+            key = rng.choice(sorted(keys))
+            *parents, leaf = key.split(".")
+            how = rng.choice(["typo", "type", "type"])
+            value = _wrong_value(keys[key])
+            if how == "typo" or value is None:
+                siblings = {k.rpartition(".")[2] for k in keys if k.rpartition(".")[0] == ".".join(parents)}
+                leaf, value = typo(rng, leaf), 1
+                while leaf in siblings:  # a near miss that is another real key (qf_xi -> q_xi)
+                    leaf = typo(rng, leaf)
+            table: dict = {}
+            inner = table
+            for part in parents:
+                inner = inner.setdefault(part, {})
+            inner[leaf] = value
+            with pytest.raises(ValueError, match=re.escape(leaf)) as err:
+                make_controller(name, table)
+            assert "\n" not in str(err.value), f"{name} {table}: {err.value}"
+            checked += 1
+        for nested in ("safety", "compensation"):
+            if any(k.startswith(nested + ".") for k in keys):
+                with pytest.raises(ValueError, match=nested):
+                    make_controller(name, {nested: rng.choice([3, "x", 1.5])})
+    assert checked == 4 * len(schema)

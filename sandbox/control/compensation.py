@@ -105,7 +105,7 @@ from sandbox.control.estimation import (
 from sandbox.model.layout import EULER, N_INPUT, POS, VEL, S, U
 from sandbox.model.quadrotor import QuadrotorModel
 from sandbox.model.rotations import rotation_zyx
-from sandbox.options import settings_class
+from sandbox.options import SettingError, settings_class
 from sandbox.scenario import Scenario
 
 #: latency_steps = "auto": how many of the last observations are filtered again under a new k (2 s).
@@ -258,11 +258,14 @@ class CompensationSettings:
         from sandbox.options import check_known_keys
 
         table = check_known_keys(table, (f.name for f in fields(cls)), "compensation setting")
-        if "kalman" in table and not isinstance(table["kalman"], KalmanSettings):
-            table["kalman"] = KalmanSettings.from_dict(table["kalman"])
-        key = "latency_identification"
-        if key in table and not isinstance(table[key], LatencyIdentificationSettings):
-            table[key] = LatencyIdentificationSettings.from_dict(table[key])
+        for key, inner in (("kalman", KalmanSettings), ("latency_identification", LatencyIdentificationSettings)):
+            if key in table and not isinstance(table[key], inner):
+                if not isinstance(table[key], dict):
+                    raise SettingError(
+                        f"CompensationSettings.{key} must be a table of {inner.__name__} fields "
+                        f"([...compensation.{key}]), got {table[key]!r}"
+                    )
+                table[key] = inner.from_dict(table[key])
         return cls(**table)
 
 
