@@ -47,7 +47,15 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, check_controller_sets, output_folder, parse_set
+from sandbox.cli.common import (
+    EXIT_OK,
+    EXIT_RUN_FAILED,
+    CLIError,
+    check_controller_sets,
+    output_folder,
+    parse_set,
+    split_list,
+)
 from sandbox.metrics import METRICS, format_value, jsonable, patrol_metrics
 from sandbox.scenario import Scenario
 from sandbox.sweep import Case, CaseProgress, CaseResult, Runner, RunnerError, SerialRunner, make_runner
@@ -744,9 +752,9 @@ def start_runner(args) -> Runner:
 
 def cmd_compare(args) -> int:
 
-    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
-    if not names:
-        raise CLIError("--controllers needs at least one name, e.g. --controllers tsp,greedy,hover")
+    names = split_list(args.controllers, "--controllers", "tsp,greedy,hover")
+    if args.force and not args.save_runs:
+        raise CLIError("--force replaces the run logs --save-runs writes: without --save-runs there are none")
     with output_folder(Path(args.out)) as out:  # removed again if a bad input is found below
         return _compare(args, names, out)
 

@@ -463,26 +463,21 @@ def write_outputs(result: Result, out_dir: str | Path) -> list[Path]:
 
 
 def _floats(text: str) -> list[float]:
-    from sandbox.cli.common import CLIError
+    from sandbox.cli.common import CLIError, split_list
 
     try:
-        values = [float(v) for v in text.split(",") if v.strip()]
+        return [float(v) for v in split_list(text, "--levels", "0.5,1,1.5")]
     except ValueError:
         raise CLIError(f"--levels needs comma-separated numbers like 0.5,1,1.5, got '{text}'") from None
-    if not values:
-        raise CLIError("--levels needs at least one number")
-    return values
 
 
 def cmd_robustness(args) -> int:
-    from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, output_folder, parse_set
+    from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, output_folder, parse_set, split_list
     from sandbox.control.registry import is_registered, unknown_controller
     from sandbox.scenario import ScenarioError, load_scenario
 
-    controllers = list(dict.fromkeys(c.strip() for c in args.controllers.split(",") if c.strip()))  # once each
-    kinds = list(dict.fromkeys(k.strip() for k in args.kinds.split(",") if k.strip()))
-    if not controllers or not kinds:
-        raise CLIError("--controllers and --kinds need at least one name each")
+    controllers = split_list(args.controllers, "--controllers", "comp-safe-nmpc,tsp")  # each once
+    kinds = split_list(args.kinds, "--kinds", "wind,delay")
     for name in controllers:
         if not is_registered(name):
             raise CLIError(unknown_controller(name))

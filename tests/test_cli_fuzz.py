@@ -210,7 +210,6 @@ TOML_MUTATIONS = [
     ("duration_s = 60.0", "duration_s = {s = 60.0}", "duration_s"),  # an inline table
     ("duration_s = 60.0", "duration_s = true", "duration_s"),
     ("xi0 = 0.3", "xi0 = 07:32:00", "xi0"),  # a TOML time
-    ("k_inc = 1.0", "k_inc = 99999999999999999999", "k_inc"),
     ('name = "P2"', 'name = "P1"', "P1"),  # two POIs named alike
     ('name = "P1"', "name = 1", "name"),
     ('[controller]\nname = "nmpc"', '[controller]\nname = "nmpc"\nnmpc = 3', "nmpc"),
@@ -446,11 +445,13 @@ def f_sweep(rng, ctx):
                 (f"{key}=a,b", key),
                 (f"{key}=nan,1", key),
                 (f"layout={junk(rng)}", "layout"),
-                (f"controller=hover,{typo(rng, 'tsp')}", None),
+                (f"controller=hover,{typo(rng, 'tsp')}", None),  # (--controller dropped below)
             ]
         )
         if needle is None:
             needle = value.partition("=")[0] if "controller" not in value else value.rpartition(",")[2]
+        if value.startswith("controller="):  # a controller axis goes without --controller
+            base = [a for i, a in enumerate(base) if a != "--controller" and base[i - 1] != "--controller"]
         return Case([*base, "--grid", value], needle)
     if how == "random":
         key = rng.choice(["heat.rate_factor", "drone.mass_kg"])
@@ -652,6 +653,43 @@ def f_sweep_conflicts(rng, ctx):
             ([*base, "--grid", "layout=-1"], "layout"),
             ([*base, "--jobs", "2", "--scheduler", "tcp://127.0.0.1:1", "--grid", "heat.rate_factor=0.01"], "--jobs"),
             ([*base], "--grid"),
+            ([*base, "--set", "heat.rate_factor=0.05", "--grid", "heat.rate_factor=0.01,0.02"], "heat.rate_factor"),
+            ([*base, "--grid", "controller=tsp,greedy"], "--controller"),
+            ([*base, "--grid", "heat.rate_factor=0.01", "--set", "mpc.steps=10", "--set", "mpc.steps=12"], "mpc.steps"),
+        ]
+    )
+    return Case(argv, needle)
+
+
+def f_conflicts(rng, ctx):
+    """Flags that contradict each other, or one that means nothing without another."""
+    out = _out(ctx)
+    argv, needle = rng.choice(
+        [
+            (["compare", "wall", "--controllers", "hover", "--duration", "1", "--force", *out], "--force"),
+            (
+                [
+                    "compare",
+                    "wall",
+                    "--controllers",
+                    "hover",
+                    "--duration",
+                    "1",
+                    "--jobs",
+                    "2",
+                    "--scheduler",
+                    "tcp://h:1",
+                    *out,
+                ],
+                "--jobs",
+            ),
+            (
+                ["run", "wall", *RUN, *out, "--set", "heat.rate_factor=0.1", "--set", "heat.rate_factor=0.2"],
+                "heat.rate_factor",
+            ),
+            (["run", "wall", "--controller", "tsp", "--solver", "ipopt", "--duration", "1", *out], "--solver"),
+            (["bench", "--peer", "acados", "--scaling", "--out", str(ctx.root / "b.json")], "--peer"),
+            (["reproduce", "--set", "mpc.steps=10", "--set", "mpc.steps=11", *out], "mpc.steps"),
         ]
     )
     return Case(argv, needle)

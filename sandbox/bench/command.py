@@ -15,7 +15,7 @@ import numpy as np
 from sandbox.bench.measure import CONFIGS, DEFAULT_CONFIGS, KINEMATIC, QUICK_CONFIGS, bench, scaling
 from sandbox.bench.report import format_scaling, format_table, scaling_figure
 from sandbox.bench.states import STATES_PATH, ProgressFn, load_states, record_states
-from sandbox.cli.common import EXIT_RUN_FAILED, CLIError, check_writable
+from sandbox.cli.common import EXIT_RUN_FAILED, CLIError, check_writable, split_list
 
 BENCH_OUT = "runs/bench/bench.json"
 SCALING_OUT = "runs/bench/scaling.json"
@@ -33,7 +33,8 @@ def cmd_bench(args) -> int:
     if args.scaling:
         out = Path(args.out or SCALING_OUT)  # the JSON; the figure beside it, named after it
         check_writable(out.parent)
-        configs = [c.strip() for c in (args.configs or f"ipopt,rti-hpipm-direct,{KINEMATIC}").split(",") if c.strip()]
+        given = f"ipopt,rti-hpipm-direct,{KINEMATIC}" if args.configs is None else args.configs
+        configs = split_list(given, "--configs", "ipopt,rti-hpipm")
         unknown = [c for c in configs if c not in CONFIGS and c != KINEMATIC]
         if unknown:
             raise CLIError(f"unknown --configs {', '.join(unknown)}; choose from: {', '.join(CONFIGS)}")
@@ -51,10 +52,8 @@ def cmd_bench(args) -> int:
         bar = _bar("recording states")
         print(f"recorded {record_states(path, progress=bar)}")
         return 0
-    if args.configs:
-        configs = [c.strip() for c in args.configs.split(",") if c.strip()]
-        if not configs:
-            raise CLIError("--configs needs at least one name, e.g. --configs ipopt,rti-hpipm")
+    if args.configs is not None:  # "" too: an empty list is refused, not taken for the default
+        configs = split_list(args.configs, "--configs", "ipopt,rti-hpipm")
     else:
         configs = list(QUICK_CONFIGS if args.quick else DEFAULT_CONFIGS)
     unknown = [c for c in configs if c not in CONFIGS]

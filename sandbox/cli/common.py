@@ -148,6 +148,17 @@ def check_duration(duration_s: float, control_period_s: float, what: str = "--du
     return duration_s
 
 
+def split_list(text: str, flag: str, example: str) -> list[str]:
+    """The names of a comma-separated flag ("tsp,hover"), each once, in order; CLIError for none
+    at all or an empty one between commas ("tsp,,hover": a name left out?)."""
+    items = [part.strip() for part in text.split(",")]
+    if not any(items):
+        raise CLIError(f"{flag} needs at least one name, e.g. {flag} {example}")
+    if "" in items:
+        raise CLIError(f"{flag} '{text}' has an empty name between commas: give the names, e.g. {flag} {example}")
+    return list(dict.fromkeys(items))
+
+
 def parse_set(items: Sequence[str]) -> dict[str, Any]:
     """['heat.rate_factor=0.1', 'bounds.x_m=[0, 5]'] -> dict; values are read as TOML values."""
     out = {}
@@ -159,6 +170,10 @@ def parse_set(items: Sequence[str]) -> dict[str, Any]:
             value = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw.strip()  # a bare word: let the type check say what is expected
+        if key.strip() in out and out[key.strip()] != value:
+            raise CLIError(
+                f"--set {key.strip()} given twice ({out[key.strip()]!r}, then {value!r}): give each key once"
+            )
         out[key.strip()] = value
     return out
 
@@ -428,6 +443,7 @@ __all__ = [
     "EXIT_RUN_FAILED",
     "EXIT_INTERRUPTED",
     "parse_set",
+    "split_list",
     "Progress",
     "check_writable",
     "check_path_text",

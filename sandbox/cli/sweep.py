@@ -30,6 +30,7 @@ def cmd_sweep(args) -> int:
         metric = check_metric(args.metric)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
+    _check_axes_against_sets(args)
     with output_folder(Path(args.out)) as out:  # removed again if a bad input is found below
         return _sweep(args, metric, out)
 
@@ -85,6 +86,20 @@ def _sweep(args, metric: str, out: Path) -> int:
             file=sys.stderr,
         )
     return 1 if errors else EXIT_RUN_FAILED if failed else EXIT_OK
+
+
+def _check_axes_against_sets(args) -> None:
+    """CLIError for a key swept and fixed at once (a --grid / --random axis that is also a --set,
+    or the 'controller' axis with --controller): which one would win is not for the user to guess."""
+    fixed = {item.partition("=")[0].strip() for item in args.set}
+    if args.controller:
+        fixed.add("controller")
+    for flag, items in (("--grid", args.grid), ("--random", args.random)):
+        for item in items:
+            key = item.partition("=")[0].strip()
+            if key in fixed:
+                other = "--controller" if key == "controller" else f"--set {key}=..."
+                raise CLIError(f"{flag} {key} sweeps a key that {other} fixes: give it once")
 
 
 def register(sub) -> None:
