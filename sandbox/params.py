@@ -213,6 +213,18 @@ class SensorParams:
             raise ValueError("sensors: max_range_m > 0, noise_std_m >= 0 and 0 <= dropout_prob < 1")
 
 
+#: The plant steps PyBullet once per physics step: far above this a flight only seems to hang
+#: (1e308 Hz asks for 5e306 steps per control period; docs/cli.md).
+MAX_PHYSICS_HZ = 10_000.0
+
+#: The OCP's size grows with its steps: 1e8 steps had the NMPC killed for memory. The paper's own
+#: horizon has 1500 (1 ms steps); a few times that is the most anyone needs.
+MAX_MPC_STEPS = 5000
+
+#: A horizon longer than this is no receding horizon of a flight (the worlds fly 60-120 s).
+MAX_HORIZON_S = 600.0
+
+
 @dataclass(frozen=True)
 class SimParams:
     """The plant's clock."""
@@ -228,8 +240,8 @@ class SimParams:
         ValueError
             Naming the rate or the period and what it must be.
         """
-        if self.physics_hz < 240:
-            raise ValueError(f"sim.physics_hz must be at least 240, got {self.physics_hz}")
+        if not 240 <= self.physics_hz <= MAX_PHYSICS_HZ:
+            raise ValueError(f"sim.physics_hz must be in [240, {MAX_PHYSICS_HZ:g}] Hz, got {self.physics_hz}")
         steps = self.control_period_s * self.physics_hz
         if self.control_period_s <= 0 or abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
             raise ValueError(
@@ -290,6 +302,12 @@ class MPCParams:
         """
         if self.horizon_s <= 0 or self.steps < 1:
             raise ValueError("mpc.horizon_s must be positive and mpc.steps at least 1")
+        if self.horizon_s > MAX_HORIZON_S:
+            raise ValueError(f"mpc.horizon_s must be at most {MAX_HORIZON_S:g} s, got {self.horizon_s}")
+        if self.steps > MAX_MPC_STEPS:
+            raise ValueError(
+                f"mpc.steps must be at most {MAX_MPC_STEPS} (the OCP's size grows with it), got {self.steps}"
+            )
         if len(self.q_iota) != N_STATE or len(self.qf_iota) != N_STATE or len(self.r_u) != N_INPUT:
             raise ValueError(f"mpc.q_iota and mpc.qf_iota need {N_STATE} entries, mpc.r_u {N_INPUT}")
 

@@ -255,6 +255,22 @@ CASES = [
         ["compare", "wall", "--jobs", "2", "--scheduler", "tcp://127.0.0.1:1", "--out", "{tmp}/c"],
         r"--jobs 2 and --scheduler tcp://127\.0\.0\.1:1 exclude each other",
     ),
+    ("set-physics-hz-huge", ["run", "wall", "--set", "sim.physics_hz=1e308"], r"sim\.physics_hz must be in \[240, "),
+    ("set-mpc-steps-huge", ["run", "wall", "--set", "mpc.steps=100000000"], r"mpc\.steps must be at most \d+"),
+    ("set-horizon-huge", ["run", "wall", "--set", "mpc.horizon_s=1e300"], r"mpc\.horizon_s must be at most \d+ s"),
+    ("set-twice", ["run", "wall", "--set", "mpc.steps=10", "--set", "mpc.steps=12"], r"--set mpc\.steps given twice"),
+    (
+        "compare-empty-name",
+        ["compare", "wall", "--controllers", "tsp,,hover"],
+        r"--controllers 'tsp,,hover' has an empty",
+    ),
+    ("compare-force-alone", ["compare", "wall", "--force"], r"--force replaces the run logs --save-runs writes"),
+    (
+        "sweep-axis-and-set",
+        ["sweep", "wall", "--grid", "mpc.steps=10,20", "--set", "mpc.steps=5", "--out", "{tmp}/c"],
+        r"--grid mpc\.steps sweeps a key that --set mpc\.steps=\.\.\. fixes",
+    ),
+    ("bench-configs-empty", ["bench", "--configs", ""], r"--configs needs at least one name"),
     (
         "reproduce-bad-controller-writes-nothing",
         ["reproduce", "--controller", "tsq", "--out", "{tmp}/r"],
