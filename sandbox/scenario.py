@@ -327,6 +327,22 @@ def _positive(value: Any, path: str) -> float:
     return number
 
 
+#: The world check covers the map with GRID_CELL_M cells: its time and memory grow with the
+#: area (docs/cli.md has the figures; a 1e5 m side asked for 931 GiB).
+MAX_MAP_SIDE_M = 200.0
+
+
+def _map_side(value: Any, path: str) -> float:
+    side = _positive(value, path)
+    if side > MAX_MAP_SIDE_M:
+        raise _Invalid(
+            path,
+            f"must be at most {MAX_MAP_SIDE_M:g} m, got {side:g} (the world check covers the map with "
+            f"{GRID_CELL_M:g} m cells)",
+        )
+    return side
+
+
 def _string(value: Any, path: str) -> str:
     if not isinstance(value, str):
         raise _Invalid(path, f"expected a string, got {_describe(value)}")
@@ -527,7 +543,7 @@ def _disturbances(top: _Table, overrides: dict[str, Any]) -> DisturbanceSettings
 def _map(top: _Table, folder: Path) -> tuple[tuple[float, float], Path | None]:
     section = top.table("map", required=True)
     section.only(MAP_KEYS)
-    size = section.require("size_m", _vector(2, "[size_x, size_y]", _positive))
+    size = section.require("size_m", _vector(2, "[size_x, size_y]", _map_side))
     floor = _urdf_file(section, "floor", folder) if "floor" in section.data else None
     return size, floor
 
