@@ -161,7 +161,7 @@ def split_list(text: str, flag: str, example: str) -> list[str]:
 
 def parse_set(items: Sequence[str]) -> dict[str, Any]:
     """['heat.rate_factor=0.1', 'bounds.x_m=[0, 5]'] -> dict; values are read as TOML values."""
-    out = {}
+    out: dict[str, Any] = {}
     for item in items:
         key, sep, raw = item.partition("=")
         if not sep or not key.strip():
