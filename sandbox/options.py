@@ -184,7 +184,8 @@ def check_value(value: Any, annotation: Any, what: str, allow_inf: bool = False)
 
 
 def _hints(owner: Any) -> dict[str, Any]:
-    """The resolved annotations of a class or function; {} when they cannot be resolved."""
+    """The resolved annotations of a class or function; when one name is importable only for type
+    checkers, the others one by one (a field that cannot be resolved is not checked)."""
     try:
         return typing.get_type_hints(owner)
     except (NameError, AttributeError, TypeError, SyntaxError):  # a type-checking-only import: the others

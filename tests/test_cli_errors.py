@@ -472,3 +472,30 @@ def test_library_warnings_print_as_one_line_once(monkeypatch, capsys):
         "recon: warning: the solve takes 61 ms,; more than the 50 ms period",
         "recon: warning: another one",
     ], err
+
+
+def test_a_refused_command_removes_the_folders_it_created_only(tmp_path):
+    from sandbox.cli.common import CLIError, output_folder
+
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    with pytest.raises(CLIError), output_folder(kept / "a" / "b"):
+        assert (kept / "a" / "b").is_dir()
+        raise CLIError("a bad input found after the folder was made")
+    assert kept.is_dir() and not (kept / "a").exists()  # what existed before stays
+    with pytest.raises(CLIError), output_folder(kept / "c") as out:
+        (out / "result.md").write_text("written")
+        raise CLIError("refused after writing")
+    assert (kept / "c" / "result.md").exists()  # a folder holding output is never removed
+
+
+def test_comma_lists_and_repeated_sets():
+    from sandbox.cli.common import CLIError, parse_set, split_list
+
+    assert split_list(" tsp, hover ,tsp", "--controllers", "tsp") == ["tsp", "hover"]
+    for bad, message in [("", "needs at least one name"), (" , ", "needs at least one name"), ("a,,b", "empty name")]:
+        with pytest.raises(CLIError, match=message):
+            split_list(bad, "--controllers", "tsp")
+    assert parse_set(["mpc.steps=10", "mpc.steps=10"]) == {"mpc.steps": 10}  # the same value twice is no conflict
+    with pytest.raises(CLIError, match=r"^--set mpc\.steps given twice \(10, then 12\): give each key once$"):
+        parse_set(["mpc.steps=10", "mpc.steps=12"])
