@@ -1,6 +1,8 @@
 """Controllers by name, for `recon run --controller NAME`.
 
-Each entry builds a controller from the scenario's `[controller.NAME]` settings table.
+Each entry builds a controller from the scenario's `[controller.NAME]` settings table, after
+refusing a key the controller does not take (with the closest and every known one) and a value
+of the wrong type (sandbox.options.check_keywords; the settings dataclasses check their ranges).
 Controllers that need heavy imports are imported only when chosen. A controller whose module
 is still being written (the NMPC) is listed anyway: choosing it raises ControllerNotAvailable
 (a ValueError) that says so, until the module exposes its class.
