@@ -541,7 +541,8 @@ def f_worlds(rng, ctx):
         return Case([*base, "--kind", bad], bad)
     if how == "number":
         flag = rng.choice(["--count", "--pois", "--max-tries", "--seed"])
-        return Case([*base, flag, rng.choice(["0", "-1", "x", "1.5"])], flag)
+        bad = rng.choice(["-1", "x", "1.5"] + (["0"] if flag != "--seed" else []))  # seed 0 is a seed
+        return Case([*base, flag, bad], flag)
     if how == "base":
         bad = rng.choice([typo(rng, "conglomerate"), ctx.bad_path()[0]])
         return Case([*base, "--base", bad], Path(bad).name)
