@@ -13,9 +13,10 @@ shows up as a run, caught by the per-case alarm, not as a pass. For each drawn c
 - nothing is written: the case's folder holds afterwards only what the case put there, and the
   checkout's runs/ and worlds/ are unchanged.
 
-The test keeps FUZZ_SEEDS x CASES_PER_SEED cases (every family at least once per seed); set
-RECON_FUZZ_SEEDS=0-49 (a range or a comma list) to draw more, as was done to find the defects
-this file now guards (docs/cli.md, "Errors").
+The test keeps FUZZ_SEEDS (0-4) x CASES_PER_SEED cases (every family at least once per seed;
+about 6 s, as `sandbox.loop.run` is replaced by one that fails the case); set
+RECON_FUZZ_SEEDS=0-99 (a range or a comma list) to draw more, as was done to find the defects
+this file now guards (docs/cli.md, "The fuzzer").
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ CASE_TIMEOUT_S = 60
 
 
 def _seeds() -> list[int]:
-    text = os.environ.get("RECON_FUZZ_SEEDS", "0,1")
+    text = os.environ.get("RECON_FUZZ_SEEDS", "0-4")
     out: list[int] = []
     for part in text.split(","):
         lo, _, hi = part.partition("-")
@@ -705,6 +706,8 @@ def f_list(rng, ctx):
 
 
 def f_top(rng, ctx):
+    if rng.random() < 0.2:
+        return Case(rng.choice([[], ["--debug"]]), "command")  # no sub-command at all
     bad = typo(rng, rng.choice(["run", "list", "compare", "sweep", "figures", "reproduce", "bench", "robustness"]))
     return Case([bad], bad)
 
@@ -795,10 +798,10 @@ def test_every_command_has_a_family(tmp_path):
 
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     covered = set()
-    for seed in range(3):
+    for seed in range(6):
         for i in range(CASES_PER_SEED):
             (tmp_path / f"{seed}-{i}").mkdir()
-            covered.add(draw(seed, i, tmp_path / f"{seed}-{i}")[1].argv[0])
+            covered.update(draw(seed, i, tmp_path / f"{seed}-{i}")[1].argv[:1])
     assert set(sub.choices) <= covered, sorted(set(sub.choices) - covered)
 
 
