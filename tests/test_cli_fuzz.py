@@ -4,8 +4,9 @@ one line on stderr and exit status 2, never a traceback, and writes nothing.
 Every family below draws one kind of bad input (an unknown name near a real one, a path that is
 missing, empty, binary, a folder or under a file, a TOML with one field broken, a bad `--set`
 key or value, a bad number, a conflicting pair of flags, an unwritable --out) for one command,
-its other arguments valid and short (a 1 s flight), so that a bad input the validation misses
-shows up as a run, caught by the per-case alarm, not as a pass. For each drawn case:
+its other arguments valid and short (a 1 s flight). A bad input the validation misses shows up
+as a flight (`sandbox.loop.run` is replaced by one that fails the case) or, for the work that is
+no flight (a benchmark, a Dask scheduler), by the per-case alarm; never as a pass. For each case:
 
 - the exit status is EXIT_USER_ERROR (2, documented in `recon run --help`);
 - stderr holds exactly one `recon: error: ...` line (only `recon: warning: ...` lines besides),
@@ -562,7 +563,7 @@ def f_robustness(rng, ctx):
     how = rng.choice(["scenario", "controllers", "kinds", "levels", "jobs", "set", "out", "duration"])
     if how == "scenario":
         bad = rng.choice([typo(rng, rng.choice(SCENARIOS)), ctx.bad_path()[0]])
-        return Case([base[0], Path(bad).name if False else bad, *base[2:]], Path(bad).name)
+        return Case([base[0], bad, *base[2:]], Path(bad).name)
     if how == "controllers":
         value, needle = bad_controller_list(rng)
         return Case([*base, "--controllers", value], needle)
