@@ -127,10 +127,10 @@ class Ctx:
             path.write_text("this is = not [valid\n")
         return str(path), path.name
 
-    def unwritable(self) -> str:
-        """An output path no one can create: a folder under a regular file (its error names the
-        flag or the path: UNWRITABLE)."""
-        return str(self.plain / "out")
+    def unwritable(self, folder: bool = True) -> str:
+        """An output path no one can create: one under a regular file, or for a `folder` the
+        file itself (its error names the flag or the path: UNWRITABLE)."""
+        return str(self.plain) if folder and self.rng.random() < 0.3 else str(self.plain / "out")
 
     def scenario(self, edit: Callable[[str], str], name: str = "mutant.toml") -> str:
         """wall.toml with absolute URDF paths, edited."""
@@ -506,7 +506,7 @@ def f_grade(rng, ctx):
     if how == "id-from":
         return Case([*base, "--id-from", typo(rng, "folder")], "--id-from")
     flag = rng.choice(["--out", "--csv", "--gradescope"])
-    return Case([*base, flag, ctx.unwritable()], (flag, "notes.txt"))
+    return Case([*base, flag, ctx.unwritable(folder=flag == "--out")], (flag, "notes.txt"))
 
 
 def f_bench(rng, ctx):

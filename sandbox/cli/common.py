@@ -283,11 +283,18 @@ def check_writable(out: Path) -> None:
     """Create the output folder `out` if needed; CLIError (one line) if nothing can be written there."""
     from sandbox.log import ensure_writable_dir
 
-    check_path_text(out, "--out")
+    check_out_folder(out)
     try:
         ensure_writable_dir(out)
     except OSError as exc:
         raise CLIError(str(exc)) from exc
+
+
+def check_out_folder(out: str | Path, flag: str = "--out") -> None:
+    """CLIError for an output folder that is a file already, or a path no file system takes."""
+    check_path_text(out, flag)
+    if Path(out).exists() and not Path(out).is_dir():
+        raise CLIError(f"{flag} '{out}' is a file, not a folder; choose another {flag}")
 
 
 def check_path_text(path: str | Path, flag: str) -> None:
@@ -447,6 +454,7 @@ __all__ = [
     "Progress",
     "check_writable",
     "check_path_text",
+    "check_out_folder",
     "check_controller_sets",
     "output_folder",
     "summary_text",

@@ -16,6 +16,7 @@ from sandbox.cli.common import (
     Progress,
     check_controller_sets,
     check_duration,
+    check_out_folder,
     check_path_text,
     note_warning_shown,
     parse_set,
@@ -153,7 +154,7 @@ def cmd_run(args) -> int:
         check_gui()
     record = check_record(args.record) if args.record else None
     out = Path(args.out) if args.out else Path("runs") / f"{safe_component(scenario.name)}_{safe_component(label)}"
-    check_path_text(out, "--out")
+    check_out_folder(out)
     claimed = claim_run_dir(out, force=args.force)
     try:
         out = claimed.__enter__()
