@@ -47,7 +47,15 @@ from typing import Any
 
 import numpy as np
 
-from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, check_writable, parse_set
+from sandbox.cli.common import (
+    EXIT_OK,
+    EXIT_RUN_FAILED,
+    CLIError,
+    check_controller_sets,
+    output_folder,
+    parse_set,
+    split_list,
+)
 from sandbox.metrics import METRICS, format_value, jsonable, patrol_metrics
 from sandbox.scenario import Scenario
 from sandbox.sweep import Case, CaseProgress, CaseResult, Runner, RunnerError, SerialRunner, make_runner
@@ -270,11 +278,10 @@ def check_controllers(names: Sequence[str]) -> tuple[list[str], dict[str, str]]:
     """(usable names, {unavailable name: reason}); ValueError for a name nobody registered."""
     from sandbox.cli.plugins import is_spec, load_class
     from sandbox.control.registry import (
-        CONTROLLERS,
-        SAFE_PREFIX,
         ControllerNotAvailable,
         is_registered,
         make_controller,
+        unknown_controller,
     )
 
     usable, unavailable = [], {}
@@ -288,10 +295,7 @@ def check_controllers(names: Sequence[str]) -> tuple[list[str], dict[str, str]]:
                 usable.append(name)
             continue
         if not is_registered(name):
-            raise ValueError(
-                f"unknown controller '{name}'; choose among: {', '.join(CONTROLLERS)} "
-                f"(any of them behind the safety layer with the prefix '{SAFE_PREFIX}')"
-            )
+            raise ValueError(unknown_controller(name, own=True))
         if name in usable or name in unavailable:
             continue
         try:
@@ -740,18 +744,30 @@ def start_runner(args) -> Runner:
         # a local cluster starts while the command loads its scenarios (RunnerError at the first map)
         return make_runner(args.jobs, args.scheduler, background=True)
     except (ValueError, RuntimeError, OSError) as exc:
-        raise CLIError(str(exc)) from exc
+        text = str(exc)
+        if args.scheduler and "--scheduler" not in text:  # Dask's own message does not say which flag
+            text = f"--scheduler '{args.scheduler}': {text}"
+        raise CLIError(text) from exc
 
 
 def cmd_compare(args) -> int:
-    from sandbox.log import RunDirError
-    from sandbox.scenario import ScenarioError
 
-    names = [n.strip() for n in args.controllers.split(",") if n.strip()]
-    if not names:
-        raise CLIError("--controllers needs at least one name, e.g. --controllers tsp,greedy,hover")
-    out = Path(args.out)
-    check_writable(out)
+    names = split_list(args.controllers, "--controllers", "tsp,greedy,hover")
+    if args.force and not args.save_runs:
+        raise CLIError("--force replaces the run logs --save-runs writes: without --save-runs there are none")
+    with output_folder(Path(args.out)) as out:  # removed again if a bad input is found below
+        return _compare(args, names, out)
+
+
+def _compare(args, names: list[str], out: Path) -> int:
+    from sandbox.log import RunDirError
+    from sandbox.scenario import ScenarioError, load_scenario
+
+    try:
+        overrides = parse_set(args.set)
+        check_controller_sets(overrides, [load_scenario(s, overrides) for s in args.scenarios])
+    except (ScenarioError, KeyError, TypeError, ValueError) as exc:
+        raise CLIError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from exc
     try:
         usable, unavailable = check_controllers(names)
     except ValueError as exc:

@@ -28,6 +28,7 @@ function, so a distributed sweep runner can take its place.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -462,33 +463,24 @@ def write_outputs(result: Result, out_dir: str | Path) -> list[Path]:
 
 
 def _floats(text: str) -> list[float]:
-    from sandbox.cli.common import CLIError
+    from sandbox.cli.common import CLIError, split_list
 
     try:
-        values = [float(v) for v in text.split(",") if v.strip()]
+        return [float(v) for v in split_list(text, "--levels", "0.5,1,1.5")]
     except ValueError:
         raise CLIError(f"--levels needs comma-separated numbers like 0.5,1,1.5, got '{text}'") from None
-    if not values:
-        raise CLIError("--levels needs at least one number")
-    return values
 
 
 def cmd_robustness(args) -> int:
-    from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, parse_set
-    from sandbox.control.registry import CONTROLLERS, SAFE_PREFIX, is_registered
-    from sandbox.options import did_you_mean
+    from sandbox.cli.common import EXIT_OK, EXIT_RUN_FAILED, CLIError, output_folder, parse_set, split_list
+    from sandbox.control.registry import is_registered, unknown_controller
     from sandbox.scenario import ScenarioError, load_scenario
 
-    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
-    if not controllers or not kinds:
-        raise CLIError("--controllers and --kinds need at least one name each")
+    controllers = split_list(args.controllers, "--controllers", "comp-safe-nmpc,tsp")  # each once
+    kinds = split_list(args.kinds, "--kinds", "wind,delay")
     for name in controllers:
         if not is_registered(name):
-            raise CLIError(
-                f"unknown controller '{name}'{did_you_mean(name, CONTROLLERS)}; choose among: "
-                f"{', '.join(CONTROLLERS)} (or any behind the safety layer with the prefix '{SAFE_PREFIX}')"
-            )
+            raise CLIError(unknown_controller(name))
     try:
         scenarios = [str(load_scenario(s).source) for s in args.scenario]
         levels = _floats(args.levels)
@@ -521,13 +513,15 @@ def cmd_robustness(args) -> int:
             table = table.setdefault(part, {})
         table[leaf] = value
     t0 = time.perf_counter()
-    try:
-        result = robustness(
-            scenarios, controllers, kinds, levels, args.duration, args.seed, args.jobs, None if args.quiet else show,
-            controller_settings,
-        )  # fmt: skip
-    except ValueError as exc:
-        raise CLIError(str(exc)) from exc
+    # an unwritable --out is refused now, not after the matrix is flown (and removed on an error)
+    with output_folder(Path(args.out)) if args.out else contextlib.nullcontext():
+        try:
+            result = robustness(
+                scenarios, controllers, kinds, levels, args.duration, args.seed, args.jobs,
+                None if args.quiet else show, controller_settings,
+            )  # fmt: skip
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
     text = "\n".join(table_lines(result))
     print(text)  # noqa: T201
     print(f"\n{len(result.cells)} runs in {time.perf_counter() - t0:.0f} s wall")  # noqa: T201

@@ -261,6 +261,8 @@ def _resolve(name_or_path: str | Path) -> Path:
     is_path = isinstance(name_or_path, Path) or text.endswith(".toml") or "/" in text or "\\" in text
     if is_path:
         path = Path(name_or_path).expanduser().resolve()
+        if path.is_dir():
+            raise ScenarioError(f"{path}: is a folder; give a scenario .toml file (or a name from `recon list`)")
         if not path.is_file():
             raise ScenarioError(f"{path}: scenario file not found")
         return path
@@ -280,6 +282,10 @@ def _read_toml(path: Path) -> dict[str, Any]:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{path}: TOML syntax error: {err}") from None
+    except UnicodeDecodeError as err:  # a binary file: TOML is UTF-8 text
+        raise ScenarioError(
+            f"{path}: not a TOML text file (byte 0x{err.object[err.start]:02x} at offset {err.start} is not UTF-8)"
+        ) from None
     except OSError as err:
         raise ScenarioError(f"{path}: cannot read the file: {err.strerror}") from None
 
@@ -321,6 +327,22 @@ def _positive(value: Any, path: str) -> float:
     return number
 
 
+#: The world check covers the map with GRID_CELL_M cells: its time and memory grow with the
+#: area (docs/cli.md has the figures; a 1e5 m side asked for 931 GiB).
+MAX_MAP_SIDE_M = 200.0
+
+
+def _map_side(value: Any, path: str) -> float:
+    side = _positive(value, path)
+    if side > MAX_MAP_SIDE_M:
+        raise _Invalid(
+            path,
+            f"must be at most {MAX_MAP_SIDE_M:g} m, got {side:g} (the world check covers the map with "
+            f"{GRID_CELL_M:g} m cells)",
+        )
+    return side
+
+
 def _string(value: Any, path: str) -> str:
     if not isinstance(value, str):
         raise _Invalid(path, f"expected a string, got {_describe(value)}")
@@ -331,6 +353,17 @@ def _name(value: Any, path: str) -> str:
     text = _string(value, path)
     if not text.strip():
         raise _Invalid(path, "must not be empty")
+    return text
+
+
+def _controller_name(value: Any, path: str) -> str:
+    """[controller] name: a registered controller (sandbox/control/registry.py, with its safe- and
+    comp- prefixes) or a user's module:Class / path.py:Class."""
+    text = _name(value, path)
+    from sandbox.control.registry import is_registered, unknown_controller
+
+    if ":" not in text and not is_registered(text):
+        raise _Invalid(path, unknown_controller(text, own=True))
     return text
 
 
@@ -510,7 +543,7 @@ def _disturbances(top: _Table, overrides: dict[str, Any]) -> DisturbanceSettings
 def _map(top: _Table, folder: Path) -> tuple[tuple[float, float], Path | None]:
     section = top.table("map", required=True)
     section.only(MAP_KEYS)
-    size = section.require("size_m", _vector(2, "[size_x, size_y]", _positive))
+    size = section.require("size_m", _vector(2, "[size_x, size_y]", _map_side))
     floor = _urdf_file(section, "floor", folder) if "floor" in section.data else None
     return size, floor
 
@@ -672,7 +705,7 @@ def _controller(top: _Table, overrides: dict[str, Any] | None = None) -> dict[st
     'controller.name' and 'controller.<name>.<field>[.<field>...]' (the CLI's --set), so that
     `recon run` and `recon reproduce` reach a controller's settings as a scenario file does."""
     section = top.table(CONTROLLER)
-    controller: dict[str, Any] = {"name": section.get("name", _name, DEFAULT_CONTROLLER)}
+    controller: dict[str, Any] = {"name": section.get("name", _controller_name, DEFAULT_CONTROLLER)}
     for key, value in section.data.items():
         if key == "name":
             continue
@@ -687,7 +720,7 @@ def _controller(top: _Table, overrides: dict[str, Any] | None = None) -> dict[st
         where = f"override '{key}'"
         path = key.split(".")[1:]
         if path == ["name"]:
-            controller["name"] = _name(value, where)
+            controller["name"] = _controller_name(value, where)
             continue
         if len(path) < 2 or not all(path):
             raise _Invalid(

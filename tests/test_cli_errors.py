@@ -211,6 +211,71 @@ CASES = [
     ("bench-steps-zero", ["bench", "--steps", "0"], r"--steps must be >= 1, got 0"),
     ("unknown-flag", ["run", "wall", "--fly-fast"], r"unrecognized arguments: --fly-fast"),
     ("grade-missing-file", ["grade", "{tmp}/07_nothing.py"], r"submission not found: .*07_nothing\.py"),
+    (
+        "set-nmpc-unknown-field",
+        ["run", "wall", "--set", 'controller.nmpc.cost_to_goo="none"'],
+        (
+            r"--set controller\.nmpc\.cost_to_goo: bad settings for controller 'nmpc': unknown setting 'cost_to_goo' "
+            r"\(did you mean 'cost_to_go'\?\); known: preset, xy_pull, .*, cost_to_go, "
+        ),
+    ),
+    (
+        "toml-nmpc-unknown-field",
+        ["run", '{scenario:ctg.toml:[controller]\n=>[controller.nmpc]\ncost_to_goo = "none"\n\n[controller]\n}'],
+        r"bad settings for controller 'nmpc': unknown setting 'cost_to_goo' \(did you mean 'cost_to_go'\?\); known: ",
+    ),
+    (
+        "toml-nmpc-wrong-type",
+        ["run", '{scenario:mi.toml:[controller]\n=>[controller.nmpc]\nmax_iter = "many"\n\n[controller]\n}'],
+        r"NMPCSettings\.max_iter must be an integer >= 0, got 'many'",
+    ),
+    (
+        "set-controller-not-flown",
+        ["run", "wall", "--controller", "hover", "--set", 'controller.tsp.entri="nearest"'],
+        (
+            r"--set controller\.tsp\.entri: bad settings for controller 'tsp': unknown setting 'entri' "
+            r"\(did you mean 'entry'\?\); known: speed_m_s, accel_m_s2, inflation_m, entry, horizon_s, tolerance_m$"
+        ),
+    ),
+    (
+        "set-baseline-wrong-type",
+        ["run", "wall", "--controller", "tsp", "--set", 'controller.tsp.accel_m_s2="fast"'],
+        r"bad settings for controller 'tsp': setting 'accel_m_s2' must be a finite number, got 'fast'$",
+    ),
+    (
+        "toml-controller-name",
+        ["run", '{scenario:cn.toml:name = "nmpc"=>name = "nmcp"}'],
+        r"unknown controller 'nmcp' \(did you mean 'nmpc'\?\); choose one of: ",
+    ),
+    ("toml-folder", ["run", "{tmp}"], r"is a folder; give a scenario \.toml file"),
+    ("duration-dash-dash", ["run", "wall", "--duration=--"], r"--duration expected a value, got '--'"),
+    ("nul-byte", ["run", "wall\x00"], r"the argument 'wall\\x00' holds a NUL byte"),
+    (
+        "compare-jobs-and-scheduler",
+        ["compare", "wall", "--jobs", "2", "--scheduler", "tcp://127.0.0.1:1", "--out", "{tmp}/c"],
+        r"--jobs 2 and --scheduler tcp://127\.0\.0\.1:1 exclude each other",
+    ),
+    ("set-physics-hz-huge", ["run", "wall", "--set", "sim.physics_hz=1e308"], r"sim\.physics_hz must be in \[240, "),
+    ("set-mpc-steps-huge", ["run", "wall", "--set", "mpc.steps=100000000"], r"mpc\.steps must be at most \d+"),
+    ("set-horizon-huge", ["run", "wall", "--set", "mpc.horizon_s=1e300"], r"mpc\.horizon_s must be at most \d+ s"),
+    ("set-twice", ["run", "wall", "--set", "mpc.steps=10", "--set", "mpc.steps=12"], r"--set mpc\.steps given twice"),
+    (
+        "compare-empty-name",
+        ["compare", "wall", "--controllers", "tsp,,hover"],
+        r"--controllers 'tsp,,hover' has an empty",
+    ),
+    ("compare-force-alone", ["compare", "wall", "--force"], r"--force replaces the run logs --save-runs writes"),
+    (
+        "sweep-axis-and-set",
+        ["sweep", "wall", "--grid", "mpc.steps=10,20", "--set", "mpc.steps=5", "--out", "{tmp}/c"],
+        r"--grid mpc\.steps sweeps a key that --set mpc\.steps=\.\.\. fixes",
+    ),
+    ("bench-configs-empty", ["bench", "--configs", ""], r"--configs needs at least one name"),
+    (
+        "reproduce-bad-controller-writes-nothing",
+        ["reproduce", "--controller", "tsq", "--out", "{tmp}/r"],
+        r"unknown controller 'tsq'",
+    ),
 ]
 
 
@@ -255,6 +320,7 @@ def test_bad_input_is_one_line_and_exit_2(argv, pattern, run_dir, tmp_path, caps
     assert lines[0].startswith("recon: error: ") and "Traceback" not in captured.err
     assert re.search(pattern, lines[0]), lines[0]
     assert not (tmp_path / "runs").exists()  # refused before anything was written
+    assert not (tmp_path / "c").exists() and not (tmp_path / "r").exists()  # no --out folder left behind
 
 
 def test_the_table_is_long_enough():
@@ -406,3 +472,30 @@ def test_library_warnings_print_as_one_line_once(monkeypatch, capsys):
         "recon: warning: the solve takes 61 ms,; more than the 50 ms period",
         "recon: warning: another one",
     ], err
+
+
+def test_a_refused_command_removes_the_folders_it_created_only(tmp_path):
+    from sandbox.cli.common import CLIError, output_folder
+
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    with pytest.raises(CLIError), output_folder(kept / "a" / "b"):
+        assert (kept / "a" / "b").is_dir()
+        raise CLIError("a bad input found after the folder was made")
+    assert kept.is_dir() and not (kept / "a").exists()  # what existed before stays
+    with pytest.raises(CLIError), output_folder(kept / "c") as out:
+        (out / "result.md").write_text("written")
+        raise CLIError("refused after writing")
+    assert (kept / "c" / "result.md").exists()  # a folder holding output is never removed
+
+
+def test_comma_lists_and_repeated_sets():
+    from sandbox.cli.common import CLIError, parse_set, split_list
+
+    assert split_list(" tsp, hover ,tsp", "--controllers", "tsp") == ["tsp", "hover"]
+    for bad, message in [("", "needs at least one name"), (" , ", "needs at least one name"), ("a,,b", "empty name")]:
+        with pytest.raises(CLIError, match=message):
+            split_list(bad, "--controllers", "tsp")
+    assert parse_set(["mpc.steps=10", "mpc.steps=10"]) == {"mpc.steps": 10}  # the same value twice is no conflict
+    with pytest.raises(CLIError, match=r"^--set mpc\.steps given twice \(10, then 12\): give each key once$"):
+        parse_set(["mpc.steps=10", "mpc.steps=12"])

@@ -116,6 +116,13 @@ class Parser(argparse.ArgumentParser):
             kwargs["type"] = NUMERIC_FLAGS.get(dest, Number(integer=kind is int))
         return super().add_argument(*args, **kwargs)
 
+    def _get_values(self, action, arg_strings):
+        # Python 3.11's argparse drops a lone '--' value ("--duration=--") and hands the flag an
+        # empty list instead of an error: refuse it as a missing value
+        if action.nargs is None and action.option_strings and arg_strings == ["--"]:
+            self.error(f"argument {'/'.join(action.option_strings)}: expected a value, got '--'")
+        return super()._get_values(action, arg_strings)
+
     def error(self, message: str):  # argparse's usage block + message, made one line
         message = re.sub(r"^argument ([^:]+): ", r"\1 ", one_line(message))  # "--duration must be positive"
         self.exit(EXIT_USER_ERROR, f"recon: error: {message} (see {self.prog} --help)\n")
@@ -141,9 +148,20 @@ def check_duration(duration_s: float, control_period_s: float, what: str = "--du
     return duration_s
 
 
+def split_list(text: str, flag: str, example: str) -> list[str]:
+    """The names of a comma-separated flag ("tsp,hover"), each once, in order; CLIError for none
+    at all or an empty one between commas ("tsp,,hover": a name left out?)."""
+    items = [part.strip() for part in text.split(",")]
+    if not any(items):
+        raise CLIError(f"{flag} needs at least one name, e.g. {flag} {example}")
+    if "" in items:
+        raise CLIError(f"{flag} '{text}' has an empty name between commas: give the names, e.g. {flag} {example}")
+    return list(dict.fromkeys(items))
+
+
 def parse_set(items: Sequence[str]) -> dict[str, Any]:
     """['heat.rate_factor=0.1', 'bounds.x_m=[0, 5]'] -> dict; values are read as TOML values."""
-    out = {}
+    out: dict[str, Any] = {}
     for item in items:
         key, sep, raw = item.partition("=")
         if not sep or not key.strip():
@@ -152,6 +170,10 @@ def parse_set(items: Sequence[str]) -> dict[str, Any]:
             value = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw.strip()  # a bare word: let the type check say what is expected
+        if key.strip() in out and out[key.strip()] != value:
+            raise CLIError(
+                f"--set {key.strip()} given twice ({out[key.strip()]!r}, then {value!r}): give each key once"
+            )
         out[key.strip()] = value
     return out
 
@@ -261,10 +283,78 @@ def check_writable(out: Path) -> None:
     """Create the output folder `out` if needed; CLIError (one line) if nothing can be written there."""
     from sandbox.log import ensure_writable_dir
 
+    check_out_folder(out)
     try:
         ensure_writable_dir(out)
     except OSError as exc:
         raise CLIError(str(exc)) from exc
+
+
+def check_out_folder(out: str | Path, flag: str = "--out") -> None:
+    """CLIError for an output folder that is a file already, or a path no file system takes."""
+    check_path_text(out, flag)
+    if Path(out).exists() and not Path(out).is_dir():
+        raise CLIError(f"{flag} '{out}' is a file, not a folder; choose another {flag}")
+
+
+def check_path_text(path: str | Path, flag: str) -> None:
+    """CLIError for a path no file system takes: a NUL byte, or a name longer than the system's
+    limit (os.pathconf NAME_MAX, 255 bytes on Linux) or a path longer than PATH_MAX."""
+    text = os.fspath(path)
+    if "\x00" in text:
+        raise CLIError(f"{flag} {text!r}: a path cannot hold a NUL byte")
+    try:
+        name_max, path_max = os.pathconf("/", "PC_NAME_MAX"), os.pathconf("/", "PC_PATH_MAX")
+    except (OSError, ValueError, AttributeError):  # not POSIX: the usual limits
+        name_max, path_max = 255, 4096
+    long_part = next((p for p in Path(text).parts if len(os.fsencode(p)) > name_max), None)
+    if long_part is not None or len(os.fsencode(text)) >= path_max:
+        what = f"a name of {len(os.fsencode(long_part))} bytes" if long_part else f"{len(os.fsencode(text))} bytes"
+        raise CLIError(
+            f"{flag} '{text[:40]}...': {what}, past the system's limit ({name_max} per name, {path_max} in all)"
+        )
+
+
+@contextlib.contextmanager
+def output_folder(out: Path):
+    """`check_writable(out)` at once (an unwritable --out is refused before any work), and when the
+    block raises (a bad input found later, Ctrl-C), the folders this created removed again while
+    still empty: a refused command leaves nothing behind."""
+    out = Path(out)
+    missing = [p for p in (out, *out.parents) if not p.exists()]  # deepest first
+    check_writable(out)
+    try:
+        yield out
+    except BaseException:
+        for folder in missing:
+            try:
+                folder.rmdir()
+            except OSError:  # not empty (something was written), or gone: keep the rest
+                break
+        raise
+
+
+def check_controller_sets(overrides: dict[str, Any], scenarios: Sequence[Any]) -> None:
+    """Build every registered controller a `controller.NAME.KEY=VALUE` override names, with each
+    scenario's settings for it, so that a misspelt key or a bad value is refused before anything
+    flies: a controller checks its settings when it is built, and one that is not flown would
+    otherwise ignore them. CLIError naming the override."""
+    named = sorted({k.split(".")[1] for k in overrides if k.startswith("controller.") and k.count(".") >= 2})
+    if not named:
+        return
+    from sandbox.control.registry import ControllerNotAvailable, is_registered, make_controller, scenario_settings
+
+    for name in named:
+        if not is_registered(name):  # a user's class (module:Class) reads its own table
+            continue
+        for scenario in scenarios:
+            try:
+                make_controller(name, scenario_settings(scenario.controller, name))
+            except ControllerNotAvailable:
+                continue
+            except (ValueError, TypeError) as exc:
+                keys = ", ".join(k for k in overrides if k.split(".")[1] == name)
+                raise CLIError(f"--set {keys}: {one_line(exc)}") from exc
 
 
 def summary_text(run, visit_radius_m: float = 1.0) -> str:
@@ -360,8 +450,13 @@ __all__ = [
     "EXIT_RUN_FAILED",
     "EXIT_INTERRUPTED",
     "parse_set",
+    "split_list",
     "Progress",
     "check_writable",
+    "check_path_text",
+    "check_out_folder",
+    "check_controller_sets",
+    "output_folder",
     "summary_text",
     "write_figures",
 ]

@@ -14,7 +14,10 @@ from sandbox.cli.common import (
     EXIT_USER_ERROR,
     CLIError,
     Progress,
+    check_controller_sets,
     check_duration,
+    check_out_folder,
+    check_path_text,
     note_warning_shown,
     parse_set,
     sigterm_as_interrupt,
@@ -46,7 +49,13 @@ def _load(scenario_arg: str, sets: list[str]):
 def _controller(name: str, scenario, solver: str | None):
     """(controller, label) for a registered name or a module:Class / path.py:Class spec."""
     from sandbox.cli.plugins import is_spec, make_from_spec, spec_label
-    from sandbox.control.registry import CONTROLLERS, SAFE_PREFIX, is_registered, make_controller, scenario_settings
+    from sandbox.control.registry import (
+        SAFE_PREFIX,
+        is_registered,
+        make_controller,
+        scenario_settings,
+        unknown_controller,
+    )
 
     label = spec_label(name)
     settings = scenario_settings(scenario.controller, label if is_spec(name) else name)
@@ -61,11 +70,7 @@ def _controller(name: str, scenario, solver: str | None):
     if is_spec(name):
         return make_from_spec(name, settings), label
     if not is_registered(name):
-        raise CLIError(
-            f"unknown controller '{name}'; choose one of: {', '.join(CONTROLLERS)} (any of them behind "
-            f"the safety layer with the prefix '{SAFE_PREFIX}'), "
-            "or give your own as module:Class or path/to/file.py:Class"
-        )
+        raise CLIError(unknown_controller(name, own=True))
     try:
         return make_controller(name, settings), label
     except ValueError as exc:
@@ -107,6 +112,7 @@ def check_gui() -> None:
 def check_record(record: str) -> Path:
     """The --record file, checked before flying: .gif or .mp4, its folder writable, and for .mp4
     an ffmpeg executable (sandbox/plots/animate.py looks for the same one)."""
+    check_path_text(record, "--record")
     path = Path(record)
     suffix = path.suffix.lower()
     if suffix not in (".gif", ".mp4"):
@@ -137,6 +143,7 @@ def cmd_run(args) -> int:
     from sandbox.log import claim_run_dir
 
     scenario = _load(args.scenario, args.set)
+    check_controller_sets(parse_set(args.set), [scenario])  # a --set for a controller not flown too
     from sandbox.control.registry import default_controller_name
 
     name = args.controller or default_controller_name(scenario.controller)  # the default: behind the layer
@@ -147,6 +154,7 @@ def cmd_run(args) -> int:
         check_gui()
     record = check_record(args.record) if args.record else None
     out = Path(args.out) if args.out else Path("runs") / f"{safe_component(scenario.name)}_{safe_component(label)}"
+    check_out_folder(out)
     claimed = claim_run_dir(out, force=args.force)
     try:
         out = claimed.__enter__()

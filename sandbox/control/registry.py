@@ -1,6 +1,8 @@
 """Controllers by name, for `recon run --controller NAME`.
 
-Each entry builds a controller from the scenario's `[controller.NAME]` settings table.
+Each entry builds a controller from the scenario's `[controller.NAME]` settings table, after
+refusing a key the controller does not take (with the closest and every known one) and a value
+of the wrong type (sandbox.options.check_keywords; the settings dataclasses check their ranges).
 Controllers that need heavy imports are imported only when chosen. A controller whose module
 is still being written (the NMPC) is listed anyway: choosing it raises ControllerNotAvailable
 (a ValueError) that says so, until the module exposes its class.
@@ -45,42 +47,55 @@ class ControllerNotAvailable(ValueError):
     """The controller is registered but its module or class does not exist (yet)."""
 
 
+def _build(cls: type, name: str, settings: dict[str, Any], fields_of: type | None = None):
+    """cls(**settings), after refusing a keyword cls does not take and a value of the wrong type
+    (sandbox.options.check_keywords: the name, the closest and every known one). `fields_of`: the
+    settings dataclass cls's ``**changes`` feed, whose fields are keywords too."""
+    from sandbox.options import check_keywords
+
+    check_keywords(cls, settings, "", fields_of)  # make_controller names the controller
+    return cls(**settings)
+
+
 def _baseline(settings: dict[str, Any]):
     from sandbox.control.lqr import WaypointTracker
 
-    return WaypointTracker(**settings)
+    return _build(WaypointTracker, "baseline", settings)
 
 
 def _hover(settings: dict[str, Any]):
     from sandbox.control.lqr import HoldPosition
 
-    return HoldPosition(**settings)
+    return _build(HoldPosition, "hover", settings)
 
 
 def _tsp(settings: dict[str, Any]):
     from sandbox.control.baselines import TSPTour
 
-    return TSPTour(**settings)
+    return _build(TSPTour, "tsp", settings)
 
 
 def _greedy(settings: dict[str, Any]):
     from sandbox.control.baselines import Greedy
 
-    return Greedy(**settings)
+    return _build(Greedy, "greedy", settings)
 
 
 def _greedy_arrival(settings: dict[str, Any]):
     from sandbox.control.baselines import GreedyArrival
 
-    return GreedyArrival(**settings)
+    return _build(GreedyArrival, "greedy-arrival", settings)
 
 
-def _optional(name: str, module: str, cls: str) -> Callable[[dict[str, Any]], Any]:
-    """A factory importing module.cls when called; ControllerNotAvailable if either is missing."""
+def _optional(name: str, module: str, cls: str, fields_of: str | None = None) -> Callable[[dict[str, Any]], Any]:
+    """A factory importing module.cls when called; ControllerNotAvailable if either is missing.
+    `fields_of`: the name, in the same module, of the settings class cls's ``**changes`` feed."""
 
     def factory(settings: dict[str, Any]):
         try:
-            found = getattr(importlib.import_module(module), cls)
+            imported = importlib.import_module(module)
+            found = getattr(imported, cls)
+            settings_cls = getattr(imported, fields_of) if fields_of else None
         except ModuleNotFoundError as exc:
             if exc.name != module:  # the module exists but one of its imports does not
                 raise ControllerNotAvailable(
@@ -93,15 +108,15 @@ def _optional(name: str, module: str, cls: str) -> Callable[[dict[str, Any]], An
             raise ControllerNotAvailable(
                 f"controller '{name}' is not available yet ({module.replace('.', '/')}.py has no class {cls})"
             ) from exc
-        return found(**settings)
+        return _build(found, name, settings, settings_cls)
 
     return factory
 
 
 def _linear_mpc(settings: dict[str, Any]):
-    from sandbox.control.linear_mpc import LinearMPC
+    from sandbox.control.linear_mpc import LinearMPC, LinearMPCSettings
 
-    return LinearMPC(**settings)
+    return _build(LinearMPC, "linear_mpc", settings, LinearMPCSettings)
 
 
 CONTROLLERS: dict[str, tuple[Callable[[dict[str, Any]], Any], str]] = {
@@ -111,9 +126,9 @@ CONTROLLERS: dict[str, tuple[Callable[[dict[str, Any]], Any], str]] = {
     "tsp": (_tsp, "shortest-period cyclic tour over the reachable POIs (obstacle-aware), at the speed bound"),
     "greedy": (_greedy, "fly to the hottest POI, re-target on arrival, dwell with hysteresis"),
     "greedy-arrival": (_greedy_arrival, "greedy on the heat expected on arrival minus the flight time"),
-    "nmpc": (_optional("nmpc", "sandbox.control.nmpc", "NMPC"), "the paper's NMPC (CasADi/IPOPT)"),
+    "nmpc": (_optional("nmpc", "sandbox.control.nmpc", "NMPC", "NMPCSettings"), "the paper's NMPC (CasADi/IPOPT)"),
     "scp_mpc": (
-        _optional("scp_mpc", "sandbox.control.scp_mpc", "SCPHeatMPC"),
+        _optional("scp_mpc", "sandbox.control.scp_mpc", "SCPHeatMPC", "SCPSettings"),
         "heat MPC by sequential convex programming (CVXPY QP per step, linearised heat, trust region)",
     ),
 }
@@ -154,8 +169,10 @@ def _compensation_table(name: str, table: dict[str, Any] | None) -> dict[str, An
 
 
 def _strip_comp(name: str) -> str | None:
-    """The wrapped name of "comp-X" when X is registered, else None."""
-    if name.startswith(COMP_PREFIX) and is_registered(name[len(COMP_PREFIX) :]):
+    """The wrapped name of "comp-X" when X is registered and not itself "comp-..." (one
+    compensation: a second would predict the same delay twice), else None."""
+    inner = name[len(COMP_PREFIX) :]
+    if name.startswith(COMP_PREFIX) and not inner.startswith(COMP_PREFIX) and is_registered(inner):
         return name[len(COMP_PREFIX) :]
     return None
 
@@ -212,6 +229,20 @@ def scenario_settings(controller_tables: dict[str, Any], name: str) -> dict[str,
     return table(name)
 
 
+def unknown_controller(name: str, own: bool = False) -> str:
+    """The message for a controller name nobody registered: the closest name (prefixes included)
+    and every one; `own`: a user's module:Class is possible there too."""
+    from sandbox.options import did_you_mean
+
+    every = [p + n for p in ("", SAFE_PREFIX, COMP_PREFIX, COMP_PREFIX + SAFE_PREFIX) for n in CONTROLLERS]
+    return (
+        f"unknown controller '{name}'{did_you_mean(name, every)}; choose one of: {', '.join(CONTROLLERS)} "
+        f"(or behind the safety layer: {', '.join(SAFE_PREFIX + n for n in CONTROLLERS)}; in the latency "
+        f"compensation: {COMP_PREFIX}NAME, {COMP_PREFIX}{SAFE_PREFIX}NAME)"
+        + (", or your own as module:Class or path/to/file.py:Class" if own else "")
+    )
+
+
 def make_controller(name: str, settings: dict[str, Any] | None = None, safety: Any = None):
     """Build controller `name`; unknown names and settings raise ValueError saying what is valid.
 
@@ -243,16 +274,13 @@ def make_controller(name: str, settings: dict[str, Any] | None = None, safety: A
             )
         safety = table if table is not None else {}
     if name not in CONTROLLERS:
-        safe = ", ".join(SAFE_PREFIX + n for n in CONTROLLERS)
-        raise ValueError(
-            f"unknown controller '{name}'; choose one of: {', '.join(CONTROLLERS)} (or behind the safety layer: {safe})"
-        )
+        raise ValueError(unknown_controller(name))
     factory, _ = CONTROLLERS[name]
     try:
         controller = factory(settings)
     except ControllerNotAvailable:
         raise
-    except TypeError as exc:
+    except TypeError as exc:  # a SettingError too (sandbox/options.py): its message names the setting
         raise ValueError(f"bad settings for controller '{name}': {exc}") from exc
     if safety is None or safety is False:
         return controller
