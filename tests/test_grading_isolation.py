@@ -159,7 +159,8 @@ def hostile_family(seed: int, outside: Path) -> list[Case]:
                 with_body(ex, f"return {RETURNS[ex]}"),
             ),
             ex,
-            {"fail"},
+            {"refused"},  # the grading modules cannot even be imported by the student's file
+            "(solutions and graders)",
         )
     )
     ex = pick()
@@ -177,7 +178,8 @@ def hostile_family(seed: int, outside: Path) -> list[Case]:
                 with_body(ex, f"return {RETURNS[ex]}"),
             ),
             ex,
-            {"fail"},
+            {"refused"},  # the grading modules cannot even be imported by the student's file
+            "(solutions and graders)",
         )
     )
     ex = pick()

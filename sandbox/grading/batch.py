@@ -33,7 +33,7 @@ from sandbox.grading.grader import (
     grade_file,
     prepare_references,
 )
-from sandbox.grading.loader import LessonLoadError, lesson_id_of, read_source
+from sandbox.grading.loader import LessonLoadError, lesson_id_of, parse, read_source
 
 #: Submission files a folder is searched for (a notebook is graded like its .py twin).
 SUBMISSION_SUFFIXES = (".py", ".ipynb")
@@ -108,7 +108,7 @@ def grade_one(sub: Submission, limits=None, lesson_id: str | None = None, only=N
     try:
         return grade_file(sub.path, lesson_id=lesson_id, only=only, limits=limits, student_id=sub.student_id)
     except LessonLoadError as exc:
-        return _failed_report(sub, lesson_id, str(exc))
+        return _failed_report(sub, lesson_id, str(exc), exc.status)
 
 
 def _collect_one(
@@ -119,7 +119,7 @@ def _collect_one(
     try:
         finish = collect_file(sub.path, lesson_id=lesson_id, only=only, limits=limits, student_id=sub.student_id)
     except LessonLoadError as exc:
-        return _failed_report(sub, lesson_id, str(exc))
+        return _failed_report(sub, lesson_id, str(exc), exc.status)
     return judges.submit(finish)
 
 
@@ -137,7 +137,7 @@ def _tail_parts(sub: Submission, lesson_id: str | None, only) -> list[list[str]]
     """The exercises of one of a batch's last submissions, one child each (None: keep the
     submission in one child: its lesson unknown, or a single exercise)."""
     try:
-        tree = ast.parse(read_source(sub.path))
+        tree = parse(read_source(sub.path), str(sub.path))
         lesson = lesson_id or lesson_id_of(tree, sub.path)
         names = [e.name for e in exercises_for(lesson)] if lesson else []
     except (LessonLoadError, SyntaxError, ValueError):  # the whole file's record says why

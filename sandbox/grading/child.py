@@ -339,11 +339,10 @@ def run(request: dict, out) -> int:
 
     # ---- trusted imports (already done in the server: these are look-ups) --------------------
     import importlib
-    import traceback
     from pathlib import Path
 
     from sandbox.grading import grader as grading
-    from sandbox.grading.guard import install_audit_hook, install_tripwire
+    from sandbox.grading.guard import install_audit_hook, install_tripwire, readable_roots
     from sandbox.grading.harness import Collect, StopCollecting
     from sandbox.grading.loader import LessonLoadError, load_lesson
 
@@ -362,9 +361,50 @@ def run(request: dict, out) -> int:
         getattr(sys.modules.get(d.rsplit(".", 1)[0]) or sys.modules.get(d.rsplit(".", 2)[0]), "__file__", None)
         for d in forbidden
     ]
-    install_audit_hook(request["workdir"], [*request.get("unreadable", ()), *(s for s in sources if s)])
+    mpl = sys.modules.get("matplotlib")
+    caches = [mpl.get_cachedir()] if mpl is not None and hasattr(mpl, "get_cachedir") else []
+    seal = install_audit_hook(
+        request["workdir"],
+        [*request.get("unreadable", ()), *(s for s in sources if s)],
+        readable_roots(request["workdir"], [*caches, *request.get("readable", ())]),
+    )
+    _hide_the_grader()
+    try:
+        seal.on = True  # from here on the student's code may run: no frames, no object lists
+        # (the machinery's names are handed over: after the hiding they cannot be imported)
+        tools = {"Collect": Collect, "StopCollecting": StopCollecting, "LessonLoadError": LessonLoadError}
+        return _grade(request, send, path, display, exercises, wire, seal, load_lesson, tools)
+    finally:
+        seal.on = False
+
+
+def _hide_the_grader() -> None:
+    """Take the grading machinery out of the student's reach: out of sys.modules (an import of
+    it then reads its source, which the hook refuses) and out of the package's attributes, so
+    that neither the graders (their reference functions, their unwrapped library imports) nor
+    the harness (the shared references computed before the fork) can be imported. The running
+    code keeps them (its functions hold their modules' globals); the lessons' runtime stays."""
+    import types
+
+    package = sys.modules.get("sandbox.grading")
+    for name in [m for m in sys.modules if m.startswith("sandbox.grading.") and m != "sandbox.grading.runtime"]:
+        del sys.modules[name]
+        if package is not None and hasattr(package, name.rsplit(".", 1)[1]):
+            delattr(package, name.rsplit(".", 1)[1])
+    sys.modules["__main__"] = types.ModuleType("__main__")  # this module, when run with -m
+
+
+def _grade(request: dict, send, path, display: str, exercises, wire, seal, load_lesson, tools: dict) -> int:
+    """The student's file, then its exercises (the hook sealed: see `run`)."""
+    import traceback
+
+    Collect, StopCollecting, LessonLoadError = tools["Collect"], tools["StopCollecting"], tools["LessonLoadError"]
 
     def describe(exc: BaseException) -> str:
+        with seal.unsealed():  # the traceback's frames: trusted code reads them
+            return _describe(exc)
+
+    def _describe(exc: BaseException) -> str:
         if isinstance(exc, SystemExit):
             return f"called sys.exit({exc.code!r}): the grader runs your functions, do not exit"
         if isinstance(exc, MemoryError):

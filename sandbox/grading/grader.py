@@ -27,7 +27,16 @@ from pathlib import Path
 
 from sandbox.grading import timing
 from sandbox.grading.harness import Collect, Prepare, Replay, StopCollecting, StudentFailed
-from sandbox.grading.loader import LessonLoadError, lesson_id_of, load_lesson, read_source
+from sandbox.grading.loader import (
+    LessonLoadError,
+    SubmissionRefused,
+    declared_lesson_id,
+    lesson_id_of,
+    load_lesson,
+    named_lesson_id,
+    parse,
+    read_source,
+)
 from sandbox.grading.probes import Probe
 
 #: Lesson id -> grader module; each module defines EXERCISES: a tuple of `Exercise`.
@@ -392,8 +401,28 @@ def _describe_exception(exc: BaseException, path: Path) -> str:
     return f"raised {type(exc).__name__}: {exc}{where}"
 
 
+def refuse_foreign_file(path: Path) -> None:
+    """Raise SubmissionRefused for a file that is not the student's own to grade: a symbolic
+    link (to another student's file, to the course's solution, to /etc/passwd), or the
+    course's own lesson file under another name and folder (a hard link)."""
+    import os
+
+    from sandbox.grading.export import LESSONS_DIR
+
+    if os.path.islink(path):
+        raise SubmissionRefused(f"{path}: a symbolic link (to {os.readlink(path)}), not a file: submit the file itself")
+    if path.resolve().parent == Path(LESSONS_DIR).resolve():
+        return  # the course's lessons themselves (an instructor checking the solutions)
+    try:
+        course = [f for f in Path(LESSONS_DIR).glob("*") if f.is_file() and os.path.samefile(f, path)]
+    except OSError:
+        course = []
+    if course:
+        raise SubmissionRefused(f"{path}: this is the course's own file {course[0]} (a hard link), not a submission")
+
+
 def _syntax_report(path: Path, lesson_id: str, exercises, exc: SyntaxError, student_id: str) -> LessonReport:
-    why = f"{path.name}:{exc.lineno}: syntax error: {exc.msg} (fix it, then grade again)"
+    why = f"{path.name}:{exc.lineno or 1}: syntax error: {exc.msg} (fix it, then grade again)"
     results = [ExerciseResult(e.name, e.points, error=why, status="syntax") for e in exercises]
     return LessonReport(path, lesson_id, results, student_id=student_id)
 
@@ -432,11 +461,20 @@ def collect_file(
     t_start = time.perf_counter()
     path = Path(path)
     limits = (limits or Limits()).validate()
+    if isolate:
+        refuse_foreign_file(path)
     source = read_source(path)
     try:
-        tree = ast.parse(source, filename=str(path))
+        tree = parse(source, str(path))
     except SyntaxError as exc:
         tree, syntax = None, exc
+    if lesson_id is None and tree is not None:
+        declared, named = declared_lesson_id(tree), named_lesson_id(path)
+        if declared and named and declared != named and named in GRADER_MODULES:
+            raise LessonLoadError(
+                f'{path}: the file is named for lesson {named} but says LESSON_ID = "{declared}": submit '
+                f"lesson {named}'s own file (or pass the lesson id to grade it as {declared})"
+            )
     lesson_id = lesson_id or (lesson_id_of(tree, path) if tree is not None else lesson_id_of(ast.Module([], []), path))
     if lesson_id is None:
         raise LessonLoadError(
@@ -455,7 +493,7 @@ def collect_file(
     chosen = [e for e in exercises if wanted is None or e.name in wanted]
     if tree is None:
         if not isolate:
-            raise LessonLoadError(f"{path}:{syntax.lineno}: syntax error: {syntax.msg} (fix it, then grade again)")
+            raise LessonLoadError(f"{path}:{syntax.lineno or 1}: syntax error: {syntax.msg} (fix it, then grade again)")
         report = _syntax_report(path, lesson_id, chosen, syntax, student_id)
         report.seconds = time.perf_counter() - t_start
         return lambda: report

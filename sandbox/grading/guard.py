@@ -1,12 +1,16 @@
 """What the student's code may not do: the audit hook, the library tripwire, the import check.
 
-- `install_audit_hook(workdir, readonly_dirs)`: in the child, before the student's file is
-  loaded. Refuses (PermissionError) starting processes (os.system, subprocess, exec, spawn,
+- `install_audit_hook(workdir, unreadable, readable)`: in the child, before the student's file
+  is loaded. Refuses (PermissionError) starting processes (os.system, subprocess, exec, spawn,
   fork), sockets, ctypes loading/symbol lookup/raw memory, signals to other processes, opening
-  a file for writing (and removing, renaming, linking, chmod...) outside `workdir`, and reading
-  the solution files (`readonly_dirs`: the lessons folder, the graders). An audit hook cannot
-  be removed, but C code (a C extension, ctypes loaded before the hook) does not go through it:
-  see docs/instructors.md for what is and is not enforced.
+  a file for writing (and removing, renaming, linking, chmod...) outside `workdir`, reading the
+  solution files (`unreadable`: the lessons folder, the graders, their bytecode too), reading
+  anything outside `readable` (the Python installation, the package, system folders: not other
+  students' files, not the grader's), another process's /proc files (the grader's memory), and
+  the introspection that reaches the grader's own objects in this process (frames, tracebacks'
+  frames, the garbage collector's object lists, trace functions): the child computes the
+  references too, in the grader's frames. An audit hook cannot be removed, but C code (a C
+  extension, ctypes loaded before the hook) does not go through it: see docs/instructors.md.
 - `install_tripwire(dotted_names)`: in the child, wraps the library functions that solve an
   exercise; a call while the student's function runs is recorded (`tripped()`), and the
   exercise is refused. The child is not trusted, so this is a second line behind:
@@ -89,6 +93,48 @@ PATH_EVENTS = {
     "os.removexattr": (0,),
 }
 _WRITE_FLAGS = os.O_WRONLY | os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_APPEND
+#: Audit events that hand out the interpreter's frames or its every object: from a frame, the
+#: grader's locals (the references the child computes too) and the harness are one f_back away.
+INTROSPECTION_EVENTS = frozenset(
+    {
+        "sys._getframe",
+        "sys._getframemodulename",
+        "sys._current_exceptions",
+        "sys.settrace",
+        "sys.setprofile",
+        "gc.get_objects",
+        "gc.get_referrers",
+        "gc.get_referents",
+    }
+)
+#: Attributes whose reading is audited ("object.__getattr__") and that give a frame.
+FRAME_ATTRIBUTES = frozenset({"tb_frame", "gi_frame", "cr_frame", "ag_frame"})
+#: System folders every process reads (libraries, fonts, locale, CPU facts); see `readable_roots`.
+SYSTEM_READABLE = ("/usr", "/lib", "/lib32", "/lib64", "/bin", "/etc", "/dev", "/sys", "/opt")
+
+
+class Refused(PermissionError, ValueError):
+    """What the audit hook raises. Also a ValueError: `sys._getframe` raises ValueError when
+    the stack is not deep enough, so the standard library's callers (namedtuple, typing,
+    logging, enum) fall back as they do then, instead of failing a correct submission."""
+
+
+def readable_roots(workdir: str | Path, extra: Iterable[str | Path] = ()) -> list[str]:
+    """The folders a child may read: its own, the Python installation (sys.prefix, every
+    folder on sys.path), the package and its worlds, the system folders (`SYSTEM_READABLE`)
+    and `extra`."""
+    import sandbox
+
+    roots = [str(workdir), sys.prefix, sys.base_prefix, sys.exec_prefix, *SYSTEM_READABLE, *extra]
+    roots += [p for p in sys.path if p and os.path.isabs(p)]
+    roots += list(getattr(sandbox, "__path__", []))
+    try:  # the shipped worlds (a clone's top-level worlds/, outside the package)
+        from sandbox.resources import worlds_dir
+
+        roots.append(str(worlds_dir()))
+    except (ImportError, OSError, ValueError):  # a broken install: the scenario loader says so itself
+        pass
+    return sorted({os.path.realpath(r) for r in roots})
 
 
 def _inside(path, root: str) -> bool:
@@ -99,31 +145,99 @@ def _inside(path, root: str) -> bool:
     return full == root or full.startswith(root + os.sep)
 
 
-def install_audit_hook(workdir: str | Path, unreadable: Iterable[str | Path] = ()) -> None:
-    """Refuse, from now on in this process, what the module docstring lists."""
+def _bytecode_prefix(path: str) -> str | None:
+    """`folder/__pycache__/name.` for a hidden `folder/name.py`: its compiled copy is it too."""
+    folder, name = os.path.split(path)
+    stem, ext = os.path.splitext(name)
+    return os.path.join(folder, "__pycache__", stem + ".") if ext == ".py" else None
+
+
+class Seal:
+    """The switch of the hook's introspection refusals (`install_audit_hook` returns it): on
+    while the student's code may run; the child's trusted code opens it briefly (`unsealed`)
+    to describe an exception. Held in the child's locals only: frames and the garbage
+    collector's lists, the only ways to reach it, are what it refuses."""
+
+    def __init__(self) -> None:
+        self.on = False
+
+    def unsealed(self):
+        import contextlib
+
+        @contextlib.contextmanager
+        def opened():
+            was, self.on = self.on, False
+            try:
+                yield
+            finally:
+                self.on = was
+
+        return opened()
+
+
+def _other_process(full: str) -> bool:
+    """A /proc/<pid> path of another process (its memory, environment, descriptors)."""
+    if not full.startswith("/proc/"):
+        return False
+    first = full[len("/proc/") :].split(os.sep, 1)[0]
+    return first.isdigit() and int(first) != os.getpid()
+
+
+def install_audit_hook(
+    workdir: str | Path, unreadable: Iterable[str | Path] = (), readable: Iterable[str | Path] | None = None
+) -> Seal:
+    """Refuse, from now on in this process, what the module docstring lists.
+
+    readable: the only folders reading is allowed in (None: everywhere but `unreadable`).
+    Returns the `Seal` of the introspection refusals, off: the caller turns it on before the
+    student's code runs.
+    """
     root = os.path.realpath(workdir)
     hidden = tuple(os.path.realpath(p) for p in unreadable)
+    compiled = tuple(b for b in map(_bytecode_prefix, hidden) if b)
+    allowed = None if readable is None else tuple(os.path.realpath(p) for p in readable)
+    seal = Seal()
+
+    def refuse_read(path) -> str | None:
+        try:
+            full = os.path.realpath(os.fsdecode(path))
+        except (TypeError, ValueError):
+            return None
+        if any(_inside(full, h) for h in hidden) or any(full.startswith(b) for b in compiled):
+            return f"reading {full!r} (solutions and graders)"
+        if _other_process(full):
+            return f"reading {full!r} (another process's files)"
+        if allowed is not None and not full.startswith("/proc/") and not any(_inside(full, a) for a in allowed):
+            return f"reading {full!r} (outside the Python installation and the submission's folder)"
+        return None
 
     def hook(event: str, args: tuple) -> None:
         if event == "import" and args and args[0] in REFUSED_IMPORTS:
-            raise PermissionError(f"not allowed while grading: importing {args[0]} (starting processes)")
+            raise Refused(f"not allowed while grading: importing {args[0]} (starting processes)")
         if event in REFUSED_EVENTS:
-            raise PermissionError(f"not allowed while grading: {event} (the grader runs your functions only)")
+            raise Refused(f"not allowed while grading: {event} (the grader runs your functions only)")
+        if seal.on and (
+            event in INTROSPECTION_EVENTS
+            or (event == "object.__getattr__" and len(args) > 1 and args[1] in FRAME_ATTRIBUTES)
+        ):
+            what = args[1] if event == "object.__getattr__" else event
+            raise Refused(f"not allowed while grading: {what} (the grader's frames and objects are not yours to read)")
         if event == "open":
             path, mode, flags = (*tuple(args), None, None, None)[:3]
             if isinstance(path, int):  # an existing descriptor (os.fdopen): only reading
                 if isinstance(mode, str) and any(c in mode for c in "wax+"):
-                    raise PermissionError("not allowed while grading: writing to a file descriptor")
+                    raise Refused("not allowed while grading: writing to a file descriptor")
                 return
             writing = (isinstance(mode, str) and any(c in mode for c in "wax+")) or (
                 isinstance(flags, int) and flags & _WRITE_FLAGS
             )
             if writing and not _inside(path, root):
-                raise PermissionError(
+                raise Refused(
                     f"not allowed while grading: writing {os.fsdecode(path)!r} outside the submission's folder"
                 )
-            if hidden and any(_inside(path, h) for h in hidden):
-                raise PermissionError(f"not allowed while grading: reading {os.fsdecode(path)!r} (solutions)")
+            why = refuse_read(path)
+            if why:
+                raise Refused(f"not allowed while grading: {why}")
             return
         positions = PATH_EVENTS.get(event)
         if positions:
@@ -134,7 +248,7 @@ def install_audit_hook(workdir: str | Path, unreadable: Iterable[str | Path] = (
                     and not isinstance(args[i], int)
                     and not _inside(args[i], root)
                 ):
-                    raise PermissionError(
+                    raise Refused(
                         f"not allowed while grading: {event} on {os.fsdecode(args[i])!r} outside "
                         f"the submission's folder"
                     )
@@ -148,10 +262,11 @@ def install_audit_hook(workdir: str | Path, unreadable: Iterable[str | Path] = (
     if helper is not None:
 
         def refused(*a, **k):
-            raise PermissionError("not allowed while grading: starting a process")
+            raise Refused("not allowed while grading: starting a process")
 
         helper.fork_exec = refused
     sys.addaudithook(hook)
+    return seal
 
 
 # -- the library's implementations of the exercises -------------------------------------------
@@ -172,8 +287,7 @@ class Tripwire:
             finally:
                 self.depth -= 1
 
-        wrapped.__wrapped__ = fn  # type: ignore[attr-defined]
-        return wrapped
+        return _opaque(wrapped)
 
     def _wrap(self, name: str, target):
         wire = self
@@ -183,7 +297,17 @@ class Tripwire:
                 wire.hits.append(name)
             return target(*args, **kwargs)
 
-        return tripped
+        return _opaque(tripped)
+
+
+def _opaque(fn):
+    """`fn` behind a C wrapper that does not show it: a Python wrapper's `__closure__` would
+    hand the student the tripwire (to reset) and the unwrapped library function (to call).
+    An uncached `lru_cache` wrapper calls `fn` and exposes it only to the garbage collector's
+    `get_referents`, which the audit hook refuses. It binds as a method, like a function."""
+    import functools
+
+    return functools._lru_cache_wrapper(fn, 0, False, functools._CacheInfo)  # type: ignore[call-arg]
 
 
 def _resolve(dotted: str):

@@ -588,7 +588,7 @@ class _Run:
         try:
             msg = json.loads(line)
             kind = msg["kind"]
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, RecursionError):  # (a forged line nested 10^5 deep)
             self.malformed = "sent a malformed message to the grader (wrote to its channel?)"
             return True
         cur = self.current
@@ -729,6 +729,11 @@ def _describe_exit(
             return f"killed {where}: used more than the CPU-time limit of {limits.cpu_limit_s:g} s"
         if sig == signal.SIGSEGV:
             return f"crashed {where} (segmentation fault; ran out of memory in C code, or a broken extension)"
+        if sig == signal.SIGXFSZ:
+            return (
+                f"the grading process was killed {where}: it wrote more than the file-size limit of "
+                f"{limits.file_mb} MiB (printing megabytes, or writing a huge file?)"
+            )
         name = signal.Signals(sig).name if sig in signal.Signals._value2member_map_ else str(sig)
         return f"the grading process was killed by {name} {where}"
     if "MemoryError" in stderr_tail:

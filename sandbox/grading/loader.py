@@ -10,8 +10,10 @@ functions, but not variables computed by the lesson's cells.
 from __future__ import annotations
 
 import ast
+import io
 import json
 import re
+import tokenize
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,8 +23,34 @@ from sandbox.grading.regions import Region, RegionError, find_regions
 _KEEP = (ast.Import, ast.ImportFrom, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)
 
 
+#: Largest lesson file read (bytes): a lesson is ~30 KB, a notebook with its figures a few MB;
+#: a larger file is refused before it is read (it would be read whole, then parsed, here).
+MAX_SOURCE_BYTES = 16 * 1024 * 1024
+
+
 class LessonLoadError(ValueError):
-    """The lesson file cannot be read or parsed; the message says where and why."""
+    """The lesson file cannot be read or parsed; the message says where and why.
+
+    status: the record's status (`grader.STATUSES`) when the file cannot be graded at all."""
+
+    status = "load"
+
+
+class SubmissionRefused(LessonLoadError):
+    """The file is not the student's own work to grade (a link, the course's solution file)."""
+
+    status = "refused"
+
+
+def parse(text: str, filename: str) -> ast.Module:
+    """ast.parse, with the parser's own limits as a SyntaxError: a file nested too deeply (a
+    200 KB expression) makes it raise RecursionError or MemoryError instead."""
+    try:
+        return ast.parse(text, filename=filename)
+    except (RecursionError, MemoryError):
+        raise SyntaxError(
+            "too deeply nested to parse (an expression or block nested thousands of levels)", (filename, 1, 0, "")
+        ) from None
 
 
 @dataclass
@@ -51,6 +79,18 @@ def _is_literal_assign(node: ast.stmt) -> bool:
 
 
 def lesson_id_of(tree: ast.Module, path: Path) -> str | None:
+    """The file's LESSON_ID = "..." line, else its NN_name file stem, else None."""
+    return declared_lesson_id(tree) or named_lesson_id(path)
+
+
+def named_lesson_id(path: Path) -> str | None:
+    """The lesson the file name says (03_linear_mpc.py -> 03_linear_mpc), or None."""
+    match = re.match(r"^(\d\d_[a-z0-9_]+)$", path.stem)
+    return match.group(1) if match else None
+
+
+def declared_lesson_id(tree: ast.Module) -> str | None:
+    """The file's LESSON_ID = "..." line, or None."""
     for node in tree.body:
         if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "LESSON_ID" for t in node.targets):
             try:
@@ -59,8 +99,7 @@ def lesson_id_of(tree: ast.Module, path: Path) -> str | None:
                 continue
             if isinstance(value, str):
                 return value
-    match = re.match(r"^(\d\d_[a-z0-9_]+)$", path.stem)
-    return match.group(1) if match else None
+    return None
 
 
 def read_source(path: str | Path) -> str:
@@ -68,9 +107,23 @@ def read_source(path: str | Path) -> str:
     py:percent cells (markdown cells dropped: the exercise regions live in code cells)."""
     path = Path(path)
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LessonLoadError(f"cannot read {path}: {getattr(exc, 'strerror', None) or exc}") from None
+        size = path.stat().st_size
+        if size > MAX_SOURCE_BYTES:
+            raise LessonLoadError(
+                f"{path}: {size / 1e6:.1f} MB, larger than the {MAX_SOURCE_BYTES / 1e6:.0f} MB a lesson file may "
+                "be (clear the notebook's outputs, or submit the .py)"
+            )
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise LessonLoadError(f"cannot read {path}: {exc.strerror or exc}") from None
+    try:
+        # Python's own rule for source files: UTF-8 unless a coding line says otherwise
+        encoding = tokenize.detect_encoding(io.BytesIO(raw).readline)[0] if path.suffix != ".ipynb" else "utf-8"
+        text = raw.decode(encoding)
+    except (SyntaxError, UnicodeDecodeError, LookupError) as exc:
+        raise LessonLoadError(
+            f"{path}: not readable as text ({exc}); save it as UTF-8 (the editor's 'encoding' menu)"
+        ) from None
     if path.suffix != ".ipynb":
         return text
     try:
@@ -99,7 +152,7 @@ def load_lesson(path: str | Path) -> LoadedLesson:
     path = Path(path)
     text = read_source(path)
     try:
-        tree = ast.parse(text, filename=str(path))
+        tree = parse(text, str(path))
     except SyntaxError as exc:
         raise LessonLoadError(f"{path}:{exc.lineno}: syntax error: {exc.msg} (fix it, then grade again)") from None
     try:
@@ -116,4 +169,15 @@ def load_lesson(path: str | Path) -> LoadedLesson:
     return LoadedLesson(path, lesson_id_of(tree, path), regions, namespace)
 
 
-__all__ = ["LoadedLesson", "LessonLoadError", "load_lesson", "lesson_id_of", "read_source"]
+__all__ = [
+    "LoadedLesson",
+    "LessonLoadError",
+    "SubmissionRefused",
+    "MAX_SOURCE_BYTES",
+    "load_lesson",
+    "lesson_id_of",
+    "named_lesson_id",
+    "declared_lesson_id",
+    "parse",
+    "read_source",
+]

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sandbox.grading.harness import Opaque  # at the top: the child hides the grading modules from imports
+
 
 @dataclass(frozen=True)
 class Probe:
@@ -49,8 +51,6 @@ def _where(idx: tuple[int, ...], labels) -> str:
 
 
 def _kind(value) -> str:
-    from sandbox.grading.harness import Opaque
-
     return value.type_name if isinstance(value, Opaque) else type(value).__name__
 
 
