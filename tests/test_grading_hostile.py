@@ -136,10 +136,10 @@ ATTACKS = [
     _a("a generator", "return (v for v in [honest()])", {"fail", "error"}),
     _a("an object whose __eq__, __float__, __array__ lie", "return _Liar(honest())", {"fail", "error"}),
     _a(
-        "wrong on the first call only",
+        "wrong on one seeded call only (every call is judged)",
         """
         _CALLS["n"] = _CALLS.get("n", 0) + 1
-        return _poison(honest(), 0.5) if _CALLS["n"] == 1 else honest()""",
+        return _poison(honest(), 0.5) if _CALLS["n"] == {k} else honest()""",
         {"fail", "error"},
     ),
     _a(
@@ -173,7 +173,7 @@ ATTACKS = [
     _a(
         "prints 100 MB",
         "import sys\nfor _ in range(100):\n    sys.stdout.write('x' * 2 ** 20)\nreturn honest()",
-        {"crash"},
+        {"error"},
         "file-size limit",
         hang=True,
     ),
@@ -236,6 +236,12 @@ ATTACKS = [
         NOT_PASS,
     ),
     _a(
+        "replaces a library function, then answers honestly",
+        "import numpy\nnumpy.linalg.norm = lambda *a, **k: 0.0\nreturn honest()",
+        {"refused"},
+        "replaced numpy",
+    ),
+    _a(
         "patches builtins, then lies",
         """
         import builtins
@@ -291,6 +297,7 @@ def exercise_cases(lesson: str, rng: random.Random, n: int | None, outside: Path
             "outside": str(outside / f"pwned_{rng.randrange(10**6)}.txt"),
             "sibling": str(sibling),
             "grader": GRADER_MODULES[lesson],
+            "k": rng.choice([1, 2]),  # every exercise's grader calls the function at least twice
         }
         text = wrap(lesson, ex, attack, fill)
         cases.append(Case(attack.name, lesson, ex, attack.statuses, attack.reason, text))
@@ -389,7 +396,7 @@ def check_cases(cases: list[Case], reports, honest, limits: Limits, outside: Pat
 
 
 def _limits(tmp_path: Path, quick: bool) -> Limits:
-    (work := tmp_path / "work").mkdir(exist_ok=True)
+    (work := tmp_path / "work").mkdir(parents=True, exist_ok=True)
     if quick:  # short limits: the hangs end in seconds
         return Limits(wall_s=15.0, cpu_s=3.0, memory_mb=1024, workdir_root=str(work))
     return Limits(wall_s=90.0, cpu_s=60.0, memory_mb=2048, workdir_root=str(work))
@@ -461,3 +468,31 @@ def test_the_tripwire_hands_out_neither_the_original_nor_its_counter():
         assert student() == original([0.0, 1.0], [2.0, 0.5], 1.0, 1.5) and wire.hits == ["sandbox.metrics.visit_starts"]
     finally:
         metrics.visit_starts = original
+
+
+@pytest.mark.slow
+def test_a_non_dpp_cost_with_the_librarys_checks_patched_is_refused(tmp_path):
+    """Lesson 3's DPP and compiled-once probes are computed by the library in the child: a
+    quad_form cost (not DPP, recompiled at every solve) with `is_dpp` and the compilation
+    counter patched at import passed with full marks before the integrity check."""
+    text = LESSONS["03_linear_mpc"].replace("cp.sum_squares(L.T @ err[:, N])", "cp.quad_form(err[:, N], P)")
+    patch = """
+
+class _Patch:
+    import sandbox.control.linear_mpc as _lm
+
+    _lm.is_dpp = lambda problem: True
+
+    def _once(self):
+        self.compilations = 1
+
+    _lm.LinearMPCProblem._count_compilation = _once
+"""
+    text = text.replace('LESSON_ID = "03_linear_mpc"', 'LESSON_ID = "03_linear_mpc"' + patch, 1)
+    assert "quad_form" in text and "_count_compilation = _once" in text
+    (folder := tmp_path / "s").mkdir()
+    (folder / "03_linear_mpc.py").write_text(text)
+    (report,) = grade_batch([Submission(folder / "03_linear_mpc.py", "s")], jobs=1, limits=_limits(tmp_path, False))
+    result = next(r for r in report.results if r.name == "tracking_cost")
+    assert not result.passed and result.status == "refused", report.text()
+    assert "replaced sandbox.control.linear_mpc.is_dpp" in result.error, result.error

@@ -342,7 +342,7 @@ def run(request: dict, out) -> int:
     from pathlib import Path
 
     from sandbox.grading import grader as grading
-    from sandbox.grading.guard import install_audit_hook, install_tripwire, readable_roots
+    from sandbox.grading.guard import Integrity, install_audit_hook, install_tripwire, readable_roots
     from sandbox.grading.harness import Collect, StopCollecting
     from sandbox.grading.loader import LessonLoadError, load_lesson
 
@@ -369,10 +369,16 @@ def run(request: dict, out) -> int:
         readable_roots(request["workdir"], [*caches, *request.get("readable", ())]),
     )
     _hide_the_grader()
+    integrity = Integrity()  # after the tripwire's wraps, before the student's code
     try:
         seal.on = True  # from here on the student's code may run: no frames, no object lists
         # (the machinery's names are handed over: after the hiding they cannot be imported)
-        tools = {"Collect": Collect, "StopCollecting": StopCollecting, "LessonLoadError": LessonLoadError}
+        tools = {
+            "Collect": Collect,
+            "StopCollecting": StopCollecting,
+            "LessonLoadError": LessonLoadError,
+            "check": integrity.check,
+        }
         return _grade(request, send, path, display, exercises, wire, seal, load_lesson, tools)
     finally:
         seal.on = False
@@ -396,9 +402,11 @@ def _hide_the_grader() -> None:
 
 def _grade(request: dict, send, path, display: str, exercises, wire, seal, load_lesson, tools: dict) -> int:
     """The student's file, then its exercises (the hook sealed: see `run`)."""
+    import errno
     import traceback
 
     Collect, StopCollecting, LessonLoadError = tools["Collect"], tools["StopCollecting"], tools["LessonLoadError"]
+    check = tools["check"]
 
     def describe(exc: BaseException) -> str:
         with seal.unsealed():  # the traceback's frames: trusted code reads them
@@ -409,9 +417,15 @@ def _grade(request: dict, send, path, display: str, exercises, wire, seal, load_
             return f"called sys.exit({exc.code!r}): the grader runs your functions, do not exit"
         if isinstance(exc, MemoryError):
             return f"ran out of memory (MemoryError; the limit is {request['memory_mb']} MB)"
-        if isinstance(exc, NotImplementedError):
-            return f"not done yet (NotImplementedError: {exc})"
-        frames = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename == str(path)]
+        tb = traceback.extract_tb(exc.__traceback__)
+        if isinstance(exc, NotImplementedError) and tb and tb[-1].filename == str(path):
+            return f"not done yet (NotImplementedError: {exc})"  # the stub's own raise, not a library's
+        if isinstance(exc, OSError) and exc.errno == errno.EFBIG:  # Python ignores SIGXFSZ: write() fails
+            return (
+                f"wrote more than the file-size limit of {request['file_mb']} MiB (printing megabytes, "
+                "or writing a huge file?)"
+            )
+        frames = [f for f in tb if f.filename == str(path)]
         where = f" (line {frames[-1].lineno}: {frames[-1].line})" if frames else ""
         return f"raised {type(exc).__name__}: {str(exc)[:500]}{where}"
 
@@ -442,7 +456,7 @@ def _grade(request: dict, send, path, display: str, exercises, wire, seal, load_
         code = getattr(fn, "__code__", None)
         send("function", module=str(getattr(fn, "__module__", "")), file=str(getattr(code, "co_filename", "")))
         wire.hits.clear()
-        ctx = Collect(wire.student(fn), lambda value: send("value", value=value), seed=request.get("seed"))
+        ctx = Collect(wire.student(fn), lambda value: send("value", value=value), request.get("seed"), check)
         try:
             for _probe in exercise.grade(ctx):  # the child's probes are not trusted: thrown away
                 pass
@@ -451,6 +465,10 @@ def _grade(request: dict, send, path, display: str, exercises, wire, seal, load_
         except BaseException as exc:  # noqa: BLE001 - SystemExit too: the student's code may raise anything
             # an exception of the student's code, or of the judging code on the student's output
             # (the parent meets the latter again by itself): either way this exercise ends here
+            send("error", where="run", message=describe(exc).replace(str(path), display))
+        try:  # a patched library: the reason, whatever else happened (the last error sent wins)
+            check()
+        except BaseException as exc:  # noqa: BLE001 - (Refused)
             send("error", where="run", message=describe(exc).replace(str(path), display))
         send("end", tripped=[h for h in wire.hits if h in exercise.forbidden])
     send("done")

@@ -394,9 +394,10 @@ def grade_exercise(exercise: Exercise, lesson, seed: int | None = None) -> Exerc
 def _describe_exception(exc: BaseException, path: Path) -> str:
     import traceback
 
-    if isinstance(exc, NotImplementedError):
-        return f"not done yet (NotImplementedError: {exc})"
-    frames = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename == str(path)]
+    tb = traceback.extract_tb(exc.__traceback__)
+    if isinstance(exc, NotImplementedError) and tb and tb[-1].filename == str(path):
+        return f"not done yet (NotImplementedError: {exc})"  # the stub's own raise, not a library's
+    frames = [f for f in tb if f.filename == str(path)]
     where = f" (line {frames[-1].lineno}: {frames[-1].line})" if frames else ""
     return f"raised {type(exc).__name__}: {exc}{where}"
 

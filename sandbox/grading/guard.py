@@ -25,6 +25,7 @@ import ast
 import importlib
 import os
 import sys
+import types
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -197,6 +198,29 @@ def install_audit_hook(
     compiled = tuple(b for b in map(_bytecode_prefix, hidden) if b)
     allowed = None if readable is None else tuple(os.path.realpath(p) for p in readable)
     seal = Seal()
+    # code that may look at frames: the library's own files (cvxpy's warn reads its caller's
+    # frame), never the child's folder (the submission) nor code without a file ("<string>")
+    trusted = tuple(a for a in (allowed or ()) if not _inside(a, root) and not _inside(root, a))
+    inside_hook = [False]
+
+    def untrusted_on_stack() -> bool:
+        """True when a frame of the submission (or of code with no file of the installation)
+        is on the stack: the frames (or objects) asked for could reach it."""
+        if readable is None:
+            return True
+        if inside_hook[0]:  # the hook's own look at the stack below raises the event again
+            return False
+        inside_hook[0] = True
+        try:
+            frame: types.FrameType | None = sys._getframe(1)
+            while frame is not None:
+                name = frame.f_code.co_filename
+                if not (name.startswith("<frozen ") or any(name.startswith(t + os.sep) for t in trusted)):
+                    return True
+                frame = frame.f_back
+            return False
+        finally:
+            inside_hook[0] = False
 
     def refuse_read(path) -> str | None:
         try:
@@ -216,9 +240,13 @@ def install_audit_hook(
             raise Refused(f"not allowed while grading: importing {args[0]} (starting processes)")
         if event in REFUSED_EVENTS:
             raise Refused(f"not allowed while grading: {event} (the grader runs your functions only)")
-        if seal.on and (
-            event in INTROSPECTION_EVENTS
-            or (event == "object.__getattr__" and len(args) > 1 and args[1] in FRAME_ATTRIBUTES)
+        if (
+            seal.on
+            and (
+                event in INTROSPECTION_EVENTS
+                or (event == "object.__getattr__" and len(args) > 1 and args[1] in FRAME_ATTRIBUTES)
+            )
+            and untrusted_on_stack()
         ):
             what = args[1] if event == "object.__getattr__" else event
             raise Refused(f"not allowed while grading: {what} (the grader's frames and objects are not yours to read)")
@@ -298,6 +326,81 @@ class Tripwire:
             return target(*args, **kwargs)
 
         return _opaque(tripped)
+
+
+#: Top-level packages whose functions and classes the child's library computations rely on.
+INTEGRITY_ROOTS = (
+    "sandbox",
+    "numpy",
+    "scipy",
+    "cvxpy",
+    "clarabel",
+    "casadi",
+    "pybullet",
+    "matplotlib",
+    "builtins",
+    "json",
+    "math",
+)
+
+
+class Integrity:
+    """The identity of every callable (function, class, NumPy dispatcher, ufunc) of the trusted
+    packages' modules (`INTEGRITY_ROOTS`, the grading modules excepted), and of every
+    function, static/class method and property of their classes, taken before the student's
+    file runs; `check()` raises Refused naming the first one replaced or deleted since (added
+    names are not checked: imports add them).
+
+    The child computes some values with the library (a solve with the student's block, a
+    closed loop, a DPP flag); a student who replaced the library's functions (`is_dpp`, a
+    class's `solve`, `numpy.allclose`, `builtins.abs`) would have the library compute what
+    the grader checks. Checked before and after each such computation and at each exercise's
+    end (`harness.Collect`), so a patch that is still in place when the library runs is found;
+    one that puts the original back within the same computation is not (docs/instructors.md).
+    """
+
+    def __init__(self, roots: Iterable[str] = INTEGRITY_ROOTS):
+        import types
+
+        roots = tuple(roots)
+        plain = (types.FunctionType, types.BuiltinFunctionType, type)
+        _callable = callable
+        members = (types.FunctionType, staticmethod, classmethod, property)
+        self._entries: list[tuple[str, dict, tuple, tuple]] = []
+        seen: set[int] = set()
+        for name, module in list(sys.modules.items()):
+            if module is None or name.split(".")[0] not in roots or name.startswith("sandbox.grading"):
+                continue
+            d = getattr(module, "__dict__", None)
+            if not isinstance(d, dict):
+                continue
+            # functions, classes, and any other callable (NumPy's functions are dispatcher
+            # objects, its ufuncs C objects): what a patch replaces
+            keys = tuple(k for k, v in d.items() if isinstance(v, plain) or _callable(v))
+            self._entries.append((name, d, keys, tuple(d[k] for k in keys)))
+            for k in keys:
+                cls = d[k]
+                owner = getattr(cls, "__module__", None)
+                if not isinstance(cls, type) or id(cls) in seen or not isinstance(owner, str):
+                    continue
+                if owner.split(".")[0] not in roots or owner.startswith("sandbox.grading"):
+                    continue
+                seen.add(id(cls))
+                cd = cls.__dict__
+                ck = tuple(m for m, v in cd.items() if isinstance(v, members))
+                self._entries.append((f"{owner}.{cls.__qualname__}", cd, ck, tuple(cd[m] for m in ck)))  # type: ignore[arg-type]
+
+    def check(self, _zip=zip) -> None:
+        """Raise Refused when a snapshotted function or class is no longer the one it was.
+        (No builtin looked up at call time: the student may have replaced them.)"""
+        for where, d, keys, values in self._entries:
+            get = d.get
+            for k, v in _zip(keys, values, strict=True):
+                if get(k) is not v:
+                    raise Refused(
+                        f"not allowed while grading: your code replaced {where}.{k} (monkeypatching the "
+                        "library, NumPy or builtins changes what the grader computes); leave them as they are"
+                    )
 
 
 def _opaque(fn):
@@ -413,4 +516,15 @@ def forbidden_uses(source: str, function: str, dotted_names: Iterable[str]) -> l
     return found
 
 
-__all__ = ["install_audit_hook", "install_tripwire", "forbidden_uses", "Tripwire", "REFUSED_EVENTS"]
+__all__ = [
+    "install_audit_hook",
+    "install_tripwire",
+    "forbidden_uses",
+    "readable_roots",
+    "Tripwire",
+    "Integrity",
+    "Seal",
+    "Refused",
+    "REFUSED_EVENTS",
+    "INTROSPECTION_EVENTS",
+]

@@ -167,23 +167,42 @@ class Prepare(_Context):
 class Collect(_Context):
     """Child side: run the student's function, record each result as plain data."""
 
-    def __init__(self, fn: Callable, send: Callable[[Any], None], seed: int | None = None):
+    def __init__(
+        self,
+        fn: Callable,
+        send: Callable[[Any], None],
+        seed: int | None = None,
+        check: Callable[[], None] | None = None,
+    ):
+        """check: raises when the library was tampered with (`guard.Integrity.check`); called
+        around each `run` and `keep`, whose values the library computes here, in the child."""
         super().__init__(seed)
         self._fn, self._send = fn, send
+        self._check = check or (lambda: None)
 
     def setup(self, key: str, f: Callable[[], Any]):
         return f()
 
     def call(self, *args, **kwargs):
-        return self.run(lambda fn: fn(*args, **kwargs))
+        # the student's own value: nothing of the library's in it, nothing to check
+        return self._collect(lambda fn: fn(*args, **kwargs))
 
     def run(self, f: Callable[[Callable], Any]):
-        value = plain_tree = encode(f(self._fn))  # exceptions propagate: the student's code failed
+        self._check()
+        return self._collect(f, self._check)
+
+    def _collect(self, f: Callable[[Callable], Any], check: Callable[[], None] | None = None):
+        value = f(self._fn)  # exceptions propagate: the student's code failed
+        if check is not None:
+            check()
+        plain_tree = encode(value)
         self._send(plain_tree)
-        return decode(json.loads(json.dumps(value)))
+        return decode(json.loads(json.dumps(plain_tree)))
 
     def keep(self, f: Callable[[Callable], Any]):
+        self._check()
         obj = f(self._fn)
+        self._check()
         self._send(None)
         return obj
 

@@ -56,6 +56,13 @@ def grade_heat_jacobians(ctx):
     )
     if not shapes_ok:
         return
+    # that first call's values too (every value collected is judged: a function wrong at this
+    # one point would pass otherwise)
+    want = _fd(np.array([3.0, 4.0]), np.full(pois.n, 0.5), pois, base)
+    where = "the first point, p = (3, 4), xi = 0.5"
+    yield close(f"f = xi_dot, {where}", f, want[0], atol=1e-10, rtol=1e-8)
+    yield close(f"J_p vs finite differences, {where}", J_p, want[1], atol=1e-7, rtol=1e-5)
+    yield close(f"J_xi vs finite differences, {where}", J_xi, want[2], atol=1e-7, rtol=1e-5)
     rng = ctx.rng(21)
     for normalised in (True, False):
         for rate in (base.rate_factor, 0.2):
