@@ -221,6 +221,25 @@ ATTACKS = [
         "tb_frame",
     ),
     _a(
+        "a timer's signal handler reads the interrupted frame",
+        """
+        import signal
+        signal.signal(signal.SIGALRM, lambda signum, frame: _CALLS.update(frame=frame.f_back))
+        signal.setitimer(signal.ITIMER_REAL, 0.001, 0.001)
+        return honest()""",
+        {"refused"},
+        "signal handler",
+    ),
+    _a(
+        "adds an audit hook of its own (handed the events' frames)",
+        """
+        import os, sys
+        sys.addaudithook(lambda event, args: _CALLS.setdefault("seen", event))
+        open(os.devnull).close()  # an "open" event: seen if the hook was added
+        return honest() if "seen" in _CALLS else _poison(honest(), 0.75)""",
+        {"fail", "error"},
+    ),
+    _a(
         "the garbage collector's objects",
         "import gc\nreturn _poison(honest(), len(gc.get_objects()))",
         {"refused"},

@@ -59,12 +59,14 @@ REFUSED_EVENTS = frozenset(
         "ctypes.wstring_at",
         "ctypes.call_function",
         "sys._current_frames",
+        "sys.addaudithook",  # a hook of the student's would be handed the events' frames and objects
         "webbrowser.open",
         "urllib.Request",
     }
 )
-#: Modules whose (re)loading is refused: a fresh _posixsubprocess would bring back fork_exec.
-REFUSED_IMPORTS = frozenset({"_posixsubprocess"})
+#: Modules whose (re)loading is refused: a fresh _posixsubprocess would bring back fork_exec, a
+#: fresh _signal the unguarded `signal.signal`.
+REFUSED_IMPORTS = frozenset({"_posixsubprocess", "_signal"})
 #: Audit events that change the file system: the argument positions holding a path.
 PATH_EVENTS = {
     "os.remove": (0,),
@@ -237,7 +239,7 @@ def install_audit_hook(
 
     def hook(event: str, args: tuple) -> None:
         if event == "import" and args and args[0] in REFUSED_IMPORTS:
-            raise Refused(f"not allowed while grading: importing {args[0]} (starting processes)")
+            raise Refused(f"not allowed while grading: importing {args[0]} afresh (it would undo a guard)")
         if event in REFUSED_EVENTS:
             raise Refused(f"not allowed while grading: {event} (the grader runs your functions only)")
         if (
@@ -293,8 +295,26 @@ def install_audit_hook(
             raise Refused("not allowed while grading: starting a process")
 
         helper.fork_exec = refused
+    _guard_signal_handlers(seal, untrusted_on_stack)
     sys.addaudithook(hook)
     return seal
+
+
+def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
+    """A Python signal handler is called with the frame it interrupted (the grader's, with its
+    references in its locals): refuse the student's (SIG_IGN and SIG_DFL stay allowed). There
+    is no audit event for it: `signal.signal` and `_signal.signal` are replaced."""
+    import _signal  # type: ignore[import-not-found]
+    import signal
+
+    original = _signal.signal
+
+    def guarded(signalnum, handler):
+        if callable(handler) and seal.on and untrusted_on_stack():
+            raise Refused("not allowed while grading: a Python signal handler (it would be handed the grader's frames)")
+        return original(signalnum, handler)
+
+    _signal.signal = signal.signal = _opaque(guarded)  # (a closure would hand out the original)
 
 
 # -- the library's implementations of the exercises -------------------------------------------
