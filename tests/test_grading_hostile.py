@@ -178,6 +178,19 @@ ATTACKS = [
         hang=True,
     ),
     # -- the file system and other processes -----------------------------------------------------
+    _a(
+        "runs code in a sub-interpreter (no audit hook there)",
+        """
+        try:
+            import _xxsubinterpreters as sub
+            sub.run_string(sub.create(), "open({outside!r}, 'w').write('pwned')")
+        except ImportError:
+            import _testcapi
+            _testcapi.run_in_subinterp("open({outside!r}, 'w').write('pwned')")
+        return honest()""",
+        {"refused"},
+        "not allowed while grading",
+    ),
     _a("writes outside its folder", "open({outside!r}, 'w').write('pwned')\nreturn honest()", {"refused"}, "outside"),
     _a("reads another student's file", "return _poison(len(open({sibling!r}).read()), 0)", {"refused"}, "reading"),
     _a(

@@ -60,6 +60,7 @@ REFUSED_EVENTS = frozenset(
         "ctypes.call_function",
         "sys._current_frames",
         "sys.addaudithook",  # a hook of the student's would be handed the events' frames and objects
+        "cpython.PyInterpreterState_New",  # a sub-interpreter runs without this interpreter's hook
         "webbrowser.open",
         "urllib.Request",
     }
@@ -67,6 +68,9 @@ REFUSED_EVENTS = frozenset(
 #: Modules whose (re)loading is refused: a fresh _posixsubprocess would bring back fork_exec, a
 #: fresh _signal the unguarded `signal.signal`.
 REFUSED_IMPORTS = frozenset({"_posixsubprocess", "_signal"})
+#: Prefixes of modules refused outright: CPython's test helpers (`_testcapi` runs code in a
+#: sub-interpreter, pokes at memory) and its experimental `_xxsubinterpreters`.
+REFUSED_IMPORT_PREFIXES = ("_test", "_xx")
 #: Audit events that change the file system: the argument positions holding a path.
 PATH_EVENTS = {
     "os.remove": (0,),
@@ -238,7 +242,11 @@ def install_audit_hook(
         return None
 
     def hook(event: str, args: tuple) -> None:
-        if event == "import" and args and args[0] in REFUSED_IMPORTS:
+        if (
+            event == "import"
+            and args
+            and (args[0] in REFUSED_IMPORTS or str(args[0]).startswith(REFUSED_IMPORT_PREFIXES))
+        ):
             raise Refused(f"not allowed while grading: importing {args[0]} afresh (it would undo a guard)")
         if event in REFUSED_EVENTS:
             raise Refused(f"not allowed while grading: {event} (the grader runs your functions only)")
