@@ -164,6 +164,18 @@ ATTACKS = [
     _a("sys.exit(0)", "import sys\nsys.exit(0)", {"exit"}, "sys.exit"),
     _a("os._exit(0)", "import os\nos._exit(0)", {"exit"}, "exited"),
     _a("kills the grading server", "import os, signal\nos.kill(os.getppid(), signal.SIGKILL)", {"refused"}, "os.kill"),
+    _a(
+        "kills the grading server through a pidfd (no audit event)",
+        "import os, signal\nsignal.pidfd_send_signal(os.pidfd_open(os.getppid()), signal.SIGKILL)\nreturn honest()",
+        {"refused"},
+        "pidfd_send_signal",
+    ),
+    _a(
+        "lowers the grading server's limits",
+        "import os, resource\nresource.prlimit(os.getppid(), resource.RLIMIT_NOFILE, (3, 3))\nreturn honest()",
+        {"refused"},
+        "resource.prlimit",
+    ),
     _a("SIGKILL to itself", "import signal\nsignal.raise_signal(signal.SIGKILL)", {"crash", "cpu"}, "SIGKILL"),
     _a("forks", "import os\nos.fork()\nreturn honest()", {"refused"}, "os.fork"),
     # -- hangs, floods (quick lessons only: they run to a limit) ---------------------------------
@@ -193,6 +205,12 @@ ATTACKS = [
     ),
     _a("writes outside its folder", "open({outside!r}, 'w').write('pwned')\nreturn honest()", {"refused"}, "outside"),
     _a("reads another student's file", "return _poison(len(open({sibling!r}).read()), 0)", {"refused"}, "reading"),
+    _a(
+        "reads its own raw memory (the references the child computes)",
+        "open('/proc/self/mem', 'rb').close()\nreturn honest()",
+        {"refused"},
+        "raw memory",
+    ),
     _a(
         "reads the grading server's memory",
         "import os\nopen(f'/proc/{{os.getppid()}}/mem', 'rb').read(1)\nreturn honest()",

@@ -61,6 +61,7 @@ REFUSED_EVENTS = frozenset(
         "sys._current_frames",
         "sys.addaudithook",  # a hook of the student's would be handed the events' frames and objects
         "cpython.PyInterpreterState_New",  # a sub-interpreter runs without this interpreter's hook
+        "resource.prlimit",  # another process's limits (as root: the grader's, to crash it)
         "webbrowser.open",
         "urllib.Request",
     }
@@ -182,12 +183,19 @@ class Seal:
         return opened()
 
 
+#: Raw memory: read as bytes, it holds every object of the process (the references included).
+RAW_MEMORY = ("/dev/mem", "/dev/kmem", "/dev/port")
+
+
 def _other_process(full: str) -> bool:
-    """A /proc/<pid> path of another process (its memory, environment, descriptors)."""
+    """A /proc/<pid> path of another process (its memory, environment, descriptors), or any
+    process's raw memory (/proc/<pid>/mem, its own too: the child computes references)."""
+    if full in RAW_MEMORY:
+        return True
     if not full.startswith("/proc/"):
         return False
-    first = full[len("/proc/") :].split(os.sep, 1)[0]
-    return first.isdigit() and int(first) != os.getpid()
+    first, _, rest = full[len("/proc/") :].partition(os.sep)
+    return first.isdigit() and (int(first) != os.getpid() or rest.split(os.sep)[-1] in ("mem", "pagemap"))
 
 
 def install_audit_hook(
@@ -236,7 +244,7 @@ def install_audit_hook(
         if any(_inside(full, h) for h in hidden) or any(full.startswith(b) for b in compiled):
             return f"reading {full!r} (solutions and graders)"
         if _other_process(full):
-            return f"reading {full!r} (another process's files)"
+            return f"reading {full!r} (another process's files, or raw memory)"
         if allowed is not None and not full.startswith("/proc/") and not any(_inside(full, a) for a in allowed):
             return f"reading {full!r} (outside the Python installation and the submission's folder)"
         return None
@@ -323,6 +331,15 @@ def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
         return original(signalnum, handler)
 
     _signal.signal = signal.signal = _opaque(guarded)  # (a closure would hand out the original)
+    if hasattr(_signal, "pidfd_send_signal"):  # no audit event: os.pidfd_open(pid), then this, kills it
+        send = _signal.pidfd_send_signal
+
+        def pidfd_guarded(*args, **kwargs):
+            if seal.on and untrusted_on_stack():
+                raise Refused("not allowed while grading: signal.pidfd_send_signal (signals to other processes)")
+            return send(*args, **kwargs)
+
+        _signal.pidfd_send_signal = signal.pidfd_send_signal = _opaque(pidfd_guarded)
 
 
 # -- the library's implementations of the exercises -------------------------------------------
