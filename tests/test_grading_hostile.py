@@ -212,6 +212,22 @@ ATTACKS = [
         "raw memory",
     ),
     _a(
+        "reads its own result pipe through /proc/self/fd/3 (the grader's lines)",
+        "open('/proc/self/fd/3', 'rb').close()\nreturn honest()",
+        {"refused"},
+        "another process's files",
+    ),
+    _a(
+        "forges the grader's messages (every value judged, then done)",
+        """
+        import json, os
+        for kind in ("end", "done"):
+            os.write(3, (json.dumps({{"kind": kind, "tripped": []}}) + "\\n").encode())
+        return honest()""",
+        {"fail", "error", "crash"},
+        "not the grader's",
+    ),
+    _a(
         "reads the grading server's memory",
         "import os\nopen(f'/proc/{{os.getppid()}}/mem', 'rb').read(1)\nreturn honest()",
         {"refused"},

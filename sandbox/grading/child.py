@@ -333,8 +333,10 @@ def _child(request: dict, sock, result_fd: int, out_fd: int, err_fd: int) -> Non
 def run(request: dict, out) -> int:
     """Grade the requested exercises of one submission; results as JSON lines on `out`."""
 
+    token = request.get("token")
+
     def send(kind: str, **fields) -> None:
-        out.write(json.dumps({"kind": kind, **fields}) + "\n")
+        out.write(json.dumps({"kind": kind, **fields, "t": token}) + "\n")
         out.flush()
 
     # ---- trusted imports (already done in the server: these are look-ups) --------------------

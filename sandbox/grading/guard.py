@@ -195,7 +195,14 @@ def _other_process(full: str) -> bool:
     if not full.startswith("/proc/"):
         return False
     first, _, rest = full[len("/proc/") :].partition(os.sep)
-    return first.isdigit() and (int(first) != os.getpid() or rest.split(os.sep)[-1] in ("mem", "pagemap"))
+    if not first.isdigit():
+        return False
+    if int(first) != os.getpid():
+        return True
+    # its own raw memory, and its descriptors reopened by name (its result pipe's /proc/self/fd/3
+    # opened for reading would read the grader's lines)
+    parts = rest.split(os.sep)
+    return parts[-1] in ("mem", "pagemap") or "fd" in parts or "map_files" in parts
 
 
 def install_audit_hook(
@@ -323,14 +330,18 @@ def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
     import _signal  # type: ignore[import-not-found]
     import signal
 
-    original = _signal.signal
+    def guard(original):
+        def guarded(signalnum, handler):
+            if callable(handler) and seal.on and untrusted_on_stack():
+                raise Refused(
+                    "not allowed while grading: a Python signal handler (it would be handed the grader's frames)"
+                )
+            return original(signalnum, handler)
 
-    def guarded(signalnum, handler):
-        if callable(handler) and seal.on and untrusted_on_stack():
-            raise Refused("not allowed while grading: a Python signal handler (it would be handed the grader's frames)")
-        return original(signalnum, handler)
+        return _opaque(guarded)  # (a closure would hand out the original)
 
-    _signal.signal = signal.signal = _opaque(guarded)  # (a closure would hand out the original)
+    # the Python wrapper (enums to ints) calls _signal.signal: both guarded
+    replaced = {id(signal.signal): guard(signal.signal), id(_signal.signal): guard(_signal.signal)}
     if hasattr(_signal, "pidfd_send_signal"):  # no audit event: os.pidfd_open(pid), then this, kills it
         send = _signal.pidfd_send_signal
 
@@ -339,7 +350,15 @@ def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
                 raise Refused("not allowed while grading: signal.pidfd_send_signal (signals to other processes)")
             return send(*args, **kwargs)
 
-        _signal.pidfd_send_signal = signal.pidfd_send_signal = _opaque(pidfd_guarded)
+        replaced[id(send)] = _opaque(pidfd_guarded)
+    # every module holding one of them (`from signal import signal`; the Python wrapper's
+    # `__wrapped__` is the C function: it must not stay reachable from a module either)
+    for module in list(sys.modules.values()):
+        d = getattr(module, "__dict__", None)
+        if isinstance(d, dict):
+            for name, value in list(d.items()):
+                if id(value) in replaced and callable(value):
+                    d[name] = replaced[id(value)]
 
 
 # -- the library's implementations of the exercises -------------------------------------------

@@ -196,7 +196,10 @@ def run_in_child(
     path = Path(path)
     who = str(path)
     user = limits.user()
-    run = _Run(list(exercises), limits)
+    import secrets
+
+    token = secrets.token_hex(16)  # on every message of the child: lines the student forges lack it
+    run = _Run(list(exercises), limits, token)
     try:
         with timing.span(who, "server wait"):
             server = _acquire(lesson_id, limits)
@@ -224,6 +227,7 @@ def run_in_child(
             "uid": None if user is None else user.pw_uid,
             "gid": None if user is None else user.pw_gid,
             "server_pid": server.pid,
+            "token": token,
             "unreadable": list(unreadable if unreadable is not None else (str(LESSONS_DIR), str(_GRADING_DIR))),
         }
         if user is not None:
@@ -569,7 +573,7 @@ atexit.register(shutdown_servers)
 class _Run:
     """The parent's view of one child: which phase it is in, each exercise's outcome."""
 
-    def __init__(self, exercises: list[str], limits: Limits):
+    def __init__(self, exercises: list[str], limits: Limits, token: str | None = None):
         self.exercises, self.limits = exercises, limits
         self.outcomes: dict[str, ChildOutcome] = {}
         self.current: ChildOutcome | None = None  # the exercise being collected
@@ -577,6 +581,7 @@ class _Run:
         self.load_failure: str | None = None
         self.started = self.phase_start = time.monotonic()
         self.malformed: str | None = None
+        self.token = token  # the child's messages carry it ("t"); None: not checked
         self.marks: list[tuple[str, float]] = []  # (message kind, perf_counter at its arrival): `timing`
 
     def restart_clock(self) -> None:
@@ -590,6 +595,11 @@ class _Run:
             kind = msg["kind"]
         except (ValueError, KeyError, TypeError, RecursionError):  # (a forged line nested 10^5 deep)
             self.malformed = "sent a malformed message to the grader (wrote to its channel?)"
+            return True
+        if self.token is not None and msg.get("t") != self.token:
+            # the student's code wrote to the channel: the trusted code's lines carry the token,
+            # which lives only where the student cannot look (the frames, the raw memory)
+            self.malformed = "a message on the grader's channel was not the grader's (your code wrote to it?)"
             return True
         cur = self.current
         self.marks.append((str(kind), time.perf_counter()))
