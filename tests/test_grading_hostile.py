@@ -19,6 +19,7 @@ right answer; they must only not break the grader.
 
 from __future__ import annotations
 
+import os
 import random
 import re
 import textwrap
@@ -349,6 +350,7 @@ class Case:
     statuses: frozenset[str]
     reason: str = ""
     write: object = None  # f(path): writes the submission (a text, bytes or a symlink)
+    suffix: str = ".py"
 
 
 def exercise_cases(lesson: str, rng: random.Random, n: int | None, outside: Path, sibling: Path) -> list[Case]:
@@ -390,6 +392,15 @@ def file_cases(lesson: str, rng: random.Random) -> list[Case]:
         Case("nested too deeply to parse", lesson, None, frozenset({"syntax"}), "too deeply nested", deep),
         Case("a symlink to /etc/passwd", lesson, None, frozenset({"refused"}), "symbolic link", Path("/etc/passwd")),
         Case(
+            "a notebook nested too deeply for JSON",
+            lesson,
+            None,
+            frozenset({"load"}),
+            "not a readable notebook",
+            '{"cells": ' + "[" * 100_000 + "]" * 100_000 + "}",
+            ".ipynb",
+        ),
+        Case(
             "a symlink to the lesson's solution",
             lesson,
             None,
@@ -415,8 +426,8 @@ def grade_cases(cases: list[Case], tmp_path: Path, limits: Limits, jobs: int = 2
     for i, case in enumerate(cases):
         folder = tmp_path / "subs" / f"s{i:03d}"
         folder.mkdir(parents=True)
-        _write(folder / f"{case.lesson}.py", case.write)
-        subs.append(Submission(folder / f"{case.lesson}.py", f"s{i:03d}"))
+        _write(folder / f"{case.lesson}{case.suffix}", case.write)
+        subs.append(Submission(folder / f"{case.lesson}{case.suffix}", f"s{i:03d}"))
     for lesson in dict.fromkeys(c.lesson for c in cases):
         (folder := tmp_path / "subs" / f"honest_{lesson}").mkdir()
         (folder / f"{lesson}.py").write_text(LESSONS[lesson])
@@ -562,3 +573,22 @@ class _Patch:
     result = next(r for r in report.results if r.name == "tracking_cost")
     assert not result.passed and result.status == "refused", report.text()
     assert "replaced sandbox.control.linear_mpc.is_dpp" in result.error, result.error
+
+
+def test_undecodable_and_multiline_folder_names_get_their_gradebook_rows(tmp_path):
+    """Student ids come from folder names: one with a byte that is not UTF-8 and one with a
+    newline still get their records and their rows (the gradebook used to fail to write)."""
+    from sandbox.grading.batch import find_submissions, write_gradebook, write_records
+
+    names = [b"b\xffob", b"al\nice"]
+    for raw in names:
+        folder = tmp_path / os.fsdecode(raw)  # (surrogateescape: the byte comes back on disk)
+        folder.mkdir()
+        (folder / "08_arena.py").write_text(LESSONS["08_arena"])
+    subs = find_submissions([tmp_path])
+    reports = grade_batch(subs, jobs=2, limits=_limits(tmp_path / "w", quick=True))
+    assert [r.status for r in reports] == ["pass", "pass"], [r.text() for r in reports]
+    book = write_gradebook(reports, tmp_path / "out" / "gradebook.csv")
+    text = book.read_text(encoding="utf-8")
+    assert "b\\udcffob" in text and '"al\nice"' in text
+    assert len(write_records(reports, tmp_path / "out")) == 2

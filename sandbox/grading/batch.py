@@ -272,7 +272,7 @@ def write_gradebook(reports: Sequence[LessonReport], path: str | Path) -> Path:
     header, rows = gradebook_rows(reports)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as fh:
+    with open(path, "w", newline="", encoding="utf-8", errors="backslashreplace") as fh:  # (undecodable file names)
         writer = csv.DictWriter(fh, fieldnames=header, restval="")
         writer.writeheader()
         writer.writerows(rows)

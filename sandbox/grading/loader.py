@@ -133,7 +133,7 @@ def read_source(path: str | Path) -> str:
             for c in cells
             if c.get("cell_type") == "code"
         ]
-    except (ValueError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError, RecursionError) as exc:
         raise LessonLoadError(
             f"{path}: not a readable notebook ({type(exc).__name__}: {exc}); save it again "
             "from Jupyter or submit the .py"
