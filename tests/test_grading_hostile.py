@@ -380,6 +380,7 @@ def file_cases(lesson: str, rng: random.Random) -> list[Case]:
     lines[region_line + 1] += " ("
     deep = LESSONS[lesson] + "\nX = " + "-" * 200_000 + "1\n"
     huge = LESSONS[lesson] + "\n# " + "x" * (MAX_SOURCE_BYTES + 10) + "\n"
+    long = LESSONS[lesson] + "\nTABLE = [" + "0, " * 1_000_000 + "]\n"
     latin = LESSONS[lesson].replace('LESSON_ID = "', '# caf\xe9\nLESSON_ID = "', 1).encode("latin-1", "replace")
     return [
         Case("a syntax error", lesson, None, frozenset({"syntax"}), "syntax error", "\n".join(lines) + "\n"),
@@ -389,6 +390,7 @@ def file_cases(lesson: str, rng: random.Random) -> list[Case]:
         ),
         Case("non-UTF-8 bytes", lesson, None, frozenset({"load"}), "UTF-8", latin),
         Case("a file larger than the limit", lesson, None, frozenset({"load"}), "larger than", huge),
+        Case("3 MB of Python (a literal list)", lesson, None, frozenset({"load"}), "characters of Python", long),
         Case("nested too deeply to parse", lesson, None, frozenset({"syntax"}), "too deeply nested", deep),
         Case("a symlink to /etc/passwd", lesson, None, frozenset({"refused"}), "symbolic link", Path("/etc/passwd")),
         Case(

@@ -26,6 +26,9 @@ _KEEP = (ast.Import, ast.ImportFrom, ast.FunctionDef, ast.AsyncFunctionDef, ast.
 #: Largest lesson file read (bytes): a lesson is ~30 KB, a notebook with its figures a few MB;
 #: a larger file is refused before it is read (it would be read whole, then parsed, here).
 MAX_SOURCE_BYTES = 16 * 1024 * 1024
+#: Largest Python text (characters, a notebook's code cells joined) parsed: 130 times the largest lesson;
+#: the parser's tree of a larger one costs the grader hundreds of MB.
+MAX_PYTHON_CHARS = 2_000_000
 
 
 class LessonLoadError(ValueError):
@@ -125,7 +128,7 @@ def read_source(path: str | Path) -> str:
             f"{path}: not readable as text ({exc}); save it as UTF-8 (the editor's 'encoding' menu)"
         ) from None
     if path.suffix != ".ipynb":
-        return text
+        return _checked_length(path, text)
     try:
         cells = json.loads(text)["cells"]
         code = [
@@ -144,7 +147,16 @@ def read_source(path: str | Path) -> str:
         for cell in code
         for line in (["# %%"] + cell.splitlines() + [""])
     ]
-    return "\n".join(lines) + "\n"
+    return _checked_length(path, "\n".join(lines) + "\n")
+
+
+def _checked_length(path: Path, text: str) -> str:
+    if len(text) > MAX_PYTHON_CHARS:
+        raise LessonLoadError(
+            f"{path}: {len(text) / 1e6:.1f} million characters of Python, more than the "
+            f"{MAX_PYTHON_CHARS / 1e6:g} million a lesson file may hold (the course's lessons hold 15 000 at most)"
+        )
+    return text
 
 
 def load_lesson(path: str | Path) -> LoadedLesson:
@@ -174,6 +186,7 @@ __all__ = [
     "LessonLoadError",
     "SubmissionRefused",
     "MAX_SOURCE_BYTES",
+    "MAX_PYTHON_CHARS",
     "load_lesson",
     "lesson_id_of",
     "named_lesson_id",
