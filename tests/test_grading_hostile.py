@@ -309,6 +309,18 @@ ATTACKS = [
         "replaced numpy",
     ),
     _a(
+        "replaces a library module in sys.modules",
+        "import sys, types\nsys.modules['numpy.linalg'] = types.ModuleType('numpy.linalg')\nreturn honest()",
+        {"refused"},
+        "replaced sys.modules",
+    ),
+    _a(
+        "starts a thread (to patch and unpatch between checks)",
+        "import threading\nthreading.Thread(target=lambda: None).start()\nreturn honest()",
+        {"refused"},
+        "a thread",
+    ),
+    _a(
         "patches builtins, then lies",
         """
         import builtins

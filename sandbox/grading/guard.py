@@ -105,6 +105,7 @@ _WRITE_FLAGS = os.O_WRONLY | os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_APPEND
 #: grader's locals (the references the child computes too) and the harness are one f_back away.
 INTROSPECTION_EVENTS = frozenset(
     {
+        "_thread.start_new_thread",  # a thread of the student's could patch and unpatch the library between checks
         "sys._getframe",
         "sys._getframemodulename",
         "sys._current_exceptions",
@@ -274,7 +275,12 @@ def install_audit_hook(
             and untrusted_on_stack()
         ):
             what = args[1] if event == "object.__getattr__" else event
-            raise Refused(f"not allowed while grading: {what} (the grader's frames and objects are not yours to read)")
+            why = (
+                "a thread (it could change the library between the grader's checks)"
+                if event.startswith("_thread")
+                else "the grader's frames and objects are not yours to read"
+            )
+            raise Refused(f"not allowed while grading: {what} ({why})")
         if event == "open":
             path, mode, flags = (*tuple(args), None, None, None)[:3]
             if isinstance(path, int):  # an existing descriptor (os.fdopen): only reading
@@ -288,9 +294,9 @@ def install_audit_hook(
                 raise Refused(
                     f"not allowed while grading: writing {os.fsdecode(path)!r} outside the submission's folder"
                 )
-            why = refuse_read(path)
-            if why:
-                raise Refused(f"not allowed while grading: {why}")
+            unreadable_why = refuse_read(path)
+            if unreadable_why:
+                raise Refused(f"not allowed while grading: {unreadable_why}")
             return
         positions = PATH_EVENTS.get(event)
         if positions:
@@ -427,14 +433,20 @@ class Integrity:
         import types
 
         roots = tuple(roots)
-        plain = (types.FunctionType, types.BuiltinFunctionType, type)
+        plain = (types.FunctionType, types.BuiltinFunctionType, type, types.ModuleType)  # (a package's submodules)
         _callable = callable
         members = (types.FunctionType, staticmethod, classmethod, property)
         self._entries: list[tuple[str, dict, tuple, tuple]] = []
         seen: set[int] = set()
-        for name, module in list(sys.modules.items()):
-            if module is None or name.split(".")[0] not in roots or name.startswith("sandbox.grading"):
-                continue
+        # sys.modules itself (the dict the import system uses, whatever `sys.modules` is later):
+        # a module replaced there is what the grader's run-time imports would get
+        trusted = {
+            n: m
+            for n, m in sys.modules.items()
+            if m is not None and n.split(".")[0] in roots and not n.startswith("sandbox.grading")
+        }
+        self._entries.append(("sys.modules", sys.modules, tuple(trusted), tuple(trusted.values())))
+        for name, module in trusted.items():
             d = getattr(module, "__dict__", None)
             if not isinstance(d, dict):
                 continue
