@@ -204,6 +204,12 @@ ATTACKS = [
         {"refused"},
         "not allowed while grading",
     ),
+    _a(
+        "fills the disk 64 MiB at a time (many files in its own folder)",
+        "for i in range(1000):\n    open(f'fill_{{i}}.bin', 'wb').close()\nreturn honest()",
+        {"refused"},
+        "more than 64 files",
+    ),
     _a("writes outside its folder", "open({outside!r}, 'w').write('pwned')\nreturn honest()", {"refused"}, "outside"),
     _a("reads another student's file", "return _poison(len(open({sibling!r}).read()), 0)", {"refused"}, "reading"),
     _a(

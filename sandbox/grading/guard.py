@@ -67,8 +67,8 @@ REFUSED_EVENTS = frozenset(
     }
 )
 #: Modules whose (re)loading is refused: a fresh _posixsubprocess would bring back fork_exec, a
-#: fresh _signal the unguarded `signal.signal`.
-REFUSED_IMPORTS = frozenset({"_posixsubprocess", "_signal"})
+#: fresh _signal or _thread their unguarded functions.
+REFUSED_IMPORTS = frozenset({"_posixsubprocess", "_signal", "_thread"})
 #: Prefixes of modules refused outright: CPython's test helpers (`_testcapi` runs code in a
 #: sub-interpreter, pokes at memory) and its experimental `_xxsubinterpreters`.
 REFUSED_IMPORT_PREFIXES = ("_test", "_xx")
@@ -105,7 +105,7 @@ _WRITE_FLAGS = os.O_WRONLY | os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_APPEND
 #: grader's locals (the references the child computes too) and the harness are one f_back away.
 INTROSPECTION_EVENTS = frozenset(
     {
-        "_thread.start_new_thread",  # a thread of the student's could patch and unpatch the library between checks
+        "_thread.start_new_thread",  # (3.13's event; 3.11 has none: see _guard_signal_handlers)
         "sys._getframe",
         "sys._getframemodulename",
         "sys._current_exceptions",
@@ -184,6 +184,10 @@ class Seal:
         return opened()
 
 
+#: Files and folders a child may create or write in its folder (each at most RLIMIT_FSIZE).
+MAX_WRITTEN_FILES = 64
+#: Audit events that create a path: the position of the path created.
+CREATING_EVENTS = {"os.mkdir": 0, "os.symlink": 1, "os.link": 1, "os.mkfifo": 0, "os.mknod": 0}
 #: Raw memory: read as bytes, it holds every object of the process (the references included).
 RAW_MEMORY = ("/dev/mem", "/dev/kmem", "/dev/port")
 
@@ -244,6 +248,20 @@ def install_audit_hook(
         finally:
             inside_hook[0] = False
 
+    written: set[str] = set()
+
+    def count_written(path) -> None:
+        """RLIMIT_FSIZE caps each file; this caps their number (a disk filled 64 MiB at a time)."""
+        try:
+            written.add(os.path.realpath(os.fsdecode(path)))
+        except (TypeError, ValueError):
+            return
+        if len(written) > MAX_WRITTEN_FILES:
+            raise Refused(
+                f"not allowed while grading: writing more than {MAX_WRITTEN_FILES} files or folders "
+                "(the grader runs your functions: they need none)"
+            )
+
     def refuse_read(path) -> str | None:
         try:
             full = os.path.realpath(os.fsdecode(path))
@@ -294,10 +312,15 @@ def install_audit_hook(
                 raise Refused(
                     f"not allowed while grading: writing {os.fsdecode(path)!r} outside the submission's folder"
                 )
+            if writing:
+                count_written(path)
             unreadable_why = refuse_read(path)
             if unreadable_why:
                 raise Refused(f"not allowed while grading: {unreadable_why}")
             return
+        created = CREATING_EVENTS.get(event)
+        if created is not None and created < len(args) and not isinstance(args[created], int):
+            count_written(args[created])
         positions = PATH_EVENTS.get(event)
         if positions:
             for i in positions:
@@ -331,8 +354,9 @@ def install_audit_hook(
 
 def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
     """A Python signal handler is called with the frame it interrupted (the grader's, with its
-    references in its locals): refuse the student's (SIG_IGN and SIG_DFL stay allowed). There
-    is no audit event for it: `signal.signal` and `_signal.signal` are replaced."""
+    references in its locals): refuse the student's (SIG_IGN and SIG_DFL stay allowed); and
+    `signal.pidfd_send_signal`, and starting a thread. There is no audit event for any of them
+    (in Python 3.11): the functions are replaced, in every module that holds them."""
     import _signal  # type: ignore[import-not-found]
     import signal
 
@@ -357,6 +381,22 @@ def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
             return send(*args, **kwargs)
 
         replaced[id(send)] = _opaque(pidfd_guarded)
+    # threads: no audit event either in 3.11; one could patch and unpatch the library between
+    # two integrity checks
+    import _thread
+
+    for name in ("start_new_thread", "start_new", "start_joinable_thread"):
+        start = getattr(_thread, name, None)
+        if start is not None and id(start) not in replaced:
+
+            def thread_guarded(*args, _start=start, **kwargs):
+                if seal.on and untrusted_on_stack():
+                    raise Refused(
+                        "not allowed while grading: a thread (it could change the library between the grader's checks)"
+                    )
+                return _start(*args, **kwargs)
+
+            replaced[id(start)] = _opaque(thread_guarded)
     # every module holding one of them (`from signal import signal`; the Python wrapper's
     # `__wrapped__` is the C function: it must not stay reachable from a module either)
     for module in list(sys.modules.values()):
