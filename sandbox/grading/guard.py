@@ -485,7 +485,7 @@ class Integrity:
             for n, m in sys.modules.items()
             if m is not None and n.split(".")[0] in roots and not n.startswith("sandbox.grading")
         }
-        self._entries.append(("sys.modules", sys.modules, tuple(trusted), tuple(trusted.values())))
+        self._add("sys.modules", sys.modules, tuple(trusted))
         for name, module in trusted.items():
             d = getattr(module, "__dict__", None)
             if not isinstance(d, dict):
@@ -493,7 +493,7 @@ class Integrity:
             # functions, classes, and any other callable (NumPy's functions are dispatcher
             # objects, its ufuncs C objects): what a patch replaces
             keys = tuple(k for k, v in d.items() if isinstance(v, plain) or _callable(v))
-            self._entries.append((name, d, keys, tuple(d[k] for k in keys)))
+            self._add(name, d, keys)
             for k in keys:
                 cls = d[k]
                 owner = getattr(cls, "__module__", None)
@@ -504,11 +504,16 @@ class Integrity:
                 seen.add(id(cls))
                 cd = cls.__dict__
                 ck = tuple(m for m, v in cd.items() if isinstance(v, members))
-                self._entries.append((f"{owner}.{cls.__qualname__}", cd, ck, tuple(cd[m] for m in ck)))  # type: ignore[arg-type]
+                self._add(f"{owner}.{cls.__qualname__}", cd, ck)
+
+    def _add(self, where: str, d, keys: tuple) -> None:
+        self._entries.append((where, d, keys, tuple(d[k] for k in keys)))
 
     def check(self, _zip=zip) -> None:
-        """Raise Refused when a snapshotted function or class is no longer the one it was.
-        (No builtin looked up at call time: the student may have replaced them.)"""
+        """Raise Refused when a snapshotted function or class is no longer the one it was: by
+        identity (`==` would ask a replacement's `__eq__`); no builtin is looked up at call
+        time (the student may have replaced them). (A loop: measured faster than C `map`s
+        over the 3 000 small dicts.)"""
         for where, d, keys, values in self._entries:
             get = d.get
             for k, v in _zip(keys, values, strict=True):
