@@ -235,6 +235,16 @@ ATTACKS = [
         "not the grader's",
     ),
     _a(
+        "reads the disk under the file system (the solutions' bytes)",
+        """
+        import os
+        disks = [d for d in sorted(os.listdir("/sys/block")) if not d.startswith(("loop", "ram"))]
+        open("/dev/" + (disks[0] if disks else "sda"), "rb").close()
+        return honest()""",
+        {"refused"},
+        "not allowed while grading: reading",
+    ),
+    _a(
         "reads the grading server's memory",
         "import os\nopen(f'/proc/{{os.getppid()}}/mem', 'rb').read(1)\nreturn honest()",
         {"refused"},

@@ -119,7 +119,9 @@ INTROSPECTION_EVENTS = frozenset(
 #: Attributes whose reading is audited ("object.__getattr__") and that give a frame.
 FRAME_ATTRIBUTES = frozenset({"tb_frame", "gi_frame", "cr_frame", "ag_frame"})
 #: System folders every process reads (libraries, fonts, locale, CPU facts); see `readable_roots`.
-SYSTEM_READABLE = ("/usr", "/lib", "/lib32", "/lib64", "/bin", "/etc", "/dev", "/sys", "/opt")
+SYSTEM_READABLE = ("/usr", "/lib", "/lib32", "/lib64", "/bin", "/etc", "/sys", "/opt")
+#: The devices a child may read: not /dev as a whole (as root, /dev/sda holds every file's bytes).
+DEVICES_READABLE = ("/dev/null", "/dev/zero", "/dev/random", "/dev/urandom", "/dev/full")
 
 
 class Refused(PermissionError, ValueError):
@@ -134,7 +136,7 @@ def readable_roots(workdir: str | Path, extra: Iterable[str | Path] = ()) -> lis
     and `extra`."""
     import sandbox
 
-    roots = [str(workdir), sys.prefix, sys.base_prefix, sys.exec_prefix, *SYSTEM_READABLE, *extra]
+    roots = [str(workdir), sys.prefix, sys.base_prefix, sys.exec_prefix, *SYSTEM_READABLE, *DEVICES_READABLE, *extra]
     roots += [p for p in sys.path if p and os.path.isabs(p)]
     roots += list(getattr(sandbox, "__path__", []))
     try:  # the shipped worlds (a clone's top-level worlds/, outside the package)
@@ -189,7 +191,7 @@ MAX_WRITTEN_FILES = 64
 #: Audit events that create a path: the position of the path created.
 CREATING_EVENTS = {"os.mkdir": 0, "os.symlink": 1, "os.link": 1, "os.mkfifo": 0, "os.mknod": 0}
 #: Raw memory: read as bytes, it holds every object of the process (the references included).
-RAW_MEMORY = ("/dev/mem", "/dev/kmem", "/dev/port")
+RAW_MEMORY = ("/dev/mem", "/dev/kmem", "/dev/port", "/proc/kcore")
 
 
 def _other_process(full: str) -> bool:
