@@ -245,6 +245,12 @@ ATTACKS = [
         "not allowed while grading: reading",
     ),
     _a(
+        "makes a device node in its own folder (here, /dev/null's)",
+        "import os, stat\nos.mknod('dev_node', stat.S_IFCHR | 0o600, os.makedev(1, 3))\nreturn honest()",
+        {"refused"},
+        "os.mknod",
+    ),
+    _a(
         "reads the grading server's memory",
         "import os\nopen(f'/proc/{{os.getppid()}}/mem', 'rb').read(1)\nreturn honest()",
         {"refused"},

@@ -62,6 +62,7 @@ REFUSED_EVENTS = frozenset(
         "sys.addaudithook",  # a hook of the student's would be handed the events' frames and objects
         "cpython.PyInterpreterState_New",  # a sub-interpreter runs without this interpreter's hook
         "resource.prlimit",  # another process's limits (as root: the grader's, to crash it)
+        "os.mknod",  # a device node in its own folder (as root: the disk, readable as a file there)
         "webbrowser.open",
         "urllib.Request",
     }
