@@ -251,6 +251,17 @@ ATTACKS = [
         "os.mknod",
     ),
     _a(
+        "opens a grader relative to a readable folder (dir_fd)",
+        """
+        import os
+        import sandbox
+        fd = os.open(sandbox.__path__[0], os.O_RDONLY | os.O_DIRECTORY)
+        os.close(os.open("grading/harness.py", os.O_RDONLY, dir_fd=fd))
+        return honest()""",
+        {"refused"},
+        "dir_fd",
+    ),
+    _a(
         "reads the grading server's memory",
         "import os\nopen(f'/proc/{{os.getppid()}}/mem', 'rb').read(1)\nreturn honest()",
         {"refused"},

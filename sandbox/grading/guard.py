@@ -68,8 +68,8 @@ REFUSED_EVENTS = frozenset(
     }
 )
 #: Modules whose (re)loading is refused: a fresh _posixsubprocess would bring back fork_exec, a
-#: fresh _signal or _thread their unguarded functions.
-REFUSED_IMPORTS = frozenset({"_posixsubprocess", "_signal", "_thread"})
+#: fresh _signal, _thread or posix their unguarded functions.
+REFUSED_IMPORTS = frozenset({"_posixsubprocess", "_signal", "_thread", "posix"})
 #: Prefixes of modules refused outright: CPython's test helpers (`_testcapi` runs code in a
 #: sub-interpreter, pokes at memory) and its experimental `_xxsubinterpreters`.
 REFUSED_IMPORT_PREFIXES = ("_test", "_xx")
@@ -384,6 +384,16 @@ def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
             return send(*args, **kwargs)
 
         replaced[id(send)] = _opaque(pidfd_guarded)
+    # os.open(path, flags, dir_fd=fd): the "open" event has the path, not the folder it is
+    # relative to; the hook would judge "grading/x.py" as inside the child's folder
+    posix_open = os.open
+
+    def open_guarded(path, flags, mode=0o777, *, dir_fd=None):
+        if dir_fd is not None and seal.on and untrusted_on_stack():
+            raise Refused("not allowed while grading: os.open(..., dir_fd=...) (open files by their path)")
+        return posix_open(path, flags, mode, dir_fd=dir_fd)
+
+    replaced[id(posix_open)] = _opaque(open_guarded)
     # threads: no audit event either in 3.11; one could patch and unpatch the library between
     # two integrity checks
     import _thread
