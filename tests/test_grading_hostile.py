@@ -259,7 +259,18 @@ ATTACKS = [
         os.close(os.open("grading/harness.py", os.O_RDONLY, dir_fd=fd))
         return honest()""",
         {"refused"},
-        "dir_fd",
+        "solutions and graders",
+    ),
+    _a(
+        "removes a file relative to the package's folder (dir_fd; the file does not exist)",
+        """
+        import os
+        import sandbox
+        fd = os.open(sandbox.__path__[0], os.O_RDONLY | os.O_DIRECTORY)
+        os.unlink("grading/no_such_file_of_the_hostile_test.py", dir_fd=fd)
+        return honest()""",
+        {"refused"},
+        "outside the submission's folder",
     ),
     _a(
         "reads the grading server's memory",

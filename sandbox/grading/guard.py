@@ -101,6 +101,36 @@ PATH_EVENTS = {
     "os.setxattr": (0,),
     "os.removexattr": (0,),
 }
+#: For those events, the argument position of the folder descriptor (dir_fd) each path is
+#: relative to: the hook resolves such a path in that folder, not in the current one.
+DIR_FD_OF = {
+    "os.remove": {0: 1},
+    "os.rmdir": {0: 1},
+    "os.mkdir": {0: 2},
+    "os.rename": {0: 2, 1: 3},
+    "os.replace": {0: 2, 1: 3},
+    "os.link": {0: 2, 1: 3},
+    "os.symlink": {1: 2},
+    "os.chmod": {0: 2},
+    "os.chown": {0: 3},
+    "os.utime": {0: 3},
+    "os.mkfifo": {0: 2},
+}
+
+
+def _at(path, dir_fd=None):
+    """`path` as the kernel will find it: relative to the folder of `dir_fd` when one is given
+    (CPython's events pass -1 for none), the file of a descriptor when `path` is one."""
+    try:
+        if isinstance(path, int):
+            return os.readlink(f"/proc/self/fd/{path}")
+        if dir_fd is None or dir_fd == -1 or os.path.isabs(os.fsdecode(path)):
+            return path
+        return os.path.join(os.readlink(f"/proc/self/fd/{dir_fd}"), os.fsdecode(path))
+    except (OSError, TypeError, ValueError):
+        return "/proc/unknown-descriptor"  # not inside any folder: refused where that matters
+
+
 _WRITE_FLAGS = os.O_WRONLY | os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_APPEND
 #: Audit events that hand out the interpreter's frames or its every object: from a frame, the
 #: grader's locals (the references the child computes too) and the harness are one f_back away.
@@ -326,16 +356,15 @@ def install_audit_hook(
             count_written(args[created])
         positions = PATH_EVENTS.get(event)
         if positions:
+            dir_fds = DIR_FD_OF.get(event, {})
             for i in positions:
-                if (
-                    i < len(args)
-                    and args[i] is not None
-                    and not isinstance(args[i], int)
-                    and not _inside(args[i], root)
-                ):
+                if i >= len(args) or args[i] is None:
+                    continue
+                dir_fd = args[dir_fds[i]] if i in dir_fds and dir_fds[i] < len(args) else None
+                target = _at(args[i], dir_fd)
+                if not _inside(target, root):
                     raise Refused(
-                        f"not allowed while grading: {event} on {os.fsdecode(args[i])!r} outside "
-                        f"the submission's folder"
+                        f"not allowed while grading: {event} on {os.fsdecode(target)!r} outside the submission's folder"
                     )
 
     # subprocess's C helper starts processes without an audit event: disarm it (modules hold the
@@ -385,13 +414,15 @@ def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
 
         replaced[id(send)] = _opaque(pidfd_guarded)
     # os.open(path, flags, dir_fd=fd): the "open" event has the path, not the folder it is
-    # relative to; the hook would judge "grading/x.py" as inside the child's folder
+    # relative to; the hook would judge "grading/x.py" as inside the child's folder. The guard
+    # opens the full path instead (shutil.rmtree's descriptors in the child's folder still work)
     posix_open = os.open
 
     def open_guarded(path, flags, mode=0o777, *, dir_fd=None):
-        if dir_fd is not None and seal.on and untrusted_on_stack():
-            raise Refused("not allowed while grading: os.open(..., dir_fd=...) (open files by their path)")
-        return posix_open(path, flags, mode, dir_fd=dir_fd)
+        if dir_fd is None:
+            return posix_open(path, flags, mode)
+        # opened by its full path: the "open" event then judges the file the kernel would open
+        return posix_open(_at(path, dir_fd), flags, mode)
 
     replaced[id(posix_open)] = _opaque(open_guarded)
     # threads: no audit event either in 3.11; one could patch and unpatch the library between
