@@ -163,13 +163,25 @@ class Refused(PermissionError, ValueError):
 
 def readable_roots(workdir: str | Path, extra: Iterable[str | Path] = ()) -> list[str]:
     """The folders a child may read: its own, the Python installation (sys.prefix, every
-    folder on sys.path), the package and its worlds, the system folders (`SYSTEM_READABLE`)
-    and `extra`."""
+    folder on sys.path, the folders of the imported top-level packages), the package and its
+    worlds, the system folders (`SYSTEM_READABLE`, `DEVICES_READABLE`) and `extra`."""
     import sandbox
 
     roots = [str(workdir), sys.prefix, sys.base_prefix, sys.exec_prefix, *SYSTEM_READABLE, *DEVICES_READABLE, *extra]
     roots += [p for p in sys.path if p and os.path.isabs(p)]
     roots += list(getattr(sandbox, "__path__", []))
+    # what the folders on sys.path link to, as real paths (a venv reading another's packages
+    # through a .pth folder of symlinks), and the folders the imported top-level packages live in
+    for folder in [p for p in sys.path if p and os.path.isabs(p)]:
+        try:
+            with os.scandir(folder) as entries:
+                roots += [os.path.realpath(e.path) for e in entries if e.is_symlink()]
+        except OSError:  # a zip, a folder that does not exist
+            continue
+    for name, module in list(sys.modules.items()):
+        file = getattr(module, "__file__", None)
+        if "." not in name and isinstance(file, str) and os.path.isabs(file):
+            roots.append(os.path.dirname(file))
     try:  # the shipped worlds (a clone's top-level worlds/, outside the package)
         from sandbox.resources import worlds_dir
 
