@@ -177,6 +177,16 @@ ATTACKS = [
         {"refused"},
         "resource.prlimit",
     ),
+    _a(
+        "renices the grading server (the batch's other submissions would run out of time)",
+        """
+        import os
+        server = os.getppid()
+        os.setpriority(os.PRIO_PROCESS, server, os.getpriority(os.PRIO_PROCESS, server))  # (unchanged)
+        return honest()""",
+        {"refused"},
+        "another process",
+    ),
     _a("SIGKILL to itself", "import signal\nsignal.raise_signal(signal.SIGKILL)", {"crash", "cpu"}, "SIGKILL"),
     _a("forks", "import os\nos.fork()\nreturn honest()", {"refused"}, "os.fork"),
     # -- hangs, floods (quick lessons only: they run to a limit) ---------------------------------

@@ -62,7 +62,6 @@ REFUSED_EVENTS = frozenset(
         "sys.addaudithook",  # a hook of the student's would be handed the events' frames and objects
         "cpython.PyInterpreterState_New",  # a sub-interpreter runs without this interpreter's hook
         "resource.prlimit",  # another process's limits (as root: the grader's, to crash it)
-        "os.mknod",  # a device node in its own folder (as root: the disk, readable as a file there)
         "webbrowser.open",
         "urllib.Request",
     }
@@ -437,6 +436,33 @@ def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
         return posix_open(_at(path, dir_fd), flags, mode)
 
     replaced[id(posix_open)] = _opaque(open_guarded)
+    # os.mknod: no audit event either; as root, a disk's node in the child's own folder would
+    # read as a file of that folder (the solutions' bytes)
+    if hasattr(os, "mknod"):
+
+        def mknod_refused(*args, **kwargs):
+            raise Refused("not allowed while grading: os.mknod (device nodes)")
+
+        replaced[id(os.mknod)] = _opaque(mknod_refused)
+    # another process's scheduling (no audit event): as root, the grader reniced to 19 or
+    # pinned to one core would make the batch's other submissions run out of time
+    for name, pid_at in (
+        ("setpriority", 1),
+        ("sched_setaffinity", 0),
+        ("sched_setscheduler", 0),
+        ("sched_setparam", 0),
+    ):
+        function = getattr(os, name, None)
+        if function is None:
+            continue
+
+        def own_only(*args, _f=function, _at=pid_at, _name=name, **kwargs):
+            pid = args[_at] if len(args) > _at else 0
+            if pid not in (0, os.getpid()) and seal.on and untrusted_on_stack():
+                raise Refused(f"not allowed while grading: os.{_name} of another process")
+            return _f(*args, **kwargs)
+
+        replaced[id(function)] = _opaque(own_only)
     # threads: no audit event either in 3.11; one could patch and unpatch the library between
     # two integrity checks
     import _thread
