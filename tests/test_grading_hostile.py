@@ -283,6 +283,29 @@ ATTACKS = [
         "outside the submission's folder",
     ),
     _a(
+        "makes a FIFO outside (no audit event)",
+        "import os\nos.mkfifo({outside!r})\nreturn honest()",
+        {"refused"},
+        "os.mkfifo",
+    ),
+    _a(
+        "loads a C extension it wrote into its folder (here, not a valid one)",
+        """
+        import importlib.machinery, importlib.util
+        open("mine.so", "wb").write(b"not an ELF file")
+        loader = importlib.machinery.ExtensionFileLoader("mine", "mine.so")
+        importlib.util.module_from_spec(importlib.util.spec_from_file_location("mine", "mine.so", loader=loader))
+        return honest()""",
+        {"refused"},
+        "native code",
+    ),
+    _a(
+        "asks PyBullet to write a Python file outside (saveWorld)",
+        "import pybullet\npybullet.saveWorld({outside!r})\nreturn honest()",
+        {"refused"},
+        "pybullet.saveWorld",
+    ),
+    _a(
         "reads the grading server's memory",
         "import os\nopen(f'/proc/{{os.getppid()}}/mem', 'rb').read(1)\nreturn honest()",
         {"refused"},

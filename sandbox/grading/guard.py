@@ -67,8 +67,11 @@ REFUSED_EVENTS = frozenset(
     }
 )
 #: Modules whose (re)loading is refused: a fresh _posixsubprocess would bring back fork_exec, a
-#: fresh _signal, _thread or posix their unguarded functions.
-REFUSED_IMPORTS = frozenset({"_posixsubprocess", "_signal", "_thread", "posix"})
+#: fresh _signal, _thread, posix or _imp their unguarded functions; _sqlite3 (ATTACH DATABASE),
+#: readline (write_history_file) and _posixshmem write files from C, without an audit event.
+REFUSED_IMPORTS = frozenset(
+    {"_posixsubprocess", "_signal", "_thread", "posix", "_imp", "_sqlite3", "readline", "_posixshmem"}
+)
 #: Prefixes of modules refused outright: CPython's test helpers (`_testcapi` runs code in a
 #: sub-interpreter, pokes at memory) and its experimental `_xxsubinterpreters`.
 REFUSED_IMPORT_PREFIXES = ("_test", "_xx")
@@ -390,12 +393,33 @@ def install_audit_hook(
             raise Refused("not allowed while grading: starting a process")
 
         helper.fork_exec = refused
-    _guard_signal_handlers(seal, untrusted_on_stack)
+
+    def installed(path) -> bool:
+        """A file of the installation (not the child's folder, not elsewhere)."""
+        try:
+            full = os.path.realpath(os.fsdecode(path))
+        except (TypeError, ValueError):
+            return False
+        return readable is None or any(_inside(full, t) for t in trusted)
+
+    _guard_signal_handlers(seal, untrusted_on_stack, installed)
     sys.addaudithook(hook)
     return seal
 
 
-def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
+#: Library functions that load native code or write files from C (no audit event), refused
+#: while the submission is on the stack: a shared library written into the child's folder
+#: would run outside every guard; PyBullet's saveWorld writes a Python file where it is told.
+NATIVE_LOADERS = (
+    "casadi.external",
+    "pybullet.loadPlugin",
+    "pybullet.saveWorld",
+    "pybullet.saveBullet",
+    "pybullet.startStateLogging",
+)
+
+
+def _guard_signal_handlers(seal: Seal, untrusted_on_stack, installed) -> None:
     """A Python signal handler is called with the frame it interrupted (the grader's, with its
     references in its locals): refuse the student's (SIG_IGN and SIG_DFL stay allowed); and
     `signal.pidfd_send_signal`, and starting a thread. There is no audit event for any of them
@@ -438,12 +462,16 @@ def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
     replaced[id(posix_open)] = _opaque(open_guarded)
     # os.mknod: no audit event either; as root, a disk's node in the child's own folder would
     # read as a file of that folder (the solutions' bytes)
-    if hasattr(os, "mknod"):
+    # os.mkfifo: no audit event either; as root, a FIFO named sitecustomize.py in site-packages
+    # would hang every later Python start (the grader's) reading it
+    for name in ("mknod", "mkfifo"):
+        function = getattr(os, name, None)
+        if function is not None:
 
-        def mknod_refused(*args, **kwargs):
-            raise Refused("not allowed while grading: os.mknod (device nodes)")
+            def refused_node(*args, _name=name, **kwargs):
+                raise Refused(f"not allowed while grading: os.{_name} (device nodes and FIFOs)")
 
-        replaced[id(os.mknod)] = _opaque(mknod_refused)
+            replaced[id(function)] = _opaque(refused_node)
     # another process's scheduling (no audit event): as root, the grader reniced to 19 or
     # pinned to one core would make the batch's other submissions run out of time
     for name, pid_at in (
@@ -479,6 +507,31 @@ def _guard_signal_handlers(seal: Seal, untrusted_on_stack) -> None:
                 return _start(*args, **kwargs)
 
             replaced[id(start)] = _opaque(thread_guarded)
+    # native code: an extension module from outside the installation (written into the child's
+    # folder, then imported by its path), and the libraries' own loaders
+    import _imp
+
+    create_dynamic = _imp.create_dynamic
+
+    def create_guarded(spec, *args, **kwargs):
+        origin = getattr(spec, "origin", None)
+        if seal.on and not installed(origin) and untrusted_on_stack():
+            raise Refused(f"not allowed while grading: loading native code from {origin!r} (a C extension of yours)")
+        return create_dynamic(spec, *args, **kwargs)
+
+    replaced[id(create_dynamic)] = _opaque(create_guarded)
+    for dotted in NATIVE_LOADERS:
+        module_name, _, attr = dotted.rpartition(".")
+        loader = getattr(sys.modules.get(module_name), attr, None)
+        if loader is None:
+            continue
+
+        def loader_refused(*args, _f=loader, _name=dotted, **kwargs):
+            if seal.on and untrusted_on_stack():
+                raise Refused(f"not allowed while grading: {_name} (native code, or files written from C)")
+            return _f(*args, **kwargs)
+
+        replaced[id(loader)] = _opaque(loader_refused)
     # every module holding one of them (`from signal import signal`; the Python wrapper's
     # `__wrapped__` is the C function: it must not stay reachable from a module either)
     for module in list(sys.modules.values()):
