@@ -243,8 +243,10 @@ def test_bias_observer_refuses_bad_settings():
 
 @pytest.mark.slow
 def test_bias_observer_keeps_the_lighter_drone_within_its_speed_bound():
-    """Mass -20% on conglomerate (seed 0, 8 s): the layered NMPC passes its planar speed bound
-    (docs/robustness.md: from 0.55 s); with the bias observer it holds it, without a fallback."""
+    """Mass -20% on conglomerate (seed 0, 8 s): the layered NMPC passes its planar speed bound by
+    more than the verdict's 1 % tolerance (docs/robustness.md: from 0.55 s; by less since the
+    layer's yaw-last desaturation, measured there); with the bias observer it holds it, without
+    a fallback."""
     overrides = {"disturbances.mismatch.mass_scale": 0.8}
 
     def fly(name: str, settings: dict):
@@ -255,7 +257,7 @@ def test_bias_observer_keeps_the_lighter_drone_within_its_speed_bound():
         return speed, int(data.fallback.sum()), controller, scenario.params.bounds.vxy_m_s
 
     speed, _, _, bound = fly("safe-nmpc", {})
-    assert speed > 1.03 * bound
+    assert speed > 1.01 * bound  # the verdict's tolerance (sandbox/verdict.py): a broken bound
     speed_c, fallbacks_c, controller, _ = fly("comp-safe-nmpc", {"compensation": {**PLAIN, "bias_observer": True}})
     assert speed_c <= 1.01 * bound and fallbacks_c == 0
     assert controller.bias_m_s2 == pytest.approx(PARAMS.drone.gravity_m_s2 * 0.2, rel=0.01)
