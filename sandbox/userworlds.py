@@ -253,6 +253,17 @@ def _box(size_xy, height: float = TALL_M, xy=(0.0, 0.0), yaw: float = 0.0, botto
     return Link((float(xy[0]), float(xy[1])), (float(size_xy[0]), float(size_xy[1]), float(height)), yaw, bottom)
 
 
+def _ring(half_m: float, thickness_m: float = 0.2) -> list[Link]:
+    """Four walls closing a square of inner half-width half_m around the URDF's origin."""
+    h, t = half_m, thickness_m
+    return [
+        _box((2 * h + 2 * t, t), xy=(0.0, h + t / 2)),
+        _box((2 * h + 2 * t, t), xy=(0.0, -h - t / 2)),
+        _box((t, 2 * h), xy=(h + t / 2, 0.0)),
+        _box((t, 2 * h), xy=(-h - t / 2, 0.0)),
+    ]
+
+
 def _rot(yaw: float, v) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
@@ -775,13 +786,7 @@ def _bad(kind: str, seed: int, out_dir: Path) -> BadWorld:
     elif kind == "one-unreachable":
         # a closed ring of four walls around POI p
         cx, cy = d.pois[p]
-        half, t = float(rng.uniform(0.6, 1.0)), 0.2
-        ring = [
-            _box((2 * half + 2 * t, t), xy=(0.0, half + t / 2)),
-            _box((2 * half + 2 * t, t), xy=(0.0, -half - t / 2)),
-            _box((t, 2 * half), xy=(half + t / 2, 0.0)),
-            _box((t, 2 * half), xy=(-half - t / 2, 0.0)),
-        ]
+        ring = _ring(float(rng.uniform(0.6, 1.0)))
         ring_thing = d.add("ring", (cx, cy), float(rng.uniform(-math.pi, math.pi)), ring, force=True)
         assert ring_thing is not None
         if d.clearance(d.start) < 0.6 or any(d.clearance(q) < 0.6 for q in d.pois):
@@ -791,13 +796,7 @@ def _bad(kind: str, seed: int, out_dir: Path) -> BadWorld:
     elif kind == "all-unreachable":
         # a closed ring of four walls around the start
         cx, cy = d.start  # type: ignore[misc]
-        half, t = float(rng.uniform(0.7, 1.0)), 0.2
-        ring = [
-            _box((2 * half + 2 * t, t), xy=(0.0, half + t / 2)),
-            _box((2 * half + 2 * t, t), xy=(0.0, -half - t / 2)),
-            _box((t, 2 * half), xy=(half + t / 2, 0.0)),
-            _box((t, 2 * half), xy=(-half - t / 2, 0.0)),
-        ]
+        ring = _ring(float(rng.uniform(0.7, 1.0)))
         d.add("pen", (cx, cy), float(rng.uniform(-math.pi, math.pi)), ring, force=True)
         if any(d.clearance(q) < 0.6 for q in d.pois):
             return _bad(kind, seed + 1000, out_dir)

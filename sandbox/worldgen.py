@@ -780,6 +780,14 @@ def _fly_one(job: tuple[str, str, float, dict[str, Any]]) -> dict[str, Any]:
         }
 
 
+def _check_fly_arguments(jobs, duration_s) -> None:
+    """`fly_family`'s and `fly_worlds`' jobs and duration, refused before any world is written."""
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
+    if not duration_s > 0:
+        raise ValueError(f"the duration must be positive, got {duration_s!r} s")
+
+
 def fly_family(
     out_dir: str | Path,
     seeds=range(4),
@@ -816,10 +824,7 @@ def fly_family(
     list of dict
         One row per (world, controller), in family order (see `fly_world`).
     """
-    if not (isinstance(jobs, int) and jobs >= 1):
-        raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
-    if not duration_s > 0:
-        raise ValueError(f"the duration must be positive, got {duration_s!r} s")
+    _check_fly_arguments(jobs, duration_s)
     worlds = family(out_dir, seeds, kinds)
     return fly_worlds(worlds, duration_s, controllers, jobs, progress, settings)
 
@@ -835,10 +840,7 @@ def fly_worlds(
     """Fly every controller on every world (scenarios loaded from files, or TOML paths): the
     runner of `fly_family`, for any list of worlds (e.g. `sandbox.userworlds.user_family`).
     The other arguments and the rows are `fly_family`'s."""
-    if not (isinstance(jobs, int) and jobs >= 1):
-        raise ValueError(f"jobs must be a positive integer, got {jobs!r}")
-    if not duration_s > 0:
-        raise ValueError(f"the duration must be positive, got {duration_s!r} s")
+    _check_fly_arguments(jobs, duration_s)
     paths = [str(w.source) if isinstance(w, Scenario) else str(w) for w in worlds]
     todo = [(path, c, float(duration_s), dict(settings or {})) for path in paths for c in controllers]
     rows: list[dict[str, Any]] = []

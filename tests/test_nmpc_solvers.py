@@ -667,13 +667,12 @@ def test_embedded_x0_solves_the_boxed_qp():
     the interior point's own stopping error, measured in docs/speed.md ("x_0 embedded")."""
     tight = {"qp_tol": 1e-8, "qp_tol_comp": 1e-8, "max_iter": 300}
     for seg in (load_states()[0], load_states()[6]):
-        us, its = [], []
+        us = []
         for form in ("embedded", "box"):
             ctrl = NMPC(qp_x0=form, **tight)
             ctrl.reset(load_scenario(seg.scenario))
             us.append([ctrl.act(o) for o in seg.observations(10)])
             assert ctrl.n_failures == 0, f"{seg.name}, x_0 {form}: {ctrl.n_failures} failed solves"
-            its.append(ctrl.info.extra["iterations"])
         du = np.abs(np.array(us[0]) - np.array(us[1])).max(axis=0)
         assert du[U.FZ] <= 5e-3, f"{seg.name}: first thrusts differ by {du[U.FZ]:.3g} N"
         assert du[TAU].max() <= 5e-4, f"{seg.name}: first torques differ by {du[TAU].max():.3g} N m"

@@ -582,9 +582,9 @@ class SafetyLayer:
         """The actuator limits and the rate guard on the input about to go to the plant.
 
         Order: the rotors' limits first (what the plant will fly), the rate guard on that, and
-        the limits again if the guard's torques leave them: the guard judged the NMPC's yaw
-        torque, the desaturation then cut it, and the Euler-rate coupling of the yaw torque at a
-        roll of 0.25 rad took theta_dot to 2.04 rad/s (docs/safety.md, "User-style worlds")."""
+        the limits again if the guard's torques leave them: guarding the inner controller's torques
+        before the desaturation cut the yaw torque let the yaw torque's coupling into the Euler
+        rates break the bound (measured in docs/safety.md, "User-style worlds")."""
         s = self.settings
         desaturated = guarded = False
         if s.actuator_limits == "yaw-last":
