@@ -2,7 +2,8 @@
 `from sandbox... import X` of its Python examples imports.
 
 The commands are found, not listed: every line of a fenced or indented code block, and every
-inline code span, of README.md, lessons/README.md and docs/**/*.md that runs `recon` (also as
+inline code span, of README.md, lessons/README.md, docs/**/*.md, worlds/README.md and
+CONTRIBUTING.md that runs `recon` (also as
 `.venv/bin/recon`, `python -m sandbox`, after `$ `, `&&`, an environment assignment or
 `xvfb-run -a`). Each is checked against the parser `sandbox.cli.build_parser()` builds, without
 running it:
@@ -54,9 +55,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def doc_pages() -> list[Path]:
-    """README.md, lessons/README.md and every page under docs/ (the build hooks have none)."""
+    """README.md, lessons/README.md, every page under docs/ (the build hooks have none), and the
+    two other pages a user is sent to: worlds/README.md (the scenario format) and CONTRIBUTING.md.
+    Not CHANGELOG.md: it records the commands of its day."""
     docs = sorted(p for p in (ROOT / "docs").rglob("*.md") if "hooks" not in p.parts)
-    return [ROOT / "README.md", ROOT / "lessons" / "README.md", *docs]
+    top = [ROOT / "README.md", ROOT / "lessons" / "README.md", ROOT / "worlds" / "README.md", ROOT / "CONTRIBUTING.md"]
+    return [*top, *docs]
 
 
 # --- finding the commands --------------------------------------------------------------------
@@ -915,3 +919,34 @@ def test_resolve_says_what_is_missing():
     assert resolve("sandbox.loop.run") is None and resolve("sandbox.metrics") is None
     assert resolve("sandbox.loop.runn") == "sandbox.loop has no runn"
     assert resolve("sandbox.nowhere.x") == "sandbox has no nowhere"
+
+
+MAKE_LINE = re.compile(r"^\s*(?:\$\s+)?make ([a-z][\w-]*)")
+MAKE_SPAN = re.compile(r"`make ([a-z][\w-]*)[^`]*`")
+
+
+def make_targets_named(page: Path) -> set[str]:
+    """The targets of the `make X` lines of code blocks (fenced or indented) and inline spans."""
+    named, fence = set(), False
+    for line in page.read_text(encoding="utf-8").splitlines():
+        if FENCE.match(line):
+            fence = not fence
+            continue
+        if fence or line.startswith(("    ", "\t")):
+            named |= set(MAKE_LINE.findall(line))
+        else:
+            named |= set(MAKE_SPAN.findall(line))
+    return named
+
+
+def test_every_make_target_the_docs_name_exists():
+    makefile = (ROOT / "Makefile").read_text(encoding="utf-8")
+    targets = set(re.findall(r"^([\w.-]+):", makefile, flags=re.MULTILINE))
+    named = {(page.relative_to(ROOT), t) for page in doc_pages() for t in make_targets_named(page)}
+    assert {"demo", "test", "docs", "notebooks"} <= {t for _, t in named}, (
+        "the finder missed the README's make commands"
+    )
+    missing = sorted(f"{page}: make {t}" for page, t in named if t not in targets)
+    assert not missing, f"make targets the Makefile does not have ({', '.join(sorted(targets))}):\n" + "\n".join(
+        missing
+    )
