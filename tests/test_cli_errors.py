@@ -272,6 +272,27 @@ CASES = [
     ),
     ("bench-configs-empty", ["bench", "--configs", ""], r"--configs needs at least one name"),
     (
+        "command-unknown",
+        ["runn", "wall"],
+        r"^recon: error: no command 'recon runn' \(did you mean 'run'\?\); the commands: list, run, figures, ",
+    ),
+    (
+        "command-unknown-nested",
+        ["worlds", "make"],
+        r"no command 'recon worlds make'; the commands: generate, list-kinds, fly \(see recon worlds --help\)$",
+    ),
+    ("command-missing", [], r"^recon: error: recon needs a command: list, run, figures, "),
+    (
+        "command-missing-nested",
+        ["lessons"],
+        r"recon lessons needs a command: list, export \(see recon lessons --help\)$",
+    ),
+    (
+        "choice-unknown",
+        ["worlds", "generate", "--kind", "corridors", "--out", "{tmp}/c"],
+        r"--kind 'corridors' is not one of: boxes, walls, corridor, .*, all \(did you mean 'corridor'\?\)",
+    ),
+    (
         "reproduce-bad-controller-writes-nothing",
         ["reproduce", "--controller", "tsq", "--out", "{tmp}/r"],
         r"unknown controller 'tsq'",

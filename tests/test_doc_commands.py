@@ -596,7 +596,7 @@ def check_command(cmd: DocCommand, parser: argparse.ArgumentParser) -> list[str]
                 problems.append(f"{label[action]} {alt}: {problem}")
     if not problems and not synopsis and not any(is_placeholder(t) for t in tokens):
         refusal = _argparse_refusal(list(cmd.tokens))
-        fragment = ("the following arguments are required", "expected one argument")
+        fragment = ("the following arguments are required", "expected one argument", "needs a command")
         if refusal and not (cmd.inline and any(f in refusal for f in fragment)):
             problems.append(f"argparse refuses it: {refusal}")
     return problems

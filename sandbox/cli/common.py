@@ -123,8 +123,30 @@ class Parser(argparse.ArgumentParser):
             self.error(f"argument {'/'.join(action.option_strings)}: expected a value, got '--'")
         return super()._get_values(action, arg_strings)
 
+    def _check_value(self, action, value):
+        # argparse's own text, "argument command: invalid choice: 'runn' (choose from 'list', ...)",
+        # read "command invalid choice" once made one line; this names what was given, the closest
+        # known value and every one
+        if action.choices is not None and value not in action.choices:
+            from sandbox.options import did_you_mean
+
+            known = [str(c) for c in action.choices]
+            close = did_you_mean(value, known)
+            if isinstance(action, argparse._SubParsersAction):
+                text = f"no command '{self.prog} {value}'{close}; the commands: {', '.join(known)}"
+            else:
+                flag = "/".join(action.option_strings) or action.dest
+                text = f"{flag} '{value}' is not one of: {', '.join(known)}{close}"
+            raise argparse.ArgumentError(None, text)
+        super()._check_value(action, value)
+
     def error(self, message: str):  # argparse's usage block + message, made one line
-        message = re.sub(r"^argument ([^:]+): ", r"\1 ", one_line(message))  # "--duration must be positive"
+        message = one_line(message)
+        sub = next((a for a in self._actions if isinstance(a, argparse._SubParsersAction)), None)
+        if sub is not None and message == f"the following arguments are required: {argparse._get_action_name(sub)}":
+            # not "required: {generate,list-kinds,fly}" (or the parser's dest, "lessons_command")
+            message = f"{self.prog} needs a command: {', '.join(sub.choices)}"
+        message = re.sub(r"^argument ([^:]+): ", r"\1 ", message)  # "--duration must be positive"
         self.exit(EXIT_USER_ERROR, f"recon: error: {message} (see {self.prog} --help)\n")
 
 
