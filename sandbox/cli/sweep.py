@@ -131,7 +131,11 @@ def register(sub) -> None:
     p.add_argument(
         "--seed", type=int, default=0, help="seed of the random points, the layouts and every run (default 0)"
     )
-    p.add_argument("--controller", help="controller of every case (default: the scenario's)")
+    p.add_argument(
+        "--controller",
+        help="controller of every case (default: the scenario's [controller] name, flown bare, e.g. nmpc; "
+        "not the comp-safe-nmpc recon run flies by default)",
+    )
     p.add_argument("--duration", type=float, help="simulated seconds per case (default: the scenario's)")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter for every case"
