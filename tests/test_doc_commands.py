@@ -50,6 +50,7 @@ import pytest
 
 from sandbox.cli import build_parser, main
 from sandbox.cli.common import EXIT_USER_ERROR, CLIError, parse_set
+from sandbox.grading.grader import GRADER_MODULES, exercises_for
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -321,8 +322,6 @@ def check_world_kind(value: str, ctx: Context) -> str | None:
 
 def _lessons() -> dict[str, list[str]]:
     """Every graded lesson and its exercises' names (what `recon grade --lesson/--exercise` take)."""
-    from sandbox.grading.grader import GRADER_MODULES, exercises_for
-
     return {lesson: [e.name for e in exercises_for(lesson)] for lesson in GRADER_MODULES}
 
 
@@ -950,3 +949,20 @@ def test_every_make_target_the_docs_name_exists():
     assert not missing, f"make targets the Makefile does not have ({', '.join(sorted(targets))}):\n" + "\n".join(
         missing
     )
+
+
+# --- the lesson tables -----------------------------------------------------------------------
+
+LESSON_ROW = re.compile(r"^\|.*?`(?:lessons/)?(\d\d_\w+)\.py`.*\|\s*((?:`\w+` \(\d+\)(?:, )?)+)\s*\|\s*$", re.MULTILINE)
+
+
+@pytest.mark.parametrize("page", ["lessons/README.md", "docs/lessons.md"])
+def test_the_lesson_tables_list_every_lesson_with_its_graded_exercises(page):
+    """A table row per lesson, its exercises and points those of the grader (a lesson added,
+    or an exercise renamed or re-weighted, shows here)."""
+    graded = {lesson: [(e.name, e.points) for e in exercises_for(lesson)] for lesson in GRADER_MODULES}
+    rows = {
+        m.group(1): [(name, int(points)) for name, points in re.findall(r"`(\w+)` \((\d+)\)", m.group(2))]
+        for m in LESSON_ROW.finditer((ROOT / page).read_text(encoding="utf-8"))
+    }
+    assert rows == graded
