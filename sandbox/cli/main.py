@@ -76,7 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--debug", action="store_true", help="print the traceback of an error too (or set RECON_DEBUG=1)"
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    # COMMAND, not the brace list of eleven names, in the usage line; the list follows, one a line
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in COMMAND_MODULES:
         importlib.import_module(module).register(sub)
     return parser
