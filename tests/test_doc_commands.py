@@ -68,7 +68,7 @@ def doc_pages() -> list[Path]:
 
 FENCE = re.compile(r"^\s*(```+|~~~+)\s*([\w+-]*)")
 #: how a line or a span starts `recon` (the program itself is dropped from the tokens)
-PROGRAMS = ({"recon"}, {".venv/bin/recon"}, ("python", "-m", "sandbox"), (".venv/bin/python", "-m", "sandbox"))
+PROGRAMS = (("recon",), (".venv/bin/recon",), ("python", "-m", "sandbox"), (".venv/bin/python", "-m", "sandbox"))
 SHELL_SEPARATORS = {"&&", "||", ";", "|"}
 REDIRECTS = re.compile(r"^(?:\d?>>?|<|\d?>&\d)$")
 ENV_ASSIGNMENT = re.compile(r"^[A-Z_][A-Z0-9_]*=")
@@ -120,7 +120,7 @@ def _strip_shell(segment: list[str]) -> list[str] | None:
             skip = False
             continue
         if REDIRECTS.match(token):
-            skip = not token.endswith(tuple("0123456789")) or token in ("<", ">", ">>")
+            skip = not re.search(r"&\d$", token)  # "> file" names its file next; "2>&1" does not
             continue
         out.append(token)
     while out and ENV_ASSIGNMENT.match(out[0]):
@@ -128,9 +128,8 @@ def _strip_shell(segment: list[str]) -> list[str] | None:
     if out[:2] == ["xvfb-run", "-a"]:
         out = out[2:]
     for program in PROGRAMS:
-        n = len(program)
-        if tuple(out[:n]) == tuple(program) or (n == 1 and out[:1] == list(program)):
-            rest = out[n:]
+        if tuple(out[: len(program)]) == program:
+            rest = out[len(program) :]
             if rest and rest[0].endswith(":"):  # output ("recon compare: runner: ..."), not a command
                 return None
             return rest
