@@ -510,6 +510,7 @@ def check_command(cmd: DocCommand, parser: argparse.ArgumentParser) -> list[str]
     """What is wrong with a documented command, as messages (empty: nothing)."""
     if cmd.tokens[:1] == ("<unparsable>",):
         return [f"the shell cannot split it: {cmd.tokens[1]}"]
+    parser_root = parser
     synopsis = is_synopsis(cmd.tokens)
     tokens = unbracket(cmd.tokens) if synopsis else list(cmd.tokens)
     problems: list[str] = []
@@ -593,19 +594,19 @@ def check_command(cmd: DocCommand, parser: argparse.ArgumentParser) -> list[str]
             if problem:
                 problems.append(f"{label[action]} {alt}: {problem}")
     if not problems and not synopsis and not any(is_placeholder(t) for t in tokens):
-        refusal = _argparse_refusal(list(cmd.tokens))
+        refusal = _argparse_refusal(parser_root, list(cmd.tokens))
         fragment = ("the following arguments are required", "expected one argument", "needs a command")
         if refusal and not (cmd.inline and any(f in refusal for f in fragment)):
             problems.append(f"argparse refuses it: {refusal}")
     return problems
 
 
-def _argparse_refusal(tokens: list[str]) -> str | None:
+def _argparse_refusal(parser: argparse.ArgumentParser, tokens: list[str]) -> str | None:
     """argparse's message for these tokens, or None when it takes them."""
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            build_parser().parse_args(tokens)
+            parser.parse_args(tokens)
     except SystemExit as exc:
         return None if exc.code == 0 else err.getvalue().strip() or f"exit {exc.code}"
     return None
