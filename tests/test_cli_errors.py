@@ -391,6 +391,15 @@ def test_help_lists_controllers_solvers_and_scenarios(capsys):
     assert "module:Class" in text and "--force" in text
 
 
+def test_the_usage_line_names_the_command_once(capsys):
+    """`recon --help` starts with COMMAND, not the eleven names in braces; they follow, one a line."""
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: recon [-h] [--version] [--debug] COMMAND ...\n"), out.splitlines()[0]
+    listed = [line.split()[0] for line in out.splitlines() if line.startswith("    ") and line.split()]
+    assert {"list", "run", "figures", "compare", "sweep", "grade", "bench", "worlds"} <= set(listed)
+
+
 def test_version(capsys):
     from importlib import metadata
 
