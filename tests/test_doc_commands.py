@@ -966,3 +966,20 @@ def test_the_lesson_tables_list_every_lesson_with_its_graded_exercises(page):
         for m in LESSON_ROW.finditer((ROOT / page).read_text(encoding="utf-8"))
     }
     assert rows == graded
+
+
+PYTHON_FILE = re.compile(r"(?:^|[\s`$])(?:\.venv/bin/)?python3? ([\w./-]+\.py)\b")
+
+
+def test_every_python_file_the_docs_run_exists():
+    """`python docs/examples/x.py`, `.venv/bin/python lessons/NN_name.py`: a file of the
+    repository (a path outside it, like /tmp/..., is the reader's own)."""
+    named = {
+        (page.relative_to(ROOT), m.group(1))
+        for page in doc_pages()
+        for m in PYTHON_FILE.finditer(page.read_text(encoding="utf-8"))
+        if not m.group(1).startswith("/")
+    }
+    assert len(named) >= 5, f"only {len(named)} `python FILE.py` found: did the pattern break?"
+    missing = sorted(f"{page}: python {path}" for page, path in named if not (ROOT / path).is_file())
+    assert not missing, "the docs run files the repository does not have:\n" + "\n".join(missing)
