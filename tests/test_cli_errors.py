@@ -272,6 +272,27 @@ CASES = [
     ),
     ("bench-configs-empty", ["bench", "--configs", ""], r"--configs needs at least one name"),
     (
+        "command-unknown",
+        ["runn", "wall"],
+        r"^recon: error: no command 'recon runn' \(did you mean 'run'\?\); the commands: list, run, figures, ",
+    ),
+    (
+        "command-unknown-nested",
+        ["worlds", "make"],
+        r"no command 'recon worlds make'; the commands: generate, list-kinds, fly \(see recon worlds --help\)$",
+    ),
+    ("command-missing", [], r"^recon: error: recon needs a command: list, run, figures, "),
+    (
+        "command-missing-nested",
+        ["lessons"],
+        r"recon lessons needs a command: list, export \(see recon lessons --help\)$",
+    ),
+    (
+        "choice-unknown",
+        ["worlds", "generate", "--kind", "corridors", "--out", "{tmp}/c"],
+        r"--kind 'corridors' is not one of: boxes, walls, corridor, .*, all \(did you mean 'corridor'\?\)",
+    ),
+    (
         "reproduce-bad-controller-writes-nothing",
         ["reproduce", "--controller", "tsq", "--out", "{tmp}/r"],
         r"unknown controller 'tsq'",
@@ -368,6 +389,15 @@ def test_help_lists_controllers_solvers_and_scenarios(capsys):
         assert name in text, name
     assert sorted(s.split(" ")[0] for s in SOLVER_HELP.split(", ")) == sorted(SOLVERS)
     assert "module:Class" in text and "--force" in text
+
+
+def test_the_usage_line_names_the_command_once(capsys):
+    """`recon --help` starts with COMMAND, not the eleven names in braces; they follow, one a line."""
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: recon [-h] [--version] [--debug] COMMAND ...\n"), out.splitlines()[0]
+    listed = [line.split()[0] for line in out.splitlines() if line.startswith("    ") and line.split()]
+    assert {"list", "run", "figures", "compare", "sweep", "grade", "bench", "worlds"} <= set(listed)
 
 
 def test_version(capsys):
