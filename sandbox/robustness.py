@@ -14,7 +14,16 @@ A case is a disturbance kind at a level (`case_overrides`): the issue's levels a
 
 scaled by the level (wind and noise in proportion, the mass change in proportion, the delay
 rounded to whole periods). Every (scenario, controller) is also flown undisturbed ("none"),
-which is the reference of J (the time-averaged summed heat). Each run uses the same seed, so a
+which is the reference of J (the time-averaged summed heat).
+
+Beyond the issue's matrix, three model errors it did not ask for (`EXTRA_KINDS`, by name in
+`--kinds`):
+
+    inertia+50  plant inertia x 1.5 (all three axes)   inertia-30  plant inertia x 0.7
+    rotor-lag   each rotor's thrust follows its command with a 20 ms first-order lag
+
+A grid of levels per kind is the envelope: `envelope` reads, per scenario, controller and kind,
+the largest level up to which every run holds and the first level that fails. Each run uses the same seed, so a
 cell is reproducible.
 
 A cell passes the issue's targets when the run has no contact step, no fall (verdict codes
@@ -49,6 +58,11 @@ NOISE_POSITION_M = 0.02
 NOISE_ATTITUDE_RAD = math.radians(1.0)
 
 KINDS = ("wind", "mass+20", "mass-20", "delay", "noise", "all")
+#: Per level beyond the matrix: inertia x (1 + 0.5 level) and x (1 - 0.3 level), a 20 ms rotor lag.
+INERTIA_UP = 0.5
+INERTIA_DOWN = 0.3
+ROTOR_LAG_S = 0.02
+EXTRA_KINDS = ("inertia+50", "inertia-30", "rotor-lag")
 REFERENCE = "none"
 #: Targets of issue 17.
 J_RATIO_MAX = 1.25
@@ -79,6 +93,14 @@ def _noise(level: float) -> dict[str, Any]:
     }
 
 
+def _inertia(change: float) -> Callable[[float], dict[str, Any]]:
+    return lambda level: {"disturbances.mismatch.inertia_scale": 1.0 + change * level}
+
+
+def _rotor_lag(level: float) -> dict[str, Any]:
+    return {"disturbances.actuators.rotor_lag_s": ROTOR_LAG_S * level}
+
+
 _BUILDERS: dict[str, Callable[[float], dict[str, Any]]] = {
     "wind": _wind,
     "mass+20": _mass(+1.0),
@@ -86,6 +108,9 @@ _BUILDERS: dict[str, Callable[[float], dict[str, Any]]] = {
     "delay": _delay,
     "noise": _noise,
     "all": lambda level: {**_wind(level), **_mass(+1.0)(level), **_delay(level), **_noise(level)},
+    "inertia+50": _inertia(+INERTIA_UP),
+    "inertia-30": _inertia(-INERTIA_DOWN),
+    "rotor-lag": _rotor_lag,
 }
 
 
@@ -95,16 +120,24 @@ def case_overrides(kind: str, level: float = 1.0) -> dict[str, Any]:
     Raises
     ------
     ValueError
-        For an unknown kind (listing them) or a level that is not a finite number >= 0.
+        For an unknown kind (listing them), a level that is not a finite number >= 0, or a level
+        past which the kind is no longer physical (mass-20 at 5, inertia-30 at 10/3: nothing left).
     """
     from sandbox.options import check_choice
 
     if kind == REFERENCE:
         return {}
-    check_choice(kind, KINDS, "robustness kind")
+    check_choice(kind, KINDS + EXTRA_KINDS, "robustness kind")
     if isinstance(level, bool) or not isinstance(level, (int, float)) or not math.isfinite(level) or level < 0:
         raise ValueError(f"robustness level must be a finite number >= 0, got {level!r}")
-    return _BUILDERS[kind](float(level))
+    changes = _BUILDERS[kind](float(level))
+    for key, value in changes.items():
+        if key.startswith("disturbances.mismatch.") and not value > 0:
+            raise ValueError(
+                f"robustness kind {kind} at level {level:g} leaves {key} = {value:g}, which is not positive; "
+                f"choose a level below {level:g}"
+            )
+    return changes
 
 
 @dataclass(frozen=True)
@@ -417,6 +450,79 @@ def table_lines(result: Result) -> list[str]:
     return lines
 
 
+@dataclass(frozen=True)
+class Envelope:
+    """How far one controller holds one kind on one scenario, read from a grid of levels.
+
+    `holds_to` is the largest level up to which every flown level meets the targets (0.0 when the
+    lowest fails); `first_failure` the lowest level that does not (None: none failed), with its
+    first reason; `holds_again` the levels above it that meet the targets again (a grid is not a
+    proof of monotonicity: they are listed, never folded into `holds_to`).
+    """
+
+    scenario: str
+    controller: str
+    kind: str
+    holds_to: float
+    first_failure: float | None
+    reason: str
+    holds_again: tuple[float, ...]
+
+
+def envelope(result: Result) -> list[Envelope]:
+    """The envelope of every (scenario, controller, kind) of a matrix, in the matrix's order."""
+    groups: dict[tuple[str, str, str], list[Cell]] = {}
+    for c in result.cells:
+        if c.kind != REFERENCE:
+            groups.setdefault((c.scenario, c.controller, c.kind), []).append(c)
+    out = []
+    for (scenario, controller, kind), cells in groups.items():
+        cells = sorted(cells, key=lambda c: c.level)
+        failed = [c for c in cells if not c.ok]
+        first = failed[0] if failed else None
+        below = [c.level for c in cells if first is None or c.level < first.level]
+        out.append(
+            Envelope(
+                scenario, controller, kind,
+                holds_to=max(below, default=0.0),
+                first_failure=None if first is None else first.level,
+                reason="" if first is None else (first.reasons[0] if first.reasons else first.verdict),
+                holds_again=tuple(c.level for c in cells if first is not None and c.level > first.level and c.ok),
+            )
+        )  # fmt: skip
+    return out
+
+
+def _physical(kind: str, level: float) -> str:
+    """A kind at a level in the plant's terms, e.g. "inertia_scale 0.7" (the keys' last parts)."""
+    if level == 0:
+        return "undisturbed"
+    parts = []
+    for key, value in case_overrides(kind, level).items():
+        shown = "[" + ", ".join(f"{v:g}" for v in value) + "]" if isinstance(value, list) else f"{value:g}"
+        parts.append(f"{key.rsplit('.', 1)[-1]} {shown}")
+    return ", ".join(parts)
+
+
+def envelope_lines(result: Result) -> list[str]:
+    """The envelope as a markdown table: up to which level (and what that is physically) each
+    controller holds each kind, and the first level that fails and why."""
+    lines = [
+        "| scenario | controller | kind | holds up to | that is | first fails at | because |",
+        "|---|---|---|---:|---|---:|---|",
+    ]
+    for e in envelope(result):
+        fails = "-" if e.first_failure is None else f"{e.first_failure:g}"
+        why = "" if e.first_failure is None else e.reason.replace("|", "/")
+        if e.holds_again:
+            why += f" (meets the targets again at {', '.join(f'{lv:g}' for lv in e.holds_again)})"
+        lines.append(
+            f"| {e.scenario} | {e.controller} | {e.kind} | {e.holds_to:g} | {_physical(e.kind, e.holds_to)} | "
+            f"{fails} | {why} |"
+        )
+    return lines
+
+
 def to_json(result: Result) -> dict[str, Any]:
     from sandbox.metrics import jsonable
 
@@ -440,22 +546,29 @@ def to_json(result: Result) -> dict[str, Any]:
 
 
 def write_outputs(result: Result, out_dir: str | Path) -> list[Path]:
-    """robustness.json, robustness.md (the table) and robustness.png (the heat-map) in out_dir."""
+    """robustness.json, robustness.md (the table) and robustness.png (the heat-map) in out_dir; with
+    more than one level, envelope.png too (`envelope_figure`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     from sandbox.log import ensure_writable_dir
-    from sandbox.plots.robustness import robustness_figure
+    from sandbox.plots.robustness import envelope_figure, robustness_figure
 
     out = ensure_writable_dir(out_dir)
     paths = [out / "robustness.json", out / "robustness.md", out / "robustness.png"]
     paths[0].write_text(json.dumps(to_json(result), indent=2))
-    paths[1].write_text("\n".join(table_lines(result)) + "\n")
-    fig = robustness_figure(result)
-    fig.savefig(paths[2], dpi=120, bbox_inches="tight")
+    lines = table_lines(result) + (["", *envelope_lines(result)] if len(result.levels) > 1 else [])
+    paths[1].write_text("\n".join(lines) + "\n")
     import matplotlib.pyplot as plt
 
-    plt.close(fig)
+    figures = [(paths[2], robustness_figure)]
+    if len(result.levels) > 1:
+        paths.append(out / "envelope.png")
+        figures.append((paths[3], envelope_figure))
+    for path, draw in figures:
+        fig = draw(result)
+        fig.savefig(path, dpi=120, bbox_inches="tight")
+        plt.close(fig)
     return paths
 
 
@@ -523,6 +636,8 @@ def cmd_robustness(args) -> int:
         except ValueError as exc:
             raise CLIError(str(exc)) from exc
     text = "\n".join(table_lines(result))
+    if len(result.levels) > 1:  # a grid of levels: how far each controller holds each kind
+        text += "\n\n" + "\n".join(envelope_lines(result))
     print(text)  # noqa: T201
     print(f"\n{len(result.cells)} runs in {time.perf_counter() - t0:.0f} s wall")  # noqa: T201
     if args.out:
@@ -546,13 +661,25 @@ def register(subparsers) -> None:
         "the safety layer inside the measured compensation, the delay identified from the flight)",
     )
     p.add_argument(
-        "--kinds", default=",".join(KINDS), help=f"comma-separated disturbance kinds (default all: {','.join(KINDS)})"
+        "--kinds",
+        default=",".join(KINDS),
+        help=f"comma-separated disturbance kinds (default the issue's matrix: {','.join(KINDS)}; beyond it: "
+        f"{','.join(EXTRA_KINDS)})",
     )
-    p.add_argument("--levels", default="1", help="comma-separated multiples of the issue's levels (default 1)")
+    p.add_argument(
+        "--levels",
+        default="1",
+        help="comma-separated multiples of the issue's levels (default 1); with more than one, the table is "
+        "followed by the envelope: up to which level each controller holds each kind",
+    )
     p.add_argument("--duration", type=float, default=None, help="seconds per run (default each scenario's own)")
     p.add_argument("--seed", type=int, default=0, help="the seed of every run (default 0)")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel processes (default 1)")
-    p.add_argument("--out", default=None, help="folder for robustness.json, robustness.md and robustness.png")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="folder for robustness.json, robustness.md and robustness.png (and envelope.png with several levels)",
+    )
     p.add_argument(
         "--set",
         action="append",

@@ -15,7 +15,7 @@ from sandbox import robustness as rb
 from sandbox.cli.main import main
 from sandbox.control.registry import make_controller
 from sandbox.loop import run
-from sandbox.plots.robustness import robustness_figure, wind_figure
+from sandbox.plots.robustness import envelope_figure, robustness_figure, wind_figure
 from sandbox.scenario import load_scenario
 
 
@@ -259,3 +259,71 @@ def test_a_cell_records_the_identified_delays_switches():
     result = robustness(["conglomerate"], ["safe-nmpc"], ["delay"], duration_s=0.2)
     assert all(c.latency_switches is None for c in result.cells)
     assert from_json(to_json(result)).cells[0].latency_switches is None
+
+
+# --- beyond the matrix: the extra kinds and the envelope ---------------------------------------
+
+
+def test_the_extra_kinds_are_the_model_errors_they_name():
+    assert rb.case_overrides("inertia+50") == {"disturbances.mismatch.inertia_scale": 1.5}
+    assert rb.case_overrides("inertia-30") == {"disturbances.mismatch.inertia_scale": pytest.approx(0.7)}
+    assert rb.case_overrides("rotor-lag", 2.0) == {"disturbances.actuators.rotor_lag_s": pytest.approx(0.04)}
+    for kind in rb.EXTRA_KINDS:
+        assert kind not in rb.KINDS  # the issue's matrix (the command's default) is unchanged
+        assert load_scenario("conglomerate", rb.case_overrides(kind)).disturbances.active
+
+
+@pytest.mark.parametrize(
+    ("kind", "level"), [("mass-20", 5.0), ("mass-20", 7.5), ("inertia-30", 10 / 3), ("inertia-30", 4.0)]
+)
+def test_a_level_that_leaves_no_mass_or_inertia_is_refused_before_flying(kind, level):
+    with pytest.raises(ValueError, match=rf"{kind} at level {level:g} leaves .* not positive; choose a level below"):
+        rb.case_overrides(kind, level)
+    assert main(["robustness", "conglomerate", "--kinds", kind, "--levels", f"1,{level}"]) == 2
+
+
+def _grid(kind: str, oks: dict[float, bool]) -> list[rb.Cell]:
+    ref = _cell(kind=rb.REFERENCE)
+    cells = [ref]
+    for level, ok in oks.items():
+        cell = _cell(kind=kind, level=level, **({} if ok else {"bounds_broken": [f"vz at level {level}"]}))
+        rb.judge(cell, ref)
+        cells.append(cell)
+    return cells
+
+
+def test_the_envelope_is_the_last_level_before_the_first_failure():
+    cells = _grid("wind", {2.0: True, 0.5: True, 1.0: True, 3.0: False, 1.5: False, 4.0: True})
+    cells += _grid("noise", {0.5: True, 1.0: True})[1:] + _grid("delay", {0.5: False, 1.0: False})[1:]
+    by_kind = {
+        e.kind: e for e in rb.envelope(rb.Result(cells, ["wind", "noise", "delay"], [0.5, 1, 1.5, 2, 3, 4], 5.0, 0))
+    }
+    wind = by_kind["wind"]
+    assert (wind.holds_to, wind.first_failure) == (1.0, 1.5)  # 2.0 holds, but above a failure: not folded in
+    assert wind.reason == "bound: vz at level 1.5" and wind.holds_again == (2.0, 4.0)
+    assert (by_kind["noise"].holds_to, by_kind["noise"].first_failure, by_kind["noise"].holds_again) == (1.0, None, ())
+    assert (by_kind["delay"].holds_to, by_kind["delay"].first_failure) == (0.0, 0.5)
+
+
+def test_the_envelope_table_and_figure_say_where_each_kind_stops_holding():
+    cells = _grid("inertia-30", {0.5: True, 1.0: True, 1.5: False})
+    result = rb.Result(cells, ["inertia-30"], [0.5, 1.0, 1.5], 5.0, 0)
+    row = rb.envelope_lines(result)[2]
+    assert row == "| s | c | inertia-30 | 1 | inertia_scale 0.7 | 1.5 | bound: vz at level 1.5 |"
+    fig = envelope_figure(result)
+    ax = fig.axes[0]
+    assert [t.get_text() for t in ax.texts] == ["bounds"]  # only the failed cell is labelled
+    outlined = [p for p in ax.patches if not p.get_fill() and p.get_edgecolor()[:3] == (0.0, 0.0, 0.0)]
+    assert [p.get_x() + 0.5 for p in outlined] == [1.0]  # column 1: level 1.0, the last that holds
+
+
+@pytest.mark.slow
+def test_the_default_holds_the_model_errors_of_its_documented_envelope():
+    """docs/robustness.md, "The envelope": on conglomerate the default controller holds inertia x 0.7
+    and x 2.0 and a 20 ms rotor lag (the levels below its first failures there), 20 s each."""
+    result = rb.robustness(["conglomerate"], ["comp-safe-nmpc"], ["inertia-30", "rotor-lag"], [1.0], 20.0)
+    wide = rb.robustness(["conglomerate"], ["comp-safe-nmpc"], ["inertia+50"], [2.0], 20.0)
+    for cell in result.cells + wide.cells:
+        assert cell.ok, (cell.case, cell.reasons)
+        if cell.kind != rb.REFERENCE:
+            assert cell.J_ratio != 1.0  # the model error was flown: the heat differs from the undisturbed run

@@ -4,7 +4,10 @@
 (scenario, controller); the colour is J / J_undisturbed (the time-averaged summed heat against
 the undisturbed run of the same column, 1.0 white, the 1.25 target at the edge of the scale),
 and a cell that misses any target (contact, fall, bound, fallback cascade, J ratio) is hatched
-and labelled with what failed. `wind_figure(run)` draws a disturbed run's logged wind and drag.
+and labelled with what failed. `envelope_figure(result)` draws a grid of levels the other way
+round: one panel per (scenario, controller), kinds down, levels across, the same colours and
+hatching, the envelope's edge (the last level that holds) outlined. `wind_figure(run)` draws a disturbed run's
+logged wind and drag.
 """
 
 from __future__ import annotations
@@ -71,6 +74,52 @@ def robustness_figure(result, title: str | None = None):
     ax.set_yticks(range(len(rows)), rows, fontsize=8)
     fig.colorbar(image, ax=ax, label="J / J undisturbed", shrink=0.9)
     ax.set_title(title or f"Robustness: J ratio; hatched = a target missed ({len(result.failed())} cells)", fontsize=9)
+    return fig
+
+
+def envelope_figure(result, title: str | None = None):
+    """A matrix flown on a grid of levels (`sandbox.robustness.envelope`): per (scenario,
+    controller) a panel of kinds (rows) by levels (columns), coloured by J ratio, a missed target
+    hatched, and each kind's `holds_to` level outlined in black."""
+    from sandbox.robustness import J_RATIO_MAX, REFERENCE, envelope
+
+    panels = list(dict.fromkeys((c.scenario, c.controller) for c in result.cells))
+    kinds = list(dict.fromkeys(c.kind for c in result.cells if c.kind != REFERENCE))
+    levels = sorted({c.level for c in result.cells if c.kind != REFERENCE})
+    edges = {(e.scenario, e.controller, e.kind): e.holds_to for e in envelope(result)}
+    cells = {(c.scenario, c.controller, c.kind, c.level): c for c in result.cells}
+    norm = TwoSlopeNorm(vmin=0.75, vcenter=1.0, vmax=max(J_RATIO_MAX + 0.25, 1.01))
+    cmap = plt.get_cmap("RdBu_r")
+    fig, axes = plt.subplots(
+        len(panels), 1, figsize=(2.2 + 0.75 * len(levels), 0.9 + (0.42 * len(kinds) + 0.6) * len(panels)),
+        layout="constrained", squeeze=False,
+    )  # fmt: skip
+    image = None
+    for ax, (scenario, controller) in zip(axes[:, 0], panels, strict=True):
+        grid = np.full((len(kinds), len(levels)), np.nan)
+        for i, kind in enumerate(kinds):
+            for j, level in enumerate(levels):
+                cell = cells.get((scenario, controller, kind, level))
+                if cell is None:
+                    continue
+                grid[i, j] = cell.J_ratio if np.isfinite(cell.J_ratio) else J_RATIO_MAX + 0.25
+                if not cell.ok:
+                    ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="//", edgecolor="0.3", lw=0))
+                    ax.text(j, i, _failed_label(cell.reasons).split("\n")[0], ha="center", va="center", fontsize=6)
+            edge = edges.get((scenario, controller, kind), 0.0)
+            if edge in levels:
+                j = levels.index(edge)
+                ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="black", lw=1.6))
+        image = ax.imshow(np.ma.masked_invalid(grid), cmap=cmap, norm=norm, aspect="auto")
+        ax.set_xticks(range(len(levels)), [f"{lv:g}" for lv in levels], fontsize=8)
+        ax.set_yticks(range(len(kinds)), kinds, fontsize=8)
+        ax.set_xlabel("level (multiples of the issue's disturbance)", fontsize=8)
+        ax.set_title(f"{scenario}, {controller}", fontsize=9)
+    if image is not None:
+        fig.colorbar(image, ax=axes[:, 0].tolist(), label="J / J undisturbed", shrink=0.9)
+    fig.suptitle(
+        title or "Robustness envelope: outlined = the last level that holds; hatched = a target missed", fontsize=9
+    )
     return fig
 
 
