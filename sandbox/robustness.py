@@ -195,7 +195,8 @@ def fly_case(job: Job) -> Cell:
         scenario = load_scenario(job.scenario, case_overrides(job.kind, job.level))
         settings = merge_settings(scenario_settings(scenario.controller, job.controller), json.loads(job.settings_json))
         controller = make_controller(job.controller, settings)
-        data = run(scenario, controller, duration_s=job.duration_s, seed=job.seed)
+        with _warnings_named(job):
+            data = run(scenario, controller, duration_s=job.duration_s, seed=job.seed)
     except Exception as exc:  # noqa: BLE001 (one failed run is a failed cell; the matrix goes on)
         return Cell(
             Path(job.scenario).stem, job.controller, job.kind, job.level, -1, [], [], -1, False, math.nan,
@@ -219,6 +220,27 @@ def fly_case(job: Job) -> Cell:
         wall_s=time.perf_counter() - t0,
         latency_switches=None if identifier is None else [list(s) for s in identifier.switches],
     )
+
+
+@contextlib.contextmanager
+def _warnings_named(job: Job):
+    """The flight's warnings, each text once, re-raised with the cell they came from: in a matrix of
+    many runs, "overflow encountered in multiply" alone does not say which run tumbled."""
+    import warnings
+
+    caught: list[warnings.WarningMessage] = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            yield
+    finally:  # a run that raised is a failed cell (fly_case): its warnings are still told
+        seen: list[tuple[type[Warning], str]] = []
+        for w in caught:
+            if (w.category, str(w.message)) not in seen:
+                seen.append((w.category, str(w.message)))
+        case = REFERENCE if job.kind == REFERENCE else f"{job.kind}@{job.level:g}"
+        for category, message in seen:
+            warnings.warn(f"{Path(job.scenario).stem} {job.controller} {case}: {message}", category, stacklevel=3)
 
 
 def merge_settings(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:

@@ -327,3 +327,23 @@ def test_the_default_holds_the_model_errors_of_its_documented_envelope():
         assert cell.ok, (cell.case, cell.reasons)
         if cell.kind != rb.REFERENCE:
             assert cell.J_ratio != 1.0  # the model error was flown: the heat differs from the undisturbed run
+
+
+def test_a_runs_warnings_name_the_cell_they_came_from(monkeypatch):
+    """In a matrix of many runs a bare "overflow encountered in multiply" does not say which run
+    tumbled: fly_case tells each warning once, prefixed with its scenario, controller and case,
+    also when the run then raises (the cell fails with the error)."""
+    import warnings
+
+    import sandbox.loop
+
+    def tumbling(*args, **kwargs):
+        for _ in range(3):
+            warnings.warn("overflow encountered in multiply", RuntimeWarning, stacklevel=1)
+        raise FloatingPointError("the state diverged")
+
+    monkeypatch.setattr(sandbox.loop, "run", tumbling)
+    with pytest.warns(RuntimeWarning) as told:
+        cell = rb.fly_case(rb.Job("conglomerate", "hover", "inertia-30", 2.0, 1.0))
+    assert [str(w.message) for w in told] == ["conglomerate hover inertia-30@2: overflow encountered in multiply"]
+    assert cell.error == "FloatingPointError: the state diverged" and cell.verdict == "FAILED (error)"
