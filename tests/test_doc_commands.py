@@ -297,10 +297,11 @@ def check_configs(value: str, ctx: Context) -> str | None:
 
 
 def check_robustness_kinds(value: str, ctx: Context) -> str | None:
-    from sandbox.robustness import KINDS
+    from sandbox.robustness import EXTRA_KINDS, KINDS
 
-    bad = [k for k in _names(value) if k not in KINDS]
-    return f"no disturbance kind {', '.join(bad)} (known: {', '.join(KINDS)})" if bad else None
+    known = KINDS + EXTRA_KINDS  # the matrix and the model errors beyond it
+    bad = [k for k in _names(value) if k not in known]
+    return f"no disturbance kind {', '.join(bad)} (known: {', '.join(known)})" if bad else None
 
 
 def check_levels(value: str, ctx: Context) -> str | None:
