@@ -181,8 +181,10 @@ def _reproduce(args, out: Path) -> int:
         raise CLIError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from exc
 
     def progress_factory(name):
+        if args.quiet:  # a bare "name:" header with no bar under it is an empty line
+            return None
         print(f"{name}:", file=sys.stderr)
-        return None if args.quiet else Progress()
+        return Progress()
 
     from sandbox.log import RunDirError
 

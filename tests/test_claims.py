@@ -425,3 +425,17 @@ def test_study_points_scale_k_dec_and_drop_the_box_and_figures_read_the_results(
     assert [t.get_text() for t in escape_map.texts] == ["23.6\n2 rd", "never\n2 rd"]  # sigma 2, then 3
     [bar] = figs["study-obstacle-ratio"].axes[0].patches
     assert bar.get_width() == 2.0
+
+
+@pytest.mark.slow
+def test_recon_reproduce_quiet_prints_no_empty_scenario_headers(tmp_path, capsys):
+    """--quiet drops the progress bars, and with them the "name:" line each bar sat under (six bare
+    headers on stderr before); the verdict lines on stdout stay, one per run."""
+    import re
+
+    from sandbox.cli import main
+
+    main(["reproduce", "--controller", "hover", "--duration", "1", "--quiet", "--out", str(tmp_path / "rep")])
+    captured = capsys.readouterr()
+    assert not [line for line in captured.err.splitlines() if re.fullmatch(r"[\w-]+:", line.strip())]
+    assert len([line for line in captured.out.splitlines() if ": VERDICT: " in line]) == 6
