@@ -672,8 +672,8 @@ def register(subparsers) -> None:
     """Add `recon robustness SCENARIO... [--controllers ...] [--kinds ...] [--levels ...]`."""
     p = subparsers.add_parser(
         "robustness",
-        help="fly every controller on every scenario under each disturbance (issue 17's matrix); "
-        "exit 3 when a target is not met",
+        help="fly every controller on every scenario under each disturbance and judge it against the "
+        "undisturbed run (0 contacts, 0 falls, bounds within 1%%, J <= 1.25 x); exit 3 when a target is not met",
     )
     p.add_argument("scenario", nargs="+", help="scenario names or TOML paths")
     p.add_argument(
@@ -685,13 +685,14 @@ def register(subparsers) -> None:
     p.add_argument(
         "--kinds",
         default=",".join(KINDS),
-        help=f"comma-separated disturbance kinds (default the issue's matrix: {','.join(KINDS)}; beyond it: "
-        f"{','.join(EXTRA_KINDS)})",
+        help=f"comma-separated disturbance kinds (default the standard matrix: {','.join(KINDS)}; model errors "
+        f"beyond it: {','.join(EXTRA_KINDS)}); level 1 of each is listed in docs/robustness.md",
     )
     p.add_argument(
         "--levels",
         default="1",
-        help="comma-separated multiples of the issue's levels (default 1); with more than one, the table is "
+        help="comma-separated multiples of each kind's level 1 (e.g. wind 2 m/s + 1 m/s gusts, mass x 1.2, one "
+        "period of delay; default 1); with more than one, the table is "
         "followed by the envelope: up to which level each controller holds each kind",
     )
     p.add_argument("--duration", type=float, default=None, help="seconds per run (default each scenario's own)")
