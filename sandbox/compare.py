@@ -562,6 +562,17 @@ def paired_counts(cmp: Comparison, group: str, key: str = "J") -> dict[str, dict
     return counts
 
 
+def j_table_lines(cmp: Comparison) -> list[str]:
+    """The J table (a row per scenario or layout group, a column per controller; the lowest median
+    among the passed runs in bold): compare.md's first table, and what `recon compare` prints."""
+    rows = []
+    for g in cmp.groups:
+        cells = [cmp.cell(g, c, "J") for c in cmp.controllers]
+        best = cmp.best(g.name, "J")
+        rows.append([g.name] + [f"**{t}**" if c in best else t for c, t in zip(cmp.controllers, cells, strict=False)])
+    return _table(["scenario", *cmp.controllers], rows)
+
+
 def markdown(cmp: Comparison) -> str:
     from sandbox.verdict import Verdict
 
@@ -621,12 +632,7 @@ def markdown(cmp: Comparison) -> str:
         "Bold: the lowest median J among the controllers whose runs passed (at least two of them).",
         "",
     ]
-    rows = []
-    for g in cmp.groups:
-        cells = [cmp.cell(g, c, "J") for c in ctrl]
-        best = cmp.best(g.name, "J")
-        rows.append([g.name] + [f"**{t}**" if c in best else t for c, t in zip(ctrl, cells, strict=False)])
-    lines += _table(["scenario", *ctrl], rows)
+    lines += j_table_lines(cmp)
     random_groups = [g for g in cmp.groups if g.kind == "random"]
     if random_groups:
         lines += [
@@ -806,6 +812,9 @@ def _compare(args, names: list[str], out: Path) -> int:
     cmp.unavailable.update(unavailable)
     cmp.settings["controllers_requested"] = names
     paths = write_outputs(cmp, out)
+    if cmp.controllers:  # the headline, as `recon sweep` prints its table; the rest is in compare.md
+        print("Time-averaged summed heat J (lower is better; FAILED runs are never ranked):")
+        print("\n".join(j_table_lines(cmp)) + "\n")
     print("\n".join(str(p) for p in paths))
     if cmp.timing is not None and not args.quiet:
         print(f"recon compare: {cmp.timing.line()}", file=sys.stderr)

@@ -105,8 +105,15 @@ def test_recon_compare_distributed_five_layouts_hover_worst(tmp_path, capsys):
         ]
     )
     assert code == 0
-    err = capsys.readouterr().err
+    captured = capsys.readouterr()
+    err = captured.err
     assert err.count("J = ") == 3 * 6  # a progress line per run
+    # stdout leads with the J table (as `recon sweep` prints its own), then the files written
+    printed = captured.out.splitlines()
+    assert printed[1] == "| scenario | tsp | greedy | hover |"
+    rows = [line for line in printed if line.startswith("| distributed")]
+    assert len(rows) == 2 and all(line.count("**") == 2 for line in rows)  # one best per row
+    assert printed[-4:] == [str(out / n) for n in ("compare.md", "compare.json", "compare.png", "compare.svg")]
     for name in ("compare.md", "compare.json", "compare.png", "compare.svg"):
         assert (out / name).stat().st_size > 0
     data = json.loads((out / "compare.json").read_text())
