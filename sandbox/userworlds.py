@@ -30,6 +30,7 @@ warns about rather than refuses).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -502,6 +503,54 @@ KINDS: dict[
 }
 
 
+#: `big_map_world`'s ranges when a side or POI count is not given: map side, m, and POIs
+BIG_MAP_SIDE_M = (15.0, 40.0)
+BIG_MAP_POIS = (3, 10)
+
+
+def big_map_world(
+    seed: int,
+    out_dir: str | Path,
+    side_m: float | None = None,
+    n_pois: int | None = None,
+    max_tries: int = DEFAULT_TRIES,
+) -> Scenario:
+    """A `big-map` world (boxes, a wall, POIs far apart, each with its own gains) on a square map
+    of side `side_m` with `n_pois` POIs, written into out_dir and loaded with no warning.
+
+    The family behind `tests/test_starved.py` (docs/safety.md, "Big maps: a POI that starved"):
+    None draws the side uniformly in BIG_MAP_SIDE_M and the POI count in BIG_MAP_POIS from the
+    seed, so one seed is one world. The `big-map` kind of KINDS is the 20-30 m, 6-POI case.
+    """
+    _check("big-map", seed, KINDS)
+    rng = np.random.default_rng([int(seed), 7919, 104723])
+    side = float(rng.uniform(*BIG_MAP_SIDE_M)) if side_m is None else float(side_m)
+    n = int(rng.integers(BIG_MAP_POIS[0], BIG_MAP_POIS[1] + 1)) if n_pois is None else int(n_pois)
+    if not (side >= 5.0 and math.isfinite(side)):
+        raise ValueError(f"side_m must be a finite side of at least 5 m, got {side_m!r}")
+    if n < 1:
+        raise ValueError(f"n_pois must be at least 1, got {n_pois!r}")
+    spec = (KINDS["big-map"][0], _square(side, side), _big_map, n)
+    problem = ""
+    for _ in range(max_tries):
+        world = dataclasses.replace(
+            _draw("big-map", seed, rng, max_tries, spec), name=f"user-big-map-s{side:.0f}-n{n}-{int(seed):03d}"
+        )
+        for stale in Path(out_dir).glob("*.urdf") if Path(out_dir).is_dir() else ():
+            stale.unlink()
+        path = write_user_world(world, out_dir)
+        try:
+            scenario = load_scenario(path)
+        except ScenarioError as err:
+            problem = str(err)
+            continue
+        if scenario.warnings:
+            problem = scenario.warnings[0]
+            continue
+        return scenario
+    raise UserWorldError(f"no big map (side {side} m, {n} POIs) from seed {seed} passed the loader's check: {problem}")
+
+
 def draw(kind: str, seed: int, max_tries: int = DEFAULT_TRIES) -> UserWorld:
     """Draw a user-style world of `kind` (see KINDS) from `seed` (geometry only, not yet checked
     by the loader: `user_world` writes and checks it)."""
@@ -515,8 +564,8 @@ def _check(kind: str, seed: int, kinds) -> None:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
 
 
-def _draw(kind: str, seed: int, rng: np.random.Generator, max_tries: int) -> UserWorld:
-    _, size_of, build, n_pois = KINDS[kind]
+def _draw(kind: str, seed: int, rng: np.random.Generator, max_tries: int, spec=None) -> UserWorld:
+    _, size_of, build, n_pois = KINDS[kind] if spec is None else spec
     problem = ""
     for attempt in range(1, max_tries + 1):
         d = _Draft(rng, size_of(rng))

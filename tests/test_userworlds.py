@@ -61,6 +61,23 @@ def test_same_seed_same_files(tmp_path):
     assert c.source.read_text() != uw.user_world("clutter", 4, tmp_path / "d").source.read_text()
 
 
+def test_big_map_worlds_take_the_side_and_poi_count_asked_and_draw_them_from_the_seed(tmp_path):
+    sc = uw.big_map_world(3, tmp_path / "asked", side_m=33.0, n_pois=9)
+    assert sc.warnings == () and len(sc.pois) == 9 and sc.params.bounds.x_m == (0.0, 33.0)
+    assert sc.params.bounds.y_m == (0.0, 33.0) and sc.name == "user-big-map-s33-n9-003"
+    drawn = [uw.big_map_world(seed, tmp_path / f"d{seed}") for seed in range(4)]
+    for w in drawn:
+        side, n = w.params.bounds.x_m[1], len(w.pois)
+        assert uw.BIG_MAP_SIDE_M[0] <= side <= uw.BIG_MAP_SIDE_M[1]
+        assert uw.BIG_MAP_POIS[0] <= n <= uw.BIG_MAP_POIS[1] and w.warnings == ()
+    assert len({w.params.bounds.x_m[1] for w in drawn}) == 4  # the seeds draw different sides
+    again = uw.big_map_world(2, tmp_path / "again")
+    assert again.source.read_text() == drawn[2].source.read_text()
+    for bad, message in ((dict(side_m=3.0), "side_m"), (dict(n_pois=0), "n_pois")):
+        with pytest.raises(ValueError, match=message):
+            uw.big_map_world(0, tmp_path / "bad", **bad)
+
+
 def test_the_kinds_build_what_they_claim(tmp_path):
     comfort = comfortable_clearance_m(paper())
     for seed in SEEDS:
