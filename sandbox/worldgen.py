@@ -35,6 +35,7 @@ the user-style family of `sandbox.userworlds` with it (docs/safety.md, "User-sty
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import shutil
 from collections.abc import Callable
@@ -707,6 +708,28 @@ def reachable_pois(scenario: Scenario) -> list[int]:
     return [k for k in range(len(scenario.pois)) if k not in bad]
 
 
+def coverage_time_s(scenario: Scenario, accel_m_s2: float = 0.5) -> float:
+    """The time (s) a tour needs to visit every reachable POI once, from the start, at the speed
+    bound: the `tsp` baseline's tour (its cycle entered at the POI nearest the start), its legs
+    along the obstacle-aware road map, each timed rest to rest at the speed bound
+    (`bounds.vxy_m_s`) and accel_m_s2 (the baselines' time model, sandbox/control/baselines.py),
+    the closing leg back to the entry left out. 0 without a reachable POI.
+
+    What `fly_summary` scales its "reachable POI unvisited" check by: a run shorter than this
+    cannot visit every POI whatever its controller, so an unvisited POI there is not judged (it
+    is counted apart, never as met); docs/safety.md, "Big maps: a POI that starves".
+    """
+    from sandbox.control.baselines import plan_tour
+
+    plan, road = plan_tour(scenario, scenario.params.bounds.vxy_m_s, accel_m_s2, entry="nearest")
+    order = plan.order
+    if not order:
+        return 0.0
+    start = len(scenario.pois)  # the start's index on the road map (after the POIs)
+    legs = [road.time[start, order[0]]] + [road.time[a, b] for a, b in itertools.pairwise(order)]
+    return float(sum(legs))
+
+
 def fly_world(
     scenario: Scenario,
     controller: str,
@@ -734,6 +757,8 @@ def fly_world(
     reach = reachable_pois(scenario)
     names = data.poi_names
     visited = [k for k in reach if m["per_poi"][names[k]]["visits"] > 0]
+    coverage = coverage_time_s(scenario)
+    flown = float(data.t_s[-1] - data.t_s[0])
     return {
         "world": scenario.name,
         "controller": controller,
@@ -744,6 +769,10 @@ def fly_world(
         "bounds_broken": m["bounds_broken_names"],
         "reachable": len(reach),
         "visited": len(visited),
+        # the run is long enough for a tour at the speed bound to visit every reachable POI
+        "duration_s": flown,
+        "coverage_s": coverage,
+        "visits_judged": flown >= coverage,
         "parks": m["parks"],
         "park_s": m["park_s"],
         "J": m["J"],
@@ -867,7 +896,13 @@ def fly_summary(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], re
     steps, failed verdicts, worlds with a reachable POI unvisited, parks, and the median over
     worlds of J(judged) / J(reference), taken only over the worlds where the reference's run is
     OK (a tour that fell is no reference: its J is the heat of a drone on the floor);
-    `reference_failed` counts the others."""
+    `reference_failed` counts the others.
+
+    "Unvisited" scales with the map: a row whose run is shorter than the world's coverage time
+    (`coverage_time_s`: a tour from the start at the speed bound) is not judged on its visits;
+    `unvisited_unjudged` counts the worlds with a POI unvisited in such a run, and they keep the
+    targets from being met (a check that could not be made is not a check that held). A row
+    without `visits_judged` (from before the field) is judged."""
     mine = [r for r in rows if r["controller"] == judged]
     ref = {r["world"]: r for r in rows if r["controller"] == reference}
     ratios = [
@@ -882,7 +917,8 @@ def fly_summary(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], re
         "worlds_with_contact": sum(r["contact_steps"] != 0 for r in mine),
         "contact_steps": sum(max(r["contact_steps"], 0) for r in mine),
         "failed": sum(not r["ok"] for r in mine),
-        "unvisited_worlds": sum(r["visited"] < r["reachable"] for r in mine),
+        "unvisited_worlds": sum(r["visited"] < r["reachable"] and r.get("visits_judged", True) for r in mine),
+        "unvisited_unjudged": sum(r["visited"] < r["reachable"] and not r.get("visits_judged", True) for r in mine),
         "parks": sum(max(r["parks"], 0) for r in mine),
         "park_s": float(np.nansum([r["park_s"] for r in mine])),
         "median_heat_ratio": float(np.median(ratios)) if ratios else math.nan,
@@ -898,6 +934,14 @@ def fly_summary(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], re
 def _layer_cell(shield: dict[str, Any] | None) -> str:
     """ "3 / 0" (the safety layer's filter and recovery steps), "-" for a run without the layer."""
     return "-" if not shield else f"{int(shield.get('filter', 0))} / {int(shield.get('recovery', 0))}"
+
+
+def _unjudged_note(row: dict[str, Any]) -> str:
+    """ " (not judged: a tour needs 135 s)" for a row with a POI unvisited in a run shorter than
+    its world's coverage time, else ""."""
+    if row["visited"] >= row["reachable"] or row.get("visits_judged", True):
+        return ""
+    return f" (not judged: a tour needs {row['coverage_s']:.0f} s)"
 
 
 def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], reference: str = "tsp") -> list[str]:
@@ -916,7 +960,8 @@ def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], refe
         ratio = r["J"] / j_ref if t and t["ok"] and j_ref > 0 else math.nan  # no ratio to a failed tour
         out.append(
             f"| {r['world']} | {r['verdict']} | {r['contact_steps']} | {len(r['bounds_broken'])} | "
-            f"{r['visited']}/{r['reachable']} | {r['parks']} ({r['park_s']:.0f}) | {r['J']:.3f} | {j_ref:.3f} | "
+            f"{r['visited']}/{r['reachable']}{_unjudged_note(r)} | {r['parks']} ({r['park_s']:.0f}) | {r['J']:.3f} | "
+            f"{j_ref:.3f} | "
             f"{ratio:.2f} | {t['verdict'] if t else '-'} | {_layer_cell(r.get('shield'))} |"
         )
     s = fly_summary(rows, judged, reference)
@@ -924,7 +969,13 @@ def fly_table(rows: list[dict[str, Any]], judged: str = FLY_CONTROLLERS[0], refe
     out.append(
         f"{judged}: {s['worlds']} worlds, {s['failed']} FAILED, {s['worlds_with_contact']} with contact "
         f"({s['contact_steps']} steps), {s['unvisited_worlds']} with a reachable POI unvisited, "
-        f"{s['parks']} parks "
+        + (
+            f"{s['unvisited_unjudged']} more with one unvisited in a run shorter than the tour needs "
+            f"(not judged: fly them longer), "
+            if s["unvisited_unjudged"]
+            else ""
+        )
+        + f"{s['parks']} parks "
         f"({s['park_s']:.0f} s); median J {judged} / J {reference} = {s['median_heat_ratio']:.3f}"
         + (
             f" (over the {s['worlds'] - s['reference_failed']} worlds where {reference} is OK)"

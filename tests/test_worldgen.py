@@ -4,6 +4,7 @@ as `load_scenario` reads it back from the written TOML and URDFs)."""
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 
 import numpy as np
@@ -281,6 +282,61 @@ def test_fly_summary_counts_failures_as_failures():
     s = worldgen.fly_summary([row, ref])
     assert s["failed"] == 1 and s["worlds_with_contact"] == 1 and s["contact_steps"] == 12
     assert s["median_heat_ratio"] == 0.5 and not s["targets_met"]  # a lower J does not hide the contact
+
+
+def test_the_coverage_time_is_the_tours_legs_at_the_speed_bound():
+    """coverage_time_s on a world without obstacles: the tsp order's straight legs from the start,
+    each timed rest to rest at the speed bound (t = L / v + v / a, or 2 sqrt(L / a) when short),
+    the closing leg left out."""
+    from sandbox.control.baselines import plan_tour, segment_time_s
+
+    sc = load_scenario("distributed")
+    v, a = sc.params.bounds.vxy_m_s, 0.5
+    order = plan_tour(sc, v, a, entry="nearest")[0].order
+    xy = sc.poi_gains().xy_m
+    points = [np.asarray(sc.start_xyz_m[:2]), *(xy[k] for k in order)]
+    legs = [float(np.linalg.norm(q - p)) for p, q in itertools.pairwise(points)]
+    expected = sum(L / v + v / a if L >= v * v / a else 2 * math.sqrt(L / a) for L in legs)
+    assert expected == pytest.approx(sum(segment_time_s(L, v, a) for L in legs))
+    assert worldgen.coverage_time_s(sc) == pytest.approx(expected, rel=1e-9)
+    assert len(order) == len(sc.pois) and 20.0 < expected < 90.0  # a 10 x 10 m map: judged in 90 s
+
+
+def test_an_unvisited_poi_in_a_run_shorter_than_the_tour_needs_is_not_judged_and_not_met():
+    judged = worldgen.FLY_CONTROLLERS[0]
+
+    def row(world, controller, visited, duration_s, coverage_s):
+        return {
+            "world": world,
+            "controller": controller,
+            "ok": True,
+            "verdict": "OK",
+            "contact_steps": 0,
+            "bounds_broken": [],
+            "reachable": 6,
+            "visited": visited,
+            "duration_s": duration_s,
+            "coverage_s": coverage_s,
+            "visits_judged": duration_s >= coverage_s,
+            "parks": 0,
+            "park_s": 0.0,
+            "J": 1.0,
+            "shield": None,
+        }
+
+    short = [row("big", judged, 3, 90.0, 109.4), row("big", "tsp", 5, 90.0, 109.4)]
+    s = worldgen.fly_summary(short)
+    assert s["unvisited_worlds"] == 0 and s["unvisited_unjudged"] == 1 and not s["targets_met"]
+    table = worldgen.fly_table(short)
+    assert "3/6 (not judged: a tour needs 109 s)" in table[2]
+    assert "1 more with one unvisited in a run shorter than the tour needs" in table[-1]
+    assert "targets NOT met" in table[-1]
+    long = [row("big", judged, 5, 330.0, 109.4), row("big", "tsp", 6, 330.0, 109.4)]
+    s = worldgen.fly_summary(long)
+    assert s["unvisited_worlds"] == 1 and s["unvisited_unjudged"] == 0 and not s["targets_met"]
+    assert "not judged" not in "".join(worldgen.fly_table(long))
+    done = [row("big", judged, 6, 90.0, 109.4), row("big", "tsp", 6, 90.0, 109.4)]
+    assert worldgen.fly_summary(done)["targets_met"]  # all visited: met, however short the run
 
 
 def test_reachable_pois_leave_out_those_the_world_check_cannot_reach():
