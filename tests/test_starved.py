@@ -8,7 +8,9 @@ one visit lowers the time-averaged summed heat J (docs/safety.md, "Big maps: a P
 starves": user-big-map-000, 900 s, J 3.397 without the visit, 3.220 with one forced visit at
 90 s). `recon worlds fly`'s check judges visits only in runs at least as long as the world's
 coverage time (`worldgen.coverage_time_s`, a tour from the start at the speed bound); these
-tests fly three coverage times, the least that tells a starved POI from one visited late.
+tests fly three coverage times, the least that tells a starved POI from one visited late. Not
+every unvisited POI is this defect: on two worlds of the seeded big-map family a forced visit
+raised J (the same page).
 """
 
 from __future__ import annotations
@@ -23,12 +25,13 @@ TOURS = 3.0
 
 
 @pytest.fixture(scope="module")
-def big_maps(tmp_path_factory):
-    """The two big maps where the default starved a POI: the user family's big-map-000 (29 m,
-    6 POIs, P6 unvisited in 900 s) and the seeded big-map family's seed 1 (32 m, 8 POIs, P4 and
-    P6 unvisited in 334 s)."""
-    out = tmp_path_factory.mktemp("big")
-    return [uw.user_world("big-map", 0, out / "user-000"), uw.big_map_world(1, out / "family-001")]
+def big_map_row(tmp_path_factory):
+    """The default controller flown three coverage times (328 s) on the user family's
+    big-map-000 (29 m, 6 POIs), where it starves P6 although one visit lowers J. (The seeded
+    big-map family's seeds 1 and 4 leave POIs unvisited too, but there one forced visit raised J
+    by 11 %: skipping them is the J-lower patrol, not this defect; docs/safety.md.)"""
+    sc = uw.user_world("big-map", 0, tmp_path_factory.mktemp("big") / "user-000")
+    return worldgen.fly_world(sc, worldgen.FLY_CONTROLLERS[0], TOURS * worldgen.coverage_time_s(sc))
 
 
 @pytest.mark.slow
@@ -49,18 +52,25 @@ def test_the_visit_check_judges_a_starving_run_and_not_one_too_short_to_tell(tmp
 
 
 @pytest.mark.slow
+def test_the_big_map_is_flown_safely_and_long_enough_to_judge(big_map_row):
+    r = big_map_row
+    assert r["ok"] and r["contact_steps"] == 0 and r["parks"] == 0
+    assert r["visits_judged"] and r["duration_s"] >= TOURS * r["coverage_s"] - 0.05
+    assert r["reachable"] == 6
+
+
+@pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason="open defect (docs/safety.md, 'Big maps: a POI that starves'): the cost-to-go's target "
     "index xi / D never picks a slowly heating POI far from the patrol (user-big-map-000: P6 "
     "unvisited in 900 s although one visit lowers J by 5 %); the index variants tried raised J",
 )
-def test_no_reachable_poi_starves_on_big_maps(big_maps):
-    """The default controller visits every reachable POI within three coverage times."""
-    starved = []
-    for sc in big_maps:
-        row = worldgen.fly_world(sc, worldgen.FLY_CONTROLLERS[0], TOURS * worldgen.coverage_time_s(sc))
-        assert row["ok"] and row["contact_steps"] == 0 and row["visits_judged"]
-        if row["visited"] < row["reachable"]:
-            starved.append((row["world"], f"{row['visited']}/{row['reachable']}", round(row["duration_s"])))
-    assert not starved, f"POIs starved (world, visited, s flown): {starved}"
+def test_no_reachable_poi_starves_on_a_big_map(big_map_row):
+    """The default controller visits every reachable POI of big-map-000 within three coverage
+    times (P6 is the one whose visit lowers J)."""
+    r = big_map_row
+    assert r["visited"] == r["reachable"], (
+        f"{r['world']}: {r['visited']}/{r['reachable']} visited in {r['duration_s']:.0f} s"
+    )
