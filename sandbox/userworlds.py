@@ -17,6 +17,9 @@ claim of docs/safety.md with worlds it was not measured on:
 
 Every world is written as files (`write_user_world`) and accepted only if `load_scenario` loads
 it with **no warning**: what the family tests is a world the loader calls fine.
+`big_map_world(seed, out_dir, side_m, n_pois)` draws the `big-map` kind at any side and POI count
+(by default both from the seed: 15-40 m, 3-10 POIs), the family of docs/safety.md "Big maps: a
+POI that starves".
 
 `BAD_KINDS` is the other half: seeded worlds a user gets wrong (a POI inside an obstacle, a start
 inside one, a missing URDF, a zero-size box, NaN coordinates, a cylinder, a POI no path reaches,

@@ -738,7 +738,9 @@ def fly_world(
     settings: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """One run's row of the acceptance table: controller, verdict, contact steps, bounds broken,
-    reachable POIs visited, parks, time-averaged summed heat J, solve times, wall time.
+    reachable POIs visited, the seconds flown and the world's `coverage_time_s` (visits are
+    judged when the run is at least that long), parks, time-averaged summed heat J, solve times,
+    wall time.
 
     `settings` update the scenario's settings of `controller` (for "safe-X", X's settings; the
     layer's go in their "safety" entry), e.g. ``{"cost_to_go": "geodesic"}``."""
