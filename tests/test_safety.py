@@ -193,6 +193,23 @@ def test_hit_points_land_on_the_obstacle_in_the_world_frame_and_are_forgotten():
     assert len(mem.points) == 1 and np.allclose(mem.nearest(x[:2], 5, 3.0), new[:1], atol=1e-3)
 
 
+@pytest.mark.parametrize("where", [math.nan, math.inf, 1e300])
+def test_a_diverged_estimate_leaves_the_hit_memory_as_it_was(where):
+    """A tumbling drone's estimate (NaN, inf, 1e300 m) places its hits nowhere: nothing is
+    remembered from it, nothing warns (the grid cell of such a point is no whole number), and the
+    points seen before stay."""
+    import warnings
+
+    s = SafetySettings(memory_s=5.0)
+    mem = HitMemory(s, (0.0, math.pi), 12.0)
+    mem.update(0.0, make_state((3.0, 4.0, 1.8)), [1.0, 12.0])
+    before = mem.points.copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        new = mem.update(0.05, make_state((where, 4.0, 1.8)), [1.0, 2.0])
+    assert new.shape == (0, 2) and np.array_equal(mem.points, before)
+
+
 def test_cbf_rows_match_the_barrier_derivatives_numerically(wall):
     layer = SafetyLayer(Fixed(), SafetySettings(latency_s=0.0))
     layer.reset(wall)

@@ -352,6 +352,11 @@ class HitMemory:
         heading = self.angles[hit] + state[S.PSI]
         rays = np.stack([np.cos(heading), np.sin(heading)], axis=1)
         new = state[[S.X, S.Y]] + d[hit, None] * rays
+        # a diverged estimate (a tumbling drone's) gives points that are no place: not remembered,
+        # and their grid cells (int64 below) would not be whole numbers
+        placed = np.all(np.abs(new) < self.s.memory_cell_m * 2.0**62, axis=1)
+        if not placed.all():
+            new, rays = new[placed], rays[placed]
         pts = np.concatenate([self.points, new])
         dirs = np.concatenate([self.directions, rays])
         times = np.concatenate([self.times, np.full(len(new), t_s)])
