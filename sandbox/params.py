@@ -23,8 +23,35 @@ GRAVITY_M_S2 = 9.81
 
 
 class InvalidParameter(ValueError):
-    """One parameter's value is refused on its own (not a number, not finite, not whole): the
-    message names the key and the value."""
+    """A parameter's value is refused: not a number, not finite, not whole, outside its physical
+    range, or unflyable together with another one. The message names the key (``drone.mass_kg``),
+    the value and the allowed range; docs/model.md "Parameter ranges" gives the reasons."""
+
+
+class ParameterConflict(ValueError):
+    """Parameters that cannot fly together (each may be fine alone): the message names every key
+    involved and the range one of them must keep given the others. A scenario's [params] checks
+    these once all its changes apply, unlike `InvalidParameter`, which is refused key by key."""
+
+
+#: Largest rotation, in rad, that the rotors may give the drone in one physics step from rest at
+#: full differential thrust. Bullet integrates the attitude with one first-order step per
+#: physics step (sandbox/sim/plant.py); past a tenth of a radian per step the step itself is a
+#: coarse jump of the attitude, and the controllers' models (equation (1), integrated finely)
+#: no longer describe the plant. The default drone turns 1.5e-3 rad per step (66 times less).
+MAX_STEP_ROTATION_RAD = 0.1
+
+#: Sea-level air, kg/m^3: the densest air the momentum-theory bound on the rotor drag torque
+#: (`DroneParams.validate`) assumes. Thinner air (Mars, 0.02 kg/m^3) raises the true bound, so
+#: the check is a necessary condition there too.
+AIR_DENSITY_KG_M3 = 1.225
+
+#: Speed of sound in air, m/s: no rotor blade's tip turns faster (the bound on the rotor torque).
+SPEED_OF_SOUND_M_S = 343.0
+
+#: The extent of classic RK4's stability region along the negative real axis: |lambda| dt must
+#: stay below it for a decaying mode x_dot = lambda x not to grow under one RK4 step.
+RK4_STABILITY_LIMIT = 2.785293563405282
 
 
 #: The paper's printed thrust bound. It cannot hold 1.282 kg up (m g = 12.58 N): see default 1.
@@ -63,21 +90,82 @@ class DroneParams:
             return self.rotor_thrust_max_n
         return 2.0 * self.hover_thrust_n / 4.0
 
+    @property
+    def radius_m(self) -> float:
+        """Footprint radius arm + rotor, in m: all of the drone lies within it of its centre."""
+        return self.arm_m + self.rotor_radius_m
+
+    def min_yaw_moment_per_thrust_m(self) -> float:
+        """Momentum theory's least rotor drag torque per newton at hover, in m (see `validate`)."""
+        thrust_n = self.hover_thrust_n / 4.0
+        return math.sqrt(thrust_n / (2.0 * math.pi * AIR_DENSITY_KG_M3)) / SPEED_OF_SOUND_M_S
+
     def validate(self) -> None:
-        """Check every length, mass and inertia is positive.
+        """Check the drone is a rigid body that its rotors can hold in the air.
+
+        The ranges, and why (docs/model.md, "Parameter ranges"):
+
+        - mass, gravity, arm, rotor radius, rotor torque ratio and inertias positive; drag >= 0.
+        - The principal inertias obey the triangle inequality J_x <= J_y + J_z (and cyclic): every
+          rigid body's do (J_x + J_y - J_z = 2 sum m z^2 >= 0, ...).
+        - J_x + J_y + J_z <= 2 m (arm + rotor)^2: the sum is 2 sum m r^2, and no part of the drone
+          is farther than arm + rotor from its centre. This is what refuses a drone far too
+          light for its inertia (1e-308 kg with the default inertia: at least 0.19 kg, so a
+          0.25 kg drone flies) and an inertia far too large for its mass.
+        - arm_m >= rotor_radius_m: diagonal rotors sit 2 arm apart; a shorter arm puts each
+          propeller disc across the centre and its diagonal neighbour's disc.
+        - yaw_moment_per_thrust_m >= sqrt(T / (2 pi rho)) / c at the hover thrust T = m g / 4
+          per rotor: the shaft power making thrust T is at least T v_i (momentum theory, v_i =
+          sqrt(T / (2 rho A))), the torque is that power over the rotor speed, and the blade tip
+          (rotor speed times radius) stays below the speed of sound c; the radius cancels.
+          1.9e-3 m for the default drone (it has 0.016 m); below, the mixer's yaw row vanishes.
+        - rotor_thrust_max_n, when set: 4 rotors must lift more than m g.
 
         Raises
         ------
-        ValueError
-            Naming the first field that is not positive and its value.
+        InvalidParameter
+            (a ValueError) Naming the first field out of range, its value and the range.
         """
         for name in ("mass_kg", "gravity_m_s2", "arm_m", "rotor_radius_m", "yaw_moment_per_thrust_m"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"drone.{name} must be positive, got {getattr(self, name)}")
+                raise InvalidParameter(f"drone.{name} must be positive, got {getattr(self, name)}")
         if min(self.inertia_kg_m2) <= 0:
-            raise ValueError(f"drone.inertia_kg_m2 must be positive, got {self.inertia_kg_m2}")
+            raise InvalidParameter(f"drone.inertia_kg_m2 must be positive, got {self.inertia_kg_m2}")
         if not self.drag_coefficient_n_s_m >= 0:
-            raise ValueError(f"drone.drag_coefficient_n_s_m must be >= 0, got {self.drag_coefficient_n_s_m}")
+            raise InvalidParameter(f"drone.drag_coefficient_n_s_m must be >= 0, got {self.drag_coefficient_n_s_m}")
+        j = self.inertia_kg_m2
+        for i, axis in enumerate("xyz"):
+            others = j[(i + 1) % 3] + j[(i + 2) % 3]
+            if j[i] > others * (1 + 1e-9):
+                raise InvalidParameter(
+                    f"drone.inertia_kg_m2 = {j} is no rigid body's: J_{axis} = {j[i]:g} kg m^2 must not "
+                    f"exceed the sum of the other two, {others:g} (the triangle inequality of principal inertias)"
+                )
+        most = 2.0 * self.mass_kg * self.radius_m**2
+        if sum(j) > most * (1 + 1e-9):
+            raise ParameterConflict(
+                f"drone.mass_kg = {self.mass_kg:g} kg cannot have drone.inertia_kg_m2 = {j} within "
+                f"drone.arm_m + drone.rotor_radius_m = {self.radius_m:g} m: J_x + J_y + J_z = {sum(j):g} "
+                f"must be at most 2 m (arm + rotor)^2 = {most:g} kg m^2, so drone.mass_kg must be at least "
+                f"{sum(j) / (2.0 * self.radius_m**2):.3g} kg for this inertia (or scale the inertia with the mass)"
+            )
+        if self.arm_m < self.rotor_radius_m:
+            raise ParameterConflict(
+                f"drone.arm_m = {self.arm_m:g} m must be at least drone.rotor_radius_m = "
+                f"{self.rotor_radius_m:g} m: a shorter arm puts each propeller across the centre of the drone"
+            )
+        least = self.min_yaw_moment_per_thrust_m()
+        if self.yaw_moment_per_thrust_m < least:
+            raise ParameterConflict(
+                f"drone.yaw_moment_per_thrust_m must be at least {least:.3g} m for a {self.mass_kg:g} kg drone "
+                f"at drone.gravity_m_s2 = {self.gravity_m_s2:g} (momentum theory with the blade tips below "
+                f"the speed of sound), got {self.yaw_moment_per_thrust_m!r}"
+            )
+        if self.rotor_thrust_max_n is not None and not 4.0 * self.rotor_thrust_max_n > self.hover_thrust_n:
+            raise ParameterConflict(
+                f"drone.rotor_thrust_max_n must exceed m g / 4 = {self.hover_thrust_n / 4.0:.4g} N (four rotors "
+                f"must lift the drone), got {self.rotor_thrust_max_n!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -137,22 +225,45 @@ class Bounds:
         return np.array([fz_max] + [self.torque_n_m] * 3)
 
     def validate(self) -> None:
-        """Check each interval is ordered and each limit positive.
+        """Check each interval is ordered and each limit in its range.
+
+        The ranges, and why (docs/model.md, "Parameter ranges"):
+
+        - every interval non-empty (lower < upper); every speed, rate and torque limit positive.
+        - 0 < tilt_rad < pi/2: equation (1) is written in ZYX Euler angles, whose rate map T(eta)
+          is singular at theta = +-pi/2 (sandbox/model/quadrotor.py divides by cos theta), and a
+          rotor thrust tilted by pi/2 holds nothing up.
+        - d_min_m >= 0: a distance.
+        - 0 <= thrust_min_n < thrust_max_n: rotors only push (the mixer clips each at 0).
+
+        The bounds against the drone, the sensors and the clock are `Params.validate`'s.
 
         Raises
         ------
-        ValueError
-            Naming the bound that is empty or not positive.
+        InvalidParameter
+            (a ValueError) Naming the bound that is empty or out of range.
         """
         for name in ("x_m", "y_m", "z_m", "xi"):
             lo, hi = getattr(self, name)
             if not lo < hi:
-                raise ValueError(f"bounds.{name} needs lower < upper, got ({lo}, {hi})")
+                raise InvalidParameter(f"bounds.{name} needs lower < upper, got ({lo}, {hi})")
         for name in ("tilt_rad", "psi_rad", "vxy_m_s", "vz_m_s", "euler_rate_rad_s", "torque_n_m"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"bounds.{name} must be positive, got {getattr(self, name)}")
+                raise InvalidParameter(f"bounds.{name} must be positive, got {getattr(self, name)}")
+        _interval(
+            "bounds.tilt_rad",
+            self.tilt_rad,
+            0.0,
+            math.pi / 2,
+            " rad (the Euler angles are singular at pi/2)",
+            high_open=True,
+        )
+        if self.d_min_m < 0:
+            raise InvalidParameter(f"bounds.d_min_m must be >= 0 m (a distance), got {self.d_min_m}")
+        if self.thrust_min_n < 0:
+            raise InvalidParameter(f"bounds.thrust_min_n must be >= 0 N (rotors only push), got {self.thrust_min_n}")
         if self.thrust_max_n is not None and self.thrust_max_n <= self.thrust_min_n:
-            raise ValueError(f"bounds.thrust_max_n ({self.thrust_max_n}) must exceed bounds.thrust_min_n")
+            raise ParameterConflict(f"bounds.thrust_max_n ({self.thrust_max_n}) must exceed bounds.thrust_min_n")
 
 
 @dataclass(frozen=True)
@@ -173,21 +284,31 @@ class HeatParams:
     def validate(self) -> None:
         """Check 0 < sigma_min_m <= sigma_max_m and that xi_max and rate_factor are positive.
 
+        The rate factor's upper bound (the heat law's stability at the control period) and
+        sigma_max_m's (the map) are `Params.validate`'s: they need the clock and the map.
+
         Raises
         ------
         ValueError
             Naming the offending fields and their values.
         """
         if self.sigma_min_m <= 0 or self.sigma_max_m <= 0:
-            raise ValueError(
+            raise InvalidParameter(
                 f"heat.sigma_min_m and heat.sigma_max_m must be positive, got {self.sigma_min_m}, {self.sigma_max_m}"
             )
         if self.sigma_min_m > self.sigma_max_m:
-            raise ValueError(
+            raise ParameterConflict(
                 f"heat.sigma_min_m ({self.sigma_min_m}) must not exceed heat.sigma_max_m ({self.sigma_max_m})"
             )
-        if self.xi_max <= 0 or self.rate_factor <= 0:
-            raise ValueError("heat.xi_max and heat.rate_factor must be positive")
+        for name in ("xi_max", "rate_factor"):
+            if getattr(self, name) <= 0:
+                raise InvalidParameter(f"heat.{name} must be positive, got {getattr(self, name)}")
+
+    def peak_cooling_rate(self) -> float:
+        """The well's height at a POI's centre at its narrowest (xi = 0, sigma = sigma_min), per
+        unit heat: 1, or 1 / (2 pi sigma_min^2) for the printed law (`gaussian_normalised`). Times
+        the rate factor it is -d xi_dot / d xi there for a POI with K_dec = 0 (1/s)."""
+        return 1.0 / (2.0 * math.pi * self.sigma_min_m**2) if self.gaussian_normalised else 1.0
 
 
 @dataclass(frozen=True)
@@ -200,7 +321,8 @@ class SensorParams:
     dropout_prob: float = 0.0  # chance a reading is lost and reported as max_range_m
 
     def validate(self) -> None:
-        """Check there is at least one ray, a positive range and valid noise settings.
+        """Check there is at least one ray, a positive range and valid noise settings (the range
+        against bounds.d_min_m is `Params.validate`'s).
 
         Raises
         ------
@@ -208,9 +330,21 @@ class SensorParams:
             Saying which sensor setting is out of range.
         """
         if len(self.angles_rad) == 0:
-            raise ValueError("sensors.angles_rad needs at least one ray")
-        if self.max_range_m <= 0 or self.noise_std_m < 0 or not 0 <= self.dropout_prob < 1:
-            raise ValueError("sensors: max_range_m > 0, noise_std_m >= 0 and 0 <= dropout_prob < 1")
+            raise InvalidParameter("sensors.angles_rad needs at least one ray")
+        if self.max_range_m <= 0:
+            raise InvalidParameter(f"sensors.max_range_m must be positive, got {self.max_range_m}")
+        if self.noise_std_m < 0:
+            raise InvalidParameter(f"sensors.noise_std_m must be >= 0 m, got {self.noise_std_m}")
+        # 1 would lose every reading: the rays would report max_range_m for ever
+        _interval(
+            "sensors.dropout_prob",
+            self.dropout_prob,
+            0.0,
+            1.0,
+            " (a probability; 1 loses every reading)",
+            low_open=False,
+            high_open=True,
+        )
 
 
 #: The plant steps PyBullet once per physics step: far above this a flight only seems to hang
@@ -241,10 +375,10 @@ class SimParams:
             Naming the rate or the period and what it must be.
         """
         if not 240 <= self.physics_hz <= MAX_PHYSICS_HZ:
-            raise ValueError(f"sim.physics_hz must be in [240, {MAX_PHYSICS_HZ:g}] Hz, got {self.physics_hz}")
+            raise InvalidParameter(f"sim.physics_hz must be in [240, {MAX_PHYSICS_HZ:g}] Hz, got {self.physics_hz}")
         steps = self.control_period_s * self.physics_hz
         if self.control_period_s <= 0 or abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
-            raise ValueError(
+            raise InvalidParameter(
                 f"sim.control_period_s ({self.control_period_s}) must be a positive "
                 f"multiple of the physics step 1/{self.physics_hz} s"
             )
@@ -293,7 +427,8 @@ class MPCParams:
         return np.asarray(self.r_u, dtype=float)
 
     def validate(self) -> None:
-        """Check the horizon is positive and the weight vectors have one entry per state or input.
+        """Check the horizon is positive, the weight vectors have one entry per state or input,
+        the weights are >= 0 (a cost), R and the slack weight > 0.
 
         Raises
         ------
@@ -301,15 +436,27 @@ class MPCParams:
             Saying which setting is out of range or of the wrong length.
         """
         if self.horizon_s <= 0 or self.steps < 1:
-            raise ValueError("mpc.horizon_s must be positive and mpc.steps at least 1")
+            raise InvalidParameter("mpc.horizon_s must be positive and mpc.steps at least 1")
         if self.horizon_s > MAX_HORIZON_S:
-            raise ValueError(f"mpc.horizon_s must be at most {MAX_HORIZON_S:g} s, got {self.horizon_s}")
+            raise InvalidParameter(f"mpc.horizon_s must be at most {MAX_HORIZON_S:g} s, got {self.horizon_s}")
         if self.steps > MAX_MPC_STEPS:
-            raise ValueError(
+            raise InvalidParameter(
                 f"mpc.steps must be at most {MAX_MPC_STEPS} (the OCP's size grows with it), got {self.steps}"
             )
         if len(self.q_iota) != N_STATE or len(self.qf_iota) != N_STATE or len(self.r_u) != N_INPUT:
-            raise ValueError(f"mpc.q_iota and mpc.qf_iota need {N_STATE} entries, mpc.r_u {N_INPUT}")
+            raise InvalidParameter(f"mpc.q_iota and mpc.qf_iota need {N_STATE} entries, mpc.r_u {N_INPUT}")
+        # a negative weight rewards the error it weighs: the cost is no longer convex in it and
+        # the QP of every MPC unbounded; R must be positive for the input to be determined
+        for name in ("q_iota", "q_d", "q_xi", "qf_iota", "qf_d", "qf_xi"):
+            value = getattr(self, name)
+            if min(value if isinstance(value, tuple) else (value,)) < 0:
+                raise InvalidParameter(f"mpc.{name} must be >= 0 (a weight of the cost), got {value}")
+        if min(self.r_u) <= 0:
+            raise InvalidParameter(f"mpc.r_u must be positive (the input weight R > 0), got {self.r_u}")
+        if self.slack_weight <= 0:
+            raise InvalidParameter(
+                f"mpc.slack_weight must be positive (the exact penalty of the soft bounds), got {self.slack_weight}"
+            )
 
 
 @dataclass(frozen=True)
@@ -353,7 +500,25 @@ class Params:
                     raise InvalidParameter(f"{sec.name}.{f.name} must be finite, got {value}")
         for part in (self.drone, self.bounds, self.heat, self.sensors, self.sim, self.mpc):
             part.validate()
+        for rule in _TOGETHER:
+            rule(self)
         return self
+
+    def thrust_range_n(self) -> tuple[float, float]:
+        """(least, most) collective thrust in N the drone can be given: the thrust bounds, the
+        upper one capped by what the four rotors can make."""
+        most = min(float(self.u_upper()[0]), 4.0 * self.drone.rotor_max_n())
+        return self.bounds.thrust_min_n, most
+
+    def braking_m_s2(self) -> tuple[float, float]:
+        """(vertical, horizontal) deceleration in m/s^2 at the thrust and tilt bounds, level flight
+        for the horizontal one: min(f_max / m - g, g - f_min / m) and
+        sqrt(min(f_max / m, g / cos tilt)^2 - g^2) = g tan(tilt) when the thrust allows it."""
+        d = self.drone
+        f_min, f_max = self.thrust_range_n()
+        vertical = min(f_max / d.mass_kg - d.gravity_m_s2, d.gravity_m_s2 - f_min / d.mass_kg)
+        along = min(f_max / d.mass_kg, d.gravity_m_s2 / math.cos(self.bounds.tilt_rad))
+        return vertical, math.sqrt(max(along**2 - d.gravity_m_s2**2, 0.0))
 
     def to_dict(self) -> dict[str, Any]:
         """Every setting as nested plain dicts by section (what a run's meta.json stores)."""
@@ -453,3 +618,161 @@ def _coerce(key: str, current: Any, value: Any) -> Any:
         if _is_number(value):
             return float(value)
     raise TypeError(f"parameter '{key}' needs a value like {current!r}, got {value!r}")
+
+
+def _interval(key: str, value: float, low: float, high: float, unit: str, *, low_open=True, high_open=False) -> None:
+    """InvalidParameter unless `value` lies in the interval, naming `key` and the interval."""
+    above = value > low if low_open else value >= low
+    below = value < high if high_open else value <= high
+    if not (above and below):
+        lo, hi = ("(" if low_open else "["), (")" if high_open else "]")
+        raise InvalidParameter(f"{key} must be in {lo}{low:g}, {high:g}{hi}{unit}, got {value!r}")
+
+
+def _named(params: Params, *keys: str) -> str:
+    """'key = value, ...' for the keys a rule involves (each message names every one of them)."""
+    parts = []
+    for key in keys:
+        sec, _, name = key.partition(".")
+        value = getattr(getattr(params, sec), name)
+        parts.append(f"{key} = {value:g}" if _is_number(value) else f"{key} = {value}")
+    return ", ".join(parts)
+
+
+def _hover_reachable(p: Params) -> None:
+    """The thrust range holds m g inside it: the drone can hover, climb and descend."""
+    f_min, f_max = p.thrust_range_n()
+    weight = p.drone.hover_thrust_n
+    if not f_max > weight:
+        binding = "bounds.thrust_max_n" if f_max == float(p.u_upper()[0]) else "drone.rotor_thrust_max_n"
+        raise ParameterConflict(
+            f"{binding} leaves at most {f_max:.4g} N of thrust, which cannot hold up m g = {weight:.4g} N "
+            f"({_named(p, 'drone.mass_kg', 'drone.gravity_m_s2')}): it must exceed {weight:.4g} N"
+        )
+    if not f_min < weight:
+        raise ParameterConflict(
+            f"bounds.thrust_min_n = {f_min:g} N must be below m g = {weight:.4g} N "
+            f"({_named(p, 'drone.mass_kg', 'drone.gravity_m_s2')}): the drone could not descend"
+        )
+
+
+def _stops_within(p: Params, speed_key: str, speed: float, brake: float, room_m: float, room: str) -> None:
+    """At `speed` the drone needs one control period to react and speed^2 / (2 brake) to stop:
+    more than `room_m` and the bound on the position cannot hold once the speed bound is used."""
+    dt = p.sim.control_period_s
+    need = math.inf if brake <= 0 else speed * dt + speed**2 / (2.0 * brake)
+    if need > room_m:
+        fastest = math.sqrt((brake * dt) ** 2 + 2.0 * brake * room_m) - brake * dt if brake > 0 else 0.0
+        raise ParameterConflict(
+            f"{speed_key} = {speed:g} m/s cannot be stopped within {room}: with one control period "
+            f"(sim.control_period_s = {dt:g} s) to react and {brake:.3g} m/s^2 of braking "
+            f"({_named(p, 'drone.mass_kg', 'drone.gravity_m_s2', 'bounds.tilt_rad', 'bounds.thrust_min_n')}, "
+            f"the thrust bounds) the drone needs {need:.3g} m; {speed_key} must be at most {fastest:.3g} m/s "
+            "here (or widen the bound, allow more thrust or tilt, shorten the control period)"
+        )
+
+
+def _stoppable(p: Params) -> None:
+    """The speed bounds are speeds the drone can stop from inside the position bounds: the z band
+    from bounds.vz_m_s, the map's shorter side from bounds.vxy_m_s (a thin z band, a tiny
+    gravity or tilt bound, a thrust bound just above m g, a long control period fail here)."""
+    b = p.bounds
+    vertical, horizontal = p.braking_m_s2()
+    band = b.z_m[1] - b.z_m[0]
+    _stops_within(p, "bounds.vz_m_s", b.vz_m_s, vertical, band, f"bounds.z_m = {b.z_m}, {band:.3g} m thick")
+    side = min(b.x_m[1] - b.x_m[0], b.y_m[1] - b.y_m[0])
+    _stops_within(
+        p,
+        "bounds.vxy_m_s",
+        b.vxy_m_s,
+        horizontal,
+        side,
+        f"the map's shorter side (bounds.x_m, bounds.y_m), {side:.3g} m",
+    )
+
+
+def _rays_reach_d_min(p: Params) -> None:
+    """A ray reports max_range_m when it hits nothing: at or below d_min_m, free space itself
+    would break the distance bound."""
+    if not p.sensors.max_range_m > p.bounds.d_min_m:
+        raise ParameterConflict(
+            f"sensors.max_range_m = {p.sensors.max_range_m:g} m must exceed bounds.d_min_m = {p.bounds.d_min_m:g} m "
+            "(a ray that hits nothing reports max_range_m, which would break the distance bound in free space)"
+        )
+
+
+_HEAT_STEP_KEYS = ("sim.control_period_s", "mpc.horizon_s", "mpc.steps", "heat.sigma_min_m")
+
+
+def _heat_step_stable(p: Params) -> None:
+    """The plant's heat (sandbox/sim/heatfield.py) and the predictors integrate (5) with one RK4
+    step per control period and per prediction step. At a POI's centre, at xi = 0 and K_dec = 0,
+    d xi_dot / d xi = -rate_factor w0 (w0: `HeatParams.peak_cooling_rate`): RK4 is stable only
+    for rate_factor w0 dt below RK4_STABILITY_LIMIT, whatever the POI gains."""
+    w0 = p.heat.peak_cooling_rate()
+    dt = max(p.sim.control_period_s, p.mpc.dt_s)
+    most = RK4_STABILITY_LIMIT / (w0 * dt)
+    if p.heat.rate_factor > most:
+        raise ParameterConflict(
+            f"heat.rate_factor must be at most {most:.4g} (1/s per unit gain) for the heat law's RK4 step to be "
+            f"stable at {dt:g} s ({_named(p, *_HEAT_STEP_KEYS)}, "
+            f"heat.gaussian_normalised = {p.heat.gaussian_normalised}), got {p.heat.rate_factor!r}"
+        )
+
+
+def _well_within_map(p: Params) -> None:
+    """A cooling well wider than the map's diagonal is flat on the map (exp(-l^2 / 2 sigma^2) >
+    0.6 everywhere): where the drone flies no longer decides what cools."""
+    b = p.bounds
+    diagonal = math.hypot(b.x_m[1] - b.x_m[0], b.y_m[1] - b.y_m[0])
+    if p.heat.sigma_max_m > diagonal:
+        raise ParameterConflict(
+            f"heat.sigma_max_m must be at most the map's diagonal, {diagonal:.3g} m (bounds.x_m, bounds.y_m): a wider "
+            f"cooling well is flat on the map, got {p.heat.sigma_max_m!r}"
+        )
+
+
+_TORQUE_KEYS = ("drone.mass_kg", "drone.gravity_m_s2", "drone.arm_m", "drone.yaw_moment_per_thrust_m")
+
+
+def _attitude_resolved(p: Params) -> None:
+    """At full differential thrust from rest, one physics step turns the drone by
+    tau dt^2 / (2 J) about each axis (tau = 2 a f_max in roll and pitch, a = arm / sqrt(2);
+    2 c_q f_max in yaw, sandbox/sim/mixer.py): at most MAX_STEP_ROTATION_RAD."""
+    d = p.drone
+    f_rotor = d.rotor_max_n()
+    torques = (2.0 * d.arm_m / math.sqrt(2.0) * f_rotor,) * 2 + (2.0 * d.yaw_moment_per_thrust_m * f_rotor,)
+    dt = p.sim.physics_dt_s
+    for axis, tau, j in zip("xyz", torques, d.inertia_kg_m2, strict=True):
+        least = tau * dt**2 / (2.0 * MAX_STEP_ROTATION_RAD)
+        if j < least:
+            raise ParameterConflict(
+                f"drone.inertia_kg_m2's J_{axis} = {j:g} kg m^2 must be at least {least:.3g} kg m^2: the rotors' "
+                f"{tau:.3g} N m would turn the drone by more than {MAX_STEP_ROTATION_RAD:g} rad in one physics "
+                f"step ({_named(p, *_TORQUE_KEYS)}, "
+                f"drone.rotor_thrust_max_n = {d.rotor_thrust_max_n}, {_named(p, 'sim.physics_hz')})"
+            )
+
+
+def _drag_step_stable(p: Params) -> None:
+    """Bullet applies the drag c (w - v) explicitly, once per physics step: the relative velocity
+    decays by c dt / m per step, stably and without overshoot only for c dt / m <= 1."""
+    d = p.drone
+    most = d.mass_kg / p.sim.physics_dt_s
+    if d.drag_coefficient_n_s_m > most:
+        raise ParameterConflict(
+            f"drone.drag_coefficient_n_s_m must be at most m / dt = {most:.4g} N s/m "
+            f"({_named(p, 'drone.mass_kg', 'sim.physics_hz')}), got {d.drag_coefficient_n_s_m!r}"
+        )
+
+
+#: The checks across sections, in this order (each docstring says why): `Params.validate`.
+_TOGETHER = (
+    _hover_reachable,
+    _stoppable,
+    _rays_reach_d_min,
+    _heat_step_stable,
+    _well_within_map,
+    _attitude_resolved,
+    _drag_step_stable,
+)
