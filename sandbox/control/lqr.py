@@ -27,6 +27,7 @@ current waypoint. The defaults keep the behaviour above.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,25 +36,53 @@ import scipy.linalg
 from sandbox.control.base import ControllerInfo, Observation
 from sandbox.model.layout import N_STATE, POS, S, make_state
 from sandbox.model.quadrotor import QuadrotorModel
-from sandbox.options import as_points, settings_class
+from sandbox.options import SettingError, as_points, check_range, settings_class
 from sandbox.params import Params
 from sandbox.scenario import Scenario
+
+
+#: The range of every LQR weight (`LQRWeights`): its ratios at most 1e8.
+WEIGHT_RANGE = (1e-4, 1e4)
 
 
 @settings_class
 @dataclass(frozen=True)
 class LQRWeights:
-    """Diagonal weights of the discrete LQR (units: per squared state / input unit)."""
+    """Diagonal weights of the discrete LQR (units: per squared state / input unit).
 
-    pos: float = 20.0
-    vel: float = 8.0
-    z: float = 40.0
-    vz: float = 8.0
-    tilt: float = 2.0
-    yaw: float = 2.0
-    rates: float = 0.2
-    thrust: float = 0.5
-    torque: float = 50.0
+    Every weight is a finite number in [WEIGHT_RANGE[0], WEIGHT_RANGE[1]] = [1e-4, 1e4]. Positive:
+    R > 0 makes the gain unique, and a zero state weight leaves that state (and the ones it
+    drives) out of the cost, so the Riccati equation has no stabilising solution. Bounded: the
+    gain depends only on the weights' ratios, and scipy's Riccati solver (double precision) stops
+    converging near a ratio of 1e12 (it failed at 5e12 and at 1e-300); within the range every
+    ratio is at most 1e8, where it converges (docs/model.md, "Parameter ranges").
+    """
+
+    pos: float = 20.0  # x, y, per m^2
+    vel: float = 8.0  # vx, vy, per (m/s)^2
+    z: float = 40.0  # per m^2
+    vz: float = 8.0  # per (m/s)^2
+    tilt: float = 2.0  # phi, theta, per rad^2
+    yaw: float = 2.0  # psi, per rad^2
+    rates: float = 0.2  # Euler rates, per (rad/s)^2
+    thrust: float = 0.5  # f_z, per N^2
+    torque: float = 50.0  # each torque, per (N m)^2
+
+    def __post_init__(self) -> None:
+        low, high = WEIGHT_RANGE
+        for f in dataclasses.fields(self):
+            value = check_range(getattr(self, f.name), f"LQRWeights.{f.name}", 0.0, strict=True)
+            if not low <= value <= high:
+                raise ValueError(
+                    f"LQRWeights.{f.name} must be in [{low:g}, {high:g}] (only the weights' ratios matter, "
+                    f"and the Riccati solver needs them below 1e8), got {value!r}"
+                )
+
+
+def _check_weights(weights: object, what: str) -> None:
+    """SettingError unless `weights` is None or an LQRWeights."""
+    if weights is not None and not isinstance(weights, LQRWeights):
+        raise SettingError(f"{what} must be an LQRWeights or None, got {weights!r}")
 
 
 def dlqr(Ad: np.ndarray, Bd: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -68,6 +97,8 @@ class HoverLQR:
     name = "lqr"
 
     def __init__(self, params: Params, weights: LQRWeights | None = None, max_pos_error_m: float = 0.5):
+        _check_weights(weights, "HoverLQR.weights")
+        check_range(max_pos_error_m, "HoverLQR.max_pos_error_m", 0.0, strict=True)
         self.params = params
         self.model = QuadrotorModel(params.drone)
         self.weights = w = weights or LQRWeights()
@@ -134,7 +165,16 @@ class WaypointTracker:
         accel_m_s2: float = 0.5,
         loop_start: int = 0,
     ):
-        self._waypoints_arg = None if waypoints_m is None else as_points(waypoints_m, 3, "waypoints_m")
+        owner = type(self).__name__
+        self._waypoints_arg = None if waypoints_m is None else as_points(waypoints_m, 3, f"{owner}.waypoints_m")
+        check_range(speed_m_s, f"{owner}.speed_m_s", 0.0, strict=True, optional=True)
+        check_range(tolerance_m, f"{owner}.tolerance_m", 0.0, strict=True)
+        check_range(accel_m_s2, f"{owner}.accel_m_s2", 0.0, strict=True)
+        if not isinstance(loop, bool):
+            raise SettingError(f"{owner}.loop must be true or false, got {loop!r}")
+        if isinstance(loop_start, bool) or not isinstance(loop_start, (int, np.integer)) or loop_start < 0:
+            raise SettingError(f"{owner}.loop_start must be a waypoint index, an integer >= 0, got {loop_start!r}")
+        _check_weights(weights, f"{owner}.weights")
         self._speed_arg = speed_m_s
         self.tolerance_m = tolerance_m
         self.loop = loop
@@ -160,9 +200,12 @@ class WaypointTracker:
 
     def set_waypoints(self, waypoints_m, target: int = 0, loop: bool | None = None) -> None:
         """Replace the waypoint list in flight; the carrot keeps its position and velocity."""
-        waypoints = np.asarray(waypoints_m, dtype=float).reshape(-1, 3)
-        if len(waypoints) == 0:
-            raise ValueError("WaypointTracker.set_waypoints: no waypoints")
+        waypoints = as_points(waypoints_m, 3, f"{type(self).__name__}.set_waypoints: waypoints_m")
+        if isinstance(target, bool) or not isinstance(target, (int, np.integer)) or not 0 <= target < len(waypoints):
+            raise ValueError(
+                f"{type(self).__name__}.set_waypoints: target must be a waypoint index in [0, {len(waypoints) - 1}], "
+                f"got {target!r}"
+            )
         self.waypoints, self.target = waypoints, int(target)
         if loop is not None:
             self.loop = loop
