@@ -40,7 +40,6 @@ from sandbox.options import SettingError, as_points, check_range, settings_class
 from sandbox.params import Params
 from sandbox.scenario import Scenario
 
-
 #: The range of every LQR weight (`LQRWeights`): its ratios at most 1e8.
 WEIGHT_RANGE = (1e-4, 1e4)
 
