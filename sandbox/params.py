@@ -136,29 +136,30 @@ class DroneParams:
         j = self.inertia_kg_m2
         for i, axis in enumerate("xyz"):
             others = j[(i + 1) % 3] + j[(i + 2) % 3]
-            if j[i] > others * (1 + 1e-9):
+            if not j[i] <= others * (1 + 1e-9):
                 raise InvalidParameter(
                     f"drone.inertia_kg_m2 = {j} is no rigid body's: J_{axis} = {j[i]:g} kg m^2 must not "
                     f"exceed the sum of the other two, {others:g} (the triangle inequality of principal inertias)"
                 )
-        most = 2.0 * self.mass_kg * self.radius_m**2
-        if sum(j) > most * (1 + 1e-9):
+        r2 = self.radius_m * self.radius_m  # products, not **: a float ** overflow raises, x * x is inf
+        most = 2.0 * self.mass_kg * r2
+        if not sum(j) <= most * (1 + 1e-9):
             raise ParameterConflict(
                 f"drone.mass_kg = {self.mass_kg:g} kg cannot have drone.inertia_kg_m2 = {j} within "
                 f"drone.arm_m + drone.rotor_radius_m = {self.radius_m:g} m: J_x + J_y + J_z = {sum(j):g} "
                 f"must be at most 2 m (arm + rotor)^2 = {most:g} kg m^2, so drone.mass_kg must be at least "
-                f"{sum(j) / (2.0 * self.radius_m**2):.3g} kg for this inertia (or scale the inertia with the mass)"
+                f"{sum(j) / (2.0 * r2):.3g} kg for this inertia (or scale the inertia with the mass)"
             )
-        if self.arm_m < self.rotor_radius_m:
+        if not self.arm_m >= self.rotor_radius_m:
             raise ParameterConflict(
                 f"drone.arm_m = {self.arm_m:g} m must be at least drone.rotor_radius_m = "
                 f"{self.rotor_radius_m:g} m: a shorter arm puts each propeller across the centre of the drone"
             )
         least = self.min_yaw_moment_per_thrust_m()
-        if self.yaw_moment_per_thrust_m < least:
+        if not self.yaw_moment_per_thrust_m >= least:
             raise ParameterConflict(
-                f"drone.yaw_moment_per_thrust_m must be at least {least:.3g} m for a {self.mass_kg:g} kg drone "
-                f"at drone.gravity_m_s2 = {self.gravity_m_s2:g} (momentum theory with the blade tips below "
+                f"drone.yaw_moment_per_thrust_m must be at least {least:.3g} m for drone.mass_kg = {self.mass_kg:g} "
+                f"kg at drone.gravity_m_s2 = {self.gravity_m_s2:g} (momentum theory with the blade tips below "
                 f"the speed of sound), got {self.yaw_moment_per_thrust_m!r}"
             )
         if self.rotor_thrust_max_n is not None and not 4.0 * self.rotor_thrust_max_n > self.hover_thrust_n:
@@ -308,7 +309,7 @@ class HeatParams:
         """The well's height at a POI's centre at its narrowest (xi = 0, sigma = sigma_min), per
         unit heat: 1, or 1 / (2 pi sigma_min^2) for the printed law (`gaussian_normalised`). Times
         the rate factor it is -d xi_dot / d xi there for a POI with K_dec = 0 (1/s)."""
-        return 1.0 / (2.0 * math.pi * self.sigma_min_m**2) if self.gaussian_normalised else 1.0
+        return 1.0 / (2.0 * math.pi * self.sigma_min_m * self.sigma_min_m) if self.gaussian_normalised else 1.0
 
 
 @dataclass(frozen=True)
@@ -380,7 +381,7 @@ class SimParams:
         if self.control_period_s <= 0 or abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
             raise InvalidParameter(
                 f"sim.control_period_s ({self.control_period_s}) must be a positive "
-                f"multiple of the physics step 1/{self.physics_hz} s"
+                f"multiple of the physics step 1/sim.physics_hz = 1/{self.physics_hz} s"
             )
 
     @property
@@ -517,8 +518,9 @@ class Params:
         d = self.drone
         f_min, f_max = self.thrust_range_n()
         vertical = min(f_max / d.mass_kg - d.gravity_m_s2, d.gravity_m_s2 - f_min / d.mass_kg)
-        along = min(f_max / d.mass_kg, d.gravity_m_s2 / math.cos(self.bounds.tilt_rad))
-        return vertical, math.sqrt(max(along**2 - d.gravity_m_s2**2, 0.0))
+        # in units of g, so that no square overflows: the thrust over the weight, capped by the tilt
+        ratio = min(f_max / self.drone.hover_thrust_n, 1.0 / math.cos(self.bounds.tilt_rad))
+        return vertical, d.gravity_m_s2 * math.sqrt(max(ratio * ratio - 1.0, 0.0))
 
     def to_dict(self) -> dict[str, Any]:
         """Every setting as nested plain dicts by section (what a run's meta.json stores)."""
@@ -656,17 +658,22 @@ def _hover_reachable(p: Params) -> None:
         )
 
 
+_BRAKING_KEYS = ("drone.mass_kg", "drone.gravity_m_s2", "bounds.tilt_rad", "bounds.thrust_min_n")
+
+
 def _stops_within(p: Params, speed_key: str, speed: float, brake: float, room_m: float, room: str) -> None:
     """At `speed` the drone needs one control period to react and speed^2 / (2 brake) to stop:
     more than `room_m` and the bound on the position cannot hold once the speed bound is used."""
     dt = p.sim.control_period_s
-    need = math.inf if brake <= 0 else speed * dt + speed**2 / (2.0 * brake)
-    if need > room_m:
-        fastest = math.sqrt((brake * dt) ** 2 + 2.0 * brake * room_m) - brake * dt if brake > 0 else 0.0
+    need = speed * dt + speed * speed / (2.0 * brake) if brake > 0 else math.inf
+    if not need <= room_m:  # NaN refuses too
+        # the speed v with v dt + v^2 / (2 brake) = room, in the form that cannot overflow
+        fastest = 2.0 * room_m / (dt + math.sqrt(dt * dt + 2.0 * room_m / brake)) if brake > 0 else 0.0
         raise ParameterConflict(
             f"{speed_key} = {speed:g} m/s cannot be stopped within {room}: with one control period "
             f"(sim.control_period_s = {dt:g} s) to react and {brake:.3g} m/s^2 of braking "
-            f"({_named(p, 'drone.mass_kg', 'drone.gravity_m_s2', 'bounds.tilt_rad', 'bounds.thrust_min_n')}, "
+            f"({_named(p, *_BRAKING_KEYS)}, bounds.thrust_max_n = {p.bounds.thrust_max_n}, "
+            f"drone.rotor_thrust_max_n = {p.drone.rotor_thrust_max_n}; "
             f"the thrust bounds) the drone needs {need:.3g} m; {speed_key} must be at most {fastest:.3g} m/s "
             "here (or widen the bound, allow more thrust or tilt, shorten the control period)"
         )
@@ -712,7 +719,7 @@ def _heat_step_stable(p: Params) -> None:
     w0 = p.heat.peak_cooling_rate()
     dt = max(p.sim.control_period_s, p.mpc.dt_s)
     most = RK4_STABILITY_LIMIT / (w0 * dt)
-    if p.heat.rate_factor > most:
+    if not p.heat.rate_factor <= most:
         raise ParameterConflict(
             f"heat.rate_factor must be at most {most:.4g} (1/s per unit gain) for the heat law's RK4 step to be "
             f"stable at {dt:g} s ({_named(p, *_HEAT_STEP_KEYS)}, "
@@ -725,7 +732,7 @@ def _well_within_map(p: Params) -> None:
     0.6 everywhere): where the drone flies no longer decides what cools."""
     b = p.bounds
     diagonal = math.hypot(b.x_m[1] - b.x_m[0], b.y_m[1] - b.y_m[0])
-    if p.heat.sigma_max_m > diagonal:
+    if not p.heat.sigma_max_m <= diagonal:
         raise ParameterConflict(
             f"heat.sigma_max_m must be at most the map's diagonal, {diagonal:.3g} m (bounds.x_m, bounds.y_m): a wider "
             f"cooling well is flat on the map, got {p.heat.sigma_max_m!r}"
@@ -744,8 +751,8 @@ def _attitude_resolved(p: Params) -> None:
     torques = (2.0 * d.arm_m / math.sqrt(2.0) * f_rotor,) * 2 + (2.0 * d.yaw_moment_per_thrust_m * f_rotor,)
     dt = p.sim.physics_dt_s
     for axis, tau, j in zip("xyz", torques, d.inertia_kg_m2, strict=True):
-        least = tau * dt**2 / (2.0 * MAX_STEP_ROTATION_RAD)
-        if j < least:
+        least = tau * dt * dt / (2.0 * MAX_STEP_ROTATION_RAD)
+        if not j >= least:
             raise ParameterConflict(
                 f"drone.inertia_kg_m2's J_{axis} = {j:g} kg m^2 must be at least {least:.3g} kg m^2: the rotors' "
                 f"{tau:.3g} N m would turn the drone by more than {MAX_STEP_ROTATION_RAD:g} rad in one physics "
@@ -754,12 +761,22 @@ def _attitude_resolved(p: Params) -> None:
             )
 
 
+def _horizon_covers_the_hold(p: Params) -> None:
+    """Every MPC holds its first input for one control period: a horizon shorter than that does
+    not predict the period its own command acts for (and at 1e-300 s the OCP divides by zero)."""
+    if not p.mpc.horizon_s >= p.sim.control_period_s:
+        raise ParameterConflict(
+            f"mpc.horizon_s must be at least one control period, sim.control_period_s = "
+            f"{p.sim.control_period_s:g} s, got {p.mpc.horizon_s!r}"
+        )
+
+
 def _drag_step_stable(p: Params) -> None:
     """Bullet applies the drag c (w - v) explicitly, once per physics step: the relative velocity
     decays by c dt / m per step, stably and without overshoot only for c dt / m <= 1."""
     d = p.drone
     most = d.mass_kg / p.sim.physics_dt_s
-    if d.drag_coefficient_n_s_m > most:
+    if not d.drag_coefficient_n_s_m <= most:
         raise ParameterConflict(
             f"drone.drag_coefficient_n_s_m must be at most m / dt = {most:.4g} N s/m "
             f"({_named(p, 'drone.mass_kg', 'sim.physics_hz')}), got {d.drag_coefficient_n_s_m!r}"
@@ -774,5 +791,6 @@ _TOGETHER = (
     _heat_step_stable,
     _well_within_map,
     _attitude_resolved,
+    _horizon_covers_the_hold,
     _drag_step_stable,
 )
