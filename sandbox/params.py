@@ -565,10 +565,13 @@ def override(params: Params, changes: dict[str, Any]) -> Params:
     TypeError
         For a value of the wrong type or length.
     InvalidParameter
-        (a ValueError) For a value refused on its own: NaN or infinite, or a fraction for a
-        whole-number field such as mpc.steps.
-    ValueError
-        When the result breaks a bound (for instance sigma_min > sigma_max).
+        (a ValueError) For a value refused on its own: NaN or infinite, a fraction for a
+        whole-number field such as mpc.steps, or outside its physical range (a tilt bound past
+        pi/2, a negative distance).
+    ParameterConflict
+        (a ValueError) When values cannot fly together (sigma_min > sigma_max, a drone too light
+        for its inertia, a speed bound it cannot stop from inside the z band). Every message
+        names the keys and the range; docs/model.md "Parameter ranges" has the reasons.
     """
     return replace_fields(params, changes, "parameter", keys(params)).validate()
 
