@@ -124,7 +124,10 @@ class DroneParams:
         Raises
         ------
         InvalidParameter
-            (a ValueError) Naming the first field out of range, its value and the range.
+            (a ValueError) Naming the first field out of range on its own, its value and the range.
+        ParameterConflict
+            (a ValueError) For fields out of range together (mass and inertia, arm and rotor, the
+            rotor torque or limit against the weight), naming each and the range.
         """
         for name in ("mass_kg", "gravity_m_s2", "arm_m", "rotor_radius_m", "yaw_moment_per_thrust_m"):
             if getattr(self, name) <= 0:
@@ -243,6 +246,8 @@ class Bounds:
         ------
         InvalidParameter
             (a ValueError) Naming the bound that is empty or out of range.
+        ParameterConflict
+            (a ValueError) For a thrust_max_n not above thrust_min_n.
         """
         for name in ("x_m", "y_m", "z_m", "xi"):
             lo, hi = getattr(self, name)

@@ -46,7 +46,7 @@ FLIGHT_S = 2.0
 #: decades a numeric field is scaled by (times its default; the value itself for a zero default)
 DECADES = (1e-300, 1e-30, 1e-12, 1e-6, 1e-3, 0.1, 0.5, 2.0, 10.0, 1e3, 1e6, 1e12, 1e30, 1e300)
 #: a refusal's message states a range: one of these words
-RANGE_WORDS = re.compile(r"must (be|exceed|not exceed)|needs|at (most|least)|in [\[(]")
+RANGE_WORDS = re.compile(r"must (be|exceed|not exceed|lie)|needs|at (most|least)|in [\[(]|outside \S+ \[")
 #: how many accepted random cases fly (on top of every boundary and plausible case)
 RANDOM_FLIGHTS = 4
 #: how many refused cases go through the CLI
