@@ -421,3 +421,58 @@ def test_the_cli_prints_one_line_naming_the_key_and_exits_2(case, tmp_path, caps
     assert "Traceback" not in err
     assert case.keys[0] in lines[0] and RANGE_WORDS.search(lines[0]), lines[0]
     assert not out.exists()
+
+
+# --- the LQR's settings ------------------------------------------------------------------------
+BAD_NUMBERS = (math.nan, math.inf, -math.inf, -1.0, 0.0, 1e-300, 1e300, [1.0, 2.0], "a", True, None)
+
+
+@pytest.mark.parametrize("value", BAD_NUMBERS, ids=repr)
+def test_lqr_weights_refuse_bad_values_naming_the_field(value):
+    from sandbox.control.lqr import LQRWeights
+
+    for f in dataclasses.fields(LQRWeights):
+        with pytest.raises(ValueError, match=rf"LQRWeights\.{f.name} must be"):
+            LQRWeights(**{f.name: value})
+
+
+def test_lqr_weights_at_the_corners_of_their_range_give_a_finite_stabilising_gain():
+    """Each weight at 1e-4 or 1e4, the others at the opposite corner (the widest ratio, 1e8)."""
+    from sandbox.control.lqr import WEIGHT_RANGE, HoverLQR, LQRWeights
+
+    p = base()
+    names = [f.name for f in dataclasses.fields(LQRWeights)]
+    for name, (one, rest) in itertools.product(names, [WEIGHT_RANGE, WEIGHT_RANGE[::-1]]):
+        lqr = HoverLQR(p, LQRWeights(**{n: (one if n == name else rest) for n in names}))
+        A, B = lqr.model.linearize(lqr.model.hover_state(), lqr.model.hover_input())
+        Ad, Bd = lqr.model.discretize(A, B, p.sim.control_period_s, "zoh")
+        assert np.isfinite(lqr.K).all(), name
+        assert np.abs(np.linalg.eigvals(Ad - Bd @ lqr.K)).max() < 1.0, name
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        *[(f, v) for f in ("speed_m_s", "tolerance_m", "accel_m_s2") for v in (math.nan, math.inf, -1.0, 0.0, "a")],
+        ("loop_start", -1),
+        ("loop_start", 1.5),
+        ("loop", "yes"),
+        ("weights", 3.0),
+        ("waypoints_m", [[1.0, 2.0]]),
+        ("waypoints_m", [[1.0, math.nan, 1.5]]),
+        ("waypoints_m", []),
+    ],
+)
+def test_waypoint_tracker_refuses_bad_settings_naming_the_field(field, value):
+    from sandbox.control.lqr import WaypointTracker
+
+    with pytest.raises(ValueError, match=rf"WaypointTracker\.{field} must be"):
+        WaypointTracker(**{field: value})
+
+
+@pytest.mark.parametrize("value", (math.nan, -0.5, 0.0, "far"), ids=repr)
+def test_hover_lqr_refuses_a_bad_error_clip_naming_it(value):
+    from sandbox.control.lqr import HoverLQR
+
+    with pytest.raises(ValueError, match=r"HoverLQR\.max_pos_error_m must be"):
+        HoverLQR(base(), max_pos_error_m=value)
