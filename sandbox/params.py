@@ -23,9 +23,10 @@ GRAVITY_M_S2 = 9.81
 
 
 class InvalidParameter(ValueError):
-    """A parameter's value is refused: not a number, not finite, not whole, outside its physical
-    range, or unflyable together with another one. The message names the key (``drone.mass_kg``),
-    the value and the allowed range; docs/model.md "Parameter ranges" gives the reasons."""
+    """A parameter's value is refused on its own: not a number, not finite, not whole, or outside
+    its physical range. The message names the key (``drone.mass_kg``), the value and the allowed
+    range; docs/model.md "Parameter ranges" gives the reasons (`ParameterConflict` for values
+    wrong only together)."""
 
 
 class ParameterConflict(ValueError):
@@ -38,7 +39,7 @@ class ParameterConflict(ValueError):
 #: full differential thrust. Bullet integrates the attitude with one first-order step per
 #: physics step (sandbox/sim/plant.py); past a tenth of a radian per step the step itself is a
 #: coarse jump of the attitude, and the controllers' models (equation (1), integrated finely)
-#: no longer describe the plant. The default drone turns 1.5e-3 rad per step (66 times less).
+#: no longer describe the plant. The default drone turns 1.5e-3 rad per step (65 times less).
 MAX_STEP_ROTATION_RAD = 0.1
 
 #: Sea-level air, kg/m^3: the densest air the momentum-theory bound on the rotor drag torque
@@ -167,7 +168,8 @@ class DroneParams:
             )
         if self.rotor_thrust_max_n is not None and not 4.0 * self.rotor_thrust_max_n > self.hover_thrust_n:
             raise ParameterConflict(
-                f"drone.rotor_thrust_max_n must exceed m g / 4 = {self.hover_thrust_n / 4.0:.4g} N (four rotors "
+                f"drone.rotor_thrust_max_n must exceed m g / 4 = {self.hover_thrust_n / 4.0:.4g} N for "
+                f"drone.mass_kg = {self.mass_kg:g} kg at drone.gravity_m_s2 = {self.gravity_m_s2:g} (four rotors "
                 f"must lift the drone), got {self.rotor_thrust_max_n!r}"
             )
 
