@@ -120,7 +120,8 @@ class DroneParams:
           sqrt(T / (2 rho A))), the torque is that power over the rotor speed, and the blade tip
           (rotor speed times radius) stays below the speed of sound c; the radius cancels.
           1.9e-3 m for the default drone (it has 0.016 m); below, the mixer's yaw row vanishes.
-        - rotor_thrust_max_n, when set: 4 rotors must lift more than m g.
+        - rotor_thrust_max_n, when set, positive (that four rotors lift m g is
+          `Params.validate`'s: an overloaded plant is real, and falls).
 
         Raises
         ------
@@ -128,7 +129,7 @@ class DroneParams:
             (a ValueError) Naming the first field out of range on its own, its value and the range.
         ParameterConflict
             (a ValueError) For fields out of range together (mass and inertia, arm and rotor, the
-            rotor torque or limit against the weight), naming each and the range.
+            rotor torque against the weight), naming each and the range.
         """
         for name in ("mass_kg", "gravity_m_s2", "arm_m", "rotor_radius_m", "yaw_moment_per_thrust_m"):
             if getattr(self, name) <= 0:
@@ -166,12 +167,9 @@ class DroneParams:
                 f"kg at drone.gravity_m_s2 = {self.gravity_m_s2:g} (momentum theory with the blade tips below "
                 f"the speed of sound), got {self.yaw_moment_per_thrust_m!r}"
             )
-        if self.rotor_thrust_max_n is not None and not 4.0 * self.rotor_thrust_max_n > self.hover_thrust_n:
-            raise ParameterConflict(
-                f"drone.rotor_thrust_max_n must exceed m g / 4 = {self.hover_thrust_n / 4.0:.4g} N for "
-                f"drone.mass_kg = {self.mass_kg:g} kg at drone.gravity_m_s2 = {self.gravity_m_s2:g} (four rotors "
-                f"must lift the drone), got {self.rotor_thrust_max_n!r}"
-            )
+        # whether four rotors lift m g is `Params.validate`'s (flyable): a real, overloaded plant falls
+        if self.rotor_thrust_max_n is not None and not self.rotor_thrust_max_n > 0:
+            raise InvalidParameter(f"drone.rotor_thrust_max_n must be positive or None, got {self.rotor_thrust_max_n}")
 
 
 @dataclass(frozen=True)
@@ -486,8 +484,17 @@ class Params:
         """Input upper bound; f_z <= 2 m g unless bounds.thrust_max_n is set."""
         return self.bounds.input_upper(self.drone.hover_thrust_n)
 
-    def validate(self) -> Params:
-        """Validate every section.
+    def validate(self, flyable: bool = True) -> Params:
+        """Validate every section, then the sections against each other.
+
+        Parameters
+        ----------
+        flyable : bool
+            True (the default, what `override` and every controller's model use): also refuse a
+            drone its rotors cannot hold up and speed bounds it cannot stop from inside its
+            position bounds (`_FLYABLE`). False keeps only what makes the model meaningless
+            (`_CONSISTENT`): for a plant that may differ from the model (a mismatch study's
+            overloaded drone is real, and falls; the verdict reports it).
 
         Returns
         -------
@@ -496,8 +503,8 @@ class Params:
 
         Raises
         ------
-        ValueError
-            From the first section whose settings are out of range.
+        InvalidParameter, ParameterConflict
+            (ValueErrors) From the first section or rule whose settings are out of range.
         """
         for sec in dataclasses.fields(self):  # NaN passes every `<=` test below: refuse it first
             part = getattr(self, sec.name)
@@ -508,7 +515,7 @@ class Params:
                     raise InvalidParameter(f"{sec.name}.{f.name} must be finite, got {value}")
         for part in (self.drone, self.bounds, self.heat, self.sensors, self.sim, self.mpc):
             part.validate()
-        for rule in _TOGETHER:
+        for rule in _CONSISTENT + (_FLYABLE if flyable else ()):
             rule(self)
         return self
 
@@ -659,7 +666,8 @@ def _hover_reachable(p: Params) -> None:
         binding = "bounds.thrust_max_n" if f_max == float(p.u_upper()[0]) else "drone.rotor_thrust_max_n"
         raise ParameterConflict(
             f"{binding} leaves at most {f_max:.4g} N of thrust, which cannot hold up m g = {weight:.4g} N "
-            f"({_named(p, 'drone.mass_kg', 'drone.gravity_m_s2')}): it must exceed {weight:.4g} N"
+            f"({_named(p, 'drone.mass_kg', 'drone.gravity_m_s2')}, bounds.thrust_max_n = {p.bounds.thrust_max_n}, "
+            f"drone.rotor_thrust_max_n = {p.drone.rotor_thrust_max_n} per rotor): it must exceed {weight:.4g} N"
         )
     if not f_min < weight:
         raise ParameterConflict(
@@ -793,10 +801,9 @@ def _drag_step_stable(p: Params) -> None:
         )
 
 
-#: The checks across sections, in this order (each docstring says why): `Params.validate`.
-_TOGETHER = (
-    _hover_reachable,
-    _stoppable,
+#: The checks across sections without which the model means nothing, in this order (each
+#: docstring says why): `Params.validate`.
+_CONSISTENT = (
     _rays_reach_d_min,
     _heat_step_stable,
     _well_within_map,
@@ -804,3 +811,6 @@ _TOGETHER = (
     _horizon_covers_the_hold,
     _drag_step_stable,
 )
+
+#: The checks that the drone can fly its bounds: `Params.validate(flyable=True)`, the default.
+_FLYABLE = (_hover_reachable, _stoppable)

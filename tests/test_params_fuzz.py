@@ -476,3 +476,16 @@ def test_hover_lqr_refuses_a_bad_error_clip_naming_it(value):
 
     with pytest.raises(ValueError, match=r"HoverLQR\.max_pos_error_m must be"):
         HoverLQR(base(), max_pos_error_m=value)
+
+
+def test_a_plant_may_be_overloaded_but_not_inconsistent():
+    """validate(flyable=False), for a plant that differs from the model: a drone its rotors cannot
+    lift is real (it falls, and the verdict says so); a drone lighter than its inertia allows is not."""
+    heavy = dataclasses.replace(base().drone, mass_kg=3 * base().drone.mass_kg, rotor_thrust_max_n=6.29)
+    plant = dataclasses.replace(base(), drone=heavy)
+    assert plant.validate(flyable=False) is plant
+    with pytest.raises(ParameterConflict, match=r"drone\.rotor_thrust_max_n leaves at most 25\.16 N"):
+        plant.validate()
+    feather = dataclasses.replace(plant, drone=dataclasses.replace(heavy, mass_kg=0.1))
+    with pytest.raises(ParameterConflict, match=r"drone\.mass_kg must be at least 0\.19 kg"):
+        feather.validate(flyable=False)
