@@ -382,3 +382,17 @@ def test_each_kind_draws_from_its_own_stream():
     for _ in range(20):
         both.observe(np.zeros(12))
         np.testing.assert_array_equal(alone.wind_m_s(), both.wind_m_s())
+
+
+def test_a_plant_too_heavy_for_its_rotors_flies_and_falls_as_a_failure():
+    """The plant is physics: a mismatch that leaves it too heavy to lift (mass x 3, the rotors
+    lift 2 m g) is flown, and falls, and the verdict says so; it is not refused like a model whose
+    own rotors cannot lift it, which no controller could be designed for."""
+    from sandbox.verdict import verdict
+
+    data = fly({"disturbances.mismatch.mass_scale": 3.0}, duration_s=2.0)
+    v = verdict(data)
+    assert not v.ok and "contact" in v.codes  # it lands on the floor
+    assert data.state[-1, S.Z] < 0.5 and data.state[:, S.VZ].min() < -2.0
+    with pytest.raises(ScenarioError, match=r"drone.rotor_thrust_max_n leaves at most 8 N .* cannot hold up"):
+        load_scenario("conglomerate", {"drone.rotor_thrust_max_n": 2.0})

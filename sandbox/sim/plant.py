@@ -166,7 +166,7 @@ class Plant:
         command_drone: DroneParams | None = None,
         rotor_lag_s: float = 0.0,
     ):
-        params.validate()
+        params.validate(flyable=False)  # the physics of any drone, one too heavy to fly too: it falls
         self.params = params
         self.mixer = Mixer(params.drone)
         self.command_mixer = self.mixer if command_drone is None else Mixer(command_drone)
