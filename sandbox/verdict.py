@@ -349,12 +349,23 @@ def _recovery_held(run: RunData) -> list[tuple[str, str, float]]:
 def _fallback_cascade(run: RunData) -> list[tuple[str, str, float]]:
     limit = cascade_steps(run)
     # the safety layer's recovery steps report a fallback (the planner is not flying) but are its
-    # state feedback, not a replayed plan: not part of a cascade (a held recovery is its own check)
-    cascades = [(k, n) for k, n in fallback_runs(run.fallback & ~_recovering(run)) if n >= limit]
-    if not cascades:
+    # state feedback, not a replayed plan: not counted in a cascade (a held recovery is its own
+    # check). Nor do they end one: a planner that fails on every one of its own steps between
+    # recoveries never flies a plan, however often the layer hands the drone back to it. So the
+    # runs are counted over the planner's steps only, the recovery's left out of the sequence.
+    recovering = _recovering(run)
+    planner = np.flatnonzero(~recovering)
+    spans = [(k, n) for k, n in fallback_runs(np.asarray(run.fallback, dtype=bool)[planner]) if n >= limit]
+    if not spans:
         return []
-    k_long, n_long = max(cascades, key=lambda c: c[1])
+    # (first row, planner steps, recoveries inside): rows of the log, not positions among the planner's
+    cascades = [
+        (int(planner[k]), n, len(fallback_runs(recovering[planner[k] : planner[k + n - 1] + 1]))) for k, n in spans
+    ]
+    k_long, n_long, inside = max(cascades, key=lambda c: c[1])
     text = f"fallback cascade: {n_long} consecutive fallbacks from {_t(run.t_s[k_long])} s"
+    if inside:
+        text += f" (the planner's own steps; {inside} recover{'y' if inside == 1 else 'ies'} of the layer between them)"
     if len(cascades) > 1:
         text += f" ({len(cascades)} cascades, {int(run.fallback.sum())} fallbacks in all)"
     return [("fallback-cascade", text, float(run.t_s[cascades[0][0]]))]

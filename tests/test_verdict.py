@@ -319,12 +319,36 @@ def test_recovery_steps_are_counted_and_shown_but_are_not_a_failure():
 
 
 def test_inner_fallbacks_beside_a_recovery_still_make_a_cascade():
-    # 3 inner fallbacks, 10 recovery steps, then 30 inner fallbacks (the recovery excepted, not erased)
+    # 3 inner fallbacks, 10 recovery steps, then 30 inner fallbacks: 33 of the planner's own steps
+    # in a row without a plan (the recovery's steps neither counted nor ending the run)
     v = verdict(shielded(recovery=range(53, 63), fallback=[*range(50, 53), *range(63, 93)]))
     assert not v.ok and v.codes == ["fallback-cascade"]
-    assert v.reasons[0].startswith("fallback cascade: 30 consecutive fallbacks from 3.15 s")
+    assert v.reasons[0] == (
+        "fallback cascade: 33 consecutive fallbacks from 2.5 s (the planner's own steps; 1 recovery of the "
+        "layer between them)"
+    )
     assert v.line().endswith("(safety layer: 0 filter steps, 10 recovery steps in 1 recovery)")
-    assert verdict(shielded(recovery=range(53, 63), fallback=[*range(50, 53), *range(63, 92)])).ok  # 29: a blip
+    assert verdict(shielded(recovery=range(53, 63), fallback=[*range(50, 53), *range(63, 89)])).ok  # 29: a blip
+    # one planner step that solves between them ends the run: 3 + 1 solved + 28 is no cascade
+    assert verdict(shielded(recovery=range(53, 63), fallback=[*range(50, 53), *range(64, 92)])).ok
+
+
+def test_a_planner_that_fails_between_every_recovery_is_a_cascade():
+    """The layer recovers, hands back, the planner fails at once and the layer recovers again, 12
+    times over: no recovery is held 10 s and no run of the planner's fallbacks is 30 steps long
+    between two recoveries, yet the planner never flies a plan (48 of its steps in a row). Read as
+    OK before; a cascade now (found by random per-POI gains on `wall`, docs/safety.md)."""
+    recovery, fallback = [], []
+    for cycle in range(12):
+        k = 10 + 14 * cycle
+        fallback += range(k, k + 4)  # the planner's own four steps, each a fallback
+        recovery += range(k + 4, k + 14)  # then ten of the layer's
+    v = verdict(shielded(recovery=recovery, fallback=fallback))
+    assert v.codes == ["fallback-cascade"] and v.shield["recoveries"] == 12
+    assert v.reasons[0].startswith("fallback cascade: 48 consecutive fallbacks from 0.5 s (the planner's own steps; 11 recoveries")
+    # the same layer activity with a solved planner step in each gap is a patrol the layer keeps safe
+    solved = [k for k in fallback if (k - 10) % 14 != 3]
+    assert verdict(shielded(recovery=recovery, fallback=solved)).ok
 
 
 @pytest.mark.parametrize("steps, fails", [(199, False), (200, True)])
