@@ -657,6 +657,22 @@ def _no_flight(*args, **kwargs):
     raise _Flew("the command got as far as flying")
 
 
+def _elided_match(actual: str, expected: str) -> bool:
+    """Whether `actual` begins as `expected` does, where each "..." in `expected` stands for text
+    left out (a machine's path, the rest of a long message): the pieces between them appear in
+    order, the first at the start."""
+    pieces = [p.strip() for p in expected.split("...")]
+    if not actual.startswith(pieces[0]):
+        return False
+    at = len(pieces[0])
+    for piece in pieces[1:]:
+        found = actual.find(piece, at)
+        if found < 0:
+            return False
+        at = found + len(piece)
+    return True
+
+
 def test_every_documented_refusal_is_refused_with_its_message(commands, tmp_path, monkeypatch, capsys):
     """`$ recon ...` followed by `recon: error: MESSAGE`: exit 2 and that message, nothing flown."""
     import sandbox.loop
@@ -673,8 +689,7 @@ def test_every_documented_refusal_is_refused_with_its_message(commands, tmp_path
             continue
         first = (capsys.readouterr().err.strip().splitlines() or [""])[0]
         expected = cmd.expected_error.rstrip()
-        prefix = expected.removesuffix("...").rstrip() if expected.endswith("...") else expected
-        if status != EXIT_USER_ERROR or not first.removeprefix("recon: error: ").startswith(prefix):
+        if status != EXIT_USER_ERROR or not _elided_match(first.removeprefix("recon: error: "), expected):
             wrong.append(f"{cmd.where()}\n    -> exit {status}: {first}\n    the docs say: recon: error: {expected}")
     assert not wrong, "documented refusals that changed:\n" + "\n".join(wrong)
 
@@ -984,3 +999,18 @@ def test_every_python_file_the_docs_run_exists():
     assert len(named) >= 5, f"only {len(named)} `python FILE.py` found: did the pattern break?"
     missing = sorted(f"{page}: python {path}" for page, path in named if not (ROOT / path).is_file())
     assert not missing, "the docs run files the repository does not have:\n" + "\n".join(missing)
+
+
+@pytest.mark.parametrize(
+    ("actual", "expected", "ok"),
+    [
+        ("unknown scenario 'x'; choose one of: a, b", "unknown scenario 'x'", True),
+        ("unknown scenario 'x'; choose one of: a, b", "unknown scenario 'x'; ...", True),
+        ("/tmp/u/worlds/c.toml: drone.mass_kg = 1e-308 kg cannot", "...: drone.mass_kg = 1e-308 kg cannot", True),
+        ("/tmp/u/worlds/c.toml: drone.mass_kg = 2 kg", "...: drone.mass_kg = 1e-308 kg", False),
+        ("a b c", "a ... c", True),
+        ("a b c", "c ... a", False),
+    ],
+)
+def test_an_elided_refusal_matches_its_pieces_in_order(actual, expected, ok):
+    assert _elided_match(actual, expected) is ok
