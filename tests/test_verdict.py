@@ -345,7 +345,9 @@ def test_a_planner_that_fails_between_every_recovery_is_a_cascade():
         recovery += range(k + 4, k + 14)  # then ten of the layer's
     v = verdict(shielded(recovery=recovery, fallback=fallback))
     assert v.codes == ["fallback-cascade"] and v.shield["recoveries"] == 12
-    assert v.reasons[0].startswith("fallback cascade: 48 consecutive fallbacks from 0.5 s (the planner's own steps; 11 recoveries")
+    assert v.reasons[0].startswith(
+        "fallback cascade: 48 consecutive fallbacks from 0.5 s (the planner's own steps; 11 recoveries"
+    )
     # the same layer activity with a solved planner step in each gap is a patrol the layer keeps safe
     solved = [k for k in fallback if (k - 10) % 14 != 3]
     assert verdict(shielded(recovery=recovery, fallback=solved)).ok
