@@ -5,7 +5,8 @@ the NMPC pull. Whatever the gains, the safety layer is to keep the drone off the
 verdict is to say what happened.
 
 Found by this family (docs/safety.md, "Random POI gains"): on `obstacle`, two draws of 16 touch
-the box at its corner, the safety layer's filter on while the NMPC's pitch carries the drone in;
+the box (one with the safety layer's filter on while the NMPC's pitch carries the drone in, one
+at a corner none of the four rays sees);
 and on `wall` the planner failing between 20 recoveries read OK until the verdict's cascade
 counted the planner's own steps across them. The first is an open defect (a strict xfail below).
 """
@@ -84,7 +85,8 @@ def test_every_flight_is_finite_and_its_verdict_says_what_happened(flights):
     strict=True,
     raises=AssertionError,
     reason="open defect (docs/safety.md, 'Random POI gains'): with extreme gains on `obstacle` (seeds 10 "
-    "and 15) the NMPC pitches into the box's corner faster than the layer's filter can level it",
+    "and 15) the NMPC pitches into the box faster than the filter can level it (10), or flies at a corner "
+    "the four rays do not see, its soft half-spaces outweighed by the heat (15)",
 )
 def test_no_draw_of_gains_flies_into_an_obstacle(flights):
     touched = {seed: scenario.name for seed, (scenario, data, _) in flights.items() if data.contact.any()}
