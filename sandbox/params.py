@@ -382,9 +382,12 @@ class SimParams:
         """
         if not 240 <= self.physics_hz <= MAX_PHYSICS_HZ:
             raise InvalidParameter(f"sim.physics_hz must be in [240, {MAX_PHYSICS_HZ:g}] Hz, got {self.physics_hz}")
+        if not self.control_period_s > 0:
+            raise InvalidParameter(f"sim.control_period_s must be positive, got {self.control_period_s}")
         steps = self.control_period_s * self.physics_hz
-        if self.control_period_s <= 0 or abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
-            raise InvalidParameter(
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            # two keys: a scenario that sets both is checked once both apply (ParameterConflict)
+            raise ParameterConflict(
                 f"sim.control_period_s ({self.control_period_s}) must be a positive "
                 f"multiple of the physics step 1/sim.physics_hz = 1/{self.physics_hz} s"
             )

@@ -476,16 +476,17 @@ def table_lines(result: Result) -> list[str]:
 class Envelope:
     """How far one controller holds one kind on one scenario, read from a grid of levels.
 
-    `holds_to` is the largest level up to which every flown level meets the targets (0.0 when the
-    lowest fails); `first_failure` the lowest level that does not (None: none failed), with its
-    first reason; `holds_again` the levels above it that meet the targets again (a grid is not a
-    proof of monotonicity: they are listed, never folded into `holds_to`).
+    `holds_to` is the largest level up to which every flown level meets the targets (None when the
+    lowest flown level fails: no flown level holds); `first_failure` the lowest level that does
+    not (None: none failed), with its first reason; `holds_again` the levels above it that meet
+    the targets again (a grid is not a proof of monotonicity: they are listed, never folded into
+    `holds_to`).
     """
 
     scenario: str
     controller: str
     kind: str
-    holds_to: float
+    holds_to: float | None
     first_failure: float | None
     reason: str
     holds_again: tuple[float, ...]
@@ -506,7 +507,7 @@ def envelope(result: Result) -> list[Envelope]:
         out.append(
             Envelope(
                 scenario, controller, kind,
-                holds_to=max(below, default=0.0),
+                holds_to=max(below, default=None),
                 first_failure=None if first is None else first.level,
                 reason="" if first is None else (first.reasons[0] if first.reasons else first.verdict),
                 holds_again=tuple(c.level for c in cells if first is not None and c.level > first.level and c.ok),
@@ -538,10 +539,10 @@ def envelope_lines(result: Result) -> list[str]:
         why = "" if e.first_failure is None else e.reason.replace("|", "/")
         if e.holds_again:
             why += f" (meets the targets again at {', '.join(f'{lv:g}' for lv in e.holds_again)})"
-        lines.append(
-            f"| {e.scenario} | {e.controller} | {e.kind} | {e.holds_to:g} | {_physical(e.kind, e.holds_to)} | "
-            f"{fails} | {why} |"
+        holds, that_is = (
+            ("-", "no flown level holds") if e.holds_to is None else (f"{e.holds_to:g}", _physical(e.kind, e.holds_to))
         )
+        lines.append(f"| {e.scenario} | {e.controller} | {e.kind} | {holds} | {that_is} | {fails} | {why} |")
     return lines
 
 

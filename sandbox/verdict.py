@@ -22,8 +22,8 @@ contact            any control period with a contact (obstacle,    a touch is a 
 fallback cascade   at least ceil(mpc.horizon_s / control_period)   a controller that fails to solve replays its
 (fallback-         consecutive steps flagged fallback (30 steps,   last plan while it lasts (the NMPC's
 cascade)           1.5 s, with the default parameters), steps      `_fallback_input`); a shorter run of
-                   of the safety layer's recovery excepted         fallbacks is still flown on a plan (a blip,
-                                                                   not a failure); at the horizon the plan is
+                   of the safety layer's recovery neither counted  fallbacks is still flown on a plan (a blip,
+                   nor ending the run                              not a failure); at the horizon the plan is
                                                                    spent and what follows is open-loop hover
                                                                    thrust that nothing steers. The layer's
                                                                    recovery is a state feedback (an LQR hover),
@@ -367,7 +367,8 @@ def _fallback_cascade(run: RunData) -> list[tuple[str, str, float]]:
     if inside:
         text += f" (the planner's own steps; {inside} recover{'y' if inside == 1 else 'ies'} of the layer between them)"
     if len(cascades) > 1:
-        text += f" ({len(cascades)} cascades, {int(run.fallback.sum())} fallbacks in all)"
+        planner_fallbacks = int(np.asarray(run.fallback, dtype=bool)[planner].sum())
+        text += f" ({len(cascades)} cascades, {planner_fallbacks} fallbacks of the planner in all)"
     return [("fallback-cascade", text, float(run.t_s[cascades[0][0]]))]
 
 

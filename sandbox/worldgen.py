@@ -715,9 +715,10 @@ def coverage_time_s(scenario: Scenario, accel_m_s2: float = 0.5) -> float:
     (`bounds.vxy_m_s`) and accel_m_s2 (the baselines' time model, sandbox/control/baselines.py),
     the closing leg back to the entry left out. 0 without a reachable POI.
 
-    What `fly_summary` scales its "reachable POI unvisited" check by: a run shorter than this
-    cannot visit every POI whatever its controller, so an unvisited POI there is not judged (it
-    is counted apart, never as met); docs/safety.md, "Big maps: a POI that starves".
+    What `fly_summary` scales its "reachable POI unvisited" check by: the time the tsp baseline's
+    tour needs (one tour, stopping at each POI; not a lower bound over every controller), so an
+    unvisited POI in a shorter run is not judged (it is counted apart, never as met);
+    docs/safety.md, "Big maps: a POI that starves".
     """
     from sandbox.control.baselines import plan_tour
 

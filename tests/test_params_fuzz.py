@@ -489,3 +489,15 @@ def test_a_plant_may_be_overloaded_but_not_inconsistent():
     feather = dataclasses.replace(plant, drone=dataclasses.replace(heavy, mass_kg=0.1))
     with pytest.raises(ParameterConflict, match=r"drone\.mass_kg must be at least 0\.19 kg"):
         feather.validate(flyable=False)
+
+
+def test_a_scenario_may_set_both_clock_keys_together():
+    """sim.physics_hz and sim.control_period_s are checked together once both apply: 1000 Hz with a
+    20 ms period and 250 Hz with 40 ms load (each alone is not a multiple of the other default)."""
+    from sandbox.scenario import ScenarioError, load_scenario
+
+    for hz, period in ((1000, 0.02), (250, 0.04)):
+        sc = load_scenario("conglomerate", {"sim.physics_hz": hz, "sim.control_period_s": period})
+        assert (sc.params.sim.physics_hz, sc.params.sim.control_period_s) == (hz, period)
+    with pytest.raises(ScenarioError, match=r"sim.control_period_s \(0.021\) must be a positive multiple"):
+        load_scenario("conglomerate", {"sim.control_period_s": 0.021})

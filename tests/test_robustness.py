@@ -302,7 +302,9 @@ def test_the_envelope_is_the_last_level_before_the_first_failure():
     assert (wind.holds_to, wind.first_failure) == (1.0, 1.5)  # 2.0 holds, but above a failure: not folded in
     assert wind.reason == "bound: vz at level 1.5" and wind.holds_again == (2.0, 4.0)
     assert (by_kind["noise"].holds_to, by_kind["noise"].first_failure, by_kind["noise"].holds_again) == (1.0, None, ())
-    assert (by_kind["delay"].holds_to, by_kind["delay"].first_failure) == (0.0, 0.5)
+    assert (by_kind["delay"].holds_to, by_kind["delay"].first_failure) == (None, 0.5)  # no flown level holds
+    row = next(line for line in rb.envelope_lines(rb.Result(cells, ["delay"], [0.5, 1], 5.0, 0)) if "| delay |" in line)
+    assert "| delay | - | no flown level holds | 0.5 |" in row
 
 
 def test_the_envelope_table_and_figure_say_where_each_kind_stops_holding():

@@ -139,7 +139,9 @@ def test_several_cascades_are_summed_up():
         row["fallback"] = 20 <= k < 60 or 100 <= k < 135
 
     v = verdict(synthetic(edit=edit))
-    assert v.reasons == ["fallback cascade: 40 consecutive fallbacks from 1 s (2 cascades, 75 fallbacks in all)"]
+    assert v.reasons == [
+        "fallback cascade: 40 consecutive fallbacks from 1 s (2 cascades, 75 fallbacks of the planner in all)"
+    ]
 
 
 def test_non_finite_state_stops_the_checks_at_that_row():

@@ -50,11 +50,12 @@ class LQRWeights:
     """Diagonal weights of the discrete LQR (units: per squared state / input unit).
 
     Every weight is a finite number in [WEIGHT_RANGE[0], WEIGHT_RANGE[1]] = [1e-4, 1e4]. Positive:
-    R > 0 makes the gain unique, and a zero state weight leaves that state (and the ones it
-    drives) out of the cost, so the Riccati equation has no stabilising solution. Bounded: the
-    gain depends only on the weights' ratios, and scipy's Riccati solver (double precision) stops
-    converging near a ratio of 1e12 (it failed at 5e12 and at 1e-300); within the range every
-    ratio is at most 1e8, where it converges (docs/model.md, "Parameter ranges").
+    R > 0 makes the gain unique, and a zero weight on pos, z or yaw leaves an integrator that no
+    other weighted state observes, so the Riccati equation has no stabilising solution. (A zero on
+    vel, vz, tilt or rates would still have one, those states being seen through the position and
+    the yaw; the one rule refuses it too: 1e-4 weighs it 1e8 below the largest.) Bounded: the gain
+    depends only on the weights' ratios, and scipy's Riccati solver (double precision) stops
+    converging at ratios far beyond the range's 1e8 (docs/model.md, "Parameter ranges").
     """
 
     pos: float = 20.0  # x, y, per m^2

@@ -106,8 +106,8 @@ def envelope_figure(result, title: str | None = None):
                 if not cell.ok:
                     ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="//", edgecolor="0.3", lw=0))
                     ax.text(j, i, _failed_label(cell.reasons).split("\n")[0], ha="center", va="center", fontsize=6)
-            edge = edges.get((scenario, controller, kind), 0.0)
-            if edge in levels:
+            edge = edges.get((scenario, controller, kind))
+            if edge is not None and edge in levels:
                 j = levels.index(edge)
                 ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="black", lw=1.6))
         image = ax.imshow(np.ma.masked_invalid(grid), cmap=cmap, norm=norm, aspect="auto")
