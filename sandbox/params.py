@@ -39,7 +39,7 @@ class ParameterConflict(ValueError):
 #: full differential thrust. Bullet integrates the attitude with one first-order step per
 #: physics step (sandbox/sim/plant.py); past a tenth of a radian per step the step itself is a
 #: coarse jump of the attitude, and the controllers' models (equation (1), integrated finely)
-#: no longer describe the plant. The default drone turns 1.5e-3 rad per step (65 times less).
+#: no longer describe the plant. (The default drone's figure: docs/model.md, "Parameter ranges".)
 MAX_STEP_ROTATION_RAD = 0.1
 
 #: Sea-level air, kg/m^3: the densest air the momentum-theory bound on the rotor drag torque
@@ -111,15 +111,15 @@ class DroneParams:
           rigid body's do (J_x + J_y - J_z = 2 sum m z^2 >= 0, ...).
         - J_x + J_y + J_z <= 2 m (arm + rotor)^2: the sum is 2 sum m r^2, and no part of the drone
           is farther than arm + rotor from its centre. This is what refuses a drone far too
-          light for its inertia (1e-308 kg with the default inertia: at least 0.19 kg, so a
-          0.25 kg drone flies) and an inertia far too large for its mass.
+          light for its inertia (e.g. 1e-308 kg; the least mass for the default inertia is in
+          docs/model.md) and an inertia far too large for its mass.
         - arm_m >= rotor_radius_m: diagonal rotors sit 2 arm apart; a shorter arm puts each
           propeller disc across the centre and its diagonal neighbour's disc.
         - yaw_moment_per_thrust_m >= sqrt(T / (2 pi rho)) / c at the hover thrust T = m g / 4
           per rotor: the shaft power making thrust T is at least T v_i (momentum theory, v_i =
           sqrt(T / (2 rho A))), the torque is that power over the rotor speed, and the blade tip
           (rotor speed times radius) stays below the speed of sound c; the radius cancels.
-          1.9e-3 m for the default drone (it has 0.016 m); below, the mixer's yaw row vanishes.
+          Below it, the mixer's yaw row vanishes (the default drone's bound: docs/model.md).
         - rotor_thrust_max_n, when set, positive (that four rotors lift m g is
           `Params.validate`'s: an overloaded plant is real, and falls).
 

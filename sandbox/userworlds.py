@@ -534,11 +534,23 @@ def big_map_world(
     if n < 1:
         raise ValueError(f"n_pois must be at least 1, got {n_pois!r}")
     spec = (KINDS["big-map"][0], _square(side, side), _big_map, n)
+    name = f"user-big-map-s{side:.0f}-n{n}-{int(seed):03d}"
+    scenario, problem = _first_accepted(
+        lambda: dataclasses.replace(_draw("big-map", seed, rng, max_tries, spec), name=name), out_dir, max_tries
+    )
+    if scenario is None:
+        raise UserWorldError(
+            f"no big map (side {side} m, {n} POIs) from seed {seed} passed the loader's check: {problem}"
+        )
+    return scenario
+
+
+def _first_accepted(make_world, out_dir: str | Path, max_tries: int) -> tuple[Scenario | None, str]:
+    """Draw (`make_world()`), write into out_dir and load, up to max_tries times: the first world
+    the loader accepts with no warning, or None and the last problem it named."""
     problem = ""
     for _ in range(max_tries):
-        world = dataclasses.replace(
-            _draw("big-map", seed, rng, max_tries, spec), name=f"user-big-map-s{side:.0f}-n{n}-{int(seed):03d}"
-        )
+        world = make_world()
         for stale in Path(out_dir).glob("*.urdf") if Path(out_dir).is_dir() else ():
             stale.unlink()
         path = write_user_world(world, out_dir)
@@ -550,8 +562,8 @@ def big_map_world(
         if scenario.warnings:
             problem = scenario.warnings[0]
             continue
-        return scenario
-    raise UserWorldError(f"no big map (side {side} m, {n} POIs) from seed {seed} passed the loader's check: {problem}")
+        return scenario, ""
+    return None, problem
 
 
 def draw(kind: str, seed: int, max_tries: int = DEFAULT_TRIES) -> UserWorld:
@@ -699,24 +711,12 @@ def user_world(kind: str, seed: int, out_dir: str | Path, max_tries: int = DEFAU
     loader accepts with no warning (raises UserWorldError naming the last problem otherwise)."""
     _check(kind, seed, KINDS)
     rng = np.random.default_rng([int(seed), 7919, list(KINDS).index(kind)])
-    problem = ""
-    for _ in range(max_tries):
-        world = _draw(kind, seed, rng, max_tries)
-        for stale in Path(out_dir).glob("*.urdf") if Path(out_dir).is_dir() else ():
-            stale.unlink()
-        path = write_user_world(world, out_dir)
-        try:
-            scenario = load_scenario(path)
-        except ScenarioError as err:
-            problem = str(err)
-            continue
-        if scenario.warnings:
-            problem = scenario.warnings[0]
-            continue
-        return scenario
-    raise UserWorldError(
-        f"no '{kind}' user world from seed {seed} passed the loader's check in {max_tries} draws: {problem}"
-    )
+    scenario, problem = _first_accepted(lambda: _draw(kind, seed, rng, max_tries), out_dir, max_tries)
+    if scenario is None:
+        raise UserWorldError(
+            f"no '{kind}' user world from seed {seed} passed the loader's check in {max_tries} draws: {problem}"
+        )
+    return scenario
 
 
 def user_family(out_dir: str | Path, seeds=range(2), kinds=None) -> list[Scenario]:
